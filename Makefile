@@ -1,0 +1,51 @@
+# Two commands do everything on a fresh machine: `make demo` and `make test`.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+PAM := $(VENV)/bin/pam
+WS := pam_ws
+SRC_FILES := $(shell find $(WS)/src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.csv' -o -name '*.msg' \) -not -path '*/__pycache__/*' 2>/dev/null)
+PYTEST_ARGS ?=
+
+.PHONY: setup venv build test demo bench clean distclean
+
+setup: $(VENV)/.deps-stamp $(WS)/install/.build-stamp $(PAM)
+
+# The venv: pinned dependencies, reinstalled only when requirements.txt changes.
+$(VENV)/.deps-stamp: requirements.txt
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; Python 3.11 is required" >&2; exit 1; }
+	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt 2>&1 | grep -v "^WARNING: Location" || true
+	@$(PY) -c "import rclpy, numpy, scipy, control, serial, mcap, mcap_ros2, yaml, matplotlib" \
+	  || { echo "error: dependencies did not install into $(VENV); see pip output above" >&2; exit 1; }
+	@touch $@
+
+# colcon build of the workspace (symlink install: edits to sources need no rebuild).
+$(WS)/install/.build-stamp: $(VENV)/.deps-stamp $(SRC_FILES)
+	cd $(WS) && flock /tmp/pam-colcon-$(shell id -u).lock env AMENT_PREFIX_PATH=$(CURDIR)/$(VENV) PATH=$(CURDIR)/$(VENV)/bin:$$PATH \
+	  $(CURDIR)/$(VENV)/bin/colcon build --symlink-install --event-handlers console_cohesion- summary- \
+	  > $(CURDIR)/$(WS)/colcon-build.log 2>&1 \
+	  || { cat $(CURDIR)/$(WS)/colcon-build.log; echo "error: colcon build failed" >&2; exit 1; }
+	@touch $@
+
+$(PAM): scripts/pam $(VENV)/.deps-stamp
+	install -m 755 scripts/pam $@
+
+# Runs CMD inside the workspace environment (what `source install/setup.bash` gives).
+IN_WS = PAM_REPO=$(CURDIR) && source scripts/workspace-env.bash &&
+
+test: setup
+	$(IN_WS) python -m pytest tests $(PYTEST_ARGS)
+
+demo: setup
+	$(PAM) demo
+
+bench: setup
+	$(IN_WS) python bench/run.py $(BENCH_ARGS)
+
+clean:
+	rm -rf $(WS)/build $(WS)/install $(WS)/log $(WS)/colcon-build.log
+
+distclean: clean
+	rm -rf $(VENV)

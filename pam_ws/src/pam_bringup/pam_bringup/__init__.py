@@ -1,0 +1,1 @@
+"""The pam command, rig parameter files and launch files for the PAM suite."""

@@ -1,0 +1,44 @@
+"""`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
+
+Each verb lives in its own module with a ``main(argv) -> int``; modules are
+imported only when their verb runs, so `pam thesis` never loads rclpy.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+
+VERBS = {
+    "run": ("pam_bringup.run", "run an executable of a built package (like `ros2 run`)"),
+    "topic": ("pam_bringup.topic", "list, echo and measure topics (like `ros2 topic`)"),
+    "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
+    "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
+    "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
+    "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
+    "calibrate": ("pam_driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
+}
+
+
+def usage() -> str:
+    width = max(len(v) for v in VERBS)
+    lines = ["usage: pam VERB [args...]", "", "verbs:"]
+    lines += [f"  {verb:<{width}}  {help_}" for verb, (_, help_) in VERBS.items()]
+    lines += ["", "`pam VERB --help` describes a verb."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0 if argv else 2
+    verb, rest = argv[0], argv[1:]
+    if verb not in VERBS:
+        print(f"pam: unknown verb {verb!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(VERBS[verb][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Contraction tracker: inverse feedforward plus state feedback pressure setpoints."""

@@ -1,0 +1,27 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'pam_controller'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='PAM rig team',
+    maintainer_email='pam-rig@example.com',
+    description='Contraction tracker: inverse feedforward plus state feedback pressure setpoints.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'tracker = pam_controller.tracker_node:main'
+        ],
+    },
+)

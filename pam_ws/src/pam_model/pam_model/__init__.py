@@ -1,0 +1,1 @@
+"""Physics, fitted data and control maths of the PAM biceps rig (pure Python, no ROS)."""

@@ -1,0 +1,63 @@
+"""Start-up and shutdown shared by every PAM node.
+
+``run_node(MyNode)`` does what ros2/examples' ``main()`` does: init, spin, a
+clean shutdown on SIGINT or SIGTERM (rclpy's signal handlers cover both), plus
+two things every node here needs: a parameter error ends the node with a clear
+one-line message and exit code 2 instead of a traceback, and the node's
+``shutdown()`` hook (if it has one) runs after spinning stops, so the driver
+can put the valve in its safe state before the port closes.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+
+class ParameterError(ValueError):
+    """A node parameter is out of range or inconsistent; the message says which and why."""
+
+
+def make_executor(kind: str):
+    """'events' (rclpy.experimental.EventsExecutor, lower latency) or 'single'."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind == "single":
+        return SingleThreadedExecutor()
+    raise ParameterError(f"unknown executor {kind!r}; use 'events' or 'single'")
+
+
+def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "events") -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        spinner = make_executor(executor)
+        spinner.add_node(node)
+        spinner.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as exc:
+        name = node.get_name() if node is not None else getattr(node_factory, "__name__", "node")
+        print(f"[{name}] parameter error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            hook = getattr(node, "shutdown", None)
+            if callable(hook):
+                hook()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def main_for(node_class, executor: str = "events") -> Callable[[], None]:
+    """A console-script ``main`` for a node class: ``main = main_for(SimNode)``."""
+    def main(args=None):
+        sys.exit(run_node(node_class, args=args, executor=executor))
+    main.__doc__ = f"Run {node_class.__name__} until SIGINT/SIGTERM."
+    return main

@@ -1,0 +1,149 @@
+"""Test session set-up shared by every test.
+
+DDS isolation: each pytest session takes a ROS_DOMAIN_ID no other session on
+this machine holds (an flock'ed file per id under /tmp/pam-ros-domains), and
+discovery is limited to localhost, so two `make test` runs at once, or a test
+run beside a demo, never see each other's topics. Every process a test starts
+through ``ros_process`` is stopped (SIGINT, then SIGKILL) when the test ends.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # so tests can `import helpers`
+
+REPO = Path(__file__).resolve().parent.parent
+PAM = REPO / ".venv" / "bin" / "pam"
+DOMAIN_LOCK_DIR = Path("/tmp/pam-ros-domains")
+
+_domain_lock = None  # keeps the flock'ed file open for the whole session
+
+
+def _claim_domain_id() -> int:
+    """Lock and return a ROS domain id (1..200) that no other session holds."""
+    global _domain_lock
+    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+    candidates = list(range(1, 201))
+    random.shuffle(candidates)
+    for domain in candidates:
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            continue
+        _domain_lock = handle
+        return domain
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..200")
+
+
+def pytest_configure(config):
+    # Set before any test imports rclpy, and inherited by every child process.
+    if "PAM_TEST_DOMAIN_ID" not in os.environ:
+        os.environ["PAM_TEST_DOMAIN_ID"] = str(_claim_domain_id())
+    os.environ["ROS_DOMAIN_ID"] = os.environ["PAM_TEST_DOMAIN_ID"]
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_STATIC_PEERS", None)
+    os.environ.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+    os.environ["PYTHONUNBUFFERED"] = "1"
+
+
+class RosProcess:
+    """A node (or any command) started as a real process in its own process group."""
+
+    def __init__(self, argv, log_path: Path, env=None):
+        self.argv = [str(a) for a in argv]
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.popen = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                      start_new_session=True, env=env)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def signal(self, signum) -> None:
+        if self.alive():
+            os.killpg(self.popen.pid, signum)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, wait, then SIGKILL the whole group; return the exit code."""
+        if self.alive():
+            self.signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        if self.alive():
+            os.killpg(self.popen.pid, signal.SIGKILL)
+            self.popen.wait(5)
+        else:
+            try:  # children left behind in the group
+                os.killpg(self.popen.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self._log.close()
+        return self.popen.returncode
+
+    def wait_for_output(self, text: str, timeout: float = 15.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.output():
+                return True
+            if not self.alive():
+                return text in self.output()
+            time.sleep(0.05)
+        return False
+
+
+@pytest.fixture
+def ros_process(tmp_path):
+    """Start processes for a test: ``ros_process("pam_sim", "sim", "--ros-args", ...)``
+    runs ``pam run PKG EXE ...``; ``ros_process(argv=[...])`` runs any command.
+    All are stopped at the end of the test, whatever happened."""
+    started: list[RosProcess] = []
+
+    def start(*pam_run_args, argv=None, name=None, env=None):
+        command = argv if argv is not None else [PAM, "run", *pam_run_args]
+        label = name or "-".join(str(a) for a in (pam_run_args[:2] or [Path(str(command[0])).name]))
+        proc = RosProcess(command, tmp_path / f"{label}-{len(started)}.log", env=env)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in reversed(started):
+        proc.stop()
+
+
+@pytest.fixture
+def rclpy_node():
+    """An rclpy node in the test process (same isolated domain as the children)."""
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node(f"pam_test_{os.getpid()}_{random.randrange(1 << 30)}", context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+
+
