@@ -89,6 +89,20 @@ class HallSensor:
         """Measured contraction in m, quantised as the rig quantises it."""
         return float(self.calibration.contraction_for_millivolts(self.millivolts(contraction)))
 
+    def measure_many(self, contractions) -> np.ndarray:
+        """``measure`` over an array in one go (same quantisation, same noise sequence)."""
+        x = np.asarray(contractions, dtype=float)
+        coefficients = self.calibration.coefficients
+        if len(coefficients) == 2:
+            volts = (x - coefficients[0]) / coefficients[1]
+        else:
+            volts = np.array([self.calibration.volts_for_contraction(float(v)) for v in x.ravel()]).reshape(x.shape)
+        if self.noise_std > 0.0:
+            volts = volts + self._rng.normal(0.0, self.noise_std, x.shape)
+        counts = np.clip(np.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0)), 0, (1 << ADC_BITS) - 1)
+        millivolts = (counts.astype(np.int64) * ADC_FULL_SCALE_MV) >> ADC_BITS
+        return np.asarray(self.calibration.contraction_for_millivolts(millivolts), dtype=float)
+
 
 def fit_calibration(millivolts: Sequence[float], contraction_m: Sequence[float], degree: int = 1):
     """Least-squares calibration polynomial from (mV, m) pairs.
