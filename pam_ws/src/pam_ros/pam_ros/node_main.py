@@ -21,7 +21,13 @@ class ParameterError(ValueError):
 
 
 def make_executor(kind: str):
-    """'events' (rclpy.experimental.EventsExecutor, lower latency) or 'single'."""
+    """'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor).
+
+    'events' is not the default: with rclpy 7.1.6 here its timers never fired and
+    it ignored SIGINT/SIGTERM while spinning in the main thread (measured with a
+    100 Hz timer: 0 callbacks in 2 s), which would silence watchdogs and skip the
+    driver's safe-state shutdown.
+    """
     if kind == "events":
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
@@ -30,7 +36,7 @@ def make_executor(kind: str):
     raise ParameterError(f"unknown executor {kind!r}; use 'events' or 'single'")
 
 
-def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "events") -> int:
+def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "single") -> int:
     rclpy.init(args=args)
     node = None
     code = 0
@@ -55,7 +61,7 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor:
     return code
 
 
-def main_for(node_class, executor: str = "events") -> Callable[[], None]:
+def main_for(node_class, executor: str = "single") -> Callable[[], None]:
     """A console-script ``main`` for a node class: ``main = main_for(SimNode)``."""
     def main(args=None):
         sys.exit(run_node(node_class, args=args, executor=executor))

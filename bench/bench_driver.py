@@ -1,0 +1,360 @@
+"""The driver against a paced pty frame source (pam_driver.pty_pic): throughput and latency.
+
+Rows
+----
+driver_frames_at_line_rate_9600 / _115200
+    A PIC paced at the line limit (baud / 170 frames/s) on a pty; the share of
+    its frames the driver publishes on /muscle/contraction (target 100 %).
+    Peer: the frame rate the source actually achieved in the same run.
+driver_frame_latency_p99_ms
+    Frame written on the pty master -> /muscle/contraction received by a
+    subscriber in another process (so: pty + parse + publish + DDS), p99.
+    Peer: the raw pty one-way latency (master write -> slave read, no ROS).
+    The driver's own read-to-publish p99 (from its diagnostics) is in the notes.
+driver_setpoint_latency_p99_ms
+    /muscle/pressure_setpoint published -> ``T###`` read on the pty master
+    (DDS + conversion + serial write), p99. Peer: the raw pty one-way latency.
+
+Run: ``make bench BENCH_ARGS=driver`` (60 s per baud rate) or
+``python bench/run.py driver --quick`` (5 s).
+"""
+from __future__ import annotations
+
+import os
+import random
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+PAM = REPO / ".venv" / "bin" / "pam"
+COMMAND = "make bench BENCH_ARGS=driver"
+TAG_CYCLE = 1024  # frames carry ADC count (frame number mod 1024): a receiver can tell which frame it got
+
+
+def _isolate_dds() -> None:
+    # A domain of our own, localhost only, so the figures see no one else's traffic.
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randrange(201, 233)))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+def _start_driver(port: Path, baud: int, log: Path) -> subprocess.Popen:
+    args = [str(PAM), "run", "pam_driver", "driver", "--ros-args", "-p", f"port:={port}", "-p", f"baud:={baud}",
+            "-p", "shutdown_ramp_time:=0.0", "--log-level", "warn"]
+    return subprocess.Popen(args, stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+class _Listener:
+    """Subscriber side in this process: contraction arrivals and the driver's diagnostics."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import FluidPressure
+        from std_msgs.msg import Float64
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f"bench_driver_{os.getpid()}", context=self.context)
+        self.arrivals: list[tuple[int, float]] = []   # (time.time_ns(), contraction)
+        self.diagnostics: dict[str, str] = {}
+        self.node.create_subscription(Float64, "/muscle/contraction",
+                                      lambda m: self.arrivals.append((time.time_ns(), m.data)), 1000)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self.setpoint_pub = self.node.create_publisher(FluidPressure, "/muscle/pressure_setpoint", 10)
+        self.FluidPressure = FluidPressure
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.endswith(": serial link"):
+                self.diagnostics = {kv.key: kv.value for kv in status.values}
+
+    def _spin(self):
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return predicate()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _raw_pty_latency_ms(samples: int) -> np.ndarray:
+    """One-way pty latency: a frame written on the master, read on the slave by another thread."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    received: list[int] = []
+    done = threading.Event()
+
+    def reader():
+        while not done.is_set():
+            ready, _, _ = select.select([slave], [], [], 0.1)
+            if ready:
+                os.read(slave, 4096)
+                received.append(time.time_ns())
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    sent = []
+    for _ in range(samples):
+        n = len(received)
+        sent.append(time.time_ns())
+        os.write(master, b"A1234N000M000H789")
+        deadline = time.monotonic() + 1.0
+        while len(received) == n and time.monotonic() < deadline:
+            time.sleep(0)
+        time.sleep(0.001)
+    done.set()
+    thread.join(1.0)
+    os.close(master)
+    os.close(slave)
+    k = min(len(sent), len(received))
+    return (np.array(received[:k]) - np.array(sent[:k])) * 1e-6
+
+
+class _PicProcess:
+    """pam_driver.pty_pic run as its own process, driven over stdin."""
+
+    def __init__(self, link: Path, rate: float):
+        self.proc = subprocess.Popen([sys.executable, "-m", "pam_driver.pty_pic", str(link), "--rate", str(rate),
+                                      "--tag-cycle", str(TAG_CYCLE)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if not line.startswith("ready"):
+            raise RuntimeError(f"pty_pic did not start: {line!r}")
+        self.link = link
+
+    def ask(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        reply = self.proc.stdout.readline()
+        if not reply.startswith("ok"):
+            raise RuntimeError(f"pty_pic: {line!r} -> {reply!r}")
+
+    def dump(self, path: Path) -> dict:
+        import json
+        self.ask(f"dump {path}")
+        return json.loads(path.read_text())
+
+    def close(self) -> None:
+        try:
+            self.ask("quit")
+        except (RuntimeError, BrokenPipeError, OSError):
+            pass
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+
+
+def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool):
+    """Driver at ``baud`` fed at the line rate for ``duration`` s; returns a dict of measurements."""
+    from pam_driver import codec
+    from pam_model.sensor import HallCalibration, millivolts_for_adc
+
+    rate = codec.line_frame_rate(baud)
+    pic = _PicProcess(workdir / f"tty{baud}", rate)
+    log = workdir / f"driver{baud}.log"
+    driver = _start_driver(pic.link, baud, log)
+    listener = _Listener()
+    try:
+        if not listener.wait(lambda: len(listener.arrivals) > 20, 30.0):
+            raise RuntimeError(f"driver published nothing: {log.read_text()[-2000:]}")
+        time.sleep(0.5)  # let start-up transients settle
+        frames = int(round(rate * duration))
+        recv0, t0 = len(listener.arrivals), time.monotonic()
+        pic.ask(f"start {frames}")
+        time.sleep(duration)
+        listener.wait(lambda: len(listener.arrivals) - recv0 >= frames, 5.0)  # in flight, or a slow source
+        data = pic.dump(workdir / f"pic{baud}.json")
+        sent = len(data["frame_times_ns"])
+        times = np.array(data["frame_times_ns"])
+        arrivals = listener.arrivals[recv0:]
+        latency = _match_frame_latency(times, data["first_frame"], arrivals, HallCalibration(), millivolts_for_adc)
+        result = {"sent": sent, "received": len(latency), "line_rate": rate,
+                  "source_rate": (sent - 1) / ((times[-1] - times[0]) * 1e-9) if sent > 1 else 0.0,
+                  "frame_latency_ms": latency}
+        if measure_latency:
+            pic.ask("sending 1")  # the watchdog holds setpoints without fresh frames
+            result["setpoint_latency_ms"], result["setpoints"] = _setpoint_latency(
+                listener, pic, workdir, samples=int(min(2000, 40 * duration)))
+            listener.wait(lambda: "publish_latency_p99_ms" in listener.diagnostics, 3.0)
+            listener.wait(lambda: "command_latency_p99_ms" in listener.diagnostics, 3.0)
+            result["internal_p99_ms"] = listener.diagnostics.get("publish_latency_p99_ms")
+            result["internal_command_p99_ms"] = listener.diagnostics.get("command_latency_p99_ms")
+        return result
+    finally:
+        listener.close()
+        _stop(driver)
+        pic.close()
+
+
+def _match_frame_latency(write_times_ns, first_frame, arrivals, calibration, millivolts_for_adc):
+    """Latency of each received frame, matched to its write by the ADC tag it carries.
+
+    Arrivals of frames sent before ``first_frame`` are skipped (their tags run ahead
+    of the measured window), so only frames of the window are counted.
+    """
+    tag_for_contraction = {}
+    for adc in range(TAG_CYCLE):
+        x = float(calibration.contraction_for_millivolts(millivolts_for_adc(adc)))
+        tag_for_contraction[round(x, 9)] = adc
+    latencies = []
+    next_frame = first_frame
+    for arrival_ns, contraction in arrivals:
+        adc = tag_for_contraction.get(round(contraction, 9))
+        if adc is None:
+            continue
+        frame = next_frame + (adc - next_frame) % TAG_CYCLE  # the first frame from next_frame with this tag
+        index = frame - first_frame
+        if index >= len(write_times_ns):
+            continue  # a frame from before the window: its tag wraps past the end
+        if arrival_ns < write_times_ns[index]:
+            continue  # arrived before this frame was written: an earlier frame with the same tag
+        latencies.append((arrival_ns - write_times_ns[index]) * 1e-6)
+        next_frame = frame + 1
+    return np.array(latencies)
+
+
+def _setpoint_latency(listener: _Listener, pic: _PicProcess, workdir: Path, samples: int):
+    """Setpoint publish -> T### read by the PIC.
+
+    Setpoint i commands tap 1 + i mod 200, so consecutive setpoints always change the tap (each
+    forwarded one is written) and a command is matched to its setpoint by its tap. Setpoints the
+    driver held (the watchdog, on a starved machine) have no command: counted, not timed.
+    """
+    from pam_model.valve import ValveChain
+
+    chain = ValveChain()
+    listener.wait(lambda: listener.setpoint_pub.get_subscription_count() > 0, 10.0)
+    time.sleep(0.3)
+    published = []
+    for i in range(samples):
+        tap = 1 + i % 200
+        published.append((time.time_ns(), tap))
+        listener.setpoint_pub.publish(listener.FluidPressure(fluid_pressure=chain.pressure_for_tap(tap)))
+        time.sleep(0.025)
+    time.sleep(0.5)
+    commands = [(c[0], c[1]) for c in pic.dump(workdir / "commands.json")["commands"] if not c[2]]
+    latencies = []
+    for i, (t_pub, tap) in enumerate(published):
+        t_same_tap_again = published[i + 200][0] if i + 200 < len(published) else float("inf")
+        answer = next((t for t, c in commands if c == tap and t_pub <= t < t_same_tap_again), None)
+        if answer is not None:
+            latencies.append((answer - t_pub) * 1e-6)
+    return np.array(latencies), len(published)
+
+
+def _codec_rates(frames: int) -> tuple[float, float]:
+    """Frames/s: FrameParser fed one frame per read (as the driver sees a paced line), and a bare regex."""
+    import re
+
+    from pam_driver import codec
+
+    data = [codec.encode_frame(i % 4996, i % 256, i) for i in range(frames)]
+    parser = codec.FrameParser()
+    t0 = time.perf_counter()
+    for chunk in data:
+        parser.feed(chunk)
+    parser_rate = frames / (time.perf_counter() - t0)
+    blob = b"".join(data)
+    pattern = re.compile(rb"A(\d{4})N(\d{3})M(\d{3})H789")
+    t0 = time.perf_counter()
+    found = len(pattern.findall(blob))
+    regex_rate = found / (time.perf_counter() - t0)
+    assert parser.counters.good == found == frames
+    return parser_rate, regex_rate
+
+
+def run(quick: bool) -> list[dict]:
+    _isolate_dds()
+    duration = 5.0 if quick else 60.0
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_driver_") as tmp:
+        workdir = Path(tmp)
+        results = {}
+        for baud in (9600, 115200):
+            results[baud] = _frame_run(baud, duration, workdir, measure_latency=(baud == 9600))
+        raw = _raw_pty_latency_ms(200 if quick else 2000)
+    parser_rate, regex_rate = _codec_rates(20_000 if quick else 200_000)
+
+    for baud, r in results.items():
+        fraction = r["received"] / r["sent"] if r["sent"] else 0.0
+        rows.append({
+            "name": f"driver_frames_at_line_rate_{baud}",
+            "value": 100.0 * fraction, "unit": "% of frames published",
+            "peer": f"paced pty source, frames/s achieved (line limit {r['line_rate']:.1f})",
+            "peer_value": r["source_rate"], "ratio": fraction, "target": 100.0,
+            "command": COMMAND,
+            "notes": (f"{r['received']} of {r['sent']} frames over {duration:.0f} s at {baud} baud; "
+                      "ratio = published / sent"),
+        })
+    lat = results[9600]
+    frame_ms, setpoint_ms = lat["frame_latency_ms"], lat["setpoint_latency_ms"]
+    fast_ms = results[115200]["frame_latency_ms"]
+    raw_p99 = float(np.percentile(raw, 99))
+    rows.append({
+        "name": "driver_frame_latency_p99_ms",
+        "value": float(np.percentile(frame_ms, 99)), "unit": "ms",
+        "peer": "raw pty one-way latency p99 (no ROS)", "peer_value": raw_p99,
+        "ratio": float(np.percentile(frame_ms, 99)) / raw_p99, "target": 1.0, "command": COMMAND,
+        "notes": (f"frame written on the pty -> /muscle/contraction received in another process, "
+                  f"{len(frame_ms)} frames at 9600 baud; p50 {np.percentile(frame_ms, 50):.3f} ms; "
+                  f"driver-internal read->publish p99 {lat['internal_p99_ms']} ms (its diagnostics); "
+                  f"at 115200 baud ({len(fast_ms)} frames) p99 {np.percentile(fast_ms, 99):.3f} ms; "
+                  f"raw pty p50 {np.percentile(raw, 50):.3f} ms"),
+    })
+    rows.append({
+        "name": "driver_setpoint_latency_p99_ms",
+        "value": float(np.percentile(setpoint_ms, 99)), "unit": "ms",
+        "peer": "raw pty one-way latency p99 (no ROS)", "peer_value": raw_p99,
+        "ratio": float(np.percentile(setpoint_ms, 99)) / raw_p99, "target": 1.0, "command": COMMAND,
+        "notes": (f"/muscle/pressure_setpoint published -> T### read on the pty, {len(setpoint_ms)} of "
+                  f"{lat['setpoints']} setpoints answered; "
+                  f"p50 {np.percentile(setpoint_ms, 50):.3f} ms (DDS + executor + write); driver-internal "
+                  f"callback->write p99 {lat['internal_command_p99_ms']} ms (its diagnostics)"),
+    })
+    rows.append({
+        "name": "driver_codec_frames_per_s",
+        "value": parser_rate, "unit": "frames/s",
+        "peer": "bare regex findall over the same bytes", "peer_value": regex_rate,
+        "ratio": parser_rate / regex_rate, "command": COMMAND,
+        "notes": ("FrameParser.feed with one 17-byte frame per call (validation, counters, resync); "
+                  f"the line limit at 115200 baud is {115200 / 170:.0f} frames/s"),
+    })
+    return rows

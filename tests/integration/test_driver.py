@@ -1,0 +1,277 @@
+"""The `driver` node as a real process against a scripted PIC on a pty (pam_driver.pty_pic).
+
+Checks the contract's wire behaviour exactly: conversions (3 bar -> T109 and
+0.0099843 A; 10 bar -> T218), rejection of NaN/inf/negative setpoints, garbage
+on the line, the watchdog, a re-plug under the same path, and the safe state on
+SIGINT. Timing assertions are loose on purpose (2 shared cores): they check
+what happens, not how fast.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+
+from helpers import spin_until
+from pam_driver import codec
+from pam_driver.pty_pic import PtyPic
+from pam_model.params import load_params
+from pam_model.sensor import HallCalibration
+from pam_model.valve import ValveChain
+
+pytestmark = pytest.mark.integration
+
+CHAIN = ValveChain()
+
+
+@pytest.fixture
+def pic(tmp_path):
+    fake = PtyPic(tmp_path / "ttyPIC", rate=50.0)
+    yield fake
+    fake.close()
+
+
+class Probe:
+    """The test's side of DDS: records the driver's topics, publishes setpoints."""
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import FluidPressure, JointState
+        from std_msgs.msg import Float64
+
+        self.node = node
+        self.joint_states, self.contractions, self.currents, self.diagnostics = [], [], [], []
+        node.create_subscription(JointState, "/joint_states", self.joint_states.append, 50)
+        node.create_subscription(Float64, "/muscle/contraction", lambda m: self.contractions.append(m.data), 50)
+        node.create_subscription(Float64, "/valve/current_command", lambda m: self.currents.append(m.data), 50)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
+        self.setpoint_pub = node.create_publisher(FluidPressure, "/muscle/pressure_setpoint", 10)
+        self._fluid_pressure = FluidPressure
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name == "driver: serial link":
+                self.diagnostics.append(status)
+
+    def spin_until(self, predicate, timeout=15.0) -> bool:
+        return spin_until(self.node, predicate, timeout)
+
+    def wait_ready(self, commands=True) -> None:
+        assert self.spin_until(lambda: len(self.joint_states) >= 3), "no /joint_states from the driver"
+        if commands:
+            assert self.spin_until(lambda: self.setpoint_pub.get_subscription_count() > 0), \
+                "driver did not subscribe to /muscle/pressure_setpoint"
+
+    def send_setpoint(self, pressure: float) -> None:
+        self.setpoint_pub.publish(self._fluid_pressure(fluid_pressure=pressure))
+
+    def latest_values(self) -> dict:
+        assert self.diagnostics, "no diagnostics"
+        return {kv.key: kv.value for kv in self.diagnostics[-1].values}
+
+    def diagnostics_where(self, predicate, timeout=10.0, after=0):
+        """The latest diagnostic (index >= ``after``) for which ``predicate`` holds, or None."""
+        found = []
+
+        def check():
+            found[:] = [s for s in self.diagnostics[after:] if predicate(s)]
+            return bool(found)
+        self.spin_until(check, timeout)
+        return found[-1] if found else None
+
+
+def start_driver(ros_process, port, *params):
+    args = ["--ros-args", "-p", f"port:={port}"]
+    for p in params:
+        args += ["-p", p]
+    return ros_process("pam_driver", "driver", *args)
+
+
+def level(status) -> int:
+    return status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+
+
+def test_conversions_limits_rejections_and_garbage(ros_process, rclpy_node, pic):
+    driver = start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+
+    # sensor side: 3000 mV through the default calibration and geometry
+    contraction = float(HallCalibration().contraction_for_millivolts(3000))
+    assert contraction == pytest.approx(0.0125)
+    js = probe.joint_states[-1]
+    assert list(js.name) == ["muscle", "elbow"]
+    assert js.position[0] == pytest.approx(contraction)
+    assert js.position[1] == pytest.approx(load_params().geometry.angle_for_contraction(contraction))
+    assert js.velocity[0] == pytest.approx(0.0) and js.velocity[1] == pytest.approx(0.0)
+    assert js.header.stamp.sec > 0
+    assert probe.contractions[-1] == pytest.approx(contraction)
+
+    # the safe state is commanded when the link opens
+    assert pic.wait_for_command(lambda c: c.vent, 5.0) is not None
+
+    # 3 bar -> T109 and 0.0099843 A
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    got = pic.wait_for_command(lambda c: not c.vent, 10.0, after=before)
+    assert got is not None and got.command == codec.Command(109)
+    assert probe.spin_until(lambda: any(abs(i - 0.0099843) < 1e-7 for i in probe.currents))
+    assert b"T109\n" in pic.raw_received
+
+    # 10 bar is clamped to max_pressure: T218
+    before = len(pic.commands)
+    probe.send_setpoint(10.0e5)
+    got = pic.wait_for_command(lambda c: not c.vent, 10.0, after=before)
+    assert got is not None and got.command == codec.Command(218)
+    assert CHAIN.pressure_for_tap(218) <= 6.0e5 < CHAIN.pressure_for_tap(219)
+    assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(218)))
+
+    # NaN, inf, -inf and negative setpoints never reach the wire; each one is a WARN diagnostic
+    before = len(pic.commands)
+    for bad in (float("nan"), float("inf"), float("-inf"), -1.0e5):
+        probe.send_setpoint(bad)
+    status = probe.diagnostics_where(lambda s: any(kv.key == "rejected_setpoints" and kv.value == "4"
+                                                   for kv in s.values))
+    assert status is not None, "rejections not reported in /diagnostics"
+    assert any(level(s) == 1 and "rejected" in s.message for s in probe.diagnostics)
+    time.sleep(0.3)
+    assert pic.commands[before:] == []
+    assert "setpoint rejected" in driver.output()
+
+    # garbage and truncated frames on the line: counted as bad, no invented values
+    n_before = len(probe.contractions)
+    pic.send_raw(b"\x00\xffgarbageA12A99999N000M000H789A1000N123")
+    pic.millivolts = 3500
+    assert probe.spin_until(lambda: len(probe.contractions) > n_before + 5)
+    allowed = [pytest.approx(float(HallCalibration().contraction_for_millivolts(mv))) for mv in (3000, 3500)]
+    assert all(any(x == a for a in allowed) for x in probe.contractions)
+    assert probe.spin_until(lambda: int(probe.latest_values()["bad_frames"]) >= 3, timeout=5.0)
+    values = probe.latest_values()
+    assert values["link"] == "connected" and values["protocol"] == "v2"
+    assert float(values["line_limit_frame_rate"]) == pytest.approx(9600 / 170, rel=1e-4)
+
+
+def test_watchdog_vents_reports_error_and_recovers(ros_process, rclpy_node, pic):
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0) is not None
+
+    before, n_diag = len(pic.commands), len(probe.diagnostics)
+    pic.sending = False
+    silence_start = time.monotonic()
+    vent = pic.wait_for_command(lambda c: c.vent, 5.0, after=before)
+    assert vent is not None, "no V after the frames stopped"
+    assert vent.time - silence_start >= 0.15  # not before the 0.2 s timeout (a frame may be in flight)
+    error = probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog" in s.message, after=n_diag)
+    assert error is not None, "no ERROR diagnostic for the watchdog"
+    assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(0)))
+
+    # setpoints while tripped are held, not forwarded
+    probe.send_setpoint(3.0e5)
+    time.sleep(0.3)
+    assert not any(not c.command.vent for c in pic.commands[before:])
+
+    # frames return: the watchdog clears and setpoints are forwarded again
+    n_diag = len(probe.diagnostics)
+    pic.sending = True
+    assert probe.diagnostics_where(lambda s: level(s) == 0, timeout=10.0, after=n_diag) is not None
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before) is not None
+    assert int(probe.latest_values()["watchdog_trips"]) >= 1
+
+
+def test_replug_under_the_same_path_reconnects_without_restart(ros_process, rclpy_node, pic):
+    driver = start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+
+    n_diag = len(probe.diagnostics)
+    pic.unplug()
+    lost = probe.diagnostics_where(lambda s: level(s) == 2 and "serial link" in s.message
+                                   and ("lost" in s.message or "down" in s.message), after=n_diag)
+    assert lost is not None, "port loss not reported"
+    time.sleep(0.5)  # a few failed reopen attempts against the missing path
+    before = len(pic.commands)
+    pic.replug()
+    assert pic.wait_for_command(lambda c: c.vent, 10.0, after=before) is not None, "no safe state sent on reconnect"
+    n = len(probe.joint_states)
+    assert probe.spin_until(lambda: len(probe.joint_states) > n + 3), "no frames after re-plug"
+    before = len(pic.commands)
+    probe.send_setpoint(2.0e5)
+    got = pic.wait_for_command(lambda c: not c.vent, 10.0, after=before)
+    assert got is not None and got.command.tap == CHAIN.tap_for_pressure(2.0e5)
+    assert driver.alive()
+    assert probe.spin_until(lambda: int(probe.latest_values()["connects"]) >= 2, timeout=5.0)
+
+
+def test_max_pressure_parameter_limits_the_wire_and_sigint_ramps_down_then_vents(ros_process, rclpy_node, pic):
+    driver = start_driver(ros_process, pic.link, "max_pressure:=400000")  # an int is accepted
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(5.0e5)
+    tap = ValveChain(max_pressure=4.0e5).max_tap()
+    assert CHAIN.pressure_for_tap(tap) <= 4.0e5 < CHAIN.pressure_for_tap(tap + 1)
+    got = pic.wait_for_command(lambda c: not c.vent, 10.0)
+    assert got is not None and got.command.tap == tap, "5 bar not clamped to the 4 bar limit"
+    before = len(pic.commands)
+    driver.signal(signal.SIGINT)
+    driver.popen.wait(15)
+    assert driver.popen.returncode == 0, driver.output()
+    after = [r.command for r in pic.commands[before:]]
+    assert after and after[-1] == codec.VENT, f"last command before close was not V: {after}"
+    ramp = [c.tap for c in after[:-1]]
+    assert ramp == sorted(ramp, reverse=True) and all(t < tap for t in ramp)
+    assert "safe state V sent" in driver.output()
+
+
+def test_sigterm_sends_the_safe_state_too(ros_process, pic, tmp_path):
+    driver = start_driver(ros_process, pic.link, "shutdown_ramp_time:=0.0")
+    assert pic.wait_for_command(lambda c: c.vent, 15.0) is not None  # link open
+    before = len(pic.commands)
+    driver.signal(signal.SIGTERM)
+    driver.popen.wait(15)
+    assert [r.command for r in pic.commands[before:]] == [codec.VENT]
+
+
+def test_v1_publishes_sensor_data_only_with_a_calibration_file(ros_process, rclpy_node, tmp_path):
+    from pam_driver import calibrate
+
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_text("mV,mm\n1000,10\n2000,20\n3000,30\n")  # x = 0.01 m/V * V
+    assert calibrate.main([str(pairs), "-o", str(tmp_path / "cal.yaml")]) == 0
+    pic = PtyPic(tmp_path / "ttyV1", rate=50.0, protocol="v1", millivolts=2500)
+    try:
+        ros_process("pam_driver", "driver", "--ros-args", "--params-file", str(tmp_path / "cal.yaml"),
+                    "-p", f"port:={pic.link}", "-p", "protocol:=v1")
+        probe = Probe(rclpy_node)
+        probe.wait_ready(commands=False)
+        assert probe.joint_states[-1].position[0] == pytest.approx(0.025, abs=1e-9)
+        assert probe.setpoint_pub.get_subscription_count() == 0
+        status = probe.diagnostics_where(lambda s: "sensor only" in s.message)
+        assert status is not None
+        probe.send_setpoint(3.0e5)
+        time.sleep(0.3)
+        assert pic.raw_received == b"" and pic.commands == []
+    finally:
+        pic.close()
+
+
+@pytest.mark.parametrize("param, message", [
+    ("max_pressure:=-1.0", "max_pressure"),
+    ("max_pressure:=9.0e5", "full scale"),
+    ("protocol:=v3", "protocol"),
+    ("watchdog_timeout:=0.0", "watchdog_timeout"),
+    ("calibration:=[0.1]", "calibration"),
+    ("baud:=fast", "baud"),
+])
+def test_bad_parameters_exit_2_with_one_clear_line(ros_process, tmp_path, param, message):
+    driver = start_driver(ros_process, tmp_path / "nothing", param)
+    driver.popen.wait(20)
+    assert driver.popen.returncode == 2, driver.output()
+    assert "parameter error" in driver.output() and message in driver.output()
+    assert "Traceback" not in driver.output()
