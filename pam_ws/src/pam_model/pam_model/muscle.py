@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pam_model.thesis import lilly
+
 BAR = 1.0e5
 CM = 1.0e-2
 STOP_RAMP = 1.0e-3  # m of penetration over which stop damping ramps in (keeps the force continuous)
@@ -54,10 +56,11 @@ class MuscleParams:
     stretch_compliance: float = 5.0e-6            # m/N, C(0): braid at rest length, nearly inextensible
     slack_force: float = 0.5                      # N, softplus scale of the slack transition
     force_gain: float = 1.0                       # multiplies F_active (model-mismatch studies)
-    stiffness_inflation: tuple = (27.10, 10.9, 1.6)     # K_i(x_cm), N/m (eq. 1.2)
-    stiffness_deflation: tuple = (47.23, 20.7, 3.6)     # K_d(x_cm), N/m (eq. 1.3)
-    damping_inflation: tuple = (12.60, 1.30, 0.04)      # B_i(|v|_cm/s), N s/m (eq. 1.2)
-    damping_deflation: tuple = (14.48, 2.49, 0.12)      # B_d(|v|_cm/s), N s/m (eq. 1.3)
+    # Lilly's polynomials (eqs. 1.2/1.3, typed once in pam_model.thesis.lilly), read here as N/m and N s/m
+    stiffness_inflation: tuple = tuple(map(float, lilly.K_INFLATION.coef))   # K_i(x_cm), N/m
+    stiffness_deflation: tuple = tuple(map(float, lilly.K_DEFLATION.coef))   # K_d(x_cm), N/m
+    damping_inflation: tuple = tuple(map(float, lilly.B_INFLATION.coef))     # B_i(|v|_cm/s), N s/m
+    damping_deflation: tuple = tuple(map(float, lilly.B_DEFLATION.coef))     # B_d(|v|_cm/s), N s/m
     damping_gain: float = 1.0                     # multiplies B (model-mismatch studies)
     blend_pressure_rate: float = 1.0e5            # Pa/s, inflation/deflation blend width (1 bar/s)
     stop_stiffness: float = 2.0e5                 # N/m beyond the stroke
