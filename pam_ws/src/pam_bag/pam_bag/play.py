@@ -1,0 +1,271 @@
+"""`pam bag play FILE.mcap` and the `player` executable: publish a recording with its timing.
+
+Messages are published as the raw CDR bytes stored in the file (rclpy's
+``Publisher.publish`` accepts ``bytes``), in file order, each at
+``(log_time - start) / rate`` after playback starts. A message whose log_time
+is earlier than the previous one's (files from other writers need not be
+sorted) goes out at once. Before the first message the player waits, at most
+``--match-timeout`` s (default 3.5), until every publisher has matched the subscribers the
+graph shows for its topic, so nodes already listening get the first messages.
+
+Files from other writers play too: a channel without ``offered_qos_profiles``
+gets the default QoS, a type that is not installed is skipped with a warning,
+and a file cut short (no summary) plays up to its last readable message.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from pam_bag.qos import profiles_from_yaml, publisher_profile
+from pam_bag.reading import BagError, BagStream, RawMessage
+from pam_ros.introspection import message_class
+from pam_ros.messages import stamp_from_ns
+
+
+@dataclass(frozen=True)
+class PlayOptions:
+    rate: float = 1.0
+    loop: bool = False
+    start_offset: float = 0.0   # s from the first message
+    topics: tuple[str, ...] = ()
+    clock_hz: float = 0.0       # 0: no /clock
+    delay: float = 0.0          # s before playing
+    # s, bound of the wait for subscribers to match: Fast DDS re-announces participants every
+    # 3 s, so a listener whose first announcements crossed ours unseen is found within ~3 s.
+    match_timeout: float = 3.5
+
+
+def schedule_offset(log_time: int, start_time: int, rate: float) -> float:
+    """Seconds after playback start at which a message of ``log_time`` is due."""
+    return max(0.0, (log_time - start_time) / 1e9 / rate)
+
+
+def first_log_time(path) -> int | None:
+    """Log time of the first message in file order (None if there is none)."""
+    for message in BagStream(path):
+        return message.log_time
+    return None
+
+
+class Player:
+    """Publishes the messages of one file on the node's publishers, with the recorded timing."""
+
+    def __init__(self, node: Node, path, options: PlayOptions, log=print):
+        self.node = node
+        self.path = path
+        self.options = options
+        self.log = log
+        self._publishers: dict[int, object] = {}   # channel id -> publisher (None: skipped)
+        self._stop = threading.Event()
+        self._clock_pub = None
+        self.published = 0
+        self.truncated = False
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _publisher_for(self, message: RawMessage):
+        channel = message.channel
+        if channel.id in self._publishers:
+            return self._publishers[channel.id]
+        publisher = None
+        if channel.message_encoding != "cdr":
+            self.log(f"[player] warning: skipping {channel.topic}: message encoding "
+                     f"{channel.message_encoding!r} is not cdr")
+        else:
+            try:
+                msg_type = message_class(message.type_name)
+            except LookupError as exc:
+                self.log(f"[player] warning: skipping {channel.topic}: {exc}")
+            else:
+                try:
+                    recorded = profiles_from_yaml(channel.metadata.get("offered_qos_profiles"))
+                except ValueError as exc:
+                    self.log(f"[player] warning: {channel.topic}: {exc}; using the default QoS")
+                    recorded = []
+                publisher = self.node.create_publisher(msg_type, channel.topic, publisher_profile(recorded))
+        self._publishers[channel.id] = publisher
+        return publisher
+
+    def prepare(self) -> None:
+        """Create every publisher the file needs (one pass over it)."""
+        selected = set(self.options.topics) or None
+        for message in BagStream(self.path, topics=selected):
+            self._publisher_for(message)
+        if self.options.clock_hz > 0 and self._clock_pub is None:
+            from rosgraph_msgs.msg import Clock
+            self._clock_type = Clock
+            self._clock_pub = self.node.create_publisher(Clock, "/clock", 10)
+
+    def wait_for_matching(self) -> None:
+        """Wait until each publisher has matched the subscribers the graph shows, or the bound passes.
+
+        A freshly started process learns the graph over a moment, so "all matched"
+        counts only once it has held for ``settle`` s with at least one subscriber
+        known; with no subscriber in sight the player waits the whole bound
+        (``match_timeout``), since a listener may still be being discovered.
+        """
+        publishers = [p for p in self._publishers.values() if p is not None]
+        if self._clock_pub is not None:
+            publishers.append(self._clock_pub)
+        if not publishers:
+            return
+        deadline = time.monotonic() + self.options.match_timeout
+        settle = min(0.5, self.options.match_timeout / 4)
+        last_counts, stable_since = None, time.monotonic()
+        while time.monotonic() < deadline and not self._stop.is_set():
+            counts = [(p.get_subscription_count(), self.node.count_subscribers(p.topic_name)) for p in publishers]
+            if counts != last_counts:
+                last_counts, stable_since = counts, time.monotonic()
+                if os.environ.get("PAM_BAG_DEBUG"):
+                    self.log(f"[player] matching {time.monotonic() - deadline + self.options.match_timeout:.3f} s: "
+                             f"{[(p.topic_name, c) for p, c in zip(publishers, counts)]}")
+            all_matched = all(matched >= in_graph for matched, in_graph in counts)
+            anyone = any(in_graph > 0 for _, in_graph in counts)
+            if all_matched and anyone and time.monotonic() - stable_since >= settle:
+                return
+            time.sleep(0.02)
+
+    def play_once(self) -> int:
+        """One pass over the file; returns how many messages were published."""
+        options = self.options
+        selected = set(options.topics) or None
+        stream = BagStream(self.path, topics=selected)
+        first = first_log_time(self.path) if options.start_offset > 0 else None
+        start_time = None if first is None else first + int(options.start_offset * 1e9)
+        wall_start = None
+        next_clock = 0.0
+        published = 0
+        for message in stream:
+            if self._stop.is_set():
+                break
+            if start_time is None:
+                start_time = message.log_time
+            if message.log_time < start_time:
+                continue
+            publisher = self._publisher_for(message)
+            if publisher is None:
+                continue
+            if wall_start is None:
+                wall_start = time.monotonic()
+            due = wall_start + schedule_offset(message.log_time, start_time, options.rate)
+            next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
+            if self._stop.is_set():
+                break
+            publisher.publish(message.data)
+            published += 1
+        self.truncated = self.truncated or stream.truncated
+        if stream.truncated:
+            self.log(f"[player] {self.path}: file ends early ({stream.error}); played what was readable")
+        self.published += published
+        return published
+
+    def _sleep_until(self, due: float, wall_start: float, start_time: int, next_clock: float) -> float:
+        """Sleep until ``due`` (monotonic s), publishing /clock ticks on the way."""
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._clock_pub is not None and now >= wall_start + next_clock:
+                sim_ns = start_time + int((now - wall_start) * self.options.rate * 1e9)
+                self._clock_pub.publish(self._clock_type(clock=stamp_from_ns(sim_ns)))
+                next_clock += 1.0 / self.options.clock_hz
+            remaining = due - now
+            if remaining <= 0:
+                return next_clock
+            wake = remaining
+            if self._clock_pub is not None:
+                wake = min(wake, max(0.0, wall_start + next_clock - now))
+            self._stop.wait(min(wake, 0.1))
+        return next_clock
+
+    def play(self) -> int:
+        """Delay, match, then play (repeatedly with ``loop``) until done or stopped."""
+        self.prepare()
+        if self.options.delay > 0:
+            self._stop.wait(self.options.delay)
+        self.wait_for_matching()
+        while not self._stop.is_set():
+            if self.play_once() == 0 or not self.options.loop:
+                break
+        return self.published
+
+
+def build_parser(prog: str = "pam bag play") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description="Publish an MCAP recording with its timing.")
+    parser.add_argument("file", help="the .mcap file")
+    parser.add_argument("-r", "--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    parser.add_argument("-l", "--loop", action="store_true", help="play again and again")
+    parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                        help="skip the first S seconds of the recording")
+    parser.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="play only these topics")
+    parser.add_argument("--clock", type=float, nargs="?", const=40.0, default=0.0, metavar="HZ",
+                        help="publish /clock from the log times at HZ (default 40 when given)")
+    parser.add_argument("-d", "--delay", type=float, default=0.0, metavar="S", help="wait S s before playing")
+    parser.add_argument("--match-timeout", type=float, default=PlayOptions.match_timeout, metavar="S",
+                        help="longest wait for subscribers to match before the first message "
+                             f"(default {PlayOptions.match_timeout:g})")
+    return parser
+
+
+def parse_options(argv: list[str], prog: str = "pam bag play") -> tuple[str, PlayOptions]:
+    parser = build_parser(prog)
+    args = parser.parse_args(argv)
+    if not args.rate > 0:
+        parser.error("--rate must be positive")
+    for name in ("start_offset", "delay", "match_timeout", "clock"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must not be negative")
+    topics = tuple(t if t.startswith("/") else "/" + t for t in args.topics)
+    return args.file, PlayOptions(rate=args.rate, loop=args.loop, start_offset=args.start_offset,
+                                  topics=topics, clock_hz=args.clock, delay=args.delay,
+                                  match_timeout=args.match_timeout)
+
+
+def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
+    """Play a file; 0 when played, 1 when the file cannot be read, 130 when interrupted."""
+    if argv is None:
+        argv = sys.argv[1:]
+    ros_args = []
+    if "--ros-args" in argv:
+        cut = argv.index("--ros-args")
+        argv, ros_args = argv[:cut], argv[cut:]
+    path, options = parse_options(argv, prog)
+    try:
+        BagStream(path)  # a missing file fails here, before DDS starts
+    except BagError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    rclpy.init(args=["pam_bag_player", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    node = Node("pam_bag_player")
+    player = Player(node, path, options, log=lambda s: print(s, flush=True))
+    interrupted = threading.Event()
+
+    def on_signal(_signum, _frame):
+        interrupted.set()
+        player.stop()
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    code = 0
+    try:
+        published = player.play()
+        print(f"[player] published {published} messages from {path}", flush=True)
+    except BagError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 130 if interrupted.is_set() and code == 0 else code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

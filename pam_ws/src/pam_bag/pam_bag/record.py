@@ -1,0 +1,320 @@
+"""`pam bag record -o FILE.mcap (-a | TOPIC...)` and the `recorder` executable.
+
+How it keeps up (6 topics at 1 kHz on a shared 2-core machine): subscriptions
+are raw (``raw=True``), so CDR bytes go to the file without deserialising, and
+instead of an executor calling one Python callback per message, one loop waits
+on all subscriptions at once and drains each ready one with ``take_message``
+and sleeps ``--batch-period`` between wake-ups so each takes a batch
+(measured: ~3x less CPU than SingleThreadedExecutor callbacks). The recorder's
+subscriptions keep a deep queue (``--queue-depth``) so bursts wait in the
+middleware rather than being dropped. A writer thread owns the file: it gets
+batches from the take loop through a queue, compresses and writes chunks, and
+closes a chunk at least every ``--flush-period`` seconds.
+
+Times: log_time is the middleware's receive timestamp, publish_time the
+publisher's source timestamp (both from the message info that ``take_message``
+returns, ns since the epoch); ``sequence`` is the publication sequence number.
+Topics are discovered every ``--discovery-period`` seconds, so topics that
+appear later are recorded from when they are seen.
+"""
+from __future__ import annotations
+
+import argparse
+import queue
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from pam_bag.qos import offered_qos_yaml, subscription_profile
+from pam_bag.schema import DefinitionNotFound, message_definition
+from pam_bag.writer import BagWriteError, BagWriter, ChannelSpec, SplitPolicy
+from pam_ros.introspection import message_class
+
+# rclpy's wait set: the public executors only call back one message at a time.
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+WAIT_TIMEOUT_NS = 50_000_000  # the take loop checks for stop and discovery this often
+
+
+def hidden_topic(topic: str) -> bool:
+    """ROS hides names with a component starting with ``_``."""
+    return any(part.startswith("_") for part in topic.split("/") if part)
+
+
+class TopicSelection:
+    """Which topics to record: all visible ones (``-a``) or the named ones."""
+
+    def __init__(self, topics: list[str], record_all: bool):
+        if not record_all and not topics:
+            raise ValueError("name topics to record, or -a for all")
+        self.record_all = record_all
+        self.topics = {t if t.startswith("/") else "/" + t for t in topics}
+
+    def wants(self, topic: str) -> bool:
+        if self.record_all:
+            return not hidden_topic(topic)
+        return topic in self.topics
+
+
+class Recorder:
+    """Subscribes to topics as they appear and streams their raw messages to a BagWriter.
+
+    The take loop runs in the calling thread (``run``), the writer in its own.
+    """
+
+    def __init__(self, node: Node, writer: BagWriter, selection: TopicSelection,
+                 queue_depth: int = 1000, discovery_period: float = 0.5, batch_period: float = 0.01,
+                 log=print):
+        self.node = node
+        self.writer = writer
+        self.selection = selection
+        self.queue_depth = queue_depth
+        self.discovery_period = discovery_period
+        self.batch_period = batch_period
+        self.log = log
+        self._subs = []            # (subscription, topic)
+        self._skipped: set[str] = set()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.error: BagWriteError | None = None
+        self.received = 0
+        self._writer_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+
+    # -- discovery ---------------------------------------------------------------------
+    def discover(self) -> list[str]:
+        """Subscribe to selected topics not yet recorded; return the new ones."""
+        recorded = {topic for _, topic in self._subs}
+        new = []
+        for topic, types in self.node.get_topic_names_and_types():
+            if topic in recorded or topic in self._skipped or not self.selection.wants(topic):
+                continue
+            if self._subscribe(topic, types):
+                new.append(topic)
+        return new
+
+    def _subscribe(self, topic: str, types: list[str]) -> bool:
+        type_name = types[0]
+        if len(types) > 1:
+            self.log(f"[recorder] warning: {topic} has several types {types}; recording {type_name}")
+        try:
+            msg_type = message_class(type_name)
+            definition = message_definition(type_name)
+        except (LookupError, DefinitionNotFound) as exc:
+            self.log(f"[recorder] warning: skipping {topic}: {exc}")
+            self._skipped.add(topic)
+            return False
+        publishers = self.node.get_publishers_info_by_topic(topic)
+        if not publishers:
+            return False  # gone again; retry at the next discovery
+        offered = [info.qos_profile for info in publishers]
+        type_hash = str(publishers[0].topic_type_hash) if publishers[0].topic_type_hash else ""
+        self._queue.put(ChannelSpec(topic, type_name, definition, offered_qos_yaml(offered), type_hash))
+        qos = subscription_profile(offered, self.queue_depth)
+        sub = self.node.create_subscription(msg_type, topic, lambda _msg: None, qos, raw=True)
+        self._subs.append((sub, topic))
+        self.log(f"[recorder] subscribed to {topic} [{type_name}]")
+        return True
+
+    @property
+    def topics(self) -> list[str]:
+        return [topic for _, topic in self._subs]
+
+    # -- take loop -----------------------------------------------------------------------
+    def run(self, stop_after: float = 0.0) -> None:
+        """Record until ``stop()``, a write error, or ``stop_after`` seconds (0: no limit)."""
+        self._writer_thread.start()
+        context = self.node.context
+        deadline = time.monotonic() + stop_after if stop_after > 0 else None
+        next_discovery = 0.0
+        wait_set, wait_subs = None, []
+        try:
+            while not self._stop.is_set() and context.ok():
+                now = time.monotonic()
+                if deadline is not None and now >= deadline:
+                    break
+                if now >= next_discovery:
+                    self.discover()
+                    next_discovery = now + self.discovery_period
+                if len(wait_subs) != len(self._subs):
+                    wait_subs = [sub for sub, _ in self._subs]
+                    wait_set = _rclpy.WaitSet(len(wait_subs), 0, 0, 0, 0, 0, context.handle) if wait_subs else None
+                if wait_set is None:
+                    time.sleep(WAIT_TIMEOUT_NS / 1e9)
+                    continue
+                wait_set.clear_entities()
+                for sub in wait_subs:
+                    wait_set.add_subscription(sub.handle)
+                woke = time.monotonic()
+                wait_set.wait(WAIT_TIMEOUT_NS)
+                self._drain(self._subs)
+                # Let messages gather in the (deep) middleware queues: one wake-up per batch,
+                # not per message, is what keeps the CPU low at kHz rates.
+                rest = self.batch_period - (time.monotonic() - woke)
+                if rest > 0:
+                    time.sleep(rest)
+        finally:
+            self._drain(self._subs)  # what arrived before the stop is kept
+            self._stop.set()
+            self._queue.put(None)
+            self._writer_thread.join()
+
+    def _drain(self, subs) -> None:
+        batch = []
+        for sub, topic in subs:
+            take = sub.handle.take_message
+            msg_type = sub.msg_type
+            while True:
+                taken = take(msg_type, True)
+                if taken is None:
+                    break
+                data, info = taken
+                batch.append((topic, info["received_timestamp"], info["source_timestamp"], data,
+                              info.get("publication_sequence_number") or 0))
+        if batch:
+            self.received += len(batch)
+            self._queue.put(batch)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # -- writer thread -------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        writer = self.writer
+        period = min(0.1, writer.flush_period / 2)
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=period)
+                except queue.Empty:
+                    writer.tick()
+                    continue
+                if item is None:
+                    return
+                if isinstance(item, ChannelSpec):
+                    writer.add_channel(item)
+                    continue
+                for topic, log_time, publish_time, data, sequence in item:
+                    writer.write(topic, log_time, publish_time, data, sequence)
+                writer.tick()
+        except BagWriteError as exc:
+            self.error = exc
+            self._stop.set()
+
+
+def human_size(size: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size} B"  # pragma: no cover
+
+
+def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description="Record topics to an MCAP file "
+                                     "(rosbag2 'ros2' profile); SIGINT/SIGTERM finish the file cleanly.")
+    parser.add_argument("topics", nargs="*", help="topics to record")
+    parser.add_argument("-a", "--all", action="store_true", help="record every visible topic, also new ones")
+    parser.add_argument("-o", "--output", required=True, help="output file, e.g. run.mcap")
+    parser.add_argument("--max-duration", type=float, default=0.0, metavar="S",
+                        help="split after S seconds of messages: FILE_0.mcap, FILE_1.mcap, ...")
+    parser.add_argument("--max-size", type=int, default=0, metavar="BYTES",
+                        help="split when a file reaches BYTES (at a chunk boundary)")
+    parser.add_argument("--flush-period", type=float, default=0.5, metavar="S",
+                        help="close a chunk at least every S s: what a SIGKILL can lose (default 0.5)")
+    parser.add_argument("--chunk-size", type=int, default=1 << 20, help="chunk size, bytes (default 1 MiB)")
+    parser.add_argument("--queue-depth", type=int, default=1000, help="subscription queue depth (default 1000)")
+    parser.add_argument("--batch-period", type=float, default=0.01, metavar="S",
+                        help="take messages in batches at most this often (default 0.01; must stay well "
+                             "below queue-depth / message rate)")
+    parser.add_argument("--discovery-period", type=float, default=0.5, metavar="S",
+                        help="look for new topics every S s (default 0.5)")
+    parser.add_argument("--duration", type=float, default=0.0, metavar="S",
+                        help="stop by itself after S s (default: until SIGINT/SIGTERM)")
+    return parser
+
+
+def parse_args(argv: list[str], prog: str = "pam bag record") -> argparse.Namespace:
+    parser = build_parser(prog)
+    args = parser.parse_args(argv)
+    if not args.all and not args.topics:
+        parser.error("name topics to record, or -a for all")
+    if args.all and args.topics:
+        parser.error("-a records every topic: name no topics with it")
+    for name in ("max_duration", "max_size", "duration", "batch_period"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must not be negative")
+    for name in ("flush_period", "chunk_size", "queue_depth", "discovery_period"):
+        if getattr(args, name) <= 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive")
+    return args
+
+
+def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
+    """Record until SIGINT/SIGTERM (or ``--duration``); 0 on success, 1 on a write error."""
+    if argv is None:
+        argv = sys.argv[1:]
+    ros_args = []
+    if "--ros-args" in argv:  # ros2 run style: pass ROS arguments to rclpy, the rest to us
+        cut = argv.index("--ros-args")
+        argv, ros_args = argv[:cut], argv[cut:]
+    args = parse_args(argv, prog)
+    split = SplitPolicy(max_duration=args.max_duration, max_size=args.max_size)
+    try:
+        writer = BagWriter(args.output, split=split, chunk_size=args.chunk_size, flush_period=args.flush_period)
+    except BagWriteError as exc:
+        print(f"{prog}: cannot record: {exc}", file=sys.stderr)
+        return 1
+
+    try:
+        rclpy.init(args=["pam_bag_recorder", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+        node = Node("pam_bag_recorder")
+    except Exception as exc:  # noqa: BLE001 - bad --ros-args, no RMW: say so, leave a valid file
+        writer.close()
+        for path in writer.paths:  # created a moment ago and empty: leave no clutter
+            path.unlink(missing_ok=True)
+        rclpy.try_shutdown()
+        print(f"{prog}: cannot start ROS: {exc}", file=sys.stderr)
+        return 1
+    recorder = Recorder(node, writer, TopicSelection(args.topics, args.all), queue_depth=args.queue_depth,
+                        discovery_period=args.discovery_period, batch_period=args.batch_period,
+                        log=lambda s: print(s, flush=True))
+
+    def on_signal(_signum, _frame):
+        recorder.stop()
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    print(f"[recorder] recording to {writer.current_path}", flush=True)
+    started = time.monotonic()
+    code = 0
+    try:
+        recorder.run(stop_after=args.duration)
+    finally:
+        try:
+            writer.close()
+        except BagWriteError as exc:
+            recorder.error = recorder.error or exc
+        node.destroy_node()
+        rclpy.try_shutdown()
+    elapsed = time.monotonic() - started
+    files = ", ".join(str(p) for p in writer.paths)
+    if recorder.error is not None:
+        print(f"{prog}: error: {recorder.error}; recording stopped after {writer.message_count} messages. "
+              f"Everything flushed before the error is still in {files} "
+              f"(readable with `pam bag info`).", file=sys.stderr, flush=True)
+        code = 1
+    print(f"[recorder] recorded {writer.message_count} messages on {len(writer.counts)} topics "
+          f"in {elapsed:.1f} s to {files} ({human_size(writer.size)})", flush=True)
+    for topic, count in sorted(writer.counts.items()):
+        print(f"[recorder]   {topic}: {count}", flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""pam bag info, pam report and the argument checks of record/play (no DDS)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pam_bag import info, play, record, report
+from pam_bag.synthetic import T0_NS, TOPIC_TYPES, write_run
+
+
+def test_info_counts_topics_and_duration(tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=2.0, rate_hz=50.0)
+    described = info.bag_info(path)
+    assert described.message_count == 500 and described.has_summary
+    assert described.start_ns == T0_NS
+    assert described.duration == pytest.approx(1.98)
+    assert described.compression == ["zstd"]
+    assert described.topic("/sim/joint_states").type_name == "sensor_msgs/msg/JointState"
+    assert all(t.count == 100 for t in described.topics)
+    assert info.main([str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "Duration:          1.980s" in out and "/tracker/feedback" in out and "Count: 100" in out
+
+
+def test_info_on_a_truncated_file_says_so(tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=2.0, chunk_size=2000)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])
+    described = info.bag_info(cut)
+    assert not described.has_summary and 0 < described.message_count < 1000
+    assert info.main([str(cut)]) == 0
+    assert "file ends early" in capsys.readouterr().out
+    assert info.main([str(tmp_path / "absent.mcap")]) == 1
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_report_metrics_measure_a_known_offset(tmp_path):
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=4.0, offset=0.001)
+    run = report.load_run(path)
+    assert run.achieved.topic == "/sim/joint_states"
+    assert set(run.pressures) == {"/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback"}
+    metrics = report.tracking_metrics(run, settle=1.0)
+    assert metrics.rms_error == pytest.approx(0.001, rel=1e-6)
+    assert metrics.max_error == pytest.approx(0.001, rel=1e-6)
+    assert metrics.samples == 300
+
+
+def test_report_interpolates_achieved_between_its_samples():
+    t_ref = np.arange(0, 100) * 10_000_000 + T0_NS
+    t_ach = np.arange(0, 50) * 20_000_000 + T0_NS + 5_000_000
+    run = report.RunSeries(report.Series("/tracker/reference", t_ref, np.full(100, 0.01)),
+                           report.Series("/sim/joint_states", t_ach, (t_ach - T0_NS) / 1e9 * 0.01))
+    t, error = report.tracking_error(run)
+    assert t[0] >= t_ach[0] and t[-1] <= t_ach[-1]
+    expected = 0.01 - (t - T0_NS) / 1e9 * 0.01
+    assert np.allclose(error, expected)
+
+
+@pytest.mark.parametrize("achieved", ["/joint_states", "/muscle/contraction"])
+def test_report_writes_png_and_falls_back_to_measured_topics(tmp_path, capsys, achieved):
+    types = {"/joint_states": "sensor_msgs/msg/JointState", "/muscle/contraction": "std_msgs/msg/Float64"}
+    path = tmp_path / "run.mcap"
+    write_run(path, topics={"/tracker/reference": "std_msgs/msg/Float64", achieved: types[achieved]})
+    assert report.load_run(path).achieved.topic == achieved
+    out = tmp_path / "plots" / "r.png"
+    assert report.main([str(path), "-o", str(out), "--settle", "0.5"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "RMS error 1.000 mm" in capsys.readouterr().out
+
+
+def test_report_names_missing_topics(tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    write_run(path, topics={"/muscle/pressure_setpoint": "sensor_msgs/msg/FluidPressure"})
+    with pytest.raises(report.ReportError, match="/tracker/reference.*has: /muscle/pressure_setpoint"):
+        report.load_run(path)
+    assert report.main([str(path)]) == 1
+    assert "/sim/joint_states or /joint_states or /muscle/contraction" in capsys.readouterr().err
+    assert not path.with_suffix(".png").exists()
+
+
+def test_report_settle_longer_than_run_is_an_error(tmp_path):
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=1.0)
+    with pytest.raises(report.ReportError, match="settle"):
+        report.tracking_metrics(report.load_run(path), settle=5.0)
+
+
+def test_play_schedule_and_options():
+    assert play.schedule_offset(T0_NS + 2_000_000_000, T0_NS, 2.0) == pytest.approx(1.0)
+    assert play.schedule_offset(T0_NS - 5, T0_NS, 1.0) == 0.0
+    path, options = play.parse_options(["f.mcap", "--rate", "2", "--topics", "a", "/b", "--clock", "--loop"])
+    assert options.rate == 2 and options.topics == ("/a", "/b") and options.clock_hz == 40.0 and options.loop
+    for bad in (["f.mcap", "--rate", "0"], ["f.mcap", "--start-offset", "-1"], []):
+        with pytest.raises(SystemExit):
+            play.parse_options(bad)
+
+
+def test_record_arguments_are_checked(capsys):
+    args = record.parse_args(["-o", "x.mcap", "-a", "--max-duration", "60"])
+    assert args.all and args.max_duration == 60
+    for bad in (["-o", "x.mcap"], ["-o", "x.mcap", "-a", "/t"], ["-a"], ["-o", "x.mcap", "-a", "--max-size", "-1"],
+                ["-o", "x.mcap", "/t", "--flush-period", "0"]):
+        with pytest.raises(SystemExit):
+            record.parse_args(bad)
+    selection = record.TopicSelection(["t", "/u"], record_all=False)
+    assert selection.wants("/t") and selection.wants("/u") and not selection.wants("/v")
+    everything = record.TopicSelection([], record_all=True)
+    assert everything.wants("/v") and not everything.wants("/_hidden/x")
+
+
+def test_record_refuses_an_unwritable_output_before_starting(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert record.main(["-o", str(blocker / "run.mcap"), "-a"]) == 1
+    assert "cannot record" in capsys.readouterr().err
