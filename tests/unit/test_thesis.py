@@ -7,6 +7,7 @@ import scipy.signal
 from hypothesis import given
 from hypothesis import strategies as st
 
+from pam_model import tables
 from pam_model.tables import static_tables
 from pam_model.thesis import arm, ibc, lilly, muscle, precision, reproduction, summary_table, trend_lines
 
@@ -265,7 +266,7 @@ def test_lilly_coefficients_and_hysteresis():
 def test_area_columns_need_pi_3_14():
     checks = summary_table.area_column_checks()
     assert all(c.verdicts.count(summary_table.EXACT) == 7 for c in checks)
-    static = summary_table.printed_table("static")
+    static = tables.printed_columns("static")
     true_pi = [abs(math.pi / 4 * float(d) ** 2 - float(a)) <= 0.5 * precision.last_place(a)
                for d, a in zip(static["inner_diameter_cm"], static["area_cm2"])]
     assert not all(true_pi)
@@ -279,6 +280,6 @@ def test_table_5_7_force_columns():
     assert law.follows == 0
 
 
-def test_printed_table_rejects_unknown_names():
+def test_printed_columns_rejects_unknown_names():
     with pytest.raises(KeyError):
-        summary_table.printed_table("nope")
+        tables.printed_columns("nope")

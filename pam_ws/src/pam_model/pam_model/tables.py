@@ -20,15 +20,20 @@ TABLE_FILES = {
 LOADS_KG = (0.0, 2.5, 5.0, 7.5, 10.0)
 
 
-def load_table(name: str) -> dict[str, np.ndarray]:
-    """Columns of a shipped table by header name (e.g. ``"pressure_bar"``) as float arrays."""
+def printed_columns(name: str) -> dict[str, list[str]]:
+    """Columns of a shipped table as the printed strings (precision kept, e.g. ``"4.4730"``)."""
     try:
         filename = TABLE_FILES[name]
     except KeyError:
         raise KeyError(f"unknown table {name!r}; known: {sorted(TABLE_FILES)}") from None
     text = resources.files("pam_model").joinpath("data", filename).read_text()
     rows = list(csv.DictReader(text.splitlines()))
-    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    return {key: [row[key].strip() for row in rows] for key in rows[0]}
+
+
+def load_table(name: str) -> dict[str, np.ndarray]:
+    """Columns of a shipped table by header name (e.g. ``"pressure_bar"``) as float arrays."""
+    return {key: np.array([float(v) for v in column]) for key, column in printed_columns(name).items()}
 
 
 def static_tables() -> dict[float, dict[str, np.ndarray]]:

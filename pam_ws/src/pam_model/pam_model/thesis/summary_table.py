@@ -9,12 +9,10 @@ columns of Tables 5.1-5.5 reproduce to the last printed digit only with it.
 """
 from __future__ import annotations
 
-import csv
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from importlib import resources
 
-from pam_model.tables import LOADS_KG, TABLE_FILES
+from pam_model.tables import LOADS_KG, printed_columns
 from pam_model.thesis import lilly
 from pam_model.thesis.muscle import FORCE_LAW_PRINTED, NEWTON_PER_BAR_CM2, MUSCLE_LENGTH_CM
 from pam_model.thesis.precision import last_place, matches_printed, propagated_tolerance
@@ -26,15 +24,7 @@ WITHIN_INPUT_ROUNDING = "within input rounding"
 DOES_NOT_FOLLOW = "no"
 
 
-def printed_table(name: str) -> dict[str, list[str]]:
-    """A shipped table's columns as the printed strings (precision kept, e.g. ``"4.4730"``)."""
-    try:
-        filename = TABLE_FILES[name]
-    except KeyError:
-        raise KeyError(f"unknown table {name!r}; known: {sorted(TABLE_FILES)}") from None
-    text = resources.files("pam_model").joinpath("data", filename).read_text()
-    rows = list(csv.DictReader(text.splitlines()))
-    return {key: [row[key].strip() for row in rows] for key in rows[0]}
+
 
 
 @dataclass(frozen=True)
@@ -88,7 +78,7 @@ def check_column(table: str, column: str, formula: str, printed: Sequence[str],
 
 def area_column_checks() -> list[ColumnCheck]:
     """Tables 5.1-5.5: Area = (pi/4) D_i^2 with pi = 3.14, one check per load."""
-    static = printed_table("static")
+    static = printed_columns("static")
     checks = []
     for number, load in enumerate(LOADS_KG, start=1):
         rows = [i for i, v in enumerate(static["load_kg"]) if float(v) == load]
@@ -103,7 +93,7 @@ def area_column_checks() -> list[ColumnCheck]:
 
 def table_5_7_checks() -> list[ColumnCheck]:
     """Every derived column of Table 5.7 against its definition (rows 1-6; row 0 is all zeros)."""
-    s = printed_table("summary")
+    s = printed_columns("summary")
     rows = range(1, len(s["pressure_bar"]))
 
     def column(name):
@@ -152,5 +142,5 @@ def describe(check: ColumnCheck) -> str:
     return text
 
 
-__all__ = ["ColumnCheck", "area_column_checks", "table_5_7_checks", "printed_table", "describe",
+__all__ = ["ColumnCheck", "area_column_checks", "table_5_7_checks", "describe",
            "verdict_counts", "PI_THESIS", "EXACT", "WITHIN_INPUT_ROUNDING", "DOES_NOT_FOLLOW"]
