@@ -263,7 +263,7 @@ def test_v1_publishes_sensor_data_only_with_a_calibration_file(ros_process, rclp
 
 @pytest.mark.parametrize("param, message", [
     ("max_pressure:=-1.0", "max_pressure"),
-    ("max_pressure:=9.0e5", "full scale"),
+    ("max_pressure:=7.0e5", "above the muscle's rating"),
     ("protocol:=v3", "protocol"),
     ("watchdog_timeout:=0.0", "watchdog_timeout"),
     ("calibration:=[0.1]", "calibration"),

@@ -50,7 +50,8 @@ def test_no_setpoint_ever_commands_more_than_max_pressure():
 
 def test_check_max_pressure():
     assert check_max_pressure(6.0e5, CHAIN) == 6.0e5
-    for bad in (-1.0, math.nan, math.inf, 9.0e5, "6e5"):
+    assert check_max_pressure(4.0e5, CHAIN) == 4.0e5  # lowering the limit is allowed
+    for bad in (-1.0, math.nan, math.inf, 6.01e5, 9.0e5, "6e5"):  # above the 6 bar rating is not
         with pytest.raises(ValueError):
             check_max_pressure(bad, CHAIN)
 
@@ -136,7 +137,7 @@ def test_default_config_matches_the_contract():
     ({"calibration": [0.1, 0.0]}, "does not depend"),
     ({"calibration": [0.1, math.nan]}, "finite"),
     ({"max_pressure": -1.0}, "max_pressure"),
-    ({"max_pressure": 8.5e5}, "full scale"),
+    ({"max_pressure": 6.5e5}, "above the muscle's rating"),
     ({"watchdog_timeout": 0.0}, "watchdog_timeout"),
     ({"valve.taps": 1}, "valve.taps"),
     ({"valve.taps": 1024}, "valve.taps"),
