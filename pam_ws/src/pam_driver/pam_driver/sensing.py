@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallCalibration
@@ -93,9 +92,9 @@ class SensorConverter:
         contraction = float(self.calibration.contraction_for_millivolts(millivolts))
         rate = self.rate_filter.update(time_s, contraction)
         low, high = self._reach
-        reachable = float(np.clip(contraction, low, high))
+        reachable = min(max(contraction, low), high)
         angle = self.geometry.angle_for_contraction(reachable)
-        moment_arm = float(self.geometry.moment_arm(angle))
+        moment_arm = self.geometry.moment_arm(angle)
         # at full extension or flexion the moment arm vanishes and the angle rate is undefined
         elbow_rate = float(self.geometry.angle_rate(angle, rate)) if moment_arm > 1e-9 else 0.0
         return JointSample(contraction, rate, float(angle), elbow_rate, in_reach=(reachable == contraction))

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 
@@ -20,6 +22,8 @@ class ArmGeometry:
     rest_length: float = 0.40  # m, P-Q distance at zero contraction
 
     def length_for_angle(self, theta):
+        if isinstance(theta, float):  # per-sample path of the nodes: math, no numpy overhead
+            return math.sqrt(self.a ** 2 + self.b ** 2 - 2.0 * self.a * self.b * math.cos(theta))
         return np.sqrt(self.a ** 2 + self.b ** 2 - 2.0 * self.a * self.b * np.cos(theta))
 
     def contraction_for_angle(self, theta):
@@ -31,6 +35,12 @@ class ArmGeometry:
 
         Raises ValueError when the P-Q distance cannot be realised by any angle.
         """
+        if isinstance(contraction, (int, float)):
+            length = self.rest_length - contraction
+            cos_theta = (self.a ** 2 + self.b ** 2 - length ** 2) / (2.0 * self.a * self.b)
+            if abs(cos_theta) > 1.0 + 1e-12:
+                raise ValueError(f"contraction {contraction} m is outside the reach of the geometry")
+            return math.acos(min(max(cos_theta, -1.0), 1.0))
         length = self.rest_length - np.asarray(contraction, dtype=float)
         cos_theta = (self.a ** 2 + self.b ** 2 - length ** 2) / (2.0 * self.a * self.b)
         if np.any(np.abs(cos_theta) > 1.0 + 1e-12):
@@ -40,10 +50,14 @@ class ArmGeometry:
 
     def moment_arm(self, theta):
         """Perpendicular distance from the elbow to the muscle line, m (= -dx/dtheta)."""
+        if isinstance(theta, float):
+            return self.a * self.b * math.sin(theta) / self.length_for_angle(theta)
         return self.a * self.b * np.sin(theta) / self.length_for_angle(theta)
 
     def angle_rate(self, theta, contraction_rate):
         """Elbow angular rate in rad/s for a contraction rate in m/s (eq. 3.12, signed)."""
+        if isinstance(theta, float) and isinstance(contraction_rate, float):
+            return -contraction_rate / self.moment_arm(theta)
         return -np.asarray(contraction_rate) / self.moment_arm(theta)
 
     def contraction_rate(self, theta, angle_rate):

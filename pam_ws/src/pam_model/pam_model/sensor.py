@@ -38,9 +38,16 @@ class HallCalibration:
 
     def contraction_for_volts(self, volts):
         """Contraction in m for sensor volts (scalar or array)."""
+        if isinstance(volts, (int, float)):  # per-sample path of the nodes: Horner, no numpy overhead
+            result = 0.0
+            for c in reversed(self.coefficients):
+                result = result * volts + c
+            return result
         return np.polynomial.polynomial.polyval(volts, self.coefficients)
 
     def contraction_for_millivolts(self, millivolts):
+        if isinstance(millivolts, (int, float)):
+            return self.contraction_for_volts(millivolts / 1000.0)
         return self.contraction_for_volts(np.asarray(millivolts, dtype=float) / 1000.0)
 
     def volts_for_contraction(self, contraction: float) -> float:
