@@ -28,11 +28,14 @@ DOMAIN_LOCK_DIR = Path("/tmp/pam-ros-domains")
 _domain_lock = None  # keeps the flock'ed file open for the whole session
 
 
-def _claim_domain_id() -> int:
-    """Lock and return a ROS domain id (1..200) that no other session holds."""
-    global _domain_lock
+def claim_domain_id(exclude=()) -> tuple[int, object]:
+    """Lock a ROS domain id (1..200, none in ``exclude``) that no other session holds.
+
+    Returns ``(id, lock handle)``; the id stays claimed until the handle is
+    closed (or the process ends).
+    """
     DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    candidates = list(range(1, 201))
+    candidates = [d for d in range(1, 201) if d not in set(exclude)]
     random.shuffle(candidates)
     for domain in candidates:
         handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
@@ -41,9 +44,15 @@ def _claim_domain_id() -> int:
         except BlockingIOError:
             handle.close()
             continue
-        _domain_lock = handle
-        return domain
+        return domain, handle
     raise RuntimeError("no free ROS_DOMAIN_ID in 1..200")
+
+
+def _claim_domain_id() -> int:
+    """Claim the session's domain id, held for the whole session."""
+    global _domain_lock
+    domain, _domain_lock = claim_domain_id()
+    return domain
 
 
 def pytest_configure(config):
@@ -129,6 +138,19 @@ def ros_process(tmp_path):
     yield start
     for proc in reversed(started):
         proc.stop()
+
+
+@pytest.fixture
+def spare_domain_id():
+    """A second free ROS_DOMAIN_ID, claimed like the session's, for isolation tests:
+    processes started with it (``env={**os.environ, "ROS_DOMAIN_ID": str(id)}``)
+    must stay invisible to the session's domain."""
+    # Exclude the session's id: with PAM_TEST_DOMAIN_ID given, it is not locked here.
+    domain, handle = claim_domain_id(exclude={int(os.environ["ROS_DOMAIN_ID"])})
+    try:
+        yield domain
+    finally:
+        handle.close()
 
 
 @pytest.fixture

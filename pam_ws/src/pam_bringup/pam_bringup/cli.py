@@ -36,7 +36,15 @@ def main(argv: list[str] | None = None) -> int:
     if verb not in VERBS:
         print(f"pam: unknown verb {verb!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(VERBS[verb][0])
+    module_name = VERBS[verb][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name not in (module_name, module_name.split(".")[0]):
+            raise  # a missing dependency inside the verb: show where
+        print(f"pam: verb {verb!r} is not in this build ({module_name} is not installed; "
+              "run `make setup`)", file=sys.stderr)
+        return 2
     return int(module.main(rest) or 0)
 
 

@@ -2,8 +2,10 @@
 
 Resolution: the package's prefix from the ament index (AMENT_PREFIX_PATH), then
 ``<prefix>/lib/<PKG>/<EXE>``. Arguments, ``--ros-args`` included, pass through
-unchanged. SIGINT and SIGTERM are forwarded to the node, and the exit code of
-the node is returned, so a supervisor can stop `pam run` like the node itself.
+unchanged. SIGINT, SIGTERM, SIGHUP, SIGUSR1 and SIGUSR2 sent to `pam run` (or
+to its process group, or by Ctrl-C) reach the node exactly once, and the exit
+code of the node is returned, so a supervisor can stop `pam run` like the node
+itself. The node runs in its own process group and is killed if `pam run` dies.
 """
 from __future__ import annotations
 
@@ -43,22 +45,55 @@ def list_executables(package: str) -> list[str]:
     return sorted(f for f in os.listdir(lib_dir) if os.access(os.path.join(lib_dir, f), os.X_OK))
 
 
+# SIGUSR1/SIGUSR2: the virtual PIC's fault injection (stall, unplug) works through `pam run` too.
+FORWARDED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2)
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _prepare_child(parent_pid: int) -> None:
+    """Runs in the child between fork and exec.
+
+    The node must see each signal exactly once and ignore none: it gets default
+    dispositions (a shell starts background jobs with SIGINT ignored, and exec
+    would keep that), its own process group (so a Ctrl-C or a ``kill -INT -PGID``
+    aimed at `pam run` reaches it once, through us, not twice), and SIGKILL when
+    `pam run` dies (so killing our group never leaves the node orphaned).
+    """
+    for signum in FORWARDED_SIGNALS:
+        signal.signal(signum, signal.SIG_DFL)
+    os.setpgid(0, 0)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: no parent-death signal, the rest still holds
+        pass
+    if os.getppid() != parent_pid:  # pam run died before prctl took effect
+        os._exit(1)
+
+
 def run_forwarding_signals(command: list[str]) -> int:
-    """Run a child, forwarding SIGINT/SIGTERM to it; return its exit code."""
-    child = subprocess.Popen(command)
+    """Run a child, forwarding FORWARDED_SIGNALS to it; return its exit code.
+
+    Handlers are installed before the child starts so that a signal arriving
+    during start-up is delivered once the child exists, not lost.
+    """
+    child = None
+    pending: list[int] = []
 
     def forward(signum, _frame):
-        if child.poll() is None:
+        if child is None:
+            pending.append(signum)
+        elif child.poll() is None:
             child.send_signal(signum)
 
-    signal.signal(signal.SIGINT, forward)
-    signal.signal(signal.SIGTERM, forward)
-    while True:
-        try:
-            code = child.wait()
-            break
-        except InterruptedError:  # pragma: no cover - wait retries on EINTR in 3.5+
-            continue
+    for signum in FORWARDED_SIGNALS:
+        signal.signal(signum, forward)
+    parent_pid = os.getpid()
+    child = subprocess.Popen(command, preexec_fn=lambda: _prepare_child(parent_pid))
+    for signum in pending:
+        child.send_signal(signum)
+    code = child.wait()  # retried on EINTR after each forwarded signal (PEP 475)
     # Shell convention: a child ended by a signal exits 128 + signal number.
     return code if code >= 0 else 128 - code
 

@@ -1,0 +1,34 @@
+"""The real rig: the PIC serial driver + tracker.
+
+    ros2 launch pam_bringup rig.launch.py [port:=/dev/ttyUSB0] [sensor_rate:=56.5]
+
+Needs a full ROS 2 Jazzy install (launch_ros); without one, start the same
+nodes with `pam run` (see README.md). Parameters come from config/rig.yaml;
+`port` overrides the driver's serial port, `sensor_rate` the rate the tracker
+designs for (the link's frame rate, baud / 170). On Ctrl-C launch sends SIGINT
+and the driver ramps the valve to its safe state before closing the port.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    rig_config = os.path.join(get_package_share_directory('pam_bringup'), 'config', 'rig.yaml')
+    return LaunchDescription([
+        DeclareLaunchArgument('port', default_value='/dev/ttyUSB0',
+                              description="the PIC's serial port"),
+        # The link carries at most baud / 170 frames/s (56.5 at 9600 baud): the sensor
+        # rate the tracker's discrete designs must assume on the real rig.
+        DeclareLaunchArgument('sensor_rate', default_value='56.5',
+                              description='sensor samples per second the driver delivers, Hz'),
+        Node(package='pam_driver', executable='driver', name='driver',
+             parameters=[rig_config, {'port': LaunchConfiguration('port')}], output='screen'),
+        Node(package='pam_controller', executable='tracker', name='tracker',
+             parameters=[rig_config, {'sensor_rate': LaunchConfiguration('sensor_rate')}],
+             output='screen'),
+    ])

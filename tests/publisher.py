@@ -1,0 +1,67 @@
+"""A tiny publisher for tests that must not depend on the suite's nodes.
+
+    python tests/publisher.py TOPIC [TOPIC...] --rate HZ [--kind float64|joint_state]
+
+Publishes on every TOPIC at a fixed rate on a wall timer: Float64 ``data`` = 0, 1, 2, ...
+or a JointState built by ``pam_ros.messages.joint_state`` whose stamp is the
+message index in seconds. Prints ``publishing TOPIC...`` once the publishers exist,
+and ``stopped cleanly after N messages`` and exit code 0 on SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from pam_ros import messages
+
+
+def build_message(kind: str, index: int):
+    """Message number ``index`` of the stream: values a test can predict."""
+    if kind == "float64":
+        return messages.float64(float(index))
+    if kind == "joint_state":
+        return messages.joint_state(messages.stamp_from_ns(index * 1_000_000_000),
+                                    0.001 * index, 0.01, 0.5, -0.25)
+    raise ValueError(f"unknown kind {kind!r}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("topics", nargs="+")
+    parser.add_argument("--rate", type=float, default=10.0, help="Hz")
+    parser.add_argument("--kind", choices=["float64", "joint_state"], default="float64")
+    args = parser.parse_args(argv)
+
+    rclpy.init()
+    node = Node("pam_test_publisher")
+    msg_type = type(build_message(args.kind, 0))
+    publishers = [node.create_publisher(msg_type, topic, 10) for topic in args.topics]
+    count = [0]
+
+    def tick():
+        msg = build_message(args.kind, count[0])
+        for publisher in publishers:
+            publisher.publish(msg)
+        count[0] += 1
+
+    node.create_timer(1.0 / args.rate, tick)
+    print(f"publishing {' '.join(args.topics)}", flush=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(f"stopped cleanly after {count[0]} messages", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

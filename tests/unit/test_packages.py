@@ -1,0 +1,152 @@
+"""Every workspace package is a valid ament_python package whose manifest covers its imports.
+
+A failure here usually means a package imports something its package.xml does
+not declare: on a ROS machine `rosdep install` would then not install it.
+Fix the package.xml, not this test (add a mapping below only for a new import).
+"""
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SRC = REPO / "pam_ws" / "src"
+INSTALL = REPO / "pam_ws" / "install"
+PACKAGES = sorted(p.name for p in SRC.iterdir() if (p / "package.xml").is_file())
+
+# Python import name -> the package.xml key that provides it (rosdep keys for third-party).
+IMPORT_DEPENDS = {
+    "rclpy": "rclpy",
+    "ament_index_python": "ament_index_python",
+    "launch": "launch",
+    "launch_ros": "launch_ros",
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "serial": "python3-serial",
+    "yaml": "python3-yaml",
+    "control": "python3-control",
+    "matplotlib": "python3-matplotlib",
+    "psutil": "python3-psutil",
+    "mcap": "python3-mcap",
+    "mcap_ros2": "python3-mcap-ros2-support",
+    "zstandard": "python3-zstandard",
+    "lz4": "python3-lz4",
+}
+INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
+
+
+def test_every_expected_package_is_present():
+    assert set(PACKAGES) >= {"pam_model", "pam_ros", "pam_driver", "pam_sim", "pam_controller",
+                             "pam_bag", "pam_bringup"}
+
+
+def manifest(package: str) -> ET.Element:
+    return ET.parse(SRC / package / "package.xml").getroot()
+
+
+def python_files(package: str) -> list[Path]:
+    """The package's installed Python: its module tree and launch files (not setup.py, not tests)."""
+    root = SRC / package
+    files = [p for p in (root / package).rglob("*.py") if "__pycache__" not in p.parts]
+    return sorted(files + sorted((root / "launch").glob("*.py")))
+
+
+def imported_top_level_modules(path: Path) -> set[str]:
+    """Absolute imports of a source file, as top-level module names."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def required_depend(module: str, package: str) -> str | None:
+    """The package.xml key that ``module`` needs; None for the stdlib and the package itself."""
+    if module == package or module in sys.stdlib_module_names or module == "__future__":
+        return None
+    if module.startswith("pam_") or module.endswith(INTERFACE_SUFFIXES):
+        return module
+    if module in IMPORT_DEPENDS:
+        return IMPORT_DEPENDS[module]
+    raise AssertionError(f"{package} imports {module!r}, which has no known package.xml key: "
+                         "add it to IMPORT_DEPENDS in tests/unit/test_packages.py")
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_manifest_is_format_3_ament_python_named_like_its_directory(package):
+    root = manifest(package)
+    assert root.tag == "package" and root.get("format") == "3", f"{package}: package.xml must be format 3"
+    assert root.findtext("name") == package
+    assert root.findtext("export/build_type") == "ament_python"
+    for tag in ("version", "description", "license"):
+        assert (root.findtext(tag) or "").strip(), f"{package}: package.xml lacks <{tag}>"
+    maintainer = root.find("maintainer")
+    assert maintainer is not None and "@" in maintainer.get("email", ""), \
+        f"{package}: a maintainer with a valid e-mail (else colcon silently treats it as plain python)"
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_exec_depends_cover_the_imports(package):
+    declared = {e.text.strip() for e in manifest(package).iter()
+                if e.tag in ("exec_depend", "depend") and e.text}
+    missing = {}
+    for path in python_files(package):
+        for module in imported_top_level_modules(path):
+            key = required_depend(module, package)
+            if key is not None and key not in declared:
+                missing.setdefault(key, []).append(str(path.relative_to(SRC)))
+    assert not missing, f"{package}/package.xml lacks <exec_depend> for: " + "; ".join(
+        f"{key} (imported by {', '.join(sorted(set(files)))})" for key, files in sorted(missing.items()))
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_workspace_depends_name_real_packages(package):
+    for element in manifest(package).iter("exec_depend"):
+        name = element.text.strip()
+        if name.startswith("pam_"):
+            assert name in PACKAGES, f"{package} depends on {name}, which is not in the workspace"
+            assert name != package
+
+
+def test_colcon_sees_every_package_as_ament_python():
+    colcon = REPO / ".venv" / "bin" / "colcon"
+    done = subprocess.run([str(colcon), "list"], cwd=REPO / "pam_ws", capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    kinds = {line.split("\t")[0]: line.split("\t")[-1] for line in done.stdout.splitlines() if line}
+    assert kinds == {p: "(ros.ament_python)" for p in PACKAGES}
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_install_space_has_ament_marker_and_manifest(package):
+    prefix = INSTALL / package
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / package).is_file(), \
+        f"{package} is not in the ament index of {INSTALL}: run `make setup`"
+    assert (prefix / "share" / package / "package.xml").is_file()
+
+
+def test_pam_model_imports_without_rclpy():
+    root = SRC / "pam_model"
+    modules = sorted(
+        ".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        for p in (root / "pam_model").rglob("*.py") if "__pycache__" not in p.parts)
+    assert "pam_model.valve" in modules
+    code = ("import importlib, sys\n"
+            f"for name in {modules!r}:\n"
+            "    importlib.import_module(name)\n"
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'pam_ros', 'rosidl_runtime_py'))\n"
+            "assert not bad, bad\n"
+            "print(len(" f"{modules!r}" "))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(root)})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(len(modules))
