@@ -1,0 +1,154 @@
+"""Tracking benchmarks: our tracker vs PID vs the thesis IBC, real nodes and in-process.
+
+Headline rows (``tracking_rms_*``, ``tracker_latency_*``) come from real
+processes: ``pam run pam_sim sim`` (sensor noise 3 mV, ADC, valve lag + slew,
+hysteresis) and ``pam run pam_controller tracker``, measured on ground truth
+(/sim/joint_states) after the start-up transient, all in one run of this module
+(``bench/tracking_harness.py``). The extended table (``tracking_inproc_*``)
+runs the same Tracker against the sim's core in-process
+(``pam_controller.closed_loop``), faster than real time, for more references,
++-20 % model mismatch (``pam_model.params.scaled`` on the controller's model)
+and the rig's 56 Hz sensor rate.
+
+Modes: ``ours`` = nonlinear feedforward + state feedback; ``ilc`` = ours +
+learning; ``pid`` = the tuned PID alone (no feedforward); ``thesis`` = the
+thesis's IBC input as published, saturated to the valve, no feedback;
+``ffonly`` = nonlinear feedforward alone.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+COMMAND = "make bench BENCH_ARGS=tracking"
+PEAK_TO_PEAK = 0.02   # m, the default reference (1-3 cm)
+
+MODES = {
+    "ours": {},
+    "ilc": {"ilc": True},
+    "pid": {"feedforward": "none", "feedback": "pid"},
+    "thesis": {"feedforward": "thesis", "feedback": "none"},
+    "ffonly": {"feedback": "none"},
+}
+
+CASES = {   # name -> (reference settings, controller model scale, sensor rate Hz)
+    "sine_1hz": ({"reference": "sine", "period": 1.0}, 1.0, 500.0),
+    "triangle_2s": ({"reference": "triangle", "period": 2.0}, 1.0, 500.0),
+    "sine_0p5hz": ({"reference": "sine", "period": 2.0}, 1.0, 500.0),
+    "sine_2hz": ({"reference": "sine", "period": 0.5}, 1.0, 500.0),
+    "smooth_steps_4s": ({"reference": "smooth_steps", "period": 4.0}, 1.0, 500.0),
+    "sine_1hz_model_0p8": ({"reference": "sine", "period": 1.0}, 0.8, 500.0),
+    "sine_1hz_model_1p2": ({"reference": "sine", "period": 1.0}, 1.2, 500.0),
+    "sine_1hz_56hz": ({"reference": "sine", "period": 1.0}, 1.0, 56.0),
+}
+
+
+def pct(rms: float) -> float:
+    return 100.0 * rms / PEAK_TO_PEAK
+
+
+def row(name, value, unit, peer, peer_value, command=COMMAND, target=None, notes=None, ratio=None):
+    out = {"name": name, "value": value, "unit": unit, "peer": peer, "peer_value": peer_value,
+           "ratio": ratio if ratio is not None else (value / peer_value if peer_value else None),
+           "command": command}
+    if target is not None:
+        out["target"] = target
+    if notes:
+        out["notes"] = notes
+    return out
+
+
+def inprocess_rms(case: str, mode: str, quick: bool) -> float:
+    """Steady RMS error (m) of one case/mode on the in-process rig."""
+    from pam_model.params import load_params, scaled
+
+    from pam_controller.closed_loop import run_closed_loop
+    from pam_controller.feasibility import apply_policy, check_feasibility
+    from pam_controller.references import make_reference
+    from pam_controller.tracker import TrackerSettings, build_tracker
+
+    reference_settings, scale, rate = CASES[case]
+    plant = load_params()
+    model = scaled(plant, scale) if scale != 1.0 else plant
+    settings = TrackerSettings(sensor_rate=rate, **reference_settings, **MODES[mode])
+    reference = make_reference(settings.reference, settings.period, settings.amplitude, settings.offset)
+    reference = apply_policy(reference, check_feasibility(model, reference, settings.max_pressure), "clip")
+    tracker = build_tracker(settings, model, reference)
+    period = settings.period
+    learning = 10 if mode == "ilc" else 2
+    measured = 2 if quick else 4
+    duration = (learning + measured) * period
+    physics = 1008.0 if rate == 56.0 else 1000.0      # a multiple of the sensor rate
+    run = run_closed_loop(plant, tracker, duration, sensor_rate=rate, physics_rate=physics, sensor_noise=0.003,
+                          delay_steps=1)
+    return run.rms_error(learning * period)
+
+
+def node_rows(quick: bool) -> list[dict]:
+    import numpy as np
+
+    from tracking_harness import run_nodes
+
+    durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "ilc": (13.0, 10.5) if quick else (18.0, 12.0),
+                 "pid": (6.0, 3.0) if quick else (10.0, 5.0), "thesis": (5.0, 2.0) if quick else (8.0, 4.0)}
+    rms = {}
+    for mode, (duration, settle) in durations.items():
+        result = run_nodes(MODES[mode], duration)
+        rms[mode] = result.rms_error(settle)
+        print(f"  nodes {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s "
+              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms, "
+              f"stamp-vs-sim-time skew p99 {np.percentile(np.abs(result.clock_skew), 99) * 1e3:.1f} ms)", flush=True)
+        if mode == "ours":
+            skew = result.clock_skew
+    latency = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
+    note = ("real nodes, 1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up "
+            f"transient; sim stamp skew p99 {np.percentile(np.abs(skew), 99) * 1e3:.1f} ms in the ours run")
+    ours = rms["ours"]
+    return [
+        row("tracking_rms_ours_pct", pct(ours), "% of p-p", "pid (nodes, same run)", pct(rms["pid"]),
+            target="<= 1", notes=note),
+        row("tracking_rms_ilc_pct", pct(rms["ilc"]), "% of p-p", "ours without ilc (nodes)", pct(ours),
+            target="<= 0.3", notes="after 10 periods of learning; " + note),
+        row("tracking_rms_pid_over_ours", rms["pid"] / ours, "x", "ours rms mm", ours * 1e3,
+            target=">= 5", ratio=rms["pid"] / ours, notes="PID tuned by pam_controller.tuning (no feedforward)"),
+        row("tracking_rms_thesis_ibc_over_ours", rms["thesis"] / ours, "x", "ours rms mm", ours * 1e3,
+            target=">= 3", ratio=rms["thesis"] / ours,
+            notes="thesis IBC as published (1/G harmonic inverse, bar), saturated to 0..6 bar, no feedback"),
+        row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
+            float(np.percentile(latency, 50) * 1e3), target="<= 2",
+            notes="sample stamp to the setpoint's arrival in the bench process (one extra DDS hop), separate "
+                  "run subscribing to the setpoints only; includes this process's own scheduling"),
+    ]
+
+
+def inprocess_rows(quick: bool) -> list[dict]:
+    rows = []
+    cases = list(CASES) if not quick else ["sine_1hz", "triangle_2s", "sine_1hz_model_0p8"]
+    for case in cases:
+        results = {}
+        for mode in MODES:
+            if mode == "thesis" and CASES[case][1] != 1.0:
+                continue   # the thesis model has no scale to mismatch
+            results[mode] = inprocess_rms(case, mode, quick)
+        ours = results["ours"]
+        print(f"  in-process {case}: " + ", ".join(f"{m} {v * 1e3:.4f} mm" for m, v in results.items()), flush=True)
+        for mode, value in results.items():
+            peer = "ours (in-process)" if mode != "ours" else "pid (in-process)"
+            peer_value = pct(ours) if mode != "ours" else pct(results["pid"])
+            rows.append(row(f"tracking_inproc_{case}_{mode}_pct", pct(value), "% of p-p", peer, peer_value,
+                            notes="in-process (pam_controller.closed_loop on pam_sim.sim_core), 3 mV noise, "
+                                  "1 ms setpoint latency; 2 cm peak-to-peak"))
+    return rows
+
+
+def run(quick: bool) -> list[dict]:
+    rows = inprocess_rows(quick)
+    rows += node_rows(quick)
+    return rows
+
+
+if __name__ == "__main__":
+    for r in run(quick="--quick" in sys.argv):
+        print(r)

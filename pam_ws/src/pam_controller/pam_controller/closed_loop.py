@@ -1,0 +1,91 @@
+"""The tracker against the simulator's core in-process: faster than real time, no DDS.
+
+Runs the very objects the nodes run: ``pam_sim.sim_core.SimCore`` (pam_model's
+Plant behind the valve's tap quantisation and the Hall sensor's ADC and noise)
+and ``pam_controller.tracker.Tracker``. Each sensor period: take the sample,
+let the tracker answer it, apply the setpoint after ``delay_steps`` physics
+steps (the sample-to-setpoint latency of the real nodes), step on. Used for
+tuning (``pam_controller.tuning``), the extended benchmark table and the
+figures; the headline benchmark rows come from the real nodes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class ClosedLoopRun:
+    """Time series of one run (s, m, Pa); ``truth`` is the noise-free contraction."""
+
+    t: np.ndarray
+    reference: np.ndarray
+    truth: np.ndarray
+    measured: np.ndarray
+    setpoint: np.ndarray
+    feedforward: np.ndarray
+    feedback: np.ndarray
+    learned: np.ndarray
+    pressure: np.ndarray
+    saturated: np.ndarray
+
+    def rms_error(self, start: float = 0.0, end: float | None = None) -> float:
+        """RMS of reference - truth over [start, end) s, m."""
+        window = (self.t >= start) & (self.t < (self.t[-1] + 1.0 if end is None else end))
+        return float(np.sqrt(np.mean((self.reference[window] - self.truth[window]) ** 2)))
+
+    def period_rms(self, period: float) -> np.ndarray:
+        """RMS error of each complete period, m."""
+        count = int(self.t[-1] // period)
+        return np.array([self.rms_error(k * period, (k + 1) * period) for k in range(count)])
+
+
+def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float = 500.0,
+                    physics_rate: float = 1000.0, sensor_noise: float = 0.0, seed: int = 1,
+                    payload: float = 0.0, initial_pressure: float = 0.0, delay_steps: int = 1) -> ClosedLoopRun:
+    """Run ``tracker`` on the simulated rig for ``duration`` s (see the module docstring).
+
+    Parameters
+    ----------
+    plant_params : RigParams
+        The plant's parameters (may differ from the tracker's model).
+    tracker : Tracker
+    sensor_rate, physics_rate : float
+        Hz; physics_rate must be a multiple of sensor_rate.
+    sensor_noise : float
+        Hall voltage noise std, V (the sim's ``sensor_noise``).
+    delay_steps : int
+        Physics steps between a sample and its setpoint taking effect.
+    """
+    from pam_model.plant import Plant
+    from pam_model.sensor import HallSensor
+    from pam_sim.sim_core import SimCore, valve_with_limit
+
+    ratio = int(round(physics_rate / sensor_rate))
+    if ratio < 1 or abs(ratio * sensor_rate - physics_rate) > 1e-6 * physics_rate:
+        raise ValueError(f"physics_rate {physics_rate} Hz must be a multiple of sensor_rate {sensor_rate} Hz")
+    if not 0 <= delay_steps <= ratio - 1:
+        raise ValueError(f"delay_steps must be in 0..{ratio - 1} at these rates, got {delay_steps}")
+    valve = valve_with_limit(plant_params.valve, tracker.max_pressure)
+    core = SimCore(Plant(plant_params, initial_pressure=initial_pressure, payload=payload), valve,
+                   HallSensor(plant_params.hall, noise_std=sensor_noise, seed=seed), plant_params.geometry,
+                   1.0 / physics_rate, initial_pressure)
+    samples = int(round(duration * sensor_rate))
+    rows = np.empty((samples, 10))
+    t0 = None
+    for k in range(samples):
+        core.step()      # the sim steps, then samples, at each sensor tick
+        sample = core.sample()
+        t0 = sample.sim_time if t0 is None else t0
+        t = sample.sim_time - t0
+        out = tracker.step(t, sample.contraction)
+        for _ in range(delay_steps):
+            core.step()
+        core.submit_setpoint(out.setpoint)
+        for _ in range(ratio - 1 - delay_steps):
+            core.step()
+        rows[k] = (t, out.reference, sample.true_contraction, sample.contraction, out.setpoint,
+                   out.feedforward, out.feedback, out.learned, sample.pressure, out.saturated)
+    c = rows.T
+    return ClosedLoopRun(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9].astype(bool))

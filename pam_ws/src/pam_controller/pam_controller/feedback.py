@@ -1,0 +1,205 @@
+"""State feedback around the reference trajectory, with a disturbance observer for integral action.
+
+The feedforward drives the plant along the reference; what remains is a small
+deviation ``d = state - nominal state``, governed near the operating point by
+pam_model's linearisation ``d' = A d + B (du + w)``, ``dy = C d``, with ``du``
+the pressure command beyond the feedforward (Pa) and ``w`` an input disturbance
+(Pa) that stands for everything the model gets wrong (mismatch, hysteresis,
+payload). The controller
+
+- estimates ``[d, w]`` from the contraction error alone with a Kalman filter
+  (``pam_controller.observer``) fed the command *actually applied* after the
+  valve limits, so nothing winds up while the valve saturates;
+- commands ``du = -K d_hat - w_hat``: subtracting ``w_hat`` is the integral
+  action (a constant mismatch is estimated and cancelled, so the static error
+  goes to zero), ``K`` comes from pole placement (default) or discrete LQR on
+  ``(A, B)`` with python-control.
+
+The design needs no knowledge of the model's state coordinates: the LQR weights
+the output and its rate (``C`` and ``C A``), so any state ordering
+``pam_model.linearise`` returns works.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .observer import KalmanObserver, discretise
+from .saturation import Limits
+
+
+@dataclass(frozen=True)
+class StateFeedbackDesign:
+    """Tuning of the state feedback and its observer.
+
+    Attributes
+    ----------
+    method : {'place', 'lqr'}
+        'place' (default): the arm's lightly damped mode (~48 rad/s, zeta ~0.13)
+        moved to -35 +- 35j (zeta 0.7) and the regulator's lag pole only from
+        -20 to -25 rad/s. A faster pressure pole (what LQR with these output
+        weights picks, ~-2700 rad/s) asks the regulator for pressure rates far
+        beyond its slew limit, and feeds back an unmeasured pressure: it
+        measured 60x worse on the nonlinear plant.
+    position_weight : float
+        LQR weight on the contraction error, 1/m^2 (relative to ``pressure_weight``).
+    rate_weight : float
+        LQR weight on the contraction-rate error, s^2/m^2.
+    pressure_weight : float
+        LQR weight on the feedback command, 1/Pa^2.
+    poles : tuple
+        Continuous closed-loop poles (rad/s, complex allowed) for 'place'; one per state
+        of the model (pam_model: theta, omega, pressure).
+    measurement_std : float
+        Contraction measurement noise the observer assumes, m. The sensor's own is
+        ~0.08 mm (ADC step / sqrt(12) plus 3 mV noise); the default 0.3 mm makes
+        the filter slower and robust to late sample stamps (see the README).
+    disturbance_rate : float
+        Expected drift of the input disturbance, Pa/sqrt(s): larger = faster integral action.
+    deadband : float
+        Innovation dead band of the observer, m (see ``KalmanObserver.correct``);
+        negative: half the ADC step of the contraction sensor. Off by default:
+        on the sim it measured worse (0.100 vs 0.084 mm RMS) than the plain filter.
+    innovation_gate : float
+        Innovations beyond +- this (m) are clipped: a sample whose stamp is late
+        (the sim's physics thread starved) or a glitch moves the estimate by a
+        bounded step instead of kicking the disturbance estimate (~1e8 Pa/m).
+        Off by default: at 1 mm the filter could not follow the start-up
+        transient in-process and the loop stayed saturated (7 mm RMS).
+    process_std : float
+        White acceleration noise on the model's rate state (its second state,
+        omega for pam_model), per sqrt(s): fast force errors the observer should
+        follow through the state rather than through the disturbance.
+    """
+
+    method: str = "place"
+    position_weight: float = 1.0 / (0.2e-3) ** 2
+    rate_weight: float = 0.0
+    pressure_weight: float = 1.0 / (0.5e5) ** 2
+    poles: tuple = (-35.0 + 35.0j, -35.0 - 35.0j, -25.0)
+    measurement_std: float = 0.3e-3
+    disturbance_rate: float = 2.0e5
+    process_std: float = 1.0
+    deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
+    innovation_gate: float = math.inf   # m, innovations are clipped to +- this (off: see below)
+
+    def __post_init__(self):
+        if self.method not in ("lqr", "place"):
+            raise ValueError(f"feedback method must be 'lqr' or 'place', got {self.method!r}")
+        if not self.innovation_gate > 0.0:
+            raise ValueError(f"feedback innovation_gate must be > 0 m, got {self.innovation_gate!r}")
+        for name in ("position_weight", "rate_weight", "pressure_weight", "measurement_std",
+                     "disturbance_rate", "process_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"feedback {name} must be a finite number >= 0, got {value!r}")
+        if self.pressure_weight <= 0.0 or self.measurement_std <= 0.0:
+            raise ValueError("feedback pressure_weight and measurement_std must be > 0")
+
+
+def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
+    """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
+    import control
+
+    a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+    ad, bd = discretise(a, b, dt)
+    if design.method == "place":
+        poles = np.asarray(design.poles, dtype=complex)
+        if poles.size != a.shape[0]:
+            raise ValueError(f"pole placement needs {a.shape[0]} poles for this model, got {poles.size}")
+        if np.any(poles.real >= 0.0):
+            raise ValueError(f"poles must be in the left half plane, got {design.poles}")
+        return np.asarray(control.place(ad, bd, np.exp(poles * dt)), float).reshape(1, -1)
+    rate_row = c @ a
+    q = design.position_weight * c.T @ c + design.rate_weight * rate_row.T @ rate_row
+    q = q + 1e-9 * np.trace(q) * np.eye(a.shape[0])   # keeps Q > 0 for the Riccati solver
+    k, _, _ = control.dlqr(ad, bd, q, np.array([[design.pressure_weight]]))
+    return np.asarray(k, float).reshape(1, -1)
+
+
+class StateFeedback:
+    """Observer-based state feedback with disturbance cancellation (integral action).
+
+    Parameters
+    ----------
+    a, b, c : arrays
+        Linearised model (deviation coordinates): (n, n), (n, 1), (1, n).
+        Input: pressure command, Pa. Output: contraction, m.
+    nominal_dt : float
+        Sample period the design assumes, s.
+    design : StateFeedbackDesign
+    """
+
+    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign = StateFeedbackDesign()):
+        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+        n = a.shape[0]
+        self.design = design
+        self.gain = state_gain(a, b, c, nominal_dt, design)
+        # augmented model: the disturbance w enters like the input and is constant
+        a_aug = np.zeros((n + 1, n + 1))
+        a_aug[:n, :n] = a
+        a_aug[:n, n:] = b
+        b_aug = np.vstack([b, [[0.0]]])
+        c_aug = np.hstack([c, [[0.0]]])
+        process = np.zeros((n + 1, n + 1))
+        # unmodelled forces enter as acceleration: the model's second state is the rate
+        # (pam_model.linearise: [theta, omega, pressure])
+        process[1, 1] = design.process_std ** 2
+        process[n, n] = design.disturbance_rate ** 2
+        self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process, design.measurement_std ** 2)
+        self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
+        self._applied = 0.0
+
+    def reset(self) -> None:
+        self.observer.reset()
+        self._applied = 0.0
+
+    @property
+    def disturbance(self) -> float:
+        """Estimated input disturbance, Pa."""
+        return float(self.observer.state[-1])
+
+    def update(self, error: float, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
+        """One sample: returns (feedback command Pa, saturated).
+
+        Parameters
+        ----------
+        error : float
+            reference - measured contraction, m.
+        dt : float
+            Time since the previous sample, s.
+        limits : Limits, optional
+            Range this command may take (the valve range minus feedforward and ILC).
+        """
+        if dt > 0.0:
+            self.observer.predict(self._applied, dt)
+        # the model's output is measured - reference
+        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0), self.design.innovation_gate)
+        command = -float(self._full_gain @ estimate)
+        saturated = False
+        if limits is not None:
+            clamped = limits.clamp(command)
+            saturated = clamped != command
+            command = clamped
+        self._applied = command
+        return command, saturated
+
+    def applied(self, command: float) -> None:
+        """Tell the observer what was really applied (after the final clamp and tap quantisation)."""
+        self._applied = command
+
+    def closed_loop_response(self, a, b, c, omega: float, dt: float) -> complex:
+        """Contraction per added pressure at omega (rad/s) with this loop closed (sampled model).
+
+        With an observer fed the applied input, an input added to the command
+        sees ``C (zI - Ad + Bd K)^-1 Bd`` (the estimation error is not excited
+        by it) with the disturbance estimate, which only rejects slow inputs,
+        neglected above its bandwidth.
+        """
+        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+        ad, bd = discretise(a, b, dt)
+        z = np.exp(1j * omega * dt)
+        closed = ad - bd @ self.gain
+        return complex((c @ np.linalg.solve(z * np.eye(ad.shape[0]) - closed, bd))[0, 0])

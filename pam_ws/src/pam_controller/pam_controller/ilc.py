@@ -1,0 +1,208 @@
+"""Iterative learning control: learn the periodic residual from period to period.
+
+Harmonic (frequency-domain) ILC. During each period the measured tracking error
+is averaged into ``bins`` phase bins. At the end of the period its Fourier
+coefficients E_k (k = 1..harmonics) update the learned input
+
+    U_k <- U_k + gain * E_k / P(j k w0)
+
+where P is the model's response from an added pressure command to the
+contraction with the feedback loop closed (``plant_response``). Dividing by
+P is the phase lead (it anticipates the valve and arm lags); keeping only the
+harmonics up to ``harmonics`` is the Q filter (an ideal zero-phase low-pass,
+which keeps the update robust where the model is poor and drops the sensor's
+quantisation noise); ``gain`` < 1 makes the update monotonic while the model's
+phase error at each kept harmonic stays well below 90 degrees. The mean (k = 0)
+is left to the feedback's integral action so the two never fight. The first
+``warmup_periods`` after a start or a sensor gap are not learned from: their
+error is the loop's transient, not a periodic residual.
+
+Guard: the RMS error of each finished period is kept. A period more than
+``outlier_factor`` times worse than the best is not learned from (a glitch:
+late samples, a knock); ``guard_periods`` such periods in a row, or an error
+that grows in each of the last ``guard_periods`` periods and by more than
+``growth_tolerance`` (relative) over them, means learning would diverge: the
+learned input is reset to the best one seen (``on_divergence='freeze'``,
+learning stops) or to zero (``'reset'``, learning stops), and ``status`` says why.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class IlcConfig:
+    """ILC settings; see the module docstring."""
+
+    bins: int = 100
+    harmonics: int = 8
+    gain: float = 0.5
+    guard_periods: int = 3
+    growth_tolerance: float = 0.05
+    on_divergence: str = "freeze"
+    max_correction: float = 2.0e5   # Pa, bound on the learned input's amplitude
+    warmup_periods: int = 2         # periods after a (re)start that are watched but not learned from
+    outlier_factor: float = 3.0     # a period this many times worse than the best is not learned from
+
+    def __post_init__(self):
+        if self.bins < 8:
+            raise ValueError(f"ILC bins must be >= 8, got {self.bins}")
+        if not 1 <= self.harmonics < self.bins // 2:
+            raise ValueError(f"ILC harmonics must be in 1..{self.bins // 2 - 1}, got {self.harmonics}")
+        if not 0.0 < self.gain < 1.0:
+            raise ValueError(f"ILC gain must be in (0, 1) for a monotonic update, got {self.gain}")
+        if not self.outlier_factor > 1.0:
+            raise ValueError(f"ILC outlier_factor must be > 1, got {self.outlier_factor}")
+        if self.warmup_periods < 0:
+            raise ValueError(f"ILC warmup_periods must be >= 0, got {self.warmup_periods}")
+        if self.guard_periods < 1:
+            raise ValueError(f"ILC guard_periods must be >= 1, got {self.guard_periods}")
+        if self.on_divergence not in ("freeze", "reset"):
+            raise ValueError(f"ILC on_divergence must be 'freeze' or 'reset', got {self.on_divergence!r}")
+
+
+class HarmonicIlc:
+    """Periodic learned feedforward, updated once per period.
+
+    Parameters
+    ----------
+    period : float
+        Reference period, s.
+    plant_response : callable
+        ``omega (rad/s) -> complex``: contraction (m) per added pressure (Pa)
+        at that angular frequency, with the feedback loop closed.
+    config : IlcConfig
+    """
+
+    def __init__(self, period: float, plant_response: Callable[[float], complex], config: IlcConfig = IlcConfig()):
+        if not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f"ILC needs a periodic reference, got period {period!r}")
+        self.period = period
+        self.config = config
+        w0 = 2.0 * math.pi / period
+        response = np.array([complex(plant_response(k * w0)) for k in range(1, config.harmonics + 1)])
+        if not np.all(np.isfinite(response)) or np.any(np.abs(response) == 0.0):
+            raise ValueError("ILC plant_response must be finite and non-zero at every learned harmonic")
+        self._learning = config.gain / response          # Pa per m, per harmonic
+        self.coefficients = np.zeros(config.harmonics, dtype=complex)   # U_k, Pa
+        self._table = np.zeros(config.bins)
+        self._best = (math.inf, self.coefficients.copy())
+        self.period_rms: list[float] = []
+        self.frozen = False
+        self.status = "learning"
+        self._start_period()
+        self._period_index = None
+        self._warmup_left = config.warmup_periods
+        self._outliers = 0
+
+    # --- applying ------------------------------------------------------
+    def correction(self, t: float) -> float:
+        """Learned input at time t (s from the reference start), Pa (linear interpolation)."""
+        position = (t % self.period) / self.period * self.config.bins
+        i = int(position) % self.config.bins
+        frac = position - int(position)
+        return float(self._table[i] * (1.0 - frac) + self._table[(i + 1) % self.config.bins] * frac)
+
+    # --- learning ------------------------------------------------------
+    def record(self, t: float, error: float) -> None:
+        """Add one measured error sample (m) at time t; updates at each period boundary."""
+        if not math.isfinite(error):
+            return
+        index = int(t // self.period)
+        if self._period_index is None:
+            self._period_index = index
+        elif index != self._period_index:
+            if index == self._period_index + 1:
+                self._end_period()
+            self._start_period()      # a jump of more than one period: discard the partial one
+            self._period_index = index
+        b = int((t % self.period) / self.period * self.config.bins) % self.config.bins
+        self._sums[b] += error
+        self._counts[b] += 1
+
+    def interrupt(self) -> None:
+        """Discard the current period's samples (e.g. a sensor gap), keep what was learned;
+        the next ``warmup_periods`` (the loop's restart transient) are not learned from."""
+        self._start_period()
+        self._period_index = None
+        self._warmup_left = self.config.warmup_periods
+
+    def reset(self) -> None:
+        self.coefficients[:] = 0.0
+        self._table[:] = 0.0
+        self._best = (math.inf, self.coefficients.copy())
+        self.period_rms.clear()
+        self.frozen = False
+        self.status = "learning"
+        self.interrupt()
+
+    def _start_period(self) -> None:
+        self._sums = np.zeros(self.config.bins)
+        self._counts = np.zeros(self.config.bins, dtype=int)
+
+    def _end_period(self) -> None:
+        filled = self._counts > 0
+        if filled.sum() < self.config.bins // 2:
+            return   # too sparse a period to learn from
+        centres = (np.arange(self.config.bins) + 0.5) / self.config.bins
+        errors = np.interp(centres, centres[filled], self._sums[filled] / self._counts[filled],
+                           period=1.0)
+        rms = float(np.sqrt(np.mean(errors ** 2)))
+        self.period_rms.append(rms)
+        if self.frozen:
+            return
+        if self._warmup_left > 0:     # a start-up transient is not a periodic residual
+            self._warmup_left -= 1
+            return
+        if math.isfinite(self._best[0]) and rms > self.config.outlier_factor * self._best[0]:
+            # a glitch (late samples, a bump) is not a periodic residual: do not learn from it,
+            # but a run of such periods is divergence
+            self._outliers += 1
+            if self._outliers >= self.config.guard_periods:
+                self._stop_learning()
+            return
+        self._outliers = 0
+        if rms < self._best[0]:
+            self._best = (rms, self.coefficients.copy())
+        if self._diverging():
+            self._stop_learning()
+            return
+        spectrum = np.fft.rfft(errors) / self.config.bins * 2.0
+        # the bins sample the error at their centres: undo the half-bin delay
+        k = np.arange(1, self.config.harmonics + 1)
+        error_k = spectrum[1:self.config.harmonics + 1] * np.exp(-1j * np.pi * k / self.config.bins)
+        self.coefficients += self._learning * error_k
+        peak = np.sum(np.abs(self.coefficients))
+        if peak > self.config.max_correction:
+            self.coefficients *= self.config.max_correction / peak
+        self._rebuild_table()
+
+    def _diverging(self) -> bool:
+        n = self.config.guard_periods
+        history = self.period_rms
+        if len(history) < n + 1:
+            return False
+        recent = history[-(n + 1):]
+        rising = all(b > a for a, b in zip(recent, recent[1:]))
+        return rising and recent[-1] > recent[0] * (1.0 + self.config.growth_tolerance)
+
+    def _stop_learning(self) -> None:
+        if self.config.on_divergence == "freeze":
+            self.coefficients = self._best[1].copy()
+            self.status = (f"frozen: error grew to {self.period_rms[-1] * 1e3:.3f} mm RMS; "
+                           f"kept the best period's input ({self._best[0] * 1e3:.3f} mm)")
+        else:
+            self.coefficients[:] = 0.0
+            self.status = f"reset: error grew to {self.period_rms[-1] * 1e3:.3f} mm RMS; learned input cleared"
+        self.frozen = True
+        self._rebuild_table()
+
+    def _rebuild_table(self) -> None:
+        phase = np.arange(self.config.bins) / self.config.bins
+        k = np.arange(1, self.config.harmonics + 1)
+        # u(t) = Re sum_k U_k exp(j k w0 t)
+        self._table = np.real(np.exp(2j * np.pi * np.outer(phase, k)) @ self.coefficients)

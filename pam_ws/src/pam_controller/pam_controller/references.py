@@ -1,0 +1,285 @@
+"""Contraction references for the tracker: sine, triangle, steps, smoothed steps, CSV.
+
+Every reference gives the desired contraction ``x`` (m), its rate ``xdot`` (m/s)
+and acceleration ``xddot`` (m/s^2) analytically, for scalar or array time, so the
+inverse feedforward never differentiates a sampled signal. ``amplitude`` is half
+the peak-to-peak excursion and ``offset`` the mid value, both in m; ``period`` is
+in s. The references are periodic (``period``) except a CSV profile that does not
+end where it starts.
+
+The triangle has rounded corners (a half-cosine velocity blend, so the
+acceleration is continuous) because a sharp corner needs an infinite force; the
+plain ``step`` reference is the square wave as written (rate 0, infinite at the
+edges), ``smooth_steps`` replaces each edge by a minimum-jerk transition.
+
+Feasibility (``check_feasibility``) lives in ``pam_controller.feasibility``.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REFERENCE_KINDS = ("sine", "triangle", "step", "smooth_steps", "csv")
+
+
+class ReferenceError(ValueError):
+    """A reference cannot be built from the given parameters; the message says why."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Base class: a desired contraction trajectory.
+
+    Attributes
+    ----------
+    period : float or None
+        Repetition period in s, None for a profile that does not repeat.
+    """
+
+    period: float | None
+
+    def sample(self, t):
+        """Desired (x, xdot, xddot) at time ``t`` (s, scalar or array), SI units."""
+        raise NotImplementedError
+
+    def position(self, t):
+        return self.sample(t)[0]
+
+    def extent(self, samples: int = 2000) -> tuple[float, float]:
+        """(min, max) of x over one period (or the profile's duration), m."""
+        span = self.period if self.period is not None else self.duration()
+        x = np.asarray(self.position(np.linspace(0.0, span, samples)))
+        return float(x.min()), float(x.max())
+
+    def duration(self) -> float:
+        return float(self.period)
+
+    def harmonics(self, count: int, samples: int = 4096):
+        """Fourier series of one period: ``x(t) = sum_k a_k cos(w_k t + phi_k)``.
+
+        Returns (amplitudes m, angular frequencies rad/s, phases rad) for
+        k = 0..count-1 (k = 0 is the mean, phase 0). Computed from the
+        sampled period by FFT, so it serves every periodic reference alike.
+        """
+        if self.period is None:
+            raise ReferenceError("a non-periodic reference has no harmonic series")
+        t = np.arange(samples) * self.period / samples
+        spectrum = np.fft.rfft(np.asarray(self.position(t), dtype=float)) / samples
+        k = np.arange(count)
+        amplitudes = np.abs(spectrum[:count]) * np.where(k == 0, 1.0, 2.0)
+        phases = np.where(k == 0, 0.0, np.angle(spectrum[:count]))
+        return amplitudes, 2.0 * np.pi * k / self.period, phases
+
+
+def _check_shape(period: float, amplitude: float, offset: float) -> None:
+    for name, value in (("period", period), ("amplitude", amplitude), ("offset", offset)):
+        if not math.isfinite(value):
+            raise ReferenceError(f"{name} must be a finite number, got {value!r}")
+    if period <= 0.0:
+        raise ReferenceError(f"period must be > 0 s, got {period}")
+    if amplitude < 0.0:
+        raise ReferenceError(f"amplitude must be >= 0 m (half peak-to-peak), got {amplitude}")
+
+
+@dataclass(frozen=True)
+class Sine(Reference):
+    """x = offset + amplitude * sin(2 pi t / period): starts at the offset, rising."""
+
+    amplitude: float = 0.01
+    offset: float = 0.02
+
+    def __post_init__(self):
+        _check_shape(self.period, self.amplitude, self.offset)
+
+    def sample(self, t):
+        w = 2.0 * np.pi / self.period
+        s, c = np.sin(w * np.asarray(t, dtype=float)), np.cos(w * np.asarray(t, dtype=float))
+        return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
+
+
+@dataclass(frozen=True)
+class Triangle(Reference):
+    """A triangle wave with half-cosine velocity blends of ``corner`` s at each corner.
+
+    Starts at the offset, rising, like ``Sine``. The straight segments run at
+    ``v = 2A / (T/2 - corner + 2 corner / pi)`` so the peaks stay at offset +- A.
+    """
+
+    amplitude: float = 0.01
+    offset: float = 0.02
+    corner_fraction: float = 0.1   # blend duration as a fraction of the period
+
+    def __post_init__(self):
+        _check_shape(self.period, self.amplitude, self.offset)
+        if not 0.0 < self.corner_fraction <= 0.5:
+            raise ReferenceError(f"corner_fraction must be in (0, 0.5], got {self.corner_fraction}")
+
+    def sample(self, t):
+        period, amp = self.period, self.amplitude
+        half = period / 2.0
+        b = self.corner_fraction * period / 2.0          # half-width of a corner blend
+        v = 2.0 * amp / (half - 2.0 * b + 4.0 * b / np.pi)
+        rise = 2.0 * b * v / np.pi                       # displacement inside half a blend
+        # phase measured from the minimum corner; the wave starts a quarter period later
+        s = np.mod(np.asarray(t, dtype=float) + period / 4.0, period)
+        descending = s > half
+        s = np.where(descending, period - s, s)          # descent mirrors the ascent
+        x_min = self.offset - amp
+        k = np.pi / (2.0 * b)
+        in_first = s < b
+        in_last = s > half - b
+        x = np.where(in_first, x_min + rise * (1.0 - np.cos(k * s)),
+                     np.where(in_last, x_min + 2.0 * amp - rise * (1.0 - np.cos(k * (half - s))),
+                              x_min + rise + v * (s - b)))
+        xdot = np.where(in_first, v * np.sin(k * s), np.where(in_last, v * np.sin(k * (half - s)), v))
+        xddot = np.where(in_first, v * k * np.cos(k * s),
+                         np.where(in_last, -v * k * np.cos(k * (half - s)), 0.0))
+        xdot = np.where(descending, -xdot, xdot)
+        return x, xdot, xddot
+
+
+@dataclass(frozen=True)
+class Steps(Reference):
+    """Square wave between offset - A and offset + A, high for the first half period.
+
+    With ``transition`` > 0 (s) each edge is a minimum-jerk blend
+    ``10 s^3 - 15 s^4 + 6 s^5`` centred on the edge, so x, xdot and xddot are
+    continuous; with 0 the edges are ideal steps (xdot = xddot = 0 everywhere
+    else, and no actuator can follow the edge itself).
+    """
+
+    amplitude: float = 0.01
+    offset: float = 0.02
+    transition: float = 0.0
+
+    def __post_init__(self):
+        _check_shape(self.period, self.amplitude, self.offset)
+        if not 0.0 <= self.transition < self.period / 2.0:
+            raise ReferenceError(f"transition must be in [0, period/2) s, got {self.transition}")
+
+    def sample(self, t):
+        period, amp, tr = self.period, self.amplitude, self.transition
+        t = np.asarray(t, dtype=float)
+        if tr == 0.0:
+            s = np.mod(t, period)
+            x = self.offset + np.where(s < period / 2.0, amp, -amp)
+            zero = np.zeros_like(x)
+            return x, zero, zero
+        # distance to the nearest edge: edges at 0 (rising) and T/2 (falling)
+        s = np.mod(t + tr / 2.0, period)      # s in [0, tr) is the rising blend
+        rising = s < tr
+        falling = (s >= period / 2.0) & (s < period / 2.0 + tr)
+        u = np.where(rising, s / tr, np.where(falling, (s - period / 2.0) / tr, 0.0))
+        shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
+        dshape = 30.0 * u * u * (1.0 - u) ** 2 / tr
+        ddshape = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / tr ** 2
+        high = (s >= tr) & (s < period / 2.0)
+        level = np.where(rising, -1.0 + 2.0 * shape,
+                         np.where(falling, 1.0 - 2.0 * shape, np.where(high, 1.0, -1.0)))
+        sign = np.where(rising, 2.0, np.where(falling, -2.0, 0.0))
+        return self.offset + amp * level, amp * sign * dshape, amp * sign * ddshape
+
+
+@dataclass(frozen=True)
+class CsvProfile(Reference):
+    """A contraction profile from a CSV file of (time s, contraction m) rows.
+
+    Interpolated by a cubic spline, so xdot and xddot are the spline's
+    derivatives. If the last contraction equals the first (within 1 um) the
+    profile repeats with period = its duration (periodic spline); otherwise it
+    plays once and then holds its last value (``period`` is None).
+    """
+
+    times: tuple = ()
+    values: tuple = ()
+
+    def __post_init__(self):
+        from scipy.interpolate import CubicSpline
+
+        t, x = np.asarray(self.times, float), np.asarray(self.values, float)
+        periodic = self.period is not None
+        spline = CubicSpline(t - t[0], x, bc_type="periodic" if periodic else "not-a-knot")
+        object.__setattr__(self, "_spline", spline)
+
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    def sample(self, t):
+        t = np.asarray(t, dtype=float)
+        span = self.duration()
+        local = np.mod(t, span) if self.period is not None else np.clip(t, 0.0, span)
+        x = self._spline(local)
+        hold = (t > span) if self.period is None else np.zeros_like(t, dtype=bool)
+        xdot = np.where(hold, 0.0, self._spline(local, 1))
+        xddot = np.where(hold, 0.0, self._spline(local, 2))
+        return x, xdot, xddot
+
+
+def load_csv_profile(path) -> CsvProfile:
+    """Read a (time s, contraction m) CSV into a ``CsvProfile``.
+
+    A first row that does not parse as numbers is taken as a header. Raises
+    ReferenceError naming the file and line for a missing file, a bad number,
+    fewer than 4 rows, or times that do not strictly increase.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ReferenceError(f"csv_file {str(path)!r} does not exist")
+    times, values = [], []
+    with path.open(newline="") as handle:
+        for line_no, row in enumerate(csv.reader(handle), start=1):
+            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+                continue
+            if len(row) < 2:
+                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, contraction m), got {row}")
+            try:
+                t, x = float(row[0]), float(row[1])
+            except ValueError:
+                if not times and line_no == 1:
+                    continue  # header
+                raise ReferenceError(f"{path}:{line_no}: not numbers: {row[:2]}") from None
+            if not (math.isfinite(t) and math.isfinite(x)):
+                raise ReferenceError(f"{path}:{line_no}: not finite: {row[:2]}")
+            if times and t <= times[-1]:
+                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase (previous {times[-1]} s)")
+            times.append(t)
+            values.append(x)
+    if len(times) < 4:
+        raise ReferenceError(f"{path}: need at least 4 (time, contraction) rows, got {len(times)}")
+    periodic = abs(values[-1] - values[0]) <= 1e-6
+    return CsvProfile(period=(times[-1] - times[0]) if periodic else None,
+                      times=tuple(times), values=tuple(values))
+
+
+def make_reference(kind: str = "sine", period: float = 1.0, amplitude: float = 0.01,
+                   offset: float = 0.02, csv_file: str = "", transition: float | None = None) -> Reference:
+    """Build a reference from the tracker's parameters.
+
+    Parameters
+    ----------
+    kind : {'sine', 'triangle', 'step', 'smooth_steps', 'csv'}
+    period, amplitude, offset : float
+        s, m (half peak-to-peak), m. Ignored for 'csv' (the file gives the values).
+    csv_file : str
+        Path of the profile for 'csv'.
+    transition : float, optional
+        Edge duration of 'smooth_steps' in s (default: a tenth of the period).
+    """
+    if kind == "sine":
+        return Sine(period=period, amplitude=amplitude, offset=offset)
+    if kind == "triangle":
+        return Triangle(period=period, amplitude=amplitude, offset=offset)
+    if kind == "step":
+        return Steps(period=period, amplitude=amplitude, offset=offset, transition=0.0)
+    if kind == "smooth_steps":
+        return Steps(period=period, amplitude=amplitude, offset=offset,
+                     transition=period / 10.0 if transition is None else transition)
+    if kind == "csv":
+        if not csv_file:
+            raise ReferenceError("reference 'csv' needs the csv_file parameter")
+        return load_csv_profile(csv_file)
+    raise ReferenceError(f"unknown reference {kind!r}; use one of {', '.join(REFERENCE_KINDS)}")

@@ -1,0 +1,347 @@
+"""The tracker without ROS: one call per sensor sample -> one pressure setpoint.
+
+``Tracker.step(t, measured)`` composes, for the sample taken at ``t`` (s since
+the reference started):
+
+    setpoint = clamp(feedforward(t) + ilc(t) + feedback(error), 0, max_pressure)
+
+then (``dither``) quantises it to a tap with first-order noise shaping, and
+tells the feedback's observer what was really commanded. The node
+(``tracker_node``) only feeds it samples and publishes what it returns;
+``build_tracker`` assembles it from the node's settings, and the in-process
+closed loop (``pam_controller.closed_loop``) runs the very same object.
+
+Safety: the setpoint is always finite and in [0, max_pressure] (non-finite
+intermediate values give 0 Pa, the valve's minimum, and count as saturation).
+``interrupt()`` (the node's watchdog) stops integration and forgets the sample
+timing, so nothing is integrated across a gap in the samples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .feedback import StateFeedback, StateFeedbackDesign
+from .feedforward import FEEDFORWARD_MODES, FeedforwardTable, make_feedforward
+from .ilc import HarmonicIlc, IlcConfig
+from .pid import Pid, PidGains
+from .quantise import TapSigmaDelta
+from .references import REFERENCE_KINDS, Reference, make_reference
+from .saturation import Limits, safe_setpoint
+
+FEEDBACK_MODES = ("state", "pid", "none")
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Everything the tracker is built from (the node's parameters, SI units)."""
+
+    reference: str = "sine"
+    period: float = 1.0
+    amplitude: float = 0.01
+    offset: float = 0.02
+    csv_file: str = ""
+    feedforward: str = "nonlinear"
+    feedback: str = "state"
+    ilc: bool = False
+    max_pressure: float = 6.0e5
+    sensor_rate: float = 500.0          # Hz, the sample rate the discrete designs assume
+    latency: float = 1.0e-3             # s, sample to setpoint taking effect (DDS + the sim's physics tick)
+    feasibility: str = "clip"           # 'clip' | 'refuse' | 'warn'
+    dither: bool = True
+    unbias_sensor: bool = True          # add back the ADC's mean flooring error (see sensor_bias)
+    state: StateFeedbackDesign = field(default_factory=StateFeedbackDesign)
+    pid: PidGains = field(default_factory=PidGains)
+    ilc_config: IlcConfig = field(default_factory=IlcConfig)
+
+    def __post_init__(self):
+        if self.reference not in REFERENCE_KINDS:
+            raise ValueError(f"reference must be one of {', '.join(REFERENCE_KINDS)}, got {self.reference!r}")
+        if self.feedforward not in FEEDFORWARD_MODES:
+            raise ValueError(f"feedforward must be one of {', '.join(FEEDFORWARD_MODES)}, got {self.feedforward!r}")
+        if self.feedback not in FEEDBACK_MODES:
+            raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_MODES)}, got {self.feedback!r}")
+        if self.feasibility not in ("clip", "refuse", "warn"):
+            raise ValueError(f"feasibility must be 'clip', 'refuse' or 'warn', got {self.feasibility!r}")
+        if not (math.isfinite(self.max_pressure) and self.max_pressure > 0.0):
+            raise ValueError(f"max_pressure must be a positive pressure in Pa, got {self.max_pressure!r}")
+        if not (math.isfinite(self.sensor_rate) and self.sensor_rate > 0.0):
+            raise ValueError(f"sensor_rate must be a positive rate in Hz, got {self.sensor_rate!r}")
+        if not (math.isfinite(self.latency) and 0.0 <= self.latency < 1.0):
+            raise ValueError(f"latency must be in [0, 1) s, got {self.latency!r}")
+
+    @property
+    def feedforward_lead(self) -> float:
+        """How far ahead the feedforward is read, s: the setpoint acts from ``latency``
+        after the sample until the next one answers, on average latency + half a period."""
+        return self.latency + 0.5 / self.sensor_rate
+
+
+@dataclass(frozen=True)
+class TrackerOutput:
+    """What one sample produced (Pa, m)."""
+
+    setpoint: float        # published, tap-exact when dithering
+    command: float         # continuous command before the tap quantisation
+    feedforward: float
+    feedback: float
+    learned: float         # ILC part
+    reference: float
+    error: float           # reference - measured
+    saturated: bool
+
+
+class RunningRms:
+    """Exponentially weighted RMS of the error over a time constant (s)."""
+
+    def __init__(self, time_constant: float):
+        self.time_constant = time_constant
+        self.mean_square = 0.0
+        self.samples = 0
+
+    def add(self, value: float, dt: float) -> None:
+        self.samples += 1
+        alpha = 1.0 if self.samples == 1 else min(1.0, dt / self.time_constant)
+        self.mean_square += alpha * (value * value - self.mean_square)
+
+    @property
+    def value(self) -> float:
+        return math.sqrt(self.mean_square)
+
+
+class RegulatorModel:
+    """The valve regulator as pam_model describes it: first-order lag with a slew limit.
+
+    Run twice by the tracker, on the feedforward alone and on the published
+    setpoints, so the state observer is told the command deviation that the
+    *slew-limited* regulator turns into pressure: ``du = dP + tau d(dP)/dt``.
+    Below the slew limit that is exactly setpoint - feedforward; beyond it the
+    observer does not mistake the slewing for a disturbance to cancel (which
+    measured 8.8 mm RMS on the 2 Hz sine against 0.2 mm for feedforward alone).
+    """
+
+    def __init__(self, time_constant: float, slew_rate: float):
+        self.time_constant = time_constant
+        self.slew_rate = slew_rate
+        self.pressure: float | None = None
+
+    def rate(self, command: float) -> float:
+        """dP/dt now for a command, Pa/s."""
+        raw = (command - self.pressure) / self.time_constant
+        return min(max(raw, -self.slew_rate), self.slew_rate)
+
+    def advance(self, command: float, dt: float) -> None:
+        if self.pressure is None:
+            self.pressure = command
+        elif dt > 0.0:
+            self.pressure += self.rate(command) * min(dt, self.time_constant)
+
+    def reset(self) -> None:
+        self.pressure = None
+
+
+class Tracker:
+    """Feedforward + feedback + learning, per sample; see the module docstring.
+
+    Parameters
+    ----------
+    reference : Reference
+    feedforward : FeedforwardTable
+    feedback : StateFeedback, Pid or None
+    ilc : HarmonicIlc or None
+    valve : pam_model.valve.ValveChain
+        With ``max_pressure`` set to the tracker's limit.
+    dither : bool
+        Publish tap-exact setpoints with noise shaping (see ``quantise``).
+    feedforward_lead : float
+        The feedforward is read this far ahead of the sample time, s, so that it
+        acts when it is due despite the latency and the hold until the next sample.
+    measurement_offset : float
+        Added to every measured contraction, m (minus the sensor's mean bias).
+    regulator : pam_model RegulatorParams, optional
+        Lag and slew of the valve, for the observer's effective input (``RegulatorModel``).
+    """
+
+    def __init__(self, reference: Reference, feedforward: FeedforwardTable, feedback, ilc: HarmonicIlc | None,
+                 valve, dither: bool = True, feedforward_lead: float = 0.0, measurement_offset: float = 0.0,
+                 regulator=None):
+        self.reference = reference
+        self._regulators = None
+        if regulator is not None:
+            self._regulators = (RegulatorModel(regulator.time_constant, regulator.slew_rate),
+                                RegulatorModel(regulator.time_constant, regulator.slew_rate))
+        self._last_commands = None
+        self.measurement_offset = measurement_offset
+        self.feedforward_lead = feedforward_lead
+        self.feedforward = feedforward
+        self.feedback = feedback
+        self.ilc = ilc
+        self.valve = valve
+        self.max_pressure = valve.max_pressure
+        self.limits = Limits(0.0, self.max_pressure)
+        self.quantiser = TapSigmaDelta(valve) if dither else None
+        self.saturation_count = 0
+        self.samples = 0
+        self.rms = RunningRms(max(reference.period or 1.0, 1.0))
+        self._last_t: float | None = None
+
+    def interrupt(self) -> None:
+        """Samples stopped: stop integrating; the next sample starts the loop afresh."""
+        self._last_t = None
+        if self.feedback is not None:
+            self.feedback.reset()
+        if self.ilc is not None:
+            self.ilc.interrupt()
+        if self.quantiser is not None:
+            self.quantiser.reset()
+        if self._regulators is not None:
+            for model in self._regulators:
+                model.reset()
+        self._last_commands = None
+
+    def _effective_deviation(self, setpoint: float, ff: float, dt: float) -> float:
+        """Command deviation the slew-limited regulator makes of (setpoint, feedforward), Pa."""
+        if self._regulators is None:
+            return setpoint - ff
+        nominal, actual = self._regulators
+        if self._last_commands is not None:
+            nominal.advance(self._last_commands[0], dt)
+            actual.advance(self._last_commands[1], dt)
+        else:
+            nominal.advance(ff, 0.0)
+            actual.advance(setpoint, 0.0)
+        self._last_commands = (ff, setpoint)
+        tau = nominal.time_constant
+        return (actual.pressure - nominal.pressure) + tau * (actual.rate(setpoint) - nominal.rate(ff))
+
+    def step(self, t: float, measured: float) -> TrackerOutput:
+        """Answer the sample taken at t (s since the reference start), measured contraction m."""
+        if not (math.isfinite(t) and math.isfinite(measured)):
+            raise ValueError(f"sample is not finite: t={t!r}, measured={measured!r}")
+        x, xdot, _ = self.reference.sample(t)
+        x, xdot = float(x), float(xdot)
+        measured = measured + self.measurement_offset
+        error = x - measured
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
+        self._last_t = t
+        ff = self.feedforward(t + self.feedforward_lead)
+        learned = self.ilc.correction(t) if self.ilc is not None else 0.0
+        limits = self.limits.shifted(ff + learned)
+        fb, fb_saturated = 0.0, False
+        if isinstance(self.feedback, StateFeedback):
+            fb, fb_saturated = self.feedback.update(error, dt, limits)
+        elif isinstance(self.feedback, Pid):
+            fb, fb_saturated = self.feedback.update(error, xdot, measured, dt, limits)
+        command, saturated = safe_setpoint(ff + learned + fb, self.max_pressure)
+        saturated = saturated or fb_saturated
+        setpoint = self.quantiser.quantise(command) if self.quantiser is not None else command
+        if isinstance(self.feedback, StateFeedback):
+            self.feedback.applied(self._effective_deviation(setpoint, ff, dt))
+        if self.ilc is not None:
+            self.ilc.record(t, error)
+        self.samples += 1
+        self.saturation_count += int(saturated)
+        self.rms.add(error, dt)
+        return TrackerOutput(setpoint, command, ff, fb, learned, x, error, saturated)
+
+
+# --- assembly ------------------------------------------------------------------
+
+BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisation point
+
+
+def linear_model(params, reference: Reference):
+    """(A, B, C) of pam_model's linearisation at the reference's mid contraction.
+
+    Linearised at the rest pose but with the regulator inflating at 5 times the
+    hysteresis blend width (``muscle.blend_pressure_rate``): exactly at dP/dt = 0
+    the blend's slope makes the passive force jump with the command (a direct
+    command-to-acceleration term and friction-like damping) that a moving
+    trajectory never sees. Input: valve pressure command (Pa); output:
+    contraction (m); deviations from that point.
+    """
+    from pam_model.linearise import equilibrium_state, linearise_at
+
+    low, high = reference.extent()
+    state, command = equilibrium_state(params, 0.5 * (low + high))
+    rate = BRANCH_RATE_FACTOR * params.muscle.blend_pressure_rate
+    system = linearise_at(params, state, command + params.regulator.time_constant * rate)
+    return np.asarray(system.A, float), np.asarray(system.B, float), np.asarray(system.C, float)
+
+
+def sensor_step(params, reference: Reference) -> float:
+    """Contraction per ADC step of the Hall sensor at the reference's mid value, m."""
+    from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV
+
+    low, high = reference.extent()
+    volts = params.hall.volts_for_contraction(0.5 * (low + high))
+    step_v = ADC_FULL_SCALE_MV / 1000.0 / (1 << ADC_BITS)
+    return float(abs(params.hall.contraction_for_volts(volts + step_v) - params.hall.contraction_for_volts(volts)))
+
+
+def sensor_bias(params, reference: Reference, samples: int = 4001) -> float:
+    """Mean of (reading - true contraction) of the noise-free sensor over the reference's range, m.
+
+    The PIC floors twice (the 10-bit ADC, then ``ADC * 5000 >> 10``), so the
+    contraction read back is low by about half a step (~0.06 mm) on average. An
+    integrating loop would drive the *reading* onto the reference and leave the
+    true contraction that far above it; the tracker adds this bias back.
+    Computed through ``pam_model.sensor.HallSensor``, the chain the rig uses.
+    """
+    from pam_model.sensor import HallSensor
+
+    low, high = reference.extent()
+    sensor = HallSensor(params.hall)
+    truth = np.linspace(low, high, samples)
+    return float(np.mean([sensor.measure(x) - x for x in truth]))
+
+
+def pid_response(a, b, c, gains: PidGains, omega: float) -> complex:
+    """Closed-loop contraction per added pressure at omega with a PID around the model."""
+    s = 1j * omega
+    plant = complex((c @ np.linalg.solve(s * np.eye(a.shape[0]) - a, b))[0, 0])
+    controller = gains.kp + gains.ki / s + gains.kd * s / (gains.rate_filter * s + 1.0)
+    return plant / (1.0 + plant * controller)
+
+
+def build_tracker(settings: TrackerSettings, params, reference: Reference | None = None) -> Tracker:
+    """Assemble a Tracker from settings and a pam_model parameter set (the controller's model).
+
+    ``reference`` overrides the one the settings describe (already checked or clipped).
+    Raises ValueError (with the reason) for an infeasible combination.
+    """
+    if reference is None:
+        reference = make_reference(settings.reference, settings.period, settings.amplitude,
+                                   settings.offset, settings.csv_file)
+    valve = replace(params.valve, max_pressure=min(settings.max_pressure, params.valve.max_pressure))
+    feedforward = make_feedforward(settings.feedforward, params, reference, valve.max_pressure)
+    dt = 1.0 / settings.sensor_rate
+    need_model = settings.feedback == "state" or settings.ilc
+    a = b = c = None
+    if need_model:
+        a, b, c = linear_model(params, reference)
+    feedback = None
+    if settings.feedback == "state":
+        design = settings.state
+        if design.deadband < 0.0:
+            design = replace(design, deadband=0.5 * sensor_step(params, reference))
+        feedback = StateFeedback(a, b, c, dt, design)
+    elif settings.feedback == "pid":
+        feedback = Pid(settings.pid)
+    ilc = None
+    if settings.ilc:
+        if reference.period is None:
+            raise ValueError("ilc needs a periodic reference")
+        if isinstance(feedback, StateFeedback):
+            response = lambda w: feedback.closed_loop_response(a, b, c, w, dt)   # noqa: E731
+        elif isinstance(feedback, Pid):
+            response = lambda w: pid_response(a, b, c, settings.pid, w)          # noqa: E731
+        else:
+            response = lambda w: pid_response(a, b, c, PidGains(0.0, 0.0, 0.0), w)  # noqa: E731
+        ilc = HarmonicIlc(reference.period, response, settings.ilc_config)
+    offset = -sensor_bias(params, reference) if settings.unbias_sensor else 0.0
+    return Tracker(reference, feedforward, feedback, ilc, valve, dither=settings.dither,
+                   feedforward_lead=settings.feedforward_lead, measurement_offset=offset,
+                   regulator=params.regulator)

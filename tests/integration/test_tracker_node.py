@@ -1,0 +1,116 @@
+"""The tracker as a real process: against the sim, its watchdog, its parameter errors."""
+import math
+import time
+
+import pytest
+
+from helpers import spin_until
+
+pytestmark = pytest.mark.integration
+
+
+def subscribe(node, msg_type, topic, store, transform=lambda m: m):
+    node.create_subscription(msg_type, topic, lambda m: store.append((time.monotonic(), transform(m))), 50)
+
+
+def tracker_status(diagnostics):
+    return [s for _, array in diagnostics for s in array.status if s.name == "tracker: control"]
+
+
+def test_tracks_the_sim_with_stamped_safe_setpoints(ros_process, rclpy_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    from pam_ros.messages import ns_from_stamp
+
+    sim = ros_process("pam_sim", "sim", "--ros-args", "-p", "sensor_noise:=0.003", "-p", "seed:=3")
+    tracker = ros_process("pam_controller", "tracker")
+    setpoints, samples, errors, diagnostics = [], [], [], []
+    subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
+              lambda m: (ns_from_stamp(m.header.stamp), m.fluid_pressure))
+    subscribe(rclpy_node, JointState, "/joint_states", samples, lambda m: ns_from_stamp(m.header.stamp))
+    subscribe(rclpy_node, Float64, "/tracker/error", errors, lambda m: m.data)
+    subscribe(rclpy_node, DiagnosticArray, "/diagnostics", diagnostics)
+    assert tracker.wait_for_output("ready", timeout=30), tracker.output()
+    assert spin_until(rclpy_node, lambda: len(errors) > 500, timeout=30), (sim.output(), tracker.output())
+    first = time.monotonic()
+    spin_until(rclpy_node, lambda: time.monotonic() - first > 4.0 and tracker_status(diagnostics), timeout=15)
+
+    values = [p for _, (_, p) in setpoints]
+    assert all(math.isfinite(p) and 0.0 <= p <= 6.0e5 for p in values)
+    # each answer carries the stamp of a sample the sim published
+    sample_stamps = {s for _, s in samples}
+    answered = [stamp for _, (stamp, p) in setpoints if stamp in sample_stamps]
+    assert len(answered) > 0.8 * len([1 for _, (stamp, _) in setpoints if stamp >= min(sample_stamps)])
+    # after the start-up transient the measured error is small (it includes ADC steps and noise)
+    recent = [e for t, e in errors if t > first + 1.5]
+    rms = math.sqrt(sum(e * e for e in recent) / len(recent))
+    # behaviour, not precision (that is the in-process unit tests' and the benchmark's job): it
+    # follows the 1-3 cm sine, where holding still at rest would be off by ~21 mm RMS. On the
+    # loaded 2-core host the sim's sample stamps lag its physics by up to ~0.1 s at times, which
+    # the tracker reads as tracking error: hence the wide margin.
+    assert rms < 10.0e-3, f"measured tracking error {rms * 1e3:.3f} mm RMS"
+    status = tracker_status(diagnostics)[-1]
+    values = {kv.key: kv.value for kv in status.values}
+    assert float(values["loop_rate"]) > 0.0 and int(values["samples"]) > 500
+    assert "saturation_count" in values and float(values["rms_error"]) < 10e-3
+
+
+def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import FluidPressure, JointState
+
+    from pam_ros import messages
+
+    tracker = ros_process("pam_controller", "tracker", "--ros-args", "-p", "watchdog_timeout:=0.2",
+                          "-p", "feedforward:=none", "-p", "feedback:=pid")
+    setpoints, diagnostics = [], []
+    subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
+              lambda m: (messages.ns_from_stamp(m.header.stamp), m.fluid_pressure))
+    subscribe(rclpy_node, DiagnosticArray, "/diagnostics", diagnostics)
+    publisher = rclpy_node.create_publisher(JointState, "/joint_states", 10)
+    assert tracker.wait_for_output("ready", timeout=30), tracker.output()
+    sent = set()
+
+    def feed(duration, contraction):
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            ns = time.time_ns()
+            sent.add(ns)
+            publisher.publish(messages.joint_state(messages.stamp_from_ns(ns), contraction, 0.0, 1.5, 0.0))
+            spin_until(rclpy_node, lambda: False, timeout=0.005)
+
+    # wait for the tracker's subscription to match, then feed a contraction far below the reference
+    assert spin_until(rclpy_node, lambda: publisher.get_subscription_count() > 0, timeout=15)
+    feed(1.0, 0.0)
+    answered = [p for _, (stamp, p) in setpoints if stamp in sent]
+    assert answered and max(answered) > 0.0          # the loop pushes pressure up
+    stop = time.monotonic()
+    spin_until(rclpy_node, lambda: any(t > stop + 0.4 for t, _ in setpoints), timeout=5)
+    after = [p for t, (stamp, p) in setpoints if t > stop + 0.35]
+    assert after and all(p == 0.0 for p in after)    # held at the safe setpoint
+    assert tracker.wait_for_output("holding 0 Pa", timeout=5)
+    assert any(s.level == messages.ERROR for s in tracker_status(diagnostics))
+    resume = time.monotonic()
+    feed(0.5, 0.0)
+    resumed = [p for t, (stamp, p) in setpoints if t > resume and stamp in sent]
+    assert resumed and max(resumed) > 0.0
+    assert tracker.wait_for_output("samples arriving", timeout=5)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["-p", "feedback:=magic"], "feedback must be one of"),
+    (["-p", "max_pressure:=7.0e5"], "above the muscle's rating"),
+    (["-p", "reference:=csv", "-p", "csv_file:=/nonexistent.csv"], "does not exist"),
+    (["-p", "offset:=0.05", "-p", "feasibility:=refuse"], "refused"),
+    (["-p", "period:=-1.0"], "period must be > 0"),
+])
+def test_bad_parameters_exit_with_a_clear_error(ros_process, args, message):
+    proc = ros_process("pam_controller", "tracker", "--ros-args", *args)
+    deadline = time.monotonic() + 30
+    while proc.alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not proc.alive()
+    assert proc.popen.returncode == 2, proc.output()
+    assert "parameter error" in proc.output() and message in proc.output(), proc.output()

@@ -1,0 +1,120 @@
+"""The tracker on pam_model's physics, in-process (no DDS): feedforward, feedback, ILC,
+feasibility, the tap table, the sensor bias, settings errors."""
+import numpy as np
+import pytest
+
+from pam_controller.closed_loop import run_closed_loop
+from pam_controller.feasibility import ClippedReference, InfeasibleReference, apply_policy, check_feasibility
+from pam_controller.feedforward import make_feedforward
+from pam_controller.quantise import TapSigmaDelta
+from pam_controller.references import Sine, Steps
+from pam_controller.tracker import TrackerSettings, build_tracker, sensor_bias
+from pam_model.params import load_params, scaled
+
+P = load_params()
+
+
+@pytest.fixture(scope="module")
+def default_runs():
+    """FF+FB and FF-only on the default 1 Hz sine, 4 s each, with sensor noise."""
+    runs = {}
+    for name, settings in {"ours": TrackerSettings(), "ffonly": TrackerSettings(feedback="none"),
+                           "pid": TrackerSettings(feedforward="none", feedback="pid")}.items():
+        tracker = build_tracker(settings, P)
+        runs[name] = (tracker, run_closed_loop(P, tracker, 4.0, sensor_noise=0.003, seed=5))
+    return runs
+
+
+def test_default_tracker_meets_the_target_in_process(default_runs):
+    tracker, run = default_runs["ours"]
+    assert run.rms_error(2.0) < 0.2e-3                      # <= 1 % of the 2 cm peak-to-peak
+    assert np.all((run.setpoint >= 0.0) & (run.setpoint <= 6e5))
+    # every published setpoint is exactly a tap's pressure (the noise-shaped quantiser)
+    taps = {P.valve.pressure_for_tap(t) for t in range(P.valve.max_tap() + 1)}
+    assert set(np.unique(run.setpoint)) <= taps
+
+
+def test_baselines_are_far_worse(default_runs):
+    ours = default_runs["ours"][1].rms_error(2.0)
+    assert default_runs["pid"][1].rms_error(2.0) > 5.0 * ours
+    thesis = build_tracker(TrackerSettings(feedforward="thesis", feedback="none"), P)
+    assert thesis.feedforward.saturated_fraction == 1.0     # the published inverse is beyond 6 bar throughout
+    assert run_closed_loop(P, thesis, 2.0).rms_error(1.0) > 3.0 * ours
+
+
+def test_feedback_and_learning_handle_a_20_percent_model_error():
+    model = scaled(P, 0.8)
+    ffonly = build_tracker(TrackerSettings(feedback="none"), model)
+    learning = build_tracker(TrackerSettings(ilc=True), model)
+    rms_ff = run_closed_loop(P, ffonly, 3.0, sensor_noise=0.003).rms_error(2.0)
+    run = run_closed_loop(P, learning, 9.0, sensor_noise=0.003)
+    assert run.rms_error(8.0) < 0.3 * rms_ff
+    assert run.rms_error(8.0) < 0.6 * run.rms_error(1.0, 2.0)   # learning improved on period 2
+    assert not learning.ilc.frozen
+
+
+def test_feedforward_modes_stay_in_the_valve_range():
+    reference = Sine(1.0)
+    for mode in ("nonlinear", "thesis", "none"):
+        table = make_feedforward(mode, P, reference, 6e5)
+        assert np.all((table.command >= 0.0) & (table.command <= 6e5))
+        assert table(0.25) == pytest.approx(table(1.25))     # periodic lookup
+    with pytest.raises(ValueError, match="unknown feedforward"):
+        make_feedforward("magic", P, reference, 6e5)
+
+
+def test_feasibility_clips_refuses_or_warns():
+    too_high = Sine(period=1.0, amplitude=0.01, offset=0.045)
+    report = check_feasibility(P, too_high, 6e5)
+    assert report.stroke_violation and "reaches only" in report.problems[0]
+    clipped = apply_policy(too_high, report, "clip")
+    assert isinstance(clipped, ClippedReference)
+    assert clipped.extent()[1] <= report.contraction_range[1] + 1e-12
+    with pytest.raises(InfeasibleReference, match="reaches only"):
+        apply_policy(too_high, report, "refuse")
+    assert apply_policy(too_high, report, "warn") is too_high
+    fast = check_feasibility(P, Sine(period=0.2), 6e5)
+    assert any("bandwidth" in p for p in fast.problems) and any("slew" in p for p in fast.problems)
+    assert check_feasibility(P, Sine(period=1.0), 6e5).ok
+    assert any("ideal steps" in p for p in check_feasibility(P, Steps(period=2.0), 6e5).problems)
+
+
+def test_quantised_setpoints_are_tap_pressures_the_receiver_keeps():
+    quantiser = TapSigmaDelta(P.valve)
+    for pressure in np.linspace(0.0, 7e5, 2001):
+        sent = quantiser.quantise(pressure)
+        assert sent == P.valve.pressure_for_tap(P.valve.tap_for_pressure(sent))
+        assert sent <= P.valve.max_pressure
+
+
+def test_sensor_bias_is_about_half_an_adc_step():
+    bias = sensor_bias(P, Sine(1.0))
+    step = 0.025 * 5.0 / 1024                                  # m per ADC count with the default calibration
+    assert -0.75 * step < bias < -0.3 * step
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match="feedback must be one of"):
+        TrackerSettings(feedback="magic")
+    with pytest.raises(ValueError, match="max_pressure"):
+        TrackerSettings(max_pressure=-1.0)
+    with pytest.raises(ValueError, match="feasibility"):
+        TrackerSettings(feasibility="maybe")
+    with pytest.raises(ValueError, match="periodic"):
+        build_tracker(TrackerSettings(ilc=True), P, reference=_one_shot())
+
+
+def _one_shot():
+    from pam_controller.references import CsvProfile
+    return CsvProfile(period=None, times=(0.0, 1.0, 2.0, 3.0), values=(0.01, 0.015, 0.02, 0.025))
+
+
+def test_feedback_does_not_fight_the_regulators_slew_limit():
+    # a 2 Hz sine needs ~26 bar/s, above the 20 bar/s slew: the feedforward saturates in rate;
+    # an observer fed the raw command deviation took that for a disturbance (8.8 mm RMS)
+    settings = {"reference": "sine", "period": 0.5}
+    ffonly = build_tracker(TrackerSettings(feedback="none", **settings), P)
+    ours = build_tracker(TrackerSettings(**settings), P)
+    rms_ff = run_closed_loop(P, ffonly, 3.0, sensor_noise=0.003).rms_error(2.0)
+    rms_ours = run_closed_loop(P, ours, 3.0, sensor_noise=0.003).rms_error(2.0)
+    assert rms_ours < 2.5 * rms_ff
