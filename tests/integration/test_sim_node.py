@@ -140,7 +140,7 @@ def test_sensor_topics_and_step_response_match_the_batch_simulator(ros_process, 
     assert abs(measured - final) < 0.5e-3   # quantised by the 10-bit ADC, rate-free at rest
     pressures = [m.fluid_pressure for m in rec["/muscle/pressure"]]
     assert max(pressures) <= valve.pressure_for_tap(tap) + 1.0
-    # stamps: /joint_states in wall time of the sample, /sim/joint_states in simulated time
+    # stamps: both in simulated time (epoch-based), which keeps up with the wall clock
     wall_now = time.time()
     assert abs(sim_seconds(rec["/joint_states"][-1].header.stamp, 0) - wall_now) < 5.0
     assert np.all(np.diff(t_live) > 0)

@@ -9,6 +9,7 @@ All pressures are gauge pascals.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -60,10 +61,7 @@ class ValveChain:
 
     def max_tap(self) -> int:
         """Highest tap whose pressure does not exceed max_pressure."""
-        tap = self.top_tap
-        while tap > 0 and self.pressure_for_tap(tap) > self.max_pressure + 1e-9:
-            tap -= 1
-        return tap
+        return _max_tap(self)
 
     def tap_for_pressure(self, pressure: float) -> int:
         """Nearest tap to a pressure setpoint, clamped to [0, max_tap()].
@@ -77,6 +75,15 @@ class ValveChain:
         volts = (current - self.current_at_zero_volts) / self.current_per_volt
         tap = round(volts * self.top_tap / self.wiper_full_scale)
         return int(min(max(tap, 0), self.max_tap()))
+
+
+@functools.lru_cache(maxsize=64)
+def _max_tap(chain: ValveChain) -> int:
+    # cached per (frozen, hashable) chain: tap_for_pressure runs on every setpoint
+    tap = chain.top_tap
+    while tap > 0 and chain.pressure_for_tap(tap) > chain.max_pressure + 1e-9:
+        tap -= 1
+    return tap
 
 
 DEFAULT_VALVE = ValveChain()

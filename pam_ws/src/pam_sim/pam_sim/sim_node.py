@@ -4,9 +4,12 @@ A dedicated physics thread (``pam_sim.realtime.DeadlineLoop``) steps pam_model's
 ``Plant`` at ``physics_rate`` on absolute deadlines and publishes from the same
 thread, so every sample is taken and stamped at its own physics tick:
 
-- at ``sensor_rate``: ``/muscle/contraction``, ``/joint_states`` (measured, stamped
-  with the wall time of the sample), ``/sim/joint_states`` (truth, stamped with
-  simulated time: wall time at start + simulated seconds);
+- at ``sensor_rate``: ``/muscle/contraction``, ``/joint_states`` (measured) and
+  ``/sim/joint_states`` (truth), both stamped with the time the sample was taken
+  in the simulated world: wall time at start + simulated seconds. Locked to the
+  wall clock, that is the wall time of the tick; when a starved thread runs a
+  tick late, the stamp still says when the plant was in that state, so a
+  tracker evaluates its reference at the right instant;
 - at ``state_rate``: ``/muscle/pressure`` (true, stamped with simulated time) and
   ``/valve/current_command``;
 - at ``clock_rate`` when ``publish_clock``: ``/clock``.
@@ -175,11 +178,12 @@ class SimNode(Node):
         if self._sensor_div.fires(k):
             s = core.sample()
             self.pub_contraction.publish(Float64(data=s.contraction))
+            stamp = messages.stamp_from_ns(sim_ns)
             self.pub_joint_states.publish(messages.joint_state(
-                messages.stamp_from_ns(time.time_ns()), s.contraction, s.contraction_rate,
+                stamp, s.contraction, s.contraction_rate,
                 s.elbow_angle, s.elbow_rate))
             self.pub_truth.publish(messages.joint_state(
-                messages.stamp_from_ns(sim_ns), s.true_contraction, s.true_contraction_rate,
+                stamp, s.true_contraction, s.true_contraction_rate,
                 s.true_elbow_angle, s.true_elbow_rate))
         if self._state_div.fires(k):
             self.pub_pressure.publish(messages.fluid_pressure(core.plant.pressure, messages.stamp_from_ns(sim_ns)))
