@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -196,7 +197,21 @@ class Player:
         while not self._stop.is_set():
             if self.play_once() == 0 or not self.options.loop:
                 break
+        self.wait_for_delivery()
         return self.published
+
+    def wait_for_delivery(self, timeout: float = 2.0) -> bool:
+        """Wait (bounded) until reliable subscribers acknowledged what was published.
+
+        Without it the last messages can still sit in the DDS writer's history
+        when the process exits, and a subscriber never gets them.
+        """
+        deadline = time.monotonic() + timeout
+        done = True
+        for publisher in (p for p in self._publishers.values() if p is not None):
+            left = max(0.0, deadline - time.monotonic())
+            done = publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
+        return done
 
 
 def build_parser(prog: str = "pam bag play") -> argparse.ArgumentParser:
