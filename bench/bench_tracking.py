@@ -98,13 +98,11 @@ def node_rows(quick: bool) -> list[dict]:
         result = run_nodes(MODES[mode], duration)
         rms[mode] = result.rms_error(settle)
         print(f"  nodes {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s "
-              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms, "
-              f"stamp-vs-sim-time skew p99 {np.percentile(np.abs(result.clock_skew), 99) * 1e3:.1f} ms)", flush=True)
-        if mode == "ours":
-            skew = result.clock_skew
+              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)",
+              flush=True)
     latency = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
-    note = ("real nodes, 1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up "
-            f"transient; sim stamp skew p99 {np.percentile(np.abs(skew), 99) * 1e3:.1f} ms in the ours run")
+    note = ("real nodes (pam run pam_sim sim + pam run pam_controller tracker, recorded by pam_bag recorder), "
+            "1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up transient")
     ours = rms["ours"]
     return [
         row("tracking_rms_ours_pct", pct(ours), "% of p-p", "pid (nodes, same run)", pct(rms["pid"]),
@@ -118,8 +116,8 @@ def node_rows(quick: bool) -> list[dict]:
             notes="thesis IBC as published (1/G harmonic inverse, bar), saturated to 0..6 bar, no feedback"),
         row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
             float(np.percentile(latency, 50) * 1e3), target="<= 2",
-            notes="sample stamp to the setpoint's arrival in the bench process (one extra DDS hop), separate "
-                  "run subscribing to the setpoints only; includes this process's own scheduling"),
+            notes="sample stamp to the setpoint's arrival at the recorder (one extra DDS hop beyond the sim), "
+                  "separate run recording the setpoints only (receive time stamped by the middleware on arrival)"),
     ]
 
 

@@ -1,9 +1,10 @@
 """Real-node tracking runs for bench_tracking: `pam run pam_sim sim` + `pam run pam_controller tracker`.
 
-The bench process subscribes to /joint_states (the measured samples, stamped
-with their sample time), /sim/joint_states (the ground truth of the same ticks,
-published right after each sample by the same thread: paired by order),
-/muscle/pressure_setpoint (stamped with the sample it answers: latency) and
+The run is recorded with `pam_bag recorder` (the bench process subscribes to
+nothing, so it adds no rclpy callbacks to the two cores): /sim/joint_states
+(ground truth, stamped with the sample's simulated time, the same stamp as the
+/joint_states sample the tracker answered), /muscle/pressure_setpoint (stamped
+with the sample it answers; the recorder's receive time gives the latency) and
 /diagnostics (the tracker's ``reference_start_ns``). The reference the tracker
 followed is rebuilt from the sample stamps with the same ``Reference`` class,
 so the error is measured on ground truth at every sample.
@@ -15,6 +16,7 @@ import os
 import random
 import signal
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,11 +62,10 @@ def stop(proc):
 
 @dataclass
 class NodeRun:
-    t: np.ndarray            # s since the reference start, per sample
+    t: np.ndarray            # s since the reference start, per ground-truth sample
     truth: np.ndarray        # m
     reference: np.ndarray    # m
-    latency: np.ndarray      # s, sample stamp -> setpoint received here
-    clock_skew: np.ndarray   # s, sample stamp (wall) minus simulated time stamp of the same tick
+    latency: np.ndarray      # s, sample stamp -> setpoint received by the recorder
     setpoints: int
     samples: int
 
@@ -73,22 +74,51 @@ class NodeRun:
         return float(np.sqrt(np.mean((self.reference[window] - self.truth[window]) ** 2)))
 
 
+def _wait_for(path: Path, text: bytes, proc, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while text not in path.read_bytes():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{what}: " + path.read_text(errors="replace")[-2000:])
+        time.sleep(0.05)
+
+
+def read_run(bag: Path):
+    """(reference start ns, [(stamp ns, truth m)], [(stamp ns, receive ns)]) from a recorded run."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from pam_ros.messages import ns_from_stamp
+
+    start_ns, truth, setpoints = None, [], []
+    with open(bag, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
+            if channel.topic == "/sim/joint_states":
+                truth.append((ns_from_stamp(msg.header.stamp), msg.position[0]))
+            elif channel.topic == "/muscle/pressure_setpoint":
+                setpoints.append((ns_from_stamp(msg.header.stamp), message.log_time))
+            elif channel.topic == "/diagnostics" and start_ns is None:
+                for status in msg.status:
+                    if status.name == "tracker: control":
+                        value = int({kv.key: kv.value for kv in status.values}.get("reference_start_ns", "-1"))
+                        if value > 0:
+                            start_ns = value
+    if start_ns is None:
+        raise RuntimeError(f"{bag}: the tracker never reported its reference start")
+    return start_ns, truth, setpoints
+
+
 def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = None, log_dir: Path | None = None,
               reference=None, latency_only: bool = False):
-    """Run sim + tracker for ``duration`` s of tracking; see the module docstring.
+    """Run sim + tracker for ``duration`` s of tracking, recorded by `pam_bag recorder`.
 
-    ``latency_only``: subscribe to the setpoints alone (less load on this
-    process, so its own scheduling adds less to the latency figure) and
-    return the latencies (s) as an array.
+    The bench process itself subscribes to nothing: the project's recorder (the
+    cheapest subscriber here, measured in bench_recorder) writes
+    /sim/joint_states, /muscle/pressure_setpoint and /diagnostics to an MCAP
+    file, analysed after the run. ``latency_only``: record the setpoints and
+    diagnostics alone and return the latencies (s) as an array.
     """
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.node import Node
-    from rclpy.qos import QoSProfile
-    from sensor_msgs.msg import FluidPressure, JointState
-
     from pam_controller.references import make_reference
-    from pam_ros.messages import ns_from_stamp
 
     if reference is None:
         reference = make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
@@ -97,10 +127,10 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
     domain, lock = claim_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    log_dir = log_dir or Path("/tmp")
+    log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-tracking-"))
     sim_args = {"sensor_noise": 0.003, "seed": 7, **(sim_params or {})}
+    topics = ["/muscle/pressure_setpoint", "/diagnostics"] + ([] if latency_only else ["/sim/joint_states"])
+    bag = log_dir / f"run_{time.time_ns()}.mcap"
 
     def ros_args(params):
         out = ["--ros-args"]
@@ -108,74 +138,36 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
             out += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
         return out
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = Node(f"bench_tracking_{os.getpid()}", context=context)
-    samples, truth, setpoints, start_ns = [], [], [], []
-    qos = QoSProfile(depth=2000)
-    if not latency_only:
-        node.create_subscription(JointState, "/joint_states", lambda m: samples.append(ns_from_stamp(m.header.stamp)),
-                                 qos)
-    truth_stamps = []
-
-    def on_truth(msg):
-        truth.append(msg.position[0])
-        truth_stamps.append(ns_from_stamp(msg.header.stamp))
-    if not latency_only:
-        node.create_subscription(JointState, "/sim/joint_states", on_truth, qos)
-    node.create_subscription(FluidPressure, "/muscle/pressure_setpoint",
-                             lambda m: setpoints.append((ns_from_stamp(m.header.stamp), time.time_ns())), qos)
-
-    def on_diag(msg):
-        for status in msg.status:
-            if status.name == "tracker: control":
-                value = {kv.key: kv.value for kv in status.values}.get("reference_start_ns", "-1")
-                if int(value) > 0:
-                    start_ns.append(int(value))
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    with open(log_dir / "bench_tracker.log", "wb") as tlog, open(log_dir / "bench_sim.log", "wb") as slog:
-        tracker = start(["pam_controller", "tracker", *ros_args(tracker_params)], env, tlog)
-        sim = None
-        try:
+    logs = {name: log_dir / f"bench_{name}.log" for name in ("recorder", "tracker", "sim")}
+    procs = {}
+    try:
+        with open(logs["recorder"], "wb") as rlog, open(logs["tracker"], "wb") as tlog, \
+                open(logs["sim"], "wb") as slog:
+            procs["recorder"] = start(["pam_bag", "recorder", "-o", str(bag), *topics], env, rlog)
+            procs["tracker"] = start(["pam_controller", "tracker", *ros_args(tracker_params)], env, tlog)
             # the tracker builds its tables first; start the sim once it is up, so the run starts at rest
-            deadline = time.monotonic() + 60
-            while b"ready" not in (log_dir / "bench_tracker.log").read_bytes():
-                if tracker.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("tracker did not start: " + (log_dir / "bench_tracker.log").read_text())
-                time.sleep(0.1)
-            sim = start(["pam_sim", "sim", *ros_args(sim_args)], env, slog)
-            deadline = time.monotonic() + 60
-            while not start_ns and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-            if not start_ns:
-                raise RuntimeError("no tracking started: " + (log_dir / "bench_tracker.log").read_text())
-            end = time.monotonic() + duration
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            if sim is not None:
-                stop(sim)
-            stop(tracker)
-            executor.shutdown()
-            node.destroy_node()
-            context.try_shutdown()
-            lock.close()
+            _wait_for(logs["tracker"], b"ready", procs["tracker"], 60, "tracker did not start")
+            _wait_for(logs["recorder"], b"subscribed to /muscle/pressure_setpoint", procs["recorder"], 30,
+                      "recorder did not subscribe")
+            procs["sim"] = start(["pam_sim", "sim", *ros_args(sim_args)], env, slog)
+            _wait_for(logs["tracker"], b"samples arriving", procs["tracker"], 60, "no tracking started")
+            time.sleep(duration)
+    finally:
+        for name in ("sim", "tracker", "recorder"):   # recorder last: it finishes the file cleanly
+            if name in procs:
+                stop(procs[name])
+        lock.close()
+    start_ns, truth, setpoints = read_run(bag)
     if latency_only:
-        settled = start_ns[0] + 1_000_000_000    # steady state: skip the first second (discovery, warm-up)
+        settled = start_ns + 1_000_000_000    # steady state: skip the first second (discovery, warm-up)
         return np.array([(received - stamp) * 1e-9 for stamp, received in setpoints if stamp >= settled])
-    n = min(len(samples), len(truth))
-    if n < 100:
-        raise RuntimeError(f"only {n} samples received")
-    if abs(len(samples) - len(truth)) > 2:
-        raise RuntimeError(f"lost messages: {len(samples)} samples vs {len(truth)} truths: cannot pair them")
-    stamps = np.array(samples[:n], dtype=np.int64)
-    t = (stamps - start_ns[0]) * 1e-9
+    if len(truth) < 100:
+        raise RuntimeError(f"only {len(truth)} ground-truth samples recorded in {bag}")
+    stamps = np.array([stamp for stamp, _ in truth], dtype=np.int64)
+    positions = np.array([x for _, x in truth])
+    t = (stamps - start_ns) * 1e-9
     keep = t >= 0.0
     reference_x = np.asarray(reference.sample(t[keep])[0], float)
     answered = dict(setpoints)
     latency = np.array([(answered[s] - s) * 1e-9 for s in stamps[keep] if s in answered])
-    skew = (stamps - np.array(truth_stamps[:n], dtype=np.int64)) * 1e-9
-    return NodeRun(t[keep], np.array(truth[:n])[keep], reference_x, latency, skew[keep] - skew[keep][0],
-                   len(setpoints), n)
+    return NodeRun(t[keep], positions[keep], reference_x, latency, len(setpoints), len(truth))

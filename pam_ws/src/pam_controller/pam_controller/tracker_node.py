@@ -14,6 +14,7 @@ Parameters: see the package README.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 
@@ -24,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
+from pam_ros.subscription_thread import SubscriptionThread
 
 QOS_DEPTH = 10
 SAMPLE_QOS_DEPTH = 1
@@ -122,9 +124,9 @@ class TrackerNode(Node):
         self.pub_feedforward = self.create_publisher(FluidPressure, "/tracker/feedforward", QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "/tracker/feedback", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
-        # keep-last 1 on our side (reliable, volatile: matches the contract's publishers): a
-        # tracker that fell behind answers the newest sample instead of working off a backlog
-        self.create_subscription(JointState, "/joint_states", self._on_sample, SAMPLE_QOS_DEPTH)
+        # Samples and the timers below run on different threads: one lock keeps a
+        # watchdog interrupt from landing in the middle of a control step.
+        self._lock = threading.Lock()
         self.start_stamp_ns: int | None = None
         self.last_sample_wall = None        # monotonic s of the last valid sample
         self.last_t = -math.inf
@@ -139,6 +141,12 @@ class TrackerNode(Node):
         self.loop_rate = 0.0
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        # Each sample is answered on a thread of its own, not through the executor (whose
+        # per-callback overhead was a third of the 2 ms budget at 500 Hz). Keep-last 1 on our
+        # side (reliable, volatile: matches the contract's publishers): a tracker that fell
+        # behind answers the newest sample instead of working off a backlog.
+        self._samples = SubscriptionThread(self, JointState, "/joint_states", SAMPLE_QOS_DEPTH,
+                                           self._on_sample, suffix="samples").start()
         for problem in self.feasibility.problems:
             self.get_logger().warning(f"reference feasibility ({cfg['feasibility']}): {problem}")
         self.get_logger().info(
@@ -183,6 +191,10 @@ class TrackerNode(Node):
         self.last_rejection = reason
 
     def _on_sample(self, msg: JointState) -> None:
+        with self._lock:
+            self._answer(msg)
+
+    def _answer(self, msg: JointState) -> None:
         started = time.perf_counter()
         try:
             index = list(msg.name).index("muscle")
@@ -219,6 +231,10 @@ class TrackerNode(Node):
 
     # --- watchdog ---------------------------------------------------------------
     def _watchdog(self) -> None:
+        with self._lock:
+            self._check_samples()
+
+    def _check_samples(self) -> None:
         now = time.monotonic()
         stale = self.last_sample_wall is None or now - self.last_sample_wall > self.watchdog_timeout
         if not stale:
@@ -271,6 +287,11 @@ class TrackerNode(Node):
         }
         status = messages.diagnostic_status("tracker: control", level, message, values)
         self.pub_diagnostics.publish(messages.diagnostic_array(messages.stamp_from_ns(time.time_ns()), status))
+
+
+    def shutdown(self) -> None:
+        """Stop taking samples before the node's publishers go away."""
+        self._samples.stop()
 
 
 def _percentile(values, q: float) -> float:

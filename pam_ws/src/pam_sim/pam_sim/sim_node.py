@@ -35,6 +35,7 @@ from pam_model.plant import Plant
 from pam_model.sensor import HallSensor
 from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
+from pam_ros.subscription_thread import SubscriptionThread
 
 from pam_sim.node_params import read_parameters
 from pam_sim.realtime import DeadlineLoop, RateDivider, validate_rate
@@ -75,7 +76,10 @@ class SimNode(Node):
         self.pub_current = self.create_publisher(Float64, "/valve/current_command", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_clock = self.create_publisher(Clock, "/clock", QOS_DEPTH) if cfg["publish_clock"] else None
-        self.create_subscription(FluidPressure, "/muscle/pressure_setpoint", self._on_setpoint, QOS_DEPTH)
+        # setpoints are taken on a thread of their own, not through the executor (whose
+        # per-callback overhead costs more than the physics at 500 setpoints/s)
+        self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", QOS_DEPTH,
+                                             self._on_setpoint, suffix="setpoints").start()
         self.create_timer(1.0, self._publish_diagnostics)
 
         self._epoch_ns = time.time_ns()  # wall time of simulated t = 0
@@ -193,6 +197,7 @@ class SimNode(Node):
 
     def shutdown(self) -> None:
         """Stop the physics thread before the node's publishers go away."""
+        self._setpoints.stop()
         self._loop.stop()
         self._thread.join(timeout=2.0)
 
