@@ -18,6 +18,9 @@ class FakePublisher:
     def get_subscription_count(self):
         return 1
 
+    def wait_for_all_acked(self, timeout):
+        return True
+
     def publish(self, data):
         assert isinstance(data, bytes)
         self.node.sent.append((time.monotonic(), self.topic_name, data))

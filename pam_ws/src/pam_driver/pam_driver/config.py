@@ -78,6 +78,8 @@ class DriverConfig:
     shutdown_ramp_time: float  # s, 0 = vent at once
     reconnect_backoff_max: float  # s
     diagnostics_period: float  # s
+    max_contraction_rate: float  # m/s, a frame implying a faster motion is rejected
+    jump_tolerance: float      # m, noise and ADC steps allowed between two frames
 
     @classmethod
     def from_values(cls, values: dict, rig: Rig) -> "DriverConfig":
@@ -86,7 +88,7 @@ class DriverConfig:
         ``values`` holds ``port``, ``baud``, ``protocol``, ``calibration``,
         ``max_pressure``, ``valve.<field>`` for VALVE_FIELDS, ``watchdog_timeout``,
         ``rate_filter_cutoff``, ``shutdown_ramp_time``, ``reconnect_backoff_max``,
-        ``diagnostics_period``.
+        ``diagnostics_period``, ``max_contraction_rate``, ``jump_tolerance``.
         """
         port = values["port"]
         if not isinstance(port, str) or not port:
@@ -129,7 +131,9 @@ class DriverConfig:
                    rate_filter_cutoff=_number("rate_filter_cutoff", values["rate_filter_cutoff"]),
                    shutdown_ramp_time=ramp_time,
                    reconnect_backoff_max=_number("reconnect_backoff_max", values["reconnect_backoff_max"]),
-                   diagnostics_period=_number("diagnostics_period", values["diagnostics_period"]))
+                   diagnostics_period=_number("diagnostics_period", values["diagnostics_period"]),
+                   max_contraction_rate=_number("max_contraction_rate", values["max_contraction_rate"]),
+                   jump_tolerance=_number("jump_tolerance", values["jump_tolerance"]))
 
 
 def default_values(rig: Rig) -> dict:
@@ -145,6 +149,9 @@ def default_values(rig: Rig) -> dict:
         "shutdown_ramp_time": 0.3,
         "reconnect_backoff_max": 1.0,
         "diagnostics_period": 1.0,
+        # the plant's fastest step response (0 -> 7 bar) contracts at 0.19 m/s: 0.5 m/s is no real motion
+        "max_contraction_rate": 0.5,
+        "jump_tolerance": 1.0e-3,
     }
     for field in VALVE_FIELDS:
         value = getattr(rig.valve, field)

@@ -29,9 +29,10 @@ from pam_driver import codec
 from pam_driver.config import RATED_PRESSURE, ConfigError, DriverConfig, default_values, rig_defaults
 from pam_model.params import DEFAULT_SET
 from pam_driver.safety import SetpointRejected, Watchdog, safe_command, shutdown_ramp, valve_command_for_setpoint
-from pam_driver.sensing import SensorConverter
+from pam_driver.sensing import PlausibilityGate, SensorConverter
 from pam_driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
 from pam_ros import messages
+from pam_ros.subscription_thread import SubscriptionThread
 from pam_ros.node_main import ParameterError, main_for
 
 READ_TIMEOUT = 0.05       # s: how long the reader waits before checking for shutdown
@@ -52,6 +53,8 @@ class DriverNode(Node):
         self.link = SerialLink(cfg.port, cfg.baud)
         self.parser = codec.FrameParser(cfg.protocol)
         self.converter = SensorConverter(cfg.hall, cfg.geometry, cfg.rate_filter_cutoff)
+        # no checksum on the wire: a corrupted digit can leave a well-formed frame with a false value
+        self.plausibility = PlausibilityGate(cfg.max_contraction_rate, cfg.jump_tolerance, 1.0 / self.line_limit)
         self.watchdog = Watchdog(cfg.watchdog_timeout)
         self.backoff = ReconnectBackoff(maximum=cfg.reconnect_backoff_max)
 
@@ -82,8 +85,12 @@ class DriverNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.commands_enabled:
             self.current_pub = self.create_publisher(Float64, "/valve/current_command", 10)
-            self.create_subscription(FluidPressure, "/muscle/pressure_setpoint", self._on_setpoint, 10)
+            # taken on a thread of its own, not through the executor: setpoint to T### is
+            # on the latency budget (the callback already locks what it shares)
+            self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", 10,
+                                                 self._on_setpoint, suffix="setpoints").start()
         else:
+            self._setpoints = None
             self.current_pub = None
             self.get_logger().warning("protocol v1 (seed firmware): publishing sensor data only; "
                                       "setpoints are not subscribed and the valve cannot be commanded")
@@ -145,6 +152,7 @@ class DriverNode(Node):
         self.backoff.reset()
         self.parser.reset()
         self.converter.reset()
+        self.plausibility.reset()
         with self._state_lock:
             self.watchdog.arm(time.monotonic())
             self._connects += 1
@@ -172,16 +180,29 @@ class DriverNode(Node):
         frames = self.parser.feed(data)
         if not frames:
             return
-        stamp = arrival.to_msg()
-        arrival_s = arrival.nanoseconds * 1e-9
-        for frame in frames:
+        # One read can hold several frames. The last one ended at `arrival`; each earlier
+        # one at least a line frame time before the next, so each gets its own stamp
+        # (a tracker rejects samples whose stamp does not advance).
+        frame_ns = round(1e9 / self.line_limit)
+        last = len(frames) - 1
+        credible = 0
+        for index, frame in enumerate(frames):
+            frame_arrival_ns = arrival.nanoseconds - (last - index) * frame_ns
+            arrival_s = frame_arrival_ns * 1e-9
+            contraction = self.config.hall.contraction_for_millivolts(frame.millivolts)
+            if not self.plausibility.accept(arrival_s, contraction, frame.counter):
+                continue  # well-formed but a jump no muscle makes: a corrupted digit, not a measurement
+            credible += 1
             sample = self.converter.convert(arrival_s, frame.millivolts)
             self.contraction_pub.publish(messages.float64(sample.contraction))
-            self.joint_pub.publish(messages.joint_state(stamp, sample.contraction, sample.contraction_rate,
-                                                        sample.elbow_angle, sample.elbow_rate))
+            self.joint_pub.publish(messages.joint_state(messages.stamp_from_ns(frame_arrival_ns), sample.contraction,
+                                                        sample.contraction_rate, sample.elbow_angle,
+                                                        sample.elbow_rate))
             self._latencies_ns.append(time.perf_counter_ns() - arrival_perf_ns)
             if not sample.in_reach:
                 self._out_of_reach += 1
+        if not credible:
+            return
         with self._state_lock:
             recovered = self.watchdog.frame(time.monotonic())
             self._applied_tap = frames[-1].tap
@@ -293,6 +314,7 @@ class DriverNode(Node):
                 "saturated_setpoints": self._saturated, "held_setpoints": self._held,
                 "write_errors": self._write_errors, "connects": self._connects,
                 "out_of_reach_frames": self._out_of_reach,
+                "implausible_frames": self.plausibility.rejected,
                 "max_pressure": self.config.valve.max_pressure, "max_tap": self.config.valve.max_tap(),
             }
             warn = now < self._warn_until
@@ -324,6 +346,8 @@ class DriverNode(Node):
     # --- shutdown -----------------------------------------------------------------
     def shutdown(self) -> None:
         """Stop reading, ramp the valve to tap 0, send ``V``, close the port."""
+        if self._setpoints is not None:
+            self._setpoints.stop()  # no setpoint may overtake the ramp below
         self._stop.set()
         self._reader.join(timeout=2.0)
         if self.commands_enabled:

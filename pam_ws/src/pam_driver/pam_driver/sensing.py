@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 
+from pam_driver.codec import COUNTER_MODULUS
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallCalibration
 
@@ -56,6 +57,66 @@ class RateFilter:
         self.rate += (1.0 - math.exp(-dt / self.time_constant)) * (raw - self.rate)
         self._last_time, self._last_value = time_s, value
         return self.rate
+
+
+class PlausibilityGate:
+    """Rejects a contraction that moved faster than the muscle can since the last accepted one.
+
+    The frame has no checksum: a corrupted digit can leave a well-formed frame
+    (``A2495`` read as ``A2195``: 7.5 mm off). Such a value is not what the PIC
+    measured, so it must not be published. A value is accepted when
+
+        |x - x_last| <= max_rate * elapsed + tolerance
+
+    with ``x_last`` the last accepted value. ``elapsed`` is the time between
+    their arrivals, at least one frame time (frames read in one burst share an
+    arrival time); with the v2 frame counter it is at most the frames counted
+    since, times the frame time, so a reader that was held up for a while
+    does not widen the allowance for the frames it then reads at once.
+    Allowances grow with every frame since the last accepted value, so after
+    a gap or a run of rejections any value is accepted again: the gate cannot
+    lock the driver out of a real motion.
+
+    Parameters
+    ----------
+    max_rate : float
+        Fastest credible contraction rate, m/s (well above the muscle's).
+    tolerance : float
+        Allowance for noise and ADC steps between two frames, m.
+    frame_time : float
+        Shortest time between two frames (one frame on the line), s.
+    """
+
+    def __init__(self, max_rate: float, tolerance: float, frame_time: float):
+        for name, value in (("max_rate", max_rate), ("tolerance", tolerance), ("frame_time", frame_time)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"plausibility gate {name} must be > 0, got {value!r}")
+        self.max_rate = max_rate
+        self.tolerance = tolerance
+        self.frame_time = frame_time
+        self.rejected = 0
+        self._last: tuple[float, float, int | None] | None = None
+
+    def reset(self) -> None:
+        """Forget the last value (a new connection: the first frame is taken as it is)."""
+        self._last = None
+
+    def accept(self, time_s: float, contraction: float, counter: int | None = None) -> bool:
+        """True if ``contraction`` (m) arriving at ``time_s`` (s) is credible; remembers it if so.
+
+        ``counter`` is the v2 frame counter (modulo ``COUNTER_MODULUS``), None in v1.
+        """
+        if self._last is not None:
+            last_time, last_value, last_counter = self._last
+            elapsed = max(time_s - last_time, self.frame_time)
+            if counter is not None and last_counter is not None:
+                frames = (counter - last_counter) % COUNTER_MODULUS or 1   # a repeat: firmware restart
+                elapsed = min(elapsed, frames * self.frame_time)
+            if abs(contraction - last_value) > self.max_rate * elapsed + self.tolerance:
+                self.rejected += 1
+                return False
+        self._last = (time_s, contraction, counter)
+        return True
 
 
 @dataclass(frozen=True)

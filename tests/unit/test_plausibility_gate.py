@@ -1,0 +1,61 @@
+"""pam_driver.sensing.PlausibilityGate: well-formed frames that imply an impossible jump are not published."""
+import math
+
+import pytest
+
+from pam_driver.config import ConfigError, DriverConfig, default_values, rig_defaults
+from pam_driver.sensing import PlausibilityGate
+from pam_model.sensor import HallCalibration
+
+FRAME = 170 / 115200   # s, one frame on the line at 115200 baud
+
+
+def test_a_corrupted_digit_is_rejected_and_real_motion_passes():
+    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
+    hall = HallCalibration()
+    assert gate.accept(0.0, hall.contraction_for_millivolts(3000))
+    # 3000 -> 3400 mV (a hundreds digit hit): 10 mm in one frame time
+    assert not gate.accept(FRAME, hall.contraction_for_millivolts(3400))
+    # the next true frames, a few ADC steps on, still pass
+    assert gate.accept(2 * FRAME, hall.contraction_for_millivolts(3004))
+    assert gate.accept(2 * FRAME, hall.contraction_for_millivolts(3008))   # same burst: one frame time assumed
+    assert gate.rejected == 1
+
+
+def test_the_allowance_grows_with_time_so_the_gate_never_locks_out():
+    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
+    assert gate.accept(0.0, 0.0)
+    # a first value that was wrong (or a real jump after a gap): accepted once enough time passed
+    assert not gate.accept(0.01, 0.02)
+    assert gate.accept(0.05, 0.02)           # 0.5 m/s * 0.05 s + 1 mm > 20 mm
+    gate.reset()
+    assert gate.accept(0.051, 0.05)          # after a reset the first value is taken as it is
+
+
+def test_the_frame_counter_bounds_the_allowance_of_a_late_burst():
+    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
+    assert gate.accept(0.0, 0.0, counter=998)
+    # the reader was held up 20 ms: by time, 11 mm would pass; the counter says one frame passed
+    assert not gate.accept(0.02, 0.0075, counter=999)
+    assert gate.accept(0.02, 0.0001, counter=0)             # wraps modulo 1000
+    # 10 ms later but 3 frames counted: 0.5 m/s * 3 * FRAME + 1 mm = 3.2 mm
+    assert not gate.accept(0.03, 0.005, counter=3)
+    assert gate.accept(0.03, 0.003, counter=3)
+    # a corrupted counter cannot widen it beyond the arrival times (one frame time here)
+    assert not gate.accept(0.03, 0.006, counter=900)
+
+
+@pytest.mark.parametrize("args", [(0.0, 1e-3, FRAME), (0.5, -1.0, FRAME), (0.5, 1e-3, math.nan),
+                                  (math.inf, 1e-3, FRAME)])
+def test_bad_gate_settings_are_errors(args):
+    with pytest.raises(ValueError, match="plausibility gate"):
+        PlausibilityGate(*args)
+
+
+@pytest.mark.parametrize("name", ["max_contraction_rate", "jump_tolerance"])
+def test_driver_parameters_must_be_positive(name):
+    rig = rig_defaults()
+    config = DriverConfig.from_values(default_values(rig), rig)
+    assert config.max_contraction_rate == 0.5 and config.jump_tolerance == 1e-3
+    with pytest.raises(ConfigError, match=name):
+        DriverConfig.from_values(default_values(rig) | {name: 0.0}, rig)
