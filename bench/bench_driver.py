@@ -36,7 +36,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
 COMMAND = "make bench BENCH_ARGS=driver"
-TAG_CYCLE = 1024  # frames carry ADC count (frame number mod 1024): a receiver can tell which frame it got
+TAG_TOP = 1023  # frames carry ADC count pty_pic.tag_adc(frame number): a receiver can tell which frame it got
 
 
 def _isolate_dds() -> None:
@@ -151,7 +151,7 @@ class _PicProcess:
 
     def __init__(self, link: Path, rate: float):
         self.proc = subprocess.Popen([sys.executable, "-m", "pam_driver.pty_pic", str(link), "--rate", str(rate),
-                                      "--tag-cycle", str(TAG_CYCLE)],
+                                      "--tag-top", str(TAG_TOP)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
         if not line.startswith("ready"):
@@ -197,7 +197,7 @@ def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool)
             raise RuntimeError(f"driver published nothing: {log.read_text()[-2000:]}")
         time.sleep(0.5)  # let start-up transients settle
         frames = int(round(rate * duration))
-        recv0, t0 = len(listener.arrivals), time.monotonic()
+        recv0 = len(listener.arrivals)
         pic.ask(f"start {frames}")
         time.sleep(duration)
         listener.wait(lambda: len(listener.arrivals) - recv0 >= frames, 5.0)  # in flight, or a slow source
@@ -230,8 +230,11 @@ def _match_frame_latency(write_times_ns, first_frame, arrivals, calibration, mil
     Arrivals of frames sent before ``first_frame`` are skipped (their tags run ahead
     of the measured window), so only frames of the window are counted.
     """
+    from pam_driver.pty_pic import frames_with_tag
+
+    period = 2 * TAG_TOP
     tag_for_contraction = {}
-    for adc in range(TAG_CYCLE):
+    for adc in range(TAG_TOP + 1):
         x = float(calibration.contraction_for_millivolts(millivolts_for_adc(adc)))
         tag_for_contraction[round(x, 9)] = adc
     latencies = []
@@ -240,7 +243,8 @@ def _match_frame_latency(write_times_ns, first_frame, arrivals, calibration, mil
         adc = tag_for_contraction.get(round(contraction, 9))
         if adc is None:
             continue
-        frame = next_frame + (adc - next_frame) % TAG_CYCLE  # the first frame from next_frame with this tag
+        # the first frame from next_frame carrying this tag
+        frame = next_frame + min((phase - next_frame) % period for phase in frames_with_tag(adc, TAG_TOP))
         index = frame - first_frame
         if index >= len(write_times_ns):
             continue  # a frame from before the window: its tag wraps past the end

@@ -175,6 +175,22 @@ class PtyPic:
             time.sleep(0.01)
 
 
+def tag_adc(frame: int, top: int) -> int:
+    """ADC count that frame number ``frame`` carries in a tagged stream: a triangle 0..top..0.
+
+    A triangle, not a sawtooth: consecutive frames differ by one count, so the
+    stream is a motion the driver's plausibility gate accepts (a wrap from top to
+    0 would be a jump no muscle makes, and rightly dropped).
+    """
+    phase = frame % (2 * top)
+    return phase if phase <= top else 2 * top - phase
+
+
+def frames_with_tag(adc: int, top: int) -> tuple[int, ...]:
+    """Phases (frame mod 2*top) at which ``tag_adc`` gives ``adc``."""
+    return (adc,) if adc in (0, top) else (adc, 2 * top - adc)
+
+
 def main(argv=None) -> int:
     """Run a PtyPic as its own process (benchmarks: no GIL shared with the measuring side).
 
@@ -192,11 +208,11 @@ def main(argv=None) -> int:
     parser.add_argument("link")
     parser.add_argument("--rate", type=float, required=True, help="frames/s")
     parser.add_argument("--protocol", default="v2")
-    parser.add_argument("--tag-cycle", type=int, default=1024,
-                        help="frame n carries the millivolts of ADC count n mod this")
+    parser.add_argument("--tag-top", type=int, default=1023,
+                        help="frame n carries the millivolts of ADC count tag_adc(n, top): a triangle 0..top..0")
     args = parser.parse_args(argv)
     pic = PtyPic(args.link, rate=args.rate, protocol=args.protocol,
-                 millivolts_for_frame=lambda n: millivolts_for_adc(n % args.tag_cycle))
+                 millivolts_for_frame=lambda n: millivolts_for_adc(tag_adc(n, args.tag_top)))
     pic.catch_up = True
     print(f"ready {pic.link}", flush=True)
     first = 0
