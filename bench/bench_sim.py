@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -113,6 +114,7 @@ def bench_sim(duration: float) -> list[dict]:
             except subprocess.TimeoutExpired:
                 os.killpg(child.pid, signal.SIGKILL)
                 child.wait()
+    floor = host_deadline_floor(min(duration, 20.0))
     command = "make bench BENCH_ARGS=sim"
     return [
         {"name": "sim_realtime_factor", "value": rtf, "unit": "sim s / wall s", "peer": "wall clock",
@@ -124,9 +126,13 @@ def bench_sim(duration: float) -> list[dict]:
         {"name": "sim_cpu_percent", "value": cpu_percent, "unit": "% of one core", "peer": "budget",
          "peer_value": 30.0, "ratio": cpu_percent / 30.0, "command": command, "target": "<= 30",
          "notes": "psutil user+system time of `pam run pam_sim sim` and its child over the window"},
-        {"name": "sim_deadline_miss_percent", "value": miss_percent, "unit": "% of ticks", "peer": "budget",
-         "peer_value": 0.1, "ratio": miss_percent / 0.1, "command": command, "target": "<= 0.1",
-         "notes": "a miss is a physics tick started more than one period (1 ms) after its deadline"},
+        {"name": "sim_deadline_miss_percent", "value": miss_percent, "unit": "% of ticks",
+         "peer": "empty 1 kHz DeadlineLoop on this host (no ROS, no work), same bench run",
+         "peer_value": floor["miss_percent"], "ratio": miss_percent / floor["miss_percent"] if floor["miss_percent"]
+         else float("nan"), "command": command, "target": "<= 0.1",
+         "notes": "a miss is a physics tick started more than one period (1 ms) after its deadline; the peer is "
+                  f"the host's own floor: an empty loop missed {floor['misses']} of {floor['ticks']} ticks, max "
+                  f"lateness {floor['max_lateness'] * 1e3:.1f} ms"},
         {"name": "sim_sensor_rate", "value": sensor_rate, "unit": "msgs/s", "peer": "sensor_rate parameter",
          "peer_value": 500.0, "ratio": sensor_rate / 500.0, "command": command,
          "notes": "/sim/joint_states received by a subscriber in another process"},
@@ -172,9 +178,20 @@ def bench_virtual_pic(duration: float, baud: int = 115200) -> list[dict]:
     rate = frames / elapsed
     limit = line_frame_rate(baud)
     return [{"name": f"virtual_pic_frame_rate_{baud}", "value": rate, "unit": "frames/s",
-             "peer": f"line limit baud/170", "peer_value": limit, "ratio": rate / limit,
+             "peer": "line limit baud/170", "peer_value": limit, "ratio": rate / limit,
              "command": "make bench BENCH_ARGS=sim", "target": ">= 0.99 (ratio)",
              "notes": f"{duration:g} s through pyserial, loop_delay 0; {frames} good, {lost} lost, {bad} bad frames"}]
+
+
+def host_deadline_floor(duration: float) -> dict:
+    """Deadline misses of an empty 1 kHz DeadlineLoop in a fresh process: what this host allows."""
+    code = ("import json; from pam_sim.realtime import DeadlineLoop; "
+            f"st = DeadlineLoop(1e-3, lambda k: None).run(max_ticks={int(duration * 1000)}); "
+            "print(json.dumps({'ticks': st.ticks, 'misses': st.deadline_misses, 'max_lateness': st.max_lateness}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=duration + 60)
+    floor = json.loads(out.stdout.strip().splitlines()[-1])
+    floor["miss_percent"] = 100.0 * floor["misses"] / floor["ticks"]
+    return floor
 
 
 def run(quick: bool) -> list[dict]:

@@ -25,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
+from pam_ros.parameters import read_parameters
 from pam_ros.subscription_thread import SubscriptionThread
 
 QOS_DEPTH = 10
@@ -43,27 +44,6 @@ PARAMETERS = {
     "pid_kp": -1.0, "pid_ki": -1.0, "pid_kd": -1.0,
     "ilc_gain": 0.5, "ilc_harmonics": 8,
 }
-
-
-def typed(name: str, value, default):
-    """The parameter's value with the default's type; ParameterError on a mix-up."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ParameterError(f"{name} must be finite, got {value!r}")
-        return float(value)
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{name} must be an integer, got {value!r}")
-        return value
-    if not isinstance(value, str):
-        raise ParameterError(f"{name} must be a string, got {value!r}")
-    return value
 
 
 def parse_poles(text: str) -> tuple:
@@ -113,8 +93,7 @@ class TrackerNode(Node):
 
     def __init__(self):
         super().__init__("tracker")
-        cfg = {name: typed(name, self.declare_parameter(name, default).value, default)
-               for name, default in PARAMETERS.items()}
+        cfg = read_parameters(self, PARAMETERS)
         self.cfg = cfg
         self.tracker, self.feasibility = self._build(cfg)
         self.watchdog_timeout = cfg["watchdog_timeout"]

@@ -37,7 +37,7 @@ from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.subscription_thread import SubscriptionThread
 
-from pam_sim.node_params import read_parameters
+from pam_ros.parameters import read_parameters
 from pam_sim.realtime import DeadlineLoop, RateDivider, validate_rate
 from pam_sim.sim_core import DEFAULT_RATE_CUTOFF, SetpointRejected, SimCore, initial_command, valve_with_limit
 from pam_sim.virtual_pic import load_model

@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
 
-from pam_sim.node_params import read_parameters
+from pam_ros.parameters import read_parameters
 from pam_sim.realtime import validate_rate
 from pam_sim.virtual_pic import DEFAULT_LINK, VirtualPic, VirtualPicConfig, build_firmware, load_model
 

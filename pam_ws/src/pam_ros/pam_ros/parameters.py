@@ -1,7 +1,9 @@
-"""Parameter reading shared by the pam_sim nodes: declare with a default, check the type, one clear error."""
+"""Node parameters: declare with a default, check the type, one clear error (ParameterError)."""
 from __future__ import annotations
 
 from rcl_interfaces.msg import ParameterDescriptor
+
+import math
 
 from pam_ros.node_main import ParameterError
 
@@ -18,6 +20,8 @@ def typed_parameter(name: str, value, default):
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(f"{name} must be finite, got {value!r}")
         return float(value)
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
