@@ -13,6 +13,9 @@ import argparse
 import sys
 
 import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+RCLError = _rclpy.RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -44,8 +47,13 @@ def main(argv=None) -> int:
 
     def tick():
         msg = build_message(args.kind, count[0])
-        for publisher in publishers:
-            publisher.publish(msg)
+        try:
+            for publisher in publishers:
+                publisher.publish(msg)
+        except RCLError:
+            if node.context.ok():
+                raise
+            return  # a signal shut the context down between this tick's start and its publish
         count[0] += 1
 
     node.create_timer(1.0 / args.rate, tick)

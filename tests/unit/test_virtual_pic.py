@@ -171,12 +171,20 @@ def test_frames_are_paced_at_the_line_rate(tmp_path, baud, seconds):
             parser = FrameParser("v2")
             parser.feed(read_for(port, 0.2))   # settle, and align on a frame
             first = parser.counters.good
+            counters = pic.firmware.counters
+            slots0 = counters.frames_sent + counters.frames_skipped_late
             start = time.monotonic()
             parser.feed(read_for(port, seconds))
             elapsed = time.monotonic() - start
+            slots = counters.frames_sent + counters.frames_skipped_late - slots0
         rate = (parser.counters.good - first) / elapsed
-        # never faster than the line allows; a little slower only if this shared host stalls us
-        assert 0.90 * baud / 170 <= rate <= 1.03 * baud / 170
+        line = baud / 170
+        # never faster than the line allows (catching up after a short stall stays within 3 %)
+        assert rate <= 1.03 * line
+        # and the schedule is the line rate: every frame slot was sent, or skipped after a stall
+        # of this host longer than MAX_CATCH_UP (a stalled PIC sends nothing either)
+        assert slots / elapsed == pytest.approx(line, rel=0.05)
+        assert rate >= 0.5 * line
         assert parser.counters.bad == 0 and parser.counters.lost == 0
     finally:
         pic.stop()

@@ -49,7 +49,7 @@ from pam_sim.realtime import Pacer, validate_rate
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in the seed firmware
-MAX_CATCH_UP = 1.0  # s: a late emulator bursts the frames it owes (the average rate stays the line rate); beyond this it skips them
+MAX_CATCH_UP = 0.02  # s: a briefly late emulator sends the few frames it owes; after a longer stall it skips them, as a stalled PIC sends nothing (a long burst would beat the line rate)
 
 
 def frame_period(baud: float, loop_delay: float) -> float:
