@@ -10,10 +10,31 @@ from pam_model.sensor import HallCalibration
 FRAME = 170 / 115200   # s, one frame on the line at 115200 baud
 
 
+def started(gate, time_s, contraction, counter=None):
+    """Give a fresh gate its confirmed start: two agreeing frames, the second ending at ``time_s``."""
+    before = None if counter is None else (counter - 1) % 1000
+    assert not gate.accept(time_s - FRAME, contraction, counter=before)   # withheld until confirmed
+    assert gate.accept(time_s, contraction, counter=counter)
+    return gate
+
+
+def test_a_first_frame_is_withheld_until_the_next_one_confirms_it():
+    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
+    hall = HallCalibration()
+    # a corrupted first frame (A2495 read as A2195, 7.5 mm off) is never published ...
+    assert not gate.accept(0.0, hall.contraction_for_millivolts(2195))
+    assert not gate.accept(FRAME, hall.contraction_for_millivolts(2495))
+    # ... and the true frames confirm each other
+    assert gate.accept(2 * FRAME, hall.contraction_for_millivolts(2497))
+    gate.reset()
+    assert not gate.accept(0.1, 0.02)        # after a reset: withheld again
+    assert gate.accept(0.1 + FRAME, 0.02)
+
+
 def test_a_corrupted_digit_is_rejected_and_real_motion_passes():
     gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
     hall = HallCalibration()
-    assert gate.accept(0.0, hall.contraction_for_millivolts(3000))
+    started(gate, 0.0, hall.contraction_for_millivolts(3000))
     # 3000 -> 3400 mV (a hundreds digit hit): 10 mm in one frame time
     assert not gate.accept(FRAME, hall.contraction_for_millivolts(3400))
     # the next true frames, a few ADC steps on, still pass
@@ -23,18 +44,14 @@ def test_a_corrupted_digit_is_rejected_and_real_motion_passes():
 
 
 def test_the_allowance_grows_with_time_so_the_gate_never_locks_out():
-    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
-    assert gate.accept(0.0, 0.0)
-    # a first value that was wrong (or a real jump after a gap): accepted once enough time passed
+    gate = started(PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME), 0.0, 0.0)
+    # a value that was wrong (or a real jump after a gap): accepted once enough time passed
     assert not gate.accept(0.01, 0.02)
     assert gate.accept(0.05, 0.02)           # 0.5 m/s * 0.05 s + 1 mm > 20 mm
-    gate.reset()
-    assert gate.accept(0.051, 0.05)          # after a reset the first value is taken as it is
 
 
 def test_the_frame_counter_bounds_the_allowance_of_a_late_burst():
-    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
-    assert gate.accept(0.0, 0.0, counter=998)
+    gate = started(PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME), 0.0, 0.0, counter=998)
     # the reader was held up 20 ms: by time, 11 mm would pass; the counter says one frame passed
     assert not gate.accept(0.02, 0.0075, counter=999)
     assert gate.accept(0.02, 0.0001, counter=0)             # wraps modulo 1000

@@ -75,7 +75,9 @@ class PlausibilityGate:
     does not widen the allowance for the frames it then reads at once.
     Allowances grow with every frame since the last accepted value, so after
     a gap or a run of rejections any value is accepted again: the gate cannot
-    lock the driver out of a real motion.
+    lock the driver out of a real motion. With nothing accepted yet (start, a
+    new connection) a value is withheld until the next frame confirms it:
+    otherwise one corrupted first frame would be published as a measurement.
 
     Parameters
     ----------
@@ -96,26 +98,37 @@ class PlausibilityGate:
         self.frame_time = frame_time
         self.rejected = 0
         self._last: tuple[float, float, int | None] | None = None
+        self._unconfirmed: tuple[float, float, int | None] | None = None
 
     def reset(self) -> None:
-        """Forget the last value (a new connection: the first frame is taken as it is)."""
+        """Forget the last value (a new connection: the next two frames must agree)."""
         self._last = None
+        self._unconfirmed = None
+
+    def _credible(self, last: tuple, time_s: float, contraction: float, counter: int | None) -> bool:
+        last_time, last_value, last_counter = last
+        elapsed = max(time_s - last_time, self.frame_time)
+        if counter is not None and last_counter is not None:
+            frames = (counter - last_counter) % COUNTER_MODULUS or 1   # a repeat: firmware restart
+            elapsed = min(elapsed, frames * self.frame_time)
+        return abs(contraction - last_value) <= self.max_rate * elapsed + self.tolerance
 
     def accept(self, time_s: float, contraction: float, counter: int | None = None) -> bool:
         """True if ``contraction`` (m) arriving at ``time_s`` (s) is credible; remembers it if so.
 
         ``counter`` is the v2 frame counter (modulo ``COUNTER_MODULUS``), None in v1.
         """
-        if self._last is not None:
-            last_time, last_value, last_counter = self._last
-            elapsed = max(time_s - last_time, self.frame_time)
-            if counter is not None and last_counter is not None:
-                frames = (counter - last_counter) % COUNTER_MODULUS or 1   # a repeat: firmware restart
-                elapsed = min(elapsed, frames * self.frame_time)
-            if abs(contraction - last_value) > self.max_rate * elapsed + self.tolerance:
-                self.rejected += 1
-                return False
-        self._last = (time_s, contraction, counter)
+        sample = (time_s, contraction, counter)
+        if self._last is None:
+            confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, *sample)
+            self._unconfirmed = None if confirmed else sample
+            if confirmed:
+                self._last = sample
+            return confirmed
+        if not self._credible(self._last, *sample):
+            self.rejected += 1
+            return False
+        self._last = sample
         return True
 
 

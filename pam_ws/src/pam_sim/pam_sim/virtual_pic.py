@@ -49,7 +49,11 @@ from pam_sim.realtime import Pacer, validate_rate
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in the seed firmware
-MAX_CATCH_UP = 0.02  # s: a briefly late emulator sends the few frames it owes; after a longer stall it skips them, as a stalled PIC sends nothing (a long burst would beat the line rate)
+# A briefly late emulator sends the frames it owes, up to this much lateness (s) or
+# CATCH_UP_FRAMES frames, whichever is longer; after a longer stall it skips them, as a
+# stalled PIC sends nothing (a long burst would beat the line rate).
+MAX_CATCH_UP = 0.02
+CATCH_UP_FRAMES = 3
 
 
 def frame_period(baud: float, loop_delay: float) -> float:
@@ -293,6 +297,7 @@ class VirtualPic:
         self.on_event = on_event or (lambda text: None)
         self.clock = clock
         self.pacer = Pacer(config.frame_period, clock=clock)
+        self.max_catch_up = max(MAX_CATCH_UP, CATCH_UP_FRAMES * config.frame_period)
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -378,7 +383,7 @@ class VirtualPic:
         if frame is not None and not link.write(frame):
             firmware.counters.frames_unread += 1
         self.pacer.advance()
-        if -self.pacer.time_to_next() > MAX_CATCH_UP:
+        if -self.pacer.time_to_next() > self.max_catch_up:
             firmware.counters.frames_skipped_late += self.pacer.skip_to_now()
 
 
