@@ -11,9 +11,7 @@ so the error is measured on ground truth at every sample.
 """
 from __future__ import annotations
 
-import fcntl
 import os
-import random
 import signal
 import subprocess
 import tempfile
@@ -25,20 +23,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
-DOMAIN_LOCK_DIR = Path("/tmp/pam-ros-domains")
-
-
-def claim_domain():
-    """(domain id, lock handle) no other session holds (same scheme as tests/conftest.py)."""
-    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    for domain in random.sample(range(1, 201), 200):
-        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, handle
-        except BlockingIOError:
-            handle.close()
-    raise RuntimeError("no free ROS_DOMAIN_ID")
 
 
 def start(args, env, log):
@@ -124,7 +108,9 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
         reference = make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
                                    tracker_params.get("amplitude", 0.01), tracker_params.get("offset", 0.02),
                                    tracker_params.get("csv_file", ""))
-    domain, lock = claim_domain()
+    from pam_ros.isolation import claim_domain_id
+
+    domain, lock = claim_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-tracking-"))

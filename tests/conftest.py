@@ -1,14 +1,13 @@
 """Test session set-up shared by every test.
 
 DDS isolation: each pytest session takes a ROS_DOMAIN_ID no other session on
-this machine holds (an flock'ed file per id under /tmp/pam-ros-domains), and
+this machine holds (pam_ros.isolation: an flock'ed file per id), and
 discovery is limited to localhost, so two `make test` runs at once, or a test
 run beside a demo, never see each other's topics. Every process a test starts
 through ``ros_process`` is stopped (SIGINT, then SIGKILL) when the test ends.
 """
 from __future__ import annotations
 
-import fcntl
 import os
 import random
 import signal
@@ -19,33 +18,13 @@ from pathlib import Path
 
 import pytest
 
+from pam_ros.isolation import claim_domain_id
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # so tests can `import helpers`
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
-DOMAIN_LOCK_DIR = Path("/tmp/pam-ros-domains")
-
 _domain_lock = None  # keeps the flock'ed file open for the whole session
-
-
-def claim_domain_id(exclude=()) -> tuple[int, object]:
-    """Lock a ROS domain id (1..200, none in ``exclude``) that no other session holds.
-
-    Returns ``(id, lock handle)``; the id stays claimed until the handle is
-    closed (or the process ends).
-    """
-    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    candidates = [d for d in range(1, 201) if d not in set(exclude)]
-    random.shuffle(candidates)
-    for domain in candidates:
-        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            continue
-        return domain, handle
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..200")
 
 
 def _claim_domain_id() -> int:
