@@ -23,7 +23,6 @@ from __future__ import annotations
 import os
 import random
 import select
-import signal
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from processes import stop_group
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -49,16 +49,6 @@ def _start_driver(port: Path, baud: int, log: Path) -> subprocess.Popen:
     args = [str(PAM), "run", "pam_driver", "driver", "--ros-args", "-p", f"port:={port}", "-p", f"baud:={baud}",
             "-p", "shutdown_ramp_time:=0.0", "--log-level", "warn"]
     return subprocess.Popen(args, stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
 
 
 class _Listener:
@@ -220,7 +210,7 @@ def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool)
         return result
     finally:
         listener.close()
-        _stop(driver)
+        stop_group(driver)
         pic.close()
 
 

@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from processes import stop_group
+
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
 
@@ -107,13 +109,7 @@ def bench_sim(duration: float) -> list[dict]:
     finally:
         node.destroy_node()
         context.try_shutdown()
-        if child.poll() is None:
-            os.killpg(child.pid, signal.SIGINT)
-            try:
-                child.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(child.pid, signal.SIGKILL)
-                child.wait()
+        stop_group(child)
     floor = host_deadline_floor(min(duration, 20.0))
     command = "make bench BENCH_ARGS=sim"
     return [

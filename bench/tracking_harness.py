@@ -12,7 +12,6 @@ so the error is measured on ground truth at every sample.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import tempfile
 import time
@@ -20,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from processes import stop_group
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -28,20 +28,6 @@ PAM = REPO / ".venv" / "bin" / "pam"
 def start(args, env, log):
     return subprocess.Popen([str(PAM), "run", *args], stdout=log, stderr=subprocess.STDOUT,
                             start_new_session=True, env=env)
-
-
-def stop(proc):
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait(5)
 
 
 @dataclass
@@ -141,7 +127,7 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
     finally:
         for name in ("sim", "tracker", "recorder"):   # recorder last: it finishes the file cleanly
             if name in procs:
-                stop(procs[name])
+                stop_group(procs[name])
         lock.close()
     start_ns, truth, setpoints = read_run(bag)
     if latency_only:

@@ -1,0 +1,21 @@
+"""Child processes of the benchmarks: each in its own process group, always stopped."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+
+
+def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGINT the process's group, wait ``timeout`` s, then SIGKILL what is left of the group."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the process, or children it left behind
+    except ProcessLookupError:
+        pass
+    proc.wait(5)
