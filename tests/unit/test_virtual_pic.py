@@ -162,6 +162,18 @@ def test_unread_output_is_flushed_not_blocking(tmp_path):
         link.close()
 
 
+def slots_owed(pic, now):
+    """Frame slots the PIC has handled (sent or skipped) plus the ones already due at ``now``.
+
+    The PIC thread may itself be behind when it is sampled (a host stall delays its loop as
+    well); slots due but not yet handled belong to the window they fell in.
+    """
+    counters = pic.firmware.counters
+    handled = counters.frames_sent + counters.frames_skipped_late
+    overdue = (now - pic.pacer.next_due()) / pic.pacer.period
+    return handled + max(0.0, overdue)
+
+
 @pytest.mark.parametrize("baud,seconds", [(9600, 2.0), (115200, 1.0)])
 def test_frames_are_paced_at_the_line_rate(tmp_path, baud, seconds):
     pic = start_pic(tmp_path, baud=baud)
@@ -171,14 +183,14 @@ def test_frames_are_paced_at_the_line_rate(tmp_path, baud, seconds):
             parser = FrameParser("v2")
             parser.feed(read_for(port, 0.2))   # settle, and align on a frame
             first = parser.counters.good
-            counters = pic.firmware.counters
-            slots0 = counters.frames_sent + counters.frames_skipped_late
             start = time.monotonic()
+            slots0 = slots_owed(pic, start)
             parser.feed(read_for(port, seconds))
             elapsed = time.monotonic() - start
-            slots = counters.frames_sent + counters.frames_skipped_late - slots0
+            slots = slots_owed(pic, start + elapsed) - slots0
         rate = (parser.counters.good - first) / elapsed
         line = baud / 170
+        assert pic.pacer.period == pytest.approx(1 / line)
         # never faster than the line allows (catching up after a short stall stays within 3 %)
         assert rate <= 1.03 * line
         # and the schedule is the line rate: every frame slot was sent, or skipped after a stall
