@@ -39,6 +39,10 @@ def test_tracks_the_sim_with_stamped_safe_setpoints(ros_process, rclpy_node):
 
     values = [p for _, (_, p) in setpoints]
     assert all(math.isfinite(p) and 0.0 <= p <= 6.0e5 for p in values)
+    # soft start: the reference is blended in from the arm at rest (without it the first
+    # answers meet the sine 20 mm up and at full rate); median, as the host stalls at times
+    start_up = sorted(abs(e) for _, e in errors[:100])
+    assert start_up[len(start_up) // 2] < 2e-3, f"start-up errors, mm: {[e * 1e3 for _, e in errors[:20]]}"
     # each answer carries the stamp of a sample the sim published
     sample_stamps = {s for _, s in samples}
     answered = [stamp for _, (stamp, p) in setpoints if stamp in sample_stamps]
@@ -105,6 +109,7 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     (["-p", "reference:=csv", "-p", "csv_file:=/nonexistent.csv"], "does not exist"),
     (["-p", "offset:=0.05", "-p", "feasibility:=refuse"], "refused"),
     (["-p", "period:=-1.0"], "period must be > 0"),
+    (["-p", "lead_in:=-0.5"], "lead_in must be >= 0"),
 ])
 def test_bad_parameters_exit_with_a_clear_error(ros_process, args, message):
     proc = ros_process("pam_controller", "tracker", "--ros-args", *args)

@@ -118,3 +118,40 @@ def test_feedback_does_not_fight_the_regulators_slew_limit():
     rms_ff = run_closed_loop(P, ffonly, 3.0, sensor_noise=0.003).rms_error(2.0)
     rms_ours = run_closed_loop(P, ours, 3.0, sensor_noise=0.003).rms_error(2.0)
     assert rms_ours < 2.5 * rms_ff
+
+
+@pytest.mark.parametrize("reference, period", [("sine", 1.0), ("triangle", 2.0)])
+def test_soft_start_follows_a_blend_from_rest_instead_of_jumping(reference, period):
+    """From rest at 0 bar: with the lead-in the arm follows what the tracker aims at from the
+    first sample (the default sine starts mid-stroke and at full rate: 23 mm off without it)."""
+    errors, peaks = {}, {}
+    for lead_in in (0.0, 1.0):
+        settings = TrackerSettings(reference=reference, period=period, lead_in=lead_in)
+        run = run_closed_loop(P, build_tracker(settings, P), 3.0, sensor_noise=0.003, seed=3)
+        first = run.t < 2.0
+        errors[lead_in] = np.max(np.abs(run.reference - run.truth)[first])
+        peaks[lead_in] = np.max(run.truth[first])
+    assert errors[1.0] < 1e-3 and errors[0.0] > 10e-3
+    assert peaks[1.0] < 0.0305 < peaks[0.0]          # no overshoot past the reference's 3 cm peak
+
+
+def test_soft_start_again_after_a_sample_gap_and_learning_waits_for_it():
+    tracker = build_tracker(TrackerSettings(ilc=True), P)
+    first = tracker.step(0.0, 0.0)
+    assert first.reference == pytest.approx(tracker.measurement_offset, abs=1e-12) and tracker.leading_in
+    for k in range(1, 700):                     # through the blend (1 s) and its hand-over (0.5 s later)
+        tracker.step(k * 2e-3, 0.02)
+    assert tracker.leading_in and tracker.ilc.period_rms == []
+    for k in range(700, 1200):
+        tracker.step(k * 2e-3, 0.02)
+    assert not tracker.leading_in
+    tracker.interrupt()                          # the node's watchdog: samples stopped
+    resumed = tracker.step(3.0, 0.012)           # the arm sagged meanwhile
+    assert tracker.leading_in
+    assert resumed.reference == pytest.approx(0.012 + tracker.measurement_offset, abs=1e-12)
+    assert resumed.learned == 0.0                # the learned input fades in with the blend
+
+
+def test_lead_in_must_not_be_negative():
+    with pytest.raises(ValueError, match="lead_in"):
+        TrackerSettings(lead_in=-1.0)

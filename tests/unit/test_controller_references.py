@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pam_controller.references import (ReferenceError, Sine, Steps, Triangle, load_csv_profile,
+from pam_controller.references import (LeadIn, ReferenceError, Sine, Steps, Triangle, load_csv_profile,
                                        make_reference)
 
 DT = 1e-5
@@ -17,16 +17,18 @@ def numeric_derivatives(reference, t):
     Sine(period=1.0, amplitude=0.01, offset=0.02),
     Triangle(period=2.0, amplitude=0.01, offset=0.02),
     Steps(period=2.0, amplitude=0.01, offset=0.02, transition=0.2),
-], ids=["sine", "triangle", "smooth_steps"])
+    LeadIn(period=None, base=Sine(period=1.0, amplitude=0.01, offset=0.02), start=0.3, start_x=0.004, ramp=1.0),
+], ids=["sine", "triangle", "smooth_steps", "lead_in"])
 def test_rates_are_the_derivatives_of_the_positions(reference):
-    t = np.arange(0.0, 2.0 * reference.period, DT)
+    t = np.arange(0.0, 2.0 * (reference.period or 1.0), DT)
     dx, dv, (x, xdot, xddot) = numeric_derivatives(reference, t)
     inner = slice(2, -2)
     assert np.max(np.abs(dx - xdot)[inner]) < 1e-6 * max(1.0, np.max(np.abs(xdot)))
     # acceleration is continuous for these three: the numeric derivative agrees everywhere
     assert np.max(np.abs(dv - xddot)[inner]) < 1e-3 * np.max(np.abs(xddot))
-    low, high = reference.extent()
-    assert low == pytest.approx(0.01, abs=1e-6) and high == pytest.approx(0.03, abs=1e-6)
+    if reference.period is not None:
+        low, high = reference.extent()
+        assert low == pytest.approx(0.01, abs=1e-6) and high == pytest.approx(0.03, abs=1e-6)
 
 
 def test_sine_and_triangle_start_at_the_offset_rising():
@@ -99,3 +101,27 @@ def test_make_reference_errors():
 def test_smooth_steps_default_transition_is_a_tenth_of_the_period():
     reference = make_reference("smooth_steps", period=2.0)
     assert isinstance(reference, Steps) and reference.transition == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("base", [Sine(period=1.0, amplitude=0.01, offset=0.02),
+                                  Triangle(period=2.0, amplitude=0.01, offset=0.02)], ids=["sine", "triangle"])
+@pytest.mark.parametrize("start, start_x", [(0.0, 0.0), (0.37, 0.028), (5.1, 0.015)])
+def test_lead_in_starts_at_rest_where_the_muscle_is_and_ends_on_the_reference(base, start, start_x):
+    lead = LeadIn(period=None, base=base, start=start, start_x=start_x, ramp=0.8)
+    x, xdot, xddot = lead.sample(0.0)
+    assert (float(x), float(xdot), float(xddot)) == pytest.approx((start_x, 0.0, 0.0), abs=1e-12)
+    tau = np.linspace(0.8, lead.duration(), 200)
+    for ours, theirs in zip(lead.sample(tau), base.sample(start + tau)):
+        np.testing.assert_allclose(ours, theirs, atol=1e-12)
+    assert lead.period is None and lead.duration() > lead.ramp
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"ramp": 0.0}, "ramp must be > 0"),
+    ({"start_x": float("nan")}, "start_x must be finite"),
+    ({"base": None}, "needs the reference"),
+])
+def test_lead_in_errors(kwargs, message):
+    args = {"period": None, "base": Sine(period=1.0), "start": 0.0, "start_x": 0.0, "ramp": 1.0, **kwargs}
+    with pytest.raises(ReferenceError, match=message):
+        LeadIn(**args)

@@ -45,3 +45,4 @@ tracker:
     period: 1.0                  # s
     amplitude: 0.01              # m
     offset: 0.02                 # m
+    lead_in: 1.0                 # s: soft (re)start, the reference blended in from the measured contraction

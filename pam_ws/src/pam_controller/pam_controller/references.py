@@ -75,6 +75,17 @@ class Reference:
         return amplitudes, 2.0 * np.pi * k / self.period, phases
 
 
+def minimum_jerk(u, duration: float):
+    """The blend ``10 u^3 - 15 u^4 + 6 u^5`` (0 -> 1 for u in [0, 1], clipped outside)
+    and its first and second time derivatives for a blend lasting ``duration`` s:
+    rate and acceleration are zero at both ends."""
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
+    dshape = 30.0 * u * u * (1.0 - u) ** 2 / duration
+    ddshape = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / duration ** 2
+    return shape, dshape, ddshape
+
+
 def _check_shape(period: float, amplitude: float, offset: float) -> None:
     for name, value in (("period", period), ("amplitude", amplitude), ("offset", offset)):
         if not math.isfinite(value):
@@ -174,9 +185,7 @@ class Steps(Reference):
         rising = s < tr
         falling = (s >= period / 2.0) & (s < period / 2.0 + tr)
         u = np.where(rising, s / tr, np.where(falling, (s - period / 2.0) / tr, 0.0))
-        shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
-        dshape = 30.0 * u * u * (1.0 - u) ** 2 / tr
-        ddshape = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / tr ** 2
+        shape, dshape, ddshape = minimum_jerk(u, tr)
         high = (s >= tr) & (s < period / 2.0)
         level = np.where(rising, -1.0 + 2.0 * shape,
                          np.where(falling, 1.0 - 2.0 * shape, np.where(high, 1.0, -1.0)))
@@ -217,6 +226,48 @@ class CsvProfile(Reference):
         xdot = np.where(hold, 0.0, self._spline(local, 1))
         xddot = np.where(hold, 0.0, self._spline(local, 2))
         return x, xdot, xddot
+
+
+LEAD_IN_TAIL = 1.0   # s that a lead-in runs on the plain reference after its blend
+
+
+@dataclass(frozen=True)
+class LeadIn(Reference):
+    """A reference blended in from where the muscle is, for a soft (re)start.
+
+    On its own time axis (``tau = 0`` at the restart, which is time ``start``
+    of ``base``): ``x = x0 + b(tau) (r(start + tau) - x0)`` with the
+    minimum-jerk blend ``b`` over ``ramp`` s, then ``base`` itself. Without it
+    the first sample meets a reference already mid-way (2 cm of contraction at
+    full rate for the default sine) and the feedforward's full pressure at a
+    muscle at rest: the arm overshoots. Not periodic; it lasts ``ramp`` plus
+    ``LEAD_IN_TAIL`` s, after which the base's own table takes over.
+    """
+
+    base: Reference = None
+    start: float = 0.0
+    start_x: float = 0.0
+    ramp: float = 1.0
+
+    def __post_init__(self):
+        if self.base is None:
+            raise ReferenceError("a lead-in needs the reference it leads into")
+        for name in ("start", "start_x", "ramp"):
+            if not math.isfinite(getattr(self, name)):
+                raise ReferenceError(f"lead-in {name} must be finite, got {getattr(self, name)!r}")
+        if self.ramp <= 0.0:
+            raise ReferenceError(f"lead-in ramp must be > 0 s, got {self.ramp}")
+
+    def duration(self) -> float:
+        return self.ramp + LEAD_IN_TAIL
+
+    def sample(self, t):
+        tau = np.asarray(t, dtype=float)
+        x, xdot, xddot = self.base.sample(self.start + tau)
+        gap = x - self.start_x
+        b, db, ddb = minimum_jerk(tau / self.ramp, self.ramp)
+        return (self.start_x + b * gap, db * gap + b * xdot,
+                ddb * gap + 2.0 * db * xdot + b * xddot)
 
 
 def load_csv_profile(path) -> CsvProfile:

@@ -15,6 +15,11 @@ Safety: the setpoint is always finite and in [0, max_pressure] (non-finite
 intermediate values give 0 Pa, the valve's minimum, and count as saturation).
 ``interrupt()`` (the node's watchdog) stops integration and forgets the sample
 timing, so nothing is integrated across a gap in the samples.
+
+Soft start: at the first sample, and at the first after an interrupt, the
+reference is blended in from the contraction measured then over ``lead_in`` s
+(``references.LeadIn``), with a feedforward inverted along that blend, and the
+learned input faded in with it; learning resumes after the blend.
 """
 from __future__ import annotations
 
@@ -28,7 +33,7 @@ from .feedforward import FEEDFORWARD_MODES, FeedforwardTable, make_feedforward
 from .ilc import HarmonicIlc, IlcConfig
 from .pid import Pid, PidGains
 from .quantise import TapSigmaDelta
-from .references import REFERENCE_KINDS, Reference, make_reference
+from .references import LEAD_IN_TAIL, REFERENCE_KINDS, LeadIn, Reference, make_reference, minimum_jerk
 from .saturation import Limits, safe_setpoint
 
 FEEDBACK_MODES = ("state", "pid", "none")
@@ -52,6 +57,7 @@ class TrackerSettings:
     feasibility: str = "clip"           # 'clip' | 'refuse' | 'warn'
     dither: bool = True
     unbias_sensor: bool = True          # add back the ADC's mean flooring error (see sensor_bias)
+    lead_in: float = 1.0                # s, soft (re)start: blend the reference in from the measured contraction
     state: StateFeedbackDesign = field(default_factory=StateFeedbackDesign)
     pid: PidGains = field(default_factory=PidGains)
     ilc_config: IlcConfig = field(default_factory=IlcConfig)
@@ -71,6 +77,8 @@ class TrackerSettings:
             raise ValueError(f"sensor_rate must be a positive rate in Hz, got {self.sensor_rate!r}")
         if not (math.isfinite(self.latency) and 0.0 <= self.latency < 1.0):
             raise ValueError(f"latency must be in [0, 1) s, got {self.latency!r}")
+        if not (math.isfinite(self.lead_in) and self.lead_in >= 0.0):
+            raise ValueError(f"lead_in must be >= 0 s (0: no soft start), got {self.lead_in!r}")
 
     @property
     def feedforward_lead(self) -> float:
@@ -162,12 +170,20 @@ class Tracker:
         Added to every measured contraction, m (minus the sensor's mean bias).
     regulator : pam_model RegulatorParams, optional
         Lag and slew of the valve, for the observer's effective input (``RegulatorModel``).
+    lead_in : float
+        Blend time of the soft (re)start, s; 0 starts on the reference directly.
+    lead_in_feedforward : callable, optional
+        ``Reference -> FeedforwardTable`` for a lead-in (the feedforward mode's own
+        inversion); without it the lead-in blends the reference only.
     """
 
     def __init__(self, reference: Reference, feedforward: FeedforwardTable, feedback, ilc: HarmonicIlc | None,
                  valve, dither: bool = True, feedforward_lead: float = 0.0, measurement_offset: float = 0.0,
-                 regulator=None):
+                 regulator=None, lead_in: float = 0.0, lead_in_feedforward=None):
         self.reference = reference
+        self.lead_in = lead_in
+        self.lead_in_feedforward = lead_in_feedforward
+        self._lead_in: tuple[LeadIn, FeedforwardTable | None] | None = None
         self._regulators = None
         if regulator is not None:
             self._regulators = (RegulatorModel(regulator.time_constant, regulator.slew_rate),
@@ -200,6 +216,31 @@ class Tracker:
             for model in self._regulators:
                 model.reset()
         self._last_commands = None
+        self._lead_in = None
+
+    @property
+    def leading_in(self) -> bool:
+        """True while a soft (re)start's blend is being followed."""
+        return self._lead_in is not None
+
+    def _start_lead_in(self, t: float, measured: float) -> None:
+        lead = LeadIn(period=None, base=self.reference, start=t, start_x=measured, ramp=self.lead_in)
+        table = self.lead_in_feedforward(lead) if self.lead_in_feedforward is not None else None
+        self._lead_in = (lead, table)
+
+    def _targets(self, t: float):
+        """(x, xdot, feedforward, learned-input weight) for the sample at t."""
+        if self._lead_in is not None:
+            lead, table = self._lead_in
+            tau = t - lead.start
+            if tau < lead.ramp + 0.5 * LEAD_IN_TAIL:   # hand over inside the tail, where both agree
+                x, xdot, _ = lead.sample(tau)
+                ff = table(tau + self.feedforward_lead) if table is not None else \
+                    self.feedforward(t + self.feedforward_lead)
+                return float(x), float(xdot), ff, float(minimum_jerk(tau / lead.ramp, lead.ramp)[0])
+            self._lead_in = None
+        x, xdot, _ = self.reference.sample(t)
+        return float(x), float(xdot), self.feedforward(t + self.feedforward_lead), 1.0
 
     def _effective_deviation(self, setpoint: float, ff: float, dt: float) -> float:
         """Command deviation the slew-limited regulator makes of (setpoint, feedforward), Pa."""
@@ -220,14 +261,14 @@ class Tracker:
         """Answer the sample taken at t (s since the reference start), measured contraction m."""
         if not (math.isfinite(t) and math.isfinite(measured)):
             raise ValueError(f"sample is not finite: t={t!r}, measured={measured!r}")
-        x, xdot, _ = self.reference.sample(t)
-        x, xdot = float(x), float(xdot)
         measured = measured + self.measurement_offset
+        if self._last_t is None and self.lead_in > 0.0:
+            self._start_lead_in(t, measured)
+        x, xdot, ff, learned_weight = self._targets(t)
         error = x - measured
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
-        ff = self.feedforward(t + self.feedforward_lead)
-        learned = self.ilc.correction(t) if self.ilc is not None else 0.0
+        learned = learned_weight * self.ilc.correction(t) if self.ilc is not None else 0.0
         limits = self.limits.shifted(ff + learned)
         fb, fb_saturated = 0.0, False
         if isinstance(self.feedback, StateFeedback):
@@ -239,7 +280,7 @@ class Tracker:
         setpoint = self.quantiser.quantise(command) if self.quantiser is not None else command
         if isinstance(self.feedback, StateFeedback):
             self.feedback.applied(self._effective_deviation(setpoint, ff, dt))
-        if self.ilc is not None:
+        if self.ilc is not None and self._lead_in is None:   # the blend is not a periodic residual
             self.ilc.record(t, error)
         self.samples += 1
         self.saturation_count += int(saturated)
@@ -342,6 +383,9 @@ def build_tracker(settings: TrackerSettings, params, reference: Reference | None
             response = lambda w: pid_response(a, b, c, PidGains(0.0, 0.0, 0.0), w)  # noqa: E731
         ilc = HarmonicIlc(reference.period, response, settings.ilc_config)
     offset = -sensor_bias(params, reference) if settings.unbias_sensor else 0.0
+    lead_in_feedforward = None
+    if settings.feedforward == "nonlinear":   # 'thesis' stays as published; 'none' has nothing to blend
+        lead_in_feedforward = lambda lead: make_feedforward("nonlinear", params, lead, valve.max_pressure)  # noqa: E731
     return Tracker(reference, feedforward, feedback, ilc, valve, dither=settings.dither,
                    feedforward_lead=settings.feedforward_lead, measurement_offset=offset,
-                   regulator=params.regulator)
+                   regulator=params.regulator, lead_in=settings.lead_in, lead_in_feedforward=lead_in_feedforward)

@@ -39,7 +39,7 @@ PARAMETERS = {
     "feedforward": "nonlinear", "feedback": "state", "ilc": False,
     "params_file": "", "model_scale": 1.0,
     "max_pressure": 6.0e5, "watchdog_timeout": 0.2, "sensor_rate": 500.0, "latency": 1.0e-3,
-    "feasibility": "clip", "dither": True, "unbias_sensor": True,
+    "feasibility": "clip", "dither": True, "unbias_sensor": True, "lead_in": 1.0,
     "feedback_method": "place", "poles": "", "measurement_std": 0.3e-3, "disturbance_rate": 2.0e5,
     "pid_kp": -1.0, "pid_ki": -1.0, "pid_kd": -1.0,
     "ilc_gain": 0.5, "ilc_harmonics": 8,
@@ -83,7 +83,7 @@ def settings_from_parameters(cfg: dict):
             csv_file=cfg["csv_file"], feedforward=cfg["feedforward"], feedback=cfg["feedback"], ilc=cfg["ilc"],
             max_pressure=cfg["max_pressure"], sensor_rate=cfg["sensor_rate"], latency=cfg["latency"],
             feasibility=cfg["feasibility"], dither=cfg["dither"], unbias_sensor=cfg["unbias_sensor"],
-            state=design, pid=pid, ilc_config=ilc)
+            lead_in=cfg["lead_in"], state=design, pid=pid, ilc_config=ilc)
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
 
@@ -198,6 +198,8 @@ class TrackerNode(Node):
             self.get_logger().info("samples arriving: tracking")
             self._publish_diagnostics()
         out = self.tracker.step(t, measured)
+        # a (re)start builds its lead-in feedforward inside this step: the watchdog counts from its end
+        self.last_sample_wall = time.monotonic()
         stamp = msg.header.stamp
         self.pub_setpoint.publish(messages.fluid_pressure(out.setpoint, stamp))
         self.pub_reference.publish(messages.float64(out.reference))
