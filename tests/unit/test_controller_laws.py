@@ -160,6 +160,25 @@ def test_ilc_skips_a_glitch_period_and_freezes_on_a_run_of_them():
     assert ilc.frozen and ilc.status.startswith("frozen")
 
 
+def test_ilc_guard_does_not_freeze_on_noise_at_the_floor():
+    """Periods whose RMS only scatters around the noise floor (+-30 %) are not divergence,
+    however often the error happens to rise three times in a row."""
+    ilc = HarmonicIlc(1.0, lambda w: 1e8 + 0j, IlcConfig(warmup_periods=0))   # learns almost nothing
+    rng = np.random.default_rng(4)
+    rises = 0
+    for k in range(60):
+        amplitude = 3e-5 * (1.0 + 0.3 * rng.uniform(-1.0, 1.0))
+        noise = rng.normal(0.0, 1.0, 100)
+        for i in range(100):
+            ilc.record(k + (i + 0.5) / 100, amplitude * noise[i])
+        ilc.record(k + 1.001, 0.0)
+        history = ilc.period_rms
+        rises += len(history) >= 4 and all(b > a for a, b in zip(history[-4:], history[-3:]))
+    assert rises >= 1                      # the old rule (three rises in a row) would have frozen here
+    assert not ilc.frozen and ilc.status == "learning"
+    assert ilc.floor < 3.5e-5
+
+
 def test_ilc_config_is_validated():
     with pytest.raises(ValueError, match="gain"):
         IlcConfig(gain=1.5)
@@ -167,6 +186,8 @@ def test_ilc_config_is_validated():
         IlcConfig(bins=20, harmonics=15)
     with pytest.raises(ValueError, match="on_divergence"):
         IlcConfig(on_divergence="explode")
+    with pytest.raises(ValueError, match="divergence_factor"):
+        IlcConfig(divergence_factor=1.0)
     with pytest.raises(ValueError, match="periodic"):
         HarmonicIlc(float("nan"), lambda w: 1.0)
 

@@ -3,7 +3,7 @@ feasibility, the tap table, the sensor bias, settings errors."""
 import numpy as np
 import pytest
 
-from pam_controller.closed_loop import run_closed_loop
+from pam_controller.closed_loop import Stalls, run_closed_loop
 from pam_controller.feasibility import ClippedReference, InfeasibleReference, apply_policy, check_feasibility
 from pam_controller.feedforward import make_feedforward
 from pam_controller.quantise import TapSigmaDelta
@@ -155,3 +155,28 @@ def test_soft_start_again_after_a_sample_gap_and_learning_waits_for_it():
 def test_lead_in_must_not_be_negative():
     with pytest.raises(ValueError, match="lead_in"):
         TrackerSettings(lead_in=-1.0)
+
+
+def test_stalls_hold_the_setpoint_and_the_tracker_counts_the_gaps():
+    stalls = Stalls(rate=3.0, mean_duration=0.03, seed=2)
+    schedule = stalls.schedule(4.0)
+    assert len(schedule) > 3 and np.all(schedule[:, 1] > schedule[:, 0]) and np.all(schedule[:, 0] < 4.0)
+    assert np.all(schedule[:, 1] - schedule[:, 0] <= stalls.max_duration)
+    assert np.array_equal(schedule, stalls.schedule(4.0))            # seeded
+    tracker = build_tracker(TrackerSettings(), P)
+    run = run_closed_loop(P, tracker, 4.0, sensor_noise=0.003, stalls=stalls)
+    long_ones = [(a, b) for a, b in schedule if b - a > 3 * 2e-3 and a > 0.01]
+    assert tracker.gaps >= len(long_ones) > 0
+    a, b = max(long_ones, key=lambda ab: ab[1] - ab[0])
+    inside = (run.t >= a) & (run.t < b)
+    assert inside.sum() > 2 and len(set(run.setpoint[inside])) == 1     # nothing answered: held
+    assert tracker.samples < len(run.t)
+
+
+def test_tracker_counts_a_step_of_more_than_two_and_a_half_sample_periods_as_a_gap():
+    tracker = build_tracker(TrackerSettings(lead_in=0.0), P)
+    for t in (0.0, 0.002, 0.004, 0.008, 0.010):     # one missed sample: not a gap
+        tracker.step(t, 0.02)
+    assert tracker.gaps == 0
+    tracker.step(0.030, 0.02)
+    assert tracker.gaps == 1

@@ -4,7 +4,11 @@ Runs the very objects the nodes run: ``pam_sim.sim_core.SimCore`` (pam_model's
 Plant behind the valve's tap quantisation and the Hall sensor's ADC and noise)
 and ``pam_controller.tracker.Tracker``. Each sensor period: take the sample,
 let the tracker answer it, apply the setpoint after ``delay_steps`` physics
-steps (the sample-to-setpoint latency of the real nodes), step on. Used for
+steps (the sample-to-setpoint latency of the real nodes), step on. With
+``stalls`` the answering side is descheduled now and then, as the tracker
+process is on a loaded host: the samples of a stall go unanswered and the
+setpoint is held (measured on the real nodes here: about 4 gaps a second of
+10 ms or more, up to ~0.2 s). Used for
 tuning (``pam_controller.tuning``), the extended benchmark table and the
 figures; the headline benchmark rows come from the real nodes.
 """
@@ -13,6 +17,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Stalls:
+    """Random pauses of the tracker: starts at ``rate`` per s (Poisson), exponential
+    durations of mean ``mean_duration`` s, at most ``max_duration`` s; seeded."""
+
+    rate: float = 4.0
+    mean_duration: float = 0.03
+    max_duration: float = 0.25
+    seed: int = 11
+
+    def schedule(self, duration: float) -> np.ndarray:
+        """(start, end) rows of the stalls in [0, duration) s."""
+        rng = np.random.default_rng(self.seed)
+        starts = np.cumsum(rng.exponential(1.0 / self.rate, size=int(duration * self.rate * 2 + 10)))
+        starts = starts[starts < duration]
+        lengths = np.minimum(rng.exponential(self.mean_duration, size=starts.size), self.max_duration)
+        return np.column_stack([starts, starts + lengths])
 
 
 @dataclass
@@ -43,7 +66,8 @@ class ClosedLoopRun:
 
 def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float = 500.0,
                     physics_rate: float = 1000.0, sensor_noise: float = 0.0, seed: int = 1,
-                    payload: float = 0.0, initial_pressure: float = 0.0, delay_steps: int = 1) -> ClosedLoopRun:
+                    payload: float = 0.0, initial_pressure: float = 0.0, delay_steps: int = 1,
+                    stalls: Stalls | None = None) -> ClosedLoopRun:
     """Run ``tracker`` on the simulated rig for ``duration`` s (see the module docstring).
 
     Parameters
@@ -57,6 +81,8 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
         Hall voltage noise std, V (the sim's ``sensor_noise``).
     delay_steps : int
         Physics steps between a sample and its setpoint taking effect.
+    stalls : Stalls, optional
+        Pauses of the tracker (unanswered samples, held setpoint).
     """
     from pam_model.plant import Plant
     from pam_model.sensor import HallSensor
@@ -74,15 +100,22 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
     samples = int(round(duration * sensor_rate))
     rows = np.empty((samples, 10))
     t0 = None
+    pauses = stalls.schedule(duration) if stalls is not None else np.empty((0, 2))
+    pause, out = 0, None
     for k in range(samples):
         core.step()      # the sim steps, then samples, at each sensor tick
         sample = core.sample()
         t0 = sample.sim_time if t0 is None else t0
         t = sample.sim_time - t0
-        out = tracker.step(t, sample.contraction)
+        while pause < len(pauses) and pauses[pause, 1] <= t:
+            pause += 1
+        stalled = out is not None and pause < len(pauses) and pauses[pause, 0] <= t
+        if not stalled:
+            out = tracker.step(t, sample.contraction)
         for _ in range(delay_steps):
             core.step()
-        core.submit_setpoint(out.setpoint)
+        if not stalled:
+            core.submit_setpoint(out.setpoint)
         for _ in range(ratio - 1 - delay_steps):
             core.step()
         rows[k] = (t, out.reference, sample.true_contraction, sample.contraction, out.setpoint,

@@ -17,13 +17,16 @@ is left to the feedback's integral action so the two never fight. The first
 ``warmup_periods`` after a start or a sensor gap are not learned from: their
 error is the loop's transient, not a periodic residual.
 
-Guard: the RMS error of each finished period is kept. A period more than
-``outlier_factor`` times worse than the best is not learned from (a glitch:
-late samples, a knock); ``guard_periods`` such periods in a row, or an error
-that grows in each of the last ``guard_periods`` periods and by more than
-``growth_tolerance`` (relative) over them, means learning would diverge: the
+Guard: the RMS error of each finished period is kept, and its floor is the
+lowest median of three consecutive periods (a single period's minimum is
+biased low by the noise). A period more than ``outlier_factor`` times the
+floor is not learned from (a glitch: late samples, a knock); ``guard_periods``
+such periods in a row, or ``guard_periods`` periods in a row each more than
+``divergence_factor`` times the floor, means learning would diverge: the
 learned input is reset to the best one seen (``on_divergence='freeze'``,
-learning stops) or to zero (``'reset'``, learning stops), and ``status`` says why.
+learning stops) or to zero (``'reset'``, learning stops), and ``status`` says
+why. (Requiring only a rising error froze learning on sensor noise alone:
+three rises in a row happen by chance every couple of dozen periods.)
 """
 from __future__ import annotations
 
@@ -42,11 +45,11 @@ class IlcConfig:
     harmonics: int = 8
     gain: float = 0.5
     guard_periods: int = 3
-    growth_tolerance: float = 0.05
+    divergence_factor: float = 1.5  # periods this many times the floor, guard_periods in a row: diverging
     on_divergence: str = "freeze"
     max_correction: float = 2.0e5   # Pa, bound on the learned input's amplitude
     warmup_periods: int = 2         # periods after a (re)start that are watched but not learned from
-    outlier_factor: float = 3.0     # a period this many times worse than the best is not learned from
+    outlier_factor: float = 3.0     # a period this many times the floor is not learned from
 
     def __post_init__(self):
         if self.bins < 8:
@@ -57,6 +60,8 @@ class IlcConfig:
             raise ValueError(f"ILC gain must be in (0, 1) for a monotonic update, got {self.gain}")
         if not self.outlier_factor > 1.0:
             raise ValueError(f"ILC outlier_factor must be > 1, got {self.outlier_factor}")
+        if not self.divergence_factor > 1.0:
+            raise ValueError(f"ILC divergence_factor must be > 1, got {self.divergence_factor}")
         if self.warmup_periods < 0:
             raise ValueError(f"ILC warmup_periods must be >= 0, got {self.warmup_periods}")
         if self.guard_periods < 1:
@@ -98,6 +103,7 @@ class HarmonicIlc:
         self._period_index = None
         self._warmup_left = config.warmup_periods
         self._outliers = 0
+        self._floor = math.inf
 
     # --- applying ------------------------------------------------------
     def correction(self, t: float) -> float:
@@ -124,6 +130,21 @@ class HarmonicIlc:
         self._sums[b] += error
         self._counts[b] += 1
 
+    @property
+    def floor(self) -> float:
+        """Lowest median of three consecutive period RMS errors (the lowest single one
+        before there are three), m; inf before the first period."""
+        return self._floor
+
+    def _add_period_rms(self, rms: float) -> None:
+        history = self.period_rms
+        history.append(rms)
+        if len(history) < 3:
+            self._floor = min(history)
+        else:
+            recent = self._floor if len(history) > 3 else math.inf
+            self._floor = min(recent, float(np.median(history[-3:])))
+
     def interrupt(self) -> None:
         """Discard the current period's samples (e.g. a sensor gap), keep what was learned;
         the next ``warmup_periods`` (the loop's restart transient) are not learned from."""
@@ -136,6 +157,7 @@ class HarmonicIlc:
         self._table[:] = 0.0
         self._best = (math.inf, self.coefficients.copy())
         self.period_rms.clear()
+        self._floor = math.inf
         self.frozen = False
         self.status = "learning"
         self.interrupt()
@@ -152,13 +174,14 @@ class HarmonicIlc:
         errors = np.interp(centres, centres[filled], self._sums[filled] / self._counts[filled],
                            period=1.0)
         rms = float(np.sqrt(np.mean(errors ** 2)))
-        self.period_rms.append(rms)
+        self._add_period_rms(rms)
         if self.frozen:
             return
         if self._warmup_left > 0:     # a start-up transient is not a periodic residual
             self._warmup_left -= 1
             return
-        if math.isfinite(self._best[0]) and rms > self.config.outlier_factor * self._best[0]:
+        floor = self.floor
+        if len(self.period_rms) > 1 and rms > self.config.outlier_factor * floor:
             # a glitch (late samples, a bump) is not a periodic residual: do not learn from it,
             # but a run of such periods is divergence
             self._outliers += 1
@@ -186,9 +209,8 @@ class HarmonicIlc:
         history = self.period_rms
         if len(history) < n + 1:
             return False
-        recent = history[-(n + 1):]
-        rising = all(b > a for a, b in zip(recent, recent[1:]))
-        return rising and recent[-1] > recent[0] * (1.0 + self.config.growth_tolerance)
+        limit = self.config.divergence_factor * self.floor
+        return all(rms > limit for rms in history[-n:])
 
     def _stop_learning(self) -> None:
         if self.config.on_divergence == "freeze":

@@ -37,6 +37,7 @@ from .references import LEAD_IN_TAIL, REFERENCE_KINDS, LeadIn, Reference, make_r
 from .saturation import Limits, safe_setpoint
 
 FEEDBACK_MODES = ("state", "pid", "none")
+GAP_PERIODS = 2.5   # a sample step this many nominal periods long means samples went unanswered
 
 
 @dataclass(frozen=True)
@@ -175,12 +176,18 @@ class Tracker:
     lead_in_feedforward : callable, optional
         ``Reference -> FeedforwardTable`` for a lead-in (the feedforward mode's own
         inversion); without it the lead-in blends the reference only.
+    sample_period : float, optional
+        Nominal time between samples, s: a step of more than ``GAP_PERIODS`` of them
+        is counted as a gap (samples went unanswered; ``gaps``, in the diagnostics).
     """
 
     def __init__(self, reference: Reference, feedforward: FeedforwardTable, feedback, ilc: HarmonicIlc | None,
                  valve, dither: bool = True, feedforward_lead: float = 0.0, measurement_offset: float = 0.0,
-                 regulator=None, lead_in: float = 0.0, lead_in_feedforward=None):
+                 regulator=None, lead_in: float = 0.0, lead_in_feedforward=None,
+                 sample_period: float | None = None):
         self.reference = reference
+        self.gap = GAP_PERIODS * sample_period if sample_period is not None else math.inf
+        self.gaps = 0
         self.lead_in = lead_in
         self.lead_in_feedforward = lead_in_feedforward
         self._lead_in: tuple[LeadIn, FeedforwardTable | None] | None = None
@@ -268,6 +275,7 @@ class Tracker:
         error = x - measured
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
+        self.gaps += dt > self.gap
         learned = learned_weight * self.ilc.correction(t) if self.ilc is not None else 0.0
         limits = self.limits.shifted(ff + learned)
         fb, fb_saturated = 0.0, False
@@ -388,4 +396,5 @@ def build_tracker(settings: TrackerSettings, params, reference: Reference | None
         lead_in_feedforward = lambda lead: make_feedforward("nonlinear", params, lead, valve.max_pressure)  # noqa: E731
     return Tracker(reference, feedforward, feedback, ilc, valve, dither=settings.dither,
                    feedforward_lead=settings.feedforward_lead, measurement_offset=offset,
-                   regulator=params.regulator, lead_in=settings.lead_in, lead_in_feedforward=lead_in_feedforward)
+                   regulator=params.regulator, lead_in=settings.lead_in, lead_in_feedforward=lead_in_feedforward,
+                   sample_period=dt)

@@ -258,6 +258,7 @@ class TrackerNode(Node):
             "saturation_count": self.tracker.saturation_count,
             "rms_error": self.tracker.rms.value,
             "samples_rejected": self.rejected,
+            "sample_gaps": self.tracker.gaps,
             "max_compute_time": self.max_compute,
             "compute_time_p50": _percentile(self.compute_times, 50),
             "compute_time_p99": _percentile(self.compute_times, 99),
