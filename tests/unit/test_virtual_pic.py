@@ -162,16 +162,20 @@ def test_unread_output_is_flushed_not_blocking(tmp_path):
         link.close()
 
 
+def slots_handled(pic):
+    """Frame slots the PIC has dealt with: sent, or skipped after a stall."""
+    counters = pic.firmware.counters
+    return counters.frames_sent + counters.frames_skipped_late
+
+
 def slots_owed(pic, now):
-    """Frame slots the PIC has handled (sent or skipped) plus the ones already due at ``now``.
+    """Slots handled plus the ones already due at ``now`` but not yet handled.
 
     The PIC thread may itself be behind when it is sampled (a host stall delays its loop as
     well); slots due but not yet handled belong to the window they fell in.
     """
-    counters = pic.firmware.counters
-    handled = counters.frames_sent + counters.frames_skipped_late
     overdue = (now - pic.pacer.next_due()) / pic.pacer.period
-    return handled + max(0.0, overdue)
+    return slots_handled(pic) + max(0.0, overdue)
 
 
 @pytest.mark.parametrize("baud,seconds", [(9600, 2.0), (115200, 1.0)])
@@ -183,20 +187,24 @@ def test_frames_are_paced_at_the_line_rate(tmp_path, baud, seconds):
             parser = FrameParser("v2")
             parser.feed(read_for(port, 0.2))   # settle, and align on a frame
             first = parser.counters.good
+            handled0 = slots_handled(pic)
             start = time.monotonic()
             slots0 = slots_owed(pic, start)
             parser.feed(read_for(port, seconds))
             elapsed = time.monotonic() - start
             slots = slots_owed(pic, start + elapsed) - slots0
-        rate = (parser.counters.good - first) / elapsed
+            # the schedule never runs ahead of the line
+            assert slots_handled(pic) <= (time.monotonic() - pic.pacer.start_time) / pic.pacer.period + 1
+        received = parser.counters.good - first
         line = baud / 170
         assert pic.pacer.period == pytest.approx(1 / line)
-        # never faster than the line allows (catching up after a short stall stays within 3 %)
-        assert rate <= 1.03 * line
-        # and the schedule is the line rate: every frame slot was sent, or skipped after a stall
-        # of this host longer than MAX_CATCH_UP (a stalled PIC sends nothing either)
+        # the schedule is the line rate: every frame slot was sent, or skipped after a stall
+        # of this host longer than the receive buffer holds
         assert slots / elapsed == pytest.approx(line, rel=0.05)
-        assert rate >= 0.5 * line
+        # never faster than the line: what arrived fell due in the window, or was owed (due but
+        # not yet sent: the emulator was stalled) when it began
+        assert received <= slots + (slots0 - handled0) + 2
+        assert received >= 0.5 * line * elapsed
         assert parser.counters.bad == 0 and parser.counters.lost == 0
     finally:
         pic.stop()

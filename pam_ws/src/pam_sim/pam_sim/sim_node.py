@@ -82,7 +82,10 @@ class SimNode(Node):
                                              self._on_setpoint, suffix="setpoints").start()
         self.create_timer(1.0, self._publish_diagnostics)
 
-        self._epoch_ns = time.time_ns()  # wall time of simulated t = 0
+        # simulated t = 0 on both clocks, read together: the loop's deadlines count from the
+        # monotonic one, the stamps from the wall one (the thread may start a little later)
+        self._start_monotonic = time.monotonic()
+        self._epoch_ns = time.time_ns()
         self._loop = DeadlineLoop(dt, self._tick)
         self._last_diag = (time.monotonic(), 0.0)
         self._thread = threading.Thread(target=self._run_physics, name="sim_physics", daemon=True)
@@ -168,7 +171,7 @@ class SimNode(Node):
     # --- physics thread --------------------------------------------------------
     def _run_physics(self) -> None:
         try:
-            self._loop.run()
+            self._loop.run(start_time=self._start_monotonic)
         except BaseException as exc:  # reported on /diagnostics and in the log
             if not self.context.ok():
                 return  # SIGINT/SIGTERM shut the context down under us: a normal end

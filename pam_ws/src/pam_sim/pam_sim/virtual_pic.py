@@ -49,11 +49,17 @@ from pam_sim.realtime import Pacer, validate_rate
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in the seed firmware
-# A briefly late emulator sends the frames it owes, up to this much lateness (s) or
-# CATCH_UP_FRAMES frames, whichever is longer; after a longer stall it skips them, as a
-# stalled PIC sends nothing (a long burst would beat the line rate).
-MAX_CATCH_UP = 0.02
-CATCH_UP_FRAMES = 3
+# While this host stalls the emulator, a real PIC keeps sending, and what the line
+# delivers meanwhile waits in the receiving tty's buffer (Linux N_TTY_BUF_SIZE) until the
+# reader runs. So a late emulator sends the frames it owes, each sampled at its own slot
+# time, as many as that buffer holds; the ones beyond it would have been lost, and are skipped.
+RECEIVE_BUFFER_BYTES = 4096
+BITS_PER_BYTE = 10   # 8N1: start + 8 data + stop
+
+
+def max_catch_up(frame_period: float) -> float:
+    """Lateness (s) up to which owed frames are still sent: the receive buffer's worth of frames."""
+    return RECEIVE_BUFFER_BYTES * BITS_PER_BYTE / BITS_PER_FRAME * frame_period
 
 
 def frame_period(baud: float, loop_delay: float) -> float:
@@ -297,13 +303,14 @@ class VirtualPic:
         self.on_event = on_event or (lambda text: None)
         self.clock = clock
         self.pacer = Pacer(config.frame_period, clock=clock)
-        self.max_catch_up = max(MAX_CATCH_UP, CATCH_UP_FRAMES * config.frame_period)
+        self.max_catch_up = max_catch_up(config.frame_period)
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._resume_pacing = False
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
+        self.wall_epoch_ns = 0
 
     @property
     def fault_counters(self):
@@ -318,6 +325,7 @@ class VirtualPic:
     def start(self) -> str:
         name = self.link.open()
         self._t0 = self.clock()
+        self.wall_epoch_ns = time.time_ns()   # wall time of plant time 0, read beside it (ground-truth stamps)
         self.pacer.restart(self._t0)
         self._snapshot()
         self._thread = threading.Thread(target=self._run, name="virtual_pic", daemon=True)
@@ -377,7 +385,7 @@ class VirtualPic:
         if wait > 0:
             link.wait_readable(min(wait, 0.01))
             return
-        firmware.advance_to(now - self._t0)
+        firmware.advance_to(self.pacer.next_due() - self._t0)   # the slot's time: owed frames sample the past
         self._snapshot()
         frame = self.frame_faults.apply(firmware.next_frame())
         if frame is not None and not link.write(frame):

@@ -64,7 +64,6 @@ class VirtualPicNode(Node):
         self.create_timer(1.0 / state_rate, self._publish_truth)
         self.create_timer(1.0, self._publish_diagnostics)
         self._events: list[str] = []
-        self._epoch_ns = time.time_ns()
         try:
             self.pic.start()
         except OSError as exc:
@@ -94,7 +93,7 @@ class VirtualPicNode(Node):
         truth = self.pic.truth
         if truth is None:
             return
-        stamp = messages.stamp_from_ns(self._epoch_ns + round(truth.sim_time * 1e9))
+        stamp = messages.stamp_from_ns(self.pic.wall_epoch_ns + round(truth.sim_time * 1e9))
         self.pub_truth.publish(messages.joint_state(stamp, truth.contraction, truth.contraction_rate,
                                                     truth.elbow_angle, truth.elbow_rate))
         self.pub_pressure.publish(messages.fluid_pressure(truth.pressure, stamp))
