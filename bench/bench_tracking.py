@@ -23,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 COMMAND = "make bench BENCH_ARGS=tracking"
+RIG_COMMAND = "BENCH_TRACKING_PARTS=rig make bench BENCH_ARGS=tracking"   # the rig part alone (run() below)
 PEAK_TO_PEAK = 0.02   # m, the default reference (1-3 cm)
 
 MODES = {
@@ -141,9 +142,61 @@ def inprocess_rows(quick: bool) -> list[dict]:
     return rows
 
 
+def rig_rows(quick: bool) -> list[dict]:
+    """Rig in the loop at the PIC's line rate: virtual_pic + driver + tracker, beside the in-process 56 Hz case."""
+    import numpy as np
+
+    from tracking_harness import run_rig
+
+    durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "pid": (6.0, 3.0) if quick else (10.0, 5.0)}
+    rms, inproc, lags = {}, {}, {}
+    for mode, (duration, settle) in durations.items():
+        result = run_rig(MODES[mode], duration)
+        rms[mode] = result.rms_error(settle)
+        inproc[mode] = inprocess_rms("sine_1hz_56hz", mode, quick)
+        lags[mode] = result.sample_lag
+        print(f"  rig {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s ({result.samples} truth samples, "
+              f"{result.setpoints} setpoints; sample stamp - truth stamp p50 "
+              f"{np.percentile(result.sample_lag, 50) * 1e3:.2f} ms; setpoint latency p50/p99 "
+              f"{np.percentile(result.latency, 50) * 1e3:.2f}/{np.percentile(result.latency, 99) * 1e3:.2f} ms); "
+              f"in-process 56 Hz {inproc[mode] * 1e3:.4f} mm", flush=True)
+    lag = np.concatenate(list(lags.values()))
+    note = ("real nodes: pam run pam_sim virtual_pic (9600 baud, v2, sensor_noise 3 mV, seed 7) + pam run pam_driver "
+            "driver (baud 9600) + pam run pam_controller tracker -p sensor_rate:=56.471 (baud / 170, as "
+            "test_rig_in_the_loop), recorded by pam_bag recorder; 1 Hz sine 1-3 cm; RMS on virtual_pic's "
+            "/sim/joint_states (one snapshot per frame) against the reference at its stamps from the tracker's "
+            f"reference_start_ns, after {durations['ours'][1]:g} s (ours) / {durations['pid'][1]:g} s (pid) of "
+            f"{durations['ours'][0]:g} / {durations['pid'][0]:g} s; peer: the in-process 56 Hz case of the same run")
+    return [
+        row("tracking_rig_56hz_ours_pct", pct(rms["ours"]), "% of p-p", "ours in-process 56 Hz (same run)",
+            pct(inproc["ours"]), command=RIG_COMMAND, notes=note),
+        row("tracking_rig_56hz_pid_pct", pct(rms["pid"]), "% of p-p", "pid in-process 56 Hz (same run)",
+            pct(inproc["pid"]), command=RIG_COMMAND,
+            notes=f"rig ours in the same run: {pct(rms['ours']):.3g} %; " + note),
+        row("tracking_rig_56hz_sample_stamp_lag_ms", float(np.percentile(lag, 50) * 1e3), "ms", "p99 ms",
+            float(np.percentile(lag, 99) * 1e3), command=RIG_COMMAND,
+            notes="driver's /joint_states stamp minus virtual_pic's ground-truth stamp of the latest snapshot at "
+                  "or before it (the frame's Hall reading), both rig runs above: how much later than its sensor "
+                  "reading the tracker takes a sample to be (p99 includes snapshots the 100 Hz truth publisher "
+                  "missed, paired with the frame before); per run p50: "
+                  + ", ".join(f"{mode} {np.percentile(v, 50) * 1e3:.2f} ms" for mode, v in lags.items())),
+    ]
+
+
+PARTS = {"inprocess": inprocess_rows, "nodes": node_rows, "rig": rig_rows}
+
+
 def run(quick: bool) -> list[dict]:
-    rows = inprocess_rows(quick)
-    rows += node_rows(quick)
+    """All parts, or those named in BENCH_TRACKING_PARTS (comma-separated: inprocess, nodes, rig)."""
+    import os
+
+    selected = os.environ.get("BENCH_TRACKING_PARTS", ",".join(PARTS)).split(",")
+    unknown = set(selected) - set(PARTS)
+    if unknown:
+        raise ValueError(f"BENCH_TRACKING_PARTS: unknown parts {sorted(unknown)}, known: {', '.join(PARTS)}")
+    rows = []
+    for name in selected:
+        rows += PARTS[name](quick)
     return rows
 
 

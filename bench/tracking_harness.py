@@ -1,13 +1,25 @@
-"""Real-node tracking runs for bench_tracking: `pam run pam_sim sim` + `pam run pam_controller tracker`.
+"""Real-node tracking runs for bench_tracking, recorded by `pam_bag recorder`.
 
-The run is recorded with `pam_bag recorder` (the bench process subscribes to
-nothing, so it adds no rclpy callbacks to the two cores): /sim/joint_states
-(ground truth, stamped with the sample's simulated time, the same stamp as the
-/joint_states sample the tracker answered), /muscle/pressure_setpoint (stamped
-with the sample it answers; the recorder's receive time gives the latency) and
-/diagnostics (the tracker's ``reference_start_ns``). The reference the tracker
-followed is rebuilt from the sample stamps with the same ``Reference`` class,
-so the error is measured on ground truth at every sample.
+Two chains: ``run_nodes`` (`pam run pam_sim sim` + `pam run pam_controller
+tracker`) and ``run_rig`` (`pam run pam_sim virtual_pic` + `pam run pam_driver
+driver` + the tracker: the rig's serial link on a pty, at the PIC's 9600 baud).
+The bench process subscribes to nothing, so it adds no rclpy callbacks to the
+two cores: the recorder writes /sim/joint_states (ground truth, noise-free),
+/muscle/pressure_setpoint (stamped with the sample it answers; the recorder's
+receive time gives the latency), /diagnostics (the tracker's
+``reference_start_ns``) and, through the driver, /joint_states. The reference
+the tracker followed is rebuilt from the truth's stamps with the same
+``Reference`` class, so the error is measured on ground truth at every
+ground-truth sample.
+
+Stamps: the sim stamps /sim/joint_states with the simulated time of the
+sample, the same stamp as the /joint_states sample the tracker answered.
+virtual_pic stamps it with the wall time at start plus the plant's simulated
+time (one snapshot per frame, the instant the frame's Hall reading was taken;
+published at ``state_rate``, so a snapshot can repeat), and the driver stamps
+each frame with its arrival time on the same wall clock: ground truth and the
+tracker's time axis share the clock, and ``sample_lag`` measures how far apart
+they are for the same frame.
 """
 from __future__ import annotations
 
@@ -15,7 +27,7 @@ import os
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +35,9 @@ from processes import stop_group
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
+SENSOR_NOISE = 0.003   # V, Hall noise std of the plant (sim and virtual_pic)
+SEED = 7
+SETTLED = 1.0          # s after the reference start before latencies count (discovery, warm-up)
 
 
 def start(args, env, log):
@@ -30,18 +45,47 @@ def start(args, env, log):
                             start_new_session=True, env=env)
 
 
+def ros_args(params: dict) -> list[str]:
+    """``--ros-args -p k:=v ...`` for ``params`` (booleans lower-case, as ROS parses them)."""
+    out = ["--ros-args"]
+    for k, v in params.items():
+        out += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
+    return out
+
+
 @dataclass
 class NodeRun:
     t: np.ndarray            # s since the reference start, per ground-truth sample
     truth: np.ndarray        # m
     reference: np.ndarray    # m
-    latency: np.ndarray      # s, sample stamp -> setpoint received by the recorder
+    latency: np.ndarray      # s, sample stamp -> setpoint received by the recorder, after SETTLED
     setpoints: int
-    samples: int
+    samples: int             # ground-truth samples recorded (distinct stamps)
+    sample_lag: np.ndarray = field(default_factory=lambda: np.empty(0))  # s, see ``sample_lags``
 
     def rms_error(self, start: float) -> float:
         window = self.t >= start
         return float(np.sqrt(np.mean((self.reference[window] - self.truth[window]) ** 2)))
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One process of a run: its ``pam run`` arguments and the log lines to await before the next starts.
+
+    ``waits``: (process name, text) pairs; the process is this stage's, an earlier one's or "recorder".
+    """
+    name: str
+    args: list
+    waits: tuple = ()
+
+
+@dataclass
+class Recording:
+    start_ns: int            # the tracker's reference start (a sample stamp)
+    truth: list              # [(stamp ns, truth m)] from /sim/joint_states
+    setpoints: list          # [(stamp ns, receive ns)] from /muscle/pressure_setpoint
+    sample_stamps: list      # [stamp ns] from /joint_states (recorded only when asked for)
+    end_ns: int = 2 ** 63 - 1  # wall time the first process was stopped: later data is the shutdown
 
 
 def _wait_for(path: Path, text: bytes, proc, timeout: float, what: str) -> None:
@@ -52,19 +96,55 @@ def _wait_for(path: Path, text: bytes, proc, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
-def read_run(bag: Path):
-    """(reference start ns, [(stamp ns, truth m)], [(stamp ns, receive ns)]) from a recorded run."""
+def record_run(stages: list[Stage], topics: list[str], duration: float, log_dir: Path | None = None) -> Recording:
+    """Start `pam_bag recorder` on ``topics``, then ``stages`` in order; record ``duration`` s; read the bag.
+
+    The processes share one isolated ROS domain and log to ``bench_NAME.log`` in
+    ``log_dir``; they stop in reverse order, the recorder last (it finishes the file
+    cleanly). ``end_ns`` of the result is when the stopping began.
+    """
+    from pam_ros.isolation import claim_domain_id
+
+    domain, lock = claim_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-tracking-"))
+    bag = log_dir / f"run_{time.time_ns()}.mcap"
+    stages = [Stage("recorder", ["pam_bag", "recorder", "-o", str(bag), *topics]), *stages]
+    logs = {stage.name: log_dir / f"bench_{stage.name}.log" for stage in stages}
+    procs, files = {}, []
+    try:
+        for stage in stages:
+            files.append(open(logs[stage.name], "wb"))
+            procs[stage.name] = start(stage.args, env, files[-1])
+            for name, text in stage.waits:
+                _wait_for(logs[name], text.encode(), procs[name], 60, f"{name}: no {text!r}")
+        time.sleep(duration)
+    finally:
+        end_ns = time.time_ns()
+        for name in reversed(list(procs)):
+            stop_group(procs[name])
+        for f in files:
+            f.close()
+        lock.close()
+    return replace(read_run(bag), end_ns=end_ns)
+
+
+def read_run(bag: Path) -> Recording:
+    """The tracker's reference start, ground truth, setpoints and sample stamps of a recorded run."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
     from pam_ros.messages import ns_from_stamp
 
-    start_ns, truth, setpoints = None, [], []
+    start_ns, truth, setpoints, samples = None, [], [], []
     with open(bag, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
             if channel.topic == "/sim/joint_states":
                 truth.append((ns_from_stamp(msg.header.stamp), msg.position[0]))
+            elif channel.topic == "/joint_states":
+                samples.append(ns_from_stamp(msg.header.stamp))
             elif channel.topic == "/muscle/pressure_setpoint":
                 setpoints.append((ns_from_stamp(msg.header.stamp), message.log_time))
             elif channel.topic == "/diagnostics" and start_ns is None:
@@ -75,7 +155,64 @@ def read_run(bag: Path):
                             start_ns = value
     if start_ns is None:
         raise RuntimeError(f"{bag}: the tracker never reported its reference start")
-    return start_ns, truth, setpoints
+    return Recording(start_ns, truth, setpoints, samples)
+
+
+def setpoint_latencies(recording: Recording) -> np.ndarray:
+    """Sample stamp -> setpoint received by the recorder, s, for setpoints stamped SETTLED s after the start."""
+    settled = recording.start_ns + round(SETTLED * 1e9)
+    return np.array([(received - stamp) * 1e-9 for stamp, received in recording.setpoints
+                     if settled <= stamp < recording.end_ns])
+
+
+def distinct_truth(truth: list) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps ns, positions m) of the ground truth, sorted, one per stamp (virtual_pic repeats snapshots)."""
+    stamps = np.array([stamp for stamp, _ in truth], dtype=np.int64)
+    positions = np.array([x for _, x in truth])
+    stamps, first = np.unique(stamps, return_index=True)
+    return stamps, positions[first]
+
+
+def sample_lags(sample_stamps, truth_stamps: np.ndarray) -> np.ndarray:
+    """Each /joint_states stamp minus the latest ground-truth stamp at or before it, s.
+
+    Through virtual_pic the truth snapshots are the instants the frames' Hall readings
+    were taken, one per frame, so this is how much later than its sensor reading the
+    tracker believes a sample was taken (a truth snapshot the 100 Hz publisher missed
+    pairs a sample with the frame before: one frame period more, so use percentiles).
+    """
+    stamps = np.asarray(sample_stamps, dtype=np.int64)
+    index = np.searchsorted(truth_stamps, stamps, side="right") - 1
+    ok = index >= 0
+    return (stamps[ok] - truth_stamps[index[ok]]) * 1e-9
+
+
+def node_run(recording: Recording, reference) -> NodeRun:
+    """Ground truth against the reference the tracker followed, from its reference start until the stop."""
+    if len(recording.truth) < 100:
+        raise RuntimeError(f"only {len(recording.truth)} ground-truth samples recorded")
+    stamps, positions = distinct_truth(recording.truth)
+    t = (stamps - recording.start_ns) * 1e-9
+    keep = (t >= 0.0) & (stamps < recording.end_ns)
+    reference_x = np.asarray(reference.sample(t[keep])[0], float)
+    lags = sample_lags(recording.sample_stamps, stamps) if recording.sample_stamps else np.empty(0)
+    return NodeRun(t[keep], positions[keep], reference_x, setpoint_latencies(recording),
+                   len(recording.setpoints), len(stamps), lags)
+
+
+def tracker_reference(tracker_params: dict):
+    """The reference a tracker with ``tracker_params`` follows (its own defaults otherwise)."""
+    from pam_controller.references import make_reference
+
+    return make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
+                          tracker_params.get("amplitude", 0.01), tracker_params.get("offset", 0.02),
+                          tracker_params.get("csv_file", ""))
+
+
+def tracker_stage(tracker_params: dict) -> Stage:
+    """The tracker, started first: it builds its tables, and the plant starts once it (and the recorder) are up."""
+    return Stage("tracker", ["pam_controller", "tracker", *ros_args(tracker_params)],
+                 (("tracker", "ready"), ("recorder", "subscribed to /muscle/pressure_setpoint")))
 
 
 def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = None, log_dir: Path | None = None,
@@ -88,58 +225,39 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
     file, analysed after the run. ``latency_only``: record the setpoints and
     diagnostics alone and return the latencies (s) as an array.
     """
-    from pam_controller.references import make_reference
-
     if reference is None:
-        reference = make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
-                                   tracker_params.get("amplitude", 0.01), tracker_params.get("offset", 0.02),
-                                   tracker_params.get("csv_file", ""))
-    from pam_ros.isolation import claim_domain_id
-
-    domain, lock = claim_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
-    log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-tracking-"))
-    sim_args = {"sensor_noise": 0.003, "seed": 7, **(sim_params or {})}
+        reference = tracker_reference(tracker_params)
+    sim_args = {"sensor_noise": SENSOR_NOISE, "seed": SEED, **(sim_params or {})}
     topics = ["/muscle/pressure_setpoint", "/diagnostics"] + ([] if latency_only else ["/sim/joint_states"])
-    bag = log_dir / f"run_{time.time_ns()}.mcap"
-
-    def ros_args(params):
-        out = ["--ros-args"]
-        for k, v in params.items():
-            out += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
-        return out
-
-    logs = {name: log_dir / f"bench_{name}.log" for name in ("recorder", "tracker", "sim")}
-    procs = {}
-    try:
-        with open(logs["recorder"], "wb") as rlog, open(logs["tracker"], "wb") as tlog, \
-                open(logs["sim"], "wb") as slog:
-            procs["recorder"] = start(["pam_bag", "recorder", "-o", str(bag), *topics], env, rlog)
-            procs["tracker"] = start(["pam_controller", "tracker", *ros_args(tracker_params)], env, tlog)
-            # the tracker builds its tables first; start the sim once it is up, so the run starts at rest
-            _wait_for(logs["tracker"], b"ready", procs["tracker"], 60, "tracker did not start")
-            _wait_for(logs["recorder"], b"subscribed to /muscle/pressure_setpoint", procs["recorder"], 30,
-                      "recorder did not subscribe")
-            procs["sim"] = start(["pam_sim", "sim", *ros_args(sim_args)], env, slog)
-            _wait_for(logs["tracker"], b"samples arriving", procs["tracker"], 60, "no tracking started")
-            time.sleep(duration)
-    finally:
-        for name in ("sim", "tracker", "recorder"):   # recorder last: it finishes the file cleanly
-            if name in procs:
-                stop_group(procs[name])
-        lock.close()
-    start_ns, truth, setpoints = read_run(bag)
+    stages = [tracker_stage(tracker_params),
+              Stage("sim", ["pam_sim", "sim", *ros_args(sim_args)], (("tracker", "samples arriving"),))]
+    recording = record_run(stages, topics, duration, log_dir)
     if latency_only:
-        settled = start_ns + 1_000_000_000    # steady state: skip the first second (discovery, warm-up)
-        return np.array([(received - stamp) * 1e-9 for stamp, received in setpoints if stamp >= settled])
-    if len(truth) < 100:
-        raise RuntimeError(f"only {len(truth)} ground-truth samples recorded in {bag}")
-    stamps = np.array([stamp for stamp, _ in truth], dtype=np.int64)
-    positions = np.array([x for _, x in truth])
-    t = (stamps - start_ns) * 1e-9
-    keep = t >= 0.0
-    reference_x = np.asarray(reference.sample(t[keep])[0], float)
-    answered = dict(setpoints)
-    latency = np.array([(answered[s] - s) * 1e-9 for s in stamps[keep] if s in answered])
-    return NodeRun(t[keep], positions[keep], reference_x, latency, len(setpoints), len(truth))
+        return setpoint_latencies(recording)
+    return node_run(recording, reference)
+
+
+def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_params: dict | None = None,
+            log_dir: Path | None = None, reference=None) -> NodeRun:
+    """Run virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking.
+
+    The tracker designs for the link's frame rate (``sensor_rate`` = baud / 170,
+    56.47 Hz at 9600 baud, as tests/integration/test_rig_in_the_loop.py runs it)
+    unless ``tracker_params`` says otherwise. The driver starts last: the plant is
+    at rest (tap 0) until its first frames reach the tracker.
+    """
+    from pam_driver.codec import line_frame_rate
+
+    tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), **tracker_params}
+    if reference is None:
+        reference = tracker_reference(tracker_params)
+    log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-rig-"))
+    link = log_dir / "pic"
+    pic_args = {"link": link, "baud": float(baud), "sensor_noise": SENSOR_NOISE, "seed": SEED, **(pic_params or {})}
+    stages = [tracker_stage(tracker_params),
+              Stage("virtual_pic", ["pam_sim", "virtual_pic", *ros_args(pic_args)],
+                    (("virtual_pic", "ready at"), ("recorder", "subscribed to /sim/joint_states"))),
+              Stage("driver", ["pam_driver", "driver", *ros_args({"port": link, "baud": int(baud)})],
+                    (("tracker", "samples arriving"),))]
+    topics = ["/muscle/pressure_setpoint", "/diagnostics", "/sim/joint_states", "/joint_states"]
+    return node_run(record_run(stages, topics, duration, log_dir), reference)
