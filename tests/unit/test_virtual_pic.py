@@ -341,3 +341,39 @@ def test_plain_program_bad_argument_exits_2_with_a_message(tmp_path):
                            "--drop-probability", "3"], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert "drop_probability" in proc.stderr
+
+
+def test_a_command_acts_from_its_arrival_not_from_the_last_frame(tmp_path):
+    """Driven step by step on a fake clock: a T### read 5 ms after a frame at 9600 baud (17.7 ms
+    frames) lands on a plant already 5 ms on, with the old tap up to then."""
+    now = [0.0]
+    config = VirtualPicConfig(link=str(tmp_path / "pic"), baud=9600).validate()
+    pic = VirtualPic(config, build_firmware(config, PARAMS, plant_factory=LagPlant), clock=lambda: now[0])
+    applied = []
+    set_tap = pic.firmware.set_tap
+    pic.firmware.set_tap = lambda tap: (applied.append((pic.firmware.plant.time, pic.firmware.plant.pressure)),
+                                        set_tap(tap))
+    pic.link.open()
+    pic.pacer.restart(0.0)
+    try:
+        with serial.Serial(pic.config.link, timeout=0.05) as port:
+            pic._iterate()                                  # frame 0 at t = 0
+            assert pic.firmware.counters.frames_sent == 1
+            now[0] = 0.005
+            port.write(encode_tap_command(200))
+            port.flush()
+            time.sleep(0.05)                                 # the pty delivers it
+            pic._iterate()
+            assert len(applied) == 1
+            plant_time, pressure_before = applied[0]
+            assert plant_time == pytest.approx(0.005, abs=1e-3)
+            assert pressure_before == 0.0                    # tap 0 ruled until the command arrived
+            now[0] = config.frame_period
+            pic._iterate()                                   # frame 1: the new tap for the last 12.7 ms only
+            assert pic.firmware.counters.frames_sent == 2
+        plant, command = LagPlant(), pic.firmware.pressure_command
+        for k in range(round(config.frame_period / 1e-3)):
+            plant.step(1e-3, 0.0 if k < 5 else command)
+        assert pic.firmware.plant.pressure == pytest.approx(plant.pressure, rel=1e-9)
+    finally:
+        pic.link.close()

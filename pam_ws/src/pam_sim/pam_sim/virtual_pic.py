@@ -380,7 +380,12 @@ class VirtualPic:
         if self._resume_pacing:
             self.pacer.restart()  # the first frame after a fault is due now, nothing is caught up
             self._resume_pacing = False
-        firmware.receive(link.read())
+        received = link.read()
+        if received:
+            # the plant lives until the command lands: it acts from its arrival, not from the
+            # last frame (integrating the gap with the new tap made it act up to a frame early)
+            firmware.advance_to(now - self._t0)
+            firmware.receive(received)
         wait = self.pacer.time_to_next()
         if wait > 0:
             link.wait_readable(min(wait, 0.01))
