@@ -3,11 +3,15 @@ from __future__ import annotations
 
 import errno
 import io
+import struct
 import subprocess
 import uuid
 
 import pytest
+import zstandard
 from mcap.reader import make_reader
+from mcap.records import Chunk, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
@@ -53,6 +57,43 @@ def test_file_is_ros2_profile_with_summary_qos_and_decodes_with_mcap_ros2(tmp_pa
     js = next(d for topic, _, _, d in messages if topic == "/sim/joint_states")
     assert list(js.name) == ["muscle", "elbow"]
     assert next(s for topic, s, _, _ in messages if topic == "/sim/joint_states") == "sensor_msgs/msg/JointState"
+
+
+def test_indexes_statistics_and_crcs_describe_the_messages(tmp_path):
+    path = tmp_path / "indexed.mcap"
+    writer = BagWriter(path, chunk_size=1500)
+    writer.add_channel(channel_spec("/x", "std_msgs/msg/Float64"))
+    writer.add_channel(channel_spec("/y", "std_msgs/msg/Float64"))
+    for k in range(300):
+        writer.write("/x" if k % 3 else "/y", 1000 + k * 10, 1000 + k * 10 - 1, serialize_message(Float64(data=k)), k)
+    writer.close()
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        records = list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)  # chunk and summary CRCs
+    chunks = [r for r in records if isinstance(r, Chunk)]
+    assert len(chunks) > 3
+    # Each chunk's message indexes follow it and point at its Message records (opcode 5, log time).
+    checked = 0
+    for position, record in enumerate(records):
+        if isinstance(record, MessageIndex):
+            chunk = next(r for r in reversed(records[:position]) if isinstance(r, Chunk))
+            body = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            for log_time, offset in record.records:
+                channel_id, sequence, stamp = struct.unpack_from("<HIQ", body, offset + 9)
+                assert (body[offset], channel_id, stamp) == (5, record.channel_id, log_time)
+                assert sequence == (log_time - 1000) // 10
+                checked += 1
+    assert checked == 300
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    stats = summary.statistics
+    assert (stats.message_count, stats.message_start_time, stats.message_end_time) == (300, 1000, 1000 + 2990)
+    assert sorted(stats.channel_message_counts.values()) == [100, 200]
+    assert stats.chunk_count == len(chunks) == len(summary.chunk_indexes)
+    for index in summary.chunk_indexes:
+        assert data[index.chunk_start_offset] == 0x06  # a Chunk record starts there
+        assert all(data[offset] == 0x07 for offset in index.message_index_offsets.values())
+        assert index.message_start_time <= index.message_end_time
 
 
 def test_chunks_reach_the_disk_on_time_without_close(tmp_path):
@@ -162,7 +203,8 @@ def test_full_tmpfs(tmp_path):
         writer.close()
         assert len(list(BagStream(mount_point / "run.mcap"))) > 1000
     finally:
-        subprocess.run(["umount", str(mount_point)], check=False)
+        # lazy: a file still open on it (a failed assertion above) must not leave the mount behind
+        subprocess.run(["umount", "-l", str(mount_point)], check=False)
 
 
 @pytest.mark.parametrize("keep_fraction", [0.2, 0.5, 0.7])

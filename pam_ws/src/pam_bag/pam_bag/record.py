@@ -5,11 +5,13 @@ are raw (``raw=True``), so CDR bytes go to the file without deserialising, and
 instead of an executor calling one Python callback per message, one loop waits
 on all subscriptions at once and drains each ready one with ``take_message``
 and sleeps ``--batch-period`` between wake-ups so each takes a batch
-(measured: ~3x less CPU than SingleThreadedExecutor callbacks). The recorder's
-subscriptions keep a deep queue (``--queue-depth``) so bursts wait in the
-middleware rather than being dropped. A writer thread owns the file: it gets
-batches from the take loop through a queue, compresses and writes chunks, and
-closes a chunk at least every ``--flush-period`` seconds.
+(measured: ~3x less CPU than SingleThreadedExecutor callbacks; at 6 x 1 kHz,
+50 ms batches cost the take loop ~1 % of a core less than 10 ms ones). The
+recorder's subscriptions keep a deep queue (``--queue-depth``) so bursts wait in
+the middleware rather than being dropped. A writer thread owns the file: it gets
+batches from the take loop through a queue, unpacks them, compresses and writes
+chunks, and closes a chunk at least every ``--flush-period`` seconds. What is
+left of the recorder's CPU is mostly the middleware's own receive threads.
 
 Times: log_time is the middleware's receive timestamp, publish_time the
 publisher's source timestamp (both from the message info that ``take_message``
@@ -39,6 +41,8 @@ from pam_ros.introspection import message_class
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 WAIT_TIMEOUT_NS = 50_000_000  # the take loop checks for stop and discovery this often
+# 50 ms of messages at 1 kHz is 50 of the default queue depth of 1000.
+DEFAULT_BATCH_PERIOD = 0.05
 
 
 def hidden_topic(topic: str) -> bool:
@@ -68,7 +72,8 @@ class Recorder:
     """
 
     def __init__(self, node: Node, writer: BagWriter, selection: TopicSelection,
-                 queue_depth: int = 1000, discovery_period: float = 0.5, batch_period: float = 0.01,
+                 queue_depth: int = 1000, discovery_period: float = 0.5,
+                 batch_period: float = DEFAULT_BATCH_PERIOD,
                  log=print):
         self.node = node
         self.writer = writer
@@ -164,19 +169,21 @@ class Recorder:
             self._writer_thread.join()
 
     def _drain(self, subs) -> None:
+        """Take what every subscription holds; queue it as ``[(topic, [(data, info), ...]), ...]``.
+
+        Only the takes happen here: unpacking is the writer thread's.
+        """
         batch = []
         for sub, topic in subs:
             take = sub.handle.take_message
             msg_type = sub.msg_type
-            while True:
-                taken = take(msg_type, True)
-                if taken is None:
-                    break
-                data, info = taken
-                batch.append((topic, info["received_timestamp"], info["source_timestamp"], data,
-                              info.get("publication_sequence_number") or 0))
+            taken = []
+            while (message := take(msg_type, True)) is not None:
+                taken.append(message)
+            if taken:
+                batch.append((topic, taken))
+                self.received += len(taken)
         if batch:
-            self.received += len(batch)
             self._queue.put(batch)
 
     def stop(self) -> None:
@@ -198,8 +205,11 @@ class Recorder:
                 if isinstance(item, ChannelSpec):
                     writer.add_channel(item)
                     continue
-                for topic, log_time, publish_time, data, sequence in item:
-                    writer.write(topic, log_time, publish_time, data, sequence)
+                write = writer.write
+                for topic, taken in item:
+                    for data, info in taken:
+                        write(topic, info["received_timestamp"], info["source_timestamp"], data,
+                              info.get("publication_sequence_number") or 0)
                 writer.tick()
         except BagWriteError as exc:
             self.error = exc
@@ -228,9 +238,9 @@ def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
                         help="close a chunk at least every S s: what a SIGKILL can lose (default 0.5)")
     parser.add_argument("--chunk-size", type=int, default=1 << 20, help="chunk size, bytes (default 1 MiB)")
     parser.add_argument("--queue-depth", type=int, default=1000, help="subscription queue depth (default 1000)")
-    parser.add_argument("--batch-period", type=float, default=0.01, metavar="S",
-                        help="take messages in batches at most this often (default 0.01; must stay well "
-                             "below queue-depth / message rate)")
+    parser.add_argument("--batch-period", type=float, default=DEFAULT_BATCH_PERIOD, metavar="S",
+                        help=f"take messages in batches at most this often (default {DEFAULT_BATCH_PERIOD}; "
+                             "must stay well below queue-depth / message rate)")
     parser.add_argument("--discovery-period", type=float, default=0.5, metavar="S",
                         help="look for new topics every S s (default 0.5)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
