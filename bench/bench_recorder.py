@@ -5,8 +5,11 @@
   5 s; like a ROS timer, ticks missed in a scheduling stall are skipped, not
   burst) once the recorder (``pam run pam_bag recorder``, a real process) has
   matched every topic; lost = published - recorded, from the file. CPU is the
-  recorder process tree's CPU time over the publishing window, % of one core;
-  its peer is the publisher's own CPU in the same window.
+  recorder process tree's CPU time over the publishing window, % of one core.
+  Its peer, subscribed beside it to the same publisher in the same window, is
+  the floor under any recorder here: a take-only process with the same raw,
+  reliable, 1000-deep subscriptions, taking every message each batch period
+  and dropping it (what Fast DDS's receive threads and the takes cost alone).
 - ``recorder_speedup_vs_mcap_ros2_writer``: per message, pam_bag's path after
   the take (raw CDR bytes straight into ``BagWriter``) against what a recorder
   with deserialising callbacks does (``deserialize_message`` + ``mcap_ros2``
@@ -33,12 +36,12 @@ PUBLISHER = textwrap.dedent("""
     import psutil, rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    topics, seconds = sys.argv[1].split(","), float(sys.argv[2])
+    topics, seconds, readers = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3])
     rclpy.init()
     node = Node("bench_recorder_publisher")
     pubs = [node.create_publisher(JointState, t, 10) for t in topics]
     deadline = time.monotonic() + 60
-    while any(p.get_subscription_count() < 1 for p in pubs):
+    while any(p.get_subscription_count() < readers for p in pubs):
         if time.monotonic() > deadline:
             print("error: recorder never matched", flush=True); sys.exit(1)
         time.sleep(0.05)
@@ -66,6 +69,33 @@ PUBLISHER = textwrap.dedent("""
     cpu = (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / elapsed * 100
     print(f"done {ticks * len(pubs)} {elapsed:.3f} {cpu:.2f}", flush=True)
     time.sleep(1.0)  # let the last messages arrive before the recorder is stopped
+""")
+
+
+TAKE_ONLY = textwrap.dedent("""
+    import sys, time
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from pam_bag.record import DEFAULT_BATCH_PERIOD
+    rclpy.init()
+    node = Node("bench_recorder_take_only")
+    subs = [node.create_subscription(JointState, t, lambda _m: None, QoSProfile(depth=1000), raw=True)
+            for t in sys.argv[1].split(",")]
+    taken = 0
+    try:
+        while rclpy.ok():
+            woke = time.monotonic()
+            for sub in subs:
+                while sub.handle.take_message(JointState, True) is not None:
+                    taken += 1
+            rest = DEFAULT_BATCH_PERIOD - (time.monotonic() - woke)
+            if rest > 0:
+                time.sleep(rest)
+    except KeyboardInterrupt:   # the bench's SIGINT: the end of the window
+        pass
+    print(f"taken {taken} messages", flush=True)
 """)
 
 
@@ -105,28 +135,33 @@ def measure_loss_and_cpu(seconds: float) -> dict:
         recorder = subprocess.Popen([str(PAM), "run", "pam_bag", "recorder", "-o", str(bag), *TOPICS],
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                     start_new_session=True, env=env)
-        publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER, ",".join(TOPICS), str(seconds)],
+        take_only = subprocess.Popen([sys.executable, "-c", TAKE_ONLY, ",".join(TOPICS)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True, env=env)
+        publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER, ",".join(TOPICS), str(seconds), "2"],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True, env=env)
         try:
             line = read_line_starting(publisher, "start")
-            cpu0, t0 = tree_cpu_seconds(recorder.pid), time.monotonic()
+            cpu0, floor0, t0 = tree_cpu_seconds(recorder.pid), tree_cpu_seconds(take_only.pid), time.monotonic()
             line = read_line_starting(publisher, "done")
-            cpu1, t1 = tree_cpu_seconds(recorder.pid), time.monotonic()
+            cpu1, floor1, t1 = tree_cpu_seconds(recorder.pid), tree_cpu_seconds(take_only.pid), time.monotonic()
             _, published, elapsed, publisher_cpu = line.split()
             publisher.wait(30)
         finally:
-            for proc in (publisher, recorder):
+            for proc in (publisher, recorder, take_only):
                 if proc.poll() is None:
                     os.killpg(proc.pid, signal.SIGINT)
             recorder_output = recorder.communicate(timeout=60)[0]
+            take_only_output = take_only.communicate(timeout=30)[0]
             publisher.communicate(timeout=30)
         described = bag_info(bag)
         recorded = sum(described.topic(t).count for t in TOPICS if described.topic(t))
     published = int(published)
     return {"published": published, "recorded": recorded, "lost": max(0, published - recorded),
             "rate_hz": published / len(TOPICS) / float(elapsed), "recorder_cpu": (cpu1 - cpu0) / (t1 - t0) * 100,
-            "publisher_cpu": float(publisher_cpu), "recorder_output": recorder_output}
+            "publisher_cpu": float(publisher_cpu), "recorder_output": recorder_output,
+            "floor_cpu": (floor1 - floor0) / (t1 - t0) * 100, "floor_output": take_only_output.strip()}
 
 
 def measure_write_paths(count: int) -> tuple[float, float]:
@@ -176,9 +211,12 @@ def run(quick: bool) -> list[dict]:
          "ratio": m["lost"] / m["published"] if m["published"] else None, "target": 0, "command": COMMAND,
          "notes": f"{window}; recorded {m['recorded']} of {m['published']}" + (" (quick run)" if quick else "")},
         {"name": "recorder_cpu_1khz", "value": round(m["recorder_cpu"], 2), "unit": "% of one core",
-         "peer": "publisher process CPU", "peer_value": round(m["publisher_cpu"], 2),
-         "ratio": m["recorder_cpu"] / m["publisher_cpu"] if m["publisher_cpu"] else None, "target": 15,
-         "command": COMMAND, "notes": f"recorder process tree over the publishing window; {window}"},
+         "peer": "take-only subscriber beside it (same QoS and batches, drops what it takes)",
+         "peer_value": round(m["floor_cpu"], 2),
+         "ratio": m["recorder_cpu"] / m["floor_cpu"] if m["floor_cpu"] else None, "target": 15,
+         "command": COMMAND,
+         "notes": f"recorder process tree over the publishing window; {window}; publisher CPU "
+                  f"{m['publisher_cpu']:.1f} % (sending to both); take-only: {m['floor_output'][-60:]}"},
         {"name": "recorder_speedup_vs_mcap_ros2_writer", "value": round(peer_s / ours_s, 2), "unit": "x",
          "peer": "deserialize_message + mcap_ros2 Writer.write_message, us/msg", "peer_value": round(peer_s * 1e6, 2),
          "ratio": round(peer_s / ours_s, 2), "target": 2, "command": COMMAND,
