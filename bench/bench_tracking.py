@@ -101,7 +101,16 @@ def node_rows(quick: bool) -> list[dict]:
         print(f"  nodes {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s "
               f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)",
               flush=True)
-    latency = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
+    latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
+    tracker, sim = statuses.get("tracker: control", {}), statuses.get("sim: realtime", {})
+    ticks = max(1, int(sim.get("ticks", "0")))
+    # where the time goes: the tracker's own receive -> publish, and the sim's late ticks (a
+    # late tick publishes a sample whose stamp, its simulated time, is already old)
+    parts = (f"tracker's own receive->publish p50/p99 {float(tracker.get('compute_time_p50', 'nan')) * 1e3:.2f}/"
+             f"{float(tracker.get('compute_time_p99', 'nan')) * 1e3:.2f} ms (its diagnostics); sim ticks late "
+             f"> 1 ms {int(sim.get('deadline_misses', '0')) / ticks * 100:.1f} %, max lateness "
+             f"{float(sim.get('max_lateness', 'nan')) * 1e3:.0f} ms (its diagnostics); "
+             f"{latency.size} setpoints")
     note = ("real nodes (pam run pam_sim sim + pam run pam_controller tracker, recorded by pam_bag recorder), "
             "1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up transient")
     ours = rms["ours"]
@@ -118,7 +127,8 @@ def node_rows(quick: bool) -> list[dict]:
         row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
             float(np.percentile(latency, 50) * 1e3), target="<= 2",
             notes="sample stamp to the setpoint's arrival at the recorder (one extra DDS hop beyond the sim), "
-                  "separate run recording the setpoints only (receive time stamped by the middleware on arrival)"),
+                  "separate run recording the setpoints only (receive time stamped by the middleware on arrival); "
+                  + parts),
     ]
 
 

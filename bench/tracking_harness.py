@@ -86,6 +86,7 @@ class Recording:
     setpoints: list          # [(stamp ns, receive ns)] from /muscle/pressure_setpoint
     sample_stamps: list      # [stamp ns] from /joint_states (recorded only when asked for)
     end_ns: int = 2 ** 63 - 1  # wall time the first process was stopped: later data is the shutdown
+    statuses: dict = field(default_factory=dict)  # diagnostic status name -> its last key/values
 
 
 def _wait_for(path: Path, text: bytes, proc, timeout: float, what: str) -> None:
@@ -137,7 +138,7 @@ def read_run(bag: Path) -> Recording:
 
     from pam_ros.messages import ns_from_stamp
 
-    start_ns, truth, setpoints, samples = None, [], [], []
+    start_ns, truth, setpoints, samples, statuses = None, [], [], [], {}
     with open(bag, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
@@ -147,15 +148,17 @@ def read_run(bag: Path) -> Recording:
                 samples.append(ns_from_stamp(msg.header.stamp))
             elif channel.topic == "/muscle/pressure_setpoint":
                 setpoints.append((ns_from_stamp(msg.header.stamp), message.log_time))
-            elif channel.topic == "/diagnostics" and start_ns is None:
+            elif channel.topic == "/diagnostics":
                 for status in msg.status:
-                    if status.name == "tracker: control":
-                        value = int({kv.key: kv.value for kv in status.values}.get("reference_start_ns", "-1"))
+                    values = {kv.key: kv.value for kv in status.values}
+                    statuses[status.name] = values
+                    if status.name == "tracker: control" and start_ns is None:
+                        value = int(values.get("reference_start_ns", "-1"))
                         if value > 0:
                             start_ns = value
     if start_ns is None:
         raise RuntimeError(f"{bag}: the tracker never reported its reference start")
-    return Recording(start_ns, truth, setpoints, samples)
+    return Recording(start_ns, truth, setpoints, samples, statuses=statuses)
 
 
 def setpoint_latencies(recording: Recording) -> np.ndarray:
@@ -223,7 +226,8 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
     cheapest subscriber here, measured in bench_recorder) writes
     /sim/joint_states, /muscle/pressure_setpoint and /diagnostics to an MCAP
     file, analysed after the run. ``latency_only``: record the setpoints and
-    diagnostics alone and return the latencies (s) as an array.
+    diagnostics alone and return (the latencies (s) as an array, the last
+    diagnostics of each status: ``Recording.statuses``).
     """
     if reference is None:
         reference = tracker_reference(tracker_params)
@@ -233,7 +237,7 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
               Stage("sim", ["pam_sim", "sim", *ros_args(sim_args)], (("tracker", "samples arriving"),))]
     recording = record_run(stages, topics, duration, log_dir)
     if latency_only:
-        return setpoint_latencies(recording)
+        return setpoint_latencies(recording), recording.statuses
     return node_run(recording, reference)
 
 
