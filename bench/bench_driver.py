@@ -9,14 +9,25 @@ driver_frames_at_line_rate_9600 / _115200
 driver_frame_latency_p99_ms
     Frame written on the pty master -> /muscle/contraction received by a
     subscriber in another process (so: pty + parse + publish + DDS), p99.
-    Peer: the raw pty one-way latency (master write -> slave read, no ROS).
-    The driver's own read-to-publish p99 (from its diagnostics) is in the notes.
+    Peer: a minimal relay (``relay`` below: pty read, parse, publish; no
+    driver logic) fed by its own paced source at the same rate in the same
+    window and received by the same subscriber process: the floor of any
+    pty -> ROS bridge on this host at that moment. The raw in-process pty
+    latency and the driver's own read-to-publish p99 (its diagnostics) are in
+    the notes.
 driver_setpoint_latency_p99_ms
     /muscle/pressure_setpoint published -> ``T###`` read on the pty master
-    (DDS + conversion + serial write), p99. Peer: the raw pty one-way latency.
+    (DDS + conversion + serial write), p99. Peer: the same relay (setpoint
+    taken, tap written), its setpoints published beside the driver's.
+
+Both receivers take their topic on a thread of their own
+(pam_ros.subscription_thread, as the tracker takes samples), not through an
+executor: at 678 frames/s on a loaded host an executor-spun subscriber (four
+topics) fell behind by up to 1.5 s and measured itself, not the driver.
 
 Run: ``make bench BENCH_ARGS=driver`` (60 s per baud rate) or
-``python bench/run.py driver --quick`` (5 s).
+``python bench/run.py driver --quick`` (5 s). ``python bench/bench_driver.py relay PORT``
+runs the relay alone.
 """
 from __future__ import annotations
 
@@ -36,6 +47,8 @@ from processes import stop_group
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
 COMMAND = "make bench BENCH_ARGS=driver"
+RELAY_CONTRACTION = "/bench/relay/millivolts"        # the relay publishes frame millivolts, unconverted
+RELAY_SETPOINT = "/bench/relay/pressure_setpoint"
 TAG_TOP = 1023  # frames carry ADC count pty_pic.tag_adc(frame number): a receiver can tell which frame it got
 
 
@@ -52,11 +65,12 @@ def _start_driver(port: Path, baud: int, log: Path) -> subprocess.Popen:
 
 
 class _Listener:
-    """Subscriber side in this process: contraction arrivals and the driver's diagnostics."""
+    """Subscriber side in this process: driver and relay arrivals, the driver's diagnostics."""
 
     def __init__(self):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from pam_ros.subscription_thread import SubscriptionThread
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import FluidPressure
         from std_msgs.msg import Float64
@@ -64,12 +78,20 @@ class _Listener:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f"bench_driver_{os.getpid()}", context=self.context)
-        self.arrivals: list[tuple[int, float]] = []   # (time.time_ns(), contraction)
+        self.arrivals: list[tuple[int, float]] = []        # (time.time_ns(), contraction) from the driver
+        self.relay_arrivals: list[tuple[int, float]] = []  # (time.time_ns(), millivolts) from the relay
         self.diagnostics: dict[str, str] = {}
-        self.node.create_subscription(Float64, "/muscle/contraction",
-                                      lambda m: self.arrivals.append((time.time_ns(), m.data)), 1000)
+        self._takers = [
+            SubscriptionThread(self.node, Float64, "/muscle/contraction", 1000,
+                               lambda m: self.arrivals.append((time.time_ns(), m.data)), suffix="contraction"),
+            SubscriptionThread(self.node, Float64, RELAY_CONTRACTION, 1000,
+                               lambda m: self.relay_arrivals.append((time.time_ns(), m.data)), suffix="relay"),
+        ]
+        for taker in self._takers:
+            taker.start()
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
         self.setpoint_pub = self.node.create_publisher(FluidPressure, "/muscle/pressure_setpoint", 10)
+        self.relay_setpoint_pub = self.node.create_publisher(FluidPressure, RELAY_SETPOINT, 10)
         self.FluidPressure = FluidPressure
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -97,6 +119,8 @@ class _Listener:
     def close(self):
         self._stop.set()
         self._thread.join(2.0)
+        for taker in self._takers:
+            taker.stop()
         self.node.destroy_node()
         self.context.try_shutdown()
 
@@ -172,37 +196,98 @@ class _PicProcess:
             self.proc.wait(5)
 
 
+def relay(port: str) -> int:
+    """The least a pty <-> ROS bridge does, as the latency peer of the driver.
+
+    Reads the pty with select, parses frames with the driver's FrameParser and
+    publishes each frame's millivolts on RELAY_CONTRACTION (no conversion,
+    gate, joint state or watchdog); takes RELAY_SETPOINT on a thread of its own
+    and writes the nearest tap. Runs until SIGINT.
+    """
+    import tty
+
+    import rclpy
+    from pam_driver import codec
+    from pam_model.valve import ValveChain
+    from pam_ros.subscription_thread import SubscriptionThread
+    from sensor_msgs.msg import FluidPressure
+    from std_msgs.msg import Float64
+
+    fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd)
+    rclpy.init()
+    node = rclpy.create_node(f"bench_driver_relay_{os.getpid()}")
+    publisher = node.create_publisher(Float64, RELAY_CONTRACTION, 10)
+    chain = ValveChain()
+    setpoints = SubscriptionThread(
+        node, FluidPressure, RELAY_SETPOINT, 10,
+        lambda m: os.write(fd, codec.encode_tap_command(chain.tap_for_pressure(m.fluid_pressure))),
+        suffix="setpoints").start()
+    parser = codec.FrameParser()
+    print("ready", flush=True)
+    try:
+        while rclpy.ok():
+            ready, _, _ = select.select([fd], [], [], 0.05)
+            if ready:
+                for frame in parser.feed(os.read(fd, 4096)):
+                    publisher.publish(Float64(data=float(frame.millivolts)))
+    except (KeyboardInterrupt, OSError):
+        pass
+    finally:
+        setpoints.stop()
+        rclpy.try_shutdown()
+        os.close(fd)
+    return 0
+
+
+def _start_relay(port: Path, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "relay", str(port)],
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
+
+
 def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool):
-    """Driver at ``baud`` fed at the line rate for ``duration`` s; returns a dict of measurements."""
+    """Driver and relay at ``baud``, each fed at the line rate for ``duration`` s; a dict of measurements."""
     from pam_driver import codec
     from pam_model.sensor import HallCalibration, millivolts_for_adc
 
     rate = codec.line_frame_rate(baud)
+    calibration = HallCalibration()
+    tag_of_contraction = {round(float(calibration.contraction_for_millivolts(millivolts_for_adc(adc))), 9): adc
+                          for adc in range(TAG_TOP + 1)}
+    tag_of_millivolts = {float(millivolts_for_adc(adc)): adc for adc in range(TAG_TOP + 1)}
     pic = _PicProcess(workdir / f"tty{baud}", rate)
+    relay_pic = _PicProcess(workdir / f"relay_tty{baud}", rate)
     log = workdir / f"driver{baud}.log"
     driver = _start_driver(pic.link, baud, log)
+    relay_proc = _start_relay(relay_pic.link, workdir / f"relay{baud}.log")
     listener = _Listener()
     try:
         if not listener.wait(lambda: len(listener.arrivals) > 20, 30.0):
             raise RuntimeError(f"driver published nothing: {log.read_text()[-2000:]}")
+        if not listener.wait(lambda: len(listener.relay_arrivals) > 20, 30.0):
+            raise RuntimeError(f"relay published nothing: {(workdir / f'relay{baud}.log').read_text()[-2000:]}")
         time.sleep(0.5)  # let start-up transients settle
         frames = int(round(rate * duration))
-        recv0 = len(listener.arrivals)
+        recv0, relay0 = len(listener.arrivals), len(listener.relay_arrivals)
         pic.ask(f"start {frames}")
+        relay_pic.ask(f"start {frames}")
         time.sleep(duration)
-        listener.wait(lambda: len(listener.arrivals) - recv0 >= frames, 5.0)  # in flight, or a slow source
+        listener.wait(lambda: min(len(listener.arrivals) - recv0,
+                                  len(listener.relay_arrivals) - relay0) >= frames, 5.0)  # in flight
         data = pic.dump(workdir / f"pic{baud}.json")
+        relay_data = relay_pic.dump(workdir / f"relay_pic{baud}.json")
         sent = len(data["frame_times_ns"])
         times = np.array(data["frame_times_ns"])
-        arrivals = listener.arrivals[recv0:]
-        latency = _match_frame_latency(times, data["first_frame"], arrivals, HallCalibration(), millivolts_for_adc)
+        latency = _match_frame_latency(times, data["first_frame"], listener.arrivals[recv0:], tag_of_contraction)
+        relay_latency = _match_frame_latency(np.array(relay_data["frame_times_ns"]), relay_data["first_frame"],
+                                             listener.relay_arrivals[relay0:], tag_of_millivolts)
         result = {"sent": sent, "received": len(latency), "line_rate": rate,
                   "source_rate": (sent - 1) / ((times[-1] - times[0]) * 1e-9) if sent > 1 else 0.0,
-                  "frame_latency_ms": latency}
+                  "frame_latency_ms": latency, "relay_frame_latency_ms": relay_latency}
         if measure_latency:
             pic.ask("sending 1")  # the watchdog holds setpoints without fresh frames
-            result["setpoint_latency_ms"], result["setpoints"] = _setpoint_latency(
-                listener, pic, workdir, samples=int(min(2000, 40 * duration)))
+            relay_pic.ask("sending 1")
+            result.update(_setpoint_latency(listener, pic, relay_pic, workdir, samples=int(min(2000, 40 * duration))))
             listener.wait(lambda: "publish_latency_p99_ms" in listener.diagnostics, 3.0)
             listener.wait(lambda: "command_latency_p99_ms" in listener.diagnostics, 3.0)
             result["internal_p99_ms"] = listener.diagnostics.get("publish_latency_p99_ms")
@@ -211,26 +296,26 @@ def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool)
     finally:
         listener.close()
         stop_group(driver)
+        stop_group(relay_proc)
         pic.close()
+        relay_pic.close()
 
 
-def _match_frame_latency(write_times_ns, first_frame, arrivals, calibration, millivolts_for_adc):
+def _match_frame_latency(write_times_ns, first_frame, arrivals, tag_of_value):
     """Latency of each received frame, matched to its write by the ADC tag it carries.
 
-    Arrivals of frames sent before ``first_frame`` are skipped (their tags run ahead
-    of the measured window), so only frames of the window are counted.
+    ``arrivals`` are (receive time ns, published value); ``tag_of_value`` maps a
+    value (rounded to 9 digits) to the ADC tag it came from. Arrivals of frames
+    sent before ``first_frame`` are skipped (their tags run ahead of the
+    measured window), so only frames of the window are counted.
     """
     from pam_driver.pty_pic import frames_with_tag
 
     period = 2 * TAG_TOP
-    tag_for_contraction = {}
-    for adc in range(TAG_TOP + 1):
-        x = float(calibration.contraction_for_millivolts(millivolts_for_adc(adc)))
-        tag_for_contraction[round(x, 9)] = adc
     latencies = []
     next_frame = first_frame
-    for arrival_ns, contraction in arrivals:
-        adc = tag_for_contraction.get(round(contraction, 9))
+    for arrival_ns, value in arrivals:
+        adc = tag_of_value.get(round(value, 9))
         if adc is None:
             continue
         # the first frame from next_frame carrying this tag
@@ -245,33 +330,48 @@ def _match_frame_latency(write_times_ns, first_frame, arrivals, calibration, mil
     return np.array(latencies)
 
 
-def _setpoint_latency(listener: _Listener, pic: _PicProcess, workdir: Path, samples: int):
-    """Setpoint publish -> T### read by the PIC.
+def _setpoint_latency(listener: _Listener, pic: _PicProcess, relay_pic: _PicProcess, workdir: Path,
+                      samples: int) -> dict:
+    """Setpoint publish -> T### read by the PIC, for the driver and, beside it, the relay.
 
     Setpoint i commands tap 1 + i mod 200, so consecutive setpoints always change the tap (each
     forwarded one is written) and a command is matched to its setpoint by its tap. Setpoints the
-    driver held (the watchdog, on a starved machine) have no command: counted, not timed.
+    driver held (the watchdog, on a starved machine) have no command: counted, not timed. The two
+    publishes of a step alternate in order, so neither side always waits for the other's publish.
     """
     from pam_model.valve import ValveChain
 
     chain = ValveChain()
-    listener.wait(lambda: listener.setpoint_pub.get_subscription_count() > 0, 10.0)
+    for pub in (listener.setpoint_pub, listener.relay_setpoint_pub):
+        listener.wait(lambda: pub.get_subscription_count() > 0, 10.0)
     time.sleep(0.3)
-    published = []
+    published = {"driver": [], "relay": []}
+    publishers = {"driver": listener.setpoint_pub, "relay": listener.relay_setpoint_pub}
     for i in range(samples):
         tap = 1 + i % 200
-        published.append((time.time_ns(), tap))
-        listener.setpoint_pub.publish(listener.FluidPressure(fluid_pressure=chain.pressure_for_tap(tap)))
+        msg = listener.FluidPressure(fluid_pressure=chain.pressure_for_tap(tap))
+        for side in (("driver", "relay") if i % 2 == 0 else ("relay", "driver")):
+            published[side].append((time.time_ns(), tap))
+            publishers[side].publish(msg)
         time.sleep(0.025)
     time.sleep(0.5)
-    commands = [(c[0], c[1]) for c in pic.dump(workdir / "commands.json")["commands"] if not c[2]]
+    result = {"setpoints": samples}
+    for side, source in (("driver", pic), ("relay", relay_pic)):
+        commands = [(c[0], c[1]) for c in source.dump(workdir / f"commands_{side}.json")["commands"] if not c[2]]
+        key = "setpoint_latency_ms" if side == "driver" else "relay_setpoint_latency_ms"
+        result[key] = _command_latency_ms(published[side], commands)
+    return result
+
+
+def _command_latency_ms(published, commands) -> np.ndarray:
+    """Each setpoint's (time ns, tap) matched to the first command with its tap before the tap recurs."""
     latencies = []
     for i, (t_pub, tap) in enumerate(published):
         t_same_tap_again = published[i + 200][0] if i + 200 < len(published) else float("inf")
         answer = next((t for t, c in commands if c == tap and t_pub <= t < t_same_tap_again), None)
         if answer is not None:
             latencies.append((answer - t_pub) * 1e-6)
-    return np.array(latencies), len(published)
+    return np.array(latencies)
 
 
 def _codec_rates(frames: int) -> tuple[float, float]:
@@ -319,28 +419,34 @@ def run(quick: bool) -> list[dict]:
                       "ratio = published / sent"),
         })
     lat = results[9600]
-    frame_ms, setpoint_ms = lat["frame_latency_ms"], lat["setpoint_latency_ms"]
-    fast_ms = results[115200]["frame_latency_ms"]
-    raw_p99 = float(np.percentile(raw, 99))
+    fast = results[115200]
+
+    def p(values, q):
+        return float(np.percentile(values, q))
+
+    frame_ms, relay_frame_ms = lat["frame_latency_ms"], lat["relay_frame_latency_ms"]
     rows.append({
         "name": "driver_frame_latency_p99_ms",
-        "value": float(np.percentile(frame_ms, 99)), "unit": "ms",
-        "peer": "raw pty one-way latency p99 (no ROS)", "peer_value": raw_p99,
-        "ratio": float(np.percentile(frame_ms, 99)) / raw_p99, "target": 1.0, "command": COMMAND,
+        "value": p(frame_ms, 99), "unit": "ms",
+        "peer": "minimal relay (pty read, parse, publish), same window, p99", "peer_value": p(relay_frame_ms, 99),
+        "ratio": p(frame_ms, 99) / p(relay_frame_ms, 99), "target": 1.0, "command": COMMAND,
         "notes": (f"frame written on the pty -> /muscle/contraction received in another process, "
-                  f"{len(frame_ms)} frames at 9600 baud; p50 {np.percentile(frame_ms, 50):.3f} ms; "
-                  f"driver-internal read->publish p99 {lat['internal_p99_ms']} ms (its diagnostics); "
-                  f"at 115200 baud ({len(fast_ms)} frames) p99 {np.percentile(fast_ms, 99):.3f} ms; "
-                  f"raw pty p50 {np.percentile(raw, 50):.3f} ms"),
+                  f"{len(frame_ms)} frames at 9600 baud; p50 {p(frame_ms, 50):.3f} ms, relay p50 "
+                  f"{p(relay_frame_ms, 50):.3f} ms; driver-internal read->publish p99 {lat['internal_p99_ms']} ms "
+                  f"(its diagnostics); at 115200 baud ({len(fast['frame_latency_ms'])} frames) p99 "
+                  f"{p(fast['frame_latency_ms'], 99):.3f} ms, relay {p(fast['relay_frame_latency_ms'], 99):.3f} ms; "
+                  f"raw pty in one process (no ROS) p50 {p(raw, 50):.3f} / p99 {p(raw, 99):.3f} ms"),
     })
+    setpoint_ms, relay_setpoint_ms = lat["setpoint_latency_ms"], lat["relay_setpoint_latency_ms"]
     rows.append({
         "name": "driver_setpoint_latency_p99_ms",
-        "value": float(np.percentile(setpoint_ms, 99)), "unit": "ms",
-        "peer": "raw pty one-way latency p99 (no ROS)", "peer_value": raw_p99,
-        "ratio": float(np.percentile(setpoint_ms, 99)) / raw_p99, "target": 1.0, "command": COMMAND,
+        "value": p(setpoint_ms, 99), "unit": "ms",
+        "peer": "minimal relay (setpoint taken, tap written), same window, p99",
+        "peer_value": p(relay_setpoint_ms, 99),
+        "ratio": p(setpoint_ms, 99) / p(relay_setpoint_ms, 99), "target": 1.0, "command": COMMAND,
         "notes": (f"/muscle/pressure_setpoint published -> T### read on the pty, {len(setpoint_ms)} of "
-                  f"{lat['setpoints']} setpoints answered; "
-                  f"p50 {np.percentile(setpoint_ms, 50):.3f} ms (DDS + executor + write); driver-internal "
+                  f"{lat['setpoints']} setpoints answered; p50 {p(setpoint_ms, 50):.3f} ms, relay p50 "
+                  f"{p(relay_setpoint_ms, 50):.3f} ms ({len(relay_setpoint_ms)} answered); driver-internal "
                   f"callback->write p99 {lat['internal_command_p99_ms']} ms (its diagnostics)"),
     })
     rows.append({
@@ -352,3 +458,9 @@ def run(quick: bool) -> list[dict]:
                   f"the line limit at 115200 baud is {115200 / 170:.0f} frames/s"),
     })
     return rows
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3 or sys.argv[1] != "relay":
+        sys.exit(f"usage: {sys.argv[0]} relay PORT")
+    sys.exit(relay(sys.argv[2]))
