@@ -246,13 +246,15 @@ def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_par
     """Run virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking.
 
     The tracker designs for the link's frame rate (``sensor_rate`` = baud / 170,
-    56.47 Hz at 9600 baud, as tests/integration/test_rig_in_the_loop.py runs it)
-    unless ``tracker_params`` says otherwise. The driver starts last: the plant is
+    56.47 Hz at 9600 baud) and leads by the link's latency (``pam_driver.codec.link_latency``),
+    as rig.launch.py and tests/integration/test_rig_in_the_loop.py run it, unless
+    ``tracker_params`` says otherwise. The driver starts last: the plant is
     at rest (tap 0) until its first frames reach the tracker.
     """
-    from pam_driver.codec import line_frame_rate
+    from pam_driver.codec import line_frame_rate, link_latency
 
-    tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), **tracker_params}
+    tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), "latency": round(link_latency(baud), 5),
+                      **tracker_params}
     if reference is None:
         reference = tracker_reference(tracker_params)
     log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-rig-"))

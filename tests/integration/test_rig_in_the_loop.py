@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from helpers import spin_until
-from pam_driver.codec import line_frame_rate
+from pam_driver.codec import line_frame_rate, link_latency
 from pam_model import statics
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
@@ -249,7 +249,7 @@ def test_virtual_pic_through_the_driver_tracks_like_the_sim(ros_process, rclpy_n
     link = str(tmp_path / "pic115200")
     pic = start_pic(ros_process, link, baud="115200.0")
     driver = ros_process("pam_driver", "driver", *ros_args(port=link, baud=115200))
-    tracker = start_tracker(ros_process)
+    tracker = start_tracker(ros_process, latency=round(link_latency(115200), 5))
     procs = [pic, driver, tracker]
     pic_rms, pic_span, pic_info = measure_loop(rec, rclpy_node, procs, reference, fast_window=1.5)
     assert_sensor_topics_flow(rec, "virtual_pic + driver")
@@ -302,7 +302,8 @@ def test_at_9600_baud_it_tracks_without_lost_frames_and_sigint_vents(ros_process
     link = str(tmp_path / "pic9600")
     pic = start_pic(ros_process, link, baud="9600.0")
     driver = ros_process("pam_driver", "driver", *ros_args(port=link, baud=9600))
-    tracker = start_tracker(ros_process, sensor_rate=round(line_frame_rate(9600), 3))
+    tracker = start_tracker(ros_process, sensor_rate=round(line_frame_rate(9600), 3),
+                            latency=round(link_latency(9600), 5))
     procs = [pic, driver, tracker]
     error_rms, span, _ = measure_loop(rec, rclpy_node, procs, reference)
     print(f"typical RMS at 9600 baud {error_rms * 1e3:.3f} mm")

@@ -6,8 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pam_driver import codec
-from pam_driver.codec import (Command, Frame, FrameParser, CommandParser, ProtocolError, decode_frame,
-                              encode_frame, encode_tap_command, encode_vent, line_frame_rate, parse_command)
+from pam_driver.codec import (TAP_COMMAND_LENGTH, Command, Frame, FrameParser, CommandParser, ProtocolError,
+                              decode_frame, encode_frame, encode_tap_command, encode_vent, line_frame_rate,
+                              link_latency, parse_command)
 from pam_model.sensor import MAX_MILLIVOLTS, millivolts_for_adc
 
 
@@ -276,3 +277,11 @@ def test_line_frame_rate_is_baud_over_170():
     assert line_frame_rate(115200) == pytest.approx(677.6, abs=0.1)
     with pytest.raises(ValueError):
         line_frame_rate(0)
+
+
+@pytest.mark.parametrize("baud, expected_ms", [(9600, 17.708 + 5.208 + 2.0), (115200, 1.476 + 0.434 + 2.0)])
+def test_link_latency_is_both_transmissions_and_the_hosts_allowance(baud, expected_ms):
+    assert len(encode_tap_command(128)) == TAP_COMMAND_LENGTH
+    assert link_latency(baud) * 1e3 == pytest.approx(expected_ms, abs=0.01)
+    with pytest.raises(ValueError, match="baud"):
+        link_latency(0)

@@ -262,3 +262,15 @@ def test_launch_reader_rejects_what_it_cannot_evaluate(tmp_path):
                    "    return LaunchDescription([Node(package=pick(), executable='x')])\n")
     with pytest.raises(ValueError, match="cannot evaluate pick()"):
         read_launch_file(bad)
+
+
+def test_rig_launch_latency_default_is_the_links_at_9600_baud():
+    from pam_driver.codec import link_latency
+
+    tree = ast.parse((BRINGUP / "launch" / "rig.launch.py").read_text())
+    defaults = {ast.literal_eval(call.args[0]): ast.literal_eval(kw.value)
+                for call in ast.walk(tree) if isinstance(call, ast.Call)
+                and ast.unparse(call.func) == "DeclareLaunchArgument"
+                for kw in call.keywords if kw.arg == "default_value"}
+    assert float(defaults["latency"]) == pytest.approx(link_latency(9600), abs=1e-4)
+    assert float(defaults["sensor_rate"]) == pytest.approx(9600 / 170, abs=0.05)

@@ -377,3 +377,46 @@ def test_a_command_acts_from_its_arrival_not_from_the_last_frame(tmp_path):
         assert pic.firmware.plant.pressure == pytest.approx(plant.pressure, rel=1e-9)
     finally:
         pic.link.close()
+
+
+def test_a_frame_reaches_the_host_when_its_170_bits_have_crossed_the_line(tmp_path):
+    """The firmware reads the ADC, then sends: at 9600 baud the frame read at t = 0 is readable
+    from t = 17.7 ms, not at once (the driver stamps samples back by that much)."""
+    now = [0.0]
+    config = VirtualPicConfig(link=str(tmp_path / "pic"), baud=9600).validate()
+    pic = VirtualPic(config, build_firmware(config, PARAMS, plant_factory=LagPlant), clock=lambda: now[0])
+    pic.link.open()
+    pic.pacer.restart(0.0)
+    try:
+        with serial.Serial(pic.config.link, timeout=0.02) as port:
+            pic._iterate()                                   # the reading of frame 0
+            assert pic.firmware.counters.frames_sent == 1
+            assert port.read(100) == b""
+            now[0] = 170 / 9600 - 1e-4
+            pic._iterate()
+            assert port.read(100) == b""                     # still on the line
+            now[0] = 170 / 9600
+            pic._iterate()                                   # delivered, and frame 1 read
+            frames = FrameParser("v2").feed(port.read(100))
+            assert [f.counter for f in frames] == [0]
+            assert pic.firmware.counters.frames_sent == 2
+    finally:
+        pic.link.close()
+
+
+def test_commands_answering_every_frame_lose_none_at_115200_baud(tmp_path):
+    """A command per frame wakes the emulator between readings; a frame still on the line was
+    once overwritten by the next reading (18 of 3400 lost in 5 s)."""
+    pic = start_pic(tmp_path, baud=115200)
+    parser = FrameParser("v2")
+    try:
+        with serial.Serial(pic.config.link, timeout=0.02) as port:
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                for frame in parser.feed(port.read(4096)):
+                    port.write(encode_tap_command(frame.counter % 200))
+    finally:
+        pic.stop()
+    assert pic.error is None
+    assert parser.counters.good > 500 and parser.counters.bad == 0
+    assert parser.counters.lost == 0 and pic.firmware.counters.commands > 500

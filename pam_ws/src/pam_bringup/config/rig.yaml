@@ -41,6 +41,7 @@ tracker:
     max_pressure: 600000.0       # Pa, setpoints are clamped to [0, max_pressure]
     watchdog_timeout: 0.2        # s without a sample -> stop integrating, hold the safe setpoint
     sensor_rate: 500.0           # Hz the designs assume: the sim's sensor_rate (rig.launch.py: the link's)
+    latency: 0.001               # s, sample to setpoint effect the feedforward leads by (rig.launch.py: the link's)
     reference: sine              # desired contraction: offset + amplitude * sin(2 pi t / period)
     period: 1.0                  # s
     amplitude: 0.01              # m

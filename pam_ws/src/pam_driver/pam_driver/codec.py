@@ -65,6 +65,23 @@ def line_frame_rate(baud: float) -> float:
     return float(baud) / BITS_PER_FRAME
 
 
+TAP_COMMAND_LENGTH = 5      # bytes of ``T###\n``
+HOST_ALLOWANCE = 2.0e-3     # s: parse, two DDS hops and the tracker's answer (p50 on this host ~2 ms)
+
+
+def link_latency(baud: float) -> float:
+    """Sample-to-effect latency of a control loop over the serial link, s.
+
+    The PIC reads its ADC and then sends the frame (Appendix E), so the sample is
+    a frame's transmission old when the host has it; the answer's ``T###`` takes
+    its own transmission back; plus ``HOST_ALLOWANCE``. At 9600 baud: 17.7 + 5.2 +
+    2 = 24.9 ms. The tracker's ``latency`` parameter for the rig.
+    """
+    if not baud > 0:
+        raise ValueError(f"baud must be positive, got {baud!r}")
+    return (BITS_PER_FRAME + TAP_COMMAND_LENGTH * BITS_PER_BYTE) / float(baud) + HOST_ALLOWANCE
+
+
 @dataclass(frozen=True)
 class Frame:
     """One decoded PIC frame.

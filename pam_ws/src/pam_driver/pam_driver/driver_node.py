@@ -2,7 +2,8 @@
 
 A reader thread owns the port: it reads whatever arrived (never blocking the
 executor), parses frames, and publishes ``/muscle/contraction`` and
-``/joint_states`` stamped at frame arrival, straight from that thread. The
+``/joint_states`` stamped with the time the frame's sample was taken (its
+arrival less its transmission time), straight from that thread. The
 executor runs the setpoint subscription (setpoint -> nearest tap -> ``T###``),
 the watchdog timer and the 1 Hz diagnostics. When the port fails the reader
 thread closes it and reopens it with backoff; the watchdog vents the valve when
@@ -182,20 +183,22 @@ class DriverNode(Node):
             return
         # One read can hold several frames. The last one ended at `arrival`; each earlier
         # one at least a line frame time before the next, so each gets its own stamp
-        # (a tracker rejects samples whose stamp does not advance).
+        # (a tracker rejects samples whose stamp does not advance). The PIC reads its ADC
+        # and then sends the frame (Appendix E), so a sample was taken a frame's
+        # transmission time (170 bits / baud: 17.7 ms at 9600) before the frame's end arrived.
         frame_ns = round(1e9 / self.line_limit)
         last = len(frames) - 1
         credible = 0
         for index, frame in enumerate(frames):
-            frame_arrival_ns = arrival.nanoseconds - (last - index) * frame_ns
-            arrival_s = frame_arrival_ns * 1e-9
+            taken_ns = arrival.nanoseconds - (last - index + 1) * frame_ns
+            taken_s = taken_ns * 1e-9
             contraction = self.config.hall.contraction_for_millivolts(frame.millivolts)
-            if not self.plausibility.accept(arrival_s, contraction, frame.counter):
+            if not self.plausibility.accept(taken_s, contraction, frame.counter):
                 continue  # well-formed but a jump no muscle makes: a corrupted digit, not a measurement
             credible += 1
-            sample = self.converter.convert(arrival_s, frame.millivolts)
+            sample = self.converter.convert(taken_s, frame.millivolts)
             self.contraction_pub.publish(messages.float64(sample.contraction))
-            self.joint_pub.publish(messages.joint_state(messages.stamp_from_ns(frame_arrival_ns), sample.contraction,
+            self.joint_pub.publish(messages.joint_state(messages.stamp_from_ns(taken_ns), sample.contraction,
                                                         sample.contraction_rate, sample.elbow_angle,
                                                         sample.elbow_rate))
             self._latencies_ns.append(time.perf_counter_ns() - arrival_perf_ns)

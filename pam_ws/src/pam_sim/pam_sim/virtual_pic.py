@@ -304,6 +304,8 @@ class VirtualPic:
         self.clock = clock
         self.pacer = Pacer(config.frame_period, clock=clock)
         self.max_catch_up = max_catch_up(config.frame_period)
+        self.transmission_time = BITS_PER_FRAME / config.baud   # s a frame takes on the line
+        self._on_the_line: tuple[float, bytes] | None = None    # (time its last bit arrives, frame)
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -356,6 +358,11 @@ class VirtualPic:
             self.error = exc
             self.on_event(f"error: {exc!r}")
 
+    def _deliver(self) -> None:
+        if not self.link.write(self._on_the_line[1]):
+            self.firmware.counters.frames_unread += 1
+        self._on_the_line = None
+
     def _iterate(self) -> None:
         firmware, link, faults = self.firmware, self.link, self.timed_faults
         now = self.clock()
@@ -368,6 +375,7 @@ class VirtualPic:
         if faults.unplugged(now) or faults.stalled(now):
             # No frames and no commands read (a hung PIC leaves them in the line buffer);
             # the plant keeps living meanwhile.
+            self._on_the_line = None
             firmware.advance_to(now - self._t0)
             self._snapshot()
             self._stop.wait(max(0.0, min(0.01, max(faults.unplugged_until, faults.stall_until) - now)))
@@ -386,15 +394,26 @@ class VirtualPic:
             # last frame (integrating the gap with the new tap made it act up to a frame early)
             firmware.advance_to(now - self._t0)
             firmware.receive(received)
-        wait = self.pacer.time_to_next()
+        due = self.pacer.next_due()
+        if self._on_the_line is not None and (now >= self._on_the_line[0] or now >= due):
+            # its last bit has crossed the line (or the next reading is due, which comes after
+            # it on the line, whatever float rounding says): the host can read it now
+            self._deliver()
+        wait = due - now
+        if self._on_the_line is not None:
+            wait = min(wait, self._on_the_line[0] - now)
         if wait > 0:
             link.wait_readable(min(wait, 0.01))
             return
-        firmware.advance_to(self.pacer.next_due() - self._t0)   # the slot's time: owed frames sample the past
+        if now < due:
+            return   # only the frame on the line was due
+        firmware.advance_to(due - self._t0)   # the slot's time: owed frames sample the past
         self._snapshot()
+        # The firmware reads the ADC, then sends (Appendix E): the frame's bytes reach the host
+        # when its 170 bits have crossed the line, not at once (a pty alone would deliver them at once).
         frame = self.frame_faults.apply(firmware.next_frame())
-        if frame is not None and not link.write(frame):
-            firmware.counters.frames_unread += 1
+        if frame is not None:
+            self._on_the_line = (due + self.transmission_time, frame)
         self.pacer.advance()
         if -self.pacer.time_to_next() > self.max_catch_up:
             firmware.counters.frames_skipped_late += self.pacer.skip_to_now()
