@@ -87,6 +87,9 @@ def inprocess_rms(case: str, mode: str, quick: bool) -> float:
     return run.rms_error(learning * period)
 
 
+NODE_REPEATS = 2   # alternating ours/ilc runs in a full bench
+
+
 def node_rows(quick: bool) -> list[dict]:
     import numpy as np
 
@@ -94,13 +97,21 @@ def node_rows(quick: bool) -> list[dict]:
 
     durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "ilc": (13.0, 10.5) if quick else (18.0, 12.0),
                  "pid": (6.0, 3.0) if quick else (10.0, 5.0), "thesis": (5.0, 2.0) if quick else (8.0, 4.0)}
-    rms = {}
-    for mode, (duration, settle) in durations.items():
+    # ours and ilc alternate, REPEATS times each: on this host the same run varies 2-4x from one
+    # minute to the next, so a single sequential pair compares moments, not controllers
+    repeats = 1 if quick else NODE_REPEATS
+    order = ["ours", "ilc"] * repeats + ["pid", "thesis"]
+    runs: dict[str, list[float]] = {}
+    for mode in order:
+        duration, settle = durations[mode]
         result = run_nodes(MODES[mode], duration)
-        rms[mode] = result.rms_error(settle)
-        print(f"  nodes {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s "
+        runs.setdefault(mode, []).append(result.rms_error(settle))
+        print(f"  nodes {mode}: {runs[mode][-1] * 1e3:.4f} mm RMS after {settle:g} s "
               f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)",
               flush=True)
+    rms = {mode: float(np.median(values)) for mode, values in runs.items()}
+    each = "; ".join(f"{mode} runs " + ", ".join(f"{v * 1e3:.3f}" for v in values) + " mm"
+                     for mode, values in runs.items() if len(values) > 1)
     latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
     tracker, sim = statuses.get("tracker: control", {}), statuses.get("sim: realtime", {})
     ticks = max(1, int(sim.get("ticks", "0")))
@@ -112,7 +123,8 @@ def node_rows(quick: bool) -> list[dict]:
              f"{float(sim.get('max_lateness', 'nan')) * 1e3:.0f} ms (its diagnostics); "
              f"{latency.size} setpoints")
     note = ("real nodes (pam run pam_sim sim + pam run pam_controller tracker, recorded by pam_bag recorder), "
-            "1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up transient")
+            "1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up transient"
+            + (f"; median of alternating runs ({each})" if each else ""))
     ours = rms["ours"]
     return [
         row("tracking_rms_ours_pct", pct(ours), "% of p-p", "pid (nodes, same run)", pct(rms["pid"]),

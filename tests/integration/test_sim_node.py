@@ -88,8 +88,13 @@ def test_sensor_topics_and_step_response_match_the_batch_simulator(ros_process, 
     from pam_model.simulate import simulate
     from pam_model.valve import ValveChain
 
+    from sensor_msgs.msg import JointState
+
     proc = start_sim(ros_process)
     rec = Recorder(rclpy_node, sim_topics())
+    ahead_ns = []   # stamp minus the wall clock on receipt, per ground-truth sample
+    rclpy_node.create_subscription(JointState, "/sim/joint_states", lambda m: ahead_ns.append(
+        m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec - time.time_ns()), 1000)
     wait_running(rclpy_node, rec, proc)
     send = setpoint_publisher(rclpy_node, proc)
 
@@ -144,6 +149,8 @@ def test_sensor_topics_and_step_response_match_the_batch_simulator(ros_process, 
     wall_now = time.time()
     assert abs(sim_seconds(rec["/joint_states"][-1].header.stamp, 0) - wall_now) < 5.0
     assert np.all(np.diff(t_live) > 0)
+    # a sample is published once its simulated time has come, never ahead of it
+    assert len(ahead_ns) > 100 and max(ahead_ns) <= 0, f"a stamp {max(ahead_ns) / 1e6:.3f} ms ahead of the wall clock"
 
 
 def test_safety_seven_bar_is_clamped_and_invalid_setpoints_keep_the_last_valid(ros_process, rclpy_node):

@@ -171,7 +171,9 @@ class SimNode(Node):
     # --- physics thread --------------------------------------------------------
     def _run_physics(self) -> None:
         try:
-            self._loop.run(start_time=self._start_monotonic)
+            # tick k steps the plant to simulated (k + 1) dt and publishes that state: it is due
+            # then, not a step early (stamps ahead of the wall clock made latencies look shorter)
+            self._loop.run(start_time=self._start_monotonic + self._loop.period)
         except BaseException as exc:  # reported on /diagnostics and in the log
             if not self.context.ok():
                 return  # SIGINT/SIGTERM shut the context down under us: a normal end
