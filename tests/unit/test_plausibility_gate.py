@@ -62,6 +62,19 @@ def test_the_frame_counter_bounds_the_allowance_of_a_late_burst():
     assert not gate.accept(0.03, 0.006, counter=900)
 
 
+def test_after_lost_frames_a_value_must_be_confirmed_again():
+    """50 frames lost (a flushed receive buffer): by time and counter 0.5 m/s * 74 ms + 1 mm = 38 mm
+    would pass, so a corrupted digit (7.5 mm off) would be published; it must be confirmed instead."""
+    hall = HallCalibration()
+    gate = started(PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME), 0.0,
+                   hall.contraction_for_millivolts(2495), counter=10)
+    assert not gate.accept(50 * FRAME, hall.contraction_for_millivolts(2195), counter=60)   # withheld
+    assert not gate.accept(51 * FRAME, hall.contraction_for_millivolts(2495), counter=61)   # disagrees
+    assert gate.accept(52 * FRAME, hall.contraction_for_millivolts(2496), counter=62)       # confirmed
+    # a few lost frames (drops) keep the gate as it was
+    assert gate.accept(56 * FRAME, hall.contraction_for_millivolts(2497), counter=66)
+
+
 @pytest.mark.parametrize("args", [(0.0, 1e-3, FRAME), (0.5, -1.0, FRAME), (0.5, 1e-3, math.nan),
                                   (math.inf, 1e-3, FRAME)])
 def test_bad_gate_settings_are_errors(args):

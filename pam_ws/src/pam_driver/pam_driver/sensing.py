@@ -59,6 +59,9 @@ class RateFilter:
         return self.rate
 
 
+CONFIRM_AFTER_LOST = 3   # lost frames after which a value must be confirmed again
+
+
 class PlausibilityGate:
     """Rejects a contraction that moved faster than the muscle can since the last accepted one.
 
@@ -78,6 +81,10 @@ class PlausibilityGate:
     lock the driver out of a real motion. With nothing accepted yet (start, a
     new connection) a value is withheld until the next frame confirms it:
     otherwise one corrupted first frame would be published as a measurement.
+    The same after a gap of more than ``CONFIRM_AFTER_LOST`` frames in the v2
+    counter (frames lost, e.g. a receive buffer flushed while the host stalled):
+    the allowance has grown with the gap, so the first value after it must be
+    confirmed by the next frame, whose allowance is one frame's.
 
     Parameters
     ----------
@@ -119,8 +126,13 @@ class PlausibilityGate:
         ``counter`` is the v2 frame counter (modulo ``COUNTER_MODULUS``), None in v1.
         """
         sample = (time_s, contraction, counter)
+        if self._last is not None and counter is not None and self._last[2] is not None \
+                and (counter - self._last[2]) % COUNTER_MODULUS > CONFIRM_AFTER_LOST + 1:
+            self._last = None      # frames were lost: start over, confirming
         if self._last is None:
             confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, *sample)
+            if self._unconfirmed is not None and not confirmed:
+                self.rejected += 1     # the withheld value found no confirmation: never published
             self._unconfirmed = None if confirmed else sample
             if confirmed:
                 self._last = sample
