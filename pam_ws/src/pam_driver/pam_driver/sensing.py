@@ -81,10 +81,11 @@ class PlausibilityGate:
     lock the driver out of a real motion. With nothing accepted yet (start, a
     new connection) a value is withheld until the next frame confirms it:
     otherwise one corrupted first frame would be published as a measurement.
-    The same after a gap of more than ``CONFIRM_AFTER_LOST`` frames in the v2
-    counter (frames lost, e.g. a receive buffer flushed while the host stalled):
-    the allowance has grown with the gap, so the first value after it must be
-    confirmed by the next frame, whose allowance is one frame's.
+    After a gap of more than ``CONFIRM_AFTER_LOST`` frames in the v2 counter
+    (frames lost, e.g. a receive buffer flushed while the host stalled) the
+    allowance has grown with the gap: the first value after it, if credible,
+    is held back, and published only when the next frame is credible against
+    both it (one frame's allowance) and the last accepted value.
 
     Parameters
     ----------
@@ -105,12 +106,14 @@ class PlausibilityGate:
         self.frame_time = frame_time
         self.rejected = 0
         self._last: tuple[float, float, int | None] | None = None
-        self._unconfirmed: tuple[float, float, int | None] | None = None
+        self._unconfirmed: tuple[float, float, int | None] | None = None   # nothing accepted yet
+        self._held: tuple[float, float, int | None] | None = None          # first after lost frames
 
     def reset(self) -> None:
         """Forget the last value (a new connection: the next two frames must agree)."""
         self._last = None
         self._unconfirmed = None
+        self._held = None
 
     def _credible(self, last: tuple, time_s: float, contraction: float, counter: int | None) -> bool:
         last_time, last_value, last_counter = last
@@ -126,9 +129,20 @@ class PlausibilityGate:
         ``counter`` is the v2 frame counter (modulo ``COUNTER_MODULUS``), None in v1.
         """
         sample = (time_s, contraction, counter)
+        if self._last is not None and self._held is not None:
+            held, self._held = self._held, None
+            if self._credible(self._last, *sample) and self._credible(held, *sample):
+                self._last = sample
+                return True
+            self.rejected += 1         # the held value found no confirmation: never published
         if self._last is not None and counter is not None and self._last[2] is not None \
                 and (counter - self._last[2]) % COUNTER_MODULUS > CONFIRM_AFTER_LOST + 1:
-            self._last = None      # frames were lost: start over, confirming
+            # frames were lost: a credible value waits for the next frame to confirm it
+            if self._credible(self._last, *sample):
+                self._held = sample
+            else:
+                self.rejected += 1
+            return False
         if self._last is None:
             confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, *sample)
             if self._unconfirmed is not None and not confirmed:
