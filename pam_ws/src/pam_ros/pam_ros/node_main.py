@@ -14,6 +14,7 @@ from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
 class ParameterError(ValueError):
@@ -36,6 +37,21 @@ def make_executor(kind: str):
     raise ParameterError(f"unknown executor {kind!r}; use 'events' or 'single'")
 
 
+def spin_until_shutdown(executor) -> None:
+    """``executor.spin()``, ending quietly when a signal shuts the context down mid-spin.
+
+    rclpy's SIGINT/SIGTERM handler shuts the context down from the signal; if that
+    lands while the executor is building its wait set, rclpy raises RCLError ("the
+    given context is not valid") instead of ExternalShutdownException (seen in a
+    clean-clone CI run). That is the same clean stop, not an error.
+    """
+    try:
+        executor.spin()
+    except _rclpy.RCLError:
+        if executor.context.ok():
+            raise
+
+
 def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "single") -> int:
     rclpy.init(args=args)
     node = None
@@ -44,7 +60,7 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor:
         node = node_factory()
         spinner = make_executor(executor)
         spinner.add_node(node)
-        spinner.spin()
+        spin_until_shutdown(spinner)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as exc:
