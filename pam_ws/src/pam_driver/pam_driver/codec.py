@@ -58,11 +58,15 @@ def check_protocol(protocol: str) -> str:
     return protocol
 
 
-def line_frame_rate(baud: float) -> float:
-    """Highest frame rate the serial line carries, frames/s (``baud / 170`` for 8N1)."""
+def _checked_baud(baud: float) -> float:
     if not baud > 0:
         raise ValueError(f"baud must be positive, got {baud!r}")
-    return float(baud) / BITS_PER_FRAME
+    return float(baud)
+
+
+def line_frame_rate(baud: float) -> float:
+    """Highest frame rate the serial line carries, frames/s (``baud / 170`` for 8N1)."""
+    return _checked_baud(baud) / BITS_PER_FRAME
 
 
 TAP_COMMAND_LENGTH = 5      # bytes of ``T###\n``
@@ -77,9 +81,7 @@ def link_latency(baud: float) -> float:
     its own transmission back; plus ``HOST_ALLOWANCE``. At 9600 baud: 17.7 + 5.2 +
     2 = 24.9 ms. The tracker's ``latency`` parameter for the rig.
     """
-    if not baud > 0:
-        raise ValueError(f"baud must be positive, got {baud!r}")
-    return (BITS_PER_FRAME + TAP_COMMAND_LENGTH * BITS_PER_BYTE) / float(baud) + HOST_ALLOWANCE
+    return (BITS_PER_FRAME + TAP_COMMAND_LENGTH * BITS_PER_BYTE) / _checked_baud(baud) + HOST_ALLOWANCE
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ import time
 import tty
 from dataclasses import dataclass
 
-from pam_driver.codec import BITS_PER_FRAME, CommandParser, check_protocol, encode_frame
+from pam_driver.codec import BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol, encode_frame
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
 
@@ -54,12 +54,11 @@ DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in
 # reader runs. So a late emulator sends the frames it owes, each sampled at its own slot
 # time, as many as that buffer holds; the ones beyond it would have been lost, and are skipped.
 RECEIVE_BUFFER_BYTES = 4096
-BITS_PER_BYTE = 10   # 8N1: start + 8 data + stop
 
 
 def max_catch_up(frame_period: float) -> float:
     """Lateness (s) up to which owed frames are still sent: the receive buffer's worth of frames."""
-    return RECEIVE_BUFFER_BYTES * BITS_PER_BYTE / BITS_PER_FRAME * frame_period
+    return RECEIVE_BUFFER_BYTES / FRAME_LENGTH * frame_period
 
 
 def frame_period(baud: float, loop_delay: float) -> float:
@@ -304,7 +303,7 @@ class VirtualPic:
         self.clock = clock
         self.pacer = Pacer(config.frame_period, clock=clock)
         self.max_catch_up = max_catch_up(config.frame_period)
-        self.transmission_time = BITS_PER_FRAME / config.baud   # s a frame takes on the line
+        self.transmission_time = frame_period(config.baud, 0.0)   # s a frame takes on the line
         self._on_the_line: tuple[float, bytes] | None = None    # (time its last bit arrives, frame)
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
