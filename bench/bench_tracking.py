@@ -61,8 +61,8 @@ def row(name, value, unit, peer, peer_value, command=COMMAND, target=None, notes
     return out
 
 
-def inprocess_rms(case: str, mode: str, quick: bool) -> float:
-    """Steady RMS error (m) of one case/mode on the in-process rig."""
+def inprocess_run(case: str, mode: str, duration: float, answers=None):
+    """One case/mode on the in-process rig for ``duration`` s (``answers``: a node run's timing replayed)."""
     from pam_model.params import load_params, scaled
 
     from pam_controller.closed_loop import run_closed_loop
@@ -77,14 +77,17 @@ def inprocess_rms(case: str, mode: str, quick: bool) -> float:
     reference = make_reference(settings.reference, settings.period, settings.amplitude, settings.offset)
     reference = apply_policy(reference, check_feasibility(model, reference, settings.max_pressure), "clip")
     tracker = build_tracker(settings, model, reference)
-    period = settings.period
+    physics = 1008.0 if rate == 56.0 else 1000.0      # a multiple of the sensor rate
+    return run_closed_loop(plant, tracker, duration, sensor_rate=rate, physics_rate=physics, sensor_noise=0.003,
+                           delay_steps=1, answers=answers)
+
+
+def inprocess_rms(case: str, mode: str, quick: bool) -> float:
+    """Steady RMS error (m) of one case/mode on the in-process rig."""
+    period = CASES[case][0]["period"]
     learning = 10 if mode == "ilc" else 2
     measured = 2 if quick else 4
-    duration = (learning + measured) * period
-    physics = 1008.0 if rate == 56.0 else 1000.0      # a multiple of the sensor rate
-    run = run_closed_loop(plant, tracker, duration, sensor_rate=rate, physics_rate=physics, sensor_noise=0.003,
-                          delay_steps=1)
-    return run.rms_error(learning * period)
+    return inprocess_run(case, mode, (learning + measured) * period).rms_error(learning * period)
 
 
 NODE_REPEATS = 2   # alternating ours/ilc runs in a full bench
@@ -102,14 +105,22 @@ def node_rows(quick: bool) -> list[dict]:
     repeats = 1 if quick else NODE_REPEATS
     order = ["ours", "ilc"] * repeats + ["pid", "thesis"]
     runs: dict[str, list[float]] = {}
+    replays: dict[str, list[float]] = {}     # the same run's answer timing replayed in process
+    timing: dict[str, list[str]] = {}
     for mode in order:
         duration, settle = durations[mode]
         result = run_nodes(MODES[mode], duration)
         runs.setdefault(mode, []).append(result.rms_error(settle))
+        if mode in ("ours", "ilc"):
+            replay = inprocess_run("sine_1hz", mode, float(result.t[-1]), answers=result.answers)
+            replays.setdefault(mode, []).append(replay.rms_error(settle))
+            timing.setdefault(mode, []).append(answer_summary(result.answers, settle))
         print(f"  nodes {mode}: {runs[mode][-1] * 1e3:.4f} mm RMS after {settle:g} s "
-              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)",
-              flush=True)
+              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)"
+              + (f"; its timing replayed in process {replays[mode][-1] * 1e3:.4f} mm ({timing[mode][-1]})"
+                 if mode in replays else ""), flush=True)
     rms = {mode: float(np.median(values)) for mode, values in runs.items()}
+    replayed = {mode: float(np.median(values)) for mode, values in replays.items()}
     each = "; ".join(f"{mode} runs " + ", ".join(f"{v * 1e3:.3f}" for v in values) + " mm"
                      for mode, values in runs.items() if len(values) > 1)
     latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
@@ -136,12 +147,36 @@ def node_rows(quick: bool) -> list[dict]:
         row("tracking_rms_thesis_ibc_over_ours", rms["thesis"] / ours, "x", "ours rms mm", ours * 1e3,
             target=">= 3", ratio=rms["thesis"] / ours,
             notes="thesis IBC as published (1/G harmonic inverse, bar), saturated to 0..6 bar, no feedback"),
+        *[row(f"tracking_rms_{mode}_host_timing_inprocess_pct", pct(replayed[mode]), "% of p-p",
+              f"{mode} on the nodes (the same runs)", pct(rms[mode]),
+              notes="each node run's answer timing (which samples the tracker answered, when each setpoint "
+                    "arrived: pam_controller.closed_loop.AnswerTimes from the recording) replayed with the same "
+                    "tracker on the sim's core in process, same window; median over the runs; per run (node / "
+                    "replayed): " + ", ".join(f"{a * 1e3:.3f}/{b * 1e3:.3f} mm" for a, b in
+                                              zip(runs[mode], replays[mode]))
+                    + "; timing: " + "; ".join(timing[mode])
+                    + f"; with every sample answered 1 ms after it: {pct(inprocess_rms('sine_1hz', mode, quick)):.3g} %")
+          for mode in ("ours", "ilc")],
         row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
             float(np.percentile(latency, 50) * 1e3), target="<= 2",
             notes="sample stamp to the setpoint's arrival at the recorder (one extra DDS hop beyond the sim), "
                   "separate run recording the setpoints only (receive time stamped by the middleware on arrival); "
                   + parts),
     ]
+
+
+def answer_summary(answers, start: float, sample_period: float = 0.002) -> str:
+    """Unanswered samples and late answers of a run's timing after ``start`` s, in words."""
+    import numpy as np
+
+    keep = answers.stamps >= start
+    stamps, delays = answers.stamps[keep], answers.delays[keep]
+    expected = int(round((stamps[-1] - stamps[0]) / sample_period)) + 1 if stamps.size else 0
+    steps = np.diff(stamps)
+    gaps = steps[steps > 2.5 * sample_period]
+    return (f"{100.0 * (1.0 - stamps.size / max(expected, 1)):.1f} % of samples unanswered, "
+            f"{gaps.size} gaps (longest {gaps.max() * 1e3 if gaps.size else 0.0:.0f} ms), "
+            f"{100.0 * np.mean(delays > 0.005):.1f} % of answers > 5 ms")
 
 
 def inprocess_rows(quick: bool) -> list[dict]:

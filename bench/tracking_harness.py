@@ -62,6 +62,7 @@ class NodeRun:
     setpoints: int
     samples: int             # ground-truth samples recorded (distinct stamps)
     sample_lag: np.ndarray = field(default_factory=lambda: np.empty(0))  # s, see ``sample_lags``
+    answers: object = None   # pam_controller.closed_loop.AnswerTimes of the run (``answer_times``)
 
     def rms_error(self, start: float) -> float:
         window = self.t >= start
@@ -168,6 +169,18 @@ def setpoint_latencies(recording: Recording) -> np.ndarray:
                      if settled <= stamp < recording.end_ns])
 
 
+def answer_times(recording: Recording):
+    """The run's answer timing as ``pam_controller.closed_loop.AnswerTimes``: the stamps the tracker
+    answered (s from its reference start) and when each setpoint reached the recorder after them (s)."""
+    from pam_controller.closed_loop import AnswerTimes
+
+    pairs = sorted((stamp, received) for stamp, received in recording.setpoints
+                   if recording.start_ns <= stamp < recording.end_ns)
+    stamps = np.array([stamp for stamp, _ in pairs], dtype=np.int64)
+    received = np.array([r for _, r in pairs], dtype=np.int64)
+    return AnswerTimes((stamps - recording.start_ns) * 1e-9, (received - stamps) * 1e-9)
+
+
 def distinct_truth(truth: list) -> tuple[np.ndarray, np.ndarray]:
     """(stamps ns, positions m) of the ground truth, sorted, one per stamp (virtual_pic repeats snapshots)."""
     stamps = np.array([stamp for stamp, _ in truth], dtype=np.int64)
@@ -200,7 +213,7 @@ def node_run(recording: Recording, reference) -> NodeRun:
     reference_x = np.asarray(reference.sample(t[keep])[0], float)
     lags = sample_lags(recording.sample_stamps, stamps) if recording.sample_stamps else np.empty(0)
     return NodeRun(t[keep], positions[keep], reference_x, setpoint_latencies(recording),
-                   len(recording.setpoints), len(stamps), lags)
+                   len(recording.setpoints), len(stamps), lags, answer_times(recording))
 
 
 def tracker_reference(tracker_params: dict):

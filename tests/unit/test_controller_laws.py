@@ -132,14 +132,17 @@ def test_ilc_learns_the_periodic_residual_monotonically():
 
 
 def test_ilc_guard_freezes_a_diverging_update():
-    # a model with the wrong sign makes every update push the wrong way
-    ilc, rms = ilc_run(lambda fb: (lambda w: -fb.closed_loop_response(A, B, C, w, DT)), 12,
-                       config=IlcConfig(gain=0.9, max_correction=1e6))
-    assert ilc.frozen and ilc.status.startswith("frozen")
-    assert rms[-1] < 2.0 * min(rms[1:]) + 1e-6             # reverted to the best input, not run away
+    # a model with the wrong sign makes every update push the wrong way: each resume (at half
+    # the gain) diverges again, and after max_resumes learning stays stopped on the best input
+    config = IlcConfig(gain=0.9, max_correction=1e6)
+    ilc, rms = ilc_run(lambda fb: (lambda w: -fb.closed_loop_response(A, B, C, w, DT)), 40, config=config)
+    assert ilc.frozen and ilc.status.startswith("frozen") and "stopped for good" in ilc.status
+    assert ilc.resumes == config.max_resumes
+    assert rms[-1] < 1.05 * min(rms[1:])                   # reverted to the best input, not run away
+    assert rms.max() < 4.0 * min(rms[1:])                  # each try was caught before it ran away
 
 
-def test_ilc_skips_a_glitch_period_and_freezes_on_a_run_of_them():
+def test_ilc_skips_a_glitch_period_stops_on_a_run_of_them_and_resumes_after():
     ilc = HarmonicIlc(1.0, lambda w: 1e-8 + 0j, IlcConfig(warmup_periods=0))
 
     def period(k, amplitude):
@@ -157,7 +160,20 @@ def test_ilc_skips_a_glitch_period_and_freezes_on_a_run_of_them():
     for k in range(4, 7):
         period(k, 5e-3)
     ilc.record(7.001, 0.0)
-    assert ilc.frozen and ilc.status.startswith("frozen")
+    assert ilc.frozen and ilc.status.startswith("frozen") and "resumes" in ilc.status
+    kept = ilc.coefficients.copy()          # the best period's input
+    # the burst ends (host stalls, not the learned input): after guard_periods good periods
+    # learning resumes, at half the gain
+    for k in range(7, 9):
+        period(k, 1e-4)
+    ilc.record(9.001, 0.0)
+    assert ilc.frozen and np.array_equal(ilc.coefficients, kept)
+    period(9, 1e-4)
+    ilc.record(10.001, 0.0)
+    assert not ilc.frozen and ilc.resumes == 1 and ilc.status.startswith("learning (resumed 1x")
+    period(10, 1e-4)
+    ilc.record(11.001, 0.0)
+    assert not np.array_equal(ilc.coefficients, kept)
 
 
 def test_ilc_guard_does_not_freeze_on_noise_at_the_floor():
@@ -188,6 +204,8 @@ def test_ilc_config_is_validated():
         IlcConfig(on_divergence="explode")
     with pytest.raises(ValueError, match="divergence_factor"):
         IlcConfig(divergence_factor=1.0)
+    with pytest.raises(ValueError, match="max_resumes"):
+        IlcConfig(max_resumes=-1)
     with pytest.raises(ValueError, match="periodic"):
         HarmonicIlc(float("nan"), lambda w: 1.0)
 

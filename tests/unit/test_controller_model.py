@@ -3,7 +3,7 @@ feasibility, the tap table, the sensor bias, settings errors."""
 import numpy as np
 import pytest
 
-from pam_controller.closed_loop import Stalls, run_closed_loop
+from pam_controller.closed_loop import AnswerTimes, Stalls, run_closed_loop
 from pam_controller.feasibility import ClippedReference, InfeasibleReference, apply_policy, check_feasibility
 from pam_controller.feedforward import make_feedforward
 from pam_controller.quantise import TapSigmaDelta
@@ -171,6 +171,28 @@ def test_stalls_hold_the_setpoint_and_the_tracker_counts_the_gaps():
     inside = (run.t >= a) & (run.t < b)
     assert inside.sum() > 2 and len(set(run.setpoint[inside])) == 1     # nothing answered: held
     assert tracker.samples < len(run.t)
+
+
+def test_replayed_answer_times_hold_and_delay_the_setpoints():
+    every = np.arange(1000) * 2e-3
+    nominal = run_closed_loop(P, build_tracker(TrackerSettings(), P), 2.0, sensor_noise=0.003)
+    # every sample answered 0.5 ms after it: the nominal one-physics-step latency, exactly
+    prompt = AnswerTimes(every, np.full(every.size, 0.5e-3))
+    replay = run_closed_loop(P, build_tracker(TrackerSettings(), P), 2.0, sensor_noise=0.003, answers=prompt)
+    assert np.array_equal(replay.truth, nominal.truth)
+    # samples in [1.2, 1.3) s unanswered, and the answers after 1.5 s arriving 20 ms late
+    answered = (every < 1.2) | (every >= 1.3)
+    delays = np.where(every >= 1.5, 20e-3, 0.5e-3)
+    timed = AnswerTimes(every[answered], delays[answered])
+    tracker = build_tracker(TrackerSettings(), P)
+    run = run_closed_loop(P, tracker, 2.0, sensor_noise=0.003, answers=timed)
+    gap = (run.t > 1.201) & (run.t < 1.299)
+    assert len(set(run.setpoint[gap])) == 1 and tracker.samples == answered.sum()
+    assert tracker.gaps == 1
+    assert np.array_equal(run.truth[run.t < 1.2], nominal.truth[nominal.t < 1.2])
+    late = run.t >= 1.6
+    assert run.rms_error(1.6) > 3.0 * nominal.rms_error(1.6)            # 20 ms late costs, measurably
+    assert timed.delay(1.201, 2e-3) is None and timed.delay(1.5, 2e-3) == 20e-3 and late.any()
 
 
 def test_tracker_counts_a_step_of_more_than_two_and_a_half_sample_periods_as_a_gap():

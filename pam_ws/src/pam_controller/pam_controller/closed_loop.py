@@ -8,12 +8,15 @@ steps (the sample-to-setpoint latency of the real nodes), step on. With
 ``stalls`` the answering side is descheduled now and then, as the tracker
 process is on a loaded host: the samples of a stall go unanswered and the
 setpoint is held (measured on the real nodes here: about 4 gaps a second of
-10 ms or more, up to ~0.2 s). Used for
+10 ms or more, up to ~0.2 s). With ``answers`` the timing of a recorded node
+run is replayed instead: the samples it answered, each setpoint taking effect
+when it arrived, the others unanswered. Used for
 tuning (``pam_controller.tuning``), the extended benchmark table and the
 figures; the headline benchmark rows come from the real nodes.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +39,23 @@ class Stalls:
         starts = starts[starts < duration]
         lengths = np.minimum(rng.exponential(self.mean_duration, size=starts.size), self.max_duration)
         return np.column_stack([starts, starts + lengths])
+
+
+@dataclass(frozen=True)
+class AnswerTimes:
+    """The answer timing of a recorded run: the tracker answered the samples taken at
+    ``stamps`` (s from the reference start, ascending) and each setpoint arrived
+    ``delays`` s after its sample's stamp; every other sample went unanswered."""
+
+    stamps: np.ndarray
+    delays: np.ndarray
+
+    def delay(self, t: float, sample_period: float) -> float | None:
+        """Arrival delay of the answer to the sample taken at t (s), or None if it went unanswered."""
+        i = int(np.searchsorted(self.stamps, t - 0.5 * sample_period))
+        if i < len(self.stamps) and abs(self.stamps[i] - t) < 0.5 * sample_period:
+            return float(self.delays[i])
+        return None
 
 
 @dataclass
@@ -67,7 +87,7 @@ class ClosedLoopRun:
 def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float = 500.0,
                     physics_rate: float = 1000.0, sensor_noise: float = 0.0, seed: int = 1,
                     payload: float = 0.0, initial_pressure: float = 0.0, delay_steps: int = 1,
-                    stalls: Stalls | None = None) -> ClosedLoopRun:
+                    stalls: Stalls | None = None, answers: AnswerTimes | None = None) -> ClosedLoopRun:
     """Run ``tracker`` on the simulated rig for ``duration`` s (see the module docstring).
 
     Parameters
@@ -83,7 +103,13 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
         Physics steps between a sample and its setpoint taking effect.
     stalls : Stalls, optional
         Pauses of the tracker (unanswered samples, held setpoint).
+    answers : AnswerTimes, optional
+        A recorded run's timing (instead of ``delay_steps`` and ``stalls``): each answered
+        sample's setpoint takes effect at the first physics step at or after its arrival
+        (at least one step after the sample), in arrival order.
     """
+    from collections import deque
+
     from pam_model.plant import Plant
     from pam_model.sensor import HallSensor
     from pam_sim.sim_core import SimCore, valve_with_limit
@@ -102,22 +128,38 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
     t0 = None
     pauses = stalls.schedule(duration) if stalls is not None else np.empty((0, 2))
     pause, out = 0, None
+    steps, pending = 0, deque()      # physics steps taken; (step, setpoint) to submit at that step
+    physics_dt = 1.0 / physics_rate
+
+    def step_physics(count: int) -> None:
+        nonlocal steps
+        for _ in range(count):
+            core.step()
+            steps += 1
+            while pending and pending[0][0] <= steps:
+                core.submit_setpoint(pending.popleft()[1])
+
     for k in range(samples):
-        core.step()      # the sim steps, then samples, at each sensor tick
+        step_physics(1)      # the sim steps, then samples, at each sensor tick
         sample = core.sample()
         t0 = sample.sim_time if t0 is None else t0
         t = sample.sim_time - t0
-        while pause < len(pauses) and pauses[pause, 1] <= t:
-            pause += 1
-        stalled = out is not None and pause < len(pauses) and pauses[pause, 0] <= t
-        if not stalled:
+        if answers is not None:
+            delay = answers.delay(t, 1.0 / sensor_rate)
+            answered = out is None or delay is not None
+            lag = delay_steps if delay is None else max(1, math.ceil(delay / physics_dt - 1e-9))
+        else:
+            while pause < len(pauses) and pauses[pause, 1] <= t:
+                pause += 1
+            answered = out is None or not (pause < len(pauses) and pauses[pause, 0] <= t)
+            lag = delay_steps
+        if answered:
             out = tracker.step(t, sample.contraction)
-        for _ in range(delay_steps):
-            core.step()
-        if not stalled:
-            core.submit_setpoint(out.setpoint)
-        for _ in range(ratio - 1 - delay_steps):
-            core.step()
+            due = max(steps + lag, pending[-1][0] if pending else 0)   # setpoints arrive in order
+            pending.append((due, out.setpoint))
+            if due <= steps:
+                core.submit_setpoint(pending.popleft()[1])
+        step_physics(ratio - 1)
         rows[k] = (t, out.reference, sample.true_contraction, sample.contraction, out.setpoint,
                    out.feedforward, out.feedback, out.learned, sample.pressure, out.saturated)
     c = rows.T

@@ -23,10 +23,18 @@ biased low by the noise). A period more than ``outlier_factor`` times the
 floor is not learned from (a glitch: late samples, a knock); ``guard_periods``
 such periods in a row, or ``guard_periods`` periods in a row each more than
 ``divergence_factor`` times the floor, means learning would diverge: the
-learned input is reset to the best one seen (``on_divergence='freeze'``,
-learning stops) or to zero (``'reset'``, learning stops), and ``status`` says
-why. (Requiring only a rising error froze learning on sensor noise alone:
-three rises in a row happen by chance every couple of dozen periods.)
+learned input is reset to the best one seen (``on_divergence='freeze'``)
+or to zero (``'reset'``), learning stops, and ``status`` says why. (Requiring
+only a rising error froze learning on sensor noise alone: three rises in a row
+happen by chance every couple of dozen periods.)
+
+Resume: a run of bad periods is also what a burst of host stalls makes (on the
+real nodes here, a few seconds of 10-100 ms pauses of the tracker), and a
+freeze for good would end learning for the rest of the run. So once
+``guard_periods`` periods in a row are back within ``divergence_factor`` of the
+floor on the kept input, learning resumes at half the gain (if the update was
+the cause, the next try is more cautious), at most ``max_resumes`` times;
+then it stays stopped.
 """
 from __future__ import annotations
 
@@ -50,6 +58,7 @@ class IlcConfig:
     max_correction: float = 2.0e5   # Pa, bound on the learned input's amplitude
     warmup_periods: int = 2         # periods after a (re)start that are watched but not learned from
     outlier_factor: float = 3.0     # a period this many times the floor is not learned from
+    max_resumes: int = 3            # times learning resumes (at half the gain each) after a stop
 
     def __post_init__(self):
         if self.bins < 8:
@@ -64,6 +73,8 @@ class IlcConfig:
             raise ValueError(f"ILC divergence_factor must be > 1, got {self.divergence_factor}")
         if self.warmup_periods < 0:
             raise ValueError(f"ILC warmup_periods must be >= 0, got {self.warmup_periods}")
+        if self.max_resumes < 0:
+            raise ValueError(f"ILC max_resumes must be >= 0, got {self.max_resumes}")
         if self.guard_periods < 1:
             raise ValueError(f"ILC guard_periods must be >= 1, got {self.guard_periods}")
         if self.on_divergence not in ("freeze", "reset"):
@@ -92,7 +103,8 @@ class HarmonicIlc:
         response = np.array([complex(plant_response(k * w0)) for k in range(1, config.harmonics + 1)])
         if not np.all(np.isfinite(response)) or np.any(np.abs(response) == 0.0):
             raise ValueError("ILC plant_response must be finite and non-zero at every learned harmonic")
-        self._learning = config.gain / response          # Pa per m, per harmonic
+        self._full_learning = config.gain / response     # Pa per m, per harmonic
+        self._learning = self._full_learning
         self.coefficients = np.zeros(config.harmonics, dtype=complex)   # U_k, Pa
         self._table = np.zeros(config.bins)
         self._best = (math.inf, self.coefficients.copy())
@@ -104,6 +116,8 @@ class HarmonicIlc:
         self._warmup_left = config.warmup_periods
         self._outliers = 0
         self._floor = math.inf
+        self.resumes = 0
+        self._good_since_stop = 0
 
     # --- applying ------------------------------------------------------
     def correction(self, t: float) -> float:
@@ -160,6 +174,8 @@ class HarmonicIlc:
         self._floor = math.inf
         self.frozen = False
         self.status = "learning"
+        self.resumes = 0
+        self._learning = self._full_learning
         self.interrupt()
 
     def _start_period(self) -> None:
@@ -176,6 +192,7 @@ class HarmonicIlc:
         rms = float(np.sqrt(np.mean(errors ** 2)))
         self._add_period_rms(rms)
         if self.frozen:
+            self._watch_for_resume(rms)
             return
         if self._warmup_left > 0:     # a start-up transient is not a periodic residual
             self._warmup_left -= 1
@@ -212,6 +229,19 @@ class HarmonicIlc:
         limit = self.config.divergence_factor * self.floor
         return all(rms > limit for rms in history[-n:])
 
+    def _watch_for_resume(self, rms: float) -> None:
+        if self.resumes >= self.config.max_resumes:
+            return
+        good = rms <= self.config.divergence_factor * self.floor
+        self._good_since_stop = self._good_since_stop + 1 if good else 0
+        if self._good_since_stop >= self.config.guard_periods:
+            self.resumes += 1
+            self._learning = 0.5 * self._learning
+            self.frozen = False
+            self._outliers = 0
+            self._good_since_stop = 0
+            self.status = f"learning (resumed {self.resumes}x, gain {self.config.gain * 0.5 ** self.resumes:g})"
+
     def _stop_learning(self) -> None:
         if self.config.on_divergence == "freeze":
             self.coefficients = self._best[1].copy()
@@ -220,7 +250,12 @@ class HarmonicIlc:
         else:
             self.coefficients[:] = 0.0
             self.status = f"reset: error grew to {self.period_rms[-1] * 1e3:.3f} mm RMS; learned input cleared"
+        if self.resumes < self.config.max_resumes:
+            self.status += "; resumes after good periods"
+        else:
+            self.status += f"; stopped for good after {self.resumes} resumes"
         self.frozen = True
+        self._good_since_stop = 0
         self._rebuild_table()
 
     def _rebuild_table(self) -> None:
