@@ -229,6 +229,25 @@ def test_max_pressure_parameter_limits_the_wire_and_sigint_ramps_down_then_vents
     assert "safe state V sent" in driver.output()
 
 
+def test_a_second_sigint_during_the_ramp_still_vents_and_exits_cleanly(ros_process, rclpy_node, pic):
+    # a user pressing Ctrl-C twice must not cut the ramp short of the safe state
+    driver = start_driver(ros_process, pic.link, "shutdown_ramp_time:=1.0")
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(4.0e5)
+    assert pic.wait_for_command(lambda c: not c.vent and c.tap > 0, 10.0) is not None
+    before = len(pic.commands)
+    driver.signal(signal.SIGINT)
+    assert pic.wait_for_command(lambda c: not c.vent, 5.0, after=before) is not None, "no ramp started"
+    driver.signal(signal.SIGINT)
+    driver.signal(signal.SIGTERM)
+    driver.popen.wait(15)
+    out = driver.output()
+    assert driver.popen.returncode == 0, out
+    assert [r.command for r in pic.commands[before:]][-1] == codec.VENT
+    assert "safe state V sent" in out and "Traceback" not in out and "terminate called" not in out, out
+
+
 def test_sigterm_sends_the_safe_state_too(ros_process, pic, tmp_path):
     driver = start_driver(ros_process, pic.link, "shutdown_ramp_time:=0.0")
     assert pic.wait_for_command(lambda c: c.vent, 15.0) is not None  # link open

@@ -5,10 +5,14 @@ clean shutdown on SIGINT or SIGTERM (rclpy's signal handlers cover both), plus
 two things every node here needs: a parameter error ends the node with a clear
 one-line message and exit code 2 instead of a traceback, and the node's
 ``shutdown()`` hook (if it has one) runs after spinning stops, so the driver
-can put the valve in its safe state before the port closes.
+can put the valve in its safe state before the port closes. Once stopping has
+begun, further SIGINT/SIGTERM are noted, not acted on: a second Ctrl-C used to
+raise KeyboardInterrupt inside the hook and cut the driver's ramp short of
+``V`` (and leave rclpy's threads to abort the process).
 """
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Callable
 
@@ -52,6 +56,15 @@ def spin_until_shutdown(executor) -> None:
             raise
 
 
+def ignore_further_stop_signals(name: str) -> None:
+    """From now on SIGINT/SIGTERM only say that the node is already stopping."""
+    def already_stopping(signum, _frame):
+        print(f"[{name}] {signal.Signals(signum).name}: already stopping", file=sys.stderr, flush=True)
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, already_stopping)
+
+
 def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "single") -> int:
     rclpy.init(args=args)
     node = None
@@ -68,6 +81,7 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor:
         print(f"[{name}] parameter error: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:
+        ignore_further_stop_signals(node.get_name() if node is not None else "node")
         if node is not None:
             hook = getattr(node, "shutdown", None)
             if callable(hook):
