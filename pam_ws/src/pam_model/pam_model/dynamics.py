@@ -54,6 +54,7 @@ class ArmModel:
         self.slew_rate = p.regulator.slew_rate
         self.max_pressure = p.valve.max_pressure
         self._fast = _compile_float_derivatives(self)
+        self.float_rk4_step = rk4_stepper(self._fast)   # rk4_step for floats, without its dispatch
 
     def clamp_command(self, command):
         """Valve command limited to [0, max_pressure], Pa; NaN/inf raise ValueError."""
@@ -100,18 +101,37 @@ class ArmModel:
 
 
 def rk4_step(model: ArmModel, theta, omega, pressure, command_start, command_end, dt, xm=FLOAT_MATH):
-    """One classical RK4 step; the command is linear from start to end over the step."""
-    command_mid = 0.5 * (command_start + command_end)
-    f = model.derivatives
-    k1t, k1w, k1p = f(theta, omega, pressure, command_start, xm)
-    h = 0.5 * dt
-    k2t, k2w, k2p = f(theta + h * k1t, omega + h * k1w, pressure + h * k1p, command_mid, xm)
-    k3t, k3w, k3p = f(theta + h * k2t, omega + h * k2w, pressure + h * k2p, command_mid, xm)
-    k4t, k4w, k4p = f(theta + dt * k3t, omega + dt * k3w, pressure + dt * k3p, command_end, xm)
-    s = dt / 6.0
-    return (theta + s * (k1t + 2.0 * k2t + 2.0 * k3t + k4t),
-            omega + s * (k1w + 2.0 * k2w + 2.0 * k3w + k4w),
-            pressure + s * (k1p + 2.0 * k2p + 2.0 * k3p + k4p))
+    """One classical RK4 step; the command is linear from start to end over the step.
+
+    Floats go through the model's compiled stepper (``ArmModel.float_rk4_step``);
+    other backends through ``model.derivatives`` with ``xm``.
+    """
+    if xm is FLOAT_MATH:
+        return model.float_rk4_step(theta, omega, pressure, command_start, command_end, dt)
+    step = rk4_stepper(lambda t, w, p, u: model.derivatives(t, w, p, u, xm))
+    return step(theta, omega, pressure, command_start, command_end, dt)
+
+
+def rk4_stepper(derivatives):
+    """The classical RK4 step for ``derivatives(theta, omega, pressure, command)``.
+
+    Returns ``step(theta, omega, pressure, command_start, command_end, dt)`` ->
+    the state after ``dt``, the command linear from start to end over the step.
+    Bound to one derivative function, so a float step costs four plain calls
+    (the 1 kHz hot path of ``Plant``).
+    """
+    def step(theta, omega, pressure, command_start, command_end, dt):
+        command_mid = 0.5 * (command_start + command_end)
+        k1t, k1w, k1p = derivatives(theta, omega, pressure, command_start)
+        h = 0.5 * dt
+        k2t, k2w, k2p = derivatives(theta + h * k1t, omega + h * k1w, pressure + h * k1p, command_mid)
+        k3t, k3w, k3p = derivatives(theta + h * k2t, omega + h * k2w, pressure + h * k2p, command_mid)
+        k4t, k4w, k4p = derivatives(theta + dt * k3t, omega + dt * k3w, pressure + dt * k3p, command_end)
+        s = dt / 6.0
+        return (theta + s * (k1t + 2.0 * k2t + 2.0 * k3t + k4t),
+                omega + s * (k1w + 2.0 * k2w + 2.0 * k3w + k4w),
+                pressure + s * (k1p + 2.0 * k2p + 2.0 * k3p + k4p))
+    return step
 
 
 def _compile_float_derivatives(model: ArmModel):

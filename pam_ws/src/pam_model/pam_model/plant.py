@@ -12,9 +12,17 @@ import math
 import numpy as np
 
 from pam_model import statics
-from pam_model.dynamics import ArmModel, rk4_step
+from pam_model.dynamics import ArmModel
 
 MAX_SUBSTEP = 1.0e-3  # s: RK4 is accurate and stable at 1 ms (fastest modes: ~95 rad/s free, ~220 rad/s on the braid stop)
+
+
+def substeps(dt: float, max_substep: float) -> tuple[int, float]:
+    """(n, h): the fewest equal RK4 substeps h <= max_substep that make up dt; ValueError for a bad dt."""
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be a finite time > 0 s, got {dt!r}")
+    n = int(math.ceil(dt / max_substep - 1e-9))
+    return n, dt / n
 
 
 class Plant:
@@ -36,7 +44,7 @@ class Plant:
         if not (math.isfinite(max_substep) and max_substep > 0.0):
             raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
         self.params = p
-        self.max_substep = float(max_substep)
+        self._max_substep = float(max_substep)   # read-only: the substeps of a dt are cached
         self._model = ArmModel(p, payload)
         pressure = self._model.clamp_command(initial_pressure)
         contraction = statics.equilibrium_contraction(p, pressure, payload)
@@ -45,6 +53,7 @@ class Plant:
         self._pressure = pressure
         self._command = pressure
         self.time = 0.0
+        self._substeps_for = (None, 0, 0.0)   # (dt, n, h) of the last step: the sim's dt never changes
 
     # --- stepping ----------------------------------------------------------
     def step(self, dt: float, pressure_command: float) -> None:
@@ -52,15 +61,14 @@ class Plant:
 
         Raises ValueError for a NaN/infinite command or a non-positive dt; the state is unchanged then.
         """
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be a finite time > 0 s, got {dt!r}")
+        if dt != self._substeps_for[0]:
+            self._substeps_for = (dt, *substeps(dt, self._max_substep))
+        _, n, h = self._substeps_for
         command = self._model.clamp_command(pressure_command)
-        n = int(math.ceil(dt / self.max_substep - 1e-9))
-        h = dt / n
         theta, omega, pressure = self._theta, self._omega, self._pressure
-        model = self._model
+        rk4 = self._model.float_rk4_step
         for _ in range(n):
-            theta, omega, pressure = rk4_step(model, theta, omega, pressure, command, command, h)
+            theta, omega, pressure = rk4(theta, omega, pressure, command, command, h)
         if not (math.isfinite(theta) and math.isfinite(omega) and math.isfinite(pressure)):
             raise FloatingPointError("plant state diverged; dt too long for the plant?")
         self._theta, self._omega, self._pressure = theta, omega, pressure
@@ -72,6 +80,11 @@ class Plant:
         self._model = ArmModel(self.params, payload)
 
     # --- state ---------------------------------------------------------------
+    @property
+    def max_substep(self) -> float:
+        """Longest RK4 substep, s."""
+        return self._max_substep
+
     @property
     def payload(self) -> float:
         return self._model.payload

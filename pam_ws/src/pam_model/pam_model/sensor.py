@@ -7,6 +7,7 @@ volts, ``x = c0 + c1*V + c2*V^2 + ...`` (default: 2.5 V relaxed, 4.5 V at 5 cm).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -26,7 +27,7 @@ def millivolts_for_adc(adc: int) -> int:
 
 def adc_for_volts(volts: float) -> int:
     """10-bit ADC count for an input voltage (Vref = 5 V), clamped to 0..1023."""
-    count = int(np.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0)))
+    count = math.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0))  # float math: per sample
     return min(max(count, 0), (1 << ADC_BITS) - 1)
 
 
@@ -56,9 +57,10 @@ class HallCalibration:
         Solved on the monotonic branch inside 0..5 V; raises ValueError if the
         polynomial does not reach the contraction there.
         """
+        if len(self.coefficients) == 2:  # per-sample path of the sim: float math, no numpy overhead
+            offset, slope = self.coefficients
+            return float((contraction - float(offset)) / float(slope))
         c = np.array(self.coefficients, dtype=float)
-        if len(c) == 2:
-            return float((contraction - c[0]) / c[1])
         shifted = c.copy()
         shifted[0] -= contraction
         roots = np.polynomial.polynomial.polyroots(shifted)

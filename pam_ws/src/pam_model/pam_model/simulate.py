@@ -8,15 +8,14 @@ and payloads at once, vectorised over the batch with numpy (robustness sweeps).
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pam_model import statics
-from pam_model.dynamics import ArmModel, rk4_step
+from pam_model.dynamics import ArmModel, rk4_step, rk4_stepper
 from pam_model.muscle import ARRAY_MATH
-from pam_model.plant import MAX_SUBSTEP
+from pam_model.plant import MAX_SUBSTEP, substeps
 from pam_model.sensor import HallSensor
 
 INTERPOLATIONS = ("zoh", "linear")
@@ -112,13 +111,11 @@ def _integrate_per_interval(model, t, command, linear, max_substep, thetas, omeg
     times = t.tolist()
     n = len(times)
     for k in range(n - 1):
-        span = times[k + 1] - times[k]
-        substeps = int(math.ceil(span / max_substep - 1e-9))
-        h = span / substeps
+        count, h = substeps(times[k + 1] - times[k], max_substep)
         u0, u1 = commands[k], (commands[k + 1] if linear else commands[k])
-        for j in range(substeps):
-            ua = u0 + (u1 - u0) * j / substeps
-            ub = u0 + (u1 - u0) * (j + 1) / substeps
+        for j in range(count):
+            ua = u0 + (u1 - u0) * j / count
+            ub = u0 + (u1 - u0) * (j + 1) / count
             theta, omega, pressure = rk4_step(model, theta, omega, pressure, ua, ub, h)
         thetas[k + 1], omegas[k + 1], pressures[k + 1] = theta, omega, pressure
 
@@ -192,6 +189,7 @@ class _BatchModel(ArmModel):
         self.slew_rate = np.array([q.regulator.slew_rate for q in sets])
         self.muscle = dataclasses.replace(first.muscle, **{
             name: np.array([getattr(q.muscle, name) for q in sets]) for name in _VARYING_MUSCLE})
+        self.float_rk4_step = rk4_stepper(self.derivatives)   # the batch's equations, not the first set's
 
     def derivatives(self, theta, omega, pressure, command, xm=ARRAY_MATH):
         return self.reference_derivatives(theta, omega, pressure, command, ARRAY_MATH)
@@ -237,16 +235,15 @@ def simulate_batch(sets, t, pressure_command, payloads=None, initial_pressure=No
     thetas, omegas, pressures = (np.empty((n_sets, n)) for _ in range(3))
     thetas[:, 0], omegas[:, 0], pressures[:, 0] = theta, omega, pressure
     linear = interpolation == "linear"
+    step = rk4_stepper(model.derivatives)   # the batch's ARRAY_MATH equations, bound once
     for k in range(n - 1):
-        span = t[k + 1] - t[k]
-        substeps = int(math.ceil(span / max_substep - 1e-9))
-        h = span / substeps
+        count, h = substeps(float(t[k + 1] - t[k]), max_substep)
         u0 = command[:, k]
         u1 = command[:, k + 1] if linear else u0
-        for j in range(substeps):
-            ua = u0 + (u1 - u0) * (j / substeps)
-            ub = u0 + (u1 - u0) * ((j + 1) / substeps)
-            theta, omega, pressure = rk4_step(model, theta, omega, pressure, ua, ub, h, ARRAY_MATH)
+        for j in range(count):
+            ua = u0 + (u1 - u0) * (j / count)
+            ub = u0 + (u1 - u0) * ((j + 1) / count)
+            theta, omega, pressure = step(theta, omega, pressure, ua, ub, h)
         thetas[:, k + 1], omegas[:, k + 1], pressures[:, k + 1] = theta, omega, pressure
     contraction, moment_arm = model.kinematics(thetas, ARRAY_MATH)
     measured = measure(p, contraction)

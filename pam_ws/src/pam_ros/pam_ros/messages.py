@@ -14,12 +14,21 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 
 
+NS_PER_S = 1_000_000_000
+
+
+def sec_nanosec(ns: int) -> tuple[int, int]:
+    """(sec, nanosec) of a time in ns, as a ``builtin_interfaces/Time`` holds it."""
+    return divmod(ns, NS_PER_S)
+
+
 def stamp_from_ns(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = sec_nanosec(ns)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def ns_from_stamp(stamp: Time) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    return stamp.sec * NS_PER_S + stamp.nanosec
 
 
 def float64(value: float) -> Float64:

@@ -14,9 +14,14 @@ thread, so every sample is taken and stamped at its own physics tick:
   ``/valve/current_command``;
 - at ``clock_rate`` when ``publish_clock``: ``/clock``.
 
-The executor thread receives ``/muscle/pressure_setpoint`` and publishes
-``/diagnostics`` at 1 Hz (and at once when a setpoint is rejected).
-See README.md for parameters and rates.
+A setpoint thread (``SubscriptionThread``) takes ``/muscle/pressure_setpoint``; the
+executor thread publishes ``/diagnostics`` at 1 Hz (and at once when a setpoint is
+rejected). See README.md for parameters and rates.
+
+The physics thread publishes pre-serialised messages (``SerializedTemplate``):
+the CDR bytes of each topic's message with only its numbers patched per sample.
+A woken thread runs cold, and rclpy's per-message Python -> C conversion and the
+rmw's serialisation were half the CPU of a sensor tick.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ from std_msgs.msg import Float64
 from pam_model.plant import Plant
 from pam_model.sensor import HallSensor
 from pam_ros import messages
+from pam_ros.serialized import SerializedTemplate
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.subscription_thread import SubscriptionThread
 
@@ -43,6 +49,22 @@ from pam_sim.sim_core import DEFAULT_RATE_CUTOFF, SetpointRejected, SimCore, ini
 from pam_sim.virtual_pic import load_model
 
 QOS_DEPTH = 10  # the contract's default QoS: reliable, volatile, keep-last 10
+
+
+def _stamp(sec: int, nanosec: int):
+    return messages.stamp_from_ns(sec * messages.NS_PER_S + nanosec)
+
+
+def _stamped_joint_state(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate) -> JointState:
+    return messages.joint_state(_stamp(sec, nanosec), contraction, contraction_rate, elbow_angle, elbow_rate)
+
+
+def _stamped_fluid_pressure(sec, nanosec, pressure) -> FluidPressure:
+    return messages.fluid_pressure(pressure, _stamp(sec, nanosec))
+
+
+def _clock(sec, nanosec) -> Clock:
+    return Clock(clock=_stamp(sec, nanosec))
 
 
 class SimNode(Node):
@@ -76,6 +98,10 @@ class SimNode(Node):
         self.pub_current = self.create_publisher(Float64, "/valve/current_command", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_clock = self.create_publisher(Clock, "/clock", QOS_DEPTH) if cfg["publish_clock"] else None
+        self._float64_cdr = SerializedTemplate(Float64, messages.float64, "d")
+        self._joint_state_cdr = SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
+        self._pressure_cdr = SerializedTemplate(FluidPressure, _stamped_fluid_pressure, "iId")
+        self._clock_cdr = SerializedTemplate(Clock, _clock, "iI")
         # setpoints are taken on a thread of their own, not through the executor (whose
         # per-callback overhead costs more than the physics at 500 setpoints/s)
         self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", QOS_DEPTH,
@@ -184,21 +210,20 @@ class SimNode(Node):
         core = self.core
         core.step()
         sim_ns = self._epoch_ns + round(core.sim_time * 1e9)
+        sec, nanosec = messages.sec_nanosec(sim_ns)
         if self._sensor_div.fires(k):
             s = core.sample()
-            self.pub_contraction.publish(Float64(data=s.contraction))
-            stamp = messages.stamp_from_ns(sim_ns)
-            self.pub_joint_states.publish(messages.joint_state(
-                stamp, s.contraction, s.contraction_rate,
-                s.elbow_angle, s.elbow_rate))
-            self.pub_truth.publish(messages.joint_state(
-                stamp, s.true_contraction, s.true_contraction_rate,
-                s.true_elbow_angle, s.true_elbow_rate))
+            joint_state = self._joint_state_cdr.fill
+            self.pub_contraction.publish(self._float64_cdr.fill(s.contraction))
+            self.pub_joint_states.publish(joint_state(sec, nanosec, s.contraction, s.elbow_angle,
+                                                      s.contraction_rate, s.elbow_rate))
+            self.pub_truth.publish(joint_state(sec, nanosec, s.true_contraction, s.true_elbow_angle,
+                                               s.true_contraction_rate, s.true_elbow_rate))
         if self._state_div.fires(k):
-            self.pub_pressure.publish(messages.fluid_pressure(core.plant.pressure, messages.stamp_from_ns(sim_ns)))
-            self.pub_current.publish(Float64(data=core.command.current))
+            self.pub_pressure.publish(self._pressure_cdr.fill(sec, nanosec, core.plant.pressure))
+            self.pub_current.publish(self._float64_cdr.fill(core.command.current))
         if self._clock_div is not None and self._clock_div.fires(k):
-            self.pub_clock.publish(Clock(clock=messages.stamp_from_ns(sim_ns)))
+            self.pub_clock.publish(self._clock_cdr.fill(sec, nanosec))
 
     def shutdown(self) -> None:
         """Stop the physics thread before the node's publishers go away."""
