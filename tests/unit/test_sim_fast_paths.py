@@ -13,8 +13,8 @@ from pam_model.dynamics import ArmModel, rk4_step
 from pam_model.params import load_params
 from pam_model.plant import Plant
 from pam_ros import messages
-from pam_ros.serialized import SerializedTemplate
-from pam_sim.sim_node import _clock, _stamped_fluid_pressure, _stamped_joint_state
+from pam_ros.serialized import (SerializedTemplate, _stamped_fluid_pressure, clock_template, float64_template,
+                                 fluid_pressure_template, joint_state_template)
 
 STAMPS = [(0, 0), (1_797_106_258, 145_685_735), (2_147_483_647, 999_999_999)]
 VALUES = [(0.0, 0.0, 0.0, 0.0), (0.0123, 1.57, -0.04, 2.5), (-1e-300, 3.14159, 1e300, -0.0)]
@@ -23,14 +23,14 @@ VALUES = [(0.0, 0.0, 0.0, 0.0), (0.0123, 1.57, -0.04, 2.5), (-1e-300, 3.14159, 1
 @pytest.mark.parametrize("sec,nanosec", STAMPS)
 @pytest.mark.parametrize("contraction,angle,rate,elbow_rate", VALUES)
 def test_joint_state_bytes_decode_to_the_messages_builder(sec, nanosec, contraction, angle, rate, elbow_rate):
-    template = SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
+    template = joint_state_template()
     decoded = deserialize_message(template.fill(sec, nanosec, contraction, angle, rate, elbow_rate), JointState)
     assert decoded == messages.joint_state(Time(sec=sec, nanosec=nanosec), contraction, rate, angle, elbow_rate)
     assert list(decoded.name) == messages.JOINT_NAMES
 
 
 def test_a_fill_leaves_nothing_of_the_previous_one():
-    template = SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
+    template = joint_state_template()
     template.fill(5, 6, 1.0, 2.0, 3.0, 4.0)
     decoded = deserialize_message(template.fill(7, 8, -1.0, -2.0, -3.0, -4.0), JointState)
     assert decoded == messages.joint_state(Time(sec=7, nanosec=8), -1.0, -3.0, -2.0, -4.0)
@@ -38,17 +38,17 @@ def test_a_fill_leaves_nothing_of_the_previous_one():
 
 @pytest.mark.parametrize("sec,nanosec", STAMPS)
 def test_fluid_pressure_and_clock_bytes_decode_to_their_builders(sec, nanosec):
-    pressure = SerializedTemplate(FluidPressure, _stamped_fluid_pressure, "iId")
+    pressure = fluid_pressure_template()
     decoded = deserialize_message(pressure.fill(sec, nanosec, 3.5e5), FluidPressure)
     assert decoded == messages.fluid_pressure(3.5e5, Time(sec=sec, nanosec=nanosec))
     assert decoded.header.frame_id == "muscle"
-    clock = SerializedTemplate(Clock, _clock, "iI")
+    clock = clock_template()
     assert deserialize_message(clock.fill(sec, nanosec), Clock) == Clock(clock=Time(sec=sec, nanosec=nanosec))
 
 
 @pytest.mark.parametrize("value", [0.0, -0.0, 1.0e-3, 0.0125, -7.5, 1e308, math.inf])
 def test_float64_bytes_decode_to_the_value(value):
-    template = SerializedTemplate(Float64, messages.float64, "d")
+    template = float64_template()
     assert deserialize_message(template.fill(value), Float64).data == value
 
 

@@ -23,7 +23,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from diagnostic_msgs.msg import DiagnosticArray
 
-from pam_ros import messages
+from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import read_parameters
 from pam_ros.subscription_thread import SubscriptionThread
@@ -103,6 +103,10 @@ class TrackerNode(Node):
         self.pub_feedforward = self.create_publisher(FluidPressure, "/tracker/feedforward", QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "/tracker/feedback", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
+        # the answer's messages go out as pre-serialised bytes: at 500 Hz, five rclpy message
+        # conversions were most of the answer's own time (pam_ros.serialized)
+        self._pressure_cdr = serialized.fluid_pressure_template()
+        self._float64_cdr = serialized.float64_template()
         # Samples and the timers below run on different threads: one lock keeps a
         # watchdog interrupt from landing in the middle of a control step.
         self._lock = threading.Lock()
@@ -200,12 +204,13 @@ class TrackerNode(Node):
         out = self.tracker.step(t, measured)
         # a (re)start builds its lead-in feedforward inside this step: the watchdog counts from its end
         self.last_sample_wall = time.monotonic()
-        stamp = msg.header.stamp
-        self.pub_setpoint.publish(messages.fluid_pressure(out.setpoint, stamp))
-        self.pub_reference.publish(messages.float64(out.reference))
-        self.pub_error.publish(messages.float64(out.error))
-        self.pub_feedforward.publish(messages.fluid_pressure(out.feedforward, stamp))
-        self.pub_feedback.publish(messages.fluid_pressure(out.feedback, stamp))
+        sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
+        pressure, number = self._pressure_cdr.fill, self._float64_cdr.fill
+        self.pub_setpoint.publish(pressure(sec, nanosec, out.setpoint))
+        self.pub_reference.publish(number(out.reference))
+        self.pub_error.publish(number(out.error))
+        self.pub_feedforward.publish(pressure(sec, nanosec, out.feedforward))
+        self.pub_feedback.publish(pressure(sec, nanosec, out.feedback))
         elapsed = time.perf_counter() - started
         self.compute_times.append(elapsed)
         self.max_compute = max(self.max_compute, elapsed)

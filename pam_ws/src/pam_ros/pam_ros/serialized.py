@@ -10,7 +10,13 @@ from __future__ import annotations
 import math
 import struct
 
+from builtin_interfaces.msg import Time
 from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Float64
+
+from pam_ros import messages
 
 
 class SerializedTemplate:
@@ -79,3 +85,39 @@ def _contiguous_runs(formats: str, offsets: list) -> list:
             runs.append((struct.Struct("<" + formats[start:index]), offsets[start], start, index))
             start = index
     return runs
+
+
+# --- the contract's fixed-layout messages, built by pam_ros.messages -------------------
+
+def _stamped_joint_state(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate) -> JointState:
+    return messages.joint_state(Time(sec=sec, nanosec=nanosec), contraction, contraction_rate, elbow_angle,
+                                elbow_rate)
+
+
+def _stamped_fluid_pressure(sec, nanosec, pressure) -> FluidPressure:
+    return messages.fluid_pressure(pressure, Time(sec=sec, nanosec=nanosec))
+
+
+def _clock(sec, nanosec) -> Clock:
+    return Clock(clock=Time(sec=sec, nanosec=nanosec))
+
+
+def float64_template() -> SerializedTemplate:
+    """std_msgs/Float64: ``fill(value)``."""
+    return SerializedTemplate(Float64, messages.float64, "d")
+
+
+def fluid_pressure_template() -> SerializedTemplate:
+    """sensor_msgs/FluidPressure as ``messages.fluid_pressure`` builds it: ``fill(sec, nanosec, pressure_pa)``."""
+    return SerializedTemplate(FluidPressure, _stamped_fluid_pressure, "iId")
+
+
+def joint_state_template() -> SerializedTemplate:
+    """sensor_msgs/JointState as ``messages.joint_state`` builds it:
+    ``fill(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate)`` (serialisation order)."""
+    return SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
+
+
+def clock_template() -> SerializedTemplate:
+    """rosgraph_msgs/Clock: ``fill(sec, nanosec)``."""
+    return SerializedTemplate(Clock, _clock, "iI")

@@ -39,7 +39,7 @@ from std_msgs.msg import Float64
 from pam_model.plant import Plant
 from pam_model.sensor import HallSensor
 from pam_ros import messages
-from pam_ros.serialized import SerializedTemplate
+from pam_ros import serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.subscription_thread import SubscriptionThread
 
@@ -49,22 +49,6 @@ from pam_sim.sim_core import DEFAULT_RATE_CUTOFF, SetpointRejected, SimCore, ini
 from pam_sim.virtual_pic import load_model
 
 QOS_DEPTH = 10  # the contract's default QoS: reliable, volatile, keep-last 10
-
-
-def _stamp(sec: int, nanosec: int):
-    return messages.stamp_from_ns(sec * messages.NS_PER_S + nanosec)
-
-
-def _stamped_joint_state(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate) -> JointState:
-    return messages.joint_state(_stamp(sec, nanosec), contraction, contraction_rate, elbow_angle, elbow_rate)
-
-
-def _stamped_fluid_pressure(sec, nanosec, pressure) -> FluidPressure:
-    return messages.fluid_pressure(pressure, _stamp(sec, nanosec))
-
-
-def _clock(sec, nanosec) -> Clock:
-    return Clock(clock=_stamp(sec, nanosec))
 
 
 class SimNode(Node):
@@ -98,10 +82,10 @@ class SimNode(Node):
         self.pub_current = self.create_publisher(Float64, "/valve/current_command", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_clock = self.create_publisher(Clock, "/clock", QOS_DEPTH) if cfg["publish_clock"] else None
-        self._float64_cdr = SerializedTemplate(Float64, messages.float64, "d")
-        self._joint_state_cdr = SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
-        self._pressure_cdr = SerializedTemplate(FluidPressure, _stamped_fluid_pressure, "iId")
-        self._clock_cdr = SerializedTemplate(Clock, _clock, "iI")
+        self._float64_cdr = serialized.float64_template()
+        self._joint_state_cdr = serialized.joint_state_template()
+        self._pressure_cdr = serialized.fluid_pressure_template()
+        self._clock_cdr = serialized.clock_template()
         # setpoints are taken on a thread of their own, not through the executor (whose
         # per-callback overhead costs more than the physics at 500 setpoints/s)
         self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", QOS_DEPTH,
