@@ -90,7 +90,7 @@ def inprocess_rms(case: str, mode: str, quick: bool) -> float:
     return inprocess_run(case, mode, (learning + measured) * period).rms_error(learning * period)
 
 
-NODE_REPEATS = 2   # alternating ours/ilc runs in a full bench
+NODE_REPEATS = 3   # alternating ours/ilc runs in a full bench
 
 
 def node_rows(quick: bool) -> list[dict]:
