@@ -91,6 +91,7 @@ def inprocess_rms(case: str, mode: str, quick: bool) -> float:
 
 
 NODE_REPEATS = 3   # alternating ours/ilc runs in a full bench
+RIG_REPEATS = 3    # rig-in-the-loop runs of ours in a full bench
 
 
 def node_rows(quick: bool) -> list[dict]:
@@ -107,21 +108,25 @@ def node_rows(quick: bool) -> list[dict]:
     runs: dict[str, list[float]] = {}
     replays: dict[str, list[float]] = {}     # the same run's answer timing replayed in process
     timing: dict[str, list[str]] = {}
+    holds: dict[str, list[int]] = {}         # the tracker's watchdog holds (a sample gap > 0.2 s) per run
     for mode in order:
         duration, settle = durations[mode]
         result = run_nodes(MODES[mode], duration)
         runs.setdefault(mode, []).append(result.rms_error(settle))
+        holds.setdefault(mode, []).append(result.watchdog_trips)
         if mode in ("ours", "ilc"):
             replay = inprocess_run("sine_1hz", mode, float(result.t[-1]), answers=result.answers)
             replays.setdefault(mode, []).append(replay.rms_error(settle))
             timing.setdefault(mode, []).append(answer_summary(result.answers, settle))
         print(f"  nodes {mode}: {runs[mode][-1] * 1e3:.4f} mm RMS after {settle:g} s "
-              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms)"
+              f"({result.samples} samples, setpoint latency p99 {np.percentile(result.latency, 99) * 1e3:.2f} ms, "
+              f"watchdog holds {result.watchdog_trips})"
               + (f"; its timing replayed in process {replays[mode][-1] * 1e3:.4f} mm ({timing[mode][-1]})"
                  if mode in replays else ""), flush=True)
     rms = {mode: float(np.median(values)) for mode, values in runs.items()}
     replayed = {mode: float(np.median(values)) for mode, values in replays.items()}
-    each = "; ".join(f"{mode} runs " + ", ".join(f"{v * 1e3:.3f}" for v in values) + " mm"
+    each = "; ".join(f"{mode} runs " + ", ".join(f"{v * 1e3:.3f}" for v in values) + " mm (watchdog holds "
+                     + ", ".join(map(str, holds[mode])) + ")"
                      for mode, values in runs.items() if len(values) > 1)
     latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
     tracker, sim = statuses.get("tracker: control", {}), statuses.get("sim: realtime", {})
@@ -206,17 +211,25 @@ def rig_rows(quick: bool) -> list[dict]:
     from tracking_harness import run_rig
 
     durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "pid": (6.0, 3.0) if quick else (10.0, 5.0)}
-    rms, inproc, lags = {}, {}, {}
-    for mode, (duration, settle) in durations.items():
+    # ours is the median of RIG_REPEATS runs: one run at 3.69 mm and the next, minutes later, at
+    # 0.33 mm (2026-12-12 20:58), as the host's stalls came and went
+    order = ["ours"] * (1 if quick else RIG_REPEATS) + ["pid"]
+    runs, inproc, lags, trips = {}, {}, {}, {}
+    for mode in order:
+        duration, settle = durations[mode]
         result = run_rig(MODES[mode], duration)
-        rms[mode] = result.rms_error(settle)
-        inproc[mode] = inprocess_rms("sine_1hz_56hz", mode, quick)
-        lags[mode] = result.sample_lag
-        print(f"  rig {mode}: {rms[mode] * 1e3:.4f} mm RMS after {settle:g} s ({result.samples} truth samples, "
+        runs.setdefault(mode, []).append(result.rms_error(settle))
+        trips.setdefault(mode, []).append(result.watchdog_trips)
+        if mode not in inproc:
+            inproc[mode] = inprocess_rms("sine_1hz_56hz", mode, quick)
+        lags[mode] = np.concatenate([lags.get(mode, np.empty(0)), result.sample_lag])
+        print(f"  rig {mode}: {runs[mode][-1] * 1e3:.4f} mm RMS after {settle:g} s ({result.samples} truth samples, "
               f"{result.setpoints} setpoints; sample stamp - truth stamp p50 "
               f"{np.percentile(result.sample_lag, 50) * 1e3:.2f} ms; setpoint latency p50/p99 "
               f"{np.percentile(result.latency, 50) * 1e3:.2f}/{np.percentile(result.latency, 99) * 1e3:.2f} ms); "
-              f"in-process 56 Hz {inproc[mode] * 1e3:.4f} mm", flush=True)
+              f"in-process 56 Hz {inproc[mode] * 1e3:.4f} mm; watchdog holds {result.watchdog_trips}", flush=True)
+    rms = {mode: float(np.median(values)) for mode, values in runs.items()}
+    each = ", ".join(f"{v * 1e3:.3f}" for v in runs["ours"])
     lag = np.concatenate(list(lags.values()))
     note = ("real nodes: pam run pam_sim virtual_pic (9600 baud, v2, sensor_noise 3 mV, seed 7) + pam run pam_driver "
             "driver (baud 9600) + pam run pam_controller tracker -p sensor_rate:=56.471 (baud / 170, as "
@@ -226,7 +239,9 @@ def rig_rows(quick: bool) -> list[dict]:
             f"{durations['ours'][0]:g} / {durations['pid'][0]:g} s; peer: the in-process 56 Hz case of the same run")
     return [
         row("tracking_rig_56hz_ours_pct", pct(rms["ours"]), "% of p-p", "ours in-process 56 Hz (same run)",
-            pct(inproc["ours"]), command=RIG_COMMAND, notes=note),
+            pct(inproc["ours"]), command=RIG_COMMAND,
+            notes=f"median of {len(runs['ours'])} runs ({each} mm; the tracker's watchdog holds, a sample gap of "
+                  f"over 0.2 s each, in those runs: {', '.join(map(str, trips['ours']))}); " + note),
         row("tracking_rig_56hz_pid_pct", pct(rms["pid"]), "% of p-p", "pid in-process 56 Hz (same run)",
             pct(inproc["pid"]), command=RIG_COMMAND,
             notes=f"rig ours in the same run: {pct(rms['ours']):.3g} %; " + note),

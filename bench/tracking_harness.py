@@ -63,6 +63,7 @@ class NodeRun:
     samples: int             # ground-truth samples recorded (distinct stamps)
     sample_lag: np.ndarray = field(default_factory=lambda: np.empty(0))  # s, see ``sample_lags``
     answers: object = None   # pam_controller.closed_loop.AnswerTimes of the run (``answer_times``)
+    watchdog_trips: int = 0  # times the tracker went to its safe hold (no sample for watchdog_timeout)
 
     def rms_error(self, start: float) -> float:
         window = self.t >= start
@@ -88,6 +89,7 @@ class Recording:
     sample_stamps: list      # [stamp ns] from /joint_states (recorded only when asked for)
     end_ns: int = 2 ** 63 - 1  # wall time the first process was stopped: later data is the shutdown
     statuses: dict = field(default_factory=dict)  # diagnostic status name -> its last key/values
+    holds: list = field(default_factory=list)     # receive ns of each switch of the tracker to its safe hold
 
 
 def _wait_for(path: Path, text: bytes, proc, timeout: float, what: str) -> None:
@@ -139,7 +141,8 @@ def read_run(bag: Path) -> Recording:
 
     from pam_ros.messages import ns_from_stamp
 
-    start_ns, truth, setpoints, samples, statuses = None, [], [], [], {}
+    start_ns, truth, setpoints, samples, statuses, holds = None, [], [], [], {}, []
+    holding = False
     with open(bag, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
@@ -153,13 +156,19 @@ def read_run(bag: Path) -> Recording:
                 for status in msg.status:
                     values = {kv.key: kv.value for kv in status.values}
                     statuses[status.name] = values
+                    if status.name == "tracker: control":
+                        # the watchdog's hold is announced at once ("no samples: holding 0 Pa")
+                        now_holding = status.message.startswith("no samples")
+                        if now_holding and not holding and start_ns is not None:
+                            holds.append(message.log_time)
+                        holding = now_holding
                     if status.name == "tracker: control" and start_ns is None:
                         value = int(values.get("reference_start_ns", "-1"))
                         if value > 0:
                             start_ns = value
     if start_ns is None:
         raise RuntimeError(f"{bag}: the tracker never reported its reference start")
-    return Recording(start_ns, truth, setpoints, samples, statuses=statuses)
+    return Recording(start_ns, truth, setpoints, samples, statuses=statuses, holds=holds)
 
 
 def setpoint_latencies(recording: Recording) -> np.ndarray:
@@ -213,7 +222,8 @@ def node_run(recording: Recording, reference) -> NodeRun:
     reference_x = np.asarray(reference.sample(t[keep])[0], float)
     lags = sample_lags(recording.sample_stamps, stamps) if recording.sample_stamps else np.empty(0)
     return NodeRun(t[keep], positions[keep], reference_x, setpoint_latencies(recording),
-                   len(recording.setpoints), len(stamps), lags, answer_times(recording))
+                   len(recording.setpoints), len(stamps), lags, answer_times(recording),
+                   sum(1 for t in recording.holds if t < recording.end_ns))
 
 
 def tracker_reference(tracker_params: dict):
