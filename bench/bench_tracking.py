@@ -17,6 +17,7 @@ thesis's IBC input as published, saturated to the valve, no feedback;
 """
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -82,6 +83,7 @@ def inprocess_run(case: str, mode: str, duration: float, answers=None):
                            delay_steps=1, answers=answers)
 
 
+@functools.lru_cache(maxsize=None)   # deterministic: the node and rig rows reuse the in-process part's runs
 def inprocess_rms(case: str, mode: str, quick: bool) -> float:
     """Steady RMS error (m) of one case/mode on the in-process rig."""
     period = CASES[case][0]["period"]
@@ -125,9 +127,7 @@ def node_rows(quick: bool) -> list[dict]:
                  if mode in replays else ""), flush=True)
     rms = {mode: float(np.median(values)) for mode, values in runs.items()}
     replayed = {mode: float(np.median(values)) for mode, values in replays.items()}
-    each = "; ".join(f"{mode} runs " + ", ".join(f"{v * 1e3:.3f}" for v in values) + " mm (watchdog holds "
-                     + ", ".join(map(str, holds[mode])) + ")"
-                     for mode, values in runs.items() if len(values) > 1)
+    each = "; ".join(f"{mode} {runs_text(values, holds[mode])}" for mode, values in runs.items() if len(values) > 1)
     latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
     tracker, sim = statuses.get("tracker: control", {}), statuses.get("sim: realtime", {})
     ticks = max(1, int(sim.get("ticks", "0")))
@@ -160,7 +160,8 @@ def node_rows(quick: bool) -> list[dict]:
                     "replayed): " + ", ".join(f"{a * 1e3:.3f}/{b * 1e3:.3f} mm" for a, b in
                                               zip(runs[mode], replays[mode]))
                     + "; timing: " + "; ".join(timing[mode])
-                    + f"; with every sample answered 1 ms after it: {pct(inprocess_rms('sine_1hz', mode, quick)):.3g} %")
+                    + "; with every sample answered 1 ms after it: "
+                    + f"{pct(inprocess_rms('sine_1hz', mode, quick)):.3g} %")
           for mode in ("ours", "ilc")],
         row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
             float(np.percentile(latency, 50) * 1e3), target="<= 2",
@@ -168,6 +169,13 @@ def node_rows(quick: bool) -> list[dict]:
                   "separate run recording the setpoints only (receive time stamped by the middleware on arrival); "
                   + parts),
     ]
+
+
+def runs_text(rms_values, holds) -> str:
+    """'runs 0.151, 0.471 mm (watchdog holds 0, 1)': each run's RMS (m) and the tracker's safe holds
+    (a sample gap of over watchdog_timeout) in it."""
+    return ("runs " + ", ".join(f"{v * 1e3:.3f}" for v in rms_values) + " mm (watchdog holds "
+            + ", ".join(map(str, holds)) + ")")
 
 
 def answer_summary(answers, start: float, sample_period: float = 0.002) -> str:
@@ -229,7 +237,6 @@ def rig_rows(quick: bool) -> list[dict]:
               f"{np.percentile(result.latency, 50) * 1e3:.2f}/{np.percentile(result.latency, 99) * 1e3:.2f} ms); "
               f"in-process 56 Hz {inproc[mode] * 1e3:.4f} mm; watchdog holds {result.watchdog_trips}", flush=True)
     rms = {mode: float(np.median(values)) for mode, values in runs.items()}
-    each = ", ".join(f"{v * 1e3:.3f}" for v in runs["ours"])
     lag = np.concatenate(list(lags.values()))
     note = ("real nodes: pam run pam_sim virtual_pic (9600 baud, v2, sensor_noise 3 mV, seed 7) + pam run pam_driver "
             "driver (baud 9600) + pam run pam_controller tracker -p sensor_rate:=56.471 (baud / 170, as "
@@ -240,8 +247,7 @@ def rig_rows(quick: bool) -> list[dict]:
     return [
         row("tracking_rig_56hz_ours_pct", pct(rms["ours"]), "% of p-p", "ours in-process 56 Hz (same run)",
             pct(inproc["ours"]), command=RIG_COMMAND,
-            notes=f"median of {len(runs['ours'])} runs ({each} mm; the tracker's watchdog holds, a sample gap of "
-                  f"over 0.2 s each, in those runs: {', '.join(map(str, trips['ours']))}); " + note),
+            notes=f"median of {runs_text(runs['ours'], trips['ours'])}; " + note),
         row("tracking_rig_56hz_pid_pct", pct(rms["pid"]), "% of p-p", "pid in-process 56 Hz (same run)",
             pct(inproc["pid"]), command=RIG_COMMAND,
             notes=f"rig ours in the same run: {pct(rms['ours']):.3g} %; " + note),

@@ -223,7 +223,7 @@ def node_run(recording: Recording, reference) -> NodeRun:
     lags = sample_lags(recording.sample_stamps, stamps) if recording.sample_stamps else np.empty(0)
     return NodeRun(t[keep], positions[keep], reference_x, setpoint_latencies(recording),
                    len(recording.setpoints), len(stamps), lags, answer_times(recording),
-                   sum(1 for t in recording.holds if t < recording.end_ns))
+                   sum(1 for hold_ns in recording.holds if hold_ns < recording.end_ns))
 
 
 def tracker_reference(tracker_params: dict):

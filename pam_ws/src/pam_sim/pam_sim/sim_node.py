@@ -18,7 +18,7 @@ A setpoint thread (``SubscriptionThread``) takes ``/muscle/pressure_setpoint``; 
 executor thread publishes ``/diagnostics`` at 1 Hz (and at once when a setpoint is
 rejected). See README.md for parameters and rates.
 
-The physics thread publishes pre-serialised messages (``SerializedTemplate``):
+The physics thread publishes pre-serialised messages (``pam_ros.serialized``):
 the CDR bytes of each topic's message with only its numbers patched per sample.
 A woken thread runs cold, and rclpy's per-message Python -> C conversion and the
 rmw's serialisation were half the CPU of a sensor tick.
@@ -38,8 +38,7 @@ from std_msgs.msg import Float64
 
 from pam_model.plant import Plant
 from pam_model.sensor import HallSensor
-from pam_ros import messages
-from pam_ros import serialized
+from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.subscription_thread import SubscriptionThread
 
