@@ -248,7 +248,9 @@ def test_virtual_pic_through_the_driver_tracks_like_the_sim(ros_process, rclpy_n
     # --- virtual_pic + driver + tracker -----------------------------------------------
     link = str(tmp_path / "pic115200")
     pic = start_pic(ros_process, link, baud="115200.0")
-    driver = ros_process("pam_driver", "driver", *ros_args(port=link, baud=115200))
+    # diagnostics at a period incommensurate with the 1 s sine: at 1 Hz they sample the echoed
+    # tap at the same phase of every period (a clean-clone run saw only taps 158 and 159)
+    driver = ros_process("pam_driver", "driver", *ros_args(port=link, baud=115200, diagnostics_period=0.37))
     tracker = start_tracker(ros_process, latency=round(link_latency(115200), 5))
     procs = [pic, driver, tracker]
     pic_rms, pic_span, pic_info = measure_loop(rec, rclpy_node, procs, reference, fast_window=1.5)
