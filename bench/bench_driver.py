@@ -1,4 +1,4 @@
-"""The driver against a paced pty frame source (pam_driver.pty_pic): throughput and latency.
+"""The driver against a paced pty frame source (pam_core.driver.pty_pic): throughput and latency.
 
 Rows
 ----
@@ -161,10 +161,10 @@ def _raw_pty_latency_ms(samples: int) -> np.ndarray:
 
 
 class _PicProcess:
-    """pam_driver.pty_pic run as its own process, driven over stdin."""
+    """pam_core.driver.pty_pic run as its own process, driven over stdin."""
 
     def __init__(self, link: Path, rate: float):
-        self.proc = subprocess.Popen([sys.executable, "-m", "pam_driver.pty_pic", str(link), "--rate", str(rate),
+        self.proc = subprocess.Popen([sys.executable, "-m", "pam_core.driver.pty_pic", str(link), "--rate", str(rate),
                                       "--tag-top", str(TAG_TOP)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
@@ -207,7 +207,7 @@ def relay(port: str) -> int:
     import tty
 
     import rclpy
-    from pam_driver import codec
+    from pam_core.driver import codec
     from pam_model.valve import ValveChain
     from pam_ros.subscription_thread import SubscriptionThread
     from sensor_msgs.msg import FluidPressure
@@ -247,7 +247,7 @@ def _start_relay(port: Path, log: Path) -> subprocess.Popen:
 
 def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool):
     """Driver and relay at ``baud``, each fed at the line rate for ``duration`` s; a dict of measurements."""
-    from pam_driver import codec
+    from pam_core.driver import codec
     from pam_model.sensor import HallCalibration, millivolts_for_adc
 
     rate = codec.line_frame_rate(baud)
@@ -309,7 +309,7 @@ def _match_frame_latency(write_times_ns, first_frame, arrivals, tag_of_value):
     sent before ``first_frame`` are skipped (their tags run ahead of the
     measured window), so only frames of the window are counted.
     """
-    from pam_driver.pty_pic import frames_with_tag
+    from pam_core.driver.pty_pic import frames_with_tag
 
     period = 2 * TAG_TOP
     latencies = []
@@ -378,7 +378,7 @@ def _codec_rates(frames: int) -> tuple[float, float]:
     """Frames/s: FrameParser fed one frame per read (as the driver sees a paced line), and a bare regex."""
     import re
 
-    from pam_driver import codec
+    from pam_core.driver import codec
 
     data = [codec.encode_frame(i % 4996, i % 256, i) for i in range(frames)]
     parser = codec.FrameParser()

@@ -6,7 +6,7 @@
   clock of the receiving process (the contract's definition). Deadline misses
   and overruns come from the node's ``/diagnostics``; CPU from psutil on the
   node's processes over the same window.
-- ``virtual_pic_frame_rate_115200``: the plain ``python -m pam_sim.virtual_pic``
+- ``virtual_pic_frame_rate_115200``: the plain ``python -m pam_core.sim.virtual_pic``
   program at 115200 baud, loop_delay 0, read through pyserial for 60 s (quick:
   5 s); frames/s against the line limit baud/170 = 677.6.
 """
@@ -138,10 +138,10 @@ def bench_sim(duration: float) -> list[dict]:
 def bench_virtual_pic(duration: float, baud: int = 115200) -> list[dict]:
     import serial
 
-    from pam_driver.codec import FrameParser, line_frame_rate
+    from pam_core.driver.codec import FrameParser, line_frame_rate
 
     link = os.path.join(tempfile.mkdtemp(prefix="bench_vpic_"), "pic")
-    child = subprocess.Popen([sys.executable, "-m", "pam_sim.virtual_pic", "--link", link, "--baud", str(baud),
+    child = subprocess.Popen([sys.executable, "-m", "pam_core.sim.virtual_pic", "--link", link, "--baud", str(baud),
                               "--loop-delay", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
@@ -181,7 +181,7 @@ def bench_virtual_pic(duration: float, baud: int = 115200) -> list[dict]:
 
 def host_deadline_floor(duration: float) -> dict:
     """Deadline misses of an empty 1 kHz DeadlineLoop in a fresh process: what this host allows."""
-    code = ("import json; from pam_sim.realtime import DeadlineLoop; "
+    code = ("import json; from pam_core.sim.realtime import DeadlineLoop; "
             f"st = DeadlineLoop(1e-3, lambda k: None).run(max_ticks={int(duration * 1000)}); "
             "print(json.dumps({'ticks': st.ticks, 'misses': st.deadline_misses, 'max_lateness': st.max_lateness}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=duration + 60)

@@ -6,7 +6,7 @@ hysteresis) and ``pam run pam_controller tracker``, measured on ground truth
 (/sim/joint_states) after the start-up transient, all in one run of this module
 (``bench/tracking_harness.py``). The extended table (``tracking_inproc_*``)
 runs the same Tracker against the sim's core in-process
-(``pam_controller.closed_loop``), faster than real time, for more references,
+(``pam_core.control.closed_loop``), faster than real time, for more references,
 +-20 % model mismatch (``pam_model.params.scaled`` on the controller's model)
 and the rig's 56 Hz sensor rate.
 
@@ -66,10 +66,10 @@ def inprocess_run(case: str, mode: str, duration: float, answers=None):
     """One case/mode on the in-process rig for ``duration`` s (``answers``: a node run's timing replayed)."""
     from pam_model.params import load_params, scaled
 
-    from pam_controller.closed_loop import run_closed_loop
-    from pam_controller.feasibility import apply_policy, check_feasibility
-    from pam_controller.references import make_reference
-    from pam_controller.tracker import TrackerSettings, build_tracker
+    from pam_core.control.closed_loop import run_closed_loop
+    from pam_core.control.feasibility import apply_policy, check_feasibility
+    from pam_core.control.references import make_reference
+    from pam_core.control.tracker import TrackerSettings, build_tracker
 
     reference_settings, scale, rate = CASES[case]
     plant = load_params()
@@ -148,14 +148,14 @@ def node_rows(quick: bool) -> list[dict]:
         row("tracking_rms_ilc_pct", pct(rms["ilc"]), "% of p-p", "ours without ilc (nodes)", pct(ours),
             target="<= 0.3", notes="after 10 periods of learning; " + note),
         row("tracking_rms_pid_over_ours", rms["pid"] / ours, "x", "ours rms mm", ours * 1e3,
-            target=">= 5", ratio=rms["pid"] / ours, notes="PID tuned by pam_controller.tuning (no feedforward)"),
+            target=">= 5", ratio=rms["pid"] / ours, notes="PID tuned by pam_core.control.tuning (no feedforward)"),
         row("tracking_rms_thesis_ibc_over_ours", rms["thesis"] / ours, "x", "ours rms mm", ours * 1e3,
             target=">= 3", ratio=rms["thesis"] / ours,
             notes="thesis IBC as published (1/G harmonic inverse, bar), saturated to 0..6 bar, no feedback"),
         *[row(f"tracking_rms_{mode}_host_timing_inprocess_pct", pct(replayed[mode]), "% of p-p",
               f"{mode} on the nodes (the same runs)", pct(rms[mode]),
               notes="each node run's answer timing (which samples the tracker answered, when each setpoint "
-                    "arrived: pam_controller.closed_loop.AnswerTimes from the recording) replayed with the same "
+                    "arrived: pam_core.control.closed_loop.AnswerTimes from the recording) replayed with the same "
                     "tracker on the sim's core in process, same window; median over the runs; per run (node / "
                     "replayed): " + ", ".join(f"{a * 1e3:.3f}/{b * 1e3:.3f} mm" for a, b in
                                               zip(runs[mode], replays[mode]))
@@ -207,7 +207,7 @@ def inprocess_rows(quick: bool) -> list[dict]:
             peer = "ours (in-process)" if mode != "ours" else "pid (in-process)"
             peer_value = pct(ours) if mode != "ours" else pct(results["pid"])
             rows.append(row(f"tracking_inproc_{case}_{mode}_pct", pct(value), "% of p-p", peer, peer_value,
-                            notes="in-process (pam_controller.closed_loop on pam_sim.sim_core), 3 mV noise, "
+                            notes="in-process (pam_core.control.closed_loop on pam_core.sim.sim_core), 3 mV noise, "
                                   "1 ms setpoint latency; 2 cm peak-to-peak"))
     return rows
 

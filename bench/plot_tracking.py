@@ -1,6 +1,6 @@
 """Figures like the thesis's 6.1-6.9, for the physical plant: desired vs achieved, pressure, error.
 
-In-process runs (``pam_controller.closed_loop``: the sim's core, 3 mV sensor
+In-process runs (``pam_core.control.closed_loop``: the sim's core, 3 mV sensor
 noise, ADC, valve lag/slew, hysteresis) of each mode on each reference; one
 PNG per reference under ``bench/figures/``::
 
@@ -31,8 +31,8 @@ REFERENCES = {"sine_1hz": {"reference": "sine", "period": 1.0},
 def runs_for(reference: dict, periods: int):
     from pam_model.params import load_params
 
-    from pam_controller.closed_loop import run_closed_loop
-    from pam_controller.tracker import TrackerSettings, build_tracker
+    from pam_core.control.closed_loop import run_closed_loop
+    from pam_core.control.tracker import TrackerSettings, build_tracker
 
     p = load_params()
     out = {}

@@ -62,7 +62,7 @@ class NodeRun:
     setpoints: int
     samples: int             # ground-truth samples recorded (distinct stamps)
     sample_lag: np.ndarray = field(default_factory=lambda: np.empty(0))  # s, see ``sample_lags``
-    answers: object = None   # pam_controller.closed_loop.AnswerTimes of the run (``answer_times``)
+    answers: object = None   # pam_core.control.closed_loop.AnswerTimes of the run (``answer_times``)
     watchdog_trips: int = 0  # times the tracker went to its safe hold (no sample for watchdog_timeout)
 
     def rms_error(self, start: float) -> float:
@@ -179,9 +179,9 @@ def setpoint_latencies(recording: Recording) -> np.ndarray:
 
 
 def answer_times(recording: Recording):
-    """The run's answer timing as ``pam_controller.closed_loop.AnswerTimes``: the stamps the tracker
+    """The run's answer timing as ``pam_core.control.closed_loop.AnswerTimes``: the stamps the tracker
     answered (s from its reference start) and when each setpoint reached the recorder after them (s)."""
-    from pam_controller.closed_loop import AnswerTimes
+    from pam_core.control.closed_loop import AnswerTimes
 
     pairs = sorted((stamp, received) for stamp, received in recording.setpoints
                    if recording.start_ns <= stamp < recording.end_ns)
@@ -228,7 +228,7 @@ def node_run(recording: Recording, reference) -> NodeRun:
 
 def tracker_reference(tracker_params: dict):
     """The reference a tracker with ``tracker_params`` follows (its own defaults otherwise)."""
-    from pam_controller.references import make_reference
+    from pam_core.control.references import make_reference
 
     return make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
                           tracker_params.get("amplitude", 0.01), tracker_params.get("offset", 0.02),
@@ -269,12 +269,12 @@ def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_par
     """Run virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking.
 
     The tracker designs for the link's frame rate (``sensor_rate`` = baud / 170,
-    56.47 Hz at 9600 baud) and leads by the link's latency (``pam_driver.codec.link_latency``),
+    56.47 Hz at 9600 baud) and leads by the link's latency (``pam_core.driver.codec.link_latency``),
     as rig.launch.py and tests/integration/test_rig_in_the_loop.py run it, unless
     ``tracker_params`` says otherwise. The driver starts last: the plant is
     at rest (tap 0) until its first frames reach the tracker.
     """
-    from pam_driver.codec import line_frame_rate, link_latency
+    from pam_core.driver.codec import line_frame_rate, link_latency
 
     tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), "latency": round(link_latency(baud), 5),
                       **tracker_params}

@@ -1,4 +1,4 @@
-"""The `driver` node as a real process against a scripted PIC on a pty (pam_driver.pty_pic).
+"""The `driver` node as a real process against a scripted PIC on a pty (pam_core.driver.pty_pic).
 
 Checks the contract's wire behaviour exactly: conversions (3 bar -> T109 and
 0.0099843 A; 10 bar -> T218), rejection of NaN/inf/negative setpoints, garbage
@@ -15,8 +15,8 @@ import time
 import pytest
 
 from helpers import spin_until
-from pam_driver import codec
-from pam_driver.pty_pic import PtyPic
+from pam_core.driver import codec
+from pam_core.driver.pty_pic import PtyPic
 from pam_model.params import load_params
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
@@ -258,7 +258,7 @@ def test_sigterm_sends_the_safe_state_too(ros_process, pic, tmp_path):
 
 
 def test_v1_publishes_sensor_data_only_with_a_calibration_file(ros_process, rclpy_node, tmp_path):
-    from pam_driver import calibrate
+    from pam_core.driver import calibrate
 
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("mV,mm\n1000,10\n2000,20\n3000,30\n")  # x = 0.01 m/V * V

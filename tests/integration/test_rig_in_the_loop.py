@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from helpers import spin_until
-from pam_driver.codec import line_frame_rate, link_latency
+from pam_core.driver.codec import line_frame_rate, link_latency
 from pam_model import statics
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
@@ -117,7 +117,7 @@ def listen_for_a_while(rec, node, seconds=1.5):
 
 def tracker_reference():
     """The tracker's default reference, from its own parameters and library."""
-    from pam_controller.references import make_reference
+    from pam_core.control.references import make_reference
     from pam_controller.tracker_node import PARAMETERS
     return make_reference(PARAMETERS["reference"], PARAMETERS["period"], PARAMETERS["amplitude"],
                           PARAMETERS["offset"], PARAMETERS["csv_file"])

@@ -36,7 +36,7 @@ def call(node, client, timeout=10.0):
 
 
 def test_node_serves_frames_applies_taps_and_injects_stall_and_unplug(ros_process, rclpy_node, tmp_path):
-    from pam_driver.codec import FrameParser, encode_tap_command
+    from pam_core.driver.codec import FrameParser, encode_tap_command
     from sensor_msgs.msg import FluidPressure, JointState
     from std_srvs.srv import Trigger
 
@@ -82,7 +82,7 @@ def test_node_serves_frames_applies_taps_and_injects_stall_and_unplug(ros_proces
 
 
 def test_drops_and_corruption_are_visible_to_the_drivers_parser(ros_process, tmp_path):
-    from pam_driver.codec import FrameParser
+    from pam_core.driver.codec import FrameParser
 
     link = str(tmp_path / "pic")
     proc = ros_process("pam_sim", "virtual_pic", "--ros-args", "-p", f"link:={link}", "-p", "baud:=115200.0",

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pam_driver import calibrate
+from pam_core.driver import calibrate
 from pam_model.sensor import HallCalibration, HallSensor
 
 
@@ -76,7 +76,7 @@ def test_non_monotonic_fit_warns(tmp_path, capsys):
 
 
 def test_written_yaml_is_accepted_by_the_driver_config(tmp_path):
-    from pam_driver.config import DriverConfig, default_values, rig_defaults
+    from pam_core.driver.config import DriverConfig, default_values, rig_defaults
 
     rows = [(2500, 0.0), (3500, 25.0), (4500, 50.0)]
     out = tmp_path / "cal.yaml"

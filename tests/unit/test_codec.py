@@ -1,12 +1,12 @@
-"""pam_driver.codec: frame and command encoding/decoding, resynchronisation, counters."""
+"""pam_core.driver.codec: frame and command encoding/decoding, resynchronisation, counters."""
 from __future__ import annotations
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pam_driver import codec
-from pam_driver.codec import (TAP_COMMAND_LENGTH, Command, Frame, FrameParser, CommandParser, ProtocolError,
+from pam_core.driver import codec
+from pam_core.driver.codec import (TAP_COMMAND_LENGTH, Command, Frame, FrameParser, CommandParser, ProtocolError,
                               decode_frame, encode_frame, encode_tap_command, encode_vent, line_frame_rate,
                               link_latency, parse_command)
 from pam_model.sensor import MAX_MILLIVOLTS, millivolts_for_adc

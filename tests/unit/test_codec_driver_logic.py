@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pam_driver.config import ConfigError, DriverConfig, default_values, rig_defaults
-from pam_driver.safety import (SetpointRejected, Watchdog, check_max_pressure, safe_command, shutdown_ramp,
+from pam_core.driver.config import ConfigError, DriverConfig, default_values, rig_defaults
+from pam_core.driver.safety import (SetpointRejected, Watchdog, check_max_pressure, safe_command, shutdown_ramp,
                                valve_command_for_setpoint)
-from pam_driver.sensing import RateFilter, SensorConverter
-from pam_driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
+from pam_core.driver.sensing import RateFilter, SensorConverter
+from pam_core.driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain

@@ -6,15 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from pam_controller.feedback import StateFeedback, StateFeedbackDesign
-from pam_controller.feedforward import FeedforwardTable, no_feedforward
-from pam_controller.ilc import HarmonicIlc, IlcConfig
-from pam_controller.observer import discretise
-from pam_controller.pid import Pid, PidGains
-from pam_controller.quantise import TapSigmaDelta
-from pam_controller.references import Sine, Steps
-from pam_controller.saturation import Limits, safe_setpoint
-from pam_controller.tracker import Tracker, pid_response
+from pam_core.control.feedback import StateFeedback, StateFeedbackDesign
+from pam_core.control.feedforward import FeedforwardTable, no_feedforward
+from pam_core.control.ilc import HarmonicIlc, IlcConfig
+from pam_core.control.observer import discretise
+from pam_core.control.pid import Pid, PidGains
+from pam_core.control.quantise import TapSigmaDelta
+from pam_core.control.references import Sine, Steps
+from pam_core.control.saturation import Limits, safe_setpoint
+from pam_core.control.tracker import Tracker, pid_response
 from pam_model.valve import ValveChain
 
 # x'' = -w^2 x - 2 z w x' + g p ; p' = (u - p) / tau ; static gain 5e-8 m/Pa (2 bar -> 1 cm)

@@ -3,12 +3,12 @@ feasibility, the tap table, the sensor bias, settings errors."""
 import numpy as np
 import pytest
 
-from pam_controller.closed_loop import AnswerTimes, Stalls, run_closed_loop
-from pam_controller.feasibility import ClippedReference, InfeasibleReference, apply_policy, check_feasibility
-from pam_controller.feedforward import make_feedforward
-from pam_controller.quantise import TapSigmaDelta
-from pam_controller.references import Sine, Steps
-from pam_controller.tracker import TrackerSettings, build_tracker, sensor_bias
+from pam_core.control.closed_loop import AnswerTimes, Stalls, run_closed_loop
+from pam_core.control.feasibility import ClippedReference, InfeasibleReference, apply_policy, check_feasibility
+from pam_core.control.feedforward import make_feedforward
+from pam_core.control.quantise import TapSigmaDelta
+from pam_core.control.references import Sine, Steps
+from pam_core.control.tracker import TrackerSettings, build_tracker, sensor_bias
 from pam_model.params import load_params, scaled
 
 P = load_params()
@@ -105,7 +105,7 @@ def test_settings_are_validated():
 
 
 def _one_shot():
-    from pam_controller.references import CsvProfile
+    from pam_core.control.references import CsvProfile
     return CsvProfile(period=None, times=(0.0, 1.0, 2.0, 3.0), values=(0.01, 0.015, 0.02, 0.025))
 
 

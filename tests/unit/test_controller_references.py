@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pam_controller.references import (LeadIn, ReferenceError, Sine, Steps, Triangle, load_csv_profile,
+from pam_core.control.references import (LeadIn, ReferenceError, Sine, Steps, Triangle, load_csv_profile,
                                        make_reference)
 
 DT = 1e-5

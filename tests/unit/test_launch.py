@@ -265,7 +265,7 @@ def test_launch_reader_rejects_what_it_cannot_evaluate(tmp_path):
 
 
 def test_rig_launch_latency_default_is_the_links_at_9600_baud():
-    from pam_driver.codec import link_latency
+    from pam_core.driver.codec import link_latency
 
     tree = ast.parse((BRINGUP / "launch" / "rig.launch.py").read_text())
     defaults = {ast.literal_eval(call.args[0]): ast.literal_eval(kw.value)

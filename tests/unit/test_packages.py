@@ -42,7 +42,7 @@ INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages
 
 
 def test_every_expected_package_is_present():
-    assert set(PACKAGES) >= {"pam_model", "pam_ros", "pam_driver", "pam_sim", "pam_controller",
+    assert set(PACKAGES) >= {"pam_model", "pam_core", "pam_ros", "pam_driver", "pam_sim", "pam_controller",
                              "pam_bag", "pam_bringup"}
 
 
@@ -134,19 +134,30 @@ def test_install_space_has_ament_marker_and_manifest(package):
     assert (prefix / "share" / package / "package.xml").is_file()
 
 
-def test_pam_model_imports_without_rclpy():
-    root = SRC / "pam_model"
+# Layers: nodes (pam_driver, pam_sim, pam_controller, ...) -> pam_core -> pam_model.
+PURE_PACKAGES = {"pam_model": (), "pam_core": ("pam_model",)}
+NODE_SIDE = ("rclpy", "rosidl_runtime_py", "pam_ros", "pam_driver", "pam_sim", "pam_controller",
+             "pam_bag", "pam_bringup")
+
+
+@pytest.mark.parametrize("package", sorted(PURE_PACKAGES))
+def test_pure_packages_import_without_rclpy_or_nodes(package):
+    """Every module of a pure package imports with only the layers below it on the path."""
+    root = SRC / package
     modules = sorted(
         ".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
-        for p in (root / "pam_model").rglob("*.py") if "__pycache__" not in p.parts)
-    assert "pam_model.valve" in modules
+        for p in (root / package).rglob("*.py") if "__pycache__" not in p.parts)
+    assert len(modules) > 3
+    below = [package, *PURE_PACKAGES[package]]
+    forbidden = NODE_SIDE + tuple(p for p in PURE_PACKAGES if p not in below)
     code = ("import importlib, sys\n"
             f"for name in {modules!r}:\n"
             "    importlib.import_module(name)\n"
-            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'pam_ros', 'rosidl_runtime_py'))\n"
+            f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {forbidden!r})\n"
             "assert not bad, bad\n"
             "print(len(" f"{modules!r}" "))\n")
+    path = os.pathsep.join(str(SRC / p) for p in below)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(root)})
+                          env={**os.environ, "PYTHONPATH": path})
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == str(len(modules))

@@ -1,10 +1,10 @@
-"""pam_driver.sensing.PlausibilityGate: well-formed frames that imply an impossible jump are not published."""
+"""pam_core.driver.sensing.PlausibilityGate: well-formed frames that imply an impossible jump are not published."""
 import math
 
 import pytest
 
-from pam_driver.config import ConfigError, DriverConfig, default_values, rig_defaults
-from pam_driver.sensing import PlausibilityGate
+from pam_core.driver.config import ConfigError, DriverConfig, default_values, rig_defaults
+from pam_core.driver.sensing import PlausibilityGate
 from pam_model.sensor import HallCalibration
 
 FRAME = 170 / 115200   # s, one frame on the line at 115200 baud

@@ -5,7 +5,7 @@ import pytest
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallSensor
 from pam_model.valve import BAR, ValveChain
-from pam_sim.sim_core import (SetpointRejected, SimCore, ValveCommand, command_for_setpoint, initial_command,
+from pam_core.sim.sim_core import (SetpointRejected, SimCore, ValveCommand, command_for_setpoint, initial_command,
                               valve_with_limit)
 
 

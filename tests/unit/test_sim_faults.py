@@ -1,8 +1,8 @@
 """Fault injection: seeded drops and corruption, timed stalls and unplugs (no I/O)."""
 import pytest
 
-from pam_driver.codec import FrameParser, encode_frame
-from pam_sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
+from pam_core.driver.codec import FrameParser, encode_frame
+from pam_core.sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
 
 
 def frames(n):

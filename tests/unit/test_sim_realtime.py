@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from pam_sim.realtime import DeadlineLoop, Pacer, validate_rate
+from pam_core.sim.realtime import DeadlineLoop, Pacer, validate_rate
 
 
 class FakeClock:
@@ -129,7 +129,7 @@ def test_pacer_advances_on_a_fixed_grid_and_skips_after_a_stall():
 @pytest.mark.parametrize("fast,slow,expected", [(1000, 500, 500), (1000, 100, 100), (1000, 1000, 1000),
                                                 (1000, 300, 300), (1000, 0.5, 1)])
 def test_rate_divider_fires_at_the_slow_rate(fast, slow, expected):
-    from pam_sim.realtime import RateDivider
+    from pam_core.sim.realtime import RateDivider
     divider = RateDivider(fast, slow)
     fired = [k for k in range(1000) if divider.fires(k)]
     assert len(fired) == expected
@@ -137,6 +137,6 @@ def test_rate_divider_fires_at_the_slow_rate(fast, slow, expected):
 
 
 def test_rate_divider_refuses_a_rate_above_the_fast_one():
-    from pam_sim.realtime import RateDivider
+    from pam_core.sim.realtime import RateDivider
     with pytest.raises(ValueError, match="above the physics rate"):
         RateDivider(1000, 2000)

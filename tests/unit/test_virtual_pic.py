@@ -9,10 +9,10 @@ from types import SimpleNamespace
 import pytest
 import serial
 
-from pam_driver.codec import FrameParser, encode_tap_command, line_frame_rate
+from pam_core.driver.codec import FrameParser, encode_tap_command, line_frame_rate
 from pam_model.sensor import HallCalibration, HallSensor
 from pam_model.valve import BAR, ValveChain
-from pam_sim.virtual_pic import (PicFirmware, PtyLink, VirtualPic, VirtualPicConfig, build_firmware,
+from pam_core.sim.virtual_pic import (PicFirmware, PtyLink, VirtualPic, VirtualPicConfig, build_firmware,
                                  frame_period)
 
 
@@ -309,7 +309,7 @@ def test_unplug_removes_the_link_then_a_new_pty_appears_at_the_same_path(tmp_pat
 
 def test_plain_program_runs_without_ros_and_answers_signals(tmp_path):
     path = str(tmp_path / "pic")
-    proc = subprocess.Popen([sys.executable, "-m", "pam_sim.virtual_pic", "--link", path, "--baud", "115200",
+    proc = subprocess.Popen([sys.executable, "-m", "pam_core.sim.virtual_pic", "--link", path, "--baud", "115200",
                              "--stall-duration", "0.3", "--unplug-duration", "0.3",
                              "--params-file", os.environ.get("PAM_TEST_VPIC_PARAMS", "")],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -337,7 +337,7 @@ def test_plain_program_runs_without_ros_and_answers_signals(tmp_path):
 
 
 def test_plain_program_bad_argument_exits_2_with_a_message(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "pam_sim.virtual_pic", "--link", str(tmp_path / "p"),
+    proc = subprocess.run([sys.executable, "-m", "pam_core.sim.virtual_pic", "--link", str(tmp_path / "p"),
                            "--drop-probability", "3"], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert "drop_probability" in proc.stderr

@@ -16,7 +16,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>pam_model</exec_depend>
-  <exec_depend>pam_driver</exec_depend>
+  <exec_depend>pam_core</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

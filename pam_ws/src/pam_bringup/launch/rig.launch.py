@@ -28,7 +28,7 @@ def generate_launch_description():
         DeclareLaunchArgument('sensor_rate', default_value='56.5',
                               description='sensor samples per second the driver delivers, Hz'),
         # Sample to effect over the link: the frame's transmission (the PIC reads, then sends),
-        # the T### command's, and ~2 ms on the host (pam_driver.codec.link_latency(9600)).
+        # the T### command's, and ~2 ms on the host (pam_core.driver.codec.link_latency(9600)).
         DeclareLaunchArgument('latency', default_value='0.0249',
                               description='sample-to-setpoint-effect latency the tracker leads by, s'),
         Node(package='pam_driver', executable='driver', name='driver',

@@ -15,7 +15,7 @@ VERBS = {
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
     "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
-    "calibrate": ("pam_driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
+    "calibrate": ("pam_core.driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
 }
 
 

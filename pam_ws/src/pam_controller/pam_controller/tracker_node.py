@@ -1,6 +1,6 @@
 """``tracker``: answers each /joint_states sample with a pressure setpoint.
 
-Event-driven: the /joint_states callback runs ``pam_controller.tracker.Tracker``
+Event-driven: the /joint_states callback runs ``pam_core.control.tracker.Tracker``
 on the sample (contraction of joint ``muscle``, time from the sample's stamp)
 and publishes, stamped with the sample's stamp, ``/muscle/pressure_setpoint``
 first, then ``/tracker/reference``, ``/tracker/error``, ``/tracker/feedforward``
@@ -59,10 +59,10 @@ def settings_from_parameters(cfg: dict):
     """TrackerSettings from the node's parameter values (ParameterError on bad input)."""
     from dataclasses import replace
 
-    from pam_controller.feedback import StateFeedbackDesign
-    from pam_controller.ilc import IlcConfig
-    from pam_controller.pid import PidGains
-    from pam_controller.tracker import TrackerSettings
+    from pam_core.control.feedback import StateFeedbackDesign
+    from pam_core.control.ilc import IlcConfig
+    from pam_core.control.pid import PidGains
+    from pam_core.control.tracker import TrackerSettings
 
     if not (cfg["watchdog_timeout"] > 0.0):
         raise ParameterError(f"watchdog_timeout must be > 0 s, got {cfg['watchdog_timeout']!r}")
@@ -141,9 +141,9 @@ class TrackerNode(Node):
     def _build(cfg):
         from pam_model.params import load_params, scaled
 
-        from pam_controller.feasibility import InfeasibleReference, apply_policy, check_feasibility
-        from pam_controller.references import make_reference
-        from pam_controller.tracker import build_tracker
+        from pam_core.control.feasibility import InfeasibleReference, apply_policy, check_feasibility
+        from pam_core.control.references import make_reference
+        from pam_core.control.tracker import build_tracker
 
         settings = settings_from_parameters(cfg)
         try:

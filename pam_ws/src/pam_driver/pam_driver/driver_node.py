@@ -10,8 +10,8 @@ thread closes it and reopens it with backoff; the watchdog vents the valve when
 frames stop. ``shutdown()`` (called by pam_ros.node_main after spinning stops)
 ramps the tap down and sends ``V`` before the port closes.
 
-All protocol knowledge is in pam_driver.codec, the conversions in pam_model,
-the safety rules in pam_driver.safety: this module only wires them.
+All protocol knowledge is in pam_core.driver.codec, the conversions in pam_model,
+the safety rules in pam_core.driver.safety: this module only wires them.
 """
 from __future__ import annotations
 
@@ -26,12 +26,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
-from pam_driver import codec
-from pam_driver.config import RATED_PRESSURE, ConfigError, DriverConfig, default_values, rig_defaults
+from pam_core.driver import codec
+from pam_core.driver.config import RATED_PRESSURE, ConfigError, DriverConfig, default_values, rig_defaults
 from pam_model.params import DEFAULT_SET
-from pam_driver.safety import SetpointRejected, Watchdog, safe_command, shutdown_ramp, valve_command_for_setpoint
-from pam_driver.sensing import PlausibilityGate, SensorConverter
-from pam_driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
+from pam_core.driver.safety import SetpointRejected, Watchdog, safe_command, shutdown_ramp, valve_command_for_setpoint
+from pam_core.driver.sensing import PlausibilityGate, SensorConverter
+from pam_core.driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
 from pam_ros import messages
 from pam_ros.subscription_thread import SubscriptionThread
 from pam_ros.node_main import ParameterError, main_for

@@ -1,6 +1,6 @@
 """``sim``: the PAM arm integrated in real time, a drop-in stand-in for driver + rig.
 
-A dedicated physics thread (``pam_sim.realtime.DeadlineLoop``) steps pam_model's
+A dedicated physics thread (``pam_core.sim.realtime.DeadlineLoop``) steps pam_model's
 ``Plant`` at ``physics_rate`` on absolute deadlines and publishes from the same
 thread, so every sample is taken and stamped at its own physics tick:
 
@@ -43,9 +43,9 @@ from pam_ros.node_main import ParameterError, main_for
 from pam_ros.subscription_thread import SubscriptionThread
 
 from pam_ros.parameters import read_parameters
-from pam_sim.realtime import DeadlineLoop, RateDivider, validate_rate
-from pam_sim.sim_core import DEFAULT_RATE_CUTOFF, SetpointRejected, SimCore, initial_command, valve_with_limit
-from pam_sim.virtual_pic import load_model
+from pam_core.sim.realtime import DeadlineLoop, RateDivider, validate_rate
+from pam_core.sim.sim_core import DEFAULT_RATE_CUTOFF, SetpointRejected, SimCore, initial_command, valve_with_limit
+from pam_core.sim.virtual_pic import load_model
 
 QOS_DEPTH = 10  # the contract's default QoS: reliable, volatile, keep-last 10
 

@@ -1,4 +1,4 @@
-"""``virtual_pic``: the emulated PIC (``pam_sim.virtual_pic``) as a ROS node.
+"""``virtual_pic``: the emulated PIC (``pam_core.sim.virtual_pic``) as a ROS node.
 
 The serial side is the plain program's (pty at ``link``, frames paced at the
 ``baud`` line rate, ``T###``/``V`` commands). The node adds what the real rig
@@ -24,8 +24,8 @@ from pam_ros import messages
 from pam_ros.node_main import ParameterError, main_for
 
 from pam_ros.parameters import read_parameters
-from pam_sim.realtime import validate_rate
-from pam_sim.virtual_pic import DEFAULT_LINK, VirtualPic, VirtualPicConfig, build_firmware, load_model
+from pam_core.sim.realtime import validate_rate
+from pam_core.sim.virtual_pic import DEFAULT_LINK, VirtualPic, VirtualPicConfig, build_firmware, load_model
 
 QOS_DEPTH = 10
 

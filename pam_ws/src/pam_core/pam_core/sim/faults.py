@@ -5,7 +5,7 @@ the receiver sees a gap in ``mmm``), otherwise each byte is replaced with
 ``corrupt_probability`` by a different byte (the receiver sees a malformed
 frame). Stalls (no frames for a while, the PIC busy or hung) and unplug/re-plug
 are timed events armed at run time; their bookkeeping is here, the I/O is in
-``pam_sim.virtual_pic``.
+``pam_core.sim.virtual_pic``.
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 
-from pam_driver.codec import COUNTER_MODULUS
+from pam_core.driver.codec import COUNTER_MODULUS
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallCalibration
 

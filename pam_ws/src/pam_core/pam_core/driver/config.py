@@ -11,8 +11,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from pam_driver.codec import MAX_TAP, PROTOCOLS
-from pam_driver.safety import check_max_pressure
+from pam_core.driver.codec import MAX_TAP, PROTOCOLS
+from pam_core.driver.safety import check_max_pressure
 from pam_model.kinematics import ArmGeometry
 from pam_model.params import DEFAULT_SET, load_params
 from pam_model.sensor import HallCalibration

@@ -2,7 +2,7 @@
 
 Run as a plain program (no ROS)::
 
-    python -m pam_sim.virtual_pic --link /tmp/pam_virtual_pic --baud 9600 --protocol v2
+    python -m pam_core.sim.virtual_pic --link /tmp/pam_virtual_pic --baud 9600 --protocol v2
 
 or as the ``virtual_pic`` node (``pam_sim.virtual_pic_node``), which adds
 ground-truth topics and services. Either way the driver opens the link path
@@ -10,7 +10,7 @@ ground-truth topics and services. Either way the driver opens the link path
 
 What it does, per firmware loop (Appendix E): read the Hall sensor (the
 plant's contraction through ``HallSensor``), send one 17-byte frame
-(``pam_driver.codec.encode_frame``, the driver's own codec), wait
+(``pam_core.driver.codec.encode_frame``, the driver's own codec), wait
 ``loop_delay``. A pty has no baud rate, so frames are paced by absolute
 deadlines at ``170 / baud + loop_delay`` s, the rate the real line allows.
 Commands (v2: ``T###``, ``V``) set the digipot tap; the tap's pressure
@@ -20,7 +20,7 @@ real time at a fixed step between frames. Taps above the tap of
 safety limit as a last line of defence.
 
 Fault injection: ``corrupt_probability`` / ``drop_probability`` per frame
-(``pam_sim.faults.FrameFaults``), stalls (no frames for a while) and unplug
+(``pam_core.sim.faults.FrameFaults``), stalls (no frames for a while) and unplug
 (master closed, link removed, then a new pty linked at the same path). In the
 plain program SIGUSR1 stalls for ``--stall-duration`` and SIGUSR2 unplugs for
 ``--unplug-duration``.
@@ -40,12 +40,12 @@ import time
 import tty
 from dataclasses import dataclass
 
-from pam_driver.codec import BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol, encode_frame
+from pam_core.driver.codec import BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol, encode_frame
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
 
-from pam_sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
-from pam_sim.realtime import Pacer, validate_rate
+from pam_core.sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
+from pam_core.sim.realtime import Pacer, validate_rate
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in the seed firmware
@@ -444,7 +444,7 @@ def build_firmware(config: VirtualPicConfig, params, payload: float = 0.0, senso
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m pam_sim.virtual_pic",
+    parser = argparse.ArgumentParser(prog="python -m pam_core.sim.virtual_pic",
                                      description="The rig's PIC emulated on a pseudo-terminal (no ROS).")
     parser.add_argument("--link", default=DEFAULT_LINK, help=f"symlink to the pty slave (default {DEFAULT_LINK})")
     parser.add_argument("--baud", type=float, default=9600.0, help="line rate that paces the frames (default 9600)")

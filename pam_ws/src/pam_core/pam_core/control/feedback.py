@@ -8,7 +8,7 @@ the pressure command beyond the feedforward (Pa) and ``w`` an input disturbance
 payload). The controller
 
 - estimates ``[d, w]`` from the contraction error alone with a Kalman filter
-  (``pam_controller.observer``) fed the command *actually applied* after the
+  (``pam_core.control.observer``) fed the command *actually applied* after the
   valve limits, so nothing winds up while the valve saturates;
 - commands ``du = -K d_hat - w_hat``: subtracting ``w_hat`` is the integral
   action (a constant mismatch is estimated and cancelled, so the static error

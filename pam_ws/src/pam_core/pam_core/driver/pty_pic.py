@@ -18,7 +18,7 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
-from pam_driver import codec
+from pam_core.driver import codec
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ The rig measures only the contraction (10-bit ADC, ~0.12 mm steps, noisy). The
 tracker needs the contraction rate, the muscle pressure and an input
 disturbance (the model mismatch the feedforward leaves) as well; this filter
 estimates them on a linear model in deviation coordinates around the reference
-trajectory (``pam_controller.feedback`` builds that model).
+trajectory (``pam_core.control.feedback`` builds that model).
 
 Samples arrive event-driven, so the step between them varies a little; the
 filter discretises the continuous model for each distinct step (zero-order

@@ -1,4 +1,4 @@
-"""Tuning procedures, run on the in-process closed loop (``pam_controller.closed_loop``).
+"""Tuning procedures, run on the in-process closed loop (``pam_core.control.closed_loop``).
 
 PID baseline (``tune_pid``): a logarithmic grid search over (kp, ki, kd) with the
 PID alone (no feedforward: the classic baseline), on the default reference
@@ -8,7 +8,7 @@ candidates score by their (large) error like any other. The best grid point is
 then refined by a second grid at a third of the spacing around it. The gains in
 ``pid.PidGains`` came from::
 
-    scripts/in-ws python -m pam_controller.tuning
+    scripts/in-ws python -m pam_core.control.tuning
 
 Run time ~1-2 min on the 2-core host.
 """

@@ -5,7 +5,7 @@ contract's safety invariants to every setpoint (NaN, inf and negative values
 rejected, the last valid one kept; values above ``max_pressure`` clamped), maps
 the setpoint to a digipot tap exactly as the driver does (``ValveChain``), and
 feeds the tap's pressure to the plant. Setpoint checks and the measurement
-path are the driver's own (``pam_driver.safety``, ``pam_driver.sensing``), so the
+path are the driver's own (``pam_core.driver.safety``, ``pam_core.driver.sensing``), so the
 sim cannot disagree with the driver. The plant is anything with pam_model's
 ``Plant`` interface (``step(dt, pressure_command)``, ``time``, ``contraction``,
 ``contraction_rate``, ``elbow_angle``, ``elbow_rate``, ``pressure``).
@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from pam_driver.safety import SetpointRejected, ValveCommand, check_max_pressure, valve_command_for_setpoint
-from pam_driver.sensing import SensorConverter
+from pam_core.driver.safety import SetpointRejected, ValveCommand, check_max_pressure, valve_command_for_setpoint
+from pam_core.driver.sensing import SensorConverter
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
@@ -96,7 +96,7 @@ class SimCore:
     initial_pressure : float
         Pa; quantised to a tap like any setpoint and held until the first one arrives.
     rate_cutoff : float
-        Hz, cut-off of the measured-rate filter (``pam_driver.sensing.RateFilter``).
+        Hz, cut-off of the measured-rate filter (``pam_core.driver.sensing.RateFilter``).
     """
 
     def __init__(self, plant, valve: ValveChain, sensor: HallSensor, geometry: ArmGeometry,

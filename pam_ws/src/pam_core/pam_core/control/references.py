@@ -12,7 +12,7 @@ acceleration is continuous) because a sharp corner needs an infinite force; the
 plain ``step`` reference is the square wave as written (rate 0, infinite at the
 edges), ``smooth_steps`` replaces each edge by a minimum-jerk transition.
 
-Feasibility (``check_feasibility``) lives in ``pam_controller.feasibility``.
+Feasibility (``check_feasibility``) lives in ``pam_core.control.feasibility``.
 """
 from __future__ import annotations
 

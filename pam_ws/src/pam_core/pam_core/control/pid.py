@@ -4,11 +4,11 @@
 contraction (m). The derivative uses the reference's analytic rate minus a
 first-order-filtered rate of the measurement (the rig's contraction is
 quantised to ~0.12 mm, so a raw difference quotient is mostly noise).
-Anti-windup: conditional integration (``pam_controller.saturation``).
+Anti-windup: conditional integration (``pam_core.control.saturation``).
 
-Tuning procedure (``pam_controller.tuning.tune_pid``, the gains below came from
+Tuning procedure (``pam_core.control.tuning.tune_pid``, the gains below came from
 it): a search over (kp, ki, kd) on the in-process closed loop
-(``pam_controller.closed_loop``, the same Plant, sensor quantisation and noise as
+(``pam_core.control.closed_loop``, the same Plant, sensor quantisation and noise as
 the sim) for the 1 Hz, 1-3 cm default sine, minimising the steady-state RMS
 tracking error on ground truth, with the PID alone (no feedforward), as a PID
 baseline on a rig would be tuned. See the package README for the command.
@@ -37,7 +37,7 @@ class PidGains:
         Time constant of the measured-rate filter, s.
     """
 
-    # from `scripts/in-ws python -m pam_controller.tuning` (2026-12-12): 1.61 mm RMS in-process
+    # from `scripts/in-ws python -m pam_core.control.tuning` (2026-12-12): 1.61 mm RMS in-process
     kp: float = 6.325e6
     ki: float = 3.162e8
     kd: float = 1.0e5

@@ -9,7 +9,7 @@ then (``dither``) quantises it to a tap with first-order noise shaping, and
 tells the feedback's observer what was really commanded. The node
 (``tracker_node``) only feeds it samples and publishes what it returns;
 ``build_tracker`` assembles it from the node's settings, and the in-process
-closed loop (``pam_controller.closed_loop``) runs the very same object.
+closed loop (``pam_core.control.closed_loop``) runs the very same object.
 
 Safety: the setpoint is always finite and in [0, max_pressure] (non-finite
 intermediate values give 0 Pa, the valve's minimum, and count as saturation).

@@ -1,8 +1,8 @@
 """The tracker against the simulator's core in-process: faster than real time, no DDS.
 
-Runs the very objects the nodes run: ``pam_sim.sim_core.SimCore`` (pam_model's
+Runs the very objects the nodes run: ``pam_core.sim.sim_core.SimCore`` (pam_model's
 Plant behind the valve's tap quantisation and the Hall sensor's ADC and noise)
-and ``pam_controller.tracker.Tracker``. Each sensor period: take the sample,
+and ``pam_core.control.tracker.Tracker``. Each sensor period: take the sample,
 let the tracker answer it, apply the setpoint after ``delay_steps`` physics
 steps (the sample-to-setpoint latency of the real nodes), step on. With
 ``stalls`` the answering side is descheduled now and then, as the tracker
@@ -11,7 +11,7 @@ setpoint is held (measured on the real nodes here: about 4 gaps a second of
 10 ms or more, up to ~0.2 s). With ``answers`` the timing of a recorded node
 run is replayed instead: the samples it answered, each setpoint taking effect
 when it arrived, the others unanswered. Used for
-tuning (``pam_controller.tuning``), the extended benchmark table and the
+tuning (``pam_core.control.tuning``), the extended benchmark table and the
 figures; the headline benchmark rows come from the real nodes.
 """
 from __future__ import annotations
@@ -112,7 +112,7 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
 
     from pam_model.plant import Plant
     from pam_model.sensor import HallSensor
-    from pam_sim.sim_core import SimCore, valve_with_limit
+    from pam_core.sim.sim_core import SimCore, valve_with_limit
 
     ratio = int(round(physics_rate / sensor_rate))
     if ratio < 1 or abs(ratio * sensor_rate - physics_rate) > 1e-6 * physics_rate:

@@ -1,0 +1,1 @@
+"""Control library: references, feedforward, feedback, observer, PID, ILC, the tracker."""

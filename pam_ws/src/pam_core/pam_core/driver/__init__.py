@@ -1,0 +1,1 @@
+"""The driver's pure side: PIC serial protocol codec, sensing, safety, configuration."""

@@ -1,0 +1,22 @@
+from setuptools import find_packages, setup
+
+PACKAGE = 'pam_core'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='PAM rig team',
+    maintainer_email='pam-rig@example.com',
+    description='Pure cores of the PAM rig nodes (driver, sim, control); no rclpy.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [],
+    },
+)
