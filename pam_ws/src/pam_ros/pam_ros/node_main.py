@@ -25,6 +25,64 @@ class ParameterError(ValueError):
     """A node parameter is out of range or inconsistent; the message says which and why."""
 
 
+def ros_arguments(args: list[str]) -> list[list[str]]:
+    """The argument lists of each ``--ros-args ... [--]`` section of ``args``."""
+    sections, current = [], None
+    for arg in args:
+        if arg == "--ros-args":
+            current = []
+            sections.append(current)
+        elif arg == "--" and current is not None:
+            current = None
+        elif current is not None:
+            current.append(arg)
+    return sections
+
+
+def params_files(args: list[str]) -> list[str]:
+    """The ``--params-file FILE`` paths given in the ROS arguments."""
+    files = []
+    for section in ros_arguments(args):
+        for flag, value in zip(section, section[1:]):
+            if flag == "--params-file":
+                files.append(value)
+    return files
+
+
+def check_params_file(path: str) -> None:
+    """
+    Refuse a params file rcl could not load, in one line naming the file and the line.
+
+    rcl would end in a traceback ("Couldn't parse params file") without saying where.
+    The layout is rcl's: ``NODE_NAME`` (or a ``/**`` wildcard, a namespaced
+    ``/ns/node``) -> ``ros__parameters`` -> parameters.
+    """
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as handle:
+            document = yaml.safe_load(handle)
+    except FileNotFoundError:
+        raise ParameterError(f"params file {path!r} does not exist") from None
+    except OSError as exc:
+        raise ParameterError(f"params file {path!r} cannot be read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ParameterError(f"params file {path!r}{where}: not valid YAML ({problem})") from None
+    if not isinstance(document, dict) or not document:
+        raise ParameterError(f"params file {path!r}: expected a mapping of node names to "
+                             "'ros__parameters', found " + type(document).__name__)
+    for node_name, section in document.items():
+        body = section
+        while isinstance(body, dict) and "ros__parameters" not in body and len(body) == 1:
+            body = next(iter(body.values()))   # nested namespace keys
+        if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
+            raise ParameterError(f"params file {path!r}: section {node_name!r} has no "
+                                 "'ros__parameters' mapping")
+
+
 def make_executor(kind: str):
     """'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor).
 
@@ -65,8 +123,22 @@ def ignore_further_stop_signals(name: str) -> None:
         signal.signal(signum, already_stopping)
 
 
-def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor: str = "single") -> int:
-    rclpy.init(args=args)
+def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None,
+             executor: str = "single") -> int:
+    """Init, build the node, spin until SIGINT/SIGTERM, run its ``shutdown()``; the exit code."""
+    argv = list(sys.argv if args is None else args)
+    name = getattr(node_factory, "NODE_NAME", getattr(node_factory, "__name__", "node"))
+    try:
+        for path in params_files(argv):
+            check_params_file(path)
+        rclpy.init(args=argv)
+    except ParameterError as exc:
+        print(f"[{name}] parameter error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except _rclpy.RCLError as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"[{name}] bad ROS arguments: {reason}", file=sys.stderr, flush=True)
+        return 2
     node = None
     code = 0
     try:
@@ -91,9 +163,36 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None, executor:
     return code
 
 
+def wants_help(args: list[str]) -> bool:
+    """``-h``/``--help`` among the program's own arguments (not inside ``--ros-args``)."""
+    inside = False
+    for arg in args[1:]:
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif not inside and arg in ("-h", "--help"):
+            return True
+    return False
+
+
 def main_for(node_class, executor: str = "single") -> Callable[[], None]:
-    """A console-script ``main`` for a node class: ``main = main_for(SimNode)``."""
+    """
+    A console-script ``main`` for a node class: ``main = main_for(SimNode)``.
+
+    ``--help`` prints the parameters of the class's ``SETTINGS`` dataclass (its
+    one declaration of them) and exits without starting ROS.
+    """
     def main(args=None):
-        sys.exit(run_node(node_class, args=args, executor=executor))
+        argv = list(sys.argv if args is None else args)
+        settings_class = getattr(node_class, "SETTINGS", None)
+        if settings_class is not None and wants_help(argv):
+            from pam_core.settings import help_text
+
+            print(f"{node_class.__doc__.strip().splitlines()[0]}\n" if node_class.__doc__ else "",
+                  end="")
+            print(help_text(settings_class, getattr(node_class, "NODE_NAME", node_class.__name__)))
+            sys.exit(0)
+        sys.exit(run_node(node_class, args=argv, executor=executor))
     main.__doc__ = f"Run {node_class.__name__} until SIGINT/SIGTERM."
     return main

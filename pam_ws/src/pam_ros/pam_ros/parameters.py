@@ -1,38 +1,205 @@
-"""Node parameters: declare with a default, check the type, one clear error (ParameterError)."""
+"""
+Node parameters from a settings dataclass (``pam_core.settings``): declared once, checked.
+
+``declare_settings(node, Settings)`` declares every field of the dataclass as a
+ROS parameter with a full ``ParameterDescriptor`` (type, description, unit and
+range in ``additional_constraints``, the range itself, ``read_only`` for
+hardware and safety settings), refuses overrides for names the node does not
+declare (naming the closest one), and returns the checked settings instance.
+A parameter error ends the node with one clear line (``ParameterError``).
+
+``LiveSettings`` keeps a node's current settings and answers sets through the
+standard parameter services: read-only ones are refused by the descriptor; a
+live set is checked against its spec and the dataclass's own rules, then
+handed to the node's ``apply`` callback (which may refuse it, e.g. a motion
+the model cannot make), and only then stored. Each change is logged and kept
+for the node's diagnostics.
+"""
 from __future__ import annotations
 
-from rcl_interfaces.msg import ParameterDescriptor
+import collections
+import time
+from typing import Callable, Mapping
 
-import math
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterAlreadyDeclaredException)
+from rclpy.parameter import Parameter
 
+from pam_core.settings import SettingError, Spec, build, changed, specs, unknown_message
 from pam_ros.node_main import ParameterError
 
-# Dynamically typed so that `-p payload:=1` (an int) is accepted for a float; typed_parameter() checks.
-DYNAMIC = ParameterDescriptor(dynamic_typing=True)
+PARAMETER_TYPES = {
+    "bool": ParameterType.PARAMETER_BOOL,
+    "int": ParameterType.PARAMETER_INTEGER,
+    "float": ParameterType.PARAMETER_DOUBLE,
+    "str": ParameterType.PARAMETER_STRING,
+    "float_list": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    "str_list": ParameterType.PARAMETER_STRING_ARRAY,
+}
+INT64_MAX = (1 << 63) - 1
+# Declared by rclpy itself on every node, or by ROS conventions: never "unknown".
+ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+ROS_OWN_PREFIXES = ("qos_overrides.",)
+CHANGES_KEPT = 10
 
 
-def typed_parameter(name: str, value, default):
-    """``value`` with the type of ``default`` (ints accepted for floats), else ParameterError naming it."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ParameterError(f"{name} must be finite, got {value!r}")
-        return float(value)
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{name} must be an integer, got {value!r}")
-        return value
-    if not isinstance(value, str):
-        raise ParameterError(f"{name} must be a string, got {value!r}")
-    return value
+def descriptor_for(spec: Spec) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of a setting: type, description, constraints, read-only."""
+    constraints = [text for text in (f"unit: {spec.unit}" if spec.unit else "",
+                                     spec.constraint_text(),
+                                     "" if spec.live else "read-only: set at start") if text]
+    descriptor = ParameterDescriptor(
+        name=spec.name, type=PARAMETER_TYPES[spec.kind], description=spec.description,
+        additional_constraints="; ".join(constraints), read_only=spec.read_only)
+    if spec.kind == "float" and (spec.low is not None or spec.high is not None):
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=-float("inf") if spec.low is None else float(spec.low),
+            to_value=float("inf") if spec.high is None else float(spec.high), step=0.0)]
+    if spec.kind == "int" and (spec.low is not None or spec.high is not None):
+        descriptor.integer_range = [IntegerRange(
+            from_value=-INT64_MAX if spec.low is None else int(spec.low),
+            to_value=INT64_MAX if spec.high is None else int(spec.high), step=1)]
+    return descriptor
 
 
-def read_parameters(node, defaults: dict) -> dict:
-    """Declare every parameter of ``defaults`` on ``node`` and return the checked values."""
-    return {name: typed_parameter(name, node.declare_parameter(name, default, DYNAMIC).value, default)
-            for name, default in defaults.items()}
+def _ros_value(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _widen_integer_overrides(node, table: Mapping[str, Spec]) -> None:
+    """Let ``-p rate:=500`` (an integer) set a float parameter, as a YAML ``500`` would."""
+    overrides = node._parameter_overrides
+    for name, parameter in list(overrides.items()):
+        spec = table.get(name)
+        if spec is None:
+            continue
+        if spec.kind == "float" and parameter.type_ == Parameter.Type.INTEGER:
+            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(parameter.value))
+        elif spec.kind == "float_list" and parameter.type_ == Parameter.Type.INTEGER_ARRAY:
+            overrides[name] = Parameter(name, Parameter.Type.DOUBLE_ARRAY,
+                                        [float(v) for v in parameter.value])
+
+
+def unknown_overrides(node, declared) -> list[str]:
+    """Override names given to ``node`` (``-p``, params files) that it does not declare."""
+    known = set(declared) | set(ROS_OWN_PARAMETERS)
+    return sorted(name for name in node._parameter_overrides
+                  if name not in known and not name.startswith(ROS_OWN_PREFIXES))
+
+
+def declare_settings(node, settings_class, defaults: Mapping | None = None):
+    """
+    Declare every field of ``settings_class`` on ``node`` and return the checked settings.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    settings_class : type
+        A dataclass whose fields are ``pam_core.settings.setting`` declarations.
+    defaults : mapping, optional
+        Defaults the node computes at start (e.g. from ``params_file``), replacing the
+        declared ones for this run.
+
+    Returns
+    -------
+    settings_class instance
+
+    Raises
+    ------
+    ParameterError
+        For an override of an undeclared name, a value of the wrong type or out of range,
+        or a combination the dataclass refuses.
+
+    """
+    table = {spec.name: spec for spec in specs(settings_class)}
+    defaults = dict(defaults or {})
+    _widen_integer_overrides(node, table)
+    values = {}
+    for name, spec in table.items():
+        default = defaults.get(name, spec.default)
+        try:
+            parameter = node.declare_parameter(name, _ros_value(default), descriptor_for(spec))
+        except InvalidParameterTypeException as exc:
+            given = node._parameter_overrides.get(name)
+            shown = given.value if given is not None else exc
+            raise ParameterError(f"{name} must be of type {spec.kind}, got {shown!r}") from None
+        except InvalidParameterValueException:
+            given = node._parameter_overrides.get(name)
+            try:
+                spec.check(given.value if given is not None else default)
+            except SettingError as error:
+                raise ParameterError(str(error)) from None
+            raise ParameterError(f"{name}: value out of its range "
+                                 f"{spec.constraint_text()}") from None
+        except ParameterAlreadyDeclaredException:
+            parameter = node.get_parameter(name)
+        values[name] = parameter.value
+    unknown = unknown_overrides(node, node._parameters)
+    if unknown:
+        raise ParameterError("; ".join(unknown_message(name, table) for name in unknown))
+    try:
+        return build(settings_class, values)
+    except SettingError as exc:
+        raise ParameterError(str(exc)) from None
+
+
+class LiveSettings:
+    """
+    A node's current settings, changed through the standard parameter services.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node whose parameters were declared with :func:`declare_settings`.
+    settings : dataclass instance
+        The settings it started with.
+    apply : callable, optional
+        ``apply(old, new)`` puts a checked change into effect, between two samples;
+        it raises ``SettingError`` or ``ValueError`` to refuse it (nothing changes).
+        Without it only read-only settings exist in effect: every live set is stored
+        and its effect is the node's business (it reads ``current``).
+
+    """
+
+    def __init__(self, node, settings, apply: Callable | None = None):
+        self.node = node
+        self.current = settings
+        self.apply = apply
+        self.names = {spec.name for spec in specs(settings)}
+        self.changes: collections.deque = collections.deque(maxlen=CHANGES_KEPT)  # (time, text)
+        self.change_count = 0
+        self.refusals = 0
+        self.last_refusal = ""
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, parameters) -> SetParametersResult:
+        requested = {p.name: p.value for p in parameters if p.name in self.names}
+        if not requested:
+            return SetParametersResult(successful=True)
+        old = self.current
+        try:
+            new = changed(old, requested)
+            if self.apply is not None:
+                self.apply(old, new)
+        except (SettingError, ValueError) as exc:
+            self.refusals += 1
+            self.last_refusal = str(exc)
+            self.node.get_logger().warning(f"parameter set refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.current = new
+        for name, value in requested.items():
+            text = f"{name}: {getattr(old, name)!r} -> {getattr(new, name)!r}"
+            self.changes.append((time.time(), text))
+            self.change_count += 1
+            self.node.get_logger().info(f"parameter {text}")
+        return SetParametersResult(successful=True)
+
+    def diagnostic_values(self) -> dict:
+        """What the node's ``/diagnostics`` status carries about parameter changes."""
+        last = self.changes[-1][1] if self.changes else "none"
+        return {"parameter_changes": self.change_count, "last_parameter_change": last,
+                "parameter_sets_refused": self.refusals,
+                "last_parameter_refusal": self.last_refusal or "none"}
+
