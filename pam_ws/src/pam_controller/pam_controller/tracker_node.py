@@ -97,11 +97,11 @@ class TrackerNode(Node):
         self.cfg = cfg
         self.tracker, self.feasibility = self._build(cfg)
         self.watchdog_timeout = cfg["watchdog_timeout"]
-        self.pub_setpoint = self.create_publisher(FluidPressure, "/muscle/pressure_setpoint", QOS_DEPTH)
-        self.pub_reference = self.create_publisher(Float64, "/tracker/reference", QOS_DEPTH)
-        self.pub_error = self.create_publisher(Float64, "/tracker/error", QOS_DEPTH)
-        self.pub_feedforward = self.create_publisher(FluidPressure, "/tracker/feedforward", QOS_DEPTH)
-        self.pub_feedback = self.create_publisher(FluidPressure, "/tracker/feedback", QOS_DEPTH)
+        self.pub_setpoint = self.create_publisher(FluidPressure, "muscle/pressure_setpoint", QOS_DEPTH)
+        self.pub_reference = self.create_publisher(Float64, "tracker/reference", QOS_DEPTH)
+        self.pub_error = self.create_publisher(Float64, "tracker/error", QOS_DEPTH)
+        self.pub_feedforward = self.create_publisher(FluidPressure, "tracker/feedforward", QOS_DEPTH)
+        self.pub_feedback = self.create_publisher(FluidPressure, "tracker/feedback", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         # the answer's messages go out as pre-serialised bytes: at 500 Hz, five rclpy message
         # conversions were most of the answer's own time (pam_ros.serialized)
@@ -128,7 +128,7 @@ class TrackerNode(Node):
         # per-callback overhead was a third of the 2 ms budget at 500 Hz). Keep-last 1 on our
         # side (reliable, volatile: matches the contract's publishers): a tracker that fell
         # behind answers the newest sample instead of working off a backlog.
-        self._samples = SubscriptionThread(self, JointState, "/joint_states", SAMPLE_QOS_DEPTH,
+        self._samples = SubscriptionThread(self, JointState, "joint_states", SAMPLE_QOS_DEPTH,
                                            self._on_sample, suffix="samples").start()
         for problem in self.feasibility.problems:
             self.get_logger().warning(f"reference feasibility ({cfg['feasibility']}): {problem}")

@@ -81,14 +81,14 @@ class DriverNode(Node):
         self._frame_rate = 0.0
         self._warn_until = 0.0  # report WARN until then (a setpoint was just rejected)
 
-        self.contraction_pub = self.create_publisher(Float64, "/muscle/contraction", 10)
-        self.joint_pub = self.create_publisher(JointState, "/joint_states", 10)
+        self.contraction_pub = self.create_publisher(Float64, "muscle/contraction", 10)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.commands_enabled:
-            self.current_pub = self.create_publisher(Float64, "/valve/current_command", 10)
+            self.current_pub = self.create_publisher(Float64, "valve/current_command", 10)
             # taken on a thread of its own, not through the executor: setpoint to T### is
             # on the latency budget (the callback already locks what it shares)
-            self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", 10,
+            self._setpoints = SubscriptionThread(self, FluidPressure, "muscle/pressure_setpoint", 10,
                                                  self._on_setpoint, suffix="setpoints").start()
         else:
             self._setpoints = None

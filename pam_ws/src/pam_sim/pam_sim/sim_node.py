@@ -74,11 +74,11 @@ class SimNode(Node):
             raise ParameterError(str(exc)) from None
         self.config = cfg
 
-        self.pub_contraction = self.create_publisher(Float64, "/muscle/contraction", QOS_DEPTH)
-        self.pub_joint_states = self.create_publisher(JointState, "/joint_states", QOS_DEPTH)
-        self.pub_truth = self.create_publisher(JointState, "/sim/joint_states", QOS_DEPTH)
-        self.pub_pressure = self.create_publisher(FluidPressure, "/muscle/pressure", QOS_DEPTH)
-        self.pub_current = self.create_publisher(Float64, "/valve/current_command", QOS_DEPTH)
+        self.pub_contraction = self.create_publisher(Float64, "muscle/contraction", QOS_DEPTH)
+        self.pub_joint_states = self.create_publisher(JointState, "joint_states", QOS_DEPTH)
+        self.pub_truth = self.create_publisher(JointState, "sim/joint_states", QOS_DEPTH)
+        self.pub_pressure = self.create_publisher(FluidPressure, "muscle/pressure", QOS_DEPTH)
+        self.pub_current = self.create_publisher(Float64, "valve/current_command", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_clock = self.create_publisher(Clock, "/clock", QOS_DEPTH) if cfg["publish_clock"] else None
         self._float64_cdr = serialized.float64_template()
@@ -87,7 +87,7 @@ class SimNode(Node):
         self._clock_cdr = serialized.clock_template()
         # setpoints are taken on a thread of their own, not through the executor (whose
         # per-callback overhead costs more than the physics at 500 setpoints/s)
-        self._setpoints = SubscriptionThread(self, FluidPressure, "/muscle/pressure_setpoint", QOS_DEPTH,
+        self._setpoints = SubscriptionThread(self, FluidPressure, "muscle/pressure_setpoint", QOS_DEPTH,
                                              self._on_setpoint, suffix="setpoints").start()
         self.create_timer(1.0, self._publish_diagnostics)
 

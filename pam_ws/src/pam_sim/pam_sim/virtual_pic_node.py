@@ -56,8 +56,8 @@ class VirtualPicNode(Node):
         except ValueError as exc:
             raise ParameterError(str(exc)) from None
         self.pic = VirtualPic(config, firmware, on_event=self._on_event)
-        self.pub_truth = self.create_publisher(JointState, "/sim/joint_states", QOS_DEPTH)
-        self.pub_pressure = self.create_publisher(FluidPressure, "/muscle/pressure", QOS_DEPTH)
+        self.pub_truth = self.create_publisher(JointState, "sim/joint_states", QOS_DEPTH)
+        self.pub_pressure = self.create_publisher(FluidPressure, "muscle/pressure", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.create_service(Trigger, "~/stall", self._on_stall)
         self.create_service(Trigger, "~/unplug", self._on_unplug)
