@@ -1,4 +1,5 @@
-"""`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
+"""
+`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
 
 Each verb lives in its own module with a ``main(argv) -> int``; modules are
 imported only when their verb runs, so `pam thesis` never loads rclpy.
@@ -10,16 +11,22 @@ import sys
 
 VERBS = {
     "run": ("pam_bringup.run", "run an executable of a built package (like `ros2 run`)"),
-    "topic": ("pam_bringup.topic", "list, echo and measure topics (like `ros2 topic`)"),
+    "topic": ("pam_bringup.topic", "list, echo, measure and publish topics (like `ros2 topic`)"),
+    "param": ("pam_bringup.param", "list, get, set, describe and dump node parameters "
+                                   "(like `ros2 param`)"),
     "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
+    "rig": ("pam_bringup.rig", "driver + tracker on the serial rig (what rig.launch.py does)"),
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
-    "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
+    "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, "
+                                 "then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
-    "calibrate": ("pam_core.driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
+    "calibrate": ("pam_core.driver.calibrate",
+                  "fit the Hall sensor calibration from (mV, mm) pairs"),
 }
 
 
 def usage() -> str:
+    """Return the text of `pam --help`."""
     width = max(len(v) for v in VERBS)
     lines = ["usage: pam VERB [args...]", "", "verbs:"]
     lines += [f"  {verb:<{width}}  {help_}" for verb, (_, help_) in VERBS.items()]
@@ -28,6 +35,7 @@ def usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one verb; its exit code."""
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())

@@ -1,11 +1,15 @@
-"""`pam run PKG EXE [args]`: resolve an executable as `ros2 run` does and run it.
+"""
+`pam run PKG EXE [args]`: resolve an executable as `ros2 run` does and run it.
 
 Resolution: the package's prefix from the ament index (AMENT_PREFIX_PATH), then
-``<prefix>/lib/<PKG>/<EXE>``. Arguments, ``--ros-args`` included, pass through
-unchanged. SIGINT, SIGTERM, SIGHUP, SIGUSR1 and SIGUSR2 sent to `pam run` (or
-to its process group, or by Ctrl-C) reach the node exactly once, and the exit
-code of the node is returned, so a supervisor can stop `pam run` like the node
-itself. The node runs in its own process group and is killed if `pam run` dies.
+``<prefix>/lib/<PKG>/<EXE>``; ``pam run PKG`` lists PKG's executables, and a
+package without any is named with the packages that have some. Arguments,
+``--ros-args`` and ``--help`` included, pass through unchanged (a node with
+settings prints its parameters for ``--help``). SIGINT, SIGTERM, SIGHUP,
+SIGUSR1 and SIGUSR2 sent to `pam run` (or to its process group, or by Ctrl-C)
+reach the node exactly once, and the exit code of the node is returned, so a
+supervisor can stop `pam run` like the node itself. The node runs in its own
+process group and is killed if `pam run` dies.
 """
 from __future__ import annotations
 
@@ -17,32 +21,81 @@ import sys
 
 
 class ResolutionError(LookupError):
-    pass
+    """PKG or EXE cannot be resolved; the message says what exists instead."""
 
 
-def resolve_executable(package: str, executable: str) -> str:
-    """Path of EXE in PKG's ``lib/PKG`` directory, found through the ament index."""
+def executables_in(prefix: str, package: str) -> list[str]:
+    """Return the executables in ``<prefix>/lib/<package>``, sorted (none if it is absent)."""
+    lib_dir = os.path.join(prefix, "lib", package)
+    if not os.path.isdir(lib_dir):
+        return []
+    return sorted(f for f in os.listdir(lib_dir)
+                  if os.path.isfile(os.path.join(lib_dir, f))
+                  and os.access(os.path.join(lib_dir, f), os.X_OK))
+
+
+def packages_with_executables() -> tuple[list[str], list[str]]:
+    """
+    Return the packages of the ament index that have an executable to run, sorted.
+
+    Returns
+    -------
+    (overlay, underlay) : tuple of lists
+        Packages of the workspace (every prefix but the last of AMENT_PREFIX_PATH),
+        and those of the ROS install under it (the last prefix).
+
+    """
+    from ament_index_python.packages import get_packages_with_prefixes
+
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    underlay = os.path.realpath(prefixes[-1]) if len(prefixes) > 1 else None
+    overlay, under = [], []
+    for package, prefix in sorted(get_packages_with_prefixes().items()):
+        if executables_in(prefix, package):
+            (under if os.path.realpath(prefix) == underlay else overlay).append(package)
+    return overlay, under
+
+
+def _prefix(package: str) -> str:
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
     try:
-        prefix = get_package_prefix(package)
+        return get_package_prefix(package)
     except PackageNotFoundError:
-        raise ResolutionError(f"package '{package}' not found in the ament index "
-                              f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')})") from None
-    lib_dir = os.path.join(prefix, "lib", package)
-    path = os.path.join(lib_dir, executable)
-    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
-        available = sorted(f for f in os.listdir(lib_dir)) if os.path.isdir(lib_dir) else []
-        raise ResolutionError(f"no executable '{executable}' in package '{package}'"
-                              f" (found: {', '.join(available) or 'none'})")
-    return path
+        raise ResolutionError(
+            f"package '{package}' not found in the ament index "
+            f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')})") from None
 
 
 def list_executables(package: str) -> list[str]:
-    from ament_index_python.packages import get_package_prefix
+    """
+    Return the executables of ``package``.
 
-    lib_dir = os.path.join(get_package_prefix(package), "lib", package)
-    return sorted(f for f in os.listdir(lib_dir) if os.access(os.path.join(lib_dir, f), os.X_OK))
+    Raises
+    ------
+    ResolutionError
+        When the package is unknown or has none (naming the packages that have some).
+
+    """
+    found = executables_in(_prefix(package), package)
+    if not found:
+        overlay, underlay = packages_with_executables()
+        listed = ", ".join(overlay or underlay) or "none"
+        more = f" (and {len(underlay)} of the ROS install)" if overlay and underlay else ""
+        raise ResolutionError(f"package '{package}' has no executables; packages with "
+                              f"executables: {listed}{more}")
+    return found
+
+
+def resolve_executable(package: str, executable: str) -> str:
+    """Return the path of EXE in PKG's ``lib/PKG`` directory, found through the ament index."""
+    prefix = _prefix(package)
+    path = os.path.join(prefix, "lib", package, executable)
+    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
+        available = list_executables(package)  # ResolutionError if there are none
+        raise ResolutionError(f"no executable '{executable}' in package '{package}'"
+                              f" (found: {', '.join(available)})")
+    return path
 
 
 # SIGUSR1/SIGUSR2: the virtual PIC's fault injection (stall, unplug) works through `pam run` too.
@@ -51,7 +104,8 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def _prepare_child(parent_pid: int) -> None:
-    """Runs in the child between fork and exec.
+    """
+    Prepare the child between fork and exec.
 
     The node must see each signal exactly once and ignore none: it gets default
     dispositions (a shell starts background jobs with SIGINT ignored, and exec
@@ -73,7 +127,8 @@ def _prepare_child(parent_pid: int) -> None:
 
 
 def run_forwarding_signals(command: list[str]) -> int:
-    """Run a child, forwarding FORWARDED_SIGNALS to it; return its exit code.
+    """
+    Run a child, forwarding FORWARDED_SIGNALS to it; return its exit code.
 
     Handlers are installed before the child starts so that a signal arriving
     during start-up is delivered once the child exists, not lost.
@@ -99,10 +154,12 @@ def run_forwarding_signals(command: list[str]) -> int:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="pam run", description=__doc__.splitlines()[0])
+    """Run ``PKG EXE [args]`` (``PKG`` alone lists its executables); the node's exit code."""
+    parser = argparse.ArgumentParser(prog="pam run", description=__doc__.strip().splitlines()[0])
     parser.add_argument("package")
     parser.add_argument("executable", nargs="?")
-    parser.add_argument("args", nargs=argparse.REMAINDER, help="passed to the executable, --ros-args included")
+    parser.add_argument("args", nargs=argparse.REMAINDER,
+                        help="passed to the executable, --ros-args and --help included")
     if not argv or argv[0] in ("-h", "--help"):
         parser.print_help()
         return 0 if argv else 2
@@ -113,7 +170,7 @@ def main(argv: list[str]) -> int:
             print("\n".join(list_executables(ns.package)))
             return 0
         path = resolve_executable(ns.package, ns.executable)
-    except (ResolutionError, LookupError) as exc:
+    except ResolutionError as exc:
         print(f"pam run: {exc}", file=sys.stderr)
         return 1
     return run_forwarding_signals([path, *rest])

@@ -1,13 +1,19 @@
-"""`pam topic list | echo | hz`: the `ros2 topic` verbs, for machines without ros2cli.
+"""
+`pam topic list | echo | hz | pub`: the `ros2 topic` verbs, for machines without ros2cli.
 
 - ``pam topic list [-t] [--spin-time S]``: topic names (and ``[types]``), sorted.
 - ``pam topic echo TOPIC [TYPE] [--once] [--timeout S]``: YAML documents ending in
   ``---``; the type comes from the graph (waits for the topic to appear) unless given.
+  ``--timeout``: give up when no message has come within S seconds.
 - ``pam topic hz TOPIC [--window N] [--duration S]``: receive rate once a second,
-  ``average rate / min / max / std dev / window`` as `ros2 topic hz` prints them.
+  ``average rate / min / max / std dev / window`` as `ros2 topic hz` prints them;
+  ``--duration`` ends the measurement (also while the topic has not appeared).
+- ``pam topic pub TOPIC TYPE [VALUES] [--once | --times N] [--rate HZ]``: publish
+  a message filled from VALUES (YAML, or a Python-dict-like ``{field: value}``),
+  as `ros2 topic pub`; ``--once`` and ``--times`` first wait for a subscriber.
 
-Exit codes: 0 done (or stopped by SIGINT/SIGTERM), 1 topic or type problem
-(clear one-line message on stderr), 2 usage error.
+Exit codes: 0 done (or stopped by SIGINT/SIGTERM), 1 topic or type problem, no
+messages in the given time, no subscriber (one line on stderr), 2 usage error.
 """
 from __future__ import annotations
 
@@ -20,11 +26,15 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+from pam_bringup.graph import GraphNode
+
 DEFAULT_HZ_WINDOW = 10000  # as ros2 topic hz
+DEFAULT_PUB_WAIT = 10.0    # s a --once/--times publisher waits for a subscriber
+DELIVERY_WAIT = 5.0        # s for a reliable message to be acknowledged before exit
 
 
 class TopicError(RuntimeError):
-    """The topic cannot be echoed or measured; the message says why."""
+    """The topic cannot be echoed, measured or published; the message says why."""
 
 
 # ---------------------------------------------------------------- pure parts
@@ -40,13 +50,14 @@ class RateStats:
     window: int        # arrival times in the window (periods + 1)
 
     def format(self) -> str:
+        """Return the two lines `ros2 topic hz` prints."""
         return (f"average rate: {self.rate:.3f}\n"
                 f"\tmin: {self.min_period:.3f}s max: {self.max_period:.3f}s "
                 f"std dev: {self.std_dev:.5f}s window: {self.window}")
 
 
 def rate_stats(arrival_times) -> RateStats | None:
-    """Statistics of the periods between consecutive arrival times (s); None below two arrivals."""
+    """Return the statistics of the periods between arrival times (s); None below two."""
     times = list(arrival_times)
     if len(times) < 2:
         return None
@@ -65,9 +76,11 @@ class RateWindow:
         if size < 2:
             raise ValueError(f"window must hold at least 2 messages, got {size}")
         self._times: deque[float] = deque(maxlen=size)
+        self.received = 0
 
     def add(self, arrival_time: float) -> None:
         self._times.append(arrival_time)
+        self.received += 1
 
     def __len__(self) -> int:
         return len(self._times)
@@ -77,9 +90,11 @@ class RateWindow:
 
 
 def single_type(topic: str, names_and_types) -> str | None:
-    """The one type of ``topic`` in a ``get_topic_names_and_types()`` listing; None if absent.
+    """
+    Return the one type of ``topic`` in a ``get_topic_names_and_types()`` listing.
 
-    Raises TopicError when publishers disagree on the type (echo could decode only one).
+    None if the topic is absent; TopicError when publishers disagree on the type
+    (echo could decode only one).
     """
     for name, types in names_and_types:
         if name == topic:
@@ -91,71 +106,12 @@ def single_type(topic: str, names_and_types) -> str | None:
 
 
 def format_topic_list(names_and_types, show_types: bool) -> list[str]:
-    """Lines of `ros2 topic list` (``-t``: ``/name [pkg/msg/Type]``), sorted by name."""
+    """Return the lines of `ros2 topic list` (``-t``: ``/name [pkg/msg/Type]``), sorted."""
     return [f"{name} [{', '.join(types)}]" if show_types else name
             for name, types in sorted(names_and_types)]
 
 
 # ---------------------------------------------------------------- ROS parts
-
-class _GraphNode:
-    """A hidden rclpy node on its own context, for the length of one verb."""
-
-    def __init__(self, verb: str):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        # Leading underscore: hidden, as ros2cli's own nodes are.
-        self.node = Node(f"_pam_topic_{verb}_{os.getpid()}", context=self.context,
-                         start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def ok(self) -> bool:
-        return self.context.ok()
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while self.ok() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
-    def close(self) -> None:
-        try:
-            self.executor.remove_node(self.node)
-            self.node.destroy_node()
-        finally:
-            self.context.try_shutdown()
-
-    def resolve(self, topic: str) -> str:
-        return self.node.resolve_topic_name(topic)
-
-    def wait_for_type(self, topic: str, timeout: float | None) -> str | None:
-        """Spin until ``topic`` appears in the graph; its type, or None on timeout/shutdown."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while self.ok():
-            found = single_type(topic, self.node.get_topic_names_and_types())
-            if found:
-                return found
-            if deadline is not None and time.monotonic() >= deadline:
-                return None
-            self.spin_for(0.1)
-        return None
-
-    def qos_for(self, topic: str):
-        """Default QoS, relaxed to what every publisher offers (as ros2 topic echo does)."""
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-        qos = QoSProfile(depth=10)
-        offered = [info.qos_profile for info in self.node.get_publishers_info_by_topic(topic)]
-        if offered and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
-            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-        if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
-            qos.reliability = ReliabilityPolicy.BEST_EFFORT
-        return qos
-
 
 def _message_class_or_error(type_name: str):
     from pam_ros.introspection import message_class
@@ -166,69 +122,74 @@ def _message_class_or_error(type_name: str):
         raise TopicError(f"unknown message type {type_name}: {exc}") from None
 
 
-def _topic_type(graph: _GraphNode, topic: str, type_name: str | None, timeout: float | None) -> str:
+def _topic_type(graph: GraphNode, topic: str, type_name: str | None,
+                timeout: float | None) -> str | None:
+    """Return the type to use: the given one, or the graph's (None if it did not appear)."""
     if type_name:
         return type_name
-    found = graph.wait_for_type(topic, timeout)
-    if found is None:
-        if not graph.ok():
-            raise KeyboardInterrupt
-        raise TopicError(f"topic {topic} did not appear within {timeout:g} s")
-    return found
+    types = graph.wait_for_topic(topic, timeout)
+    return single_type(topic, [(topic, types)]) if types else None
 
 
 def list_topics(args) -> int:
-    graph = _GraphNode("list")
-    try:
+    with GraphNode("topic_list") as graph:
         graph.spin_for(args.spin_time)  # discovery needs a moment, as for ros2 --no-daemon
         for line in format_topic_list(graph.node.get_topic_names_and_types(), args.show_types):
             print(line, flush=True)
-    finally:
-        graph.close()
     return 0
 
 
 def echo_topic(args) -> int:
     from pam_ros.yaml_format import message_to_yaml
 
-    graph = _GraphNode("echo")
-    try:
+    with GraphNode("topic_echo") as graph:
         topic = graph.resolve(args.topic)
-        msg_class = _message_class_or_error(_topic_type(graph, topic, args.message_type, args.timeout))
+        start = time.monotonic()
+        type_name = _topic_type(graph, topic, args.message_type, args.timeout)
+        if type_name is None:
+            raise TopicError(f"no messages on {topic} within {args.timeout:g} s "
+                             "(the topic did not appear)")
+        msg_class = _message_class_or_error(type_name)
         received = []
 
         def on_message(msg):
             if args.once and received:
                 return
             received.append(True)
-            sys.stdout.write(message_to_yaml(msg, args.truncate_length, args.no_arr, args.no_str) + "---\n")
+            sys.stdout.write(message_to_yaml(msg, args.truncate_length, args.no_arr,
+                                             args.no_str) + "---\n")
             sys.stdout.flush()
 
         graph.node.create_subscription(msg_class, topic, on_message, graph.qos_for(topic))
-        deadline = None if args.timeout is None else time.monotonic() + args.timeout
-        while graph.ok() and not (args.once and received):
-            if args.once and deadline is not None and time.monotonic() >= deadline:
-                raise TopicError(f"no message on {topic} within {args.timeout:g} s")
+        deadline = None if args.timeout is None else start + args.timeout
+        while not (args.once and received):
+            graph.stop_requested()
+            if not received and deadline is not None and time.monotonic() >= deadline:
+                raise TopicError(f"no messages on {topic} within {args.timeout:g} s")
             graph.spin_for(0.1)
-    finally:
-        graph.close()
     return 0
 
 
 def hz_topic(args) -> int:
-    graph = _GraphNode("hz")
-    try:
+    with GraphNode("topic_hz") as graph:
         topic = graph.resolve(args.topic)
-        # raw=True: only arrival times matter, so skip deserialising (as ros2 topic hz does).
-        msg_class = _message_class_or_error(_topic_type(graph, topic, args.message_type, args.timeout))
-        window = RateWindow(args.window)
-        graph.node.create_subscription(msg_class, topic, lambda _raw: window.add(time.monotonic()),
-                                       graph.qos_for(topic), raw=True)
         start = time.monotonic()
         end = None if args.duration is None else start + args.duration
-        next_report = start + 1.0  # ros2 topic hz reports once a second
+        waits = [t for t in (args.timeout, args.duration) if t is not None]
+        type_name = _topic_type(graph, topic, args.message_type, min(waits) if waits else None)
+        if type_name is None:
+            waited = min(waits)
+            raise TopicError(f"no messages on {topic} in {waited:g} s (the topic did not appear)")
+        # raw=True: only arrival times matter, so skip deserialising (as ros2 topic hz does).
+        msg_class = _message_class_or_error(type_name)
+        window = RateWindow(args.window)
+        graph.node.create_subscription(msg_class, topic,
+                                       lambda _raw: window.add(time.monotonic()),
+                                       graph.qos_for(topic), raw=True)
+        next_report = time.monotonic() + 1.0  # ros2 topic hz reports once a second
         last = None
-        while graph.ok():
+        while True:
+            graph.stop_requested()
             now = time.monotonic()
             if end is not None and now >= end:
                 break
@@ -240,12 +201,84 @@ def hz_topic(args) -> int:
         if args.duration is not None:
             final = window.stats()
             if final is None:
-                raise TopicError(f"fewer than two messages on {topic} in {args.duration:g} s")
+                what = "no messages" if window.received == 0 else "only one message"
+                raise TopicError(f"{what} on {topic} in {args.duration:g} s")
             if final != last:
                 print(final.format(), flush=True)
-    finally:
-        graph.close()
     return 0
+
+
+def pub_topic(args) -> int:
+    from pam_bringup.message_fields import FieldError, fill_message, parse_values
+
+    msg_class = _message_class_or_error(args.message_type)
+    msg = msg_class()
+    try:
+        restamp = fill_message(msg, parse_values(args.values))
+    except FieldError as exc:
+        raise TopicError(f"cannot fill {args.message_type}: {exc}") from None
+    count = 1 if args.once else args.times   # None: until stopped
+    with GraphNode("topic_pub") as graph:
+        topic = graph.resolve(args.topic)
+        publisher = graph.node.create_publisher(msg_class, topic, 10)
+        wait = args.wait_matching_subscriptions
+        if wait is None:
+            wait = 1 if count is not None else 0
+        _wait_for_subscribers(graph, publisher, topic, _full_type(args.message_type), wait,
+                              args.max_wait_time)
+        print("publisher: beginning loop", flush=True)
+        period = 1.0 / args.rate
+        sent = 0
+        next_time = time.monotonic()
+        while count is None or sent < count:
+            graph.stop_requested()
+            restamp(graph.node.get_clock().now().to_msg())
+            publisher.publish(msg)
+            sent += 1
+            if args.print and sent % args.print == 0:
+                print(f"publishing #{sent}: {msg!r}\n", flush=True)
+            if count is not None and sent >= count:
+                break
+            next_time += period
+            graph.spin_for(max(0.0, next_time - time.monotonic()))
+        # Reliable QoS: wait for the subscribers to have it before the publisher goes away.
+        if not publisher.wait_for_all_acked(
+                _duration(min(DELIVERY_WAIT, args.max_wait_time))):
+            raise TopicError(f"{sent} message(s) published on {topic}, not acknowledged by "
+                             f"every subscriber within {DELIVERY_WAIT:g} s")
+    return 0
+
+
+def _full_type(type_name: str) -> str:
+    parts = type_name.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else type_name
+
+
+def _duration(seconds: float):
+    from rclpy.duration import Duration
+
+    return Duration(nanoseconds=int(seconds * 1e9))
+
+
+def _check_type(graph: GraphNode, topic: str, type_name: str) -> None:
+    others = [t for t in graph.topic_types(topic) if t != type_name]
+    if others:
+        raise TopicError(f"topic {topic} has type {', '.join(others)}, not {type_name}")
+
+
+def _wait_for_subscribers(graph: GraphNode, publisher, topic: str, type_name: str, wanted: int,
+                          timeout: float) -> None:
+    """Wait for ``wanted`` matched subscribers; TopicError on a type clash or after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while publisher.get_subscription_count() < wanted:
+        graph.stop_requested()
+        _check_type(graph, topic, type_name)
+        if time.monotonic() >= deadline:
+            found = publisher.get_subscription_count()
+            raise TopicError(f"no subscriber on {topic} within {timeout:g} s "
+                             f"({found} of {wanted} matched); nothing published")
+        graph.spin_for(0.05)
+    _check_type(graph, topic, type_name)
 
 
 # ---------------------------------------------------------------- command line
@@ -259,21 +292,24 @@ def _non_negative(text: str) -> float:
 
 def _positive(text: str) -> float:
     value = float(text)
-    if not value > 0.0:
+    if not (value > 0.0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
     return value
 
 
-def _window(text: str) -> int:
-    value = int(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
-    return value
+def _at_least(low: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text}")
+        return value
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pam topic", description=__doc__.splitlines()[0])
-    verbs = parser.add_subparsers(dest="verb", metavar="{list,echo,hz}")
+    parser = argparse.ArgumentParser(prog="pam topic",
+                                     description=__doc__.strip().splitlines()[0])
+    verbs = parser.add_subparsers(dest="verb", metavar="{list,echo,hz,pub}")
     verbs.required = True
 
     p_list = verbs.add_parser("list", help="names (and types) of the topics in the graph")
@@ -287,24 +323,48 @@ def build_parser() -> argparse.ArgumentParser:
     p_echo.add_argument("message_type", nargs="?", help="pkg/msg/Type (default: from the graph)")
     p_echo.add_argument("--once", action="store_true", help="print one message and exit")
     p_echo.add_argument("--timeout", type=_positive, default=None,
-                        help="give up (exit 1) if the topic, or with --once a message, "
-                             "does not come within this many seconds")
+                        help="give up (exit 1) if no message comes within this many seconds")
     p_echo.add_argument("--truncate-length", "-l", type=int, default=None,
                         help="cut strings and arrays longer than this")
-    p_echo.add_argument("--no-arr", action="store_true", help="print arrays as their type and length")
+    p_echo.add_argument("--no-arr", action="store_true",
+                        help="print arrays as their type and length")
     p_echo.add_argument("--no-str", action="store_true", help="print strings as their length")
     p_echo.set_defaults(run=echo_topic)
 
     p_hz = verbs.add_parser("hz", help="receive rate of a topic")
     p_hz.add_argument("topic")
     p_hz.add_argument("message_type", nargs="?", help="pkg/msg/Type (default: from the graph)")
-    p_hz.add_argument("--window", "-w", type=_window, default=DEFAULT_HZ_WINDOW,
+    p_hz.add_argument("--window", "-w", type=_at_least(2), default=DEFAULT_HZ_WINDOW,
                       help=f"messages in the rate window (default {DEFAULT_HZ_WINDOW})")
     p_hz.add_argument("--duration", type=_positive, default=None,
-                      help="measure this many seconds, print the final statistics and exit")
+                      help="measure this many seconds, print the final statistics and exit "
+                           "(exit 1 with fewer than two messages)")
     p_hz.add_argument("--timeout", type=_positive, default=None,
-                      help="give up (exit 1) if the topic does not appear within this many seconds")
+                      help="give up (exit 1) if the topic does not appear within this many s")
     p_hz.set_defaults(run=hz_topic)
+
+    p_pub = verbs.add_parser("pub", help="publish a message (like ros2 topic pub)")
+    p_pub.add_argument("topic")
+    p_pub.add_argument("message_type", help="pkg/msg/Type, e.g. sensor_msgs/msg/FluidPressure")
+    p_pub.add_argument("values", nargs="?", default="{}",
+                       help="field values as YAML, e.g. \"{fluid_pressure: 2.0e5}\" "
+                            "(default: the message's defaults)")
+    how = p_pub.add_mutually_exclusive_group()
+    how.add_argument("-1", "--once", action="store_true",
+                     help="publish one message and exit")
+    how.add_argument("-t", "--times", type=_at_least(1), default=None, metavar="N",
+                     help="publish N messages at --rate and exit")
+    p_pub.add_argument("-r", "--rate", type=_positive, default=1.0, metavar="HZ",
+                       help="messages per second (default 1)")
+    p_pub.add_argument("-w", "--wait-matching-subscriptions", type=_at_least(0), default=None,
+                       metavar="N", help="wait for N subscribers before publishing (default 1 "
+                                         "with --once/--times, else 0)")
+    p_pub.add_argument("--max-wait-time", type=_positive, default=DEFAULT_PUB_WAIT, metavar="S",
+                       help="give up (exit 1, nothing published) when the subscribers are not "
+                            f"there within S s (default {DEFAULT_PUB_WAIT:g})")
+    p_pub.add_argument("-p", "--print", type=_at_least(0), default=1, metavar="N",
+                       help="print every Nth message published (0: none; default 1)")
+    p_pub.set_defaults(run=pub_topic)
     return parser
 
 
