@@ -1,6 +1,8 @@
-"""`pam report FILE.mcap [-o FILE.png] [--settle S]`: desired vs achieved contraction from a recording.
+"""
+`pam report FILE.mcap [-o PNG] [--settle S] [--namespace NS]`: desired vs achieved contraction.
 
-Three panels on one time axis (s from the first reference sample, by log time):
+Three panels on one time axis, s from the first reference sample (by log
+time: when the tracker began), over the span of the reference:
 
 1. contraction: ``/tracker/reference`` against the achieved contraction, taken
    from the first topic present of ``/sim/joint_states`` (ground truth, joint
@@ -12,7 +14,9 @@ Three panels on one time axis (s from the first reference sample, by log time):
 
 The title gives RMS and max |error| over the steady state, i.e. reference
 samples later than ``--settle`` seconds (default 2 s) after the first one, so the
-start-up transient does not dominate. Messages are decoded with Foxglove's
+start-up transient does not dominate. The topics are those of the rig under
+``--namespace`` (default: the root names, or the one namespace whose
+``tracker/reference`` the recording holds). Messages are decoded with Foxglove's
 ``mcap_ros2`` decoder. A recording without a reference or an achieved
 contraction is an error that names the topics it has.
 """
@@ -29,7 +33,8 @@ from pam_bag.reading import BagError, BagStream
 
 REFERENCE_TOPIC = "/tracker/reference"
 ACHIEVED_TOPICS = ("/sim/joint_states", "/joint_states", "/muscle/contraction")
-PRESSURE_TOPICS = ("/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback", "/muscle/pressure")
+PRESSURE_TOPICS = ("/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback",
+                   "/muscle/pressure")
 MUSCLE_JOINT = "muscle"
 PA_PER_BAR = 1e5  # display only: topics are in Pa
 DEFAULT_SETTLE = 2.0
@@ -69,8 +74,8 @@ class TrackingMetrics:
 
 
 def _value_of(topic: str, msg) -> float | None:
-    """The scalar a report topic carries, SI; None for a JointState without the muscle joint."""
-    if topic in ("/sim/joint_states", "/joint_states"):
+    """Return the scalar a report topic carries, SI; None for a JointState without the muscle."""
+    if topic.endswith("joint_states"):
         names = list(msg.name)
         if MUSCLE_JOINT not in names:
             return None
@@ -81,8 +86,36 @@ def _value_of(topic: str, msg) -> float | None:
     return float(msg.data)
 
 
-def load_run(path) -> RunSeries:
-    """Reference, achieved contraction and pressures of a recording.
+def namespaced(topic: str, namespace: str) -> str:
+    """Return a contract topic (``/tracker/reference``) under ``namespace`` (``/left``)."""
+    prefix = namespace.strip("/")
+    return f"/{prefix}{topic}" if prefix else topic
+
+
+def find_namespace(topics) -> str:
+    """
+    Return the namespace of the one rig in a recording's topics ('' for the root names).
+
+    Raises
+    ------
+    ReportError
+        When several namespaces hold a reference and none is at the root.
+
+    """
+    references = sorted(t for t in topics if t.endswith(REFERENCE_TOPIC))
+    if REFERENCE_TOPIC in references or not references:
+        return ""
+    if len(references) > 1:
+        raise ReportError(f"several rigs in the recording ({', '.join(references)}); "
+                          "choose one with --namespace")
+    return references[0][:-len(REFERENCE_TOPIC)]
+
+
+def load_run(path, namespace: str | None = None) -> RunSeries:
+    """
+    Return the reference, achieved contraction and pressures of a recording.
+
+    ``namespace`` None: the root topics, or the one namespace with a reference.
 
     Raises
     ------
@@ -90,46 +123,58 @@ def load_run(path) -> RunSeries:
         When the file cannot be read.
     ReportError
         When the reference or every achieved-contraction topic is missing or empty.
+
     """
     from mcap_ros2.decoder import DecoderFactory
 
-    wanted = {REFERENCE_TOPIC, *ACHIEVED_TOPICS, *PRESSURE_TOPICS}
-    stream = BagStream(path, topics=wanted)
+    suffixes = (REFERENCE_TOPIC, *ACHIEVED_TOPICS, *PRESSURE_TOPICS)
+    stream = BagStream(path)
+    raw: dict[str, list] = {}   # one pass; decoded once the namespace is known
+    for message in stream:
+        if message.topic.endswith(suffixes):
+            raw.setdefault(message.topic, []).append(message)
+    if namespace is None:
+        namespace = find_namespace(raw)
+    reference_topic = namespaced(REFERENCE_TOPIC, namespace)
+    achieved_topics = [namespaced(t, namespace) for t in ACHIEVED_TOPICS]
+    pressure_topics = [namespaced(t, namespace) for t in PRESSURE_TOPICS]
     factory = DecoderFactory()
     decoders = {}
     samples: dict[str, tuple[list[int], list[float]]] = {}
-    for message in stream:
-        decode = decoders.get(message.channel.id)
-        if decode is None:
-            decode = factory.decoder_for(message.channel.message_encoding, message.schema)
+    for topic in (reference_topic, *achieved_topics, *pressure_topics):
+        for message in raw.get(topic, ()):
+            decode = decoders.get(message.channel.id)
             if decode is None:
-                raise ReportError(f"{path}: cannot decode {message.topic} "
-                                  f"(encoding {message.channel.message_encoding!r}, schema {message.type_name!r})")
-            decoders[message.channel.id] = decode
-        value = _value_of(message.topic, decode(message.data))
-        if value is None:
-            continue
-        times, values = samples.setdefault(message.topic, ([], []))
-        times.append(message.log_time)
-        values.append(value)
+                decode = factory.decoder_for(message.channel.message_encoding, message.schema)
+                if decode is None:
+                    raise ReportError(f"{path}: cannot decode {message.topic} (encoding "
+                                      f"{message.channel.message_encoding!r}, schema "
+                                      f"{message.type_name!r})")
+                decoders[message.channel.id] = decode
+            value = _value_of(message.topic, decode(message.data))
+            if value is None:
+                continue
+            times, values = samples.setdefault(message.topic, ([], []))
+            times.append(message.log_time)
+            values.append(value)
     in_file = sorted(c.topic for c in stream.channels.values())
     series = {topic: Series(topic, np.asarray(t, dtype=np.int64), np.asarray(v, dtype=float))
               for topic, (t, v) in samples.items()}
     missing = []
-    if REFERENCE_TOPIC not in series:
-        missing.append(REFERENCE_TOPIC)
-    achieved = next((series[t] for t in ACHIEVED_TOPICS if t in series), None)
+    if reference_topic not in series:
+        missing.append(reference_topic)
+    achieved = next((series[t] for t in achieved_topics if t in series), None)
     if achieved is None:
-        missing.append(" or ".join(ACHIEVED_TOPICS))
+        missing.append(" or ".join(achieved_topics))
     if missing:
         raise ReportError(f"{path}: no messages on {', '.join(missing)}; "
                           f"the recording has: {', '.join(in_file) or 'no topics'}")
-    pressures = {t: series[t] for t in PRESSURE_TOPICS if t in series}
-    return RunSeries(series[REFERENCE_TOPIC], achieved, pressures, in_file, stream.truncated)
+    pressures = {t: series[t] for t in pressure_topics if t in series}
+    return RunSeries(series[reference_topic], achieved, pressures, in_file, stream.truncated)
 
 
 def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
-    """(reference times ns, reference - achieved) where the achieved signal covers the time."""
+    """Return (reference times ns, reference - achieved) where the achieved signal covers them."""
     ref, ach = run.reference, run.achieved
     order = np.argsort(ach.t_ns, kind="stable")
     ach_t, ach_v = ach.t_ns[order], ach.values[order]
@@ -141,58 +186,95 @@ def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
 
 
 def tracking_metrics(run: RunSeries, settle: float = DEFAULT_SETTLE) -> TrackingMetrics:
-    """RMS and max |error| over reference samples later than ``settle`` s after the first.
+    """
+    Return RMS and max |error| over reference samples later than ``settle`` s after the first.
 
     Raises
     ------
     ReportError
         When no reference sample lies in the steady-state window.
+
     """
     t, error = tracking_error(run)
     start = run.reference.t_ns.min()
     steady = error[t >= start + int(settle * 1e9)]
     if steady.size == 0:
+        covered = (run.reference.t_ns.max() - start) / 1e9
         raise ReportError(f"no reference sample after the settle time of {settle} s "
-                          f"(the recording covers {(run.reference.t_ns.max() - start) / 1e9:.2f} s)")
+                          f"(the recording covers {covered:.2f} s)")
     return TrackingMetrics(float(np.sqrt(np.mean(steady ** 2))), float(np.max(np.abs(steady))),
                            int(steady.size), settle)
 
 
+# Every line stays visible where they overlap: the measured ones wide and pale underneath,
+# the commanded ones thin on top, dashed where they would hide each other.
+_STYLES = {
+    "reference": dict(color="black", linewidth=1.0, linestyle="--", zorder=3),
+    "achieved": dict(color="tab:orange", linewidth=3.0, alpha=0.6, zorder=2),
+    "/muscle/pressure": dict(color="tab:red", linewidth=3.0, alpha=0.45, zorder=1),
+    "/muscle/pressure_setpoint": dict(color="tab:blue", linewidth=1.0, zorder=3),
+    "/tracker/feedforward": dict(color="black", linewidth=1.0, linestyle="--", zorder=4),
+    "/tracker/feedback": dict(color="tab:green", linewidth=1.0, zorder=3),
+}
+TIME_LABEL = "time since the tracker's first reference sample (s)"
+
+
+def _style(topic: str) -> dict:
+    return next((style for suffix, style in _STYLES.items() if topic.endswith(suffix)), {})
+
+
 def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = "") -> Path:
-    """Write the three-panel PNG; returns its path."""
+    """
+    Write the three-panel PNG; return its path.
+
+    t = 0 is the first reference sample (the tracker's start); the axis spans the
+    reference, and the legends sit beside the panels, off the data.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t0 = run.reference.t_ns.min()
+    t_end = (run.reference.t_ns.max() - t0) / 1e9
 
     def seconds(series_t):
         return (series_t - t0) / 1e9
 
-    fig, (ax_x, ax_p, ax_e) = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
-    ax_x.plot(seconds(run.reference.t_ns), run.reference.values * 1e3, label=f"reference {run.reference.topic}")
-    ax_x.plot(seconds(run.achieved.t_ns), run.achieved.values * 1e3, label=f"achieved {run.achieved.topic}")
+    def legend(ax):
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                  borderaxespad=0.0)
+
+    fig, (ax_x, ax_p, ax_e) = plt.subplots(3, 1, sharex=True, figsize=(12, 8),
+                                           layout="constrained")
+    ax_x.plot(seconds(run.achieved.t_ns), run.achieved.values * 1e3,
+              label=f"achieved\n{run.achieved.topic}", **_style("achieved"))
+    ax_x.plot(seconds(run.reference.t_ns), run.reference.values * 1e3,
+              label=f"reference\n{run.reference.topic}", **_style("reference"))
     ax_x.set_ylabel("contraction (mm)")
-    ax_x.legend(loc="best", fontsize="small")
+    legend(ax_x)
     if run.pressures:
         for topic, series in run.pressures.items():
-            ax_p.plot(seconds(series.t_ns), series.values / PA_PER_BAR, label=topic)
-        ax_p.legend(loc="best", fontsize="small")
+            ax_p.plot(seconds(series.t_ns), series.values / PA_PER_BAR, label=topic,
+                      **_style(topic))
+        legend(ax_p)
     else:
-        ax_p.text(0.5, 0.5, "no pressure topics recorded", ha="center", va="center", transform=ax_p.transAxes)
+        ax_p.text(0.5, 0.5, "no pressure topics recorded", ha="center", va="center",
+                  transform=ax_p.transAxes)
     ax_p.set_ylabel("pressure (bar)")
     t_err, error = tracking_error(run)
-    ax_e.plot(seconds(t_err), error * 1e3, label="reference - achieved")
-    ax_e.axvline(metrics.settle, color="grey", linestyle="--", label=f"settle {metrics.settle:g} s")
+    ax_e.plot(seconds(t_err), error * 1e3, color="tab:blue", linewidth=1.0,
+              label="reference - achieved")
+    ax_e.axvline(metrics.settle, color="grey", linestyle=":",
+                 label=f"settle {metrics.settle:g} s\n(RMS, max after it)")
     ax_e.set_ylabel("error (mm)")
-    ax_e.set_xlabel("time (s)")
-    ax_e.legend(loc="best", fontsize="small")
+    ax_e.set_xlabel(TIME_LABEL)
+    legend(ax_e)
     for ax in (ax_x, ax_p, ax_e):
         ax.grid(True, alpha=0.3)
         ax.ticklabel_format(axis="y", useOffset=False)  # mm as mm, not "1e-12 + 1.0"
+    ax_e.set_xlim(0.0, max(t_end, 1e-3))
     fig.suptitle(f"{title + ': ' if title else ''}RMS error {metrics.rms_error * 1e3:.3f} mm, "
                  f"max |error| {metrics.max_error * 1e3:.3f} mm (after {metrics.settle:g} s)")
-    fig.tight_layout()
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=100)
@@ -200,31 +282,38 @@ def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = ""
     return out_path
 
 
-def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE) -> tuple[Path, TrackingMetrics]:
+def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE,
+                 namespace: str | None = None) -> tuple[Path, TrackingMetrics]:
     """Load, measure and plot one recording; the PNG defaults to FILE with ``.png``."""
-    run = load_run(path)
+    run = load_run(path, namespace)
     metrics = tracking_metrics(run, settle)
     out = Path(out_path) if out_path else Path(path).with_suffix(".png")
     return plot_run(run, metrics, out, title=Path(path).name), metrics
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pam report", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="pam report",
+                                     description=__doc__.strip().splitlines()[0])
     parser.add_argument("file", help="a recording (.mcap)")
     parser.add_argument("-o", "--output", help="PNG to write (default: FILE with .png)")
     parser.add_argument("--settle", type=float, default=DEFAULT_SETTLE, metavar="S",
-                        help=f"ignore the first S s of the reference in RMS/max (default {DEFAULT_SETTLE:g})")
+                        help="ignore the first S s of the reference in RMS/max "
+                             f"(default {DEFAULT_SETTLE:g})")
+    parser.add_argument("--namespace", default=None, metavar="NS",
+                        help="the rig's namespace in the recording (default: the root topics, "
+                             "or the one namespace that has a reference)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if args.settle < 0:
         parser.error("--settle must not be negative")
     try:
-        out, metrics = write_report(args.file, args.output, args.settle)
+        out, metrics = write_report(args.file, args.output, args.settle, args.namespace)
     except (BagError, ReportError) as exc:
         print(f"pam report: {exc}", file=sys.stderr)
         return 1
     print(f"wrote {out}")
-    print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, max |error| {metrics.max_error * 1e3:.3f} mm "
-          f"over {metrics.samples} samples after {metrics.settle:g} s")
+    print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, "
+          f"max |error| {metrics.max_error * 1e3:.3f} mm over {metrics.samples} samples "
+          f"after {metrics.settle:g} s")
     return 0
 
 
