@@ -32,7 +32,16 @@ NODES = {
     "virtual_pic": ("pam_sim", "virtual_pic", "pam_sim/virtual_pic_node.py"),
     "tracker": ("pam_controller", "tracker", "pam_controller/tracker_node.py"),
 }
-SECTIONS = sorted(yaml.safe_load((SRC / "pam_bringup" / "config" / "rig.yaml").read_text()))
+ANY_NAMESPACE = "/**/"  # rig.yaml's keys: the node in any namespace
+
+
+def rig_sections(path: Path) -> dict:
+    """rig.yaml's sections by node name."""
+    return {key.removeprefix(ANY_NAMESPACE): value
+            for key, value in yaml.safe_load(path.read_text()).items()}
+
+
+SECTIONS = sorted(rig_sections(SRC / "pam_bringup" / "config" / "rig.yaml"))
 # Given after the file (so they win): the virtual PIC's link must not collide with anyone's.
 OVERRIDES = {"virtual_pic": {"link": "pic_link"}}  # relative: placed in the fixture's tmp dir
 
@@ -120,7 +129,7 @@ def test_node_declares_and_holds_every_rig_yaml_parameter(section, running_nodes
     if section not in running_nodes:
         pytest.skip(f"{NODES[section][2]} is not written yet")
     popen, log, overrides = running_nodes[section]
-    wanted = {**yaml.safe_load(RIG_YAML.read_text())[section]["ros__parameters"], **overrides}
+    wanted = {**rig_sections(RIG_YAML)[section]["ros__parameters"], **overrides}
     try:
         got = get_parameters(parameter_client, section, sorted(wanted), timeout=60)
     finally:

@@ -156,8 +156,13 @@ def suite_executables() -> dict[tuple[str, str], str]:
             for exe, module in entry_points(pkg.name).items()}
 
 
+ANY_NAMESPACE = "/**/"  # rig.yaml's keys: the node in any namespace
+
+
 def rig_config() -> dict:
-    return yaml.safe_load(RIG_YAML.read_text())
+    """rig.yaml's sections by node name (its keys are ``/**/NAME``)."""
+    return {key.removeprefix(ANY_NAMESPACE): value
+            for key, value in yaml.safe_load(RIG_YAML.read_text()).items()}
 
 
 # ---------------------------------------------------------------- tests
@@ -225,6 +230,9 @@ def test_rig_launch_takes_the_port_and_sim_launch_can_record():
 
 
 def test_rig_yaml_is_a_ros2_parameter_file():
+    keys = list(yaml.safe_load(RIG_YAML.read_text()))
+    assert all(key.startswith(ANY_NAMESPACE) for key in keys), \
+        f"rig.yaml keys must be /**/NODE so they apply under a namespace too: {keys}"
     config = rig_config()
     assert isinstance(config, dict) and config
     for node, section in config.items():

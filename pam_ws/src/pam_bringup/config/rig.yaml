@@ -3,11 +3,12 @@
 # Loaded by `ros2 launch pam_bringup rig.launch.py` and `sim.launch.py`, or by hand:
 #   pam run pam_sim sim --ros-args --params-file pam_ws/install/pam_bringup/share/pam_bringup/config/rig.yaml
 #   ros2 run pam_driver driver --ros-args --params-file $(ros2 pkg prefix pam_bringup)/share/pam_bringup/config/rig.yaml
-# The keys are the nodes' own names, so the file applies with or without launch.
+# The keys are the nodes' own names after `/**/`, rcl's wildcard for "in any namespace", so the
+# file applies with or without launch, at the root and under `-r __ns:=/left` alike.
 # A parameter left out keeps the node's default (which follows `params_file`).
 # To use a calibration fitted by `pam calibrate`, add `calibration: [c0, c1, ...]` under driver.
 
-driver:
+/**/driver:
   ros__parameters:
     params_file: rig_default     # pam_model parameter set: valve chain, Hall calibration, geometry
     port: /dev/ttyUSB0           # the PIC's serial port (rig.launch.py: port:=...)
@@ -17,7 +18,7 @@ driver:
     watchdog_timeout: 0.2        # s without a valid sample -> safe state (tap 0) + ERROR diagnostic
     shutdown_ramp_time: 0.3      # s, ramp to the safe state on SIGINT/SIGTERM
 
-sim:
+/**/sim:
   ros__parameters:
     params_file: rig_default
     max_pressure: 600000.0       # Pa
@@ -28,14 +29,14 @@ sim:
     sensor_noise: 0.0            # V, Hall sensor noise std
     publish_clock: false
 
-virtual_pic:
+/**/virtual_pic:
   ros__parameters:
     params_file: rig_default
     link: /tmp/pam_virtual_pic   # symlink to the pty the driver opens as its port
     baud: 9600.0                 # paces the frames as the real link would
     protocol: v2
 
-tracker:
+/**/tracker:
   ros__parameters:
     params_file: rig_default     # the model the feedforward inverts and the feedback is designed on
     max_pressure: 600000.0       # Pa, setpoints are clamped to [0, max_pressure]
