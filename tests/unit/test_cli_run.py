@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import stat
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -100,3 +101,26 @@ def test_dispatcher_reports_a_verb_whose_module_is_missing(monkeypatch, capsys):
     monkeypatch.setitem(cli.VERBS, "ghost", ("pam_bringup.no_such_verb_module", "not built"))
     assert cli.main(["ghost"]) == 2
     assert "verb 'ghost' is not in this build (pam_bringup.no_such_verb_module" in capsys.readouterr().err
+
+
+def test_package_without_executables_names_those_with_some(prefix, tmp_path, monkeypatch, capsys):
+    empty = make_prefix(tmp_path / "empty", "pam_empty", {})
+    monkeypatch.setenv("AMENT_PREFIX_PATH", f"{empty}{os.pathsep}{os.environ['AMENT_PREFIX_PATH']}")
+    for argv in (["pam_empty"], ["pam_empty", "anything"]):
+        assert run.main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1, err
+        assert "package 'pam_empty' has no executables; packages with executables:" in err
+        assert "pam_fake" in err and "pam_empty," not in err
+
+
+def test_help_after_the_executable_reaches_the_node(prefix, capfd):
+    """`pam run PKG EXE --help`: a node with SETTINGS prints its parameters (main_for)."""
+    node_script = Path(__file__).resolve().parents[1] / "settings_node.py"
+    exe = prefix / "lib" / "pam_fake" / "example"
+    exe.write_text(f"#!/bin/sh\nexec {sys.executable} {node_script} \"$@\"\n")
+    exe.chmod(0o755)
+    assert run.main(["pam_fake", "example", "--help"]) == 0
+    out = capfd.readouterr().out
+    assert "parameters of example" in out
+    assert "amplitude (float, live) = 0.01 m" in out and "Half the peak-to-peak excursion." in out

@@ -224,8 +224,20 @@ def _style(topic: str) -> dict:
 
 
 def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = "") -> Path:
+    """Write the three-panel PNG; return its path."""
+    import matplotlib.pyplot as plt
+
+    fig = run_figure(run, metrics, title)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=100)
+    plt.close(fig)
+    return out_path
+
+
+def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
     """
-    Write the three-panel PNG; return its path.
+    Return the report's matplotlib figure: contraction, pressure and error panels.
 
     t = 0 is the first reference sample (the tracker's start); the axis spans the
     reference, and the legends sit beside the panels, off the data.
@@ -275,11 +287,7 @@ def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = ""
     ax_e.set_xlim(0.0, max(t_end, 1e-3))
     fig.suptitle(f"{title + ': ' if title else ''}RMS error {metrics.rms_error * 1e3:.3f} mm, "
                  f"max |error| {metrics.max_error * 1e3:.3f} mm (after {metrics.settle:g} s)")
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=100)
-    plt.close(fig)
-    return out_path
+    return fig
 
 
 def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE,

@@ -269,11 +269,12 @@ def run_rig(specs: list[ChildSpec], record_dir: Path | None = None,
         for s, handler in previous.items():
             signal.signal(s, handler)
     shutdown = rig.safe_state_line()
-    if "driver" in rig.children:
+    driver = rig.children.get("driver")
+    if driver is not None and driver.spec.ready_text in driver.output():  # it had the port
         if any(text in shutdown for text in SAFE_STATE_FAILED) or \
                 (SAFE_STATE_SENT not in shutdown and codes.get("driver") not in (0, None)):
             print(f"pam rig: the driver did not confirm the safe state: "
-                  f"{shutdown or rig.children['driver'].last_error()}", file=sys.stderr,
+                  f"{shutdown or driver.last_error()}", file=sys.stderr,
                   flush=True)
             code = 1
         elif SAFE_STATE_SENT in shutdown:

@@ -1,0 +1,129 @@
+"""`pam rig` as a real process tree against the emulated PIC at 9600 baud."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from conftest import PAM
+from helpers import spin_until
+
+pytestmark = pytest.mark.integration
+
+LINE_RATE_9600 = 9600 / 170      # frames/s, pam_core.driver.codec.line_frame_rate(9600)
+
+
+def pam(*args, timeout: float = 90.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(PAM), *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def start_pic(ros_process, link, *ros_args):
+    pic = ros_process("pam_sim", "virtual_pic", "--ros-args", "-p", f"link:={link}",
+                      "-p", "baud:=9600.0", *ros_args)
+    assert pic.wait_for_output("ready at", 60), pic.output()
+    return pic
+
+
+def parameter(node: str, name: str) -> str:
+    deadline = time.monotonic() + 60
+    while True:
+        done = pam("param", "get", node, name, "--hide-type", "--timeout", "10")
+        if done.returncode == 0 or time.monotonic() > deadline:
+            assert done.returncode == 0, done.stderr
+            return done.stdout.strip()
+
+
+def test_rig_tracks_the_sine_and_stops_safely_on_ctrl_c(ros_process, rclpy_node, tmp_path):
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
+
+    link = tmp_path / "pic"
+    start_pic(ros_process, link)
+    rig = ros_process(argv=[PAM, "rig", "--port", link, "--baud", "9600", "--reference", "sine",
+                            "--record", tmp_path / "run"], name="rig")
+    assert rig.wait_for_output("[rig] running", 120), rig.output()
+    assert "[rig] note: the params files' tracker sensor_rate 500 is replaced" in rig.output()
+    assert float(parameter("/tracker", "sensor_rate")) == pytest.approx(LINE_RATE_9600)
+    assert float(parameter("/tracker", "latency")) == pytest.approx(0.0249, abs=1e-4)
+
+    reference, truth, setpoints = [], [], []
+    now = time.monotonic
+    rclpy_node.create_subscription(Float64, "/tracker/reference",
+                                   lambda m: reference.append((now(), m.data)), 10)
+    rclpy_node.create_subscription(JointState, "/sim/joint_states",
+                                   lambda m: truth.append((now(), m.position[0])), 10)
+    rclpy_node.create_subscription(FluidPressure, "/muscle/pressure_setpoint",
+                                   lambda m: setpoints.append(m.fluid_pressure), 10)
+    # past the tracker's lead-in, then 8 periods of the 1 Hz sine
+    assert spin_until(rclpy_node, lambda: len(reference) > 2 * LINE_RATE_9600, 120), rig.output()
+    reference.clear(), truth.clear(), setpoints.clear()
+    spin_until(rclpy_node, lambda: False, 8.0)
+    assert len(reference) > 100 and len(truth) > 100, (len(reference), len(truth))
+    t_ref, x_ref = np.array(reference).T
+    t_true, x_true = np.array(truth).T
+    inside = (t_ref > t_true[0]) & (t_ref < t_true[-1])
+    error = x_ref[inside] - np.interp(t_ref[inside], t_true, x_true)
+    rms = float(np.sqrt(np.mean(error ** 2)))
+    # A 500 Hz design on these 56 Hz samples tracked at ~12 mm RMS and saturated nearly
+    # always (issue 16); the link's own design is a fraction of a millimetre.
+    assert rms < 3e-3, f"RMS {rms * 1e3:.2f} mm"
+    saturated = np.mean([p <= 0.0 or p >= 6.0e5 for p in setpoints])
+    assert saturated < 0.2, f"{saturated:.0%} of the setpoints at a limit"
+
+    rig.signal(signal.SIGINT)
+    assert rig.popen.wait(120) == 0, rig.output()
+    out = rig.log_path.read_text()
+    assert out.index("[rig] stopping the tracker") < out.index("[rig] stopping the driver")
+    assert out.index("[rig] stopping the driver") < out.index("[rig] stopping the recorder")
+    assert "safe state V sent" in out and "[rig] stopped: the driver sent the safe state" in out
+    assert (tmp_path / "run" / "run.mcap").is_file() and (tmp_path / "run" / "driver.log").is_file()
+
+
+def test_rig_under_a_namespace_applies_rig_yaml_and_plain_keyed_files(ros_process, tmp_path):
+    link = tmp_path / "pic"
+    start_pic(ros_process, link, "-r", "__ns:=/left")
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("tracker:\n  ros__parameters:\n    amplitude: 0.008\n")
+    rig = ros_process(argv=[PAM, "rig", "--port", link, "--namespace", "left",
+                            "--params-file", mine], name="rig")
+    assert rig.wait_for_output("[rig] running", 120), rig.output()
+    assert float(parameter("/left/tracker", "amplitude")) == 0.008          # mine.yaml
+    assert float(parameter("/left/tracker", "sensor_rate")) == pytest.approx(LINE_RATE_9600)
+    assert parameter("/left/driver", "port") == str(link)
+    rig.signal(signal.SIGINT)
+    assert rig.popen.wait(120) == 0, rig.output()
+    assert "safe state V sent" in rig.log_path.read_text()
+
+
+def test_a_node_failing_at_start_is_its_error_line_and_exit_1(tmp_path):
+    port = tmp_path / "not-a-pic"
+    port.write_text("")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**/driver:\n  ros__parameters:\n    protocol: v9\n")
+    done = pam("rig", "--port", port, "--params-file", bad, timeout=180)
+    assert done.returncode == 1, done.stdout
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("pam rig: driver exited at start with code 2:") and "v9" in last, \
+        done.stderr
+    assert done.stderr.count("pam rig:") == 1, done.stderr
+    assert "[tracker]" not in done.stdout     # never started
+
+
+@pytest.mark.parametrize("argv, code, words", [
+    (["--port", "/dev/pam-no-such-port"], 1, "serial port /dev/pam-no-such-port does not exist"),
+    (["--port", "/dev/null", "--params-file", "/nonexistent.yaml"], 1,
+     "params file '/nonexistent.yaml' does not exist"),
+    (["--port", "/dev/null", "--namespace", "a b"], 2, "--namespace: not a node name"),
+    (["--port", "/dev/null", "--baud", "12.5"], 2, "--baud: must be a positive whole number"),
+])
+def test_bad_input_is_one_line_before_anything_starts(argv, code, words):
+    done = pam("rig", *argv)
+    assert done.returncode == code, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert words in lines[-1], done.stderr
+    assert code == 2 or len(lines) == 1, done.stderr    # usage errors show the usage first
+    assert "[driver]" not in done.stdout
