@@ -1,7 +1,6 @@
 """`pam demo`: process orchestration with a stand-in rig, and the real nodes once they exist."""
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import signal
@@ -86,25 +85,57 @@ def test_demo_stops_the_others_when_a_child_dies(tmp_path, capsys):
     assert leftover_processes(str(out)) == []
 
 
-NODES_EXIST = all(importlib.util.find_spec(m) is not None
-                  for m in ("pam_sim.sim_node", "pam_controller.tracker_node"))
-
-
-@pytest.mark.skipif(not NODES_EXIST, reason="pam_sim sim / pam_controller tracker not written yet")
 def test_real_demo(tmp_path):
     out = tmp_path / "real"
     result = subprocess.run([str(PAM), "demo", "--duration", "10", "--out", str(out)],
-                            capture_output=True, text=True, timeout=120)
-    if result.returncode != 0 and "no messages on /tracker/reference" in result.stderr:
-        # The demo did its part (ran, stopped, reported clearly); the tracker did not publish.
-        assert leftover_processes(str(out)) == []
-        pytest.skip("pam_controller tracker published no /tracker/reference during the demo: "
-                    + result.stderr.strip().splitlines()[-1])
+                            capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "tracking error" in result.stdout and (out / "report.png").exists()
     described = bag_info(out / "run.mcap")
     for topic in ("/tracker/reference", "/sim/joint_states", "/muscle/pressure_setpoint"):
         assert described.topic(topic) is not None and described.topic(topic).count > 0, topic
+    assert leftover_processes(str(out)) == []
+
+
+def test_demo_refuses_a_directory_holding_a_run(tmp_path, capsys):
+    out = tmp_path / "earlier"
+    out.mkdir()
+    (out / "run.mcap").write_bytes(b"an earlier run")
+    (out / "report.png").write_bytes(b"an earlier report")
+    assert demo.run_demo(5.0, out, children=[], progress=lambda text: None) == 1
+    captured = capsys.readouterr()
+    assert captured.err.strip() == (f"[demo] error: {out} already holds a run (run.mcap, "
+                                    "report.png); pass another --out or remove it")
+    assert "tracking error" not in captured.out and "RMS" not in captured.out
+    assert (out / "run.mcap").read_bytes() == b"an earlier run"
+
+
+def test_a_failed_recording_reports_no_figures_and_exits_1(tmp_path, capsys):
+    """The recorder cannot write (its output is a directory): no stale or partial figures."""
+    out = tmp_path / "demo-norec"
+    blocked = out / "blocked.mcap"
+    blocked.mkdir(parents=True)
+    children = [demo.ChildSpec("recorder", demo.pam_command(
+                    "run", "pam_bag", "recorder", "-o", str(blocked), "-a")),
+                demo.ChildSpec("fake_rig", [sys.executable, "-c", FAKE_RIG, str(out)])]
+    code = demo.run_demo(3.0, out, children=children, progress=lambda text: None,
+                         start_timeout=10.0)
+    captured = capsys.readouterr()
+    assert code == 1, captured.out + captured.err
+    assert "tracking error" not in captured.out and not (out / "report.png").exists()
+    assert "recorder" in captured.err
+    assert leftover_processes(str(out)) == []
+
+
+def test_demo_under_a_namespace_records_and_reports_that_rig(tmp_path):
+    out = tmp_path / "ns"
+    result = subprocess.run([str(PAM), "demo", "--duration", "6", "--out", str(out),
+                             "--namespace", "left"], capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    described = bag_info(out / "run.mcap")
+    assert described.topic("/left/tracker/reference").count > 0
+    assert described.topic("/tracker/reference") is None
+    assert "tracking error" in result.stdout
     assert leftover_processes(str(out)) == []
 
 
