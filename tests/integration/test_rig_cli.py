@@ -127,3 +127,37 @@ def test_bad_input_is_one_line_before_anything_starts(argv, code, words):
     assert words in lines[-1], done.stderr
     assert code == 2 or len(lines) == 1, done.stderr    # usage errors show the usage first
     assert "[driver]" not in done.stdout
+
+
+def test_the_valve_is_vented_even_if_pam_rig_is_killed(ros_process, rclpy_node, tmp_path):
+    """SIGKILL on `pam rig`: its children get SIGINT (parent-death signal) and the driver,
+    whose output is a file and not a pipe to the dead supervisor, still sends V."""
+    import os
+
+    import psutil
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    link = tmp_path / "pic"
+    start_pic(ros_process, link)
+    taps = []
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name.startswith("virtual_pic"):
+                taps.extend(int(kv.value) for kv in status.values if kv.key == "tap")
+    rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    rig = ros_process(argv=[PAM, "rig", "--port", link, "--reference", "sine"], name="rig")
+    assert rig.wait_for_output("[rig] running", 120), rig.output()
+    assert spin_until(rclpy_node, lambda: taps and taps[-1] > 0, 60), taps[-5:]
+    os.kill(rig.pid, signal.SIGKILL)
+    taps.clear()
+    assert spin_until(rclpy_node, lambda: len(taps) >= 2 and taps[-1] == 0, 60), taps[-5:]
+
+    def nodes_left():
+        return [p for p in psutil.process_iter(["cmdline"])
+                if any(str(link) in part for part in p.info["cmdline"] or [])
+                and "virtual_pic" not in " ".join(p.info["cmdline"])]
+    deadline = time.monotonic() + 30
+    while nodes_left() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert nodes_left() == []

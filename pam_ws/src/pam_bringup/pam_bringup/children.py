@@ -1,9 +1,9 @@
 """
 Child processes of `pam demo` and `pam rig`: each in its own process group, stopped in order.
 
-A child's output goes to a log file, or line by line through a callback (``pam
-rig`` prints it prefixed with the child's name), and is kept for
-:meth:`Child.wait_for_output`. Each child is started with SIGINT as its
+A child's output goes to a file (its log, or an anonymous one) that
+:meth:`Child.wait_for_output` reads and a callback can follow line by line (``pam
+rig`` prints it prefixed with the child's name). Each child is started with SIGINT as its
 parent-death signal: if the supervisor dies, ``pam run`` gets SIGINT and stops
 the node cleanly (the driver still ramps the valve to its safe state).
 """
@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -52,14 +53,19 @@ def _interrupt_on_parent_death() -> None:
 
 class Child:
     """
-    One started child: its own process group, its output kept.
+    One started child: its own process group, its output in a file.
+
+    The output goes to a file, never a pipe: if the supervisor dies, a child writing to
+    a pipe would fail (EPIPE) in the middle of its shutdown, and the driver's ramp to the
+    safe state with it.
 
     Parameters
     ----------
     spec : ChildSpec
         What to run.
     log_path : Path, optional
-        File that receives the child's output (stdout and stderr).
+        File that receives the child's output (stdout and stderr); without it, an
+        anonymous temporary file.
     on_line : callable, optional
         Called with each output line (without its newline) as it comes.
 
@@ -69,31 +75,33 @@ class Child:
                  on_line: Callable[[str], None] | None = None):
         self.spec = spec
         self.log_path = log_path
-        self._log = open(log_path, "wb") if log_path is not None else None
-        self._lines: list[str] = []
-        self._lock = threading.Lock()
+        self._out = open(log_path, "w+b") if log_path is not None else tempfile.TemporaryFile()
         self._on_line = on_line
-        piped = on_line is not None or self._log is None
         self.popen = subprocess.Popen(
-            spec.argv, stdout=subprocess.PIPE if piped else self._log,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            spec.argv, stdout=self._out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             preexec_fn=_interrupt_on_parent_death)
         self._reader = None
-        if piped:
-            self._reader = threading.Thread(target=self._read, name=f"{spec.name}-output",
+        if on_line is not None:
+            self._reader = threading.Thread(target=self._follow, name=f"{spec.name}-output",
                                             daemon=True)
             self._reader.start()
 
-    def _read(self) -> None:
-        for raw in iter(self.popen.stdout.readline, b""):
-            if self._log is not None:
-                self._log.write(raw)
-                self._log.flush()
-            line = raw.decode(errors="replace").rstrip("\n")
-            with self._lock:
-                self._lines.append(line)
-            if self._on_line is not None:
-                self._on_line(line)
+    def _follow(self) -> None:
+        """Pass each new line of the output file to ``on_line`` until the child has exited."""
+        offset, partial = 0, b""
+        while True:
+            exited = not self.alive()
+            data = os.pread(self._out.fileno(), 1 << 16, offset)
+            offset += len(data)
+            *lines, partial = (partial + data).split(b"\n")
+            for line in lines:
+                self._on_line(line.decode(errors="replace"))
+            if not data:
+                if exited:
+                    if partial:
+                        self._on_line(partial.decode(errors="replace"))
+                    return
+                time.sleep(0.05)
 
     def alive(self) -> bool:
         """Whether the child is still running."""
@@ -101,11 +109,8 @@ class Child:
 
     def output(self) -> str:
         """Return everything the child has printed so far."""
-        if self._reader is None:
-            self._log.flush()
-            return self.log_path.read_text(errors="replace")
-        with self._lock:
-            return "\n".join(self._lines)
+        fd = self._out.fileno()
+        return os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace")
 
     def tail(self, lines: int = 15) -> str:
         """Return the last ``lines`` lines of its output."""
@@ -153,6 +158,4 @@ class Child:
                 self.popen.wait(5)
         self.signal(signal.SIGKILL)  # anything the child left behind in its group
         self._drain()
-        if self._log is not None:
-            self._log.close()
         return self.popen.returncode

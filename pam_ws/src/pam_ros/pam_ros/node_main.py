@@ -117,7 +117,11 @@ def spin_until_shutdown(executor) -> None:
 def ignore_further_stop_signals(name: str) -> None:
     """From now on SIGINT/SIGTERM only say that the node is already stopping."""
     def already_stopping(signum, _frame):
-        print(f"[{name}] {signal.Signals(signum).name}: already stopping", file=sys.stderr, flush=True)
+        try:
+            print(f"[{name}] {signal.Signals(signum).name}: already stopping", file=sys.stderr,
+                  flush=True)
+        except OSError:  # stderr gone (a closed pipe): raising here would abort the shutdown
+            pass
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, already_stopping)
