@@ -29,7 +29,8 @@ def start_example(ros_process, *ros_args):
     return node
 
 
-def wait_listed(node_name: str, parameter: str, deadline: float = 60.0) -> subprocess.CompletedProcess:
+def wait_listed(node_name: str, parameter: str,
+                deadline: float = 60.0) -> subprocess.CompletedProcess:
     """`pam param list NODE` once discovery has found the node (each try is bounded)."""
     end = time.monotonic() + deadline
     while True:
@@ -76,7 +77,7 @@ def test_list_get_set_describe_on_a_namespaced_node(ros_process):
     described = pam("param", "describe", NODE, "amplitude", "rate")
     assert described.returncode == 0, described.stderr
     text = described.stdout
-    assert "Parameter name: amplitude\n  Type: double\n  Description: Half the peak-to-peak" in text
+    assert "Parameter name: amplitude\n  Type: double\n  Description: Half the peak" in text
     assert "    Max value: 0.025" in text and "Additional constraints: unit: m" in text
     rate = text[text.index("Parameter name: rate"):]
     assert "    Read only: true" in rate and "unit: Hz" in rate

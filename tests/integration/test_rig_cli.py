@@ -80,7 +80,8 @@ def test_rig_tracks_the_sine_and_stops_safely_on_ctrl_c(ros_process, rclpy_node,
     assert out.index("[rig] stopping the tracker") < out.index("[rig] stopping the driver")
     assert out.index("[rig] stopping the driver") < out.index("[rig] stopping the recorder")
     assert "safe state V sent" in out and "[rig] stopped: the driver sent the safe state" in out
-    assert (tmp_path / "run" / "run.mcap").is_file() and (tmp_path / "run" / "driver.log").is_file()
+    assert (tmp_path / "run" / "run.mcap").is_file()
+    assert (tmp_path / "run" / "driver.log").is_file()
 
 
 def test_rig_under_a_namespace_applies_rig_yaml_and_plain_keyed_files(ros_process, tmp_path):

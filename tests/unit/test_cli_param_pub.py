@@ -72,8 +72,9 @@ def test_unknown_parameter_names_the_closest():
         "node /tracker: unknown parameter 'sensr_rate' (did you mean 'sensor_rate'?)"
 
 
-@pytest.mark.parametrize("text, name", [("tracker", "/tracker"), ("/left/tracker", "/left/tracker"),
-                                        ("left/tracker", "/left/tracker"), ("/sim/", "/sim")])
+@pytest.mark.parametrize("text, name", [
+    ("tracker", "/tracker"), ("/left/tracker", "/left/tracker"),
+    ("left/tracker", "/left/tracker"), ("/sim/", "/sim")])
 def test_node_names_are_absolute(text, name):
     assert absolute_node_name(text) == name
 
