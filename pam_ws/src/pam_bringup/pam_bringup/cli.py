@@ -1,11 +1,14 @@
 """`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
 
 Each verb lives in its own module with a ``main(argv) -> int``; modules are
-imported only when their verb runs, so `pam thesis` never loads rclpy.
+imported only when their verb runs, so `pam thesis` never loads rclpy. A closed
+output pipe (`pam ... | head`) ends any verb quietly, exit code 141 (128 + SIGPIPE).
 """
 from __future__ import annotations
 
 import importlib
+import os
+import signal
 import sys
 
 VERBS = {
@@ -45,7 +48,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pam: verb {verb!r} is not in this build ({module_name} is not installed; "
               "run `make setup`)", file=sys.stderr)
         return 2
-    return int(module.main(rest) or 0)
+    try:
+        code = int(module.main(rest) or 0)
+        sys.stdout.flush()  # here, not at exit: a pipe closed early fails inside the try
+    except BrokenPipeError:
+        # The reader went away (`pam bag info x.mcap | head`): stop quietly, with the code of a
+        # tool killed by SIGPIPE; stdout goes to /dev/null so the flush at exit cannot fail again.
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a file descriptor (embedded, tests)
+            pass
+        return 128 + signal.SIGPIPE
+    return code
 
 
 if __name__ == "__main__":
