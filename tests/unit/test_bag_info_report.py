@@ -30,8 +30,12 @@ def test_info_on_a_truncated_file_says_so(tmp_path, capsys):
     cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])
     described = info.bag_info(cut)
     assert not described.has_summary and 0 < described.message_count < 1000
-    assert info.main([str(cut)]) == 0
-    assert "file ends early" in capsys.readouterr().out
+    # Described (what is readable), and said to be incomplete in one line, exit 1.
+    assert info.main([str(cut)]) == 1
+    captured = capsys.readouterr()
+    assert "file ends early: cut short at byte" in captured.out
+    assert f"Messages:          {described.message_count}" in captured.out
+    assert captured.err == f"pam bag info: {cut}: incomplete: {described.note}\n"
     assert info.main([str(tmp_path / "absent.mcap")]) == 1
     assert "no such file" in capsys.readouterr().err
 
@@ -99,12 +103,21 @@ def test_play_schedule_and_options():
 
 
 def test_record_arguments_are_checked(capsys):
-    args = record.parse_args(["-o", "x.mcap", "-a", "--max-duration", "60"])
-    assert args.all and args.max_duration == 60
-    for bad in (["-o", "x.mcap"], ["-o", "x.mcap", "-a", "/t"], ["-a"], ["-o", "x.mcap", "-a", "--max-size", "-1"],
-                ["-o", "x.mcap", "/t", "--flush-period", "0"]):
+    args = record.parse_args(["-o", "runs/x", "-a", "--max-bag-duration", "60"])
+    assert args.all and args.max_bag_duration == 60 and not record.is_single_file(args.output)
+    args = record.parse_args(["-o", "runs/x", "/t", "-d", "2.5", "-b", "1024"])
+    assert (args.max_bag_duration, args.max_bag_size) == (2.5, 1024)
+    assert record.is_single_file(record.parse_args(["-o", "x.mcap", "-a"]).output)
+    for bad in (["-o", "x.mcap"], ["-o", "x.mcap", "-a", "/t"], ["-a"],
+                ["-o", "x", "-a", "--max-bag-size", "-1"],
+                ["-o", "x.mcap", "/t", "--flush-period", "0"], ["-o", "x", "-a", "-b", "1000"],
+                ["-o", "x", "-a", "-d", "nan"], ["-o", "x", "-a", "-d", "inf"]):
         with pytest.raises(SystemExit):
             record.parse_args(bad)
+    # Splitting writes a bag directory: a .mcap output with a split option is refused, saying so.
+    with pytest.raises(SystemExit):
+        record.parse_args(["-o", "run.mcap", "-a", "-d", "2"])
+    assert "give -o a directory name (e.g. -o run)" in capsys.readouterr().err
     selection = record.TopicSelection(["t", "/u"], record_all=False)
     assert selection.wants("/t") and selection.wants("/u") and not selection.wants("/v")
     everything = record.TopicSelection([], record_all=True)

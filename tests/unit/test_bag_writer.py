@@ -1,4 +1,5 @@
-"""pam_bag.writer and pam_bag.reading: profile, timed chunks, splitting, errors, truncated files."""
+"""pam_bag.writer and pam_bag.reading: profile, timed chunks, errors, truncated files (bag
+directories and splitting: test_bag_directory.py)."""
 from __future__ import annotations
 
 import errno
@@ -18,7 +19,7 @@ from std_msgs.msg import Float64
 
 from pam_bag.reading import BagError, BagStream
 from pam_bag.synthetic import channel_spec, write_run
-from pam_bag.writer import BagWriteError, BagWriter, SplitPolicy
+from pam_bag.writer import BagWriteError, BagWriter
 
 
 class FakeClock:
@@ -113,27 +114,6 @@ def test_chunks_reach_the_disk_on_time_without_close(tmp_path):
     assert stream.truncated  # no summary yet
     writer.close()
     assert len(decoded(path)) == 150
-
-
-def test_split_by_duration_gives_complete_numbered_files(tmp_path):
-    path = tmp_path / "run.mcap"
-    writer = BagWriter(path, split=SplitPolicy(max_duration=0.1))
-    writer.add_channel(channel_spec("/x", "std_msgs/msg/Float64"))
-    write_floats(writer, 0, 250)  # 1 ms apart: 0.25 s
-    writer.close()
-    assert [p.name for p in writer.paths] == ["run_0.mcap", "run_1.mcap", "run_2.mcap"]
-    counts = [len(decoded(p)) for p in writer.paths]
-    assert counts == [100, 100, 50]
-    assert not path.exists()
-
-
-def test_split_by_size(tmp_path):
-    writer = BagWriter(tmp_path / "big.mcap", split=SplitPolicy(max_size=3000), chunk_size=1000)
-    writer.add_channel(channel_spec("/x", "std_msgs/msg/Float64"))
-    write_floats(writer, 0, 2000)
-    writer.close()
-    assert len(writer.paths) > 1
-    assert sum(len(decoded(p)) for p in writer.paths) == 2000
 
 
 def test_refuses_to_overwrite_and_reports_unwritable_paths(tmp_path):

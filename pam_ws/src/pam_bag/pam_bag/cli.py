@@ -5,9 +5,9 @@ import importlib
 import sys
 
 SUBVERBS = {
-    "record": ("pam_bag.record", "record topics to an MCAP file"),
-    "play": ("pam_bag.play", "publish an MCAP file with its recorded timing"),
-    "info": ("pam_bag.info", "topics, types, counts, duration of an MCAP file"),
+    "record": ("pam_bag.record", "record topics to an MCAP file or a bag directory (split)"),
+    "play": ("pam_bag.play", "publish an MCAP file or a bag directory with its recorded timing"),
+    "info": ("pam_bag.info", "topics, types, counts, duration of an MCAP file or a bag directory"),
 }
 
 

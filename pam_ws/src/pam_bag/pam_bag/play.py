@@ -1,5 +1,8 @@
-"""`pam bag play FILE.mcap` and the `player` executable: publish a recording with its timing.
+"""`pam bag play BAG` and the `player` executable: publish a recording with its timing.
 
+BAG is an .mcap file or a rosbag2 bag directory, whose data files play one after
+the other in the order metadata.yaml lists them (the order they were written), on
+one time line: ``--start-offset``, ``--topics`` and ``--loop`` apply to the whole bag.
 Messages are published as the raw CDR bytes stored in the file (rclpy's
 ``Publisher.publish`` accepts ``bytes``), in file order, each at
 ``(log_time - start) / rate`` after playback starts. A message whose log_time
@@ -27,8 +30,9 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from pam_bag.metadata import resolve_bag
 from pam_bag.qos import profiles_from_yaml, publisher_profile
-from pam_bag.reading import BagError, BagStream, RawMessage
+from pam_bag.reading import BagError, BagStream, file_channels
 from pam_ros.introspection import message_class
 from pam_ros.messages import stamp_from_ns
 
@@ -51,22 +55,26 @@ def schedule_offset(log_time: int, start_time: int, rate: float) -> float:
     return max(0.0, (log_time - start_time) / 1e9 / rate)
 
 
-def first_log_time(path) -> int | None:
-    """Log time of the first message in file order (None if there is none)."""
-    for message in BagStream(path):
-        return message.log_time
+def first_log_time(files) -> int | None:
+    """Log time of the first message in file order over ``files`` (None if there is none)."""
+    for path in files:
+        for message in BagStream(path):
+            return message.log_time
     return None
 
 
 class Player:
-    """Publishes the messages of one file on the node's publishers, with the recorded timing."""
+    """Publishes the messages of a bag (one file, or a bag directory's files in order) on the
+    node's publishers, with the recorded timing."""
 
     def __init__(self, node: Node, path, options: PlayOptions, log=print):
         self.node = node
         self.path = path
+        self.files = resolve_bag(path).files
         self.options = options
         self.log = log
-        self._publishers: dict[int, object] = {}   # channel id -> publisher (None: skipped)
+        # (topic, type) -> publisher (None: skipped); channel ids differ from file to file
+        self._publishers: dict[tuple[str, str], object] = {}
         self._stop = threading.Event()
         self._clock_pub = None
         self.published = 0
@@ -75,17 +83,17 @@ class Player:
     def stop(self) -> None:
         self._stop.set()
 
-    def _publisher_for(self, message: RawMessage):
-        channel = message.channel
-        if channel.id in self._publishers:
-            return self._publishers[channel.id]
+    def _publisher_for(self, channel, type_name: str):
+        key = (channel.topic, type_name)
+        if key in self._publishers:
+            return self._publishers[key]
         publisher = None
         if channel.message_encoding != "cdr":
             self.log(f"[player] warning: skipping {channel.topic}: message encoding "
                      f"{channel.message_encoding!r} is not cdr")
         else:
             try:
-                msg_type = message_class(message.type_name)
+                msg_type = message_class(type_name)
             except LookupError as exc:
                 self.log(f"[player] warning: skipping {channel.topic}: {exc}")
             else:
@@ -95,14 +103,22 @@ class Player:
                     self.log(f"[player] warning: {channel.topic}: {exc}; using the default QoS")
                     recorded = []
                 publisher = self.node.create_publisher(msg_type, channel.topic, publisher_profile(recorded))
-        self._publishers[channel.id] = publisher
+        self._publishers[key] = publisher
         return publisher
 
     def prepare(self) -> None:
-        """Create every publisher the file needs (one pass over it)."""
+        """Create every publisher the bag needs (from each file's summary, or one pass over it)."""
         selected = set(self.options.topics) or None
-        for message in BagStream(self.path, topics=selected):
-            self._publisher_for(message)
+        for path in self.files:
+            try:
+                channels = file_channels(path)
+            except BagError:
+                if len(self.files) == 1:
+                    raise
+                continue  # an unreadable file of a bag: play_once says so and skips it
+            for channel, schema in channels:
+                if selected is None or channel.topic in selected:
+                    self._publisher_for(channel, schema.name if schema else "")
         if self.options.clock_hz > 0 and self._clock_pub is None:
             from rosgraph_msgs.msg import Clock
             self._clock_type = Clock
@@ -138,36 +154,48 @@ class Player:
             time.sleep(0.02)
 
     def play_once(self) -> int:
-        """One pass over the file; returns how many messages were published."""
+        """One pass over the bag; returns how many messages were published."""
         options = self.options
         selected = set(options.topics) or None
-        stream = BagStream(self.path, topics=selected)
-        first = first_log_time(self.path) if options.start_offset > 0 else None
+        first = first_log_time(self.files) if options.start_offset > 0 else None
         start_time = None if first is None else first + int(options.start_offset * 1e9)
         wall_start = None
         next_clock = 0.0
         published = 0
-        for message in stream:
+        for path in self.files:
             if self._stop.is_set():
                 break
-            if start_time is None:
-                start_time = message.log_time
-            if message.log_time < start_time:
+            stream = BagStream(path, topics=selected)
+            try:
+                for message in stream:
+                    if self._stop.is_set():
+                        break
+                    if start_time is None:
+                        start_time = message.log_time
+                    if message.log_time < start_time:
+                        continue
+                    publisher = self._publisher_for(message.channel, message.type_name)
+                    if publisher is None:
+                        continue
+                    if wall_start is None:
+                        wall_start = time.monotonic()
+                    due = wall_start + schedule_offset(message.log_time, start_time, options.rate)
+                    next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
+                    if self._stop.is_set():
+                        break
+                    publisher.publish(message.data)
+                    published += 1
+            except BagError as exc:
+                if len(self.files) == 1:
+                    raise
+                # One unreadable file of a bag (created just before a kill): play the others.
+                self.truncated = True
+                self.log(f"[player] warning: {exc}; skipped")
                 continue
-            publisher = self._publisher_for(message)
-            if publisher is None:
-                continue
-            if wall_start is None:
-                wall_start = time.monotonic()
-            due = wall_start + schedule_offset(message.log_time, start_time, options.rate)
-            next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
-            if self._stop.is_set():
-                break
-            publisher.publish(message.data)
-            published += 1
-        self.truncated = self.truncated or stream.truncated
-        if stream.truncated:
-            self.log(f"[player] {self.path}: file ends early ({stream.error}); played what was readable")
+            self.truncated = self.truncated or stream.truncated
+            if stream.truncated:
+                self.log(f"[player] {path}: file ends early ({stream.error}); "
+                         "played what was readable")
         self.published += published
         return published
 
@@ -215,8 +243,9 @@ class Player:
 
 
 def build_parser(prog: str = "pam bag play") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=prog, description="Publish an MCAP recording with its timing.")
-    parser.add_argument("file", help="the .mcap file")
+    parser = argparse.ArgumentParser(prog=prog, description="Publish a recording (an .mcap file "
+                                     "or a rosbag2 bag directory) with its timing.")
+    parser.add_argument("bag", metavar="BAG", help="an .mcap file or a rosbag2 bag directory")
     parser.add_argument("-r", "--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("-l", "--loop", action="store_true", help="play again and again")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
@@ -240,13 +269,13 @@ def parse_options(argv: list[str], prog: str = "pam bag play") -> tuple[str, Pla
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must not be negative")
     topics = tuple(t if t.startswith("/") else "/" + t for t in args.topics)
-    return args.file, PlayOptions(rate=args.rate, loop=args.loop, start_offset=args.start_offset,
+    return args.bag, PlayOptions(rate=args.rate, loop=args.loop, start_offset=args.start_offset,
                                   topics=topics, clock_hz=args.clock, delay=args.delay,
                                   match_timeout=args.match_timeout)
 
 
 def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
-    """Play a file; 0 when played, 1 when the file cannot be read, 130 when interrupted."""
+    """Play a bag; 0 when played, 1 when the bag cannot be read, 130 when interrupted."""
     if argv is None:
         argv = sys.argv[1:]
     ros_args = []
@@ -255,13 +284,21 @@ def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
         argv, ros_args = argv[:cut], argv[cut:]
     path, options = parse_options(argv, prog)
     try:
-        BagStream(path)  # a missing file fails here, before DDS starts
+        files = resolve_bag(path).files  # a missing or non-MCAP bag fails here, before DDS starts
+        if len(files) == 1:
+            next(iter(BagStream(files[0])), None)
     except BagError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 1
     rclpy.init(args=["pam_bag_player", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = Node("pam_bag_player")
-    player = Player(node, path, options, log=lambda s: print(s, flush=True))
+    try:
+        player = Player(node, path, options, log=lambda s: print(s, flush=True))
+    except BagError as exc:  # the bag changed since the check above
+        print(f"{prog}: {exc}", file=sys.stderr)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 1
     interrupted = threading.Event()
 
     def on_signal(_signum, _frame):

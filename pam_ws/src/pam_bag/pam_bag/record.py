@@ -1,4 +1,8 @@
-"""`pam bag record -o FILE.mcap (-a | TOPIC...)` and the `recorder` executable.
+"""`pam bag record -o BAG (-a | TOPIC...)` and the `recorder` executable.
+
+BAG is ``FILE.mcap`` (one MCAP file) or any other name, a rosbag2 bag directory
+(``metadata.yaml`` + ``NAME_0.mcap``, ...) that ``--max-bag-duration`` /
+``--max-bag-size`` (``-d`` / ``-b``, as ``ros2 bag record``) split as it goes.
 
 How it keeps up (6 topics at 1 kHz on a shared 2-core machine): subscriptions
 are raw (``raw=True``), so CDR bytes go to the file without deserialising, and
@@ -22,11 +26,13 @@ appear later are recorded from when they are seen.
 from __future__ import annotations
 
 import argparse
+import math
 import queue
 import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
@@ -34,7 +40,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from pam_bag.qos import offered_qos_yaml, subscription_profile
 from pam_bag.schema import DefinitionNotFound, message_definition
-from pam_bag.writer import BagWriteError, BagWriter, ChannelSpec, SplitPolicy
+from pam_bag.writer import (MIN_SPLIT_SIZE, BagDirectoryWriter, BagWriteError, BagWriter,
+                            ChannelSpec, SplitPolicy)
 from pam_ros.introspection import message_class
 
 # rclpy's wait set: the public executors only call back one message at a time.
@@ -43,6 +50,13 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 WAIT_TIMEOUT_NS = 50_000_000  # the take loop checks for stop and discovery this often
 # 50 ms of messages at 1 kHz is 50 of the default queue depth of 1000.
 DEFAULT_BATCH_PERIOD = 0.05
+# A named topic with no publisher after this long is reported: Fast DDS re-announces
+# participants every 3 s, so a publisher that exists is seen by then.
+MISSING_TOPIC_WAIT = 3.5
+
+
+def warn_stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def hidden_topic(topic: str) -> bool:
@@ -74,7 +88,7 @@ class Recorder:
     def __init__(self, node: Node, writer: BagWriter, selection: TopicSelection,
                  queue_depth: int = 1000, discovery_period: float = 0.5,
                  batch_period: float = DEFAULT_BATCH_PERIOD,
-                 log=print):
+                 log=print, warn=warn_stderr, missing_topic_wait: float = MISSING_TOPIC_WAIT):
         self.node = node
         self.writer = writer
         self.selection = selection
@@ -82,8 +96,11 @@ class Recorder:
         self.discovery_period = discovery_period
         self.batch_period = batch_period
         self.log = log
+        self.warn = warn
+        self.missing_topic_wait = missing_topic_wait
         self._subs = []            # (subscription, topic)
         self._skipped: set[str] = set()
+        self._reported_missing: set[str] = set()
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self.error: BagWriteError | None = None
@@ -105,12 +122,13 @@ class Recorder:
     def _subscribe(self, topic: str, types: list[str]) -> bool:
         type_name = types[0]
         if len(types) > 1:
-            self.log(f"[recorder] warning: {topic} has several types {types}; recording {type_name}")
+            self.warn(f"[recorder] warning: {topic} has several types {types}; "
+                      f"recording {type_name}")
         try:
             msg_type = message_class(type_name)
             definition = message_definition(type_name)
         except (LookupError, DefinitionNotFound) as exc:
-            self.log(f"[recorder] warning: skipping {topic}: {exc}")
+            self.warn(f"[recorder] warning: skipping {topic}: {exc}")
             self._skipped.add(topic)
             return False
         publishers = self.node.get_publishers_info_by_topic(topic)
@@ -129,13 +147,34 @@ class Recorder:
     def topics(self) -> list[str]:
         return [topic for _, topic in self._subs]
 
+    def missing(self) -> list[str]:
+        """Named topics not (yet) recorded: no publisher seen, or gone before it could be."""
+        recorded = set(self.topics)
+        return sorted(t for t in self.selection.topics
+                      if t not in recorded and t not in self._skipped)
+
+    def report_missing(self, waited: float, final: bool = False) -> None:
+        """Warn once about each named topic that has not appeared."""
+        for topic in self.missing():
+            if topic in self._reported_missing:
+                continue
+            self._reported_missing.add(topic)
+            if final:
+                self.warn(f"[recorder] warning: {topic}: no publisher seen in the {waited:.1f} s "
+                          "recorded; nothing recorded for it")
+            else:
+                self.warn(f"[recorder] warning: {topic}: no publisher seen after {waited:.1f} s; "
+                          "still recording, it is recorded if it appears")
+
     # -- take loop -----------------------------------------------------------------------
     def run(self, stop_after: float = 0.0) -> None:
         """Record until ``stop()``, a write error, or ``stop_after`` seconds (0: no limit)."""
         self._writer_thread.start()
         context = self.node.context
-        deadline = time.monotonic() + stop_after if stop_after > 0 else None
+        started = time.monotonic()
+        deadline = started + stop_after if stop_after > 0 else None
         next_discovery = 0.0
+        missing_checked = self.selection.record_all
         wait_set, wait_subs = None, []
         try:
             while not self._stop.is_set() and context.ok():
@@ -145,6 +184,9 @@ class Recorder:
                 if now >= next_discovery:
                     self.discover()
                     next_discovery = now + self.discovery_period
+                    if not missing_checked and now - started >= self.missing_topic_wait:
+                        missing_checked = True
+                        self.report_missing(now - started)
                 if len(wait_subs) != len(self._subs):
                     wait_subs = [sub for sub, _ in self._subs]
                     wait_set = _rclpy.WaitSet(len(wait_subs), 0, 0, 0, 0, 0, context.handle) if wait_subs else None
@@ -167,6 +209,8 @@ class Recorder:
             self._stop.set()
             self._queue.put(None)
             self._writer_thread.join()
+            if not self.selection.record_all:
+                self.report_missing(time.monotonic() - started, final=True)
 
     def _drain(self, subs) -> None:
         """Take what every subscription holds; queue it as ``[(topic, [(data, info), ...]), ...]``.
@@ -224,16 +268,36 @@ def human_size(size: int) -> str:
     return f"{size} B"  # pragma: no cover
 
 
+def is_single_file(output: str) -> bool:
+    """``-o FILE.mcap`` records one file; any other name is a bag directory."""
+    return Path(output).suffix == ".mcap"
+
+
+def describe_split(split: SplitPolicy) -> str:
+    parts = []
+    if split.max_duration > 0:
+        parts.append(f"every {split.max_duration:g} s")
+    if split.max_size > 0:
+        parts.append(f"at {human_size(split.max_size)}")
+    return "split " + " or ".join(parts) if parts else "one data file"
+
+
 def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=prog, description="Record topics to an MCAP file "
-                                     "(rosbag2 'ros2' profile); SIGINT/SIGTERM finish the file cleanly.")
+    parser = argparse.ArgumentParser(prog=prog, description="Record topics to an MCAP file or a "
+                                     "rosbag2 bag directory ('ros2' profile); SIGINT/SIGTERM "
+                                     "finish it cleanly.")
     parser.add_argument("topics", nargs="*", help="topics to record")
     parser.add_argument("-a", "--all", action="store_true", help="record every visible topic, also new ones")
-    parser.add_argument("-o", "--output", required=True, help="output file, e.g. run.mcap")
-    parser.add_argument("--max-duration", type=float, default=0.0, metavar="S",
-                        help="split after S seconds of messages: FILE_0.mcap, FILE_1.mcap, ...")
-    parser.add_argument("--max-size", type=int, default=0, metavar="BYTES",
-                        help="split when a file reaches BYTES (at a chunk boundary)")
+    parser.add_argument("-o", "--output", required=True, metavar="BAG",
+                        help="FILE.mcap: one MCAP file; any other name: a rosbag2 bag directory "
+                             "(metadata.yaml + NAME_0.mcap, NAME_1.mcap, ...)")
+    parser.add_argument("-d", "--max-bag-duration", type=float, default=0.0, metavar="S",
+                        help="bag directory: start the next file after S s of messages "
+                             "(default 0: never)")
+    parser.add_argument("-b", "--max-bag-size", type=int, default=0, metavar="BYTES",
+                        help="bag directory: start the next file once one reaches BYTES, "
+                             f"checked at chunk boundaries (at least {MIN_SPLIT_SIZE}; "
+                             "default 0: never)")
     parser.add_argument("--flush-period", type=float, default=0.5, metavar="S",
                         help="close a chunk at least every S s: what a SIGKILL can lose (default 0.5)")
     parser.add_argument("--chunk-size", type=int, default=1 << 20, help="chunk size, bytes (default 1 MiB)")
@@ -255,13 +319,31 @@ def parse_args(argv: list[str], prog: str = "pam bag record") -> argparse.Namesp
         parser.error("name topics to record, or -a for all")
     if args.all and args.topics:
         parser.error("-a records every topic: name no topics with it")
-    for name in ("max_duration", "max_size", "duration", "batch_period"):
-        if getattr(args, name) < 0:
-            parser.error(f"--{name.replace('_', '-')} must not be negative")
+    for name in ("max_bag_duration", "max_bag_size", "duration", "batch_period"):
+        value = getattr(args, name)
+        if not (value >= 0 and math.isfinite(value)):
+            parser.error(f"--{name.replace('_', '-')} must be a finite number >= 0")
     for name in ("flush_period", "chunk_size", "queue_depth", "discovery_period"):
-        if getattr(args, name) <= 0:
+        if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive")
+    if 0 < args.max_bag_size < MIN_SPLIT_SIZE:
+        parser.error(f"--max-bag-size must be 0 (no split) or at least {MIN_SPLIT_SIZE} bytes")
+    if (args.max_bag_duration > 0 or args.max_bag_size > 0) and is_single_file(args.output):
+        parser.error("--max-bag-duration / --max-bag-size split a bag directory: give -o a "
+                     f"directory name (e.g. -o {Path(args.output).with_suffix('')}), "
+                     "not a .mcap file")
     return args
+
+
+def open_writer(args) -> BagWriter:
+    """The writer ``-o`` asks for. Raises BagWriteError when it cannot start."""
+    options = {"chunk_size": args.chunk_size, "flush_period": args.flush_period}
+    if is_single_file(args.output):
+        return BagWriter(args.output, **options)
+    split = SplitPolicy(max_duration=args.max_bag_duration, max_size=args.max_bag_size)
+    def on_new_file(path):
+        print(f"[recorder] split: now writing {path}", flush=True)
+    return BagDirectoryWriter(args.output, split=split, on_new_file=on_new_file, **options)
 
 
 def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
@@ -273,9 +355,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
         cut = argv.index("--ros-args")
         argv, ros_args = argv[:cut], argv[cut:]
     args = parse_args(argv, prog)
-    split = SplitPolicy(max_duration=args.max_duration, max_size=args.max_size)
     try:
-        writer = BagWriter(args.output, split=split, chunk_size=args.chunk_size, flush_period=args.flush_period)
+        writer = open_writer(args)
     except BagWriteError as exc:
         print(f"{prog}: cannot record: {exc}", file=sys.stderr)
         return 1
@@ -283,10 +364,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
     try:
         rclpy.init(args=["pam_bag_recorder", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
         node = Node("pam_bag_recorder")
-    except Exception as exc:  # noqa: BLE001 - bad --ros-args, no RMW: say so, leave a valid file
-        writer.close()
-        for path in writer.paths:  # created a moment ago and empty: leave no clutter
-            path.unlink(missing_ok=True)
+    except Exception as exc:  # noqa: BLE001 - bad --ros-args, no RMW: say so, leave no clutter
+        writer.discard()
         rclpy.try_shutdown()
         print(f"{prog}: cannot start ROS: {exc}", file=sys.stderr)
         return 1
@@ -299,7 +378,11 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    print(f"[recorder] recording to {writer.current_path}", flush=True)
+    if isinstance(writer, BagDirectoryWriter):
+        print(f"[recorder] recording to {writer.location} (rosbag2 bag directory, "
+              f"{describe_split(writer.split)}), now {writer.current_path.name}", flush=True)
+    else:
+        print(f"[recorder] recording to {writer.location}", flush=True)
     started = time.monotonic()
     code = 0
     try:
@@ -312,16 +395,22 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     elapsed = time.monotonic() - started
-    files = ", ".join(str(p) for p in writer.paths)
+    files = f"{len(writer.paths)} file{'s' if len(writer.paths) != 1 else ''}"
+    where = str(writer.location)
+    if isinstance(writer, BagDirectoryWriter):
+        where += f" ({files})"
     if recorder.error is not None:
-        print(f"{prog}: error: {recorder.error}; recording stopped after {writer.message_count} messages. "
-              f"Everything flushed before the error is still in {files} "
-              f"(readable with `pam bag info`).", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {recorder.error}; recording stopped after "
+              f"{writer.message_count} messages; everything flushed before the error is still "
+              f"in {where}, readable with `pam bag info {writer.location}`",
+              file=sys.stderr, flush=True)
         code = 1
     print(f"[recorder] recorded {writer.message_count} messages on {len(writer.counts)} topics "
-          f"in {elapsed:.1f} s to {files} ({human_size(writer.size)})", flush=True)
+          f"in {elapsed:.1f} s to {where} ({human_size(writer.size)})", flush=True)
     for topic, count in sorted(writer.counts.items()):
         print(f"[recorder]   {topic}: {count}", flush=True)
+    for topic in recorder.missing():
+        print(f"[recorder]   {topic}: 0 (never seen)", flush=True)
     return code
 
 

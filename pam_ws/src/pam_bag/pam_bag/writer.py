@@ -7,15 +7,17 @@ YAML) and raw CDR messages. Guarantees:
   (and at ``chunk_size`` bytes), then handed to the kernel, so a SIGKILL loses at
   most about ``flush_period`` seconds of messages;
 - ``close()`` writes the summary (statistics, chunk indexes, schemas, channels);
-- with ``max_duration``/``max_size`` set, files are split at a chunk boundary
-  into ``NAME_0.mcap``, ``NAME_1.mcap``, ... (each one complete, with its own
-  schemas and channels), otherwise the one file is ``NAME.mcap`` itself;
+- ``BagWriter`` writes one file; ``BagDirectoryWriter`` a rosbag2 bag directory
+  (``metadata.yaml`` + ``DIR_0.mcap``, ``DIR_1.mcap``, ...), split by duration or size
+  as it goes, each file complete on its own (schemas, channels, summary);
 - a write error (disk full, I/O error) raises ``BagWriteError`` naming the file;
   everything flushed before it stays readable (see ``reading.BagStream``).
 """
 from __future__ import annotations
 
 import errno
+import io
+import math
 import os
 import struct
 import time
@@ -24,12 +26,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable
 
+import yaml
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics,
                           SummaryOffset)
 
+from pam_bag.metadata import FileEntry, MetadataWriter, TopicEntry, data_file_name
+from pam_bag.reading import BagError, BagStream
 from pam_bag.schema import MESSAGE_ENCODING, SCHEMA_ENCODING, full_type_name
 
 PROFILE = "ros2"
@@ -60,21 +65,32 @@ class ChannelSpec:
     type_hash: str = ""
 
 
+# rosbag2's mcap storage refuses smaller split sizes (get_minimum_split_file_size).
+MIN_SPLIT_SIZE = 1024
+
+
 @dataclass(frozen=True)
 class SplitPolicy:
-    """When to start a new file: after ``max_duration`` s of messages or ``max_size`` bytes (0 = never)."""
+    """When a bag directory starts its next file (0 = never), as ``ros2 bag record -d / -b``.
+
+    ``max_duration``: s from the file's first message (a message later than that starts
+    the next file); ``max_size``: bytes of the file's written chunks (at least 1024).
+    """
 
     max_duration: float = 0.0
     max_size: int = 0
 
+    def __post_init__(self):
+        if not (self.max_duration >= 0 and math.isfinite(self.max_duration)):
+            raise ValueError(f"max_duration must be a finite number >= 0 s, "
+                             f"not {self.max_duration}")
+        if self.max_size < 0 or 0 < self.max_size < MIN_SPLIT_SIZE:
+            raise ValueError(f"max_size must be 0 (no split) or at least {MIN_SPLIT_SIZE} bytes, "
+                             f"not {self.max_size}")
+
     @property
     def splits(self) -> bool:
         return self.max_duration > 0 or self.max_size > 0
-
-
-def split_file_name(path: Path, index: int) -> Path:
-    """``run.mcap`` -> ``run_<index>.mcap`` (rosbag2's ``<name>_<n>.mcap`` scheme)."""
-    return path.with_name(f"{path.stem}_{index}{path.suffix or '.mcap'}")
 
 
 def describe_os_error(exc: OSError, path: Path) -> str:
@@ -142,6 +158,21 @@ class McapFile:
     def _write(self, data: bytes) -> None:
         self._stream.write(data)
         self._offset += len(data)
+
+    @property
+    def size(self) -> int:
+        """Bytes handed to the stream so far (grows at chunk boundaries)."""
+        return self._offset
+
+    @property
+    def time_range(self) -> tuple[int, int] | None:
+        """(first, last) log time of the messages in written chunks, ns; None before the first."""
+        return self._time_range
+
+    def topic_counts(self) -> dict[str, int]:
+        """Messages per topic in written chunks (what a reader finds)."""
+        topics = {channel.id: channel.topic for channel in self._channels}
+        return {topics[cid]: count for cid, count in self._channel_counts.items()}
 
     def _add_record(self, record: bytes) -> None:
         self._records.append(record)
@@ -242,48 +273,49 @@ class McapFile:
         self._stream.flush()
 
 
+NEVER = 1 << 63  # a split trigger that never fires (beyond any log time or file size)
+
+
 class BagWriter:
-    """One recording, possibly split over several files.
+    """One recording in one MCAP file (``BagDirectoryWriter``: a bag directory, split as it goes).
 
     Parameters
     ----------
-    path : output file (``.mcap``); its parent directory is created.
-    split : when to split (default: never).
+    path : output file (``.mcap``); its parent directory is created; never overwritten.
     chunk_size : close a chunk at this many uncompressed bytes.
     flush_period : close a chunk at least this often, s (bounds the loss on SIGKILL).
     opener : opens a file for writing (tests inject failing files); default exclusive create.
     clock : monotonic seconds (tests inject).
     """
 
-    def __init__(self, path, split: SplitPolicy = SplitPolicy(), chunk_size: int = 1 << 20,
-                 flush_period: float = 0.5, opener: Callable[[Path], BinaryIO] | None = None,
+    def __init__(self, path, chunk_size: int = 1 << 20, flush_period: float = 0.5,
+                 opener: Callable[[Path], BinaryIO] | None = None,
                  clock: Callable[[], float] = time.monotonic):
-        self.base_path = Path(path)
-        self.split = split
         self.chunk_size = chunk_size
         self.flush_period = flush_period
-        self._splits = split.splits
         self._opener = opener or (lambda p: open(p, "xb"))
         self._clock = clock
         self._specs: list[ChannelSpec] = []
         self._channel_ids: dict[str, int] = {}  # topic -> id in the current file
         self.paths: list[Path] = []
         self.counts: dict[str, int] = {}
-        self._file_first_log_time: int | None = None
         self._stream: BinaryIO | None = None
-        self._writer: McapFile | None = None
+        self._writer: McapFile | None = None   # None once the current file is finished
         self._last_flush = self._clock()
         self._closed = False
         self._failed = False
-        self._open_next()
+        # What makes write() start the next file; checked on every message, so plain ints.
+        self._split_after_ns = NEVER
+        self._split_size = NEVER
+        self._file_empty = True
+        self._open(Path(path))
 
     # -- files ---------------------------------------------------------------------------
     @property
     def current_path(self) -> Path:
         return self.paths[-1]
 
-    def _open_next(self) -> None:
-        path = split_file_name(self.base_path, len(self.paths)) if self.split.splits else self.base_path
+    def _open(self, path: Path) -> None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             if path.exists():
@@ -295,32 +327,40 @@ class BagWriter:
             raise BagWriteError(exc.errno, describe_os_error(exc, path)) from None
         self.paths.append(path)
         self._stream = stream
-        self._guard(lambda: self._start_file(stream))
+        self._file_empty = True
+        self._split_after_ns = NEVER
+        try:
+            self._guard(lambda: self._start_file(stream))
+        except BagWriteError:
+            self._discard_unstarted(path)
+            raise
+
+    def _discard_unstarted(self, path: Path) -> None:
+        """A file whose header could not be written: a plain file keeps what it has."""
 
     def _start_file(self, stream: BinaryIO) -> None:
         self._writer = McapFile(stream, chunk_size=self.chunk_size, profile=PROFILE, library=LIBRARY)
         self._channel_ids = {}
-        self._file_first_log_time = None
         for spec in self._specs:
             self._register(spec)
         self._writer.flush()
 
-    def _guard(self, action):
+    def _guard(self, action, path: Path | None = None):
         """Run a write; turn an OSError into BagWriteError and mark the writer failed."""
         self._check_not_failed()
         try:
             return action()
         except OSError as exc:
-            raise self._failure(exc) from None
+            raise self._failure(exc, path) from None
 
     def _check_not_failed(self) -> None:
         if self._failed:
             raise BagWriteError(errno.EIO, f"{self.current_path}: writer already failed")
 
-    def _failure(self, exc: OSError) -> BagWriteError:
-        """Mark the writer failed; the error to raise for ``exc``."""
+    def _failure(self, exc: OSError, path: Path | None = None) -> BagWriteError:
+        """Mark the writer failed; the error to raise for ``exc`` (on ``path``, else the file)."""
         self._failed = True
-        return BagWriteError(exc.errno, describe_os_error(exc, self.current_path))
+        return BagWriteError(exc.errno, describe_os_error(exc, path or self.current_path))
 
     # -- channels and messages -----------------------------------------------------------
     def add_channel(self, spec: ChannelSpec) -> None:
@@ -344,17 +384,25 @@ class BagWriter:
     def write(self, topic: str, log_time: int, publish_time: int, data: bytes, sequence: int = 0) -> None:
         """Add one CDR message (times in ns since the epoch) to the current chunk."""
         # The hot path of a recording (thousands of calls a second): no lambda, no _guard.
-        if self._splits and self._should_split(log_time):
-            self._roll_over()
         if self._failed:
             self._check_not_failed()
+        if log_time > self._split_after_ns or self._writer.size >= self._split_size:
+            self._roll_over(log_time)
         try:
             self._writer.add_message(self._channel_ids[topic], log_time, publish_time, data, sequence & 0xFFFFFFFF)
         except OSError as exc:
             raise self._failure(exc) from None
-        if self._file_first_log_time is None:
-            self._file_first_log_time = log_time
+        if self._file_empty:
+            self._first_message(log_time)
         self.counts[topic] += 1
+
+    def _first_message(self, log_time: int) -> None:
+        """The current file got its first message (at ``log_time``)."""
+        self._file_empty = False
+
+    def _roll_over(self, log_time: int) -> None:
+        """Start the next file at a message of ``log_time`` (only bag directories split)."""
+        raise AssertionError("a single-file BagWriter never splits")
 
     def tick(self) -> None:
         """Close the open chunk if ``flush_period`` has passed since the last one (call often)."""
@@ -367,24 +415,23 @@ class BagWriter:
         self._last_flush = self._clock()
         self._guard(self._writer.flush)
 
-    def _should_split(self, log_time: int) -> bool:
-        if self._file_first_log_time is None:
-            return False
-        if self.split.max_duration > 0 and log_time - self._file_first_log_time >= self.split.max_duration * 1e9:
-            return True
-        return self.split.max_size > 0 and self._guard(self._stream.tell) >= self.split.max_size
+    def _finish_file(self) -> McapFile:
+        """Summary, footer, fsync, close; returns the finished file's writer (for its figures)."""
+        writer = self._writer
 
-    def _roll_over(self) -> None:
-        self._finish_file()
-        self._open_next()
-
-    def _finish_file(self) -> None:
         def finish():
-            self._writer.finish()
+            writer.finish()
             self._stream.flush()
-            os.fsync(self._stream.fileno()) if hasattr(self._stream, "fileno") else None
+            try:
+                fileno = self._stream.fileno()
+            except (AttributeError, io.UnsupportedOperation):  # not a real file (tests)
+                fileno = None
+            if fileno is not None:
+                os.fsync(fileno)
             self._stream.close()
         self._guard(finish)
+        self._writer = None
+        return writer
 
     def close(self) -> None:
         """Write the summary and close the file. After a failure, just release the file."""
@@ -392,12 +439,27 @@ class BagWriter:
             return
         self._closed = True
         if self._failed:
-            try:
-                self._stream.close()
-            except OSError:
-                pass  # the bytes that did not fit are gone; what was flushed stays
+            self._release()
             return
         self._finish_file()
+
+    def _release(self) -> None:
+        try:
+            self._stream.close()
+        except OSError:
+            pass  # the bytes that did not fit are gone; what was flushed stays
+
+    def discard(self) -> None:
+        """Close and delete what was written: for a recording that never started (no messages)."""
+        try:
+            self.close()
+        except BagWriteError:
+            pass
+        for path in self.paths:
+            try:
+                path.unlink(missing_ok=True)
+            except OSError:
+                pass
 
     @property
     def message_count(self) -> int:
@@ -408,3 +470,211 @@ class BagWriter:
     def size(self) -> int:
         """Bytes on disk over all files so far."""
         return sum(p.stat().st_size for p in self.paths if p.exists())
+
+    @property
+    def location(self) -> Path:
+        """What the recording is: the file."""
+        return self.paths[0]
+
+
+def readable_entry(path: Path) -> tuple[FileEntry, dict[str, int]]:
+    """A data file's figures as a reader finds them (one streaming pass): entry, topic counts."""
+    counts: dict[str, int] = {}
+    first = last = None
+    try:
+        for message in BagStream(path):
+            counts[message.topic] = counts.get(message.topic, 0) + 1
+            first = message.log_time if first is None else min(first, message.log_time)
+            last = message.log_time if last is None else max(last, message.log_time)
+    except BagError:
+        pass  # nothing readable
+    start = first or 0
+    return FileEntry(path.name, start, (last or start) - start, sum(counts.values())), counts
+
+
+class BagDirectoryWriter(BagWriter):
+    """A rosbag2 bag directory: ``DIR/metadata.yaml`` and ``DIR/DIR_0.mcap``, ``DIR_1.mcap``, ...
+
+    With ``split`` set, the file in progress is finished (summary and all, fsynced)
+    and the next one started at the first message more than ``max_duration`` s after
+    the file's first one, or once the file's written chunks reach ``max_size`` bytes
+    (so a file can pass it by up to a chunk); the message that triggers the split is
+    the new file's first, so none is lost or written twice. ``metadata.yaml`` is
+    valid from the start and replaced at the bag's first message, at each split
+    (finished files with their final figures; the new file listed with its start
+    time) and at ``close``: a recorder killed at any moment leaves a bag that lists
+    every data file. After a write error (disk full) ``close`` still tries to record
+    the failing file's readable figures; if even that does not fit, the previous
+    metadata.yaml stays, listing every file.
+
+    Parameters
+    ----------
+    directory : the bag directory; created; refused if it exists and is not empty.
+    split : when to start the next file (default: never, one file ``DIR_0.mcap``).
+    on_new_file : called with the path of each file started after the first.
+    Others as ``BagWriter``.
+    """
+
+    def __init__(self, directory, split: SplitPolicy = SplitPolicy(), chunk_size: int = 1 << 20,
+                 flush_period: float = 0.5, opener: Callable[[Path], BinaryIO] | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 on_new_file: Callable[[Path], None] | None = None):
+        self.directory = Path(directory)
+        self.split = split
+        self.on_new_file = on_new_file
+        self._metadata = MetadataWriter(self.directory)
+        self._qos: dict[str, list] = {}             # topic -> offered profiles, parsed once
+        self._finished_counts: dict[str, int] = {}  # per topic, over the finished files
+        self._open_start_ns = 0
+        self._bag_started = False
+        self._stream = None
+        self.paths = []
+        self._created_directory = self._create_directory()
+        try:
+            super().__init__(self.directory / data_file_name(self.directory, 0),
+                             chunk_size=chunk_size, flush_period=flush_period, opener=opener,
+                             clock=clock)
+            self._split_size = split.max_size or NEVER
+            self._write_metadata()
+        except BagWriteError:
+            self._remove_partial_bag()
+            raise
+
+    def _create_directory(self) -> bool:
+        """Create the bag directory; True if it did not exist."""
+        directory = self.directory
+        try:
+            if directory.exists():
+                if not directory.is_dir() or any(directory.iterdir()):
+                    raise BagWriteError(errno.EEXIST, f"{directory}: already exists (refusing "
+                                        "to overwrite; a bag directory must be new or empty)")
+                return False
+            directory.mkdir(parents=True)
+            return True
+        except BagWriteError:
+            raise
+        except OSError as exc:
+            raise BagWriteError(exc.errno, describe_os_error(exc, directory)) from None
+
+    def _remove_partial_bag(self) -> None:
+        """A bag that could not start (or is discarded): leave nothing behind."""
+        if self._stream is not None:
+            self._release()
+        for path in (*self.paths, self._metadata.path):
+            try:
+                path.unlink(missing_ok=True)
+            except OSError:
+                pass
+        if self._created_directory:
+            try:
+                self.directory.rmdir()
+            except OSError:
+                pass
+
+    def discard(self) -> None:
+        try:
+            self.close()
+        except BagWriteError:
+            pass
+        self._remove_partial_bag()
+
+    def _discard_unstarted(self, path: Path) -> None:
+        """A data file whose header did not fit is not part of the bag."""
+        self._release()
+        self._writer = None
+        self.paths.pop()
+        try:
+            path.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+    @property
+    def location(self) -> Path:
+        """What the recording is: the bag directory."""
+        return self.directory
+
+    # -- metadata ------------------------------------------------------------------------
+    def add_channel(self, spec: ChannelSpec) -> None:
+        if spec.topic not in self._qos:
+            try:
+                profiles = yaml.safe_load(spec.offered_qos_profiles or "[]")
+            except yaml.YAMLError:
+                profiles = []
+            self._qos[spec.topic] = profiles if isinstance(profiles, list) else []
+        super().add_channel(spec)
+
+    def _topics(self, extra: dict[str, int] | None = None) -> list[TopicEntry]:
+        extra = extra or {}
+        return [TopicEntry(spec.topic, spec.type_name, self._qos.get(spec.topic, []),
+                           spec.type_hash,
+                           self._finished_counts.get(spec.topic, 0) + extra.get(spec.topic, 0))
+                for spec in self._specs]
+
+    def _write_metadata(self) -> None:
+        """metadata.yaml: the finished files and the open one (count 0 until it is finished)."""
+        open_file = FileEntry(self.current_path.name, self._open_start_ns)
+        self._guard(lambda: self._metadata.update(open_file, self._topics()), self._metadata.path)
+
+    def _finish_current(self) -> None:
+        """Finish the file in progress and record its final figures."""
+        writer = self._finish_file()
+        start, end = writer.time_range or (0, 0)
+        counts = writer.topic_counts()
+        for topic, count in counts.items():
+            self._finished_counts[topic] = self._finished_counts.get(topic, 0) + count
+        self._metadata.finish_file(FileEntry(self.current_path.name, start, end - start,
+                                             sum(counts.values())))
+
+    # -- splitting -----------------------------------------------------------------------
+    def _first_message(self, log_time: int) -> None:
+        self._file_empty = False
+        self._open_start_ns = log_time
+        if self.split.max_duration > 0:
+            self._split_after_ns = log_time + int(round(self.split.max_duration * 1e9))
+        if not self._bag_started:  # the bag's starting time is known from now on
+            self._bag_started = True
+            self._write_metadata()
+
+    def _roll_over(self, log_time: int) -> None:
+        self._finish_current()
+        path = self.directory / data_file_name(self.directory, len(self.paths))
+        self._open(path)
+        self._open_start_ns = log_time
+        try:
+            self._write_metadata()
+        except BagWriteError:
+            self._discard_unstarted(path)  # unlisted and empty: not part of the bag
+            raise
+        if self.on_new_file is not None:
+            self.on_new_file(path)
+
+    def close(self) -> None:
+        """Finish the last file and write the final metadata.yaml.
+
+        After a failure: release the file, then try to record what a reader finds in it.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        if not self._failed:
+            self._finish_current()
+            self._guard(lambda: self._metadata.update(None, self._topics()), self._metadata.path)
+            return
+        if self._writer is None:  # failed between two files: every listed file is finished
+            self._try_metadata(None, self._topics())
+            return
+        self._release()
+        entry, counts = readable_entry(self.current_path)
+        self._try_metadata(entry, self._topics(counts))
+
+    def _try_metadata(self, open_file: FileEntry | None, topics: list[TopicEntry]) -> None:
+        try:
+            self._metadata.update(open_file, topics)
+        except OSError:
+            pass  # e.g. still no space: the last update's metadata.yaml stays, listing every file
+
+    @property
+    def size(self) -> int:
+        """Bytes on disk: the data files and metadata.yaml."""
+        extra = self._metadata.path.stat().st_size if self._metadata.path.exists() else 0
+        return super().size + extra
