@@ -89,8 +89,10 @@ def test_split_every_2_s_over_9_s_loses_nothing_and_info_and_play_take_the_bag(
         messages = recorded(files, topic)
         values = [v for v, _, _ in messages]
         first = int(values[0])
-        # Every message from the first one the recorder matched to the last one sent, once each.
-        assert values == [float(k) for k in range(first, count)], recorder.log_path.read_text()
+        # Every message from the first one the recorder matched to the last one sent, once each
+        # (the last may be `count`: a tick the SIGINT cut between the publisher's two topics).
+        assert values == [float(k) for k in range(first, first + len(values))]
+        assert values[-1] >= count - 1, recorder.log_path.read_text()
         seq = sequences(files, topic)
         assert seq == list(range(seq[0], seq[0] + len(seq)))
         assert {index for _, _, index in messages} == set(range(len(files)))

@@ -128,6 +128,21 @@ def test_split_by_size_keeps_every_message(tmp_path):
     assert sum(f["message_count"] for f in metadata_doc(tmp_path / "big")["files"]) == 3000
 
 
+def test_a_long_split_recording_keeps_its_files_in_order(tmp_path):
+    bag = tmp_path / "long"
+    writer = new_writer(bag, split=SplitPolicy(max_duration=0.009))  # 10 messages a file
+    write_counter(writer, 0, 600)
+    writer.close()
+    names = [f"long_{k}.mcap" for k in range(60)]
+    doc = metadata_doc(bag)
+    # In split order (long_10 after long_9, not after long_1), which is what play follows.
+    assert doc["relative_file_paths"] == names
+    assert [p.name for p in resolve_bag(bag).files] == names
+    assert [f["message_count"] for f in doc["files"]] == [10] * 60
+    got = [v for path in resolve_bag(bag).files for v, _ in values(path)]
+    assert got == [float(k) for k in range(600)]
+
+
 def test_without_split_it_is_one_data_file(tmp_path):
     writer = new_writer(tmp_path / "one")
     write_counter(writer, 0, 100)
