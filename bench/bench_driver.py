@@ -413,7 +413,7 @@ def run(quick: bool) -> list[dict]:
             "name": f"driver_frames_at_line_rate_{baud}",
             "value": 100.0 * fraction, "unit": "% of frames published",
             "peer": f"paced pty source, frames/s achieved (line limit {r['line_rate']:.1f})",
-            "peer_value": r["source_rate"], "ratio": fraction, "target": 100.0,
+            "peer_value": r["source_rate"], "ratio": fraction, "target": ">= 100",
             "command": COMMAND,
             "notes": (f"{r['received']} of {r['sent']} frames over {duration:.0f} s at {baud} baud; "
                       "ratio = published / sent"),
@@ -429,7 +429,7 @@ def run(quick: bool) -> list[dict]:
         "name": "driver_frame_latency_p99_ms",
         "value": p(frame_ms, 99), "unit": "ms",
         "peer": "minimal relay (pty read, parse, publish), same window, p99", "peer_value": p(relay_frame_ms, 99),
-        "ratio": p(frame_ms, 99) / p(relay_frame_ms, 99), "target": 1.0, "command": COMMAND,
+        "ratio": p(frame_ms, 99) / p(relay_frame_ms, 99), "target": "<= 1", "command": COMMAND,
         "notes": (f"frame written on the pty -> /muscle/contraction received in another process, "
                   f"{len(frame_ms)} frames at 9600 baud; p50 {p(frame_ms, 50):.3f} ms, relay p50 "
                   f"{p(relay_frame_ms, 50):.3f} ms; driver-internal read->publish p99 {lat['internal_p99_ms']} ms "
@@ -443,7 +443,7 @@ def run(quick: bool) -> list[dict]:
         "value": p(setpoint_ms, 99), "unit": "ms",
         "peer": "minimal relay (setpoint taken, tap written), same window, p99",
         "peer_value": p(relay_setpoint_ms, 99),
-        "ratio": p(setpoint_ms, 99) / p(relay_setpoint_ms, 99), "target": 1.0, "command": COMMAND,
+        "ratio": p(setpoint_ms, 99) / p(relay_setpoint_ms, 99), "target": "<= 1", "command": COMMAND,
         "notes": (f"/muscle/pressure_setpoint published -> T### read on the pty, {len(setpoint_ms)} of "
                   f"{lat['setpoints']} setpoints answered; p50 {p(setpoint_ms, 50):.3f} ms, relay p50 "
                   f"{p(relay_setpoint_ms, 50):.3f} ms ({len(relay_setpoint_ms)} answered); driver-internal "

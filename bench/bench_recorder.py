@@ -208,18 +208,18 @@ def run(quick: bool) -> list[dict]:
     return [
         {"name": "recorder_loss_1khz", "value": m["lost"], "unit": "messages lost",
          "peer": "messages published", "peer_value": m["published"],
-         "ratio": m["lost"] / m["published"] if m["published"] else None, "target": 0, "command": COMMAND,
+         "ratio": m["lost"] / m["published"] if m["published"] else None, "target": "<= 0", "command": COMMAND,
          "notes": f"{window}; recorded {m['recorded']} of {m['published']}" + (" (quick run)" if quick else "")},
         {"name": "recorder_cpu_1khz", "value": round(m["recorder_cpu"], 2), "unit": "% of one core",
          "peer": "take-only subscriber beside it (same QoS and batches, drops what it takes)",
          "peer_value": round(m["floor_cpu"], 2),
-         "ratio": m["recorder_cpu"] / m["floor_cpu"] if m["floor_cpu"] else None, "target": 15,
+         "ratio": m["recorder_cpu"] / m["floor_cpu"] if m["floor_cpu"] else None, "target": "<= 15",
          "command": COMMAND,
          "notes": f"recorder process tree over the publishing window; {window}; publisher CPU "
                   f"{m['publisher_cpu']:.1f} % (sending to both); take-only: {m['floor_output'][-60:]}"},
         {"name": "recorder_speedup_vs_mcap_ros2_writer", "value": round(peer_s / ours_s, 2), "unit": "x",
          "peer": "deserialize_message + mcap_ros2 Writer.write_message, us/msg", "peer_value": round(peer_s * 1e6, 2),
-         "ratio": round(peer_s / ours_s, 2), "target": 2, "command": COMMAND,
+         "ratio": round(peer_s / ours_s, 2), "target": ">= 2", "command": COMMAND,
          "notes": f"pam_bag raw path {ours_s * 1e6:.2f} us/msg (BagWriter.write of the CDR bytes, zstd chunks); "
                   "JointState, after the take, both writing to a file"},
     ]
