@@ -388,8 +388,3 @@ def main(argv: list[str]) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
-    except BrokenPipeError:  # `pam param dump NODE | head`
-        import os
-
-        sys.stdout = open(os.devnull, "w")
-        return 0

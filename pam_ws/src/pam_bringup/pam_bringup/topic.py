@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import signal
 import sys
 import time
@@ -388,7 +387,4 @@ def main(argv: list[str]) -> int:
         print(f"pam topic {args.verb}: {exc}", file=sys.stderr, flush=True)
         return 1
     except KeyboardInterrupt:
-        return 0
-    except BrokenPipeError:  # `pam topic echo ... | head`: the reader left, nothing to report
-        sys.stdout = open(os.devnull, "w")
         return 0
