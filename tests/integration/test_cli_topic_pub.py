@@ -78,7 +78,10 @@ def test_hz_and_echo_on_a_missing_topic_end_in_time_and_say_no_messages(argv, wo
     started = time.monotonic()
     done = pam("topic", *argv, timeout=120)
     assert done.returncode == 1, done.stdout + done.stderr
-    assert words in done.stderr and done.stderr.count("\n") == 1, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert words in lines[-1], done.stderr                       # the one line it ends with
+    assert lines[:-1] in ([], ["waiting for /nosuch to appear (at most 3 s); Ctrl-C stops"]), \
+        done.stderr
     assert time.monotonic() - started < 60
 
 

@@ -30,6 +30,7 @@ from pam_bringup.graph import GraphNode
 DEFAULT_HZ_WINDOW = 10000  # as ros2 topic hz
 DEFAULT_PUB_WAIT = 10.0    # s a --once/--times publisher waits for a subscriber
 DELIVERY_WAIT = 5.0        # s for a reliable message to be acknowledged before exit
+DISCOVERY_NOTICE = 2.0     # s of looking for a topic before saying that it is not there yet
 
 
 class TopicError(RuntimeError):
@@ -126,7 +127,13 @@ def _topic_type(graph: GraphNode, topic: str, type_name: str | None,
     """Return the type to use: the given one, or the graph's (None if it did not appear)."""
     if type_name:
         return type_name
-    types = graph.wait_for_topic(topic, timeout)
+    first = DISCOVERY_NOTICE if timeout is None else min(DISCOVERY_NOTICE, timeout)
+    types = graph.wait_for_topic(topic, first)
+    if not types and (timeout is None or timeout > first):
+        # not there after discovery: say so, rather than look hung
+        until = "" if timeout is None else f" (at most {timeout:g} s)"
+        print(f"waiting for {topic} to appear{until}; Ctrl-C stops", file=sys.stderr, flush=True)
+        types = graph.wait_for_topic(topic, None if timeout is None else timeout - first)
     return single_type(topic, [(topic, types)]) if types else None
 
 
