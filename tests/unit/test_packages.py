@@ -37,6 +37,7 @@ IMPORT_DEPENDS = {
     "mcap_ros2": "python3-mcap-ros2-support",
     "zstandard": "python3-zstandard",
     "lz4": "python3-lz4",
+    "rosidl_runtime_py": "rosidl_runtime_py",   # optional in pam_bringup: a ROS install has it
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
 

@@ -14,6 +14,10 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>pam_model</exec_depend>
+  <exec_depend>pam_core</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
   <exec_depend>pam_driver</exec_depend>
   <exec_depend>pam_sim</exec_depend>
   <exec_depend>pam_controller</exec_depend>
