@@ -186,6 +186,7 @@ class Rig:
         width = max(len(spec.name) for spec in self.specs)
 
         def on_line(line: str) -> None:
+            line = line.removeprefix(f"[{name}] ")   # the recorder names itself already
             with self._print_lock:
                 print(f"[{name}]{' ' * (width - len(name))} {line}", flush=True)
         return on_line
