@@ -216,7 +216,8 @@ def test_topic_echo_unknown_type_and_missing_topic_are_clear_errors(float_publis
     assert done.returncode == 1
     assert "unknown message type nope_msgs/msg/Thing" in done.stderr and done.stdout == ""
     done = pam_topic("echo", unique_topic("absent"), "--timeout", "2")
-    assert done.returncode == 1 and "did not appear within 2 s" in done.stderr
+    assert done.returncode == 1 and "no messages on" in done.stderr
+    assert "within 2 s (the topic did not appear)" in done.stderr
 
 
 def test_topic_hz_measures_the_publishers_rate(float_publisher):
