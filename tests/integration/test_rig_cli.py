@@ -131,8 +131,12 @@ def test_bad_input_is_one_line_before_anything_starts(argv, code, words):
 
 
 def test_the_valve_is_vented_even_if_pam_rig_is_killed(ros_process, rclpy_node, tmp_path):
-    """SIGKILL on `pam rig`: its children get SIGINT (parent-death signal) and the driver,
-    whose output is a file and not a pipe to the dead supervisor, still sends V."""
+    """
+    Vent the valve when `pam rig` is killed: the driver still sends V.
+
+    Its children get SIGINT (their parent-death signal), and the driver's output is a file,
+    not a pipe to the dead supervisor.
+    """
     import os
 
     import psutil

@@ -105,7 +105,8 @@ def test_dispatcher_reports_a_verb_whose_module_is_missing(monkeypatch, capsys):
 
 def test_package_without_executables_names_those_with_some(prefix, tmp_path, monkeypatch, capsys):
     empty = make_prefix(tmp_path / "empty", "pam_empty", {})
-    monkeypatch.setenv("AMENT_PREFIX_PATH", f"{empty}{os.pathsep}{os.environ['AMENT_PREFIX_PATH']}")
+    monkeypatch.setenv("AMENT_PREFIX_PATH",
+                       f"{empty}{os.pathsep}{os.environ['AMENT_PREFIX_PATH']}")
     for argv in (["pam_empty"], ["pam_empty", "anything"]):
         assert run.main(argv) == 1
         err = capsys.readouterr().err

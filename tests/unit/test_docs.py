@@ -28,7 +28,7 @@ def markdown_files() -> list[Path]:
 
 
 def section(text: str, heading: str) -> str:
-    """The text under a markdown heading, up to the next heading of the same or a higher level."""
+    """Return the text under a markdown heading, up to the next one of its level or higher."""
     match = re.search(rf"^(#+) {re.escape(heading)}.*$", text, re.M)
     assert match, f"no heading {heading!r}"
     level = len(match.group(1))
@@ -38,7 +38,7 @@ def section(text: str, heading: str) -> str:
 
 
 def table_rows(text: str) -> list[list[str]]:
-    """The body rows of the first markdown table in ``text``, cells stripped."""
+    """Return the body rows of the first markdown table in ``text``, cells stripped."""
     rows = []
     for line in text.splitlines():
         if re.match(r"^\|[-| ]+\|$", line):
@@ -53,7 +53,7 @@ def table_rows(text: str) -> list[list[str]]:
 # ---------------------------------------------------------------- verbs
 
 def documented_verbs(text: str) -> dict[str, set[str]]:
-    """verb -> sub-verbs named in a `pam` table (`pam topic list` / `pam param get/set`)."""
+    """Return verb -> sub-verbs named in a `pam` table (`pam topic list`, `pam param get/set`)."""
     verbs: dict[str, set[str]] = {}
     for row in table_rows(text):
         cell = row[0].replace("\\|", "/")     # `pam param list\|get` in a table cell

@@ -1,4 +1,5 @@
-"""The real rig: the PIC serial driver + tracker.
+"""
+The real rig: the PIC serial driver + tracker.
 
     ros2 launch pam_bringup rig.launch.py [port:=/dev/ttyUSB0] [sensor_rate:=56.5] [latency:=0.0249]
                                           [namespace:=left]
@@ -39,9 +40,11 @@ def generate_launch_description():
         # the T### command's, and ~2 ms on the host (pam_core.driver.codec.link_latency(9600)).
         DeclareLaunchArgument('latency', default_value='0.0249',
                               description='sample-to-setpoint-effect latency the tracker leads by, s'),
-        Node(package='pam_driver', executable='driver', name='driver', namespace=namespace,
+        Node(package='pam_driver', executable='driver', name='driver',
+             namespace=namespace,
              parameters=[rig_config, {'port': LaunchConfiguration('port')}], output='screen'),
-        Node(package='pam_controller', executable='tracker', name='tracker', namespace=namespace,
+        Node(package='pam_controller', executable='tracker', name='tracker',
+             namespace=namespace,
              parameters=[rig_config, {'sensor_rate': LaunchConfiguration('sensor_rate'),
                                       'latency': LaunchConfiguration('latency')}],
              output='screen'),

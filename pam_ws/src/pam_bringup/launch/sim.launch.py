@@ -1,4 +1,5 @@
-"""Simulated rig: sim + tracker, optionally the MCAP recorder.
+"""
+Simulated rig: sim + tracker, optionally the MCAP recorder.
 
     ros2 launch pam_bringup sim.launch.py [record:=true] [bag:=run.mcap] [namespace:=left]
 
@@ -31,7 +32,8 @@ def generate_launch_description():
                               description='the MCAP file the recorder writes'),
         Node(package='pam_sim', executable='sim', name='sim', namespace=namespace,
              parameters=[rig_config], output='screen'),
-        Node(package='pam_controller', executable='tracker', name='tracker', namespace=namespace,
+        Node(package='pam_controller', executable='tracker', name='tracker',
+             namespace=namespace,
              parameters=[rig_config], output='screen'),
         # The recorder takes `pam bag record` arguments, not ROS parameters.
         Node(package='pam_bag', executable='recorder',
