@@ -5,19 +5,21 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PAM := $(VENV)/bin/pam
 WS := pam_ws
-SRC_FILES := $(shell find $(WS)/src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.csv' -o -name '*.msg' \) -not -path '*/__pycache__/*' 2>/dev/null)
+SRC_FILES := $(shell find $(WS)/src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.csv' -o -name '*.msg' -o -name '*.json' \) -not -path '*/__pycache__/*' 2>/dev/null)
 PYTEST_ARGS ?=
 
 .PHONY: setup venv build test demo bench clean distclean
 
-setup: $(VENV)/.deps-stamp $(WS)/install/.build-stamp $(PAM)
+WS_CLIENT := tests/ws_client
+
+setup: $(VENV)/.deps-stamp $(WS)/install/.build-stamp $(PAM) $(WS_CLIENT)/node_modules/.npm-stamp
 
 # The venv: pinned dependencies, reinstalled only when requirements.txt changes.
 $(VENV)/.deps-stamp: requirements.txt
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; Python 3.11 is required" >&2; exit 1; }
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt 2>&1 | grep -v "^WARNING: Location" || true
-	@$(PY) -c "import rclpy, numpy, scipy, control, serial, mcap, mcap_ros2, yaml, matplotlib" \
+	@$(PY) -c "import rclpy, numpy, scipy, control, serial, mcap, mcap_ros2, yaml, matplotlib, websockets, google.protobuf, foxglove_schemas_protobuf" \
 	  || { echo "error: dependencies did not install into $(VENV); see pip output above" >&2; exit 1; }
 	@touch $@
 
@@ -31,6 +33,12 @@ $(WS)/install/.build-stamp: $(VENV)/.deps-stamp $(SRC_FILES)
 
 $(PAM): scripts/pam $(VENV)/.deps-stamp
 	install -m 755 scripts/pam $@
+
+# The bridge tests' foxglove.websocket.v1 client (@foxglove/ws-protocol + ws, pinned by the lock).
+$(WS_CLIENT)/node_modules/.npm-stamp: $(WS_CLIENT)/package.json $(WS_CLIENT)/package-lock.json
+	@command -v npm >/dev/null || { echo "error: npm not found; node >= 18 and npm are needed for the bridge's test client ($(WS_CLIENT))" >&2; exit 1; }
+	cd $(WS_CLIENT) && npm ci --no-audit --no-fund --loglevel=error
+	@touch $@
 
 # Runs CMD inside the workspace environment (what `source install/setup.bash` gives).
 IN_WS = PAM_REPO=$(CURDIR) && source scripts/workspace-env.bash &&

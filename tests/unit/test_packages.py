@@ -37,6 +37,9 @@ IMPORT_DEPENDS = {
     "mcap_ros2": "python3-mcap-ros2-support",
     "zstandard": "python3-zstandard",
     "lz4": "python3-lz4",
+    "websockets": "python3-websockets",
+    "google": "python3-protobuf",
+    "foxglove_schemas_protobuf": "python3-foxglove-schemas-protobuf",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
 

@@ -13,6 +13,12 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>python3-websockets</exec_depend>
+  <exec_depend>python3-protobuf</exec_depend>
+  <!-- not in rosdep: pip install foxglove-schemas-protobuf (pinned in requirements.txt) -->
+  <exec_depend>python3-foxglove-schemas-protobuf</exec_depend>
   <exec_depend>pam_model</exec_depend>
   <exec_depend>pam_driver</exec_depend>
   <exec_depend>pam_sim</exec_depend>

@@ -1,0 +1,365 @@
+"""The WebSocket server: Foxglove protocol v1 sessions on an asyncio loop of its own.
+
+Built on the ``websockets`` package. The handshake offers ``foxglove.sdk.v1`` (what the
+current Foxglove app asks for, and prefers) and ``foxglove.websocket.v1`` (the published
+spec, e.g. @foxglove/ws-protocol's FoxgloveClient, Lichtblick); a client offering
+neither gets HTTP 400. Each session has an ``Outbox`` that the take thread fills and a
+sender task that drains it; control messages (advertise, status, parameter values) are
+sent from the loop directly. Per-message compression is off: it would cost CPU on every
+message for data that is mostly small binary frames.
+
+Everything the loop needs from ROS goes through ``ros`` (the bridge node): feeds to want
+or release, publishers for clients, the parameter worker. State changes from other
+threads arrive with ``call_soon_threadsafe`` (``post``).
+"""
+from __future__ import annotations
+
+import asyncio
+import itertools
+import ssl
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+
+from rclpy.serialization import deserialize_message
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+
+from pam_bag.schema import MESSAGE_ENCODING, full_type_name
+from pam_bringup.bridge import protocol
+from pam_bringup.bridge.feeds import Outbox
+from pam_bringup.bridge.protocol import ERROR, WARNING, ProtocolError
+from pam_ros.introspection import message_class
+
+CAPABILITIES = [protocol.CLIENT_PUBLISH, protocol.PARAMETERS, protocol.PARAMETERS_SUBSCRIBE]
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024   # largest client message accepted
+
+
+@dataclass
+class Publication:
+    """A client's advertised channel and the ROS publisher behind it."""
+
+    channel: protocol.ClientChannel
+    type_name: str
+    msg_class: type
+    publisher: object
+    published: int = 0
+
+
+@dataclass
+class Session:
+    """One connected client."""
+
+    id: int
+    connection: ServerConnection
+    outbox: Outbox
+    wake: asyncio.Event
+    subprotocol: str
+    address: str
+    subscriptions: dict = field(default_factory=dict)    # subscription id -> channel id
+    publications: dict = field(default_factory=dict)     # client channel id -> Publication
+    parameter_names: set = field(default_factory=set)    # subscribed parameter updates
+    all_parameters: bool = False
+    sent: int = 0
+    errors: int = 0
+    connected_at: float = field(default_factory=time.monotonic)
+
+
+class BridgeServer:
+    """Serve the channels of ``ros`` to WebSocket clients.
+
+    Parameters
+    ----------
+    settings : BridgeSettings
+    ros : the bridge node
+        Provides ``refresh_feed(feed)`` (subscribe or unsubscribe as the feed's clients ask),
+        ``resolve_topic(name)``, ``may_publish(topic)``, ``publishable``, ``graph_type(topic)``,
+        ``create_publisher_for_client(topic, cls)``, ``destroy_client_publisher(pub)``, ``parameter_worker``
+        (a ParameterWorker) and ``log(text)``.
+    name : str
+        The server name clients show.
+    """
+
+    def __init__(self, settings, ros, name: str):
+        self.settings = settings
+        self.ros = ros
+        self.name = name
+        self.session_id = uuid.uuid4().hex
+        self.channels: dict[int, tuple] = {}        # channel id -> (protocol.Channel, Feed)
+        self.sessions: dict[int, Session] = {}
+        self._ids = itertools.count(1)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stopped: asyncio.Future | None = None
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bridge-websocket", daemon=True)
+        self.port: int | None = None
+        self.error: BaseException | None = None
+        self.disconnected = 0
+        self.dropped_by_gone_clients = 0
+
+    # -- lifecycle (any thread) ----------------------------------------------------------
+    def start(self, timeout: float = 10.0) -> int:
+        """Start listening; the bound port, or the reason it could not bind (OSError)."""
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise OSError(f"the WebSocket server did not start within {timeout:g} s")
+        if self.error is not None:
+            raise self.error
+        return self.port
+
+    def stop(self, timeout: float = 5.0) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed() and self._stopped is not None:
+            loop.call_soon_threadsafe(lambda: self._stopped.done() or self._stopped.set_result(None))
+        self._thread.join(timeout)
+
+    def post(self, fn, *args) -> None:
+        """Run ``fn(*args)`` on the server's loop (from any thread)."""
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(fn, *args)
+            except RuntimeError:   # closed in between: the server is stopping
+                pass
+
+    def _ssl_context(self):
+        if not self.settings.tls:
+            return None
+        context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        context.load_cert_chain(self.settings.tls_certfile, self.settings.tls_keyfile)
+        return context
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as exc:   # noqa: BLE001 - reported by start() or the node
+            self.error = exc
+            self._ready.set()
+
+    async def _main(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stopped = self._loop.create_future()
+        async with serve(self._handle, self.settings.host, self.settings.port,
+                         subprotocols=list(protocol.SUBPROTOCOLS), ssl=self._ssl_context(),
+                         compression=None, max_size=MAX_MESSAGE_BYTES,
+                         server_header=f"{self.name}") as server:
+            self.port = server.sockets[0].getsockname()[1]
+            self._ready.set()
+            await self._stopped
+            for session in list(self.sessions.values()):
+                await session.connection.close(1001, "server stopping")
+
+    # -- channels (loop thread; posted by the node) ------------------------------------
+    def update_channels(self, added: list, removed: list) -> None:
+        """Advertise ``added`` (protocol.Channel, Feed) pairs, unadvertise ``removed`` ids."""
+        for channel_id in removed:
+            entry = self.channels.pop(channel_id, None)
+            if entry is None:
+                continue
+            _, feed = entry
+            for session in self.sessions.values():
+                for sub_id in [s for s, c in session.subscriptions.items() if c == channel_id]:
+                    del session.subscriptions[sub_id]
+                feed.remove_outbox(session.outbox)
+            self.ros.refresh_feed(feed)
+        for channel, feed in added:
+            self.channels[channel.id] = (channel, feed)
+        if removed:
+            self._broadcast(protocol.unadvertise(removed))
+        if added:
+            self._broadcast(protocol.advertise([c for c, _ in added]))
+
+    def _broadcast(self, text: str) -> None:
+        for session in list(self.sessions.values()):
+            asyncio.ensure_future(self._send(session, text))
+
+    async def _send(self, session: Session, text: str) -> None:
+        try:
+            await session.connection.send(text)
+        except ConnectionClosed:
+            pass
+
+    async def _status(self, session: Session, level: int, message: str) -> None:
+        if level == ERROR:
+            session.errors += 1
+        await self._send(session, protocol.status(level, message))
+
+    # -- sessions ----------------------------------------------------------------------
+    async def _handle(self, connection: ServerConnection) -> None:
+        wake = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        outbox = Outbox(self.settings.queue_depth, lambda: loop.call_soon_threadsafe(wake.set))
+        address = "%s:%s" % connection.remote_address[:2] if connection.remote_address else "?"
+        session = Session(next(self._ids), connection, outbox, wake, connection.subprotocol or "",
+                          address)
+        self.sessions[session.id] = session
+        self.ros.log(f"client {session.id} connected from {address} ({session.subprotocol})")
+        sender = asyncio.create_task(self._sender(session))
+        try:
+            await connection.send(protocol.server_info(
+                self.name, CAPABILITIES, [MESSAGE_ENCODING], self.session_id,
+                {"ros_distro": "jazzy", "subprotocol": session.subprotocol}))
+            await connection.send(protocol.advertise([c for c, _ in self.channels.values()]))
+            async for message in connection:
+                try:
+                    if isinstance(message, str):
+                        await self._on_text(session, message)
+                    else:
+                        self._on_binary(session, message)
+                except ProtocolError as exc:
+                    await self._status(session, ERROR, str(exc))
+        except ConnectionClosed:
+            pass
+        finally:
+            sender.cancel()
+            self._forget(session)
+
+    def _forget(self, session: Session) -> None:
+        self.sessions.pop(session.id, None)
+        self.disconnected += 1
+        for channel_id in set(session.subscriptions.values()):
+            entry = self.channels.get(channel_id)
+            if entry is not None:
+                entry[1].remove_outbox(session.outbox)
+                self.ros.refresh_feed(entry[1])
+        session.subscriptions.clear()
+        for publication in session.publications.values():
+            self.ros.destroy_client_publisher(publication.publisher)
+        session.publications.clear()
+        self.dropped_by_gone_clients += session.outbox.dropped
+        self.ros.log(f"client {session.id} ({session.address}) disconnected: sent {session.sent}, "
+                     f"dropped {session.outbox.dropped}")
+
+    async def _sender(self, session: Session) -> None:
+        outbox, wake, connection = session.outbox, session.wake, session.connection
+        try:
+            while True:
+                await wake.wait()
+                wake.clear()
+                outbox.rearm()
+                while (frame := outbox.pop()) is not None:
+                    await connection.send(frame)
+                    session.sent += 1
+        except ConnectionClosed:
+            pass
+
+    # -- client messages -----------------------------------------------------------------
+    async def _on_text(self, session: Session, text: str) -> None:
+        request = protocol.parse_text(text)
+        op, args = request.op, request.args
+        if op == "subscribe":
+            for sub_id, channel_id in args["subscriptions"]:
+                await self._subscribe(session, sub_id, channel_id)
+        elif op == "unsubscribe":
+            for sub_id in args["ids"]:
+                await self._unsubscribe(session, sub_id)
+        elif op == "advertise":
+            for channel in args["channels"]:
+                await self._client_advertise(session, channel)
+        elif op == "unadvertise":
+            for channel_id in args["ids"]:
+                publication = session.publications.pop(channel_id, None)
+                if publication is None:
+                    await self._status(session, WARNING, f"unadvertise: no client channel {channel_id}")
+                else:
+                    self.ros.destroy_client_publisher(publication.publisher)
+        elif op == "getParameters":
+            asyncio.ensure_future(self._get_parameters(session, args["names"], args["id"]))
+        elif op == "setParameters":
+            asyncio.ensure_future(self._set_parameters(session, args["parameters"], args["id"]))
+        elif op == "subscribeParameterUpdates":
+            if args["names"]:
+                session.parameter_names.update(args["names"])
+            else:
+                session.all_parameters = True
+            await asyncio.wrap_future(self.ros.parameter_worker.watch_events())
+        elif op == "unsubscribeParameterUpdates":
+            if args["names"]:
+                session.parameter_names.difference_update(args["names"])
+            else:
+                session.parameter_names.clear()
+                session.all_parameters = False
+
+    async def _subscribe(self, session: Session, sub_id: int, channel_id: int) -> None:
+        if sub_id in session.subscriptions:
+            raise ProtocolError(f"subscribe: subscription id {sub_id} is already in use")
+        entry = self.channels.get(channel_id)
+        if entry is None:
+            raise ProtocolError(f"subscribe: no channel {channel_id} (it may have gone)")
+        if channel_id in session.subscriptions.values():
+            raise ProtocolError(f"subscribe: already subscribed to channel {channel_id}")
+        session.subscriptions[sub_id] = channel_id
+        feed = entry[1]
+        feed.add_target(session.outbox, sub_id)
+        self.ros.refresh_feed(feed)
+
+    async def _unsubscribe(self, session: Session, sub_id: int) -> None:
+        channel_id = session.subscriptions.pop(sub_id, None)
+        if channel_id is None:
+            raise ProtocolError(f"unsubscribe: no subscription {sub_id}")
+        entry = self.channels.get(channel_id)
+        if entry is not None:
+            entry[1].remove_outbox(session.outbox, sub_id)
+            self.ros.refresh_feed(entry[1])
+
+    async def _client_advertise(self, session: Session, channel: protocol.ClientChannel) -> None:
+        if channel.id in session.publications:
+            raise ProtocolError(f"advertise: client channel {channel.id} is already advertised")
+        topic = self.ros.resolve_topic(channel.topic)
+        if not self.ros.may_publish(topic):
+            raise ProtocolError(f"advertise: publishing to {topic} is not allowed (the bridge "
+                                f"allows {', '.join(self.ros.publishable) or 'no topic'}; start it "
+                                f"with --allow-publish {topic} to allow it)")
+        if channel.encoding != MESSAGE_ENCODING:
+            raise ProtocolError(f"advertise: {topic}: encoding {channel.encoding!r} is not "
+                                f"supported; send {MESSAGE_ENCODING!r}")
+        try:
+            type_name = full_type_name(channel.schema_name)
+            msg_class = message_class(type_name)
+        except (LookupError, ValueError) as exc:
+            raise ProtocolError(f"advertise: {topic}: schema {channel.schema_name!r}: {exc}") from None
+        graph_type = self.ros.graph_type(topic)
+        if graph_type is not None and graph_type != type_name:
+            raise ProtocolError(f"advertise: {topic} carries {graph_type} in the graph, "
+                                f"not {type_name}")
+        publisher = self.ros.create_publisher_for_client(topic, msg_class)
+        session.publications[channel.id] = Publication(channel, type_name, msg_class, publisher)
+        self.ros.log(f"client {session.id} publishes {topic} [{type_name}]")
+
+    def _on_binary(self, session: Session, data: bytes) -> None:
+        channel_id, payload = protocol.parse_binary(data)
+        publication = session.publications.get(channel_id)
+        if publication is None:
+            raise ProtocolError(f"message data for client channel {channel_id}, which is not "
+                                "advertised")
+        try:   # a subscriber must never get bytes it cannot decode
+            deserialize_message(payload, publication.msg_class)
+        except Exception as exc:   # noqa: BLE001 - rclpy raises several kinds
+            raise ProtocolError(f"{publication.channel.topic}: {len(payload)} bytes are not a "
+                                f"CDR {publication.type_name}: {exc}") from None
+        publication.publisher.publish(payload)
+        publication.published += 1
+
+    # -- parameters ----------------------------------------------------------------------
+    async def _report(self, session: Session, problems: list[str]) -> None:
+        for problem in problems:
+            await self._status(session, ERROR, problem)
+
+    async def _get_parameters(self, session: Session, names: list[str], request_id) -> None:
+        entries, problems = await asyncio.wrap_future(self.ros.parameter_worker.get(names))
+        await self._report(session, problems)
+        await self._send(session, protocol.parameter_values(entries, request_id))
+
+    async def _set_parameters(self, session: Session, entries: list[dict], request_id) -> None:
+        after, problems = await asyncio.wrap_future(self.ros.parameter_worker.set(entries))
+        await self._report(session, problems)
+        if request_id is not None:
+            await self._send(session, protocol.parameter_values(after, request_id))
+
+    def parameter_event(self, entries: list[dict]) -> None:
+        """Changed parameters (loop thread): to every session subscribed to them."""
+        for session in list(self.sessions.values()):
+            wanted = [e for e in entries if session.all_parameters or e["name"] in session.parameter_names]
+            if wanted:
+                asyncio.ensure_future(self._send(session, protocol.parameter_values(wanted)))
