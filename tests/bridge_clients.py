@@ -66,7 +66,8 @@ class BridgeClient:
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise TimeoutError(f"no matching event within {timeout} s; seen: {self.history[-8:]}")
+                seen = [(e["event"], str(e.get("status") or e.get("values") or "")[:200]) for e in self.history[-8:]]
+                raise TimeoutError(f"no matching event within {timeout} s; last events: {seen}")
             try:
                 event = self.events.get(timeout=left)
             except queue.Empty:
@@ -189,13 +190,13 @@ class SdkClient(BridgeClient):
 
     subprotocol = "foxglove.sdk.v1"
 
-    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",)):
+    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None):
         from websockets.sync.client import connect
 
         super().__init__()
         self._sub_ids = itertools.count(0)
         self._channel_ids = itertools.count(1)
-        self.ws = connect(url, subprotocols=list(subprotocols), compression=None, open_timeout=20)
+        self.ws = connect(url, subprotocols=list(subprotocols), compression=None, open_timeout=20, ssl=ssl)
         self._event({"event": "open", "protocol": self.ws.subprotocol})
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
