@@ -242,8 +242,10 @@ def tracker_stage(tracker_params: dict) -> Stage:
 
 
 def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = None, log_dir: Path | None = None,
-              reference=None, latency_only: bool = False):
+              reference=None, latency_only: bool = False, extra_stages: tuple = ()):
     """Run sim + tracker for ``duration`` s of tracking, recorded by `pam_bag recorder`.
+
+    ``extra_stages`` start before the tracker, in the same domain (bench_bridge: the bridge).
 
     The bench process itself subscribes to nothing: the project's recorder (the
     cheapest subscriber here, measured in bench_recorder) writes
@@ -256,7 +258,7 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
         reference = tracker_reference(tracker_params)
     sim_args = {"sensor_noise": SENSOR_NOISE, "seed": SEED, **(sim_params or {})}
     topics = ["/muscle/pressure_setpoint", "/diagnostics"] + ([] if latency_only else ["/sim/joint_states"])
-    stages = [tracker_stage(tracker_params),
+    stages = [*extra_stages, tracker_stage(tracker_params),
               Stage("sim", ["pam_sim", "sim", *ros_args(sim_args)], (("tracker", "samples arriving"),))]
     recording = record_run(stages, topics, duration, log_dir)
     if latency_only:

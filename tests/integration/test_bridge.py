@@ -431,3 +431,33 @@ def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_othe
         assert proc.alive()
     finally:
         slow.socket.close()
+
+
+def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
+    """`pam demo --bridge PORT`: sim + tracker + recorder + bridge; the 3D view's transforms move."""
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    port = free_port()
+    demo = ros_process(argv=[PAM, "demo", "--bridge", str(port), "--duration", "12", "--out", tmp_path / "run"],
+                       name="demo")
+    assert demo.wait_for_output("watch live", 30), demo.output()
+    deadline = time.monotonic() + 60
+    client = None
+    while client is None:
+        try:
+            client = SdkClient(f"ws://127.0.0.1:{port}")
+        except OSError:
+            assert time.monotonic() < deadline and demo.alive(), demo.output()
+            time.sleep(0.5)
+    try:
+        client.wait_channel("/tracker/reference", 60)
+        sub = client.subscribe(client.wait_channel("/bridge/transforms", 30)["id"])
+        angles = set()
+        for event in client.messages(sub, 40, timeout=60):
+            forearm = next(t for t in FrameTransforms.FromString(event["data"]).transforms
+                           if t.child_frame_id == "forearm")
+            angles.add(round(2 * math.atan2(forearm.rotation.y, forearm.rotation.w), 4))
+        assert len(angles) > 10, angles   # the tracker's sine moves the elbow
+    finally:
+        client.close()
+    assert demo.popen.wait(90) == 0, demo.output()[-3000:]

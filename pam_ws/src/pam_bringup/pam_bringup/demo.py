@@ -41,8 +41,11 @@ def pam_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "pam_bringup.cli", *args]
 
 
-def default_children(bag_path: Path) -> list[ChildSpec]:
-    return [
+def default_children(bag_path: Path, bridge_port: int | None = None) -> list[ChildSpec]:
+    """Recorder, sim, tracker; with ``bridge_port``, the Foxglove bridge first (``pam bridge``)."""
+    bridge = ([ChildSpec("bridge", pam_command("bridge", "--port", str(bridge_port)), ready_text="listening on")]
+              if bridge_port is not None else [])
+    return bridge + [
         ChildSpec("recorder", pam_command("run", "pam_bag", "recorder", "-o", str(bag_path), "-a"),
                   ready_text="recording to"),
         ChildSpec("sim", pam_command("run", "pam_sim", "sim")),
@@ -203,12 +206,22 @@ def main(argv: list[str] | None = None) -> int:
                         help="output directory (default runs/<UTC timestamp>/ under the repository)")
     parser.add_argument("--settle", type=float, default=None, metavar="S",
                         help="start-up time left out of the RMS error (default: pam report's)")
+    parser.add_argument("--bridge", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                        help="also run the Foxglove bridge (`pam bridge`) on PORT (default 8765) to watch live")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
+    if args.bridge is not None and not 0 < args.bridge <= 65535:
+        parser.error("--bridge PORT must be 1..65535")
     out_dir = args.out or default_out_dir()
     print(f"[demo] sim + tracker + recorder for {args.duration:g} s; output in {out_dir}", flush=True)
-    return run_demo(args.duration, out_dir, settle=args.settle)
+    if args.bridge is not None:
+        from pam_bringup.bridge.cli import layout_path
+
+        print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
+              f"layout {layout_path()}", flush=True)
+    children = default_children(out_dir / "run.mcap", args.bridge) if args.bridge is not None else None
+    return run_demo(args.duration, out_dir, children=children, settle=args.settle)
 
 
 if __name__ == "__main__":

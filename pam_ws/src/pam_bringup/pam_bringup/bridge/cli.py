@@ -21,6 +21,18 @@ then open ws://localhost:8765 there; or serve wss:// with --tls-cert/--tls-key.
 """
 
 
+def layout_path() -> str:
+    """Where the shipped Foxglove layout is installed (the source tree's copy without a build)."""
+    from pathlib import Path
+
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return str(Path(get_package_share_directory("pam_bringup")) / "foxglove" / "pam_rig_layout.json")
+    except (ImportError, LookupError, ValueError):
+        return str(Path(__file__).resolve().parents[2] / "foxglove" / "pam_rig_layout.json")
+
+
 def build_parser(prog: str = "pam bridge") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -82,6 +94,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     from pam_bringup.bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
+    print(f"[bridge] Foxglove: Open connection, Foxglove WebSocket, ws://localhost:{args.port or 'PORT'}; "
+          f"layout: {layout_path()}", flush=True)
     return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(args), *passthrough])
 
 
