@@ -341,6 +341,15 @@ def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     assert channel in event["channelIds"] and "/bt/gone" not in client.channels
 
 
+def test_a_topic_with_only_a_subscriber_is_offered_so_clients_know_its_type(bridge, clients, rclpy_node):
+    rclpy_node.create_subscription(JointTrajectory, "/tracker/joint_trajectory", lambda _m: None, 10)
+    url, _ = bridge()
+    client = clients("foxglove.websocket.v1", url)
+    channel = client.wait_channel("/tracker/joint_trajectory", 30)
+    assert channel["schemaName"] == "trajectory_msgs/msg/JointTrajectory"
+    assert channel["schema"] == message_definition("trajectory_msgs/msg/JointTrajectory")
+
+
 @pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
 def test_parameters_through_the_nodes_services(subprotocol, bridge, clients, ros_process):
     node = ros_process(argv=[sys.executable, str(TESTS / "param_node.py")], name="param-node")

@@ -3,9 +3,9 @@
 Threads: the executor (this node: graph discovery, ``/diagnostics``, the URDF on
 ``robot_description``), the take thread (``taker.Taker``: the raw subscriptions, only for
 topics a client is subscribed to), the parameter worker (``parameters.ParameterWorker``)
-and the WebSocket loop (``server.BridgeServer``). Every topic with a publisher is
-advertised as ``cdr`` with its ``ros2msg`` schema (``pam_bag.schema``, the MCAP ros2
-profile's form); two channels of the bridge's own draw the arm: ``<node>/transforms``
+and the WebSocket loop (``server.BridgeServer``). Every topic in the graph (a publisher, or
+a subscriber other than the bridge itself) is advertised as ``cdr`` with its ``ros2msg``
+schema (``pam_bag.schema``, the MCAP ros2 profile's form); two channels of the bridge's own draw the arm: ``<node>/transforms``
 (``foxglove.FrameTransforms``) and ``<node>/muscle`` (``foxglove.SceneUpdate``).
 """
 from __future__ import annotations
@@ -90,6 +90,7 @@ class BridgeNode(Node):
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
         self.taker = Taker(self, s.batch_period, ticks=[self.arm.tick]).start()
+        self._taker_name = (self.taker.node_name, self.get_namespace())
         self.server = BridgeServer(s, self, name=f"pam bridge ({own})")
         self.parameter_worker = ParameterWorker(self, s.parameter_timeout,
                                           lambda entries: self.server.post(self.server.parameter_event,
@@ -169,10 +170,18 @@ class BridgeNode(Node):
         self.get_logger().info(text)
 
     # -- graph ---------------------------------------------------------------------------
+    def _present(self, topic: str) -> bool:
+        """A publisher, or a subscriber other than the bridge's own (as foxglove_bridge offers
+        subscribed-only topics too: a client learns the type it may publish there)."""
+        if self.get_publishers_info_by_topic(topic):
+            return True
+        return any((info.node_name, info.node_namespace) != self._taker_name
+                   for info in self.get_subscriptions_info_by_topic(topic))
+
     def _discover(self) -> None:
         current: dict[str, str] = {}
         for topic, types in self.get_topic_names_and_types():
-            if not self._offered(topic) or not self.get_publishers_info_by_topic(topic):
+            if not self._offered(topic) or not self._present(topic):
                 continue
             current[topic] = types[0]
         removed = [channel_id for topic, (type_name, channel_id) in self._advertised.items()

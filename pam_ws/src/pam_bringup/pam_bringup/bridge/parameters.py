@@ -47,6 +47,9 @@ class ParameterWorker:
         self._timeout = timeout
         self._on_event = on_event
         self._clients: dict[str, AsyncParameterClient] = {}
+        # nodes that did not answer a listing: left out of later "all parameters" requests (as
+        # foxglove_bridge does), so one stuck node does not stall every client's panel
+        self._unresponsive: set[str] = set()
         self._events = None
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -133,7 +136,7 @@ class ParameterWorker:
         found = []
         for name, namespace in self._helper.get_node_names_and_namespaces():
             fqn = (namespace.rstrip("/") + "/" + name) if namespace != "/" else "/" + name
-            if fqn in self._own:
+            if fqn in self._own or fqn in self._unresponsive:
                 continue
             services = {s for s, _ in self._helper.get_service_names_and_types_by_node(name, namespace)}
             if {f"{fqn}/list_parameters", f"{fqn}/get_parameters"} <= services:
@@ -164,8 +167,9 @@ class ParameterWorker:
                 client = self._ready(node_name)
                 listed = None if client is None else self._wait(client.list_parameters([], 0))
                 if listed is None:
+                    self._unresponsive.add(node_name)
                     problems.append(f"{node_name} did not list its parameters within "
-                                    f"{self._timeout:g} s")
+                                    f"{self._timeout:g} s: left out of 'all parameters' from now on")
                     continue
                 by_node[node_name] = sorted(listed.result.names)
         entries = []

@@ -61,6 +61,10 @@ class Taker:
                 self._version += 1
 
     @property
+    def node_name(self) -> str:
+        return self._helper.get_name()
+
+    @property
     def subscribed(self) -> list[str]:
         return sorted(self._live)
 
