@@ -1,4 +1,4 @@
-"""Bridge benchmarks: forwarding rate, CPU against a plain subscriber, latency, effect on the tracker.
+"""Bridge benchmarks: forwarding rate, CPU against a plain subscriber, latency, the tracker.
 
 - ``bridge_forward_rate_pct``: a publisher process sends JointState on 6 topics at 500 Hz
   (one tick, 6 messages; the stamp is the publish time, ``position[0]`` the tick) for 30 s
@@ -20,6 +20,7 @@
 The clients are Python (``websockets``, asyncio) in their own process, taking the stamp
 straight from the CDR bytes (JointState's header comes first).
 """
+
 from __future__ import annotations
 
 import json
@@ -41,14 +42,16 @@ PAM = REPO / ".venv" / "bin" / "pam"
 TOPICS = [f"/bench/bridge/t{i}" for i in range(6)]
 RATE_HZ = 500.0
 COMMAND = "make bench BENCH_ARGS=bridge"
-PAIRS = 3   # tracker runs without / with the bridge, alternating
+PAIRS = 3  # tracker runs without / with the bridge, alternating
 
-PUBLISHER = textwrap.dedent("""
+PUBLISHER = textwrap.dedent(
+    """
     import sys, time
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    topics, seconds, readers, rate = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+    topics = sys.argv[1].split(",")
+    seconds, readers, rate = float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
     rclpy.init()
     node = Node("bench_bridge_publisher")
     pubs = [node.create_publisher(JointState, t, 10) for t in topics]
@@ -77,9 +80,11 @@ PUBLISHER = textwrap.dedent("""
             next_tick = time.monotonic()   # behind after a stall: skip ticks, as a ROS timer does
     print(f"done {ticks} {time.monotonic() - t0:.3f}", flush=True)
     time.sleep(2.0)   # let the last messages through before anyone is stopped
-""")
+"""
+)
 
-FLOOR = textwrap.dedent("""
+FLOOR = textwrap.dedent(
+    """
     import json, struct, sys, time
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -94,7 +99,8 @@ FLOOR = textwrap.dedent("""
         sec, nsec = stamp.unpack_from(data, 4)
         latencies.append(now - sec * 1_000_000_000 - nsec)
         count[0] += 1
-    subs = [node.create_subscription(JointState, t, on_message, 100, raw=True) for t in sys.argv[1].split(",")]
+    subs = [node.create_subscription(JointState, t, on_message, 100, raw=True)
+            for t in sys.argv[1].split(",")]
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     print("ready", flush=True)
@@ -103,9 +109,11 @@ FLOOR = textwrap.dedent("""
     except (KeyboardInterrupt, Exception):
         pass
     print("result " + json.dumps({"count": count[0], "latency_ns": latencies}), flush=True)
-""")
+"""
+)
 
-CLIENT = textwrap.dedent("""
+CLIENT = textwrap.dedent(
+    """
     import asyncio, json, signal, struct, sys, time
     from websockets.asyncio.client import connect
     url, n_clients, wanted = sys.argv[1], int(sys.argv[2]), set(sys.argv[3].split(","))
@@ -119,7 +127,8 @@ CLIENT = textwrap.dedent("""
         deadline = time.monotonic() + 90
         while True:
             try:
-                ws = await connect(url, subprotocols=["foxglove.sdk.v1"], compression=None, max_size=None)
+                ws = await connect(url, subprotocols=["foxglove.sdk.v1"], compression=None,
+                                   max_size=None)
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -160,21 +169,32 @@ CLIENT = textwrap.dedent("""
         await asyncio.gather(*(one(k) for k in range(n_clients)), return_exceptions=True)
         print("result " + json.dumps(results), flush=True)
     asyncio.run(main())
-""")
+"""
+)
 
 
 def _env() -> dict:
     from pam_ros.isolation import claim_domain_id
 
     domain, lock = claim_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        PYTHONUNBUFFERED="1",
+    )
     return env, lock
 
 
 def _spawn(argv, env, log=None) -> subprocess.Popen:
-    return subprocess.Popen([str(a) for a in argv], stdout=log or subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=log is None, start_new_session=True, env=env)
+    return subprocess.Popen(
+        [str(a) for a in argv],
+        stdout=log or subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=log is None,
+        start_new_session=True,
+        env=env,
+    )
 
 
 def _line(proc, prefix: str, what: str) -> str:
@@ -191,7 +211,7 @@ def _result(proc) -> object:
     out = proc.communicate(timeout=60)[0]
     for line in out.splitlines():
         if line.startswith("result "):
-            return json.loads(line[len("result "):])
+            return json.loads(line[len("result ") :])
     raise RuntimeError(f"no result from {proc.args[:3]}: {out[-2000:]}")
 
 
@@ -218,16 +238,24 @@ def _free_port() -> int:
 
 
 def forward_run(seconds: float, n_clients: int) -> dict:
-    """Publisher -> bridge -> ``n_clients`` clients, with the plain subscriber beside the bridge."""
+    """Publisher -> bridge -> ``n_clients`` clients, the plain subscriber beside the bridge."""
     env, lock = _env()
     port = _free_port()
     with tempfile.TemporaryDirectory() as tmp:
         bridge_log = open(Path(tmp) / "bridge.log", "w")
-        bridge = _spawn([PAM, "run", "pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}"], env, bridge_log)
+        bridge = _spawn(
+            [PAM, "run", "pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}"],
+            env,
+            bridge_log,
+        )
         floor = _spawn([sys.executable, "-c", FLOOR, ",".join(TOPICS)], env)
-        client = _spawn([sys.executable, "-c", CLIENT, f"ws://127.0.0.1:{port}", n_clients, ",".join(TOPICS)],
-                        env)
-        publisher = _spawn([sys.executable, "-c", PUBLISHER, ",".join(TOPICS), seconds, 2, RATE_HZ], env)
+        client = _spawn(
+            [sys.executable, "-c", CLIENT, f"ws://127.0.0.1:{port}", n_clients, ",".join(TOPICS)],
+            env,
+        )
+        publisher = _spawn(
+            [sys.executable, "-c", PUBLISHER, ",".join(TOPICS), seconds, 2, RATE_HZ], env
+        )
         try:
             _line(publisher, "start", "publisher")
             b0, f0, t0 = _cpu(bridge.pid), _cpu(floor.pid), time.monotonic()
@@ -248,17 +276,30 @@ def forward_run(seconds: float, n_clients: int) -> dict:
     published = int(ticks) * len(TOPICS)
     delivered = [sum(n for t, n in c["topics"].items() if t in TOPICS) for c in clients]
     latency = np.concatenate([np.array(c["latency_ns"], dtype=float) for c in clients]) * 1e-6
-    return {"published": published, "delivered": delivered, "rate_hz": int(ticks) / float(elapsed),
-            "bridge_cpu": (b1 - b0) / (t1 - t0) * 100, "floor_cpu": (f1 - f0) / (t1 - t0) * 100,
-            "latency_ms": latency, "floor_latency_ms": np.array(floor_result["latency_ns"], dtype=float) * 1e-6,
-            "floor_count": floor_result["count"], "bridge_output": bridge_output}
+    return {
+        "published": published,
+        "delivered": delivered,
+        "rate_hz": int(ticks) / float(elapsed),
+        "bridge_cpu": (b1 - b0) / (t1 - t0) * 100,
+        "floor_cpu": (f1 - f0) / (t1 - t0) * 100,
+        "latency_ms": latency,
+        "floor_latency_ms": np.array(floor_result["latency_ns"], dtype=float) * 1e-6,
+        "floor_count": floor_result["count"],
+        "bridge_output": bridge_output,
+    }
 
 
 def watched_topics() -> list[str]:
     """What a client with the shipped layout subscribes to."""
     from pam_bringup.bridge.layout import layout
 
-    topics = {"/robot_description", "/bridge/transforms", "/bridge/muscle", "/diagnostics", "/joint_states"}
+    topics = {
+        "/robot_description",
+        "/bridge/transforms",
+        "/bridge/muscle",
+        "/diagnostics",
+        "/joint_states",
+    }
     for key, config in layout()["configById"].items():
         if key.startswith("Plot!"):
             topics.update("/" + p["value"].lstrip("/").split(".")[0] for p in config["paths"])
@@ -274,12 +315,26 @@ def tracker_runs(duration: float, pairs: int) -> dict:
         latency, _ = run_nodes(MODES["ours"], duration, latency_only=True)
         out["without"].append(float(np.percentile(latency, 99) * 1e3))
         port = _free_port()
-        client = _spawn([sys.executable, "-c", CLIENT, f"ws://127.0.0.1:{port}", 1, ",".join(watched_topics())],
-                        dict(os.environ))
+        client = _spawn(
+            [
+                sys.executable,
+                "-c",
+                CLIENT,
+                f"ws://127.0.0.1:{port}",
+                1,
+                ",".join(watched_topics()),
+            ],
+            dict(os.environ),
+        )
         try:
-            bridge = Stage("bridge", ["pam_bringup", "bridge", *ros_args({"port": port})],
-                           (("bridge", "listening on"),))
-            latency, _ = run_nodes(MODES["ours"], duration, latency_only=True, extra_stages=(bridge,))
+            bridge = Stage(
+                "bridge",
+                ["pam_bringup", "bridge", *ros_args({"port": port})],
+                (("bridge", "listening on"),),
+            )
+            latency, _ = run_nodes(
+                MODES["ours"], duration, latency_only=True, extra_stages=(bridge,)
+            )
         finally:
             if client.poll() is None:
                 os.killpg(client.pid, signal.SIGINT)
@@ -289,52 +344,62 @@ def tracker_runs(duration: float, pairs: int) -> dict:
     return out
 
 
+def row(name, value, unit, peer, peer_value, ratio, notes, target=None) -> dict:
+    out = {"name": name, "value": round(value, 3), "unit": unit, "peer": peer,
+           "peer_value": peer_value, "ratio": ratio, "command": COMMAND, "notes": notes}
+    if target is not None:
+        out["target"] = target
+    return out
+
+
 def run(quick: bool) -> list[dict]:
     seconds = 4.0 if quick else 30.0
     one = forward_run(seconds, 1)
     five = forward_run(seconds / 2 if quick else 15.0, 5)
     tracker = tracker_runs(5.0 if quick else 10.0, 1 if quick else PAIRS)
     quick_note = " (quick run)" if quick else ""
-    window = (f"{len(TOPICS)} topics of JointState at {one['rate_hz']:.0f} Hz (publisher's achieved tick rate), "
-              f"{seconds:g} s{quick_note}")
+    window = (f"{len(TOPICS)} topics of JointState at {one['rate_hz']:.0f} Hz (the publisher's "
+              f"achieved tick rate), {seconds:g} s{quick_note}")
     pct = 100.0 * one["delivered"][0] / one["published"]
-    p99 = float(np.percentile(one["latency_ms"], 99))
-    floor_p99 = float(np.percentile(one["floor_latency_ms"], 99))
+    p50, p99 = (float(np.percentile(one["latency_ms"], q)) for q in (50, 99))
+    floor_p50, floor_p99 = (float(np.percentile(one["floor_latency_ms"], q)) for q in (50, 99))
     p99_five = float(np.percentile(five["latency_ms"], 99))
-    without, with_bridge = float(np.median(tracker["without"])), float(np.median(tracker["with"]))
+    five_pct = [round(100 * d / five["published"], 2) for d in five["delivered"]]
+    without, with_bridge = (float(np.median(tracker[k])) for k in ("without", "with"))
     runs = ", ".join(f"{a:.2f}/{b:.2f}" for a, b in zip(tracker["without"], tracker["with"]))
+    cpu_ratio = one["bridge_cpu"] / one["floor_cpu"]
     return [
-        {"name": "bridge_forward_rate_pct", "value": round(pct, 3), "unit": "% delivered",
-         "peer": "messages published", "peer_value": one["published"], "ratio": pct / 100, "target": ">= 99",
-         "command": COMMAND,
-         "notes": f"{window}; one client (websockets, foxglove.sdk.v1) subscribed to all six; delivered "
-                  f"{one['delivered'][0]} of {one['published']}; the plain subscriber beside it got "
-                  f"{one['floor_count']}"},
-        {"name": "bridge_cpu_over_floor", "value": round(one["bridge_cpu"] / one["floor_cpu"], 3), "unit": "x",
-         "peer": "plain raw subscriber beside it, % of one core", "peer_value": round(one["floor_cpu"], 2),
-         "ratio": one["bridge_cpu"] / one["floor_cpu"], "target": "<= 1.5", "command": COMMAND,
-         "notes": f"bridge process {one['bridge_cpu']:.1f} % of one core over the publishing window, serving one "
-                  f"client; peer: an rclpy node with raw=True subscriptions to the same topics, "
-                  f"SingleThreadedExecutor callbacks; {window}"},
-        {"name": "bridge_latency_p99_ms", "value": round(p99, 3), "unit": "ms",
-         "peer": "plain raw subscriber's publish-to-callback p99, ms", "peer_value": round(floor_p99, 3),
-         "ratio": p99 / floor_p99, "command": COMMAND,
-         "notes": f"publish (the message's stamp) to the client's receipt; p50 "
-                  f"{np.percentile(one['latency_ms'], 50):.2f} ms (peer {np.percentile(one['floor_latency_ms'], 50):.2f}"
-                  f" ms); {len(one['latency_ms'])} messages; {window}"},
-        {"name": "bridge_latency_p99_ms_5_clients", "value": round(p99_five, 3), "unit": "ms",
-         "peer": "one client (bridge_latency_p99_ms), ms", "peer_value": round(p99, 3), "ratio": p99_five / p99,
-         "command": COMMAND,
-         "notes": f"five clients, each subscribed to all six topics, p99 over all their messages; delivered "
-                  f"{[round(100 * d / five['published'], 2) for d in five['delivered']]} % per client; bridge "
-                  f"{five['bridge_cpu']:.1f} % of one core; {five['published']} published{quick_note}"},
-        {"name": "tracker_latency_p99_ms_with_bridge_ratio", "value": round(with_bridge / without, 3), "unit": "x",
-         "peer": "tracker_latency_p99_ms without the bridge, ms", "peer_value": round(without, 3),
-         "ratio": with_bridge / without, "target": "<= 1.1", "command": COMMAND,
-         "notes": f"sim + tracker + recorder as bench_tracking's tracker_latency_p99_ms; with: the bridge serving "
-                  f"one client subscribed to what the shipped layout shows ({', '.join(watched_topics())}); "
-                  f"median p99 {with_bridge:.2f} ms with, {without:.2f} ms without; runs alternate, without/with "
-                  f"ms: {runs}; client received {tracker['watched']} messages{quick_note}"},
+        row("bridge_forward_rate_pct", pct, "% delivered", "messages published", one["published"],
+            pct / 100, target=">= 99",
+            notes=f"{window}; one client (websockets, foxglove.sdk.v1) subscribed to all six; "
+                  f"delivered {one['delivered'][0]} of {one['published']}; the plain subscriber "
+                  f"beside it got {one['floor_count']}"),
+        row("bridge_cpu_over_floor", cpu_ratio, "x",
+            "plain raw subscriber beside it, % of one core", round(one["floor_cpu"], 2), cpu_ratio,
+            target="<= 1.5",
+            notes=f"bridge process {one['bridge_cpu']:.1f} % of one core over the publishing "
+                  "window, serving one client; peer: an rclpy node with raw=True subscriptions to "
+                  f"the same topics, SingleThreadedExecutor callbacks; {window}"),
+        row("bridge_latency_p99_ms", p99, "ms",
+            "plain raw subscriber's publish-to-callback p99, ms", round(floor_p99, 3),
+            p99 / floor_p99,
+            notes=f"publish (the message's stamp) to the client's receipt; p50 {p50:.2f} ms (peer "
+                  f"{floor_p50:.2f} ms); {len(one['latency_ms'])} messages; {window}"),
+        row("bridge_latency_p99_ms_5_clients", p99_five, "ms",
+            "one client (bridge_latency_p99_ms), ms", round(p99, 3), p99_five / p99,
+            notes=f"five clients, each subscribed to all six topics, p99 over all their messages; "
+                  f"delivered {five_pct} % per client; bridge {five['bridge_cpu']:.1f} % of one "
+                  "core; "
+                  f"{five['published']} published{quick_note}"),
+        row("tracker_latency_p99_ms_with_bridge_ratio", with_bridge / without, "x",
+            "tracker_latency_p99_ms without the bridge, ms", round(without, 3),
+            with_bridge / without,
+            target="<= 1.1",
+            notes="sim + tracker + recorder as bench_tracking's tracker_latency_p99_ms; with: the "
+                  "bridge serving one client subscribed to what the shipped layout shows "
+                  f"({', '.join(watched_topics())}); median p99 {with_bridge:.2f} ms with, "
+                  f"{without:.2f} ms without; runs alternate, without/with ms: {runs}; the client "
+                  f"received {tracker['watched']} messages{quick_note}"),
     ]
 
 

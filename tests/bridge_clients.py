@@ -10,6 +10,7 @@ Events are dicts: ``{"event": "advertise", "channels": [...]}``, ``{"event": "me
 "subscriptionId": int, "timestamp": int, "data": bytes}``, ``status``, ``unadvertise``,
 ``parameterValues``, ``serverInfo``, ``close``, ``rejected``.
 """
+
 from __future__ import annotations
 
 import base64
@@ -34,12 +35,12 @@ def free_port() -> int:
 
 
 class BridgeClient:
-    """What both clients share: an event queue, the advertised channels, waits that end on events."""
+    """What both clients share: events, the advertised channels, waits that end on events."""
 
     def __init__(self):
         self.events: queue.Queue = queue.Queue()
         self.history: list[dict] = []
-        self.channels: dict[str, dict] = {}    # topic -> channel as advertised
+        self.channels: dict[str, dict] = {}  # topic -> channel as advertised
         self.removed: list[int] = []
         self.statuses: list[dict] = []
         self._lock = threading.Lock()
@@ -66,7 +67,10 @@ class BridgeClient:
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                seen = [(e["event"], str(e.get("status") or e.get("values") or "")[:200]) for e in self.history[-8:]]
+                seen = [
+                    (e["event"], str(e.get("status") or e.get("values") or "")[:200])
+                    for e in self.history[-8:]
+                ]
                 raise TimeoutError(f"no matching event within {timeout} s; last events: {seen}")
             try:
                 event = self.events.get(timeout=left)
@@ -82,21 +86,26 @@ class BridgeClient:
                 if topic in self.channels:
                     return self.channels[topic]
             time.sleep(0.05)
-        raise TimeoutError(f"{topic} was not advertised within {timeout} s; have {sorted(self.channels)}")
+        raise TimeoutError(
+            f"{topic} was not advertised within {timeout} s; have {sorted(self.channels)}"
+        )
 
     def messages(self, subscription_id: int, count: int, timeout: float = 20.0) -> list[dict]:
         out = []
         deadline = time.monotonic() + timeout
         while len(out) < count:
             left = deadline - time.monotonic()
-            event = self.wait_for(lambda e: e["event"] == "message" and e["subscriptionId"] == subscription_id,
-                                  max(left, 0.01))
+            event = self.wait_for(
+                lambda e: e["event"] == "message" and e["subscriptionId"] == subscription_id,
+                max(left, 0.01),
+            )
             out.append(event)
         return out
 
     def wait_status(self, text: str, timeout: float = 20.0) -> dict:
-        return self.wait_for(lambda e: e["event"] == "status" and text in e["status"]["message"],
-                             timeout)["status"]
+        return self.wait_for(
+            lambda e: e["event"] == "status" and text in e["status"]["message"], timeout
+        )["status"]
 
 
 class NodeClient(BridgeClient):
@@ -108,10 +117,18 @@ class NodeClient(BridgeClient):
         super().__init__()
         node = shutil.which("node")
         if node is None or not (WS_CLIENT / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
-            raise RuntimeError("the node test client is not installed: run `make setup` "
-                               "(it runs npm ci in tests/ws_client)")
-        self.proc = subprocess.Popen([node, str(WS_CLIENT / "client.mjs"), url], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+            raise RuntimeError(
+                "the node test client is not installed: run `make setup` "
+                "(it runs npm ci in tests/ws_client)"
+            )
+        self.proc = subprocess.Popen(
+            [node, str(WS_CLIENT / "client.mjs"), url],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -132,7 +149,9 @@ class NodeClient(BridgeClient):
 
     def subscribe(self, channel_id: int) -> int:
         self._cmd(cmd="subscribe", channelId=channel_id)
-        event = self.wait_for(lambda e: e["event"] == "subscribed" and e["channelId"] == channel_id)
+        event = self.wait_for(
+            lambda e: e["event"] == "subscribed" and e["channelId"] == channel_id
+        )
         return event["subscriptionId"]
 
     def unsubscribe(self, subscription_id: int) -> None:
@@ -140,7 +159,9 @@ class NodeClient(BridgeClient):
 
     def advertise(self, topic: str, schema_name: str, encoding: str = "cdr") -> int:
         self._cmd(cmd="advertise", topic=topic, encoding=encoding, schemaName=schema_name)
-        return self.wait_for(lambda e: e["event"] == "advertised" and e["topic"] == topic)["channelId"]
+        return self.wait_for(lambda e: e["event"] == "advertised" and e["topic"] == topic)[
+            "channelId"
+        ]
 
     def publish(self, channel_id: int, data: bytes) -> None:
         self._cmd(cmd="publish", channelId=channel_id, data=base64.b64encode(data).decode())
@@ -196,7 +217,9 @@ class SdkClient(BridgeClient):
         super().__init__()
         self._sub_ids = itertools.count(0)
         self._channel_ids = itertools.count(1)
-        self.ws = connect(url, subprotocols=list(subprotocols), compression=None, open_timeout=20, ssl=ssl)
+        self.ws = connect(
+            url, subprotocols=list(subprotocols), compression=None, open_timeout=20, ssl=ssl
+        )
         self._event({"event": "open", "protocol": self.ws.subprotocol})
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -224,10 +247,18 @@ class SdkClient(BridgeClient):
                 else:
                     opcode, sub_id, stamp = _MESSAGE.unpack_from(message)
                     assert opcode == 1, opcode
-                    self._event({"event": "message", "subscriptionId": sub_id, "timestamp": stamp,
-                                 "data": bytes(message[_MESSAGE.size:])})
+                    self._event(
+                        {
+                            "event": "message",
+                            "subscriptionId": sub_id,
+                            "timestamp": stamp,
+                            "data": bytes(message[_MESSAGE.size :]),
+                        }
+                    )
         except ConnectionClosed as exc:
-            self._event({"event": "close", "code": exc.rcvd.code if exc.rcvd else None, "reason": ""})
+            self._event(
+                {"event": "close", "code": exc.rcvd.code if exc.rcvd else None, "reason": ""}
+            )
         except OSError:
             self._event({"event": "close", "code": None, "reason": "socket closed"})
 
@@ -244,8 +275,19 @@ class SdkClient(BridgeClient):
 
     def advertise(self, topic: str, schema_name: str, encoding: str = "cdr") -> int:
         channel_id = next(self._channel_ids)
-        self._send({"op": "advertise", "channels": [{"id": channel_id, "topic": topic, "encoding": encoding,
-                                                     "schemaName": schema_name}]})
+        self._send(
+            {
+                "op": "advertise",
+                "channels": [
+                    {
+                        "id": channel_id,
+                        "topic": topic,
+                        "encoding": encoding,
+                        "schemaName": schema_name,
+                    }
+                ],
+            }
+        )
         return channel_id
 
     def publish(self, channel_id: int, data: bytes) -> None:
@@ -275,7 +317,7 @@ class SdkClient(BridgeClient):
     def close(self) -> None:
         try:
             self.ws.close()
-        except Exception:   # noqa: BLE001 - already gone
+        except Exception:  # noqa: BLE001 - already gone
             pass
 
 

@@ -6,6 +6,7 @@ Node ``pam_test_params``: ``gain`` (double, 1.5, live), ``mode`` (string, "hold"
 ``port`` (string, "/dev/null", read-only: rclpy refuses a set with its own reason).
 Prints ``ready`` once its parameter services exist; stops on SIGINT/SIGTERM.
 """
+
 from __future__ import annotations
 
 import sys
@@ -23,7 +24,9 @@ def main() -> int:
     node = Node("pam_test_params")
     node.declare_parameter("gain", 1.5, ParameterDescriptor(description="a live gain"))
     node.declare_parameter("mode", "hold", ParameterDescriptor(description="a live mode"))
-    node.declare_parameter("port", "/dev/null", ParameterDescriptor(description="hardware", read_only=True))
+    node.declare_parameter(
+        "port", "/dev/null", ParameterDescriptor(description="hardware", read_only=True)
+    )
     print("ready", flush=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

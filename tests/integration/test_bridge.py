@@ -4,6 +4,7 @@
 Python's websockets speaking the protocol (tests/bridge_clients.py). Waits end on events,
 with generous deadlines; nothing here measures time.
 """
+
 from __future__ import annotations
 
 import base64
@@ -33,11 +34,13 @@ SUBPROTOCOLS = sorted(CLIENTS)
 @pytest.fixture
 def bridge(ros_process):
     """Start ``pam bridge`` on a free port: ``url, proc = bridge("--queue-depth", "4")``."""
+
     def start(*args):
         port = free_port()
         proc = ros_process(argv=[PAM, "bridge", "--port", str(port), *args], name="bridge")
         assert proc.wait_for_output("listening on ws://", 60), proc.output()
         return f"ws://127.0.0.1:{port}", proc
+
     return start
 
 
@@ -50,14 +53,25 @@ def clients():
         client = CLIENTS[subprotocol](url)
         opened.append(client)
         return client
+
     yield open_client
     for client in opened:
         client.close()
 
 
 def publisher(ros_process, *topics, rate=100.0, kind="float64"):
-    proc = ros_process(argv=[sys.executable, str(TESTS / "publisher.py"), *topics, "--rate", str(rate),
-                             "--kind", kind], name=f"publisher-{kind}")
+    proc = ros_process(
+        argv=[
+            sys.executable,
+            str(TESTS / "publisher.py"),
+            *topics,
+            "--rate",
+            str(rate),
+            "--kind",
+            kind,
+        ],
+        name=f"publisher-{kind}",
+    )
     assert proc.wait_for_output("publishing", 30), proc.output()
     return proc
 
@@ -72,12 +86,15 @@ def spin_wait(predicate, timeout: float) -> bool:
 
 
 def bridge_subscribes(node, topic: str) -> bool:
-    return any(info.node_name == "bridge_taker" for info in node.get_subscriptions_info_by_topic(topic))
+    return any(
+        info.node_name == "bridge_taker" for info in node.get_subscriptions_info_by_topic(topic)
+    )
 
 
 @pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
-def test_advertises_with_ros2msg_schemas_and_forwards_every_message(subprotocol, bridge, clients,
-                                                                    ros_process):
+def test_advertises_with_ros2msg_schemas_and_forwards_every_message(
+    subprotocol, bridge, clients, ros_process
+):
     publisher(ros_process, "/bt/float", rate=100.0)
     publisher(ros_process, "/bt/js", rate=50.0, kind="joint_state")
     url, proc = bridge()
@@ -88,13 +105,21 @@ def test_advertises_with_ros2msg_schemas_and_forwards_every_message(subprotocol,
     assert {"clientPublish", "parameters", "parametersSubscribe"} <= set(info["capabilities"])
     assert info["supportedEncodings"] == ["cdr"]
 
-    for topic, type_name in (("/bt/float", "std_msgs/msg/Float64"), ("/bt/js", "sensor_msgs/msg/JointState")):
+    for topic, type_name in (
+        ("/bt/float", "std_msgs/msg/Float64"),
+        ("/bt/js", "sensor_msgs/msg/JointState"),
+    ):
         channel = client.wait_channel(topic, 30)
-        assert (channel["encoding"], channel["schemaEncoding"], channel["schemaName"]) == \
-            ("cdr", "ros2msg", type_name)
+        assert (channel["encoding"], channel["schemaEncoding"], channel["schemaName"]) == (
+            "cdr",
+            "ros2msg",
+            type_name,
+        )
         assert channel["schema"] == message_definition(type_name)
     js_schema = client.channels["/bt/js"]["schema"]
-    assert "\n" + "=" * 80 + "\nMSG: std_msgs/Header\n" in js_schema   # dependencies as MCAP's ros2 profile
+    assert (
+        "\n" + "=" * 80 + "\nMSG: std_msgs/Header\n" in js_schema
+    )  # dependencies as MCAP's ros2 profile
 
     float_sub = client.subscribe(client.channels["/bt/float"]["id"])
     js_sub = client.subscribe(client.channels["/bt/js"]["id"])
@@ -106,7 +131,9 @@ def test_advertises_with_ros2msg_schemas_and_forwards_every_message(subprotocol,
     stamps = [deserialize_message(m["data"], JointState).header.stamp.sec for m in states]
     assert stamps == list(range(stamps[0], stamps[0] + len(stamps)))
     now = time.time_ns()
-    assert all(abs(m["timestamp"] - now) < 60e9 for m in floats)   # receive times, ns since the epoch
+    assert all(
+        abs(m["timestamp"] - now) < 60e9 for m in floats
+    )  # receive times, ns since the epoch
     assert proc.alive()
 
 
@@ -117,7 +144,9 @@ def test_a_client_offering_neither_subprotocol_is_refused_and_the_app_gets_sdk_v
     with pytest.raises(InvalidStatus) as refused:
         SdkClient(url, subprotocols=["foxglove.websocket.v2"])
     assert refused.value.response.status_code == 400
-    both = SdkClient(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])   # as the app offers
+    both = SdkClient(
+        url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
+    )  # as the app offers
     try:
         assert both.ws.subprotocol == "foxglove.sdk.v1"
     finally:
@@ -125,14 +154,15 @@ def test_a_client_offering_neither_subprotocol_is_refused_and_the_app_gets_sdk_v
 
 
 def test_subscribes_to_ros_only_while_a_client_is_and_survives_clients_that_vanish(
-        bridge, clients, ros_process, rclpy_node):
+    bridge, clients, ros_process, rclpy_node
+):
     publisher(ros_process, "/bt/float", rate=100.0)
     url, proc = bridge()
     node_client = clients("foxglove.websocket.v1", url)
     sdk_client = clients("foxglove.sdk.v1", url)
     channel = node_client.wait_channel("/bt/float", 30)["id"]
     sdk_client.wait_channel("/bt/float", 30)
-    assert not bridge_subscribes(rclpy_node, "/bt/float")   # advertised, not subscribed
+    assert not bridge_subscribes(rclpy_node, "/bt/float")  # advertised, not subscribed
 
     a = node_client.subscribe(channel)
     b = sdk_client.subscribe(channel)
@@ -140,15 +170,19 @@ def test_subscribes_to_ros_only_while_a_client_is_and_survives_clients_that_vani
     sdk_client.messages(b, 20)
     assert spin_until(rclpy_node, lambda: bridge_subscribes(rclpy_node, "/bt/float"), 10)
 
-    node_client.abort()     # mid-stream, no closing handshake
-    after = [deserialize_message(m["data"], Float64).data for m in sdk_client.messages(b, 100, timeout=30)]
-    assert after == [after[0] + k for k in range(len(after))]   # the other client lost nothing
-    assert proc.wait_for_output("disconnected: sent", 30), proc.output()   # its going noticed
+    node_client.abort()  # mid-stream, no closing handshake
+    after = [
+        deserialize_message(m["data"], Float64).data
+        for m in sdk_client.messages(b, 100, timeout=30)
+    ]
+    assert after == [after[0] + k for k in range(len(after))]  # the other client lost nothing
+    assert proc.wait_for_output("disconnected: sent", 30), proc.output()  # its going noticed
     assert bridge_subscribes(rclpy_node, "/bt/float")
 
     sdk_client.abort()
-    assert spin_until(rclpy_node, lambda: not bridge_subscribes(rclpy_node, "/bt/float"), 30), \
-        "the bridge kept its ROS subscription after its last client vanished"
+    assert spin_until(
+        rclpy_node, lambda: not bridge_subscribes(rclpy_node, "/bt/float"), 30
+    ), "the bridge kept its ROS subscription after its last client vanished"
     again = clients("foxglove.sdk.v1", url)
     sub = again.subscribe(again.wait_channel("/bt/float", 30)["id"])
     assert len(again.messages(sub, 10)) == 10
@@ -156,30 +190,44 @@ def test_subscribes_to_ros_only_while_a_client_is_and_survives_clients_that_vani
 
 
 @pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
-def test_client_publishing_reaches_ros_and_is_refused_where_not_allowed(subprotocol, bridge, clients,
-                                                                        rclpy_node):
+def test_client_publishing_reaches_ros_and_is_refused_where_not_allowed(
+    subprotocol, bridge, clients, rclpy_node
+):
     received: list[JointTrajectory] = []
-    rclpy_node.create_subscription(JointTrajectory, "/tracker/joint_trajectory", received.append, 10)
+    rclpy_node.create_subscription(
+        JointTrajectory, "/tracker/joint_trajectory", received.append, 10
+    )
     url, proc = bridge()
     client = clients(subprotocol, url)
     client.wait_for(lambda e: e["event"] == "serverInfo")
     channel = client.advertise("/tracker/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
-    pub_ready = lambda: any(i.node_name == "bridge_publish" for i in   # noqa: E731
-                            rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory"))
+    pub_ready = lambda: any(
+        i.node_name == "bridge_publish"
+        for i in rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory")  # noqa: E731
+    )
     assert spin_until(rclpy_node, pub_ready, 20), proc.output()
-    time.sleep(1.0)   # let the new publisher and our subscriber match (DDS discovery)
-    trajectory = JointTrajectory(joint_names=["muscle"], points=[JointTrajectoryPoint(positions=[0.02])])
+    time.sleep(1.0)  # let the new publisher and our subscriber match (DDS discovery)
+    trajectory = JointTrajectory(
+        joint_names=["muscle"], points=[JointTrajectoryPoint(positions=[0.02])]
+    )
     trajectory.points[0].time_from_start.sec = 2
     client.publish(channel, serialize_message(trajectory))
     assert spin_until(rclpy_node, lambda: received, 20), client.statuses
-    assert received[0].joint_names == ["muscle"] and list(received[0].points[0].positions) == [0.02]
+    assert received[0].joint_names == ["muscle"] and list(received[0].points[0].positions) == [
+        0.02
+    ]
     assert received[0].points[0].time_from_start.sec == 2
 
-    client.publish(channel, b"\x00\x01\x00\x00\xff")   # not a JointTrajectory
-    assert "not a CDR trajectory_msgs/msg/JointTrajectory" in client.wait_status("not a CDR")["message"]
+    client.publish(channel, b"\x00\x01\x00\x00\xff")  # not a JointTrajectory
+    assert (
+        "not a CDR trajectory_msgs/msg/JointTrajectory"
+        in client.wait_status("not a CDR")["message"]
+    )
     client.advertise("/muscle/pressure_setpoint", "sensor_msgs/msg/FluidPressure")
     refused = client.wait_status("not allowed")
-    assert refused["level"] == 2 and "--allow-publish /muscle/pressure_setpoint" in refused["message"]
+    assert (
+        refused["level"] == 2 and "--allow-publish /muscle/pressure_setpoint" in refused["message"]
+    )
     client.advertise("/tracker/joint_trajectory_x", "std_msgs/msg/Float64", encoding="json")
     client.wait_status("not allowed")
     spin_until(rclpy_node, lambda: False, 1.0)
@@ -192,7 +240,9 @@ def test_allow_publish_adds_topics(bridge, clients, rclpy_node):
     url, _ = bridge("--allow-publish", "/bt/command")
     client = clients("foxglove.sdk.v1", url)
     channel = client.advertise("/bt/command", "std_msgs/Float64")
-    assert spin_until(rclpy_node, lambda: rclpy_node.get_publishers_info_by_topic("/bt/command"), 20)
+    assert spin_until(
+        rclpy_node, lambda: rclpy_node.get_publishers_info_by_topic("/bt/command"), 20
+    )
     time.sleep(1.0)
     client.publish(channel, serialize_message(Float64(data=4.25)))
     assert spin_until(rclpy_node, lambda: received, 20), client.statuses
@@ -200,8 +250,9 @@ def test_allow_publish_adds_topics(bridge, clients, rclpy_node):
 
 
 @pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
-def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bridge, clients, ros_process,
-                                                                rclpy_node):
+def test_urdf_transforms_and_the_muscle_follow_the_joint_states(
+    subprotocol, bridge, clients, ros_process, rclpy_node
+):
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -209,7 +260,7 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
     from pam_model import urdf
     from pam_model.params import load_params
 
-    def decoder(channel):   # from the advertised schema alone, as a client does
+    def decoder(channel):  # from the advertised schema alone, as a client does
         assert channel["encoding"] == channel["schemaEncoding"] == "protobuf"
         fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
         pool = descriptor_pool.DescriptorPool()
@@ -218,7 +269,7 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
         return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
 
     params = load_params()
-    publisher(ros_process, "/joint_states", rate=50.0, kind="joint_state")   # elbow at 0.5 rad
+    publisher(ros_process, "/joint_states", rate=50.0, kind="joint_state")  # elbow at 0.5 rad
     url, _ = bridge()
     client = clients(subprotocol, url)
 
@@ -227,9 +278,13 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
     urdf_sub = client.subscribe(description["id"])
     urdf_text = deserialize_message(client.messages(urdf_sub, 1)[0]["data"], String).data
     assert urdf_text == urdf.robot_description(params)
-    latched: list[String] = []   # a ROS subscriber arriving late gets it too: transient-local
-    rclpy_node.create_subscription(String, "/robot_description", latched.append,
-                                   QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    latched: list[String] = []  # a ROS subscriber arriving late gets it too: transient-local
+    rclpy_node.create_subscription(
+        String,
+        "/robot_description",
+        latched.append,
+        QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     assert spin_until(rclpy_node, lambda: latched, 20) and latched[0].data == urdf_text
 
     transforms = client.wait_channel("/bridge/transforms", 30)
@@ -237,7 +292,9 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
     muscle = client.wait_channel("/bridge/muscle", 30)
     assert muscle["schemaName"] == "foxglove.SceneUpdate"
     tf_sub, scene_sub = client.subscribe(transforms["id"]), client.subscribe(muscle["id"])
-    decoded = [decoder(transforms).FromString(m["data"]) for m in client.messages(tf_sub, 5, timeout=30)]
+    decoded = [
+        decoder(transforms).FromString(m["data"]) for m in client.messages(tf_sub, 5, timeout=30)
+    ]
     frames = {t.child_frame_id: t for t in decoded[-1].transforms}
     assert set(frames) == {"upper_arm", "forearm", "payload", "muscle_origin", "muscle_insertion"}
     elbow = frames["forearm"]
@@ -245,12 +302,15 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
     assert (elbow.rotation.y, elbow.rotation.w) == pytest.approx((math.sin(0.25), math.cos(0.25)))
     assert elbow.translation.z == pytest.approx(-params.geometry.b)
     seconds = [m.transforms[0].timestamp.seconds for m in decoded]
-    assert seconds == sorted(seconds) and seconds[-1] > 0    # the samples' stamps (index s)
+    assert seconds == sorted(seconds) and seconds[-1] > 0  # the samples' stamps (index s)
 
     scene = decoder(muscle).FromString(client.messages(scene_sub, 1, timeout=30)[0]["data"])
     line = scene.entities[0].lines[0]
     origin, insertion = urdf.muscle_anchors(params, 0.5)
-    assert [(p.x, p.y, p.z) for p in line.points] == [pytest.approx(origin), pytest.approx(insertion)]
+    assert [(p.x, p.y, p.z) for p in line.points] == [
+        pytest.approx(origin),
+        pytest.approx(insertion),
+    ]
     assert scene.entities[0].frame_id == "upper_arm"
     assert scene.entities[0].texts[0].text == "pressure unknown"
 
@@ -265,20 +325,29 @@ def test_urdf_transforms_and_the_muscle_follow_the_joint_states(subprotocol, bri
 
 
 @pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
-def test_malformed_client_messages_get_a_status_error_and_the_bridge_stays_up(subprotocol, bridge, clients,
-                                                                              ros_process):
+def test_malformed_client_messages_get_a_status_error_and_the_bridge_stays_up(
+    subprotocol, bridge, clients, ros_process
+):
     publisher(ros_process, "/bt/float", rate=50.0)
     url, proc = bridge()
     client = clients(subprotocol, url)
     channel = client.wait_channel("/bt/float", 30)["id"]
-    for send, expected in ((lambda: client.raw_text("{not json"), "not a JSON message"),
-                           (lambda: client.raw_text('{"op": "dance"}'), "unknown op 'dance'"),
-                           (lambda: client.raw_text('{"op": "subscribe", "subscriptions": [{"id": "x"}]}'),
-                            "unsigned 32-bit"),
-                           (lambda: client.raw_binary(b"\x07\x00"), "unsupported binary opcode 0x07"),
-                           (lambda: client.raw_binary(b"\x01\x05\x00\x00\x00abc"), "not advertised"),
-                           (lambda: client.raw_text('{"op":"subscribe","subscriptions":[{"id":77,"channelId":999999}]}'),
-                            "no channel 999999")):
+    for send, expected in (
+        (lambda: client.raw_text("{not json"), "not a JSON message"),
+        (lambda: client.raw_text('{"op": "dance"}'), "unknown op 'dance'"),
+        (
+            lambda: client.raw_text('{"op": "subscribe", "subscriptions": [{"id": "x"}]}'),
+            "unsigned 32-bit",
+        ),
+        (lambda: client.raw_binary(b"\x07\x00"), "unsupported binary opcode 0x07"),
+        (lambda: client.raw_binary(b"\x01\x05\x00\x00\x00abc"), "not advertised"),
+        (
+            lambda: client.raw_text(
+                '{"op":"subscribe","subscriptions":[{"id":77,"channelId":999999}]}'
+            ),
+            "no channel 999999",
+        ),
+    ):
         send()
         assert client.wait_status(expected)["level"] == 2
     sub = client.subscribe(channel)
@@ -291,8 +360,19 @@ def test_tls_serves_wss(ros_process, clients):
 
     fixtures = TESTS / "fixtures"
     port = free_port()
-    proc = ros_process(argv=[PAM, "bridge", "--port", str(port), "--tls-cert", fixtures / "tls_test_cert.pem",
-                             "--tls-key", fixtures / "tls_test_key.pem"], name="bridge-tls")
+    proc = ros_process(
+        argv=[
+            PAM,
+            "bridge",
+            "--port",
+            str(port),
+            "--tls-cert",
+            fixtures / "tls_test_cert.pem",
+            "--tls-key",
+            fixtures / "tls_test_key.pem",
+        ],
+        name="bridge-tls",
+    )
     assert proc.wait_for_output(f"listening on wss://127.0.0.1:{port}", 60), proc.output()
     context = ssl.create_default_context(cafile=str(fixtures / "tls_test_cert.pem"))
     client = SdkClient(f"wss://localhost:{port}", ssl=context)
@@ -308,7 +388,9 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
     import subprocess
 
     def run(*args):
-        done = subprocess.run([str(PAM), "bridge", *map(str, args)], capture_output=True, text=True, timeout=120)
+        done = subprocess.run(
+            [str(PAM), "bridge", *map(str, args)], capture_output=True, text=True, timeout=120
+        )
         assert "Traceback" not in done.stderr, done.stderr
         return done.returncode, done.stderr
 
@@ -322,13 +404,15 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
     assert code == 2 and "--port must be 0..65535" in err
     code, err = run("--tls-cert", tmp_path / "c.pem")
     assert code == 2 and "both --tls-cert and --tls-key" in err
-    code, err = run("--port", 0, "--tls-cert", tmp_path / "none.pem", "--tls-key", tmp_path / "none.pem")
+    code, err = run(
+        "--port", 0, "--tls-cert", tmp_path / "none.pem", "--tls-key", tmp_path / "none.pem"
+    )
     assert code == 2 and "cannot serve on 127.0.0.1:0" in err, err
 
 
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     gone = publisher(ros_process, "/bt/gone", rate=20.0)
-    port = free_port()   # started as `ros2 run pam_bringup bridge` would start it
+    port = free_port()  # started as `ros2 run pam_bringup bridge` would start it
     proc = ros_process("pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}")
     assert proc.wait_for_output("listening on ws://", 60), proc.output()
     url = f"ws://127.0.0.1:{port}"
@@ -337,12 +421,18 @@ def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     sub = client.subscribe(channel)
     client.messages(sub, 5)
     gone.stop()
-    event = client.wait_for(lambda e: e["event"] == "unadvertise" and channel in e["channelIds"], 30)
+    event = client.wait_for(
+        lambda e: e["event"] == "unadvertise" and channel in e["channelIds"], 30
+    )
     assert channel in event["channelIds"] and "/bt/gone" not in client.channels
 
 
-def test_a_topic_with_only_a_subscriber_is_offered_so_clients_know_its_type(bridge, clients, rclpy_node):
-    rclpy_node.create_subscription(JointTrajectory, "/tracker/joint_trajectory", lambda _m: None, 10)
+def test_a_topic_with_only_a_subscriber_is_offered_so_clients_know_its_type(
+    bridge, clients, rclpy_node
+):
+    rclpy_node.create_subscription(
+        JointTrajectory, "/tracker/joint_trajectory", lambda _m: None, 10
+    )
     url, _ = bridge()
     client = clients("foxglove.websocket.v1", url)
     channel = client.wait_channel("/tracker/joint_trajectory", 30)
@@ -359,43 +449,63 @@ def test_parameters_through_the_nodes_services(subprotocol, bridge, clients, ros
     client.wait_for(lambda e: e["event"] == "serverInfo")
 
     def values(request_id):
-        event = client.wait_for(lambda e: e["event"] == "parameterValues" and e["values"].get("id") == request_id,
-                                30)
+        event = client.wait_for(
+            lambda e: e["event"] == "parameterValues" and e["values"].get("id") == request_id, 30
+        )
         return {p["name"]: p for p in event["values"]["parameters"]}
 
     everything = {}
     deadline = time.monotonic() + 30
-    while "/pam_test_params.gain" not in everything and time.monotonic() < deadline:   # discovery
+    while "/pam_test_params.gain" not in everything and time.monotonic() < deadline:  # discovery
         client.get_parameters([], "all")
         everything = values("all")
-    assert everything["/pam_test_params.gain"] == {"name": "/pam_test_params.gain", "value": 1.5,
-                                                   "type": "float64"}
+    assert everything["/pam_test_params.gain"] == {
+        "name": "/pam_test_params.gain",
+        "value": 1.5,
+        "type": "float64",
+    }
     assert everything["/pam_test_params.mode"]["value"] == "hold"
-    assert not any(name.startswith("/bridge.") for name in everything)   # the bridge leaves itself out
+    assert not any(
+        name.startswith("/bridge.") for name in everything
+    )  # the bridge leaves itself out
 
     client.subscribe_parameter_updates(["/pam_test_params.gain"])
     time.sleep(0.5)
-    client.set_parameters([{"name": "/pam_test_params.gain", "value": 2}], "set-gain")   # 2, not 2.0
-    assert values("set-gain")["/pam_test_params.gain"] == {"name": "/pam_test_params.gain", "value": 2.0,
-                                                           "type": "float64"}
+    client.set_parameters(
+        [{"name": "/pam_test_params.gain", "value": 2}], "set-gain"
+    )  # 2, not 2.0
+    assert values("set-gain")["/pam_test_params.gain"] == {
+        "name": "/pam_test_params.gain",
+        "value": 2.0,
+        "type": "float64",
+    }
     # the update (no id) may come before or after the answer: look through what arrived
-    assert spin_wait(lambda: any(e["event"] == "parameterValues" and "id" not in e["values"]
-                                 for e in client.history), 30)
-    update = next(e for e in client.history if e["event"] == "parameterValues" and "id" not in e["values"])
-    assert update["values"]["parameters"] == [{"name": "/pam_test_params.gain", "value": 2.0, "type": "float64"}]
+    assert spin_wait(
+        lambda: any(
+            e["event"] == "parameterValues" and "id" not in e["values"] for e in client.history
+        ),
+        30,
+    )
+    update = next(
+        e for e in client.history if e["event"] == "parameterValues" and "id" not in e["values"]
+    )
+    assert update["values"]["parameters"] == [
+        {"name": "/pam_test_params.gain", "value": 2.0, "type": "float64"}
+    ]
 
     client.set_parameters([{"name": "/pam_test_params.port", "value": "/dev/ttyUSB0"}], "set-port")
     refused = client.wait_status("refused the set")
     assert refused["level"] == 2 and "/pam_test_params.port" in refused["message"]
-    assert "read-only" in refused["message"]   # the node's own reason
-    assert values("set-port")["/pam_test_params.port"]["value"] == "/dev/null"   # unchanged
+    assert "read-only" in refused["message"]  # the node's own reason
+    assert values("set-port")["/pam_test_params.port"]["value"] == "/dev/null"  # unchanged
     client.get_parameters(["/pam_test_params.mode", "/no_such_node.x"], "some")
     assert client.wait_status("/no_such_node did not answer")["level"] == 2
     assert values("some")["/pam_test_params.mode"]["value"] == "hold"
 
 
 def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_others_nothing(
-        bridge, clients, rclpy_node):
+    bridge, clients, rclpy_node
+):
     import json
 
     from diagnostic_msgs.msg import DiagnosticArray
@@ -406,8 +516,11 @@ def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_othe
     counter = rclpy_node.create_publisher(Float64, "/bt/count", 10)
     reports: list = []
     rclpy_node.create_subscription(
-        DiagnosticArray, "/diagnostics",
-        lambda m: reports.extend(s for s in m.status if s.name == "bridge: clients"), 10)
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: reports.extend(s for s in m.status if s.name == "bridge: clients"),
+        10,
+    )
     fast = clients("foxglove.sdk.v1", url)
     assert spin_until(rclpy_node, lambda: {"/bt/big", "/bt/count"} <= set(fast.channels), 30)
     # the slow client: reads its greeting, subscribes, then never reads again (websockets
@@ -419,7 +532,11 @@ def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_othe
             message = json.loads(slow.recv(timeout=30))
             if message["op"] == "advertise":
                 channels.update({c["topic"]: c["id"] for c in message["channels"]})
-        slow.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/bt/big"]}]}))
+        slow.send(
+            json.dumps(
+                {"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/bt/big"]}]}
+            )
+        )
         fast_sub = fast.subscribe(fast.channels["/bt/count"]["id"])
         payload = "x" * 200_000
         sent = [0]
@@ -428,27 +545,37 @@ def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_othe
             big.publish(String(data=payload))
             counter.publish(Float64(data=float(sent[0])))
             sent[0] += 1
+
         timer = rclpy_node.create_timer(0.02, tick)
 
         def dropped() -> bool:
-            return any(s.level == b"\x01" and int({kv.key: kv.value for kv in s.values}["dropped_total"]) > 0
-                       for s in reports)
+            return any(
+                s.level == b"\x01"
+                and int({kv.key: kv.value for kv in s.values}["dropped_total"]) > 0
+                for s in reports
+            )
+
         assert spin_until(rclpy_node, dropped, 120), (proc.output()[-2000:], reports[-1:])
         rclpy_node.destroy_timer(timer)
-        got = [deserialize_message(m["data"], Float64).data for m in fast.messages(fast_sub, 50, timeout=30)]
-        assert got == [got[0] + k for k in range(len(got))]   # the fast client lost nothing
+        got = [
+            deserialize_message(m["data"], Float64).data
+            for m in fast.messages(fast_sub, 50, timeout=30)
+        ]
+        assert got == [got[0] + k for k in range(len(got))]  # the fast client lost nothing
         assert proc.alive()
     finally:
         slow.socket.close()
 
 
 def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
-    """`pam demo --bridge PORT`: sim + tracker + recorder + bridge; the 3D view's transforms move."""
+    """`pam demo --bridge PORT`: sim, tracker, recorder, bridge; the 3D view's transforms move."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     port = free_port()
-    demo = ros_process(argv=[PAM, "demo", "--bridge", str(port), "--duration", "12", "--out", tmp_path / "run"],
-                       name="demo")
+    demo = ros_process(
+        argv=[PAM, "demo", "--bridge", str(port), "--duration", "12", "--out", tmp_path / "run"],
+        name="demo",
+    )
     assert demo.wait_for_output("watch live", 30), demo.output()
     deadline = time.monotonic() + 60
     client = None
@@ -463,10 +590,13 @@ def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
         sub = client.subscribe(client.wait_channel("/bridge/transforms", 30)["id"])
         angles = set()
         for event in client.messages(sub, 40, timeout=60):
-            forearm = next(t for t in FrameTransforms.FromString(event["data"]).transforms
-                           if t.child_frame_id == "forearm")
+            forearm = next(
+                t
+                for t in FrameTransforms.FromString(event["data"]).transforms
+                if t.child_frame_id == "forearm"
+            )
             angles.add(round(2 * math.atan2(forearm.rotation.y, forearm.rotation.w), 4))
-        assert len(angles) > 10, angles   # the tracker's sine moves the elbow
+        assert len(angles) > 10, angles  # the tracker's sine moves the elbow
     finally:
         client.close()
     assert demo.popen.wait(90) == 0, demo.output()[-3000:]

@@ -1,4 +1,5 @@
 """The bridge's parts that need no graph: wire format, queues, parameter values, scene, layout."""
+
 from __future__ import annotations
 
 import base64
@@ -24,6 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 # --- protocol --------------------------------------------------------------------------
 
+
 def test_message_data_layout_is_the_specs():
     frame = protocol.message_data(7, 1_234_567_890_123, b"\x00\x01cdr")
     assert frame[0] == 0x01
@@ -32,55 +34,86 @@ def test_message_data_layout_is_the_specs():
 
 
 def test_channels_send_text_schemas_as_text_and_binary_ones_base64():
-    text = protocol.Channel(3, "/a", "cdr", "std_msgs/msg/Float64", b"float64 data", "ros2msg").to_json()
-    assert text == {"id": 3, "topic": "/a", "encoding": "cdr", "schemaName": "std_msgs/msg/Float64",
-                    "schema": "float64 data", "schemaEncoding": "ros2msg"}
+    text = protocol.Channel(
+        3, "/a", "cdr", "std_msgs/msg/Float64", b"float64 data", "ros2msg"
+    ).to_json()
+    assert text == {
+        "id": 3,
+        "topic": "/a",
+        "encoding": "cdr",
+        "schemaName": "std_msgs/msg/Float64",
+        "schema": "float64 data",
+        "schemaEncoding": "ros2msg",
+    }
     binary = protocol.Channel(4, "/b", "protobuf", "foxglove.X", b"\xff\x00", "protobuf").to_json()
     assert base64.b64decode(binary["schema"]) == b"\xff\x00"
-    message = json.loads(protocol.advertise([protocol.Channel(3, "/a", "cdr", "T", b"", "ros2msg")]))
+    message = json.loads(
+        protocol.advertise([protocol.Channel(3, "/a", "cdr", "T", b"", "ros2msg")])
+    )
     assert message["op"] == "advertise" and message["channels"][0]["id"] == 3
 
 
 def test_client_messages_are_parsed():
-    r = protocol.parse_text('{"op":"subscribe","subscriptions":[{"id":0,"channelId":5},{"id":1,"channelId":6}]}')
+    r = protocol.parse_text(
+        '{"op":"subscribe","subscriptions":[{"id":0,"channelId":5},{"id":1,"channelId":6}]}'
+    )
     assert (r.op, r.args["subscriptions"]) == ("subscribe", [(0, 5), (1, 6)])
-    r = protocol.parse_text('{"op":"advertise","channels":[{"id":1,"topic":"/t","encoding":"cdr",'
-                            '"schemaName":"trajectory_msgs/msg/JointTrajectory"}]}')
+    r = protocol.parse_text(
+        '{"op":"advertise","channels":[{"id":1,"topic":"/t","encoding":"cdr",'
+        '"schemaName":"trajectory_msgs/msg/JointTrajectory"}]}'
+    )
     assert r.args["channels"][0].topic == "/t" and r.args["channels"][0].schema is None
-    r = protocol.parse_text('{"op":"setParameters","parameters":[{"name":"/n.p","value":2,"type":"float64"}],'
-                            '"id":"x"}')
+    r = protocol.parse_text(
+        '{"op":"setParameters","parameters":[{"name":"/n.p","value":2,"type":"float64"}],'
+        '"id":"x"}'
+    )
     assert r.args == {"parameters": [{"name": "/n.p", "value": 2, "type": "float64"}], "id": "x"}
     assert protocol.parse_text('{"op":"getParameters","parameterNames":[]}').args["id"] is None
     assert protocol.parse_binary(b"\x01" + struct.pack("<I", 9) + b"payload") == (9, b"payload")
 
 
-@pytest.mark.parametrize("text, reason", [
-    ("not json", "not a JSON message"),
-    ("[1, 2]", "must be a JSON object"),
-    ('{"subscriptions": []}', "string field 'op'"),
-    ('{"op": "dance"}', "unknown op 'dance'"),
-    ('{"op": "subscribe"}', "missing field 'subscriptions'"),
-    ('{"op": "subscribe", "subscriptions": [{"id": -1, "channelId": 1}]}', "unsigned 32-bit"),
-    ('{"op": "subscribe", "subscriptions": [{"id": true, "channelId": 1}]}', "unsigned 32-bit"),
-    ('{"op": "subscribe", "subscriptions": [3]}', "dict items"),
-    ('{"op": "unsubscribe", "subscriptionIds": ["a"]}', "unsigned 32-bit"),
-    ('{"op": "advertise", "channels": [{"id": 1, "topic": "/t", "encoding": "cdr"}]}', "'schemaName'"),
-    ('{"op": "fetchAsset", "uri": "package://x", "requestId": 1}', "does not offer"),
-])
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("not json", "not a JSON message"),
+        ("[1, 2]", "must be a JSON object"),
+        ('{"subscriptions": []}', "string field 'op'"),
+        ('{"op": "dance"}', "unknown op 'dance'"),
+        ('{"op": "subscribe"}', "missing field 'subscriptions'"),
+        ('{"op": "subscribe", "subscriptions": [{"id": -1, "channelId": 1}]}', "unsigned 32-bit"),
+        (
+            '{"op": "subscribe", "subscriptions": [{"id": true, "channelId": 1}]}',
+            "unsigned 32-bit",
+        ),
+        ('{"op": "subscribe", "subscriptions": [3]}', "dict items"),
+        ('{"op": "unsubscribe", "subscriptionIds": ["a"]}', "unsigned 32-bit"),
+        (
+            '{"op": "advertise", "channels": [{"id": 1, "topic": "/t", "encoding": "cdr"}]}',
+            "'schemaName'",
+        ),
+        ('{"op": "fetchAsset", "uri": "package://x", "requestId": 1}', "does not offer"),
+    ],
+)
 def test_malformed_text_is_a_protocol_error_naming_the_problem(text, reason):
     with pytest.raises(ProtocolError, match=reason):
         protocol.parse_text(text)
 
 
-@pytest.mark.parametrize("data, reason", [
-    (b"", "empty"), (b"\x02\x00\x00\x00\x00", "unsupported binary opcode 0x02"), (b"\x01\x00", "shorter"),
-])
+@pytest.mark.parametrize(
+    "data, reason",
+    [
+        (b"", "empty"),
+        (b"\x02\x00\x00\x00\x00", "unsupported binary opcode 0x02"),
+        (b"\x01\x00", "shorter"),
+    ],
+)
 def test_malformed_binary_is_a_protocol_error(data, reason):
     with pytest.raises(ProtocolError, match=reason):
         protocol.parse_binary(data)
 
 
 # --- outbox and feeds ---------------------------------------------------------------------
+
 
 def test_outbox_drops_the_oldest_when_full_and_counts_it():
     wakes = []
@@ -89,7 +122,7 @@ def test_outbox_drops_the_oldest_when_full_and_counts_it():
         box.push(bytes([k]))
     assert box.dropped == 2 and box.pushed == 5 and len(box) == 3
     assert [box.pop(), box.pop(), box.pop(), box.pop()] == [b"\x02", b"\x03", b"\x04", None]
-    assert len(wakes) == 1   # one wake-up for the burst: the consumer had not re-armed
+    assert len(wakes) == 1  # one wake-up for the burst: the consumer had not re-armed
 
 
 def test_outbox_wakes_again_after_the_consumer_rearms():
@@ -109,7 +142,7 @@ def test_feed_fans_out_framed_messages_and_replays_latched_ones():
     feed.add_target(early, 4)
     feed.deliver(100, b"urdf")
     late = Outbox(10, lambda: None)
-    feed.add_target(late, 9)     # subscribes after the message: gets the latched copy
+    feed.add_target(late, 9)  # subscribes after the message: gets the latched copy
     assert early.pop() == protocol.message_data(4, 100, b"urdf")
     assert late.pop() == protocol.message_data(9, 100, b"urdf")
     feed.remove_outbox(early)
@@ -122,22 +155,33 @@ def test_feed_fans_out_framed_messages_and_replays_latched_ones():
 
 # --- parameters --------------------------------------------------------------------------
 
+
 def _value(kind, **fields) -> ParameterValue:
     return ParameterValue(type=kind, **fields)
 
 
-@pytest.mark.parametrize("value, expected", [
-    (_value(ParameterType.PARAMETER_BOOL, bool_value=True), {"value": True}),
-    (_value(ParameterType.PARAMETER_INTEGER, integer_value=5), {"value": 5}),
-    (_value(ParameterType.PARAMETER_DOUBLE, double_value=2.0), {"value": 2.0, "type": "float64"}),
-    (_value(ParameterType.PARAMETER_STRING, string_value="sine"), {"value": "sine"}),
-    (_value(ParameterType.PARAMETER_BYTE_ARRAY, byte_array_value=[b"A", b"B"]),
-     {"value": "QUI=", "type": "byte_array"}),
-    (_value(ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[1.0, 2.5]),
-     {"value": [1.0, 2.5], "type": "float64_array"}),
-    (_value(ParameterType.PARAMETER_STRING_ARRAY, string_array_value=["a"]), {"value": ["a"]}),
-    (_value(ParameterType.PARAMETER_NOT_SET), {}),
-])
+@pytest.mark.parametrize(
+    "value, expected",
+    [
+        (_value(ParameterType.PARAMETER_BOOL, bool_value=True), {"value": True}),
+        (_value(ParameterType.PARAMETER_INTEGER, integer_value=5), {"value": 5}),
+        (
+            _value(ParameterType.PARAMETER_DOUBLE, double_value=2.0),
+            {"value": 2.0, "type": "float64"},
+        ),
+        (_value(ParameterType.PARAMETER_STRING, string_value="sine"), {"value": "sine"}),
+        (
+            _value(ParameterType.PARAMETER_BYTE_ARRAY, byte_array_value=[b"A", b"B"]),
+            {"value": "QUI=", "type": "byte_array"},
+        ),
+        (
+            _value(ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[1.0, 2.5]),
+            {"value": [1.0, 2.5], "type": "float64_array"},
+        ),
+        (_value(ParameterType.PARAMETER_STRING_ARRAY, string_array_value=["a"]), {"value": ["a"]}),
+        (_value(ParameterType.PARAMETER_NOT_SET), {}),
+    ],
+)
 def test_parameter_values_go_out_as_foxglove_bridge_sends_them_and_come_back(value, expected):
     entry = pv.to_ws("/tracker.x", value)
     assert entry == {"name": "/tracker.x", **expected}
@@ -148,24 +192,35 @@ def test_parameter_values_go_out_as_foxglove_bridge_sends_them_and_come_back(val
 
 def test_a_whole_number_for_a_double_parameter_stays_a_double():
     assert pv.from_ws({"name": "/n.p", "value": 2}).type == ParameterType.PARAMETER_INTEGER
-    assert pv.from_ws({"name": "/n.p", "value": 2}, ParameterType.PARAMETER_DOUBLE).double_value == 2.0
-    assert pv.from_ws({"name": "/n.p", "value": [1, 2]},
-                      ParameterType.PARAMETER_DOUBLE_ARRAY).type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    assert (
+        pv.from_ws({"name": "/n.p", "value": 2}, ParameterType.PARAMETER_DOUBLE).double_value
+        == 2.0
+    )
+    assert (
+        pv.from_ws({"name": "/n.p", "value": [1, 2]}, ParameterType.PARAMETER_DOUBLE_ARRAY).type
+        == ParameterType.PARAMETER_DOUBLE_ARRAY
+    )
 
 
-@pytest.mark.parametrize("entry, reason", [
-    ({"name": "/n.p", "value": {"a": 1}}, "cannot hold dict"),
-    ({"name": "/n.p", "value": [1, "a"]}, "one type"),
-    ({"name": "/n.p", "value": "!!", "type": "byte_array"}, "base64"),
-    ({"name": "/n.p", "value": 1, "type": "int128"}, "type hint"),
-])
+@pytest.mark.parametrize(
+    "entry, reason",
+    [
+        ({"name": "/n.p", "value": {"a": 1}}, "cannot hold dict"),
+        ({"name": "/n.p", "value": [1, "a"]}, "one type"),
+        ({"name": "/n.p", "value": "!!", "type": "byte_array"}, "base64"),
+        ({"name": "/n.p", "value": 1, "type": "int128"}, "type hint"),
+    ],
+)
 def test_impossible_parameter_values_are_refused(entry, reason):
     with pytest.raises(ProtocolError, match=reason):
         pv.from_ws(entry)
 
 
 def test_parameter_names_are_node_dot_parameter():
-    assert pv.split_name("/left/tracker.qos_overrides./x.depth") == ("/left/tracker", "qos_overrides./x.depth")
+    assert pv.split_name("/left/tracker.qos_overrides./x.depth") == (
+        "/left/tracker",
+        "qos_overrides./x.depth",
+    )
     for bad in ("tracker.x", "/tracker", "/.x", "/tracker."):
         with pytest.raises(ProtocolError):
             pv.split_name(bad)
@@ -173,20 +228,26 @@ def test_parameter_names_are_node_dot_parameter():
 
 # --- settings and CLI ---------------------------------------------------------------------
 
+
 def test_settings_lists_and_errors():
     s = settings_from_parameters({**PARAMETERS, "topics": "/joint_states, /tracker/*", "port": 0})
     assert s.topics == ("/joint_states", "/tracker/*") and s.port == 0
     assert s.allow_publish == ("tracker/joint_trajectory",) and s.host == "127.0.0.1"
     assert split_names("  ") == ()
-    for change, reason in (({"port": 70000}, "port"), ({"queue_depth": 0}, "queue_depth"),
-                           ({"transform_rate": 0.0}, "transform_rate"),
-                           ({"tls_certfile": "c.pem"}, "tls_keyfile")):
+    for change, reason in (
+        ({"port": 70000}, "port"),
+        ({"queue_depth": 0}, "queue_depth"),
+        ({"transform_rate": 0.0}, "transform_rate"),
+        ({"tls_certfile": "c.pem"}, "tls_keyfile"),
+    ):
         with pytest.raises(ParameterError, match=reason):
             settings_from_parameters({**PARAMETERS, **change})
 
 
 def test_cli_options_become_ros_parameters():
-    args = build_parser().parse_args(["--port", "9000", "--topics", "/a", "/b/*", "--allow-publish", "/x"])
+    args = build_parser().parse_args(
+        ["--port", "9000", "--topics", "/a", "/b/*", "--allow-publish", "/x"]
+    )
     ros = ros_arguments(args)
     assert ros[0] == "--ros-args"
     pairs = dict(ros[i + 1].split(":=", 1) for i in range(1, len(ros), 2))
@@ -197,6 +258,7 @@ def test_cli_options_become_ros_parameters():
 
 # --- scene ---------------------------------------------------------------------------------
 
+
 def _decoder(message_class):
     """A message class built only from the advertised FileDescriptorSet, as a client does."""
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -205,7 +267,9 @@ def _decoder(message_class):
     pool = descriptor_pool.DescriptorPool()
     for file_proto in fds.file:
         pool.Add(file_proto)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(message_class.DESCRIPTOR.full_name))
+    return message_factory.GetMessageClass(
+        pool.FindMessageTypeByName(message_class.DESCRIPTOR.full_name)
+    )
 
 
 def test_frame_transforms_decode_from_the_advertised_schema_alone():
@@ -215,7 +279,9 @@ def test_frame_transforms_decode_from_the_advertised_schema_alone():
     from pam_model.params import load_params
 
     transforms = urdf.joint_transforms(urdf.joints(load_params()), {"elbow": 1.0})
-    decoded = _decoder(FrameTransforms).FromString(scene.frame_transforms(transforms, 5_000_000_123))
+    decoded = _decoder(FrameTransforms).FromString(
+        scene.frame_transforms(transforms, 5_000_000_123)
+    )
     elbow = next(t for t in decoded.transforms if t.child_frame_id == "forearm")
     assert (elbow.timestamp.seconds, elbow.timestamp.nanos) == (5, 123)
     assert (elbow.rotation.y, elbow.rotation.w) == pytest.approx((math.sin(0.5), math.cos(0.5)))
@@ -226,7 +292,7 @@ def test_muscle_scene_and_its_colour_scale():
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
     assert scene.pressure_colour(0.0, 6e5)[:3] == scene.RELAXED_RGB
-    assert scene.pressure_colour(9e5, 6e5)[:3] == pytest.approx(scene.INFLATED_RGB)   # clamped
+    assert scene.pressure_colour(9e5, 6e5)[:3] == pytest.approx(scene.INFLATED_RGB)  # clamped
     assert scene.pressure_colour(None, 6e5)[:3] == scene.UNKNOWN_RGB
     data = scene.muscle_scene((0, 0, 0), (0.05, 0, -0.3), 3e5, 6e5, "upper_arm", 10, "measured")
     decoded = _decoder(SceneUpdate).FromString(data)
@@ -240,16 +306,29 @@ def test_muscle_scene_and_its_colour_scale():
 
 # --- layout --------------------------------------------------------------------------------
 
+
 def test_the_shipped_layout_is_the_generators_output():
     shipped = REPO / "pam_ws" / "src" / "pam_bringup" / "foxglove" / "pam_rig_layout.json"
-    assert shipped.read_text() == layout_text(), \
-        "regenerate: python -m pam_bringup.bridge.layout > pam_ws/src/pam_bringup/foxglove/pam_rig_layout.json"
+    assert (
+        shipped.read_text() == layout_text()
+    ), "regenerate: python -m pam_bringup.bridge.layout > pam_ws/src/pam_bringup/foxglove/..."
     config = json.loads(shipped.read_text())["configById"]
-    assert {k.split("!")[0] for k in config} >= {"3D", "Plot", "DiagnosticSummary", "Publish", "Parameters"}
+    assert {k.split("!")[0] for k in config} >= {
+        "3D",
+        "Plot",
+        "DiagnosticSummary",
+        "Publish",
+        "Parameters",
+    }
     plotted = {p["value"] for k, c in config.items() if k.startswith("Plot!") for p in c["paths"]}
-    assert {"/tracker/reference.data", "/muscle/contraction.data", "/muscle/pressure_setpoint.fluid_pressure",
-            "/tracker/feedforward.fluid_pressure", "/tracker/feedback.fluid_pressure",
-            "/muscle/pressure.fluid_pressure"} <= plotted
+    assert {
+        "/tracker/reference.data",
+        "/muscle/contraction.data",
+        "/muscle/pressure_setpoint.fluid_pressure",
+        "/tracker/feedforward.fluid_pressure",
+        "/tracker/feedback.fluid_pressure",
+        "/muscle/pressure.fluid_pressure",
+    } <= plotted
     urdf_layer = config["3D!arm"]["layers"]["pam-urdf"]
     assert (urdf_layer["sourceType"], urdf_layer["topic"]) == ("topic", "/robot_description")
 
@@ -263,10 +342,19 @@ def test_the_ready_trajectory_is_a_joint_trajectory_within_the_muscles_reach():
 
     data = json.loads(json.loads(layout_text())["configById"]["Publish!trajectory"]["value"])
     assert data == ready_trajectory()
-    msg = JointTrajectory(joint_names=data["joint_names"], points=[
-        JointTrajectoryPoint(positions=p["positions"], time_from_start=Duration(**p["time_from_start"]))
-        for p in data["points"]])
-    assert msg.joint_names == ["muscle"] and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (0, 0)
+    msg = JointTrajectory(
+        joint_names=data["joint_names"],
+        points=[
+            JointTrajectoryPoint(
+                positions=p["positions"], time_from_start=Duration(**p["time_from_start"])
+            )
+            for p in data["points"]
+        ],
+    )
+    assert msg.joint_names == ["muscle"] and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (
+        0,
+        0,
+    )
     times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points]
     assert all(b > a for a, b in zip(times, times[1:])) and times[0] > 0
     reach = statics.reachable_range(load_params())

@@ -43,8 +43,10 @@ def pam_command(*args: str) -> list[str]:
 
 def default_children(bag_path: Path, bridge_port: int | None = None) -> list[ChildSpec]:
     """Recorder, sim, tracker; with ``bridge_port``, the Foxglove bridge first (``pam bridge``)."""
-    bridge = ([ChildSpec("bridge", pam_command("bridge", "--port", str(bridge_port)), ready_text="listening on")]
-              if bridge_port is not None else [])
+    bridge = []
+    if bridge_port is not None:
+        bridge = [ChildSpec("bridge", pam_command("bridge", "--port", str(bridge_port)),
+                            ready_text="listening on")]
     return bridge + [
         ChildSpec("recorder", pam_command("run", "pam_bag", "recorder", "-o", str(bag_path), "-a"),
                   ready_text="recording to"),
@@ -207,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settle", type=float, default=None, metavar="S",
                         help="start-up time left out of the RMS error (default: pam report's)")
     parser.add_argument("--bridge", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                        help="also run the Foxglove bridge (`pam bridge`) on PORT (default 8765) to watch live")
+                        help="also run the Foxglove bridge (`pam bridge`) on PORT (default 8765) "
+                             "to watch live")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
@@ -220,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
 
         print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
               f"layout {layout_path()}", flush=True)
-    children = default_children(out_dir / "run.mcap", args.bridge) if args.bridge is not None else None
+    children = None if args.bridge is None else default_children(out_dir / "run.mcap", args.bridge)
     return run_demo(args.duration, out_dir, children=children, settle=args.settle)
 
 

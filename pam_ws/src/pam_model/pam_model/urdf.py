@@ -18,6 +18,7 @@ The upper arm is drawn from the elbow to the muscle's origin (``geometry.b`` lon
 a length is given. Radii and colours are drawing only; every length, the forearm's mass,
 centre of mass and inertia come from the parameter set.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,18 +28,18 @@ from dataclasses import dataclass
 from pam_model.params import RigParams
 
 ELBOW_JOINT = "elbow"
-UPPER_ARM_RADIUS = 0.012   # m, drawing only
-FOREARM_RADIUS = 0.010     # m
-ANCHOR_RADIUS = 0.008      # m
-PAYLOAD_RADIUS = 0.018     # m
+UPPER_ARM_RADIUS = 0.012  # m, drawing only
+FOREARM_RADIUS = 0.010  # m
+ANCHOR_RADIUS = 0.008  # m
+PAYLOAD_RADIUS = 0.018  # m
 
 
 @dataclass(frozen=True)
 class Joint:
-    """One URDF joint: ``child`` sits at ``xyz`` (m) in ``parent``; revolute ones turn about ``axis``."""
+    """A URDF joint: ``child`` at ``xyz`` (m) in ``parent``; a revolute one turns on ``axis``."""
 
     name: str
-    kind: str                        # "fixed" or "revolute"
+    kind: str  # "fixed" or "revolute"
     parent: str
     child: str
     xyz: tuple[float, float, float]
@@ -59,23 +60,37 @@ def upper_arm_length(p: RigParams, length: float | None = None) -> float:
     """The drawn upper arm, m: ``length`` if given, else elbow to the muscle's origin."""
     value = p.geometry.b if length is None else float(length)
     if not (math.isfinite(value) and value >= p.geometry.b):
-        raise ValueError(f"upper arm length must be >= geometry.b = {p.geometry.b} m (the muscle's "
-                         f"origin is on it), got {length!r}")
+        raise ValueError(
+            f"upper arm length must be >= geometry.b = {p.geometry.b} m (the muscle's "
+            f"origin is on it), got {length!r}"
+        )
     return value
 
 
 def joints(p: RigParams, prefix: str = "", upper_length: float | None = None) -> list[Joint]:
     """The rig's joints, parents first; frame names carry ``prefix`` (e.g. ``"left/"``)."""
     upper = upper_arm_length(p, upper_length)
-    f = (lambda name: prefix + name)
+    f = lambda name: prefix + name
     return [
         Joint("base_to_upper_arm", "fixed", f("base_link"), f("upper_arm"), (0.0, 0.0, 0.0)),
         Joint(ELBOW_JOINT, "revolute", f("upper_arm"), f("forearm"), (0.0, 0.0, -upper)),
-        Joint("payload_joint", "fixed", f("forearm"), f("payload"), (0.0, 0.0, p.arm.forearm_length)),
-        Joint("muscle_origin_joint", "fixed", f("upper_arm"), f("muscle_origin"),
-              (0.0, 0.0, -upper + p.geometry.b)),
-        Joint("muscle_insertion_joint", "fixed", f("forearm"), f("muscle_insertion"),
-              (0.0, 0.0, p.geometry.a)),
+        Joint(
+            "payload_joint", "fixed", f("forearm"), f("payload"), (0.0, 0.0, p.arm.forearm_length)
+        ),
+        Joint(
+            "muscle_origin_joint",
+            "fixed",
+            f("upper_arm"),
+            f("muscle_origin"),
+            (0.0, 0.0, -upper + p.geometry.b),
+        ),
+        Joint(
+            "muscle_insertion_joint",
+            "fixed",
+            f("forearm"),
+            f("muscle_insertion"),
+            (0.0, 0.0, p.geometry.a),
+        ),
     ]
 
 
@@ -86,7 +101,7 @@ def axis_angle_quaternion(axis, angle: float) -> tuple[float, float, float, floa
 
 
 def joint_transforms(joint_list: list[Joint], positions: dict[str, float]) -> list[Transform]:
-    """The transform of every joint; a revolute joint turns by ``positions[name]`` rad (0 if absent)."""
+    """Every joint's transform; a revolute one turned by ``positions[name]`` rad (0 if absent)."""
     out = []
     for j in joint_list:
         angle = positions.get(j.name, 0.0) if j.kind == "revolute" else 0.0
@@ -132,26 +147,32 @@ def _sphere_link(robot, name: str, radius: float, material: str):
     return link
 
 
-def robot_description(p: RigParams, name: str = "pam_rig", prefix: str = "",
-                      upper_length: float | None = None) -> str:
+def robot_description(
+    p: RigParams, name: str = "pam_rig", prefix: str = "", upper_length: float | None = None
+) -> str:
     """The URDF (XML text) of the rig for parameter set ``p``; frame names carry ``prefix``."""
     upper = upper_arm_length(p, upper_length)
     robot = ET.Element("robot", name=name)
-    for material, rgba in (("bone", "0.78 0.78 0.74 1"), ("anchor", "0.2 0.2 0.2 1"),
-                           ("payload", "0.85 0.55 0.1 1")):
+    for material, rgba in (
+        ("bone", "0.78 0.78 0.74 1"),
+        ("anchor", "0.2 0.2 0.2 1"),
+        ("payload", "0.85 0.55 0.1 1"),
+    ):
         ET.SubElement(ET.SubElement(robot, "material", name=material), "color", rgba=rgba)
     ET.SubElement(robot, "link", name=prefix + "base_link")
     _cylinder_link(robot, prefix + "upper_arm", upper, UPPER_ARM_RADIUS, "bone", up=False)
     # the cylinder hangs from the origin; the elbow is at its lower end
-    forearm = _cylinder_link(robot, prefix + "forearm", p.arm.forearm_length, FOREARM_RADIUS,
-                             "bone", up=True)
+    forearm = _cylinder_link(
+        robot, prefix + "forearm", p.arm.forearm_length, FOREARM_RADIUS, "bone", up=True
+    )
     inertial = ET.SubElement(forearm, "inertial")
     ET.SubElement(inertial, "origin", xyz=_fmt(0, 0, p.arm.com_distance), rpy="0 0 0")
     ET.SubElement(inertial, "mass", value=_fmt(p.arm.forearm_mass))
     # about the centre of mass (parallel axis), about x and y: the bar swings about y
-    i_com = max(p.arm.forearm_inertia - p.arm.forearm_mass * p.arm.com_distance ** 2, 0.0)
-    ET.SubElement(inertial, "inertia", ixx=_fmt(i_com), ixy="0", ixz="0", iyy=_fmt(i_com),
-                  iyz="0", izz="0")
+    i_com = max(p.arm.forearm_inertia - p.arm.forearm_mass * p.arm.com_distance**2, 0.0)
+    ET.SubElement(
+        inertial, "inertia", ixx=_fmt(i_com), ixy="0", ixz="0", iyy=_fmt(i_com), iyz="0", izz="0"
+    )
     _sphere_link(robot, prefix + "payload", PAYLOAD_RADIUS, "payload")
     _sphere_link(robot, prefix + "muscle_origin", ANCHOR_RADIUS, "anchor")
     _sphere_link(robot, prefix + "muscle_insertion", ANCHOR_RADIUS, "anchor")
@@ -163,7 +184,8 @@ def robot_description(p: RigParams, name: str = "pam_rig", prefix: str = "",
         if j.kind == "revolute":
             ET.SubElement(joint, "axis", xyz=_fmt(*j.axis))
             # the cosine law's whole range; the muscle's stroke covers part of it
-            ET.SubElement(joint, "limit", lower="0", upper=_fmt(math.pi), effort="1000",
-                          velocity="100")
+            ET.SubElement(
+                joint, "limit", lower="0", upper=_fmt(math.pi), effort="1000", velocity="100"
+            )
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"

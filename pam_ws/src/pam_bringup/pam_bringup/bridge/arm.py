@@ -8,6 +8,7 @@ is decoded and turned into a ``foxglove.FrameTransforms`` (every joint of
 pressure is the sim's true ``muscle/pressure`` while it is fresh, else the tracker's
 ``muscle/pressure_setpoint`` (the rig has no pressure sensor).
 """
+
 from __future__ import annotations
 
 import math
@@ -18,7 +19,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from pam_model import urdf
 from pam_bringup.bridge import scene
 
-PRESSURE_FRESH_NS = 1_000_000_000   # a measured pressure older than this gives way to the setpoint
+PRESSURE_FRESH_NS = 1_000_000_000  # a measured pressure older than this gives way to the setpoint
 
 
 class ArmView:
@@ -43,10 +44,10 @@ class ArmView:
         self.period_ns = int(1e9 / rate)
         self.transforms_feed = transforms_feed
         self.scene_feed = scene_feed
-        self._joint_state = None          # (receive ns, cdr)
+        self._joint_state = None  # (receive ns, cdr)
         self._fresh = False
-        self._pressure = None             # (receive ns, cdr) of muscle/pressure
-        self._setpoint = None             # of muscle/pressure_setpoint
+        self._pressure = None  # (receive ns, cdr) of muscle/pressure
+        self._setpoint = None  # of muscle/pressure_setpoint
         self._next_ns = 0
         self.published = 0
 
@@ -81,7 +82,7 @@ class ArmView:
         try:
             angle = float(msg.position[list(msg.name).index(urdf.ELBOW_JOINT)])
         except (ValueError, IndexError):
-            return   # no elbow in this message: nothing to draw
+            return  # no elbow in this message: nothing to draw
         if not math.isfinite(angle):
             return
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec or receive_ns
@@ -90,7 +91,16 @@ class ArmView:
         if self.scene_feed.targets:
             origin, insertion = urdf.muscle_anchors(self.params, angle)
             pressure, source = self.pressure(now_ns)
-            self.scene_feed.deliver(receive_ns, scene.muscle_scene(
-                origin, insertion, pressure, self.params.valve.max_pressure, self.frame, stamp_ns,
-                source))
+            self.scene_feed.deliver(
+                receive_ns,
+                scene.muscle_scene(
+                    origin,
+                    insertion,
+                    pressure,
+                    self.params.valve.max_pressure,
+                    self.frame,
+                    stamp_ns,
+                    source,
+                ),
+            )
         self.published += 1

@@ -4,13 +4,19 @@ Runs the ``bridge`` node in this process (as ``ros2 run pam_bringup bridge`` wit
 options turned into ``--ros-args -p`` parameters); ``--ros-args ...`` at the end pass
 through (a namespace, a remap, ``--params-file``). SIGINT/SIGTERM stop it.
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 
-from pam_bringup.bridge.settings import DEFAULT_ALLOW_PUBLISH, DEFAULT_HOST, DEFAULT_PORT, PARAMETERS
+from pam_bringup.bridge.settings import (
+    DEFAULT_ALLOW_PUBLISH,
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    PARAMETERS,
+)
 
 EPILOG = """\
 Open Foxglove (app or web), "Open connection", "Foxglove WebSocket", ws://localhost:PORT,
@@ -28,30 +34,62 @@ def layout_path() -> str:
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        return str(Path(get_package_share_directory("pam_bringup")) / "foxglove" / "pam_rig_layout.json")
+        return str(
+            Path(get_package_share_directory("pam_bringup")) / "foxglove" / "pam_rig_layout.json"
+        )
     except (ImportError, LookupError, ValueError):
         return str(Path(__file__).resolve().parents[2] / "foxglove" / "pam_rig_layout.json")
 
 
 def build_parser(prog: str = "pam bridge") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog=prog, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog=prog,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Live Foxglove WebSocket server for the ROS graph (foxglove.sdk.v1 and "
-                    "foxglove.websocket.v1 clients), with the arm in 3D.")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
-                        help=f"TCP port (default {DEFAULT_PORT}; 0: any free port)")
-    parser.add_argument("--host", default=DEFAULT_HOST,
-                        help=f"address to bind (default {DEFAULT_HOST}: this machine only)")
-    parser.add_argument("--topics", nargs="+", metavar="T", default=[],
-                        help="offer only these topics (names or shell patterns; default all)")
-    parser.add_argument("--allow-publish", nargs="+", metavar="T", default=[],
-                        help=f"topics clients may publish to, besides /{DEFAULT_ALLOW_PUBLISH}")
-    parser.add_argument("--queue-depth", type=int, default=PARAMETERS["queue_depth"],
-                        help="messages queued per client before the oldest is dropped "
-                             f"(default {PARAMETERS['queue_depth']})")
-    parser.add_argument("--params-file", default="", metavar="SET",
-                        help="pam_model parameter set for the URDF (default rig_default)")
-    parser.add_argument("--tls-cert", default="", metavar="PEM", help="serve wss:// with this certificate")
+        "foxglove.websocket.v1 clients), with the arm in 3D.",
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"TCP port (default {DEFAULT_PORT}; 0: any free port)",
+    )
+    parser.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        help=f"address to bind (default {DEFAULT_HOST}: this machine only)",
+    )
+    parser.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="T",
+        default=[],
+        help="offer only these topics (names or shell patterns; default all)",
+    )
+    parser.add_argument(
+        "--allow-publish",
+        nargs="+",
+        metavar="T",
+        default=[],
+        help=f"topics clients may publish to, besides /{DEFAULT_ALLOW_PUBLISH}",
+    )
+    parser.add_argument(
+        "--queue-depth",
+        type=int,
+        default=PARAMETERS["queue_depth"],
+        help="messages queued per client before the oldest is dropped "
+        f"(default {PARAMETERS['queue_depth']})",
+    )
+    parser.add_argument(
+        "--params-file",
+        default="",
+        metavar="SET",
+        help="pam_model parameter set for the URDF (default rig_default)",
+    )
+    parser.add_argument(
+        "--tls-cert", default="", metavar="PEM", help="serve wss:// with this certificate"
+    )
     parser.add_argument("--tls-key", default="", metavar="PEM", help="... and this private key")
     return parser
 
@@ -82,7 +120,7 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     passthrough = []
     if "--ros-args" in argv:
         cut = argv.index("--ros-args")
-        argv, passthrough = argv[:cut], argv[cut + 1:]
+        argv, passthrough = argv[:cut], argv[cut + 1 :]
     parser = build_parser(prog)
     args = parser.parse_args(argv)
     if not 0 <= args.port <= 65535:
@@ -94,8 +132,12 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     from pam_bringup.bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
-    print(f"[bridge] Foxglove: Open connection, Foxglove WebSocket, ws://localhost:{args.port or 'PORT'}; "
-          f"layout: {layout_path()}", flush=True)
+    print(
+        f"[bridge] Foxglove: Open connection, Foxglove WebSocket, "
+        f"ws://localhost:{args.port or 'PORT'}; "
+        f"layout: {layout_path()}",
+        flush=True,
+    )
     return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(args), *passthrough])
 
 

@@ -7,6 +7,7 @@ only when it was idle, so a burst costs one wake-up, not one per message. A feed
 ``targets`` and ``taps`` are replaced whole (tuples) by the thread that changes them,
 so the take thread reads a consistent set without a lock.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -39,7 +40,7 @@ class Outbox:
 
     def push(self, frame: bytes) -> None:
         if len(self._frames) >= self.depth:
-            self.dropped += 1   # deque(maxlen) drops the oldest on append
+            self.dropped += 1  # deque(maxlen) drops the oldest on append
         self._frames.append(frame)
         self.pushed += 1
         if self._idle:
@@ -99,8 +100,11 @@ class Feed:
 
     def remove_outbox(self, outbox: Outbox, subscription_id: int | None = None) -> None:
         """Drop ``outbox``'s subscription (all of its, when no id is given)."""
-        self.targets = tuple((o, s) for o, s in self.targets
-                             if not (o is outbox and (subscription_id is None or s == subscription_id)))
+        self.targets = tuple(
+            (o, s)
+            for o, s in self.targets
+            if not (o is outbox and (subscription_id is None or s == subscription_id))
+        )
 
     def add_tap(self, tap) -> None:
         if tap not in self.taps:

@@ -5,9 +5,11 @@ Threads: the executor (this node: graph discovery, ``/diagnostics``, the URDF on
 topics a client is subscribed to), the parameter worker (``parameters.ParameterWorker``)
 and the WebSocket loop (``server.BridgeServer``). Every topic in the graph (a publisher, or
 a subscriber other than the bridge itself) is advertised as ``cdr`` with its ``ros2msg``
-schema (``pam_bag.schema``, the MCAP ros2 profile's form); two channels of the bridge's own draw the arm: ``<node>/transforms``
-(``foxglove.FrameTransforms``) and ``<node>/muscle`` (``foxglove.SceneUpdate``).
+schema (``pam_bag.schema``, the MCAP ros2 profile's form); two channels of the bridge's
+own draw the arm: ``<node>/transforms`` (``foxglove.FrameTransforms``) and
+``<node>/muscle`` (``foxglove.SceneUpdate``).
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -21,8 +23,12 @@ from std_msgs.msg import String
 
 from pam_bag.qos import is_transient_local, subscription_profile
 from pam_bag.record import hidden_topic
-from pam_bag.schema import (DefinitionNotFound, MESSAGE_ENCODING, SCHEMA_ENCODING,
-                            message_definition)
+from pam_bag.schema import (
+    DefinitionNotFound,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    message_definition,
+)
 from pam_bringup.bridge import protocol, scene
 from pam_bringup.bridge.arm import ArmView
 from pam_bringup.bridge.feeds import Feed
@@ -35,8 +41,8 @@ from pam_ros.introspection import message_class
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import read_parameters
 
-ROS_QUEUE_DEPTH = 100      # the bridge's subscription queues: batches wait there, not drop
-DIAGNOSTICS_PERIOD = 1.0   # s
+ROS_QUEUE_DEPTH = 100  # the bridge's subscription queues: batches wait there, not drop
+DIAGNOSTICS_PERIOD = 1.0  # s
 JOINT_STATES, PRESSURE, SETPOINT = "joint_states", "muscle/pressure", "muscle/pressure_setpoint"
 
 
@@ -66,23 +72,21 @@ class BridgeNode(Node):
         # channels: ids stay with (topic, type) for the node's life, as the spec allows
         self._ids = iter(range(1, 1 << 31))
         self._feeds: dict[tuple[str, str], tuple[int, Feed]] = {}
-        self._advertised: dict[str, tuple[str, int]] = {}     # topic -> (type, channel id)
+        self._advertised: dict[str, tuple[str, int]] = {}  # topic -> (type, channel id)
         self._skipped: set[tuple[str, str]] = set()
         own = self.get_fully_qualified_name()
         self.transforms_feed = Feed(own + "/transforms", FrameTransforms.DESCRIPTOR.full_name)
         self.scene_feed = Feed(own + "/muscle", SceneUpdate.DESCRIPTOR.full_name)
-        derived = [(scene.channel_for(next(self._ids), self.transforms_feed.topic, FrameTransforms),
-                    self.transforms_feed),
-                   (scene.channel_for(next(self._ids), self.scene_feed.topic, SceneUpdate),
-                    self.scene_feed)]
+        derived = [(scene.channel_for(next(self._ids), feed.topic, cls), feed)
+                   for feed, cls in ((self.transforms_feed, FrameTransforms),
+                                     (self.scene_feed, SceneUpdate))]
         self.arm = ArmView(params, s.frame_prefix, s.transform_rate, self.transforms_feed,
                            self.scene_feed)
-        self._arm_sources = [(self._feed(self.resolve_topic(JOINT_STATES), "sensor_msgs/msg/JointState"),
-                              self.arm.on_joint_state),
-                             (self._feed(self.resolve_topic(PRESSURE), "sensor_msgs/msg/FluidPressure"),
-                              self.arm.on_pressure),
-                             (self._feed(self.resolve_topic(SETPOINT), "sensor_msgs/msg/FluidPressure"),
-                              self.arm.on_setpoint)]
+        self._arm_sources = [
+            (self._feed(self.resolve_topic(topic), type_name), tap) for topic, type_name, tap in (
+                (JOINT_STATES, "sensor_msgs/msg/JointState", self.arm.on_joint_state),
+                (PRESSURE, "sensor_msgs/msg/FluidPressure", self.arm.on_pressure),
+                (SETPOINT, "sensor_msgs/msg/FluidPressure", self.arm.on_setpoint))]
 
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_description = self.create_publisher(String, "robot_description", latched)
@@ -92,9 +96,9 @@ class BridgeNode(Node):
         self.taker = Taker(self, s.batch_period, ticks=[self.arm.tick]).start()
         self._taker_name = (self.taker.node_name, self.get_namespace())
         self.server = BridgeServer(s, self, name=f"pam bridge ({own})")
-        self.parameter_worker = ParameterWorker(self, s.parameter_timeout,
-                                          lambda entries: self.server.post(self.server.parameter_event,
-                                                                           entries))
+        self.parameter_worker = ParameterWorker(
+            self, s.parameter_timeout,
+            lambda entries: self.server.post(self.server.parameter_event, entries))
         try:
             self.port = self.server.start()
         except OSError as exc:
@@ -107,9 +111,11 @@ class BridgeNode(Node):
         self.create_timer(s.discovery_period, self._discover)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         scheme = "wss" if s.tls else "ws"
-        self.get_logger().info(f"listening on {scheme}://{s.host}:{self.port} "
-                               f"(subprotocols {', '.join(protocol.SUBPROTOCOLS)}); clients may "
-                               f"publish to {', '.join(self.publishable) or 'no topic'}")
+        self.get_logger().info(
+            f"listening on {scheme}://{s.host}:{self.port} "
+            f"(subprotocols {', '.join(protocol.SUBPROTOCOLS)}); clients may "
+            f"publish to {', '.join(self.publishable) or 'no topic'}"
+        )
         print(f"[bridge] listening on {scheme}://{s.host}:{self.port}", flush=True)
 
     # -- names -------------------------------------------------------------------------
@@ -122,7 +128,7 @@ class BridgeNode(Node):
         """The absolute name of ``name`` in this node's namespace; ProtocolError if invalid."""
         try:
             return self.resolve_topic_name(name)
-        except Exception as exc:   # noqa: BLE001 - rclpy raises its own exception kinds
+        except Exception as exc:  # noqa: BLE001 - rclpy raises its own exception kinds
             raise protocol.ProtocolError(f"{name!r} is not a valid topic name: {exc}") from None
 
     def may_publish(self, topic: str) -> bool:
@@ -175,8 +181,10 @@ class BridgeNode(Node):
         subscribed-only topics too: a client learns the type it may publish there)."""
         if self.get_publishers_info_by_topic(topic):
             return True
-        return any((info.node_name, info.node_namespace) != self._taker_name
-                   for info in self.get_subscriptions_info_by_topic(topic))
+        return any(
+            (info.node_name, info.node_namespace) != self._taker_name
+            for info in self.get_subscriptions_info_by_topic(topic)
+        )
 
     def _discover(self) -> None:
         current: dict[str, str] = {}
@@ -184,9 +192,14 @@ class BridgeNode(Node):
             if not self._offered(topic) or not self._present(topic):
                 continue
             current[topic] = types[0]
-        removed = [channel_id for topic, (type_name, channel_id) in self._advertised.items()
-                   if current.get(topic) != type_name]
-        for topic in [t for t, (type_name, _) in self._advertised.items() if current.get(t) != type_name]:
+        removed = [
+            channel_id
+            for topic, (type_name, channel_id) in self._advertised.items()
+            if current.get(topic) != type_name
+        ]
+        for topic in [
+            t for t, (type_name, _) in self._advertised.items() if current.get(t) != type_name
+        ]:
             del self._advertised[topic]
         added = []
         for topic, type_name in current.items():
@@ -201,33 +214,56 @@ class BridgeNode(Node):
                 continue
             channel_id = self._feeds[(topic, type_name)][0]
             self._advertised[topic] = (type_name, channel_id)
-            added.append((protocol.Channel(channel_id, topic, MESSAGE_ENCODING, type_name, schema,
-                                           SCHEMA_ENCODING), feed))
+            added.append(
+                (
+                    protocol.Channel(
+                        channel_id, topic, MESSAGE_ENCODING, type_name, schema, SCHEMA_ENCODING
+                    ),
+                    feed,
+                )
+            )
         if added or removed:
             self.server.post(self.server.update_channels, added, removed)
 
     # -- parameters of the bridge itself -----------------------------------------------------
     def _refuse_changes(self, params) -> SetParametersResult:
         names = ", ".join(p.name for p in params)
-        return SetParametersResult(successful=False, reason=f"the bridge reads its settings at "
-                                   f"start ({names}): restart it to change them")
+        return SetParametersResult(
+            successful=False,
+            reason=f"the bridge reads its settings at "
+            f"start ({names}): restart it to change them",
+        )
 
     # -- diagnostics -------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
-        for part, error in (("take thread", self.taker.error), ("WebSocket server", self.server.error)):
+        for part, error in (
+            ("take thread", self.taker.error),
+            ("WebSocket server", self.server.error),
+        ):
             if error is not None:
-                print(f"[{self.get_name()}] error: the {part} failed: {error!r}", file=sys.stderr,
-                      flush=True)
+                print(
+                    f"[{self.get_name()}] error: the {part} failed: {error!r}",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 raise SystemExit(1)
         sessions = list(self.server.sessions.values())
         dropped = self.server.dropped_by_gone_clients + sum(x.outbox.dropped for x in sessions)
-        values = {"port": self.port, "clients": len(sessions), "channels": len(self.server.channels),
-                  "ros_subscriptions": " ".join(self.taker.subscribed), "messages_taken": self.taker.taken,
-                  "dropped_total": dropped, "arm_updates": self.arm.published}
+        values = {
+            "port": self.port,
+            "clients": len(sessions),
+            "channels": len(self.server.channels),
+            "ros_subscriptions": " ".join(self.taker.subscribed),
+            "messages_taken": self.taker.taken,
+            "dropped_total": dropped,
+            "arm_updates": self.arm.published,
+        }
         for x in sessions:
-            values[f"client {x.id}"] = (f"{x.address} {x.subprotocol}: sent {x.sent}, dropped "
-                                        f"{x.outbox.dropped}, queued {len(x.outbox)}, "
-                                        f"publishing {len(x.publications)}, errors {x.errors}")
+            values[f"client {x.id}"] = (
+                f"{x.address} {x.subprotocol}: sent {x.sent}, dropped "
+                f"{x.outbox.dropped}, queued {len(x.outbox)}, "
+                f"publishing {len(x.publications)}, errors {x.errors}"
+            )
         if dropped > self._last_dropped:
             level = messages.WARN
             text = f"slow client(s): {dropped - self._last_dropped} oldest messages dropped"
@@ -235,7 +271,9 @@ class BridgeNode(Node):
             level, text = messages.OK, f"{len(sessions)} client(s)"
         self._last_dropped = dropped
         status = messages.diagnostic_status(f"{self.get_name()}: clients", level, text, values)
-        self.pub_diagnostics.publish(messages.diagnostic_array(self.get_clock().now().to_msg(), status))
+        self.pub_diagnostics.publish(
+            messages.diagnostic_array(self.get_clock().now().to_msg(), status)
+        )
 
     def shutdown(self) -> None:
         self.server.stop()

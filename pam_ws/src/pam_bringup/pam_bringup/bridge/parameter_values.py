@@ -7,6 +7,7 @@ carries ``type: "float64"`` (so 1.0 stays a double), a double array ``float64_ar
 byte array is base64 with ``type: "byte_array"``; bools, integers, strings and their arrays
 are plain JSON. An unset parameter has no ``value``.
 """
+
 from __future__ import annotations
 
 import base64
@@ -52,8 +53,9 @@ def to_ws(full_name: str, value: ParameterValue) -> dict:
     elif t == ParameterType.PARAMETER_STRING:
         out["value"] = value.string_value
     elif t == ParameterType.PARAMETER_BYTE_ARRAY:
-        out["value"] = base64.b64encode(bytes(b[0] if isinstance(b, bytes) else b
-                                              for b in value.byte_array_value)).decode("ascii")
+        out["value"] = base64.b64encode(
+            bytes(b[0] if isinstance(b, bytes) else b for b in value.byte_array_value)
+        ).decode("ascii")
         out["type"] = "byte_array"
     elif t == ParameterType.PARAMETER_BOOL_ARRAY:
         out["value"] = [bool(v) for v in value.bool_array_value]
@@ -64,7 +66,7 @@ def to_ws(full_name: str, value: ParameterValue) -> dict:
         out["type"] = "float64_array"
     elif t == ParameterType.PARAMETER_STRING_ARRAY:
         out["value"] = list(value.string_array_value)
-    return out   # PARAMETER_NOT_SET: no value
+    return out  # PARAMETER_NOT_SET: no value
 
 
 def _json_float(v: float):
@@ -106,9 +108,12 @@ def from_ws(entry: dict, current_type: int | None = None) -> ParameterValue:
             raise ProtocolError(f"{name}: byte_array value is not valid base64") from None
         out.type = ParameterType.PARAMETER_BYTE_ARRAY
         return out
-    wants_double = hint == "float64" or (hint is None and current_type == ParameterType.PARAMETER_DOUBLE)
+    wants_double = hint == "float64" or (
+        hint is None and current_type == ParameterType.PARAMETER_DOUBLE
+    )
     wants_doubles = hint == "float64_array" or (
-        hint is None and current_type == ParameterType.PARAMETER_DOUBLE_ARRAY)
+        hint is None and current_type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    )
     if hint not in (None, "float64", "float64_array"):
         raise ProtocolError(f"{name}: unknown parameter type hint {hint!r}")
     if isinstance(value, bool):
@@ -124,8 +129,11 @@ def from_ws(entry: dict, current_type: int | None = None) -> ParameterValue:
         if all(isinstance(v, bool) for v in value) and value:
             out.type, out.bool_array_value = ParameterType.PARAMETER_BOOL_ARRAY, value
         elif all(_is_number(v) for v in value):
-            if wants_doubles or any(isinstance(v, float) for v in value) or (
-                    not value and current_type == ParameterType.PARAMETER_DOUBLE_ARRAY):
+            if (
+                wants_doubles
+                or any(isinstance(v, float) for v in value)
+                or (not value and current_type == ParameterType.PARAMETER_DOUBLE_ARRAY)
+            ):
                 out.type = ParameterType.PARAMETER_DOUBLE_ARRAY
                 out.double_array_value = [float(v) for v in value]
             else:
@@ -133,8 +141,9 @@ def from_ws(entry: dict, current_type: int | None = None) -> ParameterValue:
         elif all(isinstance(v, str) for v in value):
             out.type, out.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, value
         else:
-            raise ProtocolError(f"{name}: an array parameter must hold one type (bools, numbers "
-                                "or strings)")
+            raise ProtocolError(
+                f"{name}: an array parameter must hold one type (bools, numbers " "or strings)"
+            )
     else:
         raise ProtocolError(f"{name}: a ROS parameter cannot hold {type(value).__name__} values")
     return out

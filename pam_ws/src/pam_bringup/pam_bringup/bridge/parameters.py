@@ -7,6 +7,7 @@ the WebSocket side are queued and answered through ``concurrent.futures`` future
 ``/parameter_events`` (subscribed on first use) reports changes made by anyone.
 A node that does not answer within ``timeout`` is reported, not waited for again.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -23,7 +24,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 
 from pam_bringup.bridge import parameter_values as pv
 
-SPIN_PERIOD = 0.5   # s at most between looks at stop; a job wakes the worker at once
+SPIN_PERIOD = 0.5  # s at most between looks at stop; a job wakes the worker at once
 
 
 class ParameterWorker:
@@ -41,8 +42,12 @@ class ParameterWorker:
     """
 
     def __init__(self, node: Node, timeout: float, on_event: Callable[[list[dict]], None]):
-        self._helper = Node(f"{node.get_name()}_parameters", namespace=node.get_namespace(),
-                            context=node.context, start_parameter_services=False)
+        self._helper = Node(
+            f"{node.get_name()}_parameters",
+            namespace=node.get_namespace(),
+            context=node.context,
+            start_parameter_services=False,
+        )
         self._own = {node.get_fully_qualified_name()}
         self._timeout = timeout
         self._on_event = on_event
@@ -95,7 +100,7 @@ class ParameterWorker:
         while not self._stop.is_set() and context.ok():
             try:
                 self._executor.spin_once(timeout_sec=SPIN_PERIOD)
-            except Exception:   # noqa: BLE001 - a shut-down context while stopping
+            except Exception:  # noqa: BLE001 - a shut-down context while stopping
                 if not context.ok() or self._stop.is_set():
                     return
                 raise
@@ -108,7 +113,7 @@ class ParameterWorker:
                     continue
                 try:
                     future.set_result(fn(*args))
-                except Exception as exc:   # noqa: BLE001 - handed to the waiting side
+                except Exception as exc:  # noqa: BLE001 - handed to the waiting side
                     future.set_exception(exc)
 
     def _client(self, node_name: str) -> AsyncParameterClient:
@@ -138,7 +143,9 @@ class ParameterWorker:
             fqn = (namespace.rstrip("/") + "/" + name) if namespace != "/" else "/" + name
             if fqn in self._own or fqn in self._unresponsive:
                 continue
-            services = {s for s, _ in self._helper.get_service_names_and_types_by_node(name, namespace)}
+            services = {
+                s for s, _ in self._helper.get_service_names_and_types_by_node(name, namespace)
+            }
             if {f"{fqn}/list_parameters", f"{fqn}/get_parameters"} <= services:
                 found.append(fqn)
         return sorted(set(found))
@@ -168,8 +175,10 @@ class ParameterWorker:
                 listed = None if client is None else self._wait(client.list_parameters([], 0))
                 if listed is None:
                     self._unresponsive.add(node_name)
-                    problems.append(f"{node_name} did not list its parameters within "
-                                    f"{self._timeout:g} s: left out of 'all parameters' from now on")
+                    problems.append(
+                        f"{node_name} did not list its parameters within "
+                        f"{self._timeout:g} s: left out of 'all parameters' from now on"
+                    )
                     continue
                 by_node[node_name] = sorted(listed.result.names)
         entries = []
@@ -178,10 +187,11 @@ class ParameterWorker:
                 continue
             values = self._values(node_name, params)
             if values is None:
-                problems.append(f"{node_name} did not answer for its parameters within "
-                                f"{self._timeout:g} s")
+                problems.append(
+                    f"{node_name} did not answer for its parameters within " f"{self._timeout:g} s"
+                )
                 continue
-            if len(values) != len(params):   # some named parameters do not exist there
+            if len(values) != len(params):  # some named parameters do not exist there
                 problems.append(f"{node_name}: parameter(s) not found among {params}")
                 continue
             entries += [pv.to_ws(pv.join_name(node_name, p), v) for p, v in zip(params, values)]
@@ -202,8 +212,10 @@ class ParameterWorker:
             params = [p for p, _ in items]
             current = self._values(node_name, params)
             if current is None:
-                problems.append(f"{node_name} did not answer within {self._timeout:g} s: "
-                                f"{', '.join(params)} not set")
+                problems.append(
+                    f"{node_name} did not answer within {self._timeout:g} s: "
+                    f"{', '.join(params)} not set"
+                )
                 continue
             requests = []
             for (param, entry), now in zip(items, current):
@@ -216,12 +228,16 @@ class ParameterWorker:
             if requests:
                 response = self._wait(self._client(node_name).set_parameters(requests))
                 if response is None:
-                    problems.append(f"{node_name} did not answer the set within {self._timeout:g} s")
+                    problems.append(
+                        f"{node_name} did not answer the set within {self._timeout:g} s"
+                    )
                 else:
                     for request, result in zip(requests, response.results):
                         if not result.successful:
-                            problems.append(f"{pv.join_name(node_name, request.name)}: {node_name} "
-                                            f"refused the set: {result.reason or 'no reason given'}")
+                            problems.append(
+                                f"{pv.join_name(node_name, request.name)}: {node_name} "
+                                f"refused the set: {result.reason or 'no reason given'}"
+                            )
             values = self._values(node_name, params)
             if values is not None:
                 after += [pv.to_ws(pv.join_name(node_name, p), v) for p, v in zip(params, values)]
@@ -230,15 +246,20 @@ class ParameterWorker:
     def _watch_events(self) -> bool:
         if self._events is None:
             self._events = self._helper.create_subscription(
-                ParameterEvent, "/parameter_events", self._on_parameter_event,
-                qos_profile_parameter_events)
+                ParameterEvent,
+                "/parameter_events",
+                self._on_parameter_event,
+                qos_profile_parameter_events,
+            )
         return True
 
     def _on_parameter_event(self, event: ParameterEvent) -> None:
         if event.node in self._own:
             return
-        entries = [pv.to_ws(pv.join_name(event.node, p.name), p.value)
-                   for p in (*event.new_parameters, *event.changed_parameters)]
+        entries = [
+            pv.to_ws(pv.join_name(event.node, p.name), p.value)
+            for p in (*event.new_parameters, *event.changed_parameters)
+        ]
         entries += [{"name": pv.join_name(event.node, p.name)} for p in event.deleted_parameters]
         if entries:
             self._on_event(entries)

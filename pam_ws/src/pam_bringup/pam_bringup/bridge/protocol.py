@@ -11,6 +11,7 @@ Text messages are JSON objects with an ``op``; binary ones start with an opcode 
 integers little-endian. Every parse error here is a ``ProtocolError`` whose text goes back
 to the client as a status message; nothing a client sends can end the server.
 """
+
 from __future__ import annotations
 
 import base64
@@ -26,13 +27,13 @@ CLIENT_PUBLISH = "clientPublish"
 PARAMETERS = "parameters"
 PARAMETERS_SUBSCRIBE = "parametersSubscribe"
 
-INFO, WARNING, ERROR = 0, 1, 2   # status levels
+INFO, WARNING, ERROR = 0, 1, 2  # status levels
 
-MESSAGE_DATA = 0x01              # server -> client, and client -> server (another layout)
-_SERVER_MESSAGE = struct.Struct("<BIQ")   # opcode, subscription id, receive time ns
-_CLIENT_MESSAGE = struct.Struct("<BI")    # opcode, client channel id
+MESSAGE_DATA = 0x01  # server -> client, and client -> server (another layout)
+_SERVER_MESSAGE = struct.Struct("<BIQ")  # opcode, subscription id, receive time ns
+_CLIENT_MESSAGE = struct.Struct("<BI")  # opcode, client channel id
 UINT32_MAX = 0xFFFF_FFFF
-BINARY_SCHEMA_ENCODINGS = ("protobuf", "flatbuffer")   # schema sent base64-encoded
+BINARY_SCHEMA_ENCODINGS = ("protobuf", "flatbuffer")  # schema sent base64-encoded
 
 
 class ProtocolError(ValueError):
@@ -55,9 +56,14 @@ class Channel:
             schema = base64.b64encode(self.schema).decode("ascii")
         else:
             schema = self.schema.decode("utf-8")
-        return {"id": self.id, "topic": self.topic, "encoding": self.encoding,
-                "schemaName": self.schema_name, "schema": schema,
-                "schemaEncoding": self.schema_encoding}
+        return {
+            "id": self.id,
+            "topic": self.topic,
+            "encoding": self.encoding,
+            "schemaName": self.schema_name,
+            "schema": schema,
+            "schemaEncoding": self.schema_encoding,
+        }
 
 
 @dataclass(frozen=True)
@@ -76,10 +82,20 @@ def _dump(message: dict) -> str:
     return json.dumps(message, separators=(",", ":"), allow_nan=False)
 
 
-def server_info(name: str, capabilities: list[str], supported_encodings: list[str],
-                session_id: str, metadata: dict | None = None) -> str:
-    message = {"op": "serverInfo", "name": name, "capabilities": list(capabilities),
-               "supportedEncodings": list(supported_encodings), "sessionId": session_id}
+def server_info(
+    name: str,
+    capabilities: list[str],
+    supported_encodings: list[str],
+    session_id: str,
+    metadata: dict | None = None,
+) -> str:
+    message = {
+        "op": "serverInfo",
+        "name": name,
+        "capabilities": list(capabilities),
+        "supportedEncodings": list(supported_encodings),
+        "sessionId": session_id,
+    }
     if metadata:
         message["metadata"] = {str(k): str(v) for k, v in metadata.items()}
     return _dump(message)
@@ -114,6 +130,7 @@ def message_data(subscription_id: int, receive_time_ns: int, payload: bytes) -> 
 
 # --- client messages ---------------------------------------------------------------------
 
+
 def _field(message: dict, name: str, kind, op: str, optional: bool = False):
     if name not in message:
         if optional:
@@ -134,11 +151,16 @@ def _list_of(message: dict, name: str, kind, op: str) -> list:
     items = _field(message, name, list, op)
     for item in items:
         if kind is int:
-            if not (isinstance(item, int) and not isinstance(item, bool) and 0 <= item <= UINT32_MAX):
-                raise ProtocolError(f"{op}: {name!r} must hold unsigned 32-bit integers, "
-                                    f"got {item!r:.60}")
+            if not (
+                isinstance(item, int) and not isinstance(item, bool) and 0 <= item <= UINT32_MAX
+            ):
+                raise ProtocolError(
+                    f"{op}: {name!r} must hold unsigned 32-bit integers, " f"got {item!r:.60}"
+                )
         elif not isinstance(item, kind):
-            raise ProtocolError(f"{op}: {name!r} must hold {kind.__name__} items, got {item!r:.60}")
+            raise ProtocolError(
+                f"{op}: {name!r} must hold {kind.__name__} items, got {item!r:.60}"
+            )
     return items
 
 
@@ -181,25 +203,40 @@ def parse_text(text: str) -> ClientRequest:
     if op == "advertise":
         channels = []
         for ch in _objects(message, "channels", op):
-            channels.append(ClientChannel(
-                id=_field(ch, "id", int, op), topic=_field(ch, "topic", str, op),
-                encoding=_field(ch, "encoding", str, op),
-                schema_name=_field(ch, "schemaName", str, op),
-                schema=_field(ch, "schema", str, op, optional=True),
-                schema_encoding=_field(ch, "schemaEncoding", str, op, optional=True)))
+            channels.append(
+                ClientChannel(
+                    id=_field(ch, "id", int, op),
+                    topic=_field(ch, "topic", str, op),
+                    encoding=_field(ch, "encoding", str, op),
+                    schema_name=_field(ch, "schemaName", str, op),
+                    schema=_field(ch, "schema", str, op, optional=True),
+                    schema_encoding=_field(ch, "schemaEncoding", str, op, optional=True),
+                )
+            )
         return ClientRequest(op, {"channels": channels})
     if op == "unadvertise":
         return ClientRequest(op, {"ids": _list_of(message, "channelIds", int, op)})
     if op == "getParameters":
-        return ClientRequest(op, {"names": _list_of(message, "parameterNames", str, op),
-                                  "id": _field(message, "id", str, op, optional=True)})
+        return ClientRequest(
+            op,
+            {
+                "names": _list_of(message, "parameterNames", str, op),
+                "id": _field(message, "id", str, op, optional=True),
+            },
+        )
     if op == "setParameters":
         params = []
         for p in _objects(message, "parameters", op):
-            params.append({"name": _field(p, "name", str, op), "value": p.get("value"),
-                           "type": _field(p, "type", str, op, optional=True)})
-        return ClientRequest(op, {"parameters": params,
-                                  "id": _field(message, "id", str, op, optional=True)})
+            params.append(
+                {
+                    "name": _field(p, "name", str, op),
+                    "value": p.get("value"),
+                    "type": _field(p, "type", str, op, optional=True),
+                }
+            )
+        return ClientRequest(
+            op, {"parameters": params, "id": _field(message, "id", str, op, optional=True)}
+        )
     if op in ("subscribeParameterUpdates", "unsubscribeParameterUpdates"):
         return ClientRequest(op, {"names": _list_of(message, "parameterNames", str, op)})
     if op in ("subscribeConnectionGraph", "unsubscribeConnectionGraph", "fetchAsset"):
@@ -220,10 +257,14 @@ def parse_binary(data: bytes) -> tuple[int, bytes]:
         raise ProtocolError("empty binary message")
     opcode = data[0]
     if opcode != MESSAGE_DATA:
-        raise ProtocolError(f"unsupported binary opcode 0x{opcode:02x} (this server takes only "
-                            "client message data, 0x01)")
+        raise ProtocolError(
+            f"unsupported binary opcode 0x{opcode:02x} (this server takes only "
+            "client message data, 0x01)"
+        )
     if len(data) < _CLIENT_MESSAGE.size:
-        raise ProtocolError(f"client message data of {len(data)} bytes is shorter than its "
-                            f"{_CLIENT_MESSAGE.size}-byte header")
+        raise ProtocolError(
+            f"client message data of {len(data)} bytes is shorter than its "
+            f"{_CLIENT_MESSAGE.size}-byte header"
+        )
     _, channel_id = _CLIENT_MESSAGE.unpack_from(data)
-    return channel_id, bytes(data[_CLIENT_MESSAGE.size:])
+    return channel_id, bytes(data[_CLIENT_MESSAGE.size :])

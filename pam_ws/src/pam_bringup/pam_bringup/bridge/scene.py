@@ -5,6 +5,7 @@ in protobuf encoding, from Foxglove's ``foxglove-schemas-protobuf`` package; the
 advertised schema is the FileDescriptorSet of the message's file and its imports, as
 the ws-protocol and MCAP specs ask for protobuf channels. Pure: no rclpy.
 """
+
 from __future__ import annotations
 
 import math
@@ -17,10 +18,10 @@ from pam_bringup.bridge.protocol import Channel
 
 ENCODING = "protobuf"
 MUSCLE_ENTITY = "muscle"
-MUSCLE_THICKNESS = 0.018     # m, drawn
-RELAXED_RGB = (0.35, 0.55, 0.95)   # 0 Pa: blue
-INFLATED_RGB = (0.95, 0.2, 0.1)    # max_pressure: red
-UNKNOWN_RGB = (0.6, 0.6, 0.6)      # no pressure seen yet: grey
+MUSCLE_THICKNESS = 0.018  # m, drawn
+RELAXED_RGB = (0.35, 0.55, 0.95)  # 0 Pa: blue
+INFLATED_RGB = (0.95, 0.2, 0.1)  # max_pressure: red
+UNKNOWN_RGB = (0.6, 0.6, 0.6)  # no pressure seen yet: grey
 
 
 def descriptor_set(message_class) -> bytes:
@@ -41,8 +42,14 @@ def descriptor_set(message_class) -> bytes:
 
 
 def channel_for(channel_id: int, topic: str, message_class) -> Channel:
-    return Channel(channel_id, topic, ENCODING, message_class.DESCRIPTOR.full_name,
-                   descriptor_set(message_class), ENCODING)
+    return Channel(
+        channel_id,
+        topic,
+        ENCODING,
+        message_class.DESCRIPTOR.full_name,
+        descriptor_set(message_class),
+        ENCODING,
+    )
 
 
 def frame_transforms(transforms, stamp_ns: int) -> bytes:
@@ -58,7 +65,9 @@ def frame_transforms(transforms, stamp_ns: int) -> bytes:
     return msg.SerializeToString()
 
 
-def pressure_colour(pressure: float | None, max_pressure: float) -> tuple[float, float, float, float]:
+def pressure_colour(
+    pressure: float | None, max_pressure: float
+) -> tuple[float, float, float, float]:
     """RGBA of the muscle: blue at 0 Pa to red at ``max_pressure``; grey when unknown."""
     if pressure is None or not math.isfinite(pressure):
         return (*UNKNOWN_RGB, 1.0)
@@ -66,8 +75,15 @@ def pressure_colour(pressure: float | None, max_pressure: float) -> tuple[float,
     return (*(lo + s * (hi - lo) for lo, hi in zip(RELAXED_RGB, INFLATED_RGB)), 1.0)
 
 
-def muscle_scene(origin, insertion, pressure: float | None, max_pressure: float, frame_id: str,
-                 stamp_ns: int, source: str = "") -> bytes:
+def muscle_scene(
+    origin,
+    insertion,
+    pressure: float | None,
+    max_pressure: float,
+    frame_id: str,
+    stamp_ns: int,
+    source: str = "",
+) -> bytes:
     """``foxglove.SceneUpdate``: the muscle as a line from ``origin`` to ``insertion`` (m, in
     ``frame_id``) coloured by ``pressure`` (Pa), with its pressure in bar as a label."""
     msg = SceneUpdate()
@@ -85,7 +101,9 @@ def muscle_scene(origin, insertion, pressure: float | None, max_pressure: float,
     for point in (origin, insertion):
         p = line.points.add()
         p.x, p.y, p.z = point
-    line.color.r, line.color.g, line.color.b, line.color.a = pressure_colour(pressure, max_pressure)
+    line.color.r, line.color.g, line.color.b, line.color.a = pressure_colour(
+        pressure, max_pressure
+    )
     text = entity.texts.add()
     text.pose.position.x = 0.5 * (origin[0] + insertion[0]) + 0.03
     text.pose.position.z = 0.5 * (origin[2] + insertion[2])

@@ -12,6 +12,7 @@ Everything the loop needs from ROS goes through ``ros`` (the bridge node): feeds
 or release, publishers for clients, the parameter worker. State changes from other
 threads arrive with ``call_soon_threadsafe`` (``post``).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -33,7 +34,7 @@ from pam_bringup.bridge.protocol import ERROR, WARNING, ProtocolError
 from pam_ros.introspection import message_class
 
 CAPABILITIES = [protocol.CLIENT_PUBLISH, protocol.PARAMETERS, protocol.PARAMETERS_SUBSCRIBE]
-MAX_MESSAGE_BYTES = 16 * 1024 * 1024   # largest client message accepted
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # largest client message accepted
 
 
 @dataclass
@@ -57,9 +58,9 @@ class Session:
     wake: asyncio.Event
     subprotocol: str
     address: str
-    subscriptions: dict = field(default_factory=dict)    # subscription id -> channel id
-    publications: dict = field(default_factory=dict)     # client channel id -> Publication
-    parameter_names: set = field(default_factory=set)    # subscribed parameter updates
+    subscriptions: dict = field(default_factory=dict)  # subscription id -> channel id
+    publications: dict = field(default_factory=dict)  # client channel id -> Publication
+    parameter_names: set = field(default_factory=set)  # subscribed parameter updates
     all_parameters: bool = False
     sent: int = 0
     errors: int = 0
@@ -75,7 +76,8 @@ class BridgeServer:
     ros : the bridge node
         Provides ``refresh_feed(feed)`` (subscribe or unsubscribe as the feed's clients ask),
         ``resolve_topic(name)``, ``may_publish(topic)``, ``publishable``, ``graph_type(topic)``,
-        ``create_publisher_for_client(topic, cls)``, ``destroy_client_publisher(pub)``, ``parameter_worker``
+        ``create_publisher_for_client(topic, cls)``, ``destroy_client_publisher(pub)``,
+        ``parameter_worker``
         (a ParameterWorker) and ``log(text)``.
     name : str
         The server name clients show.
@@ -86,7 +88,7 @@ class BridgeServer:
         self.ros = ros
         self.name = name
         self.session_id = uuid.uuid4().hex
-        self.channels: dict[int, tuple] = {}        # channel id -> (protocol.Channel, Feed)
+        self.channels: dict[int, tuple] = {}  # channel id -> (protocol.Channel, Feed)
         self.sessions: dict[int, Session] = {}
         self._ids = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -111,7 +113,9 @@ class BridgeServer:
     def stop(self, timeout: float = 5.0) -> None:
         loop = self._loop
         if loop is not None and not loop.is_closed() and self._stopped is not None:
-            loop.call_soon_threadsafe(lambda: self._stopped.done() or self._stopped.set_result(None))
+            loop.call_soon_threadsafe(
+                lambda: self._stopped.done() or self._stopped.set_result(None)
+            )
         self._thread.join(timeout)
 
     def post(self, fn, *args) -> None:
@@ -120,7 +124,7 @@ class BridgeServer:
         if loop is not None and not loop.is_closed():
             try:
                 loop.call_soon_threadsafe(fn, *args)
-            except RuntimeError:   # closed in between: the server is stopping
+            except RuntimeError:  # closed in between: the server is stopping
                 pass
 
     def _ssl_context(self):
@@ -133,17 +137,23 @@ class BridgeServer:
     def _run(self) -> None:
         try:
             asyncio.run(self._main())
-        except BaseException as exc:   # noqa: BLE001 - reported by start() or the node
+        except BaseException as exc:  # noqa: BLE001 - reported by start() or the node
             self.error = exc
             self._ready.set()
 
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stopped = self._loop.create_future()
-        async with serve(self._handle, self.settings.host, self.settings.port,
-                         subprotocols=list(protocol.SUBPROTOCOLS), ssl=self._ssl_context(),
-                         compression=None, max_size=MAX_MESSAGE_BYTES,
-                         server_header=f"{self.name}") as server:
+        async with serve(
+            self._handle,
+            self.settings.host,
+            self.settings.port,
+            subprotocols=list(protocol.SUBPROTOCOLS),
+            ssl=self._ssl_context(),
+            compression=None,
+            max_size=MAX_MESSAGE_BYTES,
+            server_header=f"{self.name}",
+        ) as server:
             self.port = server.sockets[0].getsockname()[1]
             self._ready.set()
             await self._stopped
@@ -191,15 +201,22 @@ class BridgeServer:
         loop = asyncio.get_running_loop()
         outbox = Outbox(self.settings.queue_depth, lambda: loop.call_soon_threadsafe(wake.set))
         address = "%s:%s" % connection.remote_address[:2] if connection.remote_address else "?"
-        session = Session(next(self._ids), connection, outbox, wake, connection.subprotocol or "",
-                          address)
+        session = Session(
+            next(self._ids), connection, outbox, wake, connection.subprotocol or "", address
+        )
         self.sessions[session.id] = session
         self.ros.log(f"client {session.id} connected from {address} ({session.subprotocol})")
         sender = asyncio.create_task(self._sender(session))
         try:
-            await connection.send(protocol.server_info(
-                self.name, CAPABILITIES, [MESSAGE_ENCODING], self.session_id,
-                {"ros_distro": "jazzy", "subprotocol": session.subprotocol}))
+            await connection.send(
+                protocol.server_info(
+                    self.name,
+                    CAPABILITIES,
+                    [MESSAGE_ENCODING],
+                    self.session_id,
+                    {"ros_distro": "jazzy", "subprotocol": session.subprotocol},
+                )
+            )
             await connection.send(protocol.advertise([c for c, _ in self.channels.values()]))
             async for message in connection:
                 try:
@@ -228,8 +245,10 @@ class BridgeServer:
             self.ros.destroy_client_publisher(publication.publisher)
         session.publications.clear()
         self.dropped_by_gone_clients += session.outbox.dropped
-        self.ros.log(f"client {session.id} ({session.address}) disconnected: sent {session.sent}, "
-                     f"dropped {session.outbox.dropped}")
+        self.ros.log(
+            f"client {session.id} ({session.address}) disconnected: sent {session.sent}, "
+            f"dropped {session.outbox.dropped}"
+        )
 
     async def _sender(self, session: Session) -> None:
         outbox, wake, connection = session.outbox, session.wake, session.connection
@@ -261,7 +280,9 @@ class BridgeServer:
             for channel_id in args["ids"]:
                 publication = session.publications.pop(channel_id, None)
                 if publication is None:
-                    await self._status(session, WARNING, f"unadvertise: no client channel {channel_id}")
+                    await self._status(
+                        session, WARNING, f"unadvertise: no client channel {channel_id}"
+                    )
                 else:
                     self.ros.destroy_client_publisher(publication.publisher)
         elif op == "getParameters":
@@ -308,21 +329,28 @@ class BridgeServer:
             raise ProtocolError(f"advertise: client channel {channel.id} is already advertised")
         topic = self.ros.resolve_topic(channel.topic)
         if not self.ros.may_publish(topic):
-            raise ProtocolError(f"advertise: publishing to {topic} is not allowed (the bridge "
-                                f"allows {', '.join(self.ros.publishable) or 'no topic'}; start it "
-                                f"with --allow-publish {topic} to allow it)")
+            raise ProtocolError(
+                f"advertise: publishing to {topic} is not allowed (the bridge "
+                f"allows {', '.join(self.ros.publishable) or 'no topic'}; start it "
+                f"with --allow-publish {topic} to allow it)"
+            )
         if channel.encoding != MESSAGE_ENCODING:
-            raise ProtocolError(f"advertise: {topic}: encoding {channel.encoding!r} is not "
-                                f"supported; send {MESSAGE_ENCODING!r}")
+            raise ProtocolError(
+                f"advertise: {topic}: encoding {channel.encoding!r} is not "
+                f"supported; send {MESSAGE_ENCODING!r}"
+            )
         try:
             type_name = full_type_name(channel.schema_name)
             msg_class = message_class(type_name)
         except (LookupError, ValueError) as exc:
-            raise ProtocolError(f"advertise: {topic}: schema {channel.schema_name!r}: {exc}") from None
+            raise ProtocolError(
+                f"advertise: {topic}: schema {channel.schema_name!r}: {exc}"
+            ) from None
         graph_type = self.ros.graph_type(topic)
         if graph_type is not None and graph_type != type_name:
-            raise ProtocolError(f"advertise: {topic} carries {graph_type} in the graph, "
-                                f"not {type_name}")
+            raise ProtocolError(
+                f"advertise: {topic} carries {graph_type} in the graph, " f"not {type_name}"
+            )
         publisher = self.ros.create_publisher_for_client(topic, msg_class)
         session.publications[channel.id] = Publication(channel, type_name, msg_class, publisher)
         self.ros.log(f"client {session.id} publishes {topic} [{type_name}]")
@@ -331,13 +359,16 @@ class BridgeServer:
         channel_id, payload = protocol.parse_binary(data)
         publication = session.publications.get(channel_id)
         if publication is None:
-            raise ProtocolError(f"message data for client channel {channel_id}, which is not "
-                                "advertised")
-        try:   # a subscriber must never get bytes it cannot decode
+            raise ProtocolError(
+                f"message data for client channel {channel_id}, which is not " "advertised"
+            )
+        try:  # a subscriber must never get bytes it cannot decode
             deserialize_message(payload, publication.msg_class)
-        except Exception as exc:   # noqa: BLE001 - rclpy raises several kinds
-            raise ProtocolError(f"{publication.channel.topic}: {len(payload)} bytes are not a "
-                                f"CDR {publication.type_name}: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds
+            raise ProtocolError(
+                f"{publication.channel.topic}: {len(payload)} bytes are not a "
+                f"CDR {publication.type_name}: {exc}"
+            ) from None
         publication.publisher.publish(payload)
         publication.published += 1
 
@@ -360,6 +391,10 @@ class BridgeServer:
     def parameter_event(self, entries: list[dict]) -> None:
         """Changed parameters (loop thread): to every session subscribed to them."""
         for session in list(self.sessions.values()):
-            wanted = [e for e in entries if session.all_parameters or e["name"] in session.parameter_names]
+            wanted = [
+                e
+                for e in entries
+                if session.all_parameters or e["name"] in session.parameter_names
+            ]
             if wanted:
                 asyncio.ensure_future(self._send(session, protocol.parameter_values(wanted)))

@@ -5,6 +5,7 @@ commas, so that ``-p topics:="/joint_states /tracker/*"`` works with the project
 parameter helper; ``pam bridge --topics A B`` joins them. Topic names may be relative
 (resolved in the node's namespace) and ``topics`` entries may be shell-style patterns.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,7 +38,7 @@ PARAMETERS = {
 DESCRIPTIONS = {
     "port": "TCP port of the WebSocket server (0: any free port, printed at start)",
     "host": "address to bind; 127.0.0.1 keeps it on this machine (the WebSocket has no "
-            "authentication: reach it through an SSH tunnel or TLS)",
+    "authentication: reach it through an SSH tunnel or TLS)",
     "topics": "topics to offer, names or shell patterns separated by spaces (empty: all)",
     "allow_publish": "topics clients may publish to, separated by spaces",
     "queue_depth": "messages queued per client before the oldest is dropped",
@@ -99,9 +100,17 @@ def settings_from_parameters(cfg: dict) -> BridgeSettings:
     if bool(cfg["tls_certfile"]) != bool(cfg["tls_keyfile"]):
         raise ParameterError("TLS needs both tls_certfile and tls_keyfile")
     return BridgeSettings(
-        port=cfg["port"], host=cfg["host"].strip(), topics=split_names(cfg["topics"]),
-        allow_publish=split_names(cfg["allow_publish"]), queue_depth=cfg["queue_depth"],
-        batch_period=cfg["batch_period"], transform_rate=cfg["transform_rate"],
-        discovery_period=cfg["discovery_period"], parameter_timeout=cfg["parameter_timeout"],
-        params_file=cfg["params_file"], frame_prefix=cfg["frame_prefix"],
-        tls_certfile=cfg["tls_certfile"], tls_keyfile=cfg["tls_keyfile"])
+        port=cfg["port"],
+        host=cfg["host"].strip(),
+        topics=split_names(cfg["topics"]),
+        allow_publish=split_names(cfg["allow_publish"]),
+        queue_depth=cfg["queue_depth"],
+        batch_period=cfg["batch_period"],
+        transform_rate=cfg["transform_rate"],
+        discovery_period=cfg["discovery_period"],
+        parameter_timeout=cfg["parameter_timeout"],
+        params_file=cfg["params_file"],
+        frame_prefix=cfg["frame_prefix"],
+        tls_certfile=cfg["tls_certfile"],
+        tls_keyfile=cfg["tls_keyfile"],
+    )

@@ -11,6 +11,7 @@ Subscriptions belong to a helper node that no executor spins and are created and
 destroyed only on this thread: other threads say what they want (``want``/``release``)
 and the loop applies it at its next turn.
 """
+
 from __future__ import annotations
 
 import threading
@@ -19,7 +20,7 @@ import time
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
-WAIT_TIMEOUT_NS = 50_000_000   # the loop looks at wants, stop and the context this often
+WAIT_TIMEOUT_NS = 50_000_000  # the loop looks at wants, stop and the context this often
 
 
 class Taker:
@@ -36,14 +37,18 @@ class Taker:
     """
 
     def __init__(self, node: Node, batch_period: float, ticks=()):
-        self._helper = Node(f"{node.get_name()}_taker", namespace=node.get_namespace(),
-                            context=node.context, start_parameter_services=False)
+        self._helper = Node(
+            f"{node.get_name()}_taker",
+            namespace=node.get_namespace(),
+            context=node.context,
+            start_parameter_services=False,
+        )
         self._batch_period = batch_period
         self._ticks = list(ticks)
         self._lock = threading.Lock()
-        self._wanted: dict[str, tuple] = {}     # topic -> (feed, qos)
+        self._wanted: dict[str, tuple] = {}  # topic -> (feed, qos)
         self._version = 0
-        self._live: dict[str, tuple] = {}       # topic -> (subscription, feed)
+        self._live: dict[str, tuple] = {}  # topic -> (subscription, feed)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bridge-taker", daemon=True)
         self.error: BaseException | None = None
@@ -83,14 +88,17 @@ class Taker:
         with self._lock:
             wanted = dict(self._wanted)
         changed = False
-        for topic in [t for t in self._live if t not in wanted or wanted[t][0] is not self._live[t][1]]:
+        for topic in [
+            t for t in self._live if t not in wanted or wanted[t][0] is not self._live[t][1]
+        ]:
             subscription, _ = self._live.pop(topic)
             self._helper.destroy_subscription(subscription)
             changed = True
         for topic, (feed, qos) in wanted.items():
             if topic not in self._live:
                 subscription = self._helper.create_subscription(
-                    feed.msg_class, topic, _never_called, qos, raw=True)
+                    feed.msg_class, topic, _never_called, qos, raw=True
+                )
                 self._live[topic] = (subscription, feed)
                 changed = True
         return changed
@@ -104,9 +112,14 @@ class Taker:
                 if self._version != seen_version:
                     seen_version = self._version
                     if self._apply_wants() or wait_set is None:
-                        entries = [(sub.handle, sub.msg_type, feed) for sub, feed in self._live.values()]
-                        wait_set = (_rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, context.handle)
-                                    if entries else None)
+                        entries = [
+                            (sub.handle, sub.msg_type, feed) for sub, feed in self._live.values()
+                        ]
+                        wait_set = (
+                            _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, context.handle)
+                            if entries
+                            else None
+                        )
                 woke = time.monotonic()
                 if wait_set is None:
                     self._stop.wait(WAIT_TIMEOUT_NS / 1e9)
@@ -127,11 +140,11 @@ class Taker:
                 rest = self._batch_period - (time.monotonic() - woke)
                 if rest > 0 and wait_set is not None:
                     time.sleep(rest)
-        except BaseException as exc:   # a shut-down context ends the loop; anything else is kept
+        except BaseException as exc:  # a shut-down context ends the loop; anything else is kept
             if context.ok() and not self._stop.is_set():
                 self.error = exc
                 raise
 
 
-def _never_called(_msg) -> None:   # the helper node is never spun
+def _never_called(_msg) -> None:  # the helper node is never spun
     raise AssertionError("the bridge's taker node must not be spun by an executor")
