@@ -255,6 +255,7 @@ class SdkClient(BridgeClient):
                             "data": bytes(message[_MESSAGE.size :]),
                         }
                     )
+            self._event({"event": "close", "code": self.ws.close_code, "reason": ""})
         except ConnectionClosed as exc:
             self._event(
                 {"event": "close", "code": exc.rcvd.code if exc.rcvd else None, "reason": ""}

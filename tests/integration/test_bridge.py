@@ -135,6 +135,8 @@ def test_advertises_with_ros2msg_schemas_and_forwards_every_message(
         abs(m["timestamp"] - now) < 60e9 for m in floats
     )  # receive times, ns since the epoch
     assert proc.alive()
+    assert proc.stop() == 0   # SIGINT: a clean stop, and the client is told the server is going
+    assert client.wait_for(lambda e: e["event"] == "close", 20)["code"] == 1001
 
 
 def test_a_client_offering_neither_subprotocol_is_refused_and_the_app_gets_sdk_v1(bridge, clients):

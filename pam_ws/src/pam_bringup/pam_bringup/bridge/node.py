@@ -173,7 +173,10 @@ class BridgeNode(Node):
         self._publish_node.destroy_publisher(publisher)
 
     def log(self, text: str) -> None:
-        self.get_logger().info(text)
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:   # stopping: rosout is gone with the context
+            print(f"[{self.get_name()}] {text}", flush=True)
 
     # -- graph ---------------------------------------------------------------------------
     def _present(self, topic: str) -> bool:
