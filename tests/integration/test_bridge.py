@@ -575,7 +575,7 @@ def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
 
     port = free_port()
     demo = ros_process(
-        argv=[PAM, "demo", "--bridge", str(port), "--duration", "12", "--out", tmp_path / "run"],
+        argv=[PAM, "demo", "--bridge", str(port), "--duration", "20", "--out", tmp_path / "run"],
         name="demo",
     )
     assert demo.wait_for_output("watch live", 30), demo.output()
@@ -591,14 +591,13 @@ def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
         client.wait_channel("/tracker/reference", 60)
         sub = client.subscribe(client.wait_channel("/bridge/transforms", 30)["id"])
         angles = set()
-        for event in client.messages(sub, 40, timeout=60):
-            forearm = next(
-                t
-                for t in FrameTransforms.FromString(event["data"]).transforms
-                if t.child_frame_id == "forearm"
-            )
+        deadline = time.monotonic() + 60   # the tracker's lead-in, then its sine moves the elbow
+        while len(angles) <= 10 and time.monotonic() < deadline:
+            event = client.messages(sub, 1, timeout=30)[0]
+            forearm = next(t for t in FrameTransforms.FromString(event["data"]).transforms
+                           if t.child_frame_id == "forearm")
             angles.add(round(2 * math.atan2(forearm.rotation.y, forearm.rotation.w), 4))
-        assert len(angles) > 10, angles  # the tracker's sine moves the elbow
+        assert len(angles) > 10, (angles, demo.output()[-2000:])
     finally:
         client.close()
     assert demo.popen.wait(90) == 0, demo.output()[-3000:]
