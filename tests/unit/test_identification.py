@@ -4,6 +4,7 @@ The recordings are made the way the rig makes them: the excitation plan's setpoi
 tap-quantised, delayed by a dead time, through ``pam_model.simulate`` with Hall noise
 and the ADC; the fit starts from rig_default and is told nothing about the truth.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,36 +13,58 @@ import numpy as np
 import pytest
 
 from pam_model.excitation import MIN_DURATION, excitation_plan
-from pam_model.identification import (Recording, RecordingError, _prepare, _Objective, _Space, _windows,
-                                      adc_bias, fit, params_yaml, quantise_command, regulator_step,
-                                      report_dict, report_table, simulate_recording)
+from pam_model.identification import (
+    Recording,
+    RecordingError,
+    _prepare,
+    _Objective,
+    _Space,
+    _windows,
+    adc_bias,
+    fit,
+    params_yaml,
+    quantise_command,
+    regulator_step,
+    report_dict,
+    report_table,
+    simulate_recording,
+)
 from pam_model.params import load_params
 from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV
 from pam_model.simulate import simulate
 
-NOISE = 0.003   # V, the sim's sensor_noise in the benchmarks
-DEAD = 0.002    # s
+NOISE = 0.003  # V, the sim's sensor_noise in the benchmarks
+DEAD = 0.002  # s
 
 
 def noise_floor(p) -> float:
     """Std of one measured sample: Hall noise and the ADC step (m)."""
     step = ADC_FULL_SCALE_MV / 1000.0 / (1 << ADC_BITS) * p.hall.coefficients[1]
-    return math.sqrt((NOISE * p.hall.coefficients[1]) ** 2 + step ** 2 / 12.0)
+    return math.sqrt((NOISE * p.hall.coefficients[1]) ** 2 + step**2 / 12.0)
 
 
 def record(true, plan, base, dead=DEAD, noise=NOISE, seed=3, payload=0.0):
-    """A recording of ``plan`` on a rig with parameters ``true`` read through ``base``'s calibration."""
+    """A recording of ``plan`` on a rig ``true``, read through ``base``'s calibration."""
     t = np.arange(0.0, plan.duration, 1e-3)
     quantised = quantise_command(true, plan.pressure)
     index = np.floor((t - dead) * plan.rate + 1e-9).astype(int)
     command = np.where(index >= 0, quantised[np.clip(index, 0, len(quantised) - 1)], 0.0)
-    run = simulate(true, t, command, initial_pressure=0.0, payload=payload, noise_std=noise, seed=seed)
+    run = simulate(
+        true, t, command, initial_pressure=0.0, payload=payload, noise_std=noise, seed=seed
+    )
     # the driver converts the millivolts with the base set's calibration: a different zero shows
     offset = base.hall.coefficients[0] - true.hall.coefficients[0]
     segments = tuple((s.name, s.kind, s.start, s.end) for s in plan.segments)
-    rec = Recording(command_t=plan.t, command=plan.pressure, t=t[::2],
-                    contraction=run.measured_contraction[::2] + offset, payload=payload,
-                    held_out=plan.held_out if segments else None, segments=segments, name="simulated")
+    rec = Recording(
+        command_t=plan.t,
+        command=plan.pressure,
+        t=t[::2],
+        contraction=run.measured_contraction[::2] + offset,
+        payload=payload,
+        held_out=plan.held_out if segments else None,
+        segments=segments,
+        name="simulated",
+    )
     return rec, run
 
 
@@ -57,12 +80,14 @@ def test_plan_stays_inside_the_valve_range_and_names_its_parts():
     for duration, p_max in ((150.0, 6e5), (40.0, 4e5), (MIN_DURATION, 6e5)):
         plan = excitation_plan(duration, p_max)
         assert plan.pressure.min() >= 0.0 and plan.pressure.max() <= p_max
-        assert plan.pressure.max() > 0.95 * p_max          # the ramps reach the top
+        assert plan.pressure.max() > 0.95 * p_max  # the ramps reach the top
         assert abs(plan.duration - duration) < 0.1
         ends = [s.end for s in plan.segments]
         starts = [s.start for s in plan.segments]
         assert starts[0] == 0.0 and np.allclose(starts[1:], ends[:-1])
-        assert {"hold_zero", "ramp_slow", "steps", "multisine_low", "validation"} <= {s.name for s in plan.segments}
+        assert {"hold_zero", "ramp_slow", "steps", "multisine_low", "validation"} <= {
+            s.name for s in plan.segments
+        }
         held = plan.held_out
         assert 0.0 < held[0] < held[1] < plan.duration
         assert plan.pressure[0] == 0.0 and plan.pressure[-1] == 0.0
@@ -79,26 +104,28 @@ def test_regulator_step_is_the_exact_solution():
     duration = 0.13
     fine = pressure.copy()
     h = 1e-6
-    for _ in range(int(round(duration / h))):   # explicit Euler at 1 us: the reference
+    for _ in range(int(round(duration / h))):  # explicit Euler at 1 us: the reference
         fine = fine + h * np.clip((command - fine) / tau, -slew, slew)
     exact = regulator_step(pressure, command, duration, tau, slew)
-    assert np.max(np.abs(exact - fine)) < 2.0   # Pa
+    assert np.max(np.abs(exact - fine)) < 2.0  # Pa
 
 
 def test_windowed_prediction_equals_the_batch_simulator():
-    """The lane-vectorised windows at the true parameters reproduce pam_model.simulate (noise-free)."""
+    """The lane-vectorised windows at the true parameters reproduce pam_model.simulate."""
     true = load_params("second_build")
     plan = excitation_plan(40.0)
     rec, run = record(true, plan, true, noise=0.0)
     truth = run.contraction[::2]
-    rec = Recording(rec.command_t + DEAD, rec.command, rec.t, truth, held_out=rec.held_out).checked()
+    rec = Recording(
+        rec.command_t + DEAD, rec.command, rec.t, truth, held_out=rec.held_out
+    ).checked()
     space = _Space(true)
     prepared = [_prepare(rec, true)]
     windows = _windows(prepared, 2.0, 0.5, 5e-3)
     objective = _Objective(space, prepared, windows, bias=0.0)
     objective.set_free(np.zeros(len(space.names), bool), np.zeros(len(space.names)))
     residual = objective.residuals(np.zeros(0))
-    assert np.sqrt(np.mean(residual ** 2)) < 8e-6      # m, over steps, ramps and multisines
+    assert np.sqrt(np.mean(residual**2)) < 8e-6  # m, over steps, ramps and multisines
     assert np.max(np.abs(residual)) < 60e-6
 
 
@@ -111,26 +138,42 @@ def test_fit_recovers_a_second_build_to_the_noise_floor(identified):
     assert result.training_rms < 1.05 * floor
     # the free-run simulation of the held-out part against the noise-free truth
     start, end = rec.held_out
-    sim = simulate_recording(result.params, rec, start, end, result.dead_time, result.sensor_zero, base=base)
+    sim = simulate_recording(
+        result.params, rec, start, end, result.dead_time, result.sensor_zero, base=base
+    )
     truth = np.interp(sim.t, run.t, run.contraction)
-    assert np.sqrt(np.mean((sim.predicted - result.sensor_zero - adc_bias(base) - truth) ** 2)) < 0.35 * floor
+    assert (
+        np.sqrt(np.mean((sim.predicted - result.sensor_zero - adc_bias(base) - truth) ** 2))
+        < 0.35 * floor
+    )
     # every quantity is excited by the plan, and the estimates are near the truth
     assert all(e.identifiable for e in result.estimates), report_table(result)
     expected = {
-        "time_constant": true.regulator.time_constant, "slew_rate": true.regulator.slew_rate,
-        "dead_time": DEAD, "sensor_zero": base.hall.coefficients[0] - true.hall.coefficients[0],
-        "forearm_inertia": true.arm.forearm_inertia, "joint_damping": true.arm.joint_damping,
+        "time_constant": true.regulator.time_constant,
+        "slew_rate": true.regulator.slew_rate,
+        "dead_time": DEAD,
+        "sensor_zero": base.hall.coefficients[0] - true.hall.coefficients[0],
+        "forearm_inertia": true.arm.forearm_inertia,
+        "joint_damping": true.arm.joint_damping,
         "gravity_moment": true.arm.gravity * true.arm.forearm_mass * true.arm.com_distance,
-        "force_gain": true.muscle.force_gain, "hysteresis_gain": 2.0, "damping_gain": true.muscle.damping_gain,
+        "force_gain": true.muscle.force_gain,
+        "hysteresis_gain": 2.0,
+        "damping_gain": true.muscle.damping_gain,
     }
     for name, value in expected.items():
         e = result.estimate(name)
         assert abs(e.value - value) <= 2.5 * e.ci + 0.02 * abs(value) + 1e-5, (name, e, value)
     # the static map: equilibrium contraction of the fitted set against the truth
     from pam_model.statics import equilibrium_contraction
+
     for bar in (1.0, 2.0, 3.0, 4.0, 5.0):
-        assert abs(equilibrium_contraction(result.params, bar * 1e5) -
-                   equilibrium_contraction(true, bar * 1e5)) < 0.1e-3
+        assert (
+            abs(
+                equilibrium_contraction(result.params, bar * 1e5)
+                - equilibrium_contraction(true, bar * 1e5)
+            )
+            < 0.1e-3
+        )
     # the sensor zero goes into the Hall calibration: a driver with the fitted set reads true
     assert abs(result.params.hall.coefficients[0] - true.hall.coefficients[0]) < 2e-5
 
@@ -159,15 +202,25 @@ def test_unexcited_quantities_are_reported_and_keep_the_default():
     t = np.arange(0.0, 40.0, 1.0 / rate)
     u = 3.0e5 * (1.0 - np.abs(2.0 * ((t / 20.0) % 1.0) - 1.0))
     from pam_model.excitation import ExcitationPlan
+
     plan = ExcitationPlan(t=t, pressure=u, segments=(), max_pressure=6e5, rate=rate)
     rec, _ = record(true, plan, base)
-    rec = Recording(rec.command_t, rec.command, rec.t, rec.contraction)   # no held-out part named: the last 20 %
+    rec = Recording(
+        rec.command_t, rec.command, rec.t, rec.contraction
+    )  # no held-out part named: the last 20 %
     result = fit(rec, base)
     unidentified = {e.name: e for e in result.estimates if not e.identifiable}
-    assert {"free_contraction_4bar", "free_contraction_6bar", "compliance_6bar", "slew_rate"} <= set(unidentified)
+    assert {
+        "free_contraction_4bar",
+        "free_contraction_6bar",
+        "compliance_6bar",
+        "slew_rate",
+    } <= set(unidentified)
     assert "3-5 bar" in unidentified["free_contraction_4bar"].reason
     assert "excite" in unidentified["slew_rate"].reason
-    assert result.params.regulator.slew_rate == base.regulator.slew_rate       # the default, not a guess
+    assert (
+        result.params.regulator.slew_rate == base.regulator.slew_rate
+    )  # the default, not a guess
     assert unidentified["slew_rate"].value == base.regulator.slew_rate
     assert not math.isfinite(unidentified["slew_rate"].ci) or unidentified["slew_rate"].ci > 1e6
     # what the ramps do show is fitted: the low end of the map, and the run is reproduced

@@ -16,6 +16,7 @@ VERBS = {
     "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
     "calibrate": ("pam_driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
+    "identify": ("pam_bringup.identify", "excite and record the rig, then fit a parameter set to it"),
 }
 
 

@@ -21,6 +21,7 @@ Every value is clamped to ``[0, max_pressure]``. Holds and steps keep their
 length when the duration shrinks (the arm needs ~0.5 s to settle after a step);
 the ramps and multisines take the rest.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,16 +30,18 @@ from dataclasses import dataclass
 import numpy as np
 
 DEFAULT_DURATION = 150.0  # s
-MIN_DURATION = 30.0       # s: below this the fixed holds and steps leave nothing for ramps and multisines
-DEFAULT_RATE = 100.0      # Hz setpoint rate
+MIN_DURATION = (
+    30.0  # s: below this the fixed holds and steps leave nothing for ramps and multisines
+)
+DEFAULT_RATE = 100.0  # Hz setpoint rate
 MULTISINE_BAND = (0.2, 5.0)  # Hz
 MULTISINE_LINES = 24
 
 # Step levels as fractions of max_pressure: steps up and down of 0.05-0.6 of the range.
 STEP_LEVELS = (0.25, 0.30, 0.50, 0.40, 0.75, 0.65, 0.92, 0.58, 0.17, 0.25, 0.67, 0.08, 0.50)
 VALIDATION_LEVELS = (0.35, 0.55, 0.20, 0.45)
-STEP_HOLD = (0.8, 1.5)    # s: (shortest, nominal) hold after each step
-MIN_HOLD = 1.5            # s: shortest hold_zero / hold_end
+STEP_HOLD = (0.8, 1.5)  # s: (shortest, nominal) hold after each step
+MIN_HOLD = 1.5  # s: shortest hold_zero / hold_end
 
 # (name, kind, nominal seconds, flexible): flexible segments shrink with the duration
 _LAYOUT = (
@@ -92,13 +95,17 @@ class ExcitationPlan:
         raise KeyError(f"no segment {name!r}")
 
     def pressure_at(self, time_s: float) -> float:
-        """The setpoint in force at ``time_s`` s (0 before the start, the last one after the end)."""
+        """The setpoint in force at ``time_s`` s (0 before the start, the last after the end)."""
         if time_s < self.t[0]:
             return 0.0
-        return float(self.pressure[min(int((time_s - self.t[0]) * self.rate + 1e-9), len(self.t) - 1)])
+        return float(
+            self.pressure[min(int((time_s - self.t[0]) * self.rate + 1e-9), len(self.t) - 1)]
+        )
 
 
-def multisine(t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, seed: int = 0) -> np.ndarray:
+def multisine(
+    t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, seed: int = 0
+) -> np.ndarray:
     """Schroeder-phased multisine with unit peak over ``t``, log-spaced lines in ``band`` Hz.
 
     ``seed`` rotates the line frequencies slightly so two segments differ.
@@ -106,8 +113,10 @@ def multisine(t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, 
     rng = np.random.default_rng(seed)
     freqs = np.geomspace(band[0], band[1], lines) * (1.0 + 0.03 * rng.uniform(-1.0, 1.0, lines))
     k = np.arange(1, lines + 1)
-    phases = -math.pi * k * (k - 1) / lines   # Schroeder: low crest factor
-    signal = np.sin(2.0 * math.pi * freqs[:, None] * (t - t[0])[None, :] + phases[:, None]).sum(axis=0)
+    phases = -math.pi * k * (k - 1) / lines  # Schroeder: low crest factor
+    signal = np.sin(2.0 * math.pi * freqs[:, None] * (t - t[0])[None, :] + phases[:, None]).sum(
+        axis=0
+    )
     # fade in/out over 0.3 s so the segment starts and ends at its offset
     fade = np.clip(np.minimum(t - t[0], t[-1] - t) / 0.3, 0.0, 1.0)
     signal = signal * fade
@@ -115,8 +124,9 @@ def multisine(t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, 
     return signal / peak
 
 
-def excitation_plan(duration: float = DEFAULT_DURATION, max_pressure: float = 6.0e5,
-                    rate: float = DEFAULT_RATE) -> ExcitationPlan:
+def excitation_plan(
+    duration: float = DEFAULT_DURATION, max_pressure: float = 6.0e5, rate: float = DEFAULT_RATE
+) -> ExcitationPlan:
     """The schedule for ``duration`` s at ``rate`` Hz, never above ``max_pressure`` Pa.
 
     Raises
@@ -130,12 +140,18 @@ def excitation_plan(duration: float = DEFAULT_DURATION, max_pressure: float = 6.
         raise ValueError(f"max_pressure must be a pressure > 0 Pa, got {max_pressure!r}")
     if not (math.isfinite(rate) and 5.0 <= rate <= 1000.0):
         raise ValueError(f"rate must be within 5..1000 Hz, got {rate!r}")
-    nominal = sum(s for _, _, s, _ in _LAYOUT if s is not None) + _VALIDATION_MULTISINE \
+    nominal = (
+        sum(s for _, _, s, _ in _LAYOUT if s is not None)
+        + _VALIDATION_MULTISINE
         + STEP_HOLD[1] * (len(STEP_LEVELS) + len(VALIDATION_LEVELS) + 1)
+    )
     scale = duration / nominal
     hold = min(max(STEP_HOLD[1] * scale, STEP_HOLD[0]), 3.0)
-    holds = {name: min(max(seconds * scale, MIN_HOLD), seconds)
-             for name, kind, seconds, flexible in _LAYOUT if kind == "hold"}
+    holds = {
+        name: min(max(seconds * scale, MIN_HOLD), seconds)
+        for name, kind, seconds, flexible in _LAYOUT
+        if kind == "hold"
+    }
     fixed = sum(holds.values()) + hold * (len(STEP_LEVELS) + len(VALIDATION_LEVELS) + 1)
     flexible_nominal = sum(s for _, _, s, flex in _LAYOUT if flex) + _VALIDATION_MULTISINE
     stretch = (duration - fixed) / flexible_nominal
@@ -164,7 +180,9 @@ def excitation_plan(duration: float = DEFAULT_DURATION, max_pressure: float = 6.
         return low + (high - low) * (1.0 - np.abs(2.0 * phase - 1.0))
 
     def staircase(levels, length_each: float) -> np.ndarray:
-        return np.concatenate([np.full(max(int(round(length_each * rate)), 1), level * p_max) for level in levels])
+        return np.concatenate(
+            [np.full(max(int(round(length_each * rate)), 1), level * p_max) for level in levels]
+        )
 
     for name, kind, seconds, flexible in _LAYOUT:
         length = seconds * stretch if flexible else holds.get(name, 0.0)
@@ -185,11 +203,18 @@ def excitation_plan(duration: float = DEFAULT_DURATION, max_pressure: float = 6.
         elif kind == "validation":
             start = clock
             levels = staircase((0.40,) + VALIDATION_LEVELS, hold)
-            t = clock + dt * np.arange(len(levels), len(levels) + int(round(_VALIDATION_MULTISINE * stretch * rate)))
+            t = clock + dt * np.arange(
+                len(levels), len(levels) + int(round(_VALIDATION_MULTISINE * stretch * rate))
+            )
             values = np.concatenate([levels, 0.45 * p_max + 0.25 * p_max * multisine(t, seed=3)])
             pieces.append(np.clip(values, 0.0, p_max))
             clock += len(values) * dt
             segments.append(Segment(name, kind, start, clock))
     pressure = np.concatenate(pieces)
-    return ExcitationPlan(t=dt * np.arange(len(pressure)), pressure=pressure, segments=tuple(segments),
-                          max_pressure=float(max_pressure), rate=float(rate))
+    return ExcitationPlan(
+        t=dt * np.arange(len(pressure)),
+        pressure=pressure,
+        segments=tuple(segments),
+        max_pressure=float(max_pressure),
+        rate=float(rate),
+    )

@@ -1,4 +1,4 @@
-"""Fit the rig model to a recorded run: a full parameter set, its uncertainty, what the data cannot tell.
+"""Fit the rig model to a recorded run: a parameter set, its uncertainty, what data cannot tell.
 
 Input: one or more ``Recording`` objects (the commanded pressure setpoints and the
 measured contraction, as ``pam identify fit`` reads them from ``/muscle/pressure_setpoint``
@@ -49,8 +49,8 @@ coordinates ``q = (theta - default) / reference``.
 Identifiability: a knot whose pressure neighbourhood the run never holds is not
 fitted; the map there keeps the default's shape, scaled through the knots that are
 (pinning it to the default's value would bend the map inside the data and push the
-error into other parameters). Then, at the optimum the covariance is ``s^2 (J^T J)^-1`` in q (s^2 the
-residual variance, inflated by the residuals' integrated autocorrelation time). While
+error into other parameters). Then, at the optimum the covariance is ``s^2 (J^T J)^-1``
+in q (s^2 the residual variance, inflated by the residuals' integrated autocorrelation time). While
 the least determined direction (smallest singular value of J) has a 95 % half-width
 above ``threshold`` (0.25: a quarter of the parameter's reference magnitude), the
 lowest-priority parameter taking part in it is fixed at its default and reported
@@ -65,6 +65,7 @@ simulated with ``pam_model.simulate`` over the held-out part (from rest ``settle
 before it) against the measured contraction; both also for the default set, and a
 noise floor estimated from the quasi-static samples (second differences).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -82,16 +83,23 @@ from pam_model.params import ParamsError, RigParams
 from pam_model.sensor import HallSensor
 from pam_model.simulate import simulate
 
-WINDOW = 2.0          # s of residuals per window
-BURN_IN = 0.5         # s simulated before each window, residuals not used (~3 arm time constants)
-STEP = 5.0e-3         # s, RK4 step of the windowed fit (fastest mode ~95 rad/s: h omega = 0.5)
-THRESHOLD = 0.25      # 95 % half-width in units of the reference magnitude above which a parameter is not identifiable
+WINDOW = 2.0  # s of residuals per window
+BURN_IN = 0.5  # s simulated before each window, residuals not used (~3 arm time constants)
+STEP = 5.0e-3  # s, RK4 step of the windowed fit (fastest mode ~95 rad/s: h omega = 0.5)
+# 95 % half-width, in units of the reference magnitude, above which a quantity is not identifiable
+THRESHOLD = 0.25
 HELD_OUT_SETTLE = 2.0  # s simulated from rest before the held-out part
-DEFAULT_HELD_OUT = 0.2  # fraction of a recording held out at its end when it names no held-out part
+DEFAULT_HELD_OUT = (
+    0.2  # fraction of a recording held out at its end when it names no held-out part
+)
 MIN_SAMPLES = 200
-FREE_KNOTS = 3                # x_free fitted at 1/3, 2/3, 3/3 of max_pressure
-COMPLIANCE_KNOTS = 2          # s fitted at 1/2, 2/2 of max_pressure
-QUASI_STATIC_WINDOW = 0.6     # s: a sample is quasi-static if the command moved <= ...
+LATE = (
+    0.05  # s later than usual: a sample whose source was starved (its setpoints' timing is unsure)
+)
+LATE_RECOVERY = 0.5  # s after a late sample left out of the fit and of the held-out error
+FREE_KNOTS = 3  # x_free fitted at 1/3, 2/3, 3/3 of max_pressure
+COMPLIANCE_KNOTS = 2  # s fitted at 1/2, 2/2 of max_pressure
+QUASI_STATIC_WINDOW = 0.6  # s: a sample is quasi-static if the command moved <= ...
 QUASI_STATIC_RANGE = 0.6 * BAR  # ... this much over the window before it
 
 
@@ -110,7 +118,8 @@ class Recording:
     t, contraction : array (n,)
         Sample times (s) and measured contraction (m, ``/joint_states`` joint ``muscle``).
     payload : float
-        Tip payload during the run, kg (a known mass: with several, the force scale is identifiable).
+        Tip payload during the run, kg (a known mass: with several, the force scale is
+        identifiable).
     held_out : (float, float) or None
         [start, end) s kept out of the fit; None: the last ``DEFAULT_HELD_OUT`` of the run.
     segments : tuple of (name, kind, start, end)
@@ -126,6 +135,9 @@ class Recording:
     held_out: tuple | None = None
     segments: tuple = ()
     name: str = "run"
+    late: np.ndarray | None = (
+        None  # bool per sample: its source published it late (see on_sample_clock)
+    )
 
     def checked(self) -> "Recording":
         """This recording sorted and validated; RecordingError with the reason otherwise."""
@@ -134,30 +146,78 @@ class Recording:
         if ct.ndim != 1 or ct.shape != cu.shape or len(ct) == 0:
             raise RecordingError(f"{self.name}: no pressure setpoints")
         if t.ndim != 1 or t.shape != x.shape or len(t) < MIN_SAMPLES:
-            raise RecordingError(f"{self.name}: {len(t)} contraction samples, need at least {MIN_SAMPLES}")
+            raise RecordingError(
+                f"{self.name}: {len(t)} contraction samples, need at least {MIN_SAMPLES}"
+            )
         good = np.isfinite(ct) & np.isfinite(cu) & (cu >= 0.0)
         ct, cu = ct[good], cu[good]
+        late = np.zeros(len(t), bool) if self.late is None else np.asarray(self.late, bool)
+        if late.shape != t.shape:
+            raise RecordingError(f"{self.name}: one late flag per contraction sample needed")
         keep = np.isfinite(t) & np.isfinite(x)
-        t, x = t[keep], x[keep]
+        t, x, late = t[keep], x[keep], late[keep]
         order = np.argsort(t, kind="stable")
-        t, x = t[order], x[order]
+        t, x, late = t[order], x[order], late[order]
         unique = np.concatenate([[True], np.diff(t) > 0.0])
-        t, x = t[unique], x[unique]
+        t, x, late = t[unique], x[unique], late[unique]
         order = np.argsort(ct, kind="stable")
         ct, cu = ct[order], cu[order]
         if len(ct) == 0 or len(t) < MIN_SAMPLES:
-            raise RecordingError(f"{self.name}: too few valid samples ({len(t)} contraction, {len(ct)} setpoints)")
+            raise RecordingError(
+                f"{self.name}: too few valid samples ({len(t)} contraction, {len(ct)} setpoints)"
+            )
         if t[-1] - t[0] < 10.0:
-            raise RecordingError(f"{self.name}: the contraction spans {t[-1] - t[0]:.1f} s, need at least 10 s")
+            raise RecordingError(
+                f"{self.name}: the contraction spans {t[-1] - t[0]:.1f} s, need at least 10 s"
+            )
         if not (math.isfinite(self.payload) and self.payload >= 0.0):
-            raise RecordingError(f"{self.name}: payload must be a mass >= 0 kg, got {self.payload!r}")
+            raise RecordingError(
+                f"{self.name}: payload must be a mass >= 0 kg, got {self.payload!r}"
+            )
         held = self.held_out
         if held is None:
             held = (t[-1] - DEFAULT_HELD_OUT * (t[-1] - t[0]), t[-1] + 1e-9)
         held = (float(held[0]), float(held[1]))
         if not held[0] < held[1]:
             raise RecordingError(f"{self.name}: held-out part {held} is empty")
-        return dataclasses.replace(self, command_t=ct, command=cu, t=t, contraction=x, held_out=held)
+        return dataclasses.replace(
+            self, command_t=ct, command=cu, t=t, contraction=x, held_out=held, late=late
+        )
+
+    def disturbed(self, times: np.ndarray, after: float = LATE_RECOVERY) -> np.ndarray:
+        """True for times within ``after`` s after a late sample (a checked recording)."""
+        late_t = self.t[self.late]
+        if len(late_t) == 0:
+            return np.zeros(len(times), bool)
+        i = np.searchsorted(late_t, times, side="right") - 1
+        return (i >= 0) & (times - late_t[np.maximum(i, 0)] <= after)
+
+
+def late_samples(sample_receipt, sample_stamp, tolerance=LATE * 1e9) -> np.ndarray:
+    """True for samples received ``tolerance`` (same unit) later after their stamp than usual."""
+    lag = np.asarray(sample_receipt) - np.asarray(sample_stamp)
+    return lag - np.median(lag) > tolerance if len(lag) else np.zeros(0, bool)
+
+
+def on_sample_clock(setpoint_receipt, sample_receipt, sample_stamp) -> np.ndarray:
+    """Setpoint receipt times moved onto the samples' clock (any unit, e.g. ns; arrays).
+
+    A sample's receipt minus its stamp is how late its source published it. In the
+    usual case that is a steady few ms and nothing moves. When the source ran late
+    (a stalled sim catching up on its ticks: stamps are simulated time), a setpoint
+    received then took effect at the state the source was in, so it moves back by
+    how much later than usual the first sample received after it was.
+    """
+    setpoint_receipt = np.asarray(setpoint_receipt)
+    receipt = np.asarray(sample_receipt)
+    lag = receipt - np.asarray(sample_stamp)
+    if len(lag) == 0:
+        return setpoint_receipt
+    order = np.argsort(receipt, kind="stable")
+    receipt, lag = receipt[order], lag[order]
+    baseline = np.median(lag)
+    after = np.minimum(np.searchsorted(receipt, setpoint_receipt), len(lag) - 1)
+    return setpoint_receipt - np.maximum(lag[after] - baseline, 0)
 
 
 @dataclass(frozen=True)
@@ -166,14 +226,14 @@ class _Quantity:
 
     name: str
     unit: str
-    display: float       # SI * display = shown value
-    priority: int        # lowest is fixed first when the data cannot separate it
-    floor: float         # smallest reference magnitude, SI
+    display: float  # SI * display = shown value
+    priority: int  # lowest is fixed first when the data cannot separate it
+    floor: float  # smallest reference magnitude, SI
     lower: float
     upper: float
-    simulated: bool = True   # False: enters the prediction after the simulation (sensor zero)
+    simulated: bool = True  # False: enters the prediction after the simulation (sensor zero)
     description: str = ""
-    absolute: bool = False   # reference magnitude = floor, not the default's size
+    absolute: bool = False  # reference magnitude = floor, not the default's size
 
 
 @dataclass(frozen=True)
@@ -185,7 +245,7 @@ class Estimate:
     display: float
     default: float
     value: float
-    ci: float             # 95 % half-width, SI (inf when undetermined)
+    ci: float  # 95 % half-width, SI (inf when undetermined)
     identifiable: bool
     reason: str = ""
     at_bound: bool = False
@@ -199,18 +259,18 @@ class IdentificationResult:
     params: RigParams
     base: RigParams
     estimates: list
-    training_rms: float            # m, windows' residual RMS, fitted set
-    training_rms_default: float    # m, the same for the default set
-    held_out_rms: float            # m, free-run simulation vs measured over the held-out parts
+    training_rms: float  # m, windows' residual RMS, fitted set
+    training_rms_default: float  # m, the same for the default set
+    held_out_rms: float  # m, free-run simulation vs measured over the held-out parts
     held_out_rms_default: float
-    noise_floor: float             # m, measurement noise estimated from quasi-static samples
+    noise_floor: float  # m, measurement noise estimated from quasi-static samples
     samples: int
     held_out_samples: int
     windows: int
     evaluations: int
     seconds: float
-    residual_correlation_time: float   # samples; the CI inflation factor
-    correlations: dict = field(default_factory=dict)   # (name, name) -> correlation, |r| >= 0.9
+    residual_correlation_time: float  # samples; the CI inflation factor
+    correlations: dict = field(default_factory=dict)  # (name, name) -> correlation, |r| >= 0.9
     notes: list = field(default_factory=list)
 
     def estimate(self, name: str) -> Estimate:
@@ -229,6 +289,7 @@ class IdentificationResult:
 
 
 # --- the parameter space ------------------------------------------------------
+
 
 def _knots(max_pressure: float, count: int) -> np.ndarray:
     """Knot pressures in bar: count evenly spaced up to max_pressure (e.g. 2, 4, 6 bar)."""
@@ -251,47 +312,180 @@ class _Space:
         g = arm.gravity
         q: list[tuple[_Quantity, float]] = []
         for p_bar, value in zip(self.free_knots, free):
-            # reference 1 mm, not the value: a contraction known to +-0.25 mm is known, +-2 mm is not
-            q.append((_Quantity(f"free_contraction_{p_bar:g}bar", "mm", 1e3, 10, 1e-3, 0.0, 0.1,
-                                description=f"unloaded contraction at {p_bar:g} bar", absolute=True), value))
+            # reference 1 mm, not the value: known to +-0.25 mm is known, +-2 mm is not
+            q.append(
+                (
+                    _Quantity(
+                        f"free_contraction_{p_bar:g}bar",
+                        "mm",
+                        1e3,
+                        10,
+                        1e-3,
+                        0.0,
+                        0.1,
+                        description=f"unloaded contraction at {p_bar:g} bar",
+                        absolute=True,
+                    ),
+                    value,
+                )
+            )
         for p_bar, value in zip(self.comp_knots, comp):
-            q.append((_Quantity(f"compliance_{p_bar:g}bar", "mm/N", 1e3, 1, 1e-5, 0.0, 2e-3,
-                                description=f"pressure-dependent compliance s(P) at {p_bar:g} bar"), value))
+            q.append(
+                (
+                    _Quantity(
+                        f"compliance_{p_bar:g}bar",
+                        "mm/N",
+                        1e3,
+                        1,
+                        1e-5,
+                        0.0,
+                        2e-3,
+                        description=f"pressure-dependent compliance s(P) at {p_bar:g} bar",
+                    ),
+                    value,
+                )
+            )
         # the pressure neighbourhood (Pa) a run must hold to tell each knot
         self.coverage = {}
-        for prefix, knots in (("free_contraction", self.free_knots), ("compliance", self.comp_knots)):
+        for prefix, knots in (
+            ("free_contraction", self.free_knots),
+            ("compliance", self.comp_knots),
+        ):
             spacing = knots[0]
             for p_bar in knots:
-                self.coverage[f"{prefix}_{p_bar:g}bar"] = ((p_bar - 0.5 * spacing) * BAR,
-                                                          min(p_bar + 0.5 * spacing, p_max / BAR) * BAR)
+                self.coverage[f"{prefix}_{p_bar:g}bar"] = (
+                    (p_bar - 0.5 * spacing) * BAR,
+                    min(p_bar + 0.5 * spacing, p_max / BAR) * BAR,
+                )
         q += [
-            (_Quantity("hysteresis_gain", "", 1.0, 4, 1.0, -30.0, 30.0,
-                       description="scale of the inflation/deflation stiffness difference"), 1.0),
-            (_Quantity("force_gain", "", 1.0, 3, 0.1, 0.2, 5.0, description="muscle force gain"), m.force_gain),
-            (_Quantity("damping_gain", "", 1.0, 2, 0.5, 0.0, 30.0,
-                       description="scale of Lilly's muscle damping"), m.damping_gain),
-            (_Quantity("joint_damping", "N m s/rad", 1.0, 6, 0.02, 0.0, 3.0, description="elbow damping"),
-             arm.joint_damping),
-            (_Quantity("gravity_moment", "N m", 1.0, 5, 0.01, 1e-3, 50.0,
-                       description="forearm's gravity moment g m d_c (without payload)"),
-             g * arm.forearm_mass * arm.com_distance),
-            (_Quantity("forearm_inertia", "kg m^2", 1.0, 6, 1e-3, 1e-5, 5.0,
-                       description="forearm's inertia about the elbow (without payload)"), arm.forearm_inertia),
-            (_Quantity("time_constant", "ms", 1e3, 8, 5e-3, 2e-3, 1.0, description="regulator lag"),
-             reg.time_constant),
-            (_Quantity("slew_rate", "bar/s", 1.0 / BAR, 7, 1e5, 1e5, 5e7, description="regulator slew limit"),
-             reg.slew_rate),
+            (
+                _Quantity(
+                    "hysteresis_gain",
+                    "",
+                    1.0,
+                    4,
+                    1.0,
+                    -30.0,
+                    30.0,
+                    description="scale of the inflation/deflation stiffness difference",
+                ),
+                1.0,
+            ),
+            (
+                _Quantity(
+                    "force_gain", "", 1.0, 3, 0.1, 0.2, 5.0, description="muscle force gain"
+                ),
+                m.force_gain,
+            ),
+            (
+                _Quantity(
+                    "damping_gain",
+                    "",
+                    1.0,
+                    2,
+                    0.5,
+                    0.0,
+                    30.0,
+                    description="scale of Lilly's muscle damping",
+                ),
+                m.damping_gain,
+            ),
+            (
+                _Quantity(
+                    "joint_damping",
+                    "N m s/rad",
+                    1.0,
+                    6,
+                    0.02,
+                    0.0,
+                    3.0,
+                    description="elbow damping",
+                ),
+                arm.joint_damping,
+            ),
+            (
+                _Quantity(
+                    "gravity_moment",
+                    "N m",
+                    1.0,
+                    5,
+                    0.01,
+                    1e-3,
+                    50.0,
+                    description="forearm's gravity moment g m d_c (without payload)",
+                ),
+                g * arm.forearm_mass * arm.com_distance,
+            ),
+            (
+                _Quantity(
+                    "forearm_inertia",
+                    "kg m^2",
+                    1.0,
+                    6,
+                    1e-3,
+                    1e-5,
+                    5.0,
+                    description="forearm's inertia about the elbow (without payload)",
+                ),
+                arm.forearm_inertia,
+            ),
+            (
+                _Quantity(
+                    "time_constant", "ms", 1e3, 8, 5e-3, 2e-3, 1.0, description="regulator lag"
+                ),
+                reg.time_constant,
+            ),
+            (
+                _Quantity(
+                    "slew_rate",
+                    "bar/s",
+                    1.0 / BAR,
+                    7,
+                    1e5,
+                    1e5,
+                    5e7,
+                    description="regulator slew limit",
+                ),
+                reg.slew_rate,
+            ),
             # negative: the samples' stamps run late against the setpoints' receipt times
-            (_Quantity("dead_time", "ms", 1e3, 7, 0.01, -0.02, 0.2,
-                       description="setpoint receipt to valve (tracker: latency)"), 0.0),
-            (_Quantity("sensor_zero", "mm", 1e3, 9, 1e-3, -0.02, 0.02, simulated=False,
-                       description="measured minus true contraction"), 0.0),
+            (
+                _Quantity(
+                    "dead_time",
+                    "ms",
+                    1e3,
+                    7,
+                    0.01,
+                    -0.02,
+                    0.2,
+                    description="setpoint receipt to valve (tracker: latency)",
+                ),
+                0.0,
+            ),
+            (
+                _Quantity(
+                    "sensor_zero",
+                    "mm",
+                    1e3,
+                    9,
+                    1e-3,
+                    -0.02,
+                    0.02,
+                    simulated=False,
+                    description="measured minus true contraction",
+                ),
+                0.0,
+            ),
         ]
         self.quantities = [item[0] for item in q]
         self.names = [item.name for item in self.quantities]
         self.default = np.array([item[1] for item in q], dtype=float)
-        self.reference = np.array([item.floor if item.absolute else max(abs(v), item.floor)
-                                   for item, v in zip(self.quantities, self.default)])
+        self.reference = np.array(
+            [
+                item.floor if item.absolute else max(abs(v), item.floor)
+                for item, v in zip(self.quantities, self.default)
+            ]
+        )
         lower = np.array([item.lower for item in self.quantities])
         upper = np.array([item.upper for item in self.quantities])
         # bounds never exclude the default (a base set may sit outside the usual ranges)
@@ -306,11 +500,11 @@ class _Space:
         return self.default + q * self.reference
 
     def set_covered(self, names) -> None:
-        """Knots the data tell; the others follow the default map's shape (see ``map_coefficients``)."""
+        """Knots the data tell; the others keep the default map's shape (``map_coefficients``)."""
         self.covered = set(names)
 
     def map_coefficients(self, theta, prefix: str) -> tuple:
-        """Polynomial coefficients (cm or cm/N over bar powers) of x_free or s for quantities theta (..., n).
+        """Polynomial coefficients (cm or cm/N, bar powers) of x_free or s for theta (..., n).
 
         The fitted map is the default one times a correction g(P), a polynomial through
         the correction factors value/default at the covered knots (one knot: a constant
@@ -325,9 +519,11 @@ class _Space:
         if not used:
             return tuple(float(c) for c in default)
         pressures = np.array([p for p, _ in used])
-        factors = np.stack([theta[..., j] / max(_poly(default, p) * CM, 1e-12) for p, j in used], axis=-1)
-        vandermonde = np.array([[p ** k for k in range(len(used))] for p in pressures])
-        g = factors @ np.linalg.inv(vandermonde).T          # (..., degree + 1), lowest power first
+        factors = np.stack(
+            [theta[..., j] / max(_poly(default, p) * CM, 1e-12) for p, j in used], axis=-1
+        )
+        vandermonde = np.array([[p**k for k in range(len(used))] for p in pressures])
+        g = factors @ np.linalg.inv(vandermonde).T  # (..., degree + 1), lowest power first
         out = [0.0] * (len(default) + len(used) - 1)
         for i, d in enumerate(default):
             for k in range(len(used)):
@@ -341,7 +537,7 @@ class _Space:
         return self.map_coefficients(theta, "compliance")
 
     def knot_value(self, theta, name: str) -> float:
-        """x_free or s (SI) of the fitted map at a knot (also for a knot that follows the default's shape)."""
+        """x_free or s (SI) of the fitted map at a knot (also one with the default's shape)."""
         prefix, p_bar = name.rsplit("_", 1)
         coefficients = self.map_coefficients(theta, prefix)
         return float(_poly(coefficients, float(p_bar[:-3])) * CM)
@@ -359,26 +555,39 @@ class _Space:
     def params(self, theta: np.ndarray, name: str, description: str) -> RigParams:
         """The validated RigParams for one theta (n,); ParamsError when it is not a valid set."""
         base = self.base
-        v = lambda key: float(self.value(theta, key))   # noqa: E731
+        v = lambda key: float(self.value(theta, key))  # noqa: E731
         inflation, deflation = self.stiffness(v("hysteresis_gain"))
         arm = base.arm
         g = arm.gravity
         moment, inertia = v("gravity_moment"), v("forearm_inertia")
-        # keep the centre of mass where it was unless the inertia's parallel-axis bound needs it nearer
-        com = min(arm.com_distance if arm.com_distance > 0.0 else arm.forearm_length, arm.forearm_length,
-                  inertia * g / moment * (1.0 - 1e-9))
+        # the centre of mass stays unless the inertia's parallel-axis bound needs it nearer
+        com = min(
+            arm.com_distance if arm.com_distance > 0.0 else arm.forearm_length,
+            arm.forearm_length,
+            inertia * g / moment * (1.0 - 1e-9),
+        )
         hall = list(base.hall.coefficients)
         hall[0] = hall[0] - v("sensor_zero")
         return base.with_changes(
-            name=name, description=description,
-            muscle={"free_contraction_cm": _floats(self.free_coefficients(theta)),
-                    "compliance_cm_per_N": _floats(self.compliance_coefficients(theta)),
-                    "stiffness_inflation": _floats(inflation), "stiffness_deflation": _floats(deflation),
-                    "force_gain": v("force_gain"), "damping_gain": v("damping_gain")},
-            arm={"joint_damping": v("joint_damping"), "forearm_inertia": inertia,
-                 "com_distance": com, "forearm_mass": moment / (g * com)},
+            name=name,
+            description=description,
+            muscle={
+                "free_contraction_cm": _floats(self.free_coefficients(theta)),
+                "compliance_cm_per_N": _floats(self.compliance_coefficients(theta)),
+                "stiffness_inflation": _floats(inflation),
+                "stiffness_deflation": _floats(deflation),
+                "force_gain": v("force_gain"),
+                "damping_gain": v("damping_gain"),
+            },
+            arm={
+                "joint_damping": v("joint_damping"),
+                "forearm_inertia": inertia,
+                "com_distance": com,
+                "forearm_mass": moment / (g * com),
+            },
             regulator={"time_constant": v("time_constant"), "slew_rate": v("slew_rate")},
-            hall={"coefficients": tuple(float(c) for c in hall)})
+            hall={"coefficients": tuple(float(c) for c in hall)},
+        )
 
 
 def _poly(coefficients, value):
@@ -390,7 +599,10 @@ def _poly(coefficients, value):
 
 def _padded(a, b):
     n = max(len(a), len(b))
-    return (np.array(list(a) + [0.0] * (n - len(a)), float), np.array(list(b) + [0.0] * (n - len(b)), float))
+    return (
+        np.array(list(a) + [0.0] * (n - len(a)), float),
+        np.array(list(b) + [0.0] * (n - len(b)), float),
+    )
 
 
 def _floats(values) -> tuple:
@@ -398,6 +610,7 @@ def _floats(values) -> tuple:
 
 
 # --- the lane-vectorised plant ------------------------------------------------------
+
 
 class _LaneModel(ArmModel):
     """``ArmModel`` whose fitted parameters are arrays over lanes (windows x perturbations)."""
@@ -407,28 +620,35 @@ class _LaneModel(ArmModel):
         super().__init__(base, 0.0)
         arm = base.arm
         payloads = np.asarray(payloads, float)
-        value = lambda key: space.value(theta, key)   # noqa: E731
+        value = lambda key: space.value(theta, key)  # noqa: E731
         inflation, deflation = space.stiffness(value("hysteresis_gain"))
         self.muscle = dataclasses.replace(
-            base.muscle, free_contraction_cm=space.free_coefficients(theta),
+            base.muscle,
+            free_contraction_cm=space.free_coefficients(theta),
             compliance_cm_per_N=space.compliance_coefficients(theta),
-            stiffness_inflation=inflation, stiffness_deflation=deflation,
-            force_gain=value("force_gain"), damping_gain=value("damping_gain"))
-        self.inertia = value("forearm_inertia") + payloads * arm.forearm_length ** 2
+            stiffness_inflation=inflation,
+            stiffness_deflation=deflation,
+            force_gain=value("force_gain"),
+            damping_gain=value("damping_gain"),
+        )
+        self.inertia = value("forearm_inertia") + payloads * arm.forearm_length**2
         self.gravity_moment = value("gravity_moment") + arm.gravity * payloads * arm.forearm_length
         self.joint_damping = value("joint_damping")
         self.time_constant = value("time_constant")
         self.slew_rate = value("slew_rate")
-        self.float_rk4_step = None   # arrays only
+        self.float_rk4_step = None  # arrays only
 
     def pressure_terms(self, pressure, pressure_rate) -> tuple:
-        """(x_free(P), C(P), blend weight) for pressures and rates known in advance (any shape x lanes)."""
+        """(x_free(P), C(P), blend weight) for pressures and rates known ahead (... x lanes)."""
         m = self.muscle
-        return (muscle_law.free_contraction(m, pressure), muscle_law.compliance(m, pressure),
-                muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH))
+        return (
+            muscle_law.free_contraction(m, pressure),
+            muscle_law.compliance(m, pressure),
+            muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH),
+        )
 
     def arm_derivatives(self, theta, omega, terms):
-        """(dtheta/dt, domega/dt) given ``pressure_terms`` at this instant: ``reference_derivatives``
+        """(dtheta/dt, domega/dt) given ``pressure_terms`` now: ``reference_derivatives``
         less the regulator, which ``regulator_step`` integrates exactly beforehand."""
         x_free, c, w = terms
         x, r = self.kinematics(theta, ARRAY_MATH)
@@ -439,10 +659,12 @@ class _LaneModel(ArmModel):
 
 
 def regulator_step(pressure, command, duration, time_constant, slew_rate):
-    """Exact solution of dP/dt = clip((u - P)/tau, -slew, slew) over ``duration`` s at constant u (arrays)."""
+    """Exact solution of dP/dt = clip((u - P)/tau, -slew, slew) over ``duration`` s, constant u."""
     error = command - pressure
     sign = np.sign(error)
-    slewing = np.maximum((np.abs(error) - slew_rate * time_constant) / slew_rate, 0.0)   # s at the slew limit
+    slewing = np.maximum(
+        (np.abs(error) - slew_rate * time_constant) / slew_rate, 0.0
+    )  # s at the slew limit
     ramp = np.minimum(slewing, duration)
     after_ramp = pressure + sign * slew_rate * ramp
     decay = np.exp(-(duration - ramp) / time_constant)
@@ -461,14 +683,15 @@ def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
 
 # --- recordings prepared for the windowed fit ----------------------------------------------------
 
+
 @dataclass
 class _Prepared:
     """A checked recording with its quantised command as a cumulative integral."""
 
     rec: Recording
-    event_t: np.ndarray      # s, command events (plus a far point)
-    event_u: np.ndarray      # Pa, tap-quantised setpoint from each event
-    cumulative: np.ndarray   # Pa s, integral of the command up to each event
+    event_t: np.ndarray  # s, command events (plus a far point)
+    event_u: np.ndarray  # Pa, tap-quantised setpoint from each event
+    cumulative: np.ndarray  # Pa s, integral of the command up to each event
     quasi_static: np.ndarray  # bool per contraction sample
 
     def command_at(self, times: np.ndarray) -> np.ndarray:
@@ -481,7 +704,7 @@ class _Prepared:
 
 
 def quantise_command(p: RigParams, pressure: np.ndarray) -> np.ndarray:
-    """Setpoints as the valve applies them: the nearest tap, clamped to [0, max_pressure] (driver and sim)."""
+    """Setpoints as the valve applies them: the nearest tap within [0, max_pressure]."""
     valve = p.valve
     table = np.array([valve.pressure_for_tap(k) for k in range(valve.taps)])
     return np.array([table[valve.tap_for_pressure(float(u))] for u in pressure])
@@ -494,14 +717,20 @@ def _prepare(rec: Recording, base: RigParams) -> _Prepared:
     event_t = np.concatenate([t, [far]])
     durations = np.diff(event_t)
     cumulative = np.concatenate([[0.0], np.cumsum(u * durations)])
-    prepared = _Prepared(rec, event_t, np.concatenate([u, [u[-1]]]), cumulative, np.zeros(len(rec.t), bool))
-    # quasi-static: the command moved little over the window before the sample (and after the start)
+    prepared = _Prepared(
+        rec, event_t, np.concatenate([u, [u[-1]]]), cumulative, np.zeros(len(rec.t), bool)
+    )
+    # quasi-static: the command moved little over the window before the sample
     lo = np.searchsorted(t, rec.t - QUASI_STATIC_WINDOW)
     hi = np.searchsorted(t, rec.t, side="right")
     quasi = np.zeros(len(rec.t), bool)
     run_max = _sliding(u, lo, hi, np.maximum)
     run_min = _sliding(u, lo, hi, np.minimum)
-    quasi = (hi > lo) & (rec.t - QUASI_STATIC_WINDOW >= t[0]) & (run_max - run_min <= QUASI_STATIC_RANGE)
+    quasi = (
+        (hi > lo)
+        & (rec.t - QUASI_STATIC_WINDOW >= t[0])
+        & (run_max - run_min <= QUASI_STATIC_RANGE)
+    )
     prepared.quasi_static = quasi
     return prepared
 
@@ -522,7 +751,9 @@ def _sliding(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, op) -> np.ndarr
         rows = level == k
         a = np.clip(lo[rows], 0, n - 1)
         b = np.clip(hi[rows] - (1 << k), 0, n - 1)
-        out[rows] = op(table[k][np.minimum(a, len(table[k]) - 1)], table[k][np.minimum(b, len(table[k]) - 1)])
+        out[rows] = op(
+            table[k][np.minimum(a, len(table[k]) - 1)], table[k][np.minimum(b, len(table[k]) - 1)]
+        )
     return out
 
 
@@ -530,17 +761,17 @@ def _sliding(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, op) -> np.ndarr
 class _Windows:
     """Every training window of every recording, and where its residuals come from."""
 
-    start: np.ndarray          # s, simulation start (burn-in start) per window
-    recording: np.ndarray      # index into the prepared recordings per window
-    payload: np.ndarray        # kg per window
-    x0: np.ndarray             # m, measured contraction at the start (before sensor zero and ADC bias)
-    v0: np.ndarray             # m/s, its slope
+    start: np.ndarray  # s, simulation start (burn-in start) per window
+    recording: np.ndarray  # index into the prepared recordings per window
+    payload: np.ndarray  # kg per window
+    x0: np.ndarray  # m, measured contraction at the start (before sensor zero and ADC bias)
+    v0: np.ndarray  # m/s, its slope
     steps: int
     step: float
-    res_window: np.ndarray     # per residual: its window
-    res_k: np.ndarray          # per residual: grid interval index
-    res_frac: np.ndarray       # per residual: position inside the interval
-    res_measured: np.ndarray   # per residual: measured contraction, m
+    res_window: np.ndarray  # per residual: its window
+    res_k: np.ndarray  # per residual: grid interval index
+    res_frac: np.ndarray  # per residual: position inside the interval
+    res_measured: np.ndarray  # per residual: measured contraction, m
 
 
 def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: float) -> _Windows:
@@ -557,7 +788,8 @@ def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: flo
             while s + 0.25 * window <= part_end:
                 end = min(s + window, part_end)
                 rows = np.nonzero((t >= s) & (t < end))[0]
-                if len(rows) >= 3:
+                span = (t >= s - burn_in - LATE_RECOVERY) & (t < end)
+                if len(rows) >= 3 and not np.any(rec.late[span]):
                     w = len(starts)
                     begin = s - burn_in
                     x0, v0 = _local_state(t, x, begin)
@@ -575,12 +807,24 @@ def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: flo
                 s += window
     if not starts:
         raise RecordingError("no training data outside the held-out part")
-    return _Windows(np.array(starts), np.array(recs), np.array(payloads, float), np.array(x0s), np.array(v0s),
-                    steps, step, np.concatenate(res_w), np.concatenate(res_k), np.concatenate(res_f),
-                    np.concatenate(res_y))
+    return _Windows(
+        np.array(starts),
+        np.array(recs),
+        np.array(payloads, float),
+        np.array(x0s),
+        np.array(v0s),
+        steps,
+        step,
+        np.concatenate(res_w),
+        np.concatenate(res_k),
+        np.concatenate(res_f),
+        np.concatenate(res_y),
+    )
 
 
-def _local_state(t: np.ndarray, x: np.ndarray, at: float, half: float = 0.03) -> tuple[float, float]:
+def _local_state(
+    t: np.ndarray, x: np.ndarray, at: float, half: float = 0.03
+) -> tuple[float, float]:
     """(contraction, slope) at ``at`` from a line through the samples within +-half s."""
     rows = np.nonzero(np.abs(t - at) <= half)[0]
     if len(rows) < 3:
@@ -592,11 +836,18 @@ def _local_state(t: np.ndarray, x: np.ndarray, at: float, half: float = 0.03) ->
 
 # --- the objective -------------------------------------------------------------------
 
+
 class _Objective:
     """Residuals and their finite-difference Jacobian from one lane-vectorised integration."""
 
-    def __init__(self, space: _Space, prepared: list[_Prepared], windows: _Windows, bias: float,
-                 fd_step: float = 1e-3):
+    def __init__(
+        self,
+        space: _Space,
+        prepared: list[_Prepared],
+        windows: _Windows,
+        bias: float,
+        fd_step: float = 1e-3,
+    ):
         self.space = space
         self.prepared = prepared
         self.w = windows
@@ -628,7 +879,7 @@ class _Objective:
         space = self.space
         free_idx = np.nonzero(self.free)[0]
         sim_cols = [j for j in free_idx if space.simulated[j]]
-        # columns: the nominal point, then one forward (or, at the upper bound, backward) step per parameter
+        # columns: the nominal point, then a forward (at the upper bound: backward) step each
         deltas = []
         columns = [q]
         for j in sim_cols:
@@ -637,7 +888,7 @@ class _Objective:
             qj[j] += d
             columns.append(qj)
             deltas.append(d)
-        y = self._predict(np.array(columns))          # (n_columns, n_res)
+        y = self._predict(np.array(columns))  # (n_columns, n_res)
         zero = space.value(space.theta(q), "sensor_zero")
         residual = y[0] + zero + self.bias - self.w.res_measured
         jac = np.empty((len(residual), len(free_idx)))
@@ -646,19 +897,19 @@ class _Objective:
             if space.simulated[j]:
                 jac[:, i] = (y[col] - y[0]) / deltas[col - 1]
                 col += 1
-            else:   # sensor zero: adds to the prediction
+            else:  # sensor zero: adds to the prediction
                 jac[:, i] = space.reference[j]
         self.evaluations += 1
         self._cache = (q_free.copy(), residual, jac)
         return residual, jac
 
     def _predict(self, q_columns: np.ndarray) -> np.ndarray:
-        """Simulated contraction at every residual's time for each column of q: (n_columns, n_res)."""
+        """Simulated contraction at every residual's time per column of q: (n_columns, n_res)."""
         space, w = self.space, self.w
         n_cols, n_win = len(q_columns), len(w.start)
-        theta_cols = space.theta(q_columns)                       # (n_cols, n_q)
+        theta_cols = space.theta(q_columns)  # (n_cols, n_q)
         lanes = n_win * n_cols
-        theta = np.repeat(theta_cols[None, :, :], n_win, axis=0).reshape(lanes, -1)   # window-major
+        theta = np.repeat(theta_cols[None, :, :], n_win, axis=0).reshape(lanes, -1)  # window-major
         payloads = np.repeat(w.payload, n_cols)
         model = _LaneModel(space, theta, payloads)
         geometry = space.base.geometry
@@ -667,17 +918,23 @@ class _Objective:
         x0 = np.clip(np.repeat(w.x0, n_cols) - zero - self.bias, *_contraction_range(space.base))
         theta0 = np.asarray(geometry.angle_for_contraction(x0), float)
         omega0 = np.asarray(geometry.angle_rate(theta0, np.repeat(w.v0, n_cols)), float)
-        pressure, pressure_rate = self._pressures(np.repeat(w.start, n_cols), np.repeat(w.recording, n_cols),
-                                                  model.time_constant, model.slew_rate,
-                                                  space.value(theta, "dead_time"))
+        pressure, pressure_rate = self._pressures(
+            np.repeat(w.start, n_cols),
+            np.repeat(w.recording, n_cols),
+            model.time_constant,
+            model.slew_rate,
+            space.value(theta, "dead_time"),
+        )
         h, n = w.step, w.steps
         f = model.arm_derivatives
         th, om = theta0, omega0
         thetas = np.empty((n + 1, lanes))
         thetas[0] = th
-        x_free, c, blend = model.pressure_terms(pressure, pressure_rate)   # (2n + 1, lanes) each, at once
+        x_free, c, blend = model.pressure_terms(
+            pressure, pressure_rate
+        )  # (2n + 1, lanes) each, at once
         with np.errstate(all="ignore"):
-            for k in range(n):   # RK4 on the arm, the pressure terms given at the stage times
+            for k in range(n):  # RK4 on the arm, the pressure terms given at the stage times
                 t0 = (x_free[2 * k], c[2 * k], blend[2 * k])
                 t1 = (x_free[2 * k + 1], c[2 * k + 1], blend[2 * k + 1])
                 t2 = (x_free[2 * k + 2], c[2 * k + 2], blend[2 * k + 2])
@@ -689,7 +946,7 @@ class _Objective:
                 om = om + h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
                 thetas[k + 1] = th
             x = model.kinematics(thetas, ARRAY_MATH)[0]
-        x = np.where(np.isfinite(x), x, 1.0)   # a diverged lane: a huge residual, never NaN
+        x = np.where(np.isfinite(x), x, 1.0)  # a diverged lane: a huge residual, never NaN
         lane = w.res_window[None, :] * n_cols + np.arange(n_cols)[:, None]
         k, frac = w.res_k[None, :], w.res_frac[None, :]
         return x[k, lane] * (1.0 - frac) + x[k + 1, lane] * frac
@@ -718,12 +975,16 @@ class _Objective:
             first_change[:, cols] = prep.event_t[np.minimum(j, len(prep.event_t) - 1)]
             integral[:, cols] = prep.command_integral(tr)
         p_max = self.space.base.valve.max_pressure
-        change = np.minimum(first_change[:-1], times[1:])                 # (2n, lanes)
+        change = np.minimum(first_change[:-1], times[1:])  # (2n, lanes)
         before = change - times[:-1]
         rest = times[1:] - change
         with np.errstate(invalid="ignore", divide="ignore"):
-            rest_mean = np.where(rest > 1e-12, (integral[1:] - (integral[:-1] + at_start[:-1] * before))
-                                 / np.maximum(rest, 1e-12), at_start[:-1])
+            rest_mean = np.where(
+                rest > 1e-12,
+                (integral[1:] - (integral[:-1] + at_start[:-1] * before))
+                / np.maximum(rest, 1e-12),
+                at_start[:-1],
+            )
         rest_mean = np.clip(rest_mean, 0.0, p_max)
         start_pressure = self._initial_pressure(starts, recording_of, tau, dead)
         pressure = np.empty_like(times)
@@ -737,14 +998,17 @@ class _Objective:
         return pressure, rate
 
     def _initial_pressure(self, starts, recording_of, tau, dead) -> np.ndarray:
-        """Regulator pressure at each lane's start: the command through the linear lag (the burn-in absorbs the rest)."""
+        """Regulator pressure at each lane's start: the command through the linear lag (the
+        burn-in absorbs the rest)."""
         ages = np.arange(0.0, 0.6, 2e-3)
         out = np.empty(len(starts))
         for r, prep in enumerate(self.prepared):
             cols = np.nonzero(recording_of == r)[0]
             if len(cols) == 0:
                 continue
-            u = prep.command_at(starts[cols, None] - dead[cols, None] - ages[None, :])   # (lanes, ages)
+            u = prep.command_at(
+                starts[cols, None] - dead[cols, None] - ages[None, :]
+            )  # (lanes, ages)
             weights = np.exp(-ages[None, :] / tau[cols, None])
             out[cols] = np.sum(weights * u, axis=1) / np.sum(weights, axis=1)
         return out
@@ -757,10 +1021,20 @@ def _contraction_range(p: RigParams) -> tuple[float, float]:
 
 # --- the fit -------------------------------------------------------------------------
 
-def fit(recordings, base: RigParams, name: str = "identified", description: str = "",
-        window: float = WINDOW, burn_in: float = BURN_IN, step: float = STEP, threshold: float = THRESHOLD,
-        max_evaluations: int = 40, log=None) -> IdentificationResult:
-    """Fit a full parameter set to ``recordings`` starting from ``base`` (see the module docstring).
+
+def fit(
+    recordings,
+    base: RigParams,
+    name: str = "identified",
+    description: str = "",
+    window: float = WINDOW,
+    burn_in: float = BURN_IN,
+    step: float = STEP,
+    threshold: float = THRESHOLD,
+    max_evaluations: int = 40,
+    log=None,
+) -> IdentificationResult:
+    """Fit a full parameter set to ``recordings`` starting from ``base`` (module docstring).
 
     Parameters
     ----------
@@ -809,8 +1083,11 @@ def fit(recordings, base: RigParams, name: str = "identified", description: str 
     objective.set_free(free, q)
     default_residual = objective.residuals(q[free])
     training_rms_default = _rms(default_residual)
-    log(f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, {len(default_residual)} samples; "
-        f"default set: training RMS {training_rms_default * 1e3:.3f} mm")
+    log(
+        f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, "
+        f"{len(default_residual)} samples; "
+        f"default set: training RMS {training_rms_default * 1e3:.3f} mm"
+    )
     # stop when a step gains less than half a noise variance of the sum of squares: a move well
     # inside the confidence interval of even the least determined direction
     ftol = max(1e-7, 0.5 / len(default_residual))
@@ -822,14 +1099,25 @@ def fit(recordings, base: RigParams, name: str = "identified", description: str 
         objective.set_free(free, q)
         idx = np.nonzero(free)[0]
         # optimised as q + 1: trf's first trust radius is |x0|, which is ~0 at the default itself
-        result = least_squares(lambda x: objective.residuals(x - 1.0), q[free] + 1.0,
-                               jac=lambda x: objective.jacobian(x - 1.0),
-                               bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0), method="trf",
-                               x_scale="jac", ftol=ftol, xtol=1e-5, gtol=1e-8, max_nfev=max_evaluations)
+        result = least_squares(
+            lambda x: objective.residuals(x - 1.0),
+            q[free] + 1.0,
+            jac=lambda x: objective.jacobian(x - 1.0),
+            bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0),
+            method="trf",
+            x_scale="jac",
+            ftol=ftol,
+            xtol=1e-5,
+            gtol=1e-8,
+            max_nfev=max_evaluations,
+        )
         q[free] = result.x - 1.0
         residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-        log(f"fit: pass {attempt + 1}, {len(idx)} free, training RMS {_rms(residual) * 1e3:.4f} mm "
-            f"({result.nfev} evaluations, {result.message})")
+        log(
+            f"fit: pass {attempt + 1}, {len(idx)} free, "
+            f"training RMS {_rms(residual) * 1e3:.4f} mm "
+            f"({result.nfev} evaluations, {result.message})"
+        )
         correlation_time = _correlation_time(residual, windows.res_window)
         sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
         newly = _unidentifiable(jac, idx, space, sigma2, threshold, marginal_ci)
@@ -838,11 +1126,11 @@ def fit(recordings, base: RigParams, name: str = "identified", description: str 
         for j, reason in newly.items():
             dropped[j] = reason
             free[j] = False
-            q[j] = 0.0     # not identifiable: the default
+            q[j] = 0.0  # not identifiable: the default
             log(f"fit: {space.names[j]} not identifiable ({reason}); kept at its default")
     # final covariance over the free quantities
     idx = np.nonzero(free)[0]
-    if jac.shape[1] != len(idx):   # the last pass fixed more: evaluate the reduced set once more
+    if jac.shape[1] != len(idx):  # the last pass fixed more: evaluate the reduced set once more
         objective.set_free(free, q)
         residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
     sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
@@ -854,15 +1142,41 @@ def fit(recordings, base: RigParams, name: str = "identified", description: str 
             i = int(np.nonzero(idx == j)[0][0])
             ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
             at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
-            estimates.append(Estimate(quantity.name, quantity.unit, quantity.display, float(space.default[j]),
-                                      float(theta[j]), ci, True, "at a bound" if at_bound else "", at_bound,
-                                      quantity.description))
+            estimates.append(
+                Estimate(
+                    quantity.name,
+                    quantity.unit,
+                    quantity.display,
+                    float(space.default[j]),
+                    float(theta[j]),
+                    ci,
+                    True,
+                    "at a bound" if at_bound else "",
+                    at_bound,
+                    quantity.description,
+                )
+            )
         else:
             ci = marginal_ci.get(j, math.inf) * space.reference[j]
-            value = space.knot_value(theta, quantity.name) if quantity.name in space.coverage \
+            value = (
+                space.knot_value(theta, quantity.name)
+                if quantity.name in space.coverage
                 else float(space.default[j])
-            estimates.append(Estimate(quantity.name, quantity.unit, quantity.display, float(space.default[j]),
-                                      value, ci, False, dropped.get(j, ""), False, quantity.description))
+            )
+            estimates.append(
+                Estimate(
+                    quantity.name,
+                    quantity.unit,
+                    quantity.display,
+                    float(space.default[j]),
+                    value,
+                    ci,
+                    False,
+                    dropped.get(j, ""),
+                    False,
+                    quantity.description,
+                )
+            )
     correlations = {}
     std = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(std, std)
@@ -877,22 +1191,50 @@ def fit(recordings, base: RigParams, name: str = "identified", description: str 
     dead, zero = float(space.value(theta, "dead_time")), float(space.value(theta, "sensor_zero"))
     held, held_default, held_samples = _held_out_error(prepared, params, base, dead, zero, bias)
     noise = noise_floor(recordings, [p.quasi_static for p in prepared])
-    notes = [f"dead time {dead * 1e3:.1f} ms is not a field of the parameter set: the tracker's `latency` "
-             f"parameter should be about it plus the tracker's own answer time",
-             "give the fitted file to the driver too (params_file): its Hall zero includes the sensor zero"]
+    late = sum(int(np.count_nonzero(r.late)) for r in recordings)
+    notes = (
+        []
+        if not late
+        else [
+            f"{late} samples arrived more than {LATE * 1e3:g} ms later than usual (a starved "
+            "source): the "
+            f"{LATE_RECOVERY:g} s after each are left out of the fit and of the held-out error"
+        ]
+    )
+    notes += [
+        f"dead time {dead * 1e3:.1f} ms is not a field of the parameter set: the tracker's "
+        "`latency` "
+        f"parameter should be about it plus the tracker's own answer time",
+        "give the fitted file to the driver too (params_file): its Hall zero includes the "
+        "sensor zero",
+    ]
     if len(recordings) == 1 or len({r.payload for r in recordings}) == 1:
-        notes.append("one payload only: the muscle's force scale cannot be told from the forearm's weight; "
-                     "a second run with a known payload (pam identify run --payload) separates them")
+        notes.append(
+            "one payload only: the muscle's force scale cannot be told from the forearm's weight; "
+            "a second run with a known payload (pam identify run --payload) separates them"
+        )
     return IdentificationResult(
-        params=params, base=base, estimates=estimates, training_rms=_rms(residual),
-        training_rms_default=training_rms_default, held_out_rms=held, held_out_rms_default=held_default,
-        noise_floor=noise, samples=len(residual), held_out_samples=held_samples, windows=len(windows.start),
-        evaluations=objective.evaluations, seconds=time.perf_counter() - started,
-        residual_correlation_time=correlation_time, correlations=correlations, notes=notes)
+        params=params,
+        base=base,
+        estimates=estimates,
+        training_rms=_rms(residual),
+        training_rms_default=training_rms_default,
+        held_out_rms=held,
+        held_out_rms_default=held_default,
+        noise_floor=noise,
+        samples=len(residual),
+        held_out_samples=held_samples,
+        windows=len(windows.start),
+        evaluations=objective.evaluations,
+        seconds=time.perf_counter() - started,
+        residual_correlation_time=correlation_time,
+        correlations=correlations,
+        notes=notes,
+    )
 
 
 def _uncovered(space: _Space, prepared: list) -> dict:
-    """Knots of the static map whose pressure neighbourhood the training data never hold (name -> reason)."""
+    """Static-map knots whose pressure neighbourhood the training data never hold."""
     pressures = []
     for prep in prepared:
         rec = prep.rec
@@ -904,13 +1246,15 @@ def _uncovered(space: _Space, prepared: list) -> dict:
     for name, (low, high) in space.coverage.items():
         count = int(np.count_nonzero((pressures >= low - 1.0) & (pressures <= high + 1.0)))
         if count < needed:
-            out[name] = (f"the run spends {count} samples at {low / BAR:.2g}-{high / BAR:.2g} bar, "
-                         f"fewer than {needed}")
+            out[name] = (
+                f"the run spends {count} samples at {low / BAR:.2g}-{high / BAR:.2g} bar, "
+                f"fewer than {needed}"
+            )
     return out
 
 
 def _rms(values: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(values ** 2))) if len(values) else float("nan")
+    return float(np.sqrt(np.mean(values**2))) if len(values) else float("nan")
 
 
 def _correlation_time(residual: np.ndarray, window_of: np.ndarray, max_lag: int = 200) -> float:
@@ -929,7 +1273,9 @@ def _correlation_time(residual: np.ndarray, window_of: np.ndarray, max_lag: int 
     return total
 
 
-def _unidentifiable(jac, idx, space: _Space, sigma2: float, threshold: float, marginal_ci: dict) -> dict:
+def _unidentifiable(
+    jac, idx, space: _Space, sigma2: float, threshold: float, marginal_ci: dict
+) -> dict:
     """Quantities to fix at their defaults: the lowest priority in each undetermined direction."""
     out: dict[int, str] = {}
     active = list(range(len(idx)))
@@ -960,27 +1306,35 @@ def _unidentifiable(jac, idx, space: _Space, sigma2: float, threshold: float, ma
     return out
 
 
-# --- simulation of a recording (held-out error, plots) ----------------------------------------------
+# --- simulation of a recording (held-out error, plots) ---------------------------------------
+
 
 @dataclass
 class SimulatedRun:
     """A free-run simulation of a recording's samples in [start, end) (s, m, Pa)."""
 
     t: np.ndarray
-    predicted: np.ndarray     # the simulated measurement: x + sensor_zero + adc_bias
+    predicted: np.ndarray  # the simulated measurement: x + sensor_zero + adc_bias
     measured: np.ndarray
-    pressure: np.ndarray      # simulated muscle pressure at the sample times
-    command: np.ndarray       # quantised, delayed setpoint in force at the sample times
+    pressure: np.ndarray  # simulated muscle pressure at the sample times
+    command: np.ndarray  # quantised, delayed setpoint in force at the sample times
 
     @property
     def rms(self) -> float:
         return _rms(self.predicted - self.measured)
 
 
-def simulate_recording(p: RigParams, rec: Recording, start: float, end: float, dead_time: float = 0.0,
-                       sensor_zero: float = 0.0, base: RigParams | None = None,
-                       settle: float = HELD_OUT_SETTLE) -> SimulatedRun:
-    """Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s before.
+def simulate_recording(
+    p: RigParams,
+    rec: Recording,
+    start: float,
+    end: float,
+    dead_time: float = 0.0,
+    sensor_zero: float = 0.0,
+    base: RigParams | None = None,
+    settle: float = HELD_OUT_SETTLE,
+) -> SimulatedRun:
+    """Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s ahead.
 
     The recorded setpoints are quantised to taps with ``base``'s valve chain (the one
     the recording was made with; default ``p``'s) and delayed by ``dead_time`` s; the
@@ -991,8 +1345,9 @@ def simulate_recording(p: RigParams, rec: Recording, start: float, end: float, d
     return _simulate_prepared(p, prep, dead_time, sensor_zero, adc_bias(base), start, end, settle)
 
 
-def _simulate_prepared(p, prep: _Prepared, dead_time, sensor_zero, bias, start, end,
-                       settle=HELD_OUT_SETTLE) -> SimulatedRun:
+def _simulate_prepared(
+    p, prep: _Prepared, dead_time, sensor_zero, bias, start, end, settle=HELD_OUT_SETTLE
+) -> SimulatedRun:
     rec = prep.rec
     rows = np.nonzero((rec.t >= start) & (rec.t < end))[0]
     if len(rows) == 0:
@@ -1000,17 +1355,24 @@ def _simulate_prepared(p, prep: _Prepared, dead_time, sensor_zero, bias, start, 
         return SimulatedRun(empty, empty, empty, empty, empty)
     t_begin = rec.t[rows[0]] - settle
     t_end = rec.t[rows[-1]] + 1e-3
-    # grid: 2 ms plus every command change (shifted by the dead time), so the zero-order hold is exact
+    # grid: 2 ms plus every command change (after the dead time): the zero-order hold is exact
     events = prep.event_t[:-1] + dead_time
     events = events[(events > t_begin) & (events < t_end)]
     grid = np.unique(np.concatenate([np.arange(t_begin, t_end, 2e-3), events, [t_end]]))
     grid = grid[np.concatenate([[True], np.diff(grid) > 1e-7])]
     command = prep.command_at(grid - dead_time + 1e-9)
-    result = simulate(p, grid - grid[0], command, initial_pressure=float(command[0]), max_substep=2e-3)
+    result = simulate(
+        p, grid - grid[0], command, initial_pressure=float(command[0]), max_substep=2e-3
+    )
     times = rec.t[rows]
     predicted = np.interp(times, grid, result.contraction) + sensor_zero + bias
-    return SimulatedRun(times, predicted, rec.contraction[rows], np.interp(times, grid, result.pressure),
-                        prep.command_at(times - dead_time))
+    return SimulatedRun(
+        times,
+        predicted,
+        rec.contraction[rows],
+        np.interp(times, grid, result.pressure),
+        prep.command_at(times - dead_time),
+    )
 
 
 def _held_out_error(prepared, params, base, dead, zero, bias):
@@ -1019,8 +1381,9 @@ def _held_out_error(prepared, params, base, dead, zero, bias):
         start, end = prep.rec.held_out
         fitted = _simulate_prepared(params, prep, dead, zero, bias, start, end)
         default = _simulate_prepared(base, prep, 0.0, 0.0, bias, start, end)
-        errors.append(fitted.predicted - fitted.measured)
-        errors_default.append(default.predicted - default.measured)
+        clean = ~prep.rec.disturbed(fitted.t)
+        errors.append((fitted.predicted - fitted.measured)[clean])
+        errors_default.append((default.predicted - default.measured)[clean])
     e, e0 = np.concatenate(errors), np.concatenate(errors_default)
     return _rms(e), _rms(e0), len(e)
 
@@ -1038,10 +1401,11 @@ def noise_floor(recordings, quasi_static) -> float:
         keep = quasi[1:-1] & quasi[2:] & quasi[:-2]
         parts.append(d2[keep])
     d2 = np.concatenate(parts) if parts else np.empty(0)
-    return float(np.sqrt(np.mean(d2 ** 2) / 6.0)) if len(d2) > 10 else float("nan")
+    return float(np.sqrt(np.mean(d2**2) / 6.0)) if len(d2) > 10 else float("nan")
 
 
 # --- report ---------------------------------------------------------------------
+
 
 def _shown(value: float, scale: float) -> str:
     if not math.isfinite(value):
@@ -1053,19 +1417,30 @@ def report_table(result: IdentificationResult) -> str:
     """The per-quantity table and the errors, as plain text."""
     rows = [("parameter", "unit", "default", "fitted", "95% CI +-", "identifiable")]
     for e in result.estimates:
-        rows.append((e.name, e.unit, _shown(e.default, e.display), _shown(e.value, e.display),
-                     _shown(e.ci, e.display), "yes" if e.identifiable else "no"))
+        rows.append(
+            (
+                e.name,
+                e.unit,
+                _shown(e.default, e.display),
+                _shown(e.value, e.display),
+                _shown(e.ci, e.display),
+                "yes" if e.identifiable else "no",
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    lines += ["",
-              f"training fit error (windows of {WINDOW:g} s): {result.training_rms * 1e3:.4f} mm RMS "
-              f"(default set {result.training_rms_default * 1e3:.4f} mm), {result.samples} samples",
-              f"held-out simulation error: {result.held_out_rms * 1e3:.4f} mm RMS "
-              f"(default set {result.held_out_rms_default * 1e3:.4f} mm), {result.held_out_samples} samples",
-              f"noise floor (quasi-static samples): {result.noise_floor * 1e3:.4f} mm",
-              f"confidence intervals: 95 %, from the Jacobian at the optimum, inflated "
-              f"{result.residual_correlation_time:.1f}x for correlated residuals"]
+    lines += [
+        "",
+        f"training fit error (windows of {WINDOW:g} s): {result.training_rms * 1e3:.4f} mm RMS "
+        f"(default set {result.training_rms_default * 1e3:.4f} mm), {result.samples} samples",
+        f"held-out simulation error: {result.held_out_rms * 1e3:.4f} mm RMS "
+        f"(default set {result.held_out_rms_default * 1e3:.4f} mm), "
+        f"{result.held_out_samples} samples",
+        f"noise floor (quasi-static samples): {result.noise_floor * 1e3:.4f} mm",
+        f"confidence intervals: 95 %, from the Jacobian at the optimum, inflated "
+        f"{result.residual_correlation_time:.1f}x for correlated residuals",
+    ]
     for e in result.estimates:
         if not e.identifiable:
             lines.append(f"not identifiable: {e.name}: {e.reason}; kept at the default")
@@ -1092,20 +1467,40 @@ def _plain(value):
 
 def report_dict(result: IdentificationResult) -> dict:
     """The report as plain data (for the side file), SI units; an undetermined interval is None."""
-    return _plain({
-        "parameters": {e.name: {"unit": "SI", "default": e.default, "value": e.value,
-                                "ci95": e.ci if math.isfinite(e.ci) else None,
-                                "identifiable": e.identifiable, "reason": e.reason, "at_bound": e.at_bound,
-                                "description": e.description} for e in result.estimates},
-        "training_rms_m": result.training_rms, "training_rms_default_m": result.training_rms_default,
-        "held_out_rms_m": result.held_out_rms, "held_out_rms_default_m": result.held_out_rms_default,
-        "noise_floor_m": result.noise_floor, "samples": result.samples,
-        "held_out_samples": result.held_out_samples, "windows": result.windows,
-        "evaluations": result.evaluations, "seconds": result.seconds,
-        "residual_correlation_time": result.residual_correlation_time,
-        "correlations": [{"a": a, "b": b, "r": r} for (a, b), r in sorted(result.correlations.items())],
-        "dead_time_s": result.dead_time, "sensor_zero_m": result.sensor_zero, "notes": list(result.notes),
-    })
+    return _plain(
+        {
+            "parameters": {
+                e.name: {
+                    "unit": "SI",
+                    "default": e.default,
+                    "value": e.value,
+                    "ci95": e.ci if math.isfinite(e.ci) else None,
+                    "identifiable": e.identifiable,
+                    "reason": e.reason,
+                    "at_bound": e.at_bound,
+                    "description": e.description,
+                }
+                for e in result.estimates
+            },
+            "training_rms_m": result.training_rms,
+            "training_rms_default_m": result.training_rms_default,
+            "held_out_rms_m": result.held_out_rms,
+            "held_out_rms_default_m": result.held_out_rms_default,
+            "noise_floor_m": result.noise_floor,
+            "samples": result.samples,
+            "held_out_samples": result.held_out_samples,
+            "windows": result.windows,
+            "evaluations": result.evaluations,
+            "seconds": result.seconds,
+            "residual_correlation_time": result.residual_correlation_time,
+            "correlations": [
+                {"a": a, "b": b, "r": r} for (a, b), r in sorted(result.correlations.items())
+            ],
+            "dead_time_s": result.dead_time,
+            "sensor_zero_m": result.sensor_zero,
+            "notes": list(result.notes),
+        }
+    )
 
 
 def params_yaml(p: RigParams, header: str = "") -> str:
@@ -1123,5 +1518,7 @@ def params_yaml(p: RigParams, header: str = "") -> str:
     data["sensor_noise_std"] = p.sensor_noise_std
     for section in ("geometry", "muscle", "arm"):
         data[section] = {k: plain(v) for k, v in dataclasses.asdict(getattr(p, section)).items()}
-    comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines()) if header else ""
+    comment = (
+        "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines()) if header else ""
+    )
     return comment + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=99)
