@@ -773,6 +773,16 @@ class _Windows:
     res_frac: np.ndarray  # per residual: position inside the interval
     res_measured: np.ndarray  # per residual: measured contraction, m
 
+    def subset(self, keep: np.ndarray) -> "_Windows":
+        """The windows where ``keep`` (bool per window) holds, residuals renumbered."""
+        rows = keep[self.res_window]
+        renumber = np.cumsum(keep) - 1
+        return dataclasses.replace(
+            self, start=self.start[keep], recording=self.recording[keep],
+            payload=self.payload[keep], x0=self.x0[keep], v0=self.v0[keep],
+            res_window=renumber[self.res_window[rows]], res_k=self.res_k[rows],
+            res_frac=self.res_frac[rows], res_measured=self.res_measured[rows])
+
 
 def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: float) -> _Windows:
     starts, recs, payloads, x0s, v0s = [], [], [], [], []
@@ -1067,6 +1077,12 @@ def fit(
     space = _Space(base)
     prepared = [_prepare(r, base) for r in recordings]
     windows = _windows(prepared, window, burn_in, step)
+    # every window the run has, before late samples and outliers are left out
+    unflagged = [
+        dataclasses.replace(p, rec=dataclasses.replace(p.rec, late=np.zeros(len(p.rec.t), bool)))
+        for p in prepared
+    ]
+    all_windows = _windows(unflagged, window, burn_in, step)
     bias = adc_bias(base)
     objective = _Objective(space, prepared, windows, bias)
     n_q = len(space.names)
@@ -1091,6 +1107,7 @@ def fit(
     # stop when a step gains less than half a noise variance of the sum of squares: a move well
     # inside the confidence interval of even the least determined direction
     ftol = max(1e-7, 0.5 / len(default_residual))
+    notes_extra: list[str] = []
     marginal_ci: dict[int, float] = {}
     correlation_time = 1.0
     jac = None
@@ -1113,6 +1130,18 @@ def fit(
         )
         q[free] = result.x - 1.0
         residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+        if attempt == 0:
+            outliers = _outlier_windows(residual, windows.res_window, len(windows.start))
+            if np.any(outliers) and not np.all(outliers):
+                windows = windows.subset(~outliers)
+                objective = _Objective(space, prepared, windows, bias)
+                objective.set_free(free, q)
+                residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+                left_out = int(np.count_nonzero(outliers))
+                notes_extra.append(f"{left_out} of {len(outliers)} windows left out: their "
+                                   f"residual was over {OUTLIER:g}x the median window's "
+                                   "(a disturbed source?)")
+                log(f"fit: {notes_extra[-1]}")
         log(
             f"fit: pass {attempt + 1}, {len(idx)} free, "
             f"training RMS {_rms(residual) * 1e3:.4f} mm "
@@ -1191,6 +1220,10 @@ def fit(
     dead, zero = float(space.value(theta, "dead_time")), float(space.value(theta, "sensor_zero"))
     held, held_default, held_samples = _held_out_error(prepared, params, base, dead, zero, bias)
     noise = noise_floor(recordings, [p.quasi_static for p in prepared])
+    notes_extra += [] if len(windows.start) >= 0.5 * len(all_windows.start) else [
+        f"only {len(windows.start)} of {len(all_windows.start)} windows were usable: "
+        "repeat the run "
+        "on a quieter host (or rig) for a better fit"]
     late = sum(int(np.count_nonzero(r.late)) for r in recordings)
     notes = (
         []
@@ -1201,7 +1234,7 @@ def fit(
             f"{LATE_RECOVERY:g} s after each are left out of the fit and of the held-out error"
         ]
     )
-    notes += [
+    notes += notes_extra + [
         f"dead time {dead * 1e3:.1f} ms is not a field of the parameter set: the tracker's "
         "`latency` "
         f"parameter should be about it plus the tracker's own answer time",
@@ -1231,6 +1264,18 @@ def fit(
         correlations=correlations,
         notes=notes,
     )
+
+
+OUTLIER = 3.0   # a window whose residual RMS is this many times the median window's is left out
+
+
+def _outlier_windows(residual: np.ndarray, window_of: np.ndarray, count: int) -> np.ndarray:
+    """Windows whose residual RMS is over ``OUTLIER`` x the median window's: data the model cannot
+    follow (a source that applied setpoints late, a glitch), not information about parameters."""
+    sums = np.bincount(window_of, weights=residual ** 2, minlength=count)
+    counts = np.maximum(np.bincount(window_of, minlength=count), 1)
+    rms = np.sqrt(sums / counts)
+    return rms > OUTLIER * np.median(rms)
 
 
 def _uncovered(space: _Space, prepared: list) -> dict:
