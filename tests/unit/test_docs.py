@@ -101,6 +101,7 @@ NODE_MODULES = {  # the publisher column's node names -> their source
     "sim": SRC / "pam_sim" / "pam_sim" / "sim_node.py",
     "virtual_pic": SRC / "pam_sim" / "pam_sim" / "virtual_pic_node.py",
     "tracker": SRC / "pam_controller" / "pam_controller" / "tracker_node.py",
+    "bridge": SRC / "pam_bringup" / "pam_bringup" / "bridge" / "node.py",
 }
 
 
@@ -134,7 +135,8 @@ def topic_rows(heading: str) -> list[tuple[str, str, list[str]]]:
     rows = table_rows(section(INTERFACES.read_text(), heading))
     out = []
     for topic, type_name, publishers, _meaning in rows:
-        names = re.findall(r"\b(driver|sim|virtual_pic|tracker)\b", publishers.split("(")[0])
+        names = [n for n in re.findall(r"\b(\w+)\b", publishers.split("(")[0])
+                 if n in NODE_MODULES]
         out.append((topic.strip("`"), type_name, names))
     return out
 

@@ -38,6 +38,9 @@ IMPORT_DEPENDS = {
     "zstandard": "python3-zstandard",
     "lz4": "python3-lz4",
     "rosidl_runtime_py": "rosidl_runtime_py",   # optional in pam_bringup: a ROS install has it
+    "websockets": "python3-websockets",
+    "google": "python3-protobuf",
+    "foxglove_schemas_protobuf": "python3-foxglove-schemas-protobuf",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
 

@@ -1,5 +1,5 @@
 """
-`pam demo [--duration S] [--out DIR] [--namespace NS]`: sim + tracker + recorder, then the report.
+`pam demo [--duration S] [--out DIR] [--namespace NS] [--bridge [PORT]]`: sim, tracker, recorder, report.
 
 Starts, each as a child process in its own process group (logs in DIR/*.log):
 the recorder (``pam run pam_bag recorder -o DIR/run.mcap -a``) first, so it is
@@ -13,7 +13,8 @@ Every process it started is stopped, also on Ctrl-C or SIGTERM, and when one
 of them dies early (its log tail is shown). DIR defaults to
 ``runs/<UTC timestamp>/`` under the repository (``$PAM_REPO``, else the current
 directory); a DIR that already holds a run is refused, and a run whose
-recording failed reports no figures and exits 1.
+recording failed reports no figures and exits 1. With ``--bridge [PORT]`` the
+Foxglove bridge (``pam bridge``) starts first, to watch the run live.
 """
 from __future__ import annotations
 
@@ -38,10 +39,15 @@ def namespace_arguments(namespace: str) -> list[str]:
     return ["-r", f"__ns:={absolute_node_name(namespace)}"]
 
 
-def default_children(bag_path: Path, namespace: str = "") -> list[ChildSpec]:
-    """Return the recorder, sim and tracker of the demo."""
+def default_children(bag_path: Path, bridge_port: int | None = None,
+                     namespace: str = "") -> list[ChildSpec]:
+    """Return the recorder, sim and tracker; with ``bridge_port``, the Foxglove bridge first."""
     ns = namespace_arguments(namespace)
-    return [
+    bridge = []
+    if bridge_port is not None:
+        bridge = [ChildSpec("bridge", pam_command("bridge", "--port", str(bridge_port)),
+                            ready_text="listening on")]
+    return bridge + [
         ChildSpec("recorder", pam_command("run", "pam_bag", "recorder", "-o", str(bag_path),
                                           "-a"), ready_text="recording to"),
         ChildSpec("sim", pam_command("run", "pam_sim", "sim", "--ros-args", *ns)),
@@ -185,9 +191,14 @@ def main(argv: list[str] | None = None) -> int:
                         help="start-up time left out of the RMS error (default: pam report's)")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run sim and tracker under /NS (e.g. left: /left/joint_states)")
+    parser.add_argument("--bridge", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                        help="also run the Foxglove bridge (`pam bridge`) on PORT (default 8765) "
+                             "to watch live")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
+    if args.bridge is not None and not 0 < args.bridge <= 65535:
+        parser.error("--bridge PORT must be 1..65535")
     try:
         namespace_arguments(args.namespace)
     except ValueError as exc:
@@ -195,7 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = args.out or default_out_dir()
     print(f"[demo] sim + tracker + recorder for {args.duration:g} s; output in {out_dir}",
           flush=True)
-    return run_demo(args.duration, out_dir, settle=args.settle, namespace=args.namespace)
+    if args.bridge is not None:
+        from pam_bringup.bridge.cli import layout_path
+
+        print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
+              f"layout {layout_path()}", flush=True)
+    children = default_children(out_dir / "run.mcap", args.bridge, args.namespace)
+    return run_demo(args.duration, out_dir, children=children, settle=args.settle,
+                    namespace=args.namespace)
 
 
 if __name__ == "__main__":
