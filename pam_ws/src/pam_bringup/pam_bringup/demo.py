@@ -1,5 +1,5 @@
 """
-`pam demo [--duration S] [--out DIR] [--namespace NS] [--bridge [PORT]]`: sim, tracker, recorder, report.
+`pam demo [--duration S] [--out DIR] [--namespace NS] [--bridge [PORT]]`: the simulated rig.
 
 Starts, each as a child process in its own process group (logs in DIR/*.log):
 the recorder (``pam run pam_bag recorder -o DIR/run.mcap -a``) first, so it is
