@@ -7,6 +7,7 @@
   <maintainer email="pam-rig@example.com">PAM rig team</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>pam_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
