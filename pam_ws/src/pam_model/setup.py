@@ -15,7 +15,8 @@ setup(
     zip_safe=False,
     maintainer='PAM rig team',
     maintainer_email='pam-rig@example.com',
-    description='Physics, fitted data and control maths of the PAM biceps rig (pure Python, no ROS).',
+    description=('Physics, fitted data and control maths of the PAM biceps rig '
+                 '(pure Python, no ROS).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

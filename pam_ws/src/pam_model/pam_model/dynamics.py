@@ -1,4 +1,5 @@
-"""Equations of motion of the full plant: regulator + muscle + forearm.
+"""
+Equations of motion of the full plant: regulator + muscle + forearm.
 
 State ``[theta, omega, pressure]``: elbow angle (rad), elbow rate (rad/s), muscle
 gauge pressure (Pa). Input: the valve's pressure command ``u`` (Pa).
@@ -28,13 +29,15 @@ STATE_NAMES = ("theta", "omega", "pressure")
 
 
 class ArmModel:
-    """The plant's right-hand side for one parameter set and payload.
+    """
+    The plant's right-hand side for one parameter set and payload.
 
     Parameters
     ----------
     p : RigParams
     payload : float
         Point mass at the forearm tip, kg.
+
     """
 
     def __init__(self, p, payload: float = 0.0):
@@ -84,7 +87,7 @@ class ArmModel:
         return self.reference_derivatives(theta, omega, pressure, command, xm)
 
     def reference_derivatives(self, theta, omega, pressure, command, xm=FLOAT_MATH):
-        """The equations as written, through ``muscle.tension`` (any backend)."""
+        """Evaluate the equations as written, through ``muscle.tension`` (any backend)."""
         x, r = self.kinematics(theta, xm)
         v = -r * omega
         pressure_rate = self.pressure_rate(pressure, command, xm)
@@ -94,14 +97,16 @@ class ArmModel:
         return omega, torque / self.inertia, pressure_rate
 
     def derivative_vector(self, state, command):
-        """numpy version for integrators and Jacobians: state (3,) or (3, n)."""
+        """Evaluate the derivatives with numpy (integrators, Jacobians): state (3,) or (3, n)."""
         state = np.asarray(state, dtype=float)
         d = self.derivatives(state[0], state[1], state[2], command, ARRAY_MATH)
         return np.array([np.broadcast_to(v, np.shape(state[0])) for v in d], dtype=float)
 
 
-def rk4_step(model: ArmModel, theta, omega, pressure, command_start, command_end, dt, xm=FLOAT_MATH):
-    """One classical RK4 step; the command is linear from start to end over the step.
+def rk4_step(model: ArmModel, theta, omega, pressure, command_start, command_end, dt,
+             xm=FLOAT_MATH):
+    """
+    Take one classical RK4 step; the command is linear from start to end over the step.
 
     Floats go through the model's compiled stepper (``ArmModel.float_rk4_step``);
     other backends through ``model.derivatives`` with ``xm``.
@@ -113,7 +118,8 @@ def rk4_step(model: ArmModel, theta, omega, pressure, command_start, command_end
 
 
 def rk4_stepper(derivatives):
-    """The classical RK4 step for ``derivatives(theta, omega, pressure, command)``.
+    """
+    Make the classical RK4 step for ``derivatives(theta, omega, pressure, command)``.
 
     Returns ``step(theta, omega, pressure, command_start, command_end, dt)`` ->
     the state after ``dt``, the command linear from start to end over the step.
@@ -124,9 +130,12 @@ def rk4_stepper(derivatives):
         command_mid = 0.5 * (command_start + command_end)
         k1t, k1w, k1p = derivatives(theta, omega, pressure, command_start)
         h = 0.5 * dt
-        k2t, k2w, k2p = derivatives(theta + h * k1t, omega + h * k1w, pressure + h * k1p, command_mid)
-        k3t, k3w, k3p = derivatives(theta + h * k2t, omega + h * k2w, pressure + h * k2p, command_mid)
-        k4t, k4w, k4p = derivatives(theta + dt * k3t, omega + dt * k3w, pressure + dt * k3p, command_end)
+        k2t, k2w, k2p = derivatives(theta + h * k1t, omega + h * k1w, pressure + h * k1p,
+                                    command_mid)
+        k3t, k3w, k3p = derivatives(theta + h * k2t, omega + h * k2w, pressure + h * k2p,
+                                    command_mid)
+        k4t, k4w, k4p = derivatives(theta + dt * k3t, omega + dt * k3w, pressure + dt * k3p,
+                                    command_end)
         s = dt / 6.0
         return (theta + s * (k1t + 2.0 * k2t + 2.0 * k3t + k4t),
                 omega + s * (k1w + 2.0 * k2w + 2.0 * k3w + k4w),
@@ -135,24 +144,27 @@ def rk4_stepper(derivatives):
 
 
 def _compile_float_derivatives(model: ArmModel):
-    """``reference_derivatives`` for floats, inlined into one closure (the 1 kHz hot path).
+    """
+    ``reference_derivatives`` for floats, inlined into one closure (the 1 kHz hot path).
 
     Same equations, constants bound once: ~4x fewer Python calls per evaluation.
     ``tests/unit/test_model_plant.py`` checks it against the reference to 1e-9.
     """
     m = model.muscle
-    sqrt, sin, cos, tanh, exp, log1p = math.sqrt, math.sin, math.cos, math.tanh, math.exp, math.log1p
+    sqrt, sin, cos = math.sqrt, math.sin, math.cos
+    tanh, exp, log1p = math.tanh, math.exp, math.log1p
     a2_b2, two_ab, a_b, rest = model.a2_b2, 2.0 * model.a_b, model.a_b, model.rest_length
     g_moment, inertia, c_joint = model.gravity_moment, model.inertia, model.joint_damping
     tau, slew = model.time_constant, model.slew_rate
-    xf = _polynomial([c * muscle_law.CM for c in m.free_contraction_cm])          # m, of P in bar
-    cs = _polynomial([c * muscle_law.CM for c in m.compliance_cm_per_N])          # m/N, of P in bar
+    xf = _polynomial([c * muscle_law.CM for c in m.free_contraction_cm])   # m, of P in bar
+    cs = _polynomial([c * muscle_law.CM for c in m.compliance_cm_per_N])   # m/N, of P in bar
     c0, k_braid = m.stretch_compliance, 1.0 / m.stretch_compliance
     w_stretch, w_slack = muscle_law.STRETCH_SMOOTHING, m.slack_force
     ki, kd = _polynomial(m.stiffness_inflation), _polynomial(m.stiffness_deflation)
     bi, bd = _polynomial(m.damping_inflation), _polynomial(m.damping_deflation)
     gain, b_gain, rate_blend = m.force_gain, m.damping_gain, m.blend_pressure_rate
-    stroke, k_stop, c_stop, ramp_len = m.stroke, m.stop_stiffness, m.stop_damping, muscle_law.STOP_RAMP
+    stroke, k_stop, c_stop = m.stroke, m.stop_stiffness, m.stop_damping
+    ramp_len = muscle_law.STOP_RAMP
     inv_bar, inv_cm = 1.0 / muscle_law.BAR, 1.0 / muscle_law.CM
 
     def derivatives(theta, omega, pressure, command):
@@ -167,7 +179,8 @@ def _compile_float_derivatives(model: ArmModel):
         c = c0 + cs(p_bar)
         raw = (xf(p_bar) - x) / c
         z = -x
-        raw += (k_braid - 1.0 / c) * ((z if z > 0.0 else 0.0) + w_stretch * log1p(exp(-abs(z) / w_stretch)))
+        raw += (k_braid - 1.0 / c) * ((z if z > 0.0 else 0.0)
+                                      + w_stretch * log1p(exp(-abs(z) / w_stretch)))
         f_static = (raw if raw > 0.0 else 0.0) + w_slack * log1p(exp(-abs(raw) / w_slack))
         # Lilly passive terms (muscle.passive_force) and the active force
         x_cm = x * inv_cm
@@ -196,7 +209,7 @@ def _compile_float_derivatives(model: ArmModel):
 
 
 def _polynomial(coefficients):
-    """A float function evaluating the polynomial (lowest power first), unrolled up to degree 4."""
+    """Make a float function of the polynomial (lowest power first), unrolled up to degree 4."""
     c = [float(v) for v in coefficients] or [0.0]
     if len(c) > 5:
         reversed_c = c[::-1]

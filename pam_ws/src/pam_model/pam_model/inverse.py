@@ -1,4 +1,5 @@
-"""Model inversion along a trajectory: the chain the tracker's feedforward composes.
+"""
+Model inversion along a trajectory: the chain the tracker's feedforward composes.
 
 desired contraction (x, xdot, xddot) -> elbow angle, rate, acceleration (cosine law)
 -> muscle tension the forearm needs (torque balance of ``dynamics``) -> muscle
@@ -13,7 +14,8 @@ from pam_model import muscle as muscle_law
 from pam_model.dynamics import ArmModel
 from pam_model.muscle import ARRAY_MATH, FLOAT_MATH
 
-QUASI_STATIC_SPEED = 1.0e-3  # m/s: contraction speed over which "inflating" is inferred from xdot's sign
+# m/s: the contraction speed over which "inflating" is inferred from xdot's sign
+QUASI_STATIC_SPEED = 1.0e-3
 _BISECTIONS = 42  # halvings of [0, max_pressure]: 6e5 Pa / 2^42 ~ 1e-7 Pa
 
 
@@ -22,7 +24,8 @@ def _as_float_or_array(value, like):
 
 
 def angle_trajectory(p, x, xdot, xddot):
-    """(theta, omega, alpha) of the elbow for a contraction trajectory (rad, rad/s, rad/s^2).
+    """
+    (theta, omega, alpha) of the elbow for a contraction trajectory (rad, rad/s, rad/s^2).
 
     From x = rest - l(theta), xdot = -r omega, xddot = -r' omega^2 - r alpha,
     with r = a b sin(theta) / l and r' = dr/dtheta = (a b cos(theta) - r^2) / l.
@@ -42,18 +45,21 @@ def tension_for_motion(p, x, xdot, xddot, payload: float = 0.0):
     model = ArmModel(p, payload)
     theta, omega, alpha = angle_trajectory(p, x, xdot, xddot)
     r = p.geometry.moment_arm(theta)
-    torque_needed = model.gravity_moment * np.sin(theta) - p.arm.joint_damping * omega - model.inertia * alpha
+    torque_needed = (model.gravity_moment * np.sin(theta) - p.arm.joint_damping * omega
+                     - model.inertia * alpha)
     return torque_needed / r
 
 
 def pressure_for_static_force(m, contraction, force, max_pressure):
-    """Pressure (Pa) at which the static map gives ``force`` at ``contraction``, clipped to [0, max_pressure].
+    """
+    Find the pressure (Pa) at which the static map gives ``force`` at ``contraction``.
 
-    Solves the unslackened map (``muscle.unslackened_force``): it differs from
-    ``static_force`` by at most ``slack_force * ln 2`` (0.35 N) near zero tension
-    and keeps the answer continuous where the muscle would have to push (a
-    negative target gives the pressure at which it is already slack by that much,
-    not a jump to 0 bar). Bisection on the monotone branch, vectorised over arrays.
+    Clipped to [0, max_pressure]. Solves the unslackened map
+    (``muscle.unslackened_force``): it differs from ``static_force`` by at most
+    ``slack_force * ln 2`` (0.35 N) near zero tension and keeps the answer
+    continuous where the muscle would have to push (a negative target gives the
+    pressure at which it is already slack by that much, not a jump to 0 bar).
+    Bisection on the monotone branch, vectorised over arrays.
     """
     if np.ndim(contraction) == 0 and np.ndim(force) == 0:
         return _scalar_pressure_for_static_force(m, float(contraction), float(force), max_pressure)
@@ -76,7 +82,7 @@ def pressure_for_static_force(m, contraction, force, max_pressure):
 
 
 def _scalar_pressure_for_static_force(m, x: float, force: float, max_pressure: float) -> float:
-    """Float-only twin of ``pressure_for_static_force`` (per-sample callers: ~20x faster)."""
+    """Solve as ``pressure_for_static_force`` with floats only, for per-sample callers."""
     target = force
 
     def short(pressure):
@@ -97,11 +103,13 @@ def _scalar_pressure_for_static_force(m, x: float, force: float, max_pressure: f
 
 
 def pressure_for_motion(p, x, xdot, xddot, inflating: bool | None = None, payload: float = 0.0):
-    """Muscle pressure (Pa) that makes the plant follow the contraction trajectory.
+    """
+    Compute the muscle pressure (Pa) that makes the plant follow the contraction trajectory.
 
     Parameters
     ----------
     p : RigParams
+        The rig's parameters.
     x, xdot, xddot : float or array
         Desired contraction (m), its rate (m/s) and acceleration (m/s^2).
     inflating : bool or None
@@ -116,6 +124,7 @@ def pressure_for_motion(p, x, xdot, xddot, inflating: bool | None = None, payloa
     float or numpy.ndarray
         Pressure in Pa, clipped to [0, max_pressure] (compare with the limits to
         count saturation).
+
     """
     x_arr = np.asarray(x, dtype=float)
     v = np.asarray(xdot, dtype=float)
@@ -138,7 +147,8 @@ def pressure_for_motion(p, x, xdot, xddot, inflating: bool | None = None, payloa
 
 
 def command_for_pressure_trajectory(p, t, pressure):
-    """Valve command (Pa) whose regulator output follows ``pressure`` sampled at times ``t``.
+    """
+    Valve command (Pa) whose regulator output follows ``pressure`` sampled at times ``t``.
 
     Inverts the lag, ``u = P + tau dP/dt`` (dP/dt by second-order differences),
     limits ``|u - P|`` to ``tau * slew_rate`` (beyond it the regulator is slewing
@@ -153,5 +163,6 @@ def command_for_pressure_trajectory(p, t, pressure):
     if np.any(np.diff(t) <= 0.0):
         raise ValueError("t must be strictly increasing")
     tau = p.regulator.time_constant
-    lead = np.clip(tau * np.gradient(pressure, t), -tau * p.regulator.slew_rate, tau * p.regulator.slew_rate)
+    lead = np.clip(tau * np.gradient(pressure, t), -tau * p.regulator.slew_rate,
+                   tau * p.regulator.slew_rate)
     return np.clip(pressure + lead, 0.0, p.valve.max_pressure)

@@ -1,4 +1,5 @@
-"""Biceps geometry: the cosine law that ties muscle contraction to elbow angle.
+"""
+Biceps geometry: the cosine law that ties muscle contraction to elbow angle.
 
 The muscle spans from P (on the upper arm, distance ``a`` from the elbow R) to Q
 (on the forearm, distance ``b`` from R), thesis Figure 3.9 and eqs. 3.9-3.12.
@@ -31,7 +32,8 @@ class ArmGeometry:
         return self.rest_length - self.length_for_angle(theta)
 
     def angle_for_contraction(self, contraction):
-        """Elbow angle in rad for a contraction in m (cosine law, eq. 3.9).
+        """
+        Elbow angle in rad for a contraction in m (cosine law, eq. 3.9).
 
         Raises ValueError when the P-Q distance cannot be realised by any angle.
         """
@@ -39,7 +41,8 @@ class ArmGeometry:
             length = self.rest_length - contraction
             cos_theta = (self.a ** 2 + self.b ** 2 - length ** 2) / (2.0 * self.a * self.b)
             if abs(cos_theta) > 1.0 + 1e-12:
-                raise ValueError(f"contraction {contraction} m is outside the reach of the geometry")
+                raise ValueError(
+                    f"contraction {contraction} m is outside the reach of the geometry")
             return math.acos(min(max(cos_theta, -1.0), 1.0))
         length = self.rest_length - np.asarray(contraction, dtype=float)
         cos_theta = (self.a ** 2 + self.b ** 2 - length ** 2) / (2.0 * self.a * self.b)

@@ -1,4 +1,5 @@
-"""Linearisation of the full nonlinear plant by numerical Jacobians.
+"""
+Linearisation of the full nonlinear plant by numerical Jacobians.
 
 States ``[theta, omega, pressure]`` (rad, rad/s, Pa) as in ``dynamics``; input the
 valve pressure command u (Pa); output the contraction x (m). The Jacobians are
@@ -21,19 +22,22 @@ _INPUT_STEP = 1e-1
 
 
 def jacobians(p, state, u, payload: float = 0.0):
-    """(A, B, C, D) of the plant at ``state`` and command ``u`` (numpy arrays)."""
+    """Return (A, B, C, D) of the plant at ``state`` and command ``u`` (numpy arrays)."""
     model = ArmModel(p, payload)
     state = np.asarray(state, dtype=float)
     if state.shape != (3,) or not np.all(np.isfinite(state)) or not np.isfinite(u):
-        raise ValueError(f"state must be 3 finite numbers [theta, omega, pressure] and u finite, got {state!r}, {u!r}")
+        raise ValueError("state must be 3 finite numbers [theta, omega, pressure] and u finite, "
+                         f"got {state!r}, {u!r}")
     if not 0.0 < state[0] < np.pi:
         raise ValueError(f"elbow angle {state[0]} rad is outside (0, pi)")
     A = np.empty((3, 3))
     for j, h in enumerate(_STEPS):
         step = np.zeros(3)
         step[j] = h
-        A[:, j] = (model.derivative_vector(state + step, u) - model.derivative_vector(state - step, u)) / (2 * h)
-    B = ((model.derivative_vector(state, u + _INPUT_STEP) - model.derivative_vector(state, u - _INPUT_STEP))
+        A[:, j] = (model.derivative_vector(state + step, u)
+                   - model.derivative_vector(state - step, u)) / (2 * h)
+    B = ((model.derivative_vector(state, u + _INPUT_STEP)
+          - model.derivative_vector(state, u - _INPUT_STEP))
          / (2 * _INPUT_STEP)).reshape(3, 1)
     theta = state[0]
     h = _STEPS[0]
@@ -44,9 +48,10 @@ def jacobians(p, state, u, payload: float = 0.0):
 
 
 def linearise_at(p, state, u, payload: float = 0.0) -> control.StateSpace:
-    """StateSpace of the plant linearised at any state and command (need not be an equilibrium)."""
+    """Linearise the plant at any state and command (need not be an equilibrium)."""
     A, B, C, D = jacobians(p, state, u, payload)
-    return control.ss(A, B, C, D, states=list(STATE_NAMES), inputs=["pressure_command"], outputs=["contraction"])
+    return control.ss(A, B, C, D, states=list(STATE_NAMES), inputs=["pressure_command"],
+                      outputs=["contraction"])
 
 
 def equilibrium_state(p, contraction: float, payload: float = 0.0) -> tuple[np.ndarray, float]:
@@ -57,7 +62,8 @@ def equilibrium_state(p, contraction: float, payload: float = 0.0) -> tuple[np.n
 
 
 def linearise(p, contraction: float, payload: float = 0.0) -> control.StateSpace:
-    """StateSpace of the plant at the static equilibrium for ``contraction`` (m).
+    """
+    Linearise the plant at the static equilibrium for ``contraction`` (m), as a StateSpace.
 
     States ``[theta (rad), omega (rad/s), pressure (Pa)]``, input the valve pressure
     command (Pa), output the contraction (m); all deviations from the equilibrium.

@@ -1,4 +1,5 @@
-"""The muscle's force law: fitted static map, Lilly's passive terms, soft end stops.
+"""
+The muscle's force law: fitted static map, Lilly's passive terms, soft end stops.
 
 Tension F (N, positive pulls = contracts) of the muscle at gauge pressure P (Pa),
 contraction x (m, 0 = rest length, positive = shorter) and contraction rate v (m/s):
@@ -13,9 +14,9 @@ contraction x (m, 0 = rest length, positive = shorter) and contraction rate v (m
   ``x_free(P)`` is the unloaded contraction at P (the 0 kg row) and
   ``C(P) = c_stretch + s(P)`` the muscle's compliance (m/N); below x = 0 (stretched
   beyond rest length) the stiffness becomes the braid's 1/c_stretch whatever P;
-  ``softplus`` (scale ``slack_force``) makes the muscle go slack instead of pushing. At rest the passive
-  terms are the inflation/deflation mean, so ``F = F_static``: the fit holds with
-  the passive terms present.
+  ``softplus`` (scale ``slack_force``) makes the muscle go slack instead of pushing.
+  At rest the passive terms are the inflation/deflation mean, so ``F = F_static``:
+  the fit holds with the passive terms present.
 * ``K_w, B_w`` blend Lilly's inflation (eq. 1.2) and deflation (eq. 1.3) polynomials
   with weight ``w = (1 + tanh(dP/dt / blend_pressure_rate)) / 2``: w = 1 while the
   muscle is being inflated, 0 while deflated, 1/2 at constant pressure. (Blending on
@@ -41,8 +42,10 @@ from pam_model.thesis import lilly
 
 BAR = 1.0e5
 CM = 1.0e-2
-STOP_RAMP = 1.0e-3  # m of penetration over which stop damping ramps in (keeps the force continuous)
-STRETCH_SMOOTHING = 1.0e-4  # m: width over which the stiffness turns to the braid's 1/C(0) below x = 0
+# m of penetration over which stop damping ramps in (keeps the force continuous)
+STOP_RAMP = 1.0e-3
+# m: the width over which the stiffness turns to the braid's 1/C(0) below x = 0
+STRETCH_SMOOTHING = 1.0e-4
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,11 @@ class MuscleParams:
     stroke: float = 0.05                          # m, 25 % of nominal length
     free_contraction_cm: tuple = (0.0, 0.0, 0.200503, 0.004602, -0.003337)   # x_free(P_bar), cm
     compliance_cm_per_N: tuple = (0.0, 0.0, 0.00153, -0.000216)              # s(P_bar), cm/N
-    stretch_compliance: float = 5.0e-6            # m/N, C(0): braid at rest length, nearly inextensible
+    stretch_compliance: float = 5.0e-6            # m/N, C(0): braid at rest, nearly inextensible
     slack_force: float = 0.5                      # N, softplus scale of the slack transition
     force_gain: float = 1.0                       # multiplies F_active (model-mismatch studies)
-    # Lilly's polynomials (eqs. 1.2/1.3, typed once in pam_model.thesis.lilly), read here as N/m and N s/m
+    # Lilly's polynomials (eqs. 1.2/1.3, typed once in pam_model.thesis.lilly), read here as
+    # N/m and N s/m
     stiffness_inflation: tuple = tuple(map(float, lilly.K_INFLATION.coef))   # K_i(x_cm), N/m
     stiffness_deflation: tuple = tuple(map(float, lilly.K_DEFLATION.coef))   # K_d(x_cm), N/m
     damping_inflation: tuple = tuple(map(float, lilly.B_INFLATION.coef))     # B_i(|v|_cm/s), N s/m
@@ -67,7 +71,7 @@ class MuscleParams:
     stop_damping: float = 1.0e3                   # N s/m in either end stop
 
     def validate(self, max_pressure: float = 6.0 * BAR) -> None:
-        """Raise ValueError naming the first meaningless field (C(P) checked up to max_pressure)."""
+        """Raise ValueError naming the first meaningless field (C(P) checked to max_pressure)."""
         positive = ("nominal_length", "stroke", "stretch_compliance", "slack_force", "force_gain",
                     "blend_pressure_rate", "stop_stiffness")
         for name in positive:
@@ -86,8 +90,10 @@ class MuscleParams:
             if len(coef) == 0 or not all(math.isfinite(c) for c in coef):
                 raise ValueError(f"muscle.{name} must be a non-empty list of finite coefficients")
         pressures = np.linspace(0.0, max_pressure / BAR, 121)
-        if np.any(_poly(self.compliance_cm_per_N, pressures) * CM + self.stretch_compliance <= 0.0):
-            raise ValueError(f"muscle compliance C(P) must stay > 0 for 0 <= P <= {max_pressure / BAR:g} bar")
+        if np.any(_poly(self.compliance_cm_per_N, pressures) * CM
+                  + self.stretch_compliance <= 0.0):
+            raise ValueError("muscle compliance C(P) must stay > 0 "
+                             f"for 0 <= P <= {max_pressure / BAR:g} bar")
 
 
 def _poly(coefficients, value):
@@ -131,7 +137,7 @@ ARRAY_MATH = _ArrayMath()
 
 
 def backend_for(*values):
-    """The math backend that fits the arguments (arrays -> numpy)."""
+    """Pick the math backend that fits the arguments (arrays -> numpy)."""
     return ARRAY_MATH if any(isinstance(v, np.ndarray) for v in values) else FLOAT_MATH
 
 
@@ -151,12 +157,13 @@ def softplus(z, scale, xm=FLOAT_MATH):
 
 
 def unslackened_force(m: MuscleParams, pressure, contraction, xm=None):
-    """The static map before slack smoothing, N (negative where the muscle would have to push)."""
+    """Evaluate the static map before slack smoothing, N (negative where the muscle would push)."""
     xm = xm or backend_for(pressure, contraction)
     c = compliance(m, pressure)
     raw = (free_contraction(m, pressure) - contraction) / c
     # stretched beyond rest length the braid, not the pressure, sets the stiffness
-    return raw + (1.0 / m.stretch_compliance - 1.0 / c) * softplus(-contraction, STRETCH_SMOOTHING, xm)
+    return raw + ((1.0 / m.stretch_compliance - 1.0 / c)
+                  * softplus(-contraction, STRETCH_SMOOTHING, xm))
 
 
 def static_force(m: MuscleParams, pressure, contraction, xm=None):
@@ -173,11 +180,12 @@ def stiffness_mean(m: MuscleParams, contraction):
 
 def active_force(m: MuscleParams, pressure, contraction, xm=None):
     """F_active(P, x) = F_static + K_mean(x) x, N (before the force gain)."""
-    return static_force(m, pressure, contraction, xm) + stiffness_mean(m, contraction) * contraction
+    return (static_force(m, pressure, contraction, xm)
+            + stiffness_mean(m, contraction) * contraction)
 
 
 def inflation_weight(m: MuscleParams, pressure_rate, xm=None):
-    """w in [0, 1]: 1 while inflating (dP/dt > 0), 0 while deflating, 1/2 at constant pressure."""
+    """Return the blend weight w in [0, 1]: 1 inflating (dP/dt > 0), 0 deflating, 1/2 steady."""
     xm = xm or backend_for(pressure_rate)
     return 0.5 * (1.0 + xm.tanh(pressure_rate / m.blend_pressure_rate))
 
@@ -192,7 +200,8 @@ def _weight(inflating):
 
 
 def passive_force(m: MuscleParams, contraction, contraction_rate, inflating=None, xm=None):
-    """Lilly's passive K_w(x) x + B_w(|v|) v, N (opposes contraction and motion).
+    """
+    Lilly's passive K_w(x) x + B_w(|v|) v, N (opposes contraction and motion).
 
     ``inflating``: True/False selects eq. 1.2 / 1.3, None the mean (constant
     pressure), a number or array in [0, 1] is the blend weight w.
@@ -207,7 +216,8 @@ def passive_force(m: MuscleParams, contraction, contraction_rate, inflating=None
 
 
 def stop_force(m: MuscleParams, contraction, contraction_rate, xm=None):
-    """End-stop force, N, subtracted from the tension (positive resists contraction).
+    """
+    End-stop force, N, subtracted from the tension (positive resists contraction).
 
     Beyond the stroke: spring + damping. Below 0 (stretched) the stretch spring is
     already in C(0); only the damping is added here.

@@ -1,4 +1,5 @@
-"""Fit of the muscle's static map to Tables 5.1-5.5, and its error report.
+"""
+Fit of the muscle's static map to Tables 5.1-5.5, and its error report.
 
 Each table row is a rest pose: at pressure P the muscle holds the load W = m g.
 Each load's 0-bar row is its zero reference (the load stretches the muscle by
@@ -57,7 +58,8 @@ def _coefficients(powers, values) -> tuple:
 def fit_static_map() -> StaticFit:
     """Least-squares fit of x_free(P) and s(P) to the 35 points of Tables 5.1-5.5."""
     pressure, load, contraction = table_points()
-    design = np.column_stack([pressure ** k for k in FREE_POWERS] + [-load * pressure ** k for k in COMPLIANCE_POWERS])
+    design = np.column_stack([pressure ** k for k in FREE_POWERS]
+                             + [-load * pressure ** k for k in COMPLIANCE_POWERS])
     solution = np.linalg.lstsq(design, contraction, rcond=None)[0]
     free = _coefficients(FREE_POWERS, solution[:len(FREE_POWERS)])
     comp = _coefficients(COMPLIANCE_POWERS, solution[len(FREE_POWERS):])
@@ -67,7 +69,8 @@ def fit_static_map() -> StaticFit:
 
 
 def table_contraction_error(m: muscle_law.MuscleParams) -> np.ndarray:
-    """Model minus table contraction (m) at every table point.
+    """
+    Model minus table contraction (m) at every table point.
 
     Solves the static force balance of ``muscle`` (braid stretch included) for each
     point and references each load to its own 0-bar rest pose, as the tables do.
@@ -96,7 +99,8 @@ def fit_report(m: muscle_law.MuscleParams | None = None) -> dict:
     return {"fit_rms_mm": fit.rms_error_mm, "fit_max_mm": fit.max_error_mm,
             "model_rms_mm": float(np.sqrt(np.mean(error ** 2)) * 1e3),
             "model_max_mm": float(np.max(np.abs(error)) * 1e3),
-            "free_contraction_cm": fit.free_contraction_cm, "compliance_cm_per_N": fit.compliance_cm_per_N}
+            "free_contraction_cm": fit.free_contraction_cm,
+            "compliance_cm_per_N": fit.compliance_cm_per_N}
 
 
 if __name__ == "__main__":  # python -m pam_model.muscle_fit

@@ -1,4 +1,5 @@
-"""Parameter sets of the rig model, loaded from YAML (``pam_model/params/*.yaml``).
+"""
+Parameter sets of the rig model, loaded from YAML (``pam_model/params/*.yaml``).
 
 ``load_params()`` returns the feasible default rig (``rig_default``);
 ``load_params("thesis")`` the thesis's numbers (kept for reproduction: its arm is
@@ -45,7 +46,8 @@ class RegulatorParams:
 
 @dataclass(frozen=True)
 class ArmParams:
-    """Rigid forearm about the elbow; the upper arm hangs vertically.
+    """
+    Rigid forearm about the elbow; the upper arm hangs vertically.
 
     Gravity torque ``g (m_f d_c + m_payload L) sin(theta)`` opens the elbow
     (theta = pi: forearm hanging straight down, pi/2: horizontal).
@@ -70,15 +72,17 @@ class ArmParams:
         if self.com_distance > self.forearm_length:
             raise ValueError("arm.com_distance cannot exceed arm.forearm_length")
         if self.forearm_inertia < self.forearm_mass * self.com_distance ** 2 * (1.0 - 1e-9):
-            raise ValueError("arm.forearm_inertia is below m * com_distance^2 (parallel-axis bound)")
+            raise ValueError(
+                "arm.forearm_inertia is below m * com_distance^2 (parallel-axis bound)")
 
     def inertia(self, payload: float = 0.0) -> float:
         """Moment of inertia about the elbow with a point payload (kg) at the tip, kg m^2."""
         return self.forearm_inertia + payload * self.forearm_length ** 2
 
     def gravity_moment(self, payload: float = 0.0) -> float:
-        """g * (first mass moment) so that gravity torque = gravity_moment * sin(theta), N m."""
-        return self.gravity * (self.forearm_mass * self.com_distance + payload * self.forearm_length)
+        """Return g * (first mass moment): gravity torque = gravity_moment * sin(theta), N m."""
+        return self.gravity * (self.forearm_mass * self.com_distance
+                               + payload * self.forearm_length)
 
 
 @dataclass(frozen=True)
@@ -110,7 +114,8 @@ class RigParams:
         return self
 
     def with_changes(self, **changes) -> "RigParams":
-        """A copy with fields replaced (like ``dataclasses.replace``), validated.
+        """
+        Copy with fields replaced (like ``dataclasses.replace``), validated.
 
         A section may be given as a dict of its own fields to change only those,
         e.g. ``p.with_changes(arm={"forearm_mass": 1.0})``.
@@ -185,10 +190,12 @@ def _replace_section(section, values: dict, where: str):
 def params_from_dict(data: dict, source: str = "<dict>") -> RigParams:
     """Build and validate a RigParams from the YAML layout (a dict)."""
     if not isinstance(data, dict):
-        raise ParamsError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+        raise ParamsError(
+            f"{source}: expected a mapping at the top level, got {type(data).__name__}")
     unknown = sorted(set(data) - set(_SECTIONS) - set(_SCALARS))
     if unknown:
-        raise ParamsError(f"{source}: unknown key(s) {unknown}; known: {sorted(set(_SECTIONS) | set(_SCALARS))}")
+        known = sorted(set(_SECTIONS) | set(_SCALARS))
+        raise ParamsError(f"{source}: unknown key(s) {unknown}; known: {known}")
     kwargs = {}
     for key, cls in _SECTIONS.items():
         values = data.get(key, {}) or {}
@@ -197,7 +204,8 @@ def params_from_dict(data: dict, source: str = "<dict>") -> RigParams:
         kwargs[key] = _replace_section(cls(), values, f"{source}: {key}")
     kwargs["name"] = str(data.get("name", Path(source).stem))
     kwargs["description"] = str(data.get("description", ""))
-    kwargs["sensor_noise_std"] = _coerce(data.get("sensor_noise_std", 0.0), 0.0, f"{source}: sensor_noise_std")
+    kwargs["sensor_noise_std"] = _coerce(data.get("sensor_noise_std", 0.0), 0.0,
+                                         f"{source}: sensor_noise_std")
     return RigParams(**kwargs).validate()
 
 
@@ -208,12 +216,14 @@ def available_sets() -> list[str]:
 
 
 def load_params(name_or_path: str = DEFAULT_SET) -> RigParams:
-    """Load a shipped set by name (``"rig_default"``, ``"thesis"``) or a YAML file by path.
+    """
+    Load a shipped set by name (``"rig_default"``, ``"thesis"``) or a YAML file by path.
 
     Raises
     ------
     ParamsError
         (a ValueError) when the set does not exist, does not parse or is invalid.
+
     """
     if not isinstance(name_or_path, (str, Path)) or not str(name_or_path).strip():
         raise ParamsError(f"parameter set must be a set name or a path, got {name_or_path!r}")
@@ -227,7 +237,8 @@ def load_params(name_or_path: str = DEFAULT_SET) -> RigParams:
     else:
         resource = resources.files("pam_model").joinpath("params", text_name + ".yaml")
         if not resource.is_file():
-            raise ParamsError(f"unknown parameter set {text_name!r}; shipped sets: {available_sets()}")
+            raise ParamsError(
+                f"unknown parameter set {text_name!r}; shipped sets: {available_sets()}")
         text, source = resource.read_text(), text_name
     try:
         data = yaml.safe_load(text)
@@ -237,7 +248,8 @@ def load_params(name_or_path: str = DEFAULT_SET) -> RigParams:
 
 
 def scaled(p: RigParams, factor: float) -> RigParams:
-    """The set with every *model* physical parameter scaled by ``factor``.
+    """
+    Scale every *model* physical parameter of the set by ``factor``.
 
     Scaled: muscle force gain and passive damping, forearm mass and inertia, joint
     damping, regulator time constant (for the +-20 % model-mismatch study). Not
@@ -247,8 +259,10 @@ def scaled(p: RigParams, factor: float) -> RigParams:
         raise ParamsError(f"scale factor must be a finite number > 0, got {factor!r}")
     m, a, r = p.muscle, p.arm, p.regulator
     return p.with_changes(
-        muscle=dataclasses.replace(m, force_gain=m.force_gain * factor, damping_gain=m.damping_gain * factor),
-        arm=dataclasses.replace(a, forearm_mass=a.forearm_mass * factor, forearm_inertia=a.forearm_inertia * factor,
+        muscle=dataclasses.replace(m, force_gain=m.force_gain * factor,
+                                   damping_gain=m.damping_gain * factor),
+        arm=dataclasses.replace(a, forearm_mass=a.forearm_mass * factor,
+                                forearm_inertia=a.forearm_inertia * factor,
                                 joint_damping=a.joint_damping * factor),
         regulator=dataclasses.replace(r, time_constant=r.time_constant * factor),
     )

@@ -1,4 +1,5 @@
-"""The Hall-effect contraction sensor as the PIC16F877A reads it.
+"""
+The Hall-effect contraction sensor as the PIC16F877A reads it.
 
 The firmware (thesis Appendix E) converts a 10-bit ADC reading to millivolts as
 ``ADC * 5000 >> 10`` and sends four digits, so the wire carries 0..4995 mV in
@@ -27,7 +28,8 @@ def millivolts_for_adc(adc: int) -> int:
 
 def adc_for_volts(volts: float) -> int:
     """10-bit ADC count for an input voltage (Vref = 5 V), clamped to 0..1023."""
-    count = math.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0))  # float math: per sample
+    # float math: called per sample
+    count = math.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0))
     return min(max(count, 0), (1 << ADC_BITS) - 1)
 
 
@@ -39,7 +41,8 @@ class HallCalibration:
 
     def contraction_for_volts(self, volts):
         """Contraction in m for sensor volts (scalar or array)."""
-        if isinstance(volts, (int, float)):  # per-sample path of the nodes: Horner, no numpy overhead
+        # the nodes' per-sample path: Horner, no numpy overhead
+        if isinstance(volts, (int, float)):
             result = 0.0
             for c in reversed(self.coefficients):
                 result = result * volts + c
@@ -52,12 +55,14 @@ class HallCalibration:
         return self.contraction_for_volts(np.asarray(millivolts, dtype=float) / 1000.0)
 
     def volts_for_contraction(self, contraction: float) -> float:
-        """Inverse of the calibration: the sensor voltage that reads ``contraction``.
+        """
+        Inverse of the calibration: the sensor voltage that reads ``contraction``.
 
         Solved on the monotonic branch inside 0..5 V; raises ValueError if the
         polynomial does not reach the contraction there.
         """
-        if len(self.coefficients) == 2:  # per-sample path of the sim: float math, no numpy overhead
+        # the sim's per-sample path: float math, no numpy overhead
+        if len(self.coefficients) == 2:
             offset, slope = self.coefficients
             return float((contraction - float(offset)) / float(slope))
         c = np.array(self.coefficients, dtype=float)
@@ -75,7 +80,8 @@ DEFAULT_HALL = HallCalibration()
 
 @dataclass
 class HallSensor:
-    """Sensor model: true contraction -> volts (+ optional seeded noise) -> ADC -> mV.
+    """
+    Sensor model: true contraction -> volts (+ optional seeded noise) -> ADC -> mV.
 
     ``noise_std`` is the standard deviation of the sensor voltage noise in V.
     """
@@ -88,7 +94,7 @@ class HallSensor:
         self._rng = np.random.default_rng(self.seed)
 
     def millivolts(self, contraction: float) -> int:
-        """The 4-digit millivolt value the PIC would send for a true contraction."""
+        """Return the 4-digit millivolt value the PIC would send for a true contraction."""
         volts = self.calibration.volts_for_contraction(contraction)
         if self.noise_std > 0.0:
             volts += float(self._rng.normal(0.0, self.noise_std))
@@ -105,16 +111,19 @@ class HallSensor:
         if len(coefficients) == 2:
             volts = (x - coefficients[0]) / coefficients[1]
         else:
-            volts = np.array([self.calibration.volts_for_contraction(float(v)) for v in x.ravel()]).reshape(x.shape)
+            volts = np.array([self.calibration.volts_for_contraction(float(v))
+                              for v in x.ravel()]).reshape(x.shape)
         if self.noise_std > 0.0:
             volts = volts + self._rng.normal(0.0, self.noise_std, x.shape)
-        counts = np.clip(np.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0)), 0, (1 << ADC_BITS) - 1)
+        counts = np.clip(np.floor(volts * (1 << ADC_BITS) / (ADC_FULL_SCALE_MV / 1000.0)),
+                         0, (1 << ADC_BITS) - 1)
         millivolts = (counts.astype(np.int64) * ADC_FULL_SCALE_MV) >> ADC_BITS
         return np.asarray(self.calibration.contraction_for_millivolts(millivolts), dtype=float)
 
 
 def fit_calibration(millivolts: Sequence[float], contraction_m: Sequence[float], degree: int = 1):
-    """Least-squares calibration polynomial from (mV, m) pairs.
+    """
+    Least-squares calibration polynomial from (mV, m) pairs.
 
     Returns
     -------
@@ -122,11 +131,13 @@ def fit_calibration(millivolts: Sequence[float], contraction_m: Sequence[float],
         Lowest power first, for ``HallCalibration``.
     residuals_m : numpy.ndarray
         Measured minus fitted contraction at each pair, m.
+
     """
     volts = np.asarray(millivolts, dtype=float) / 1000.0
     x = np.asarray(contraction_m, dtype=float)
     if len(volts) < degree + 1:
-        raise ValueError(f"need at least {degree + 1} (mV, mm) pairs for degree {degree}, got {len(volts)}")
+        raise ValueError(f"need at least {degree + 1} (mV, mm) pairs for degree {degree}, "
+                         f"got {len(volts)}")
     coef = np.polynomial.polynomial.polyfit(volts, x, degree)
     residuals = x - np.polynomial.polynomial.polyval(volts, coef)
     return tuple(float(c) for c in coef), residuals

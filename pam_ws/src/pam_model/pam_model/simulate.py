@@ -1,4 +1,5 @@
-"""Batch simulation of the full nonlinear model on a fixed time grid.
+"""
+Batch simulation of the full nonlinear model on a fixed time grid.
 
 ``simulate`` runs one experiment (valve command samples -> regulator -> muscle ->
 forearm -> Hall sensor) with the same equations and RK4 integrator as ``Plant``,
@@ -41,7 +42,8 @@ def _check_grid(t, command):
     if t.ndim != 1 or len(t) < 2:
         raise ValueError("t must be a 1-D time grid with at least 2 points")
     if command.shape[-1:] != t.shape:
-        raise ValueError(f"pressure_command must have one sample per time point ({len(t)}), got shape {command.shape}")
+        raise ValueError(f"pressure_command must have one sample per time point ({len(t)}), "
+                         f"got shape {command.shape}")
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0.0):
         raise ValueError("t must be finite and strictly increasing")
     if not np.all(np.isfinite(command)):
@@ -50,19 +52,27 @@ def _check_grid(t, command):
 
 
 def measure(p, contraction, noise_std: float = 0.0, seed=None) -> np.ndarray:
-    """Contractions as the rig measures them: Hall volts (+ seeded noise) -> 10-bit ADC -> mV -> m."""
+    """
+    Measure contractions as the rig does.
+
+    Hall volts (+ seeded noise) -> 10-bit ADC -> mV -> m.
+    """
     return HallSensor(p.hall, noise_std=noise_std, seed=seed).measure_many(contraction)
 
 
-def simulate(p, t, pressure_command, initial_pressure=None, payload: float = 0.0, noise_std: float = 0.0,
-             seed=None, interpolation: str = "zoh", max_substep: float = MAX_SUBSTEP) -> SimResult:
-    """Simulate the rig on the grid ``t`` under valve command samples ``pressure_command`` (Pa).
+def simulate(p, t, pressure_command, initial_pressure=None, payload: float = 0.0,
+             noise_std: float = 0.0, seed=None, interpolation: str = "zoh",
+             max_substep: float = MAX_SUBSTEP) -> SimResult:
+    """
+    Simulate the rig on the grid ``t`` under valve command samples ``pressure_command`` (Pa).
 
     Parameters
     ----------
     p : RigParams
+        The rig's parameters.
     t, pressure_command : array
-        Time grid (s, strictly increasing) and the command at each point (clamped to the valve range).
+        Time grid (s, strictly increasing) and the command at each point (clamped to
+        the valve range).
     initial_pressure : float, optional
         The arm starts at rest in equilibrium at this pressure; default the first command.
     payload : float
@@ -77,6 +87,7 @@ def simulate(p, t, pressure_command, initial_pressure=None, payload: float = 0.0
         ``Plant``. With "linear" on a uniform grid, a max_substep of several grid
         spacings takes RK4 steps across them and fills the grid by cubic Hermite
         dense output (faster; accuracy stated by ``bench/bench_sim_batch.py``).
+
     """
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
@@ -99,9 +110,10 @@ def simulate(p, t, pressure_command, initial_pressure=None, payload: float = 0.0
     if not np.all(np.isfinite(thetas)):
         raise FloatingPointError("simulation diverged; grid or max_substep too coarse?")
     contraction, moment_arm = model.kinematics(thetas, ARRAY_MATH)
-    return SimResult(t=t, contraction=contraction, contraction_rate=-moment_arm * omegas, elbow_angle=thetas,
-                     elbow_rate=omegas, pressure=pressures,
-                     measured_contraction=measure(p, contraction, noise_std, seed), command=command)
+    return SimResult(t=t, contraction=contraction, contraction_rate=-moment_arm * omegas,
+                     elbow_angle=thetas, elbow_rate=omegas, pressure=pressures,
+                     measured_contraction=measure(p, contraction, noise_std, seed),
+                     command=command)
 
 
 def _integrate_per_interval(model, t, command, linear, max_substep, thetas, omegas, pressures):
@@ -121,7 +133,8 @@ def _integrate_per_interval(model, t, command, linear, max_substep, thetas, omeg
 
 
 def _integrate_strided(model, t, command, stride, thetas, omegas, pressures):
-    """RK4 steps spanning ``stride`` grid intervals of a uniform grid, linear command.
+    """
+    RK4 steps spanning ``stride`` grid intervals of a uniform grid, linear command.
 
     The grid points inside a step come from cubic Hermite interpolation of the
     state and its derivative at both ends (dense output; the end derivative is
@@ -154,7 +167,7 @@ def _integrate_strided(model, t, command, stride, thetas, omegas, pressures):
         slopes.append(k1)
     knots, slopes = np.array(knots), np.array(slopes)           # (n_steps + 1, 3)
     index = np.arange(n)
-    step = np.minimum(index // stride, len(starts) - 1)         # which RK4 step each grid point is in
+    step = np.minimum(index // stride, len(starts) - 1)   # the RK4 step each grid point is in
     start_index = np.array(starts)[step]
     span = (np.array(ends) - np.array(starts))[step]
     q = ((index - start_index) / span)[:, None]
@@ -170,7 +183,7 @@ _VARYING_MUSCLE = ("force_gain", "damping_gain")
 
 
 class _BatchModel(ArmModel):
-    """ArmModel whose scalar parameters are arrays over a batch of sets sharing shape parameters."""
+    """ArmModel with arrays for scalar parameters, over a batch of sets sharing their shape."""
 
     def __init__(self, sets, payloads):
         first = sets[0]
@@ -178,8 +191,9 @@ class _BatchModel(ArmModel):
         reference = {f: v for f, v in _shape_fields(first).items()}
         for q in sets[1:]:
             if _shape_fields(q) != reference:
-                raise ValueError("simulate_batch: the sets may differ only in masses, inertia, damping, force gain "
-                                 "and regulator dynamics (geometry, valve, muscle map must be equal)")
+                raise ValueError("simulate_batch: the sets may differ only in masses, inertia, "
+                                 "damping, force gain and regulator dynamics (geometry, valve, "
+                                 "muscle map must be equal)")
         payloads = np.asarray(payloads, dtype=float)
         self.payload = payloads
         self.inertia = np.array([q.arm.inertia(m) for q, m in zip(sets, payloads)])
@@ -189,7 +203,8 @@ class _BatchModel(ArmModel):
         self.slew_rate = np.array([q.regulator.slew_rate for q in sets])
         self.muscle = dataclasses.replace(first.muscle, **{
             name: np.array([getattr(q.muscle, name) for q in sets]) for name in _VARYING_MUSCLE})
-        self.float_rk4_step = rk4_stepper(self.derivatives)   # the batch's equations, not the first set's
+        # the batch's equations, not the first set's
+        self.float_rk4_step = rk4_stepper(self.derivatives)
 
     def derivatives(self, theta, omega, pressure, command, xm=ARRAY_MATH):
         return self.reference_derivatives(theta, omega, pressure, command, ARRAY_MATH)
@@ -202,13 +217,15 @@ def _shape_fields(q):
     arm = dataclasses.asdict(q.arm)
     for name in ("forearm_mass", "forearm_inertia", "joint_damping"):
         arm.pop(name)
-    return {"muscle": muscle, "arm_shape": (arm["forearm_length"], arm["com_distance"], arm["gravity"]),
+    return {"muscle": muscle,
+            "arm_shape": (arm["forearm_length"], arm["com_distance"], arm["gravity"]),
             "geometry": q.geometry, "valve": q.valve}
 
 
-def simulate_batch(sets, t, pressure_command, payloads=None, initial_pressure=None, interpolation: str = "zoh",
-                   max_substep: float = MAX_SUBSTEP) -> SimResult:
-    """``simulate`` for a batch of parameter sets (e.g. ``scaled(p, f)`` for a sweep of f) at once.
+def simulate_batch(sets, t, pressure_command, payloads=None, initial_pressure=None,
+                   interpolation: str = "zoh", max_substep: float = MAX_SUBSTEP) -> SimResult:
+    """
+    Run ``simulate`` for a batch of parameter sets at once (``scaled(p, f)`` over f, say).
 
     ``pressure_command`` is (n_t,) shared or (n_sets, n_t); ``payloads`` (kg) a scalar or
     one per set. Arrays of the result are (n_sets, n_t); ``measured_contraction``
@@ -221,13 +238,15 @@ def simulate_batch(sets, t, pressure_command, payloads=None, initial_pressure=No
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     t, command = _check_grid(t, pressure_command)
     n_sets, n = len(sets), len(t)
-    payloads = np.broadcast_to(np.asarray(0.0 if payloads is None else payloads, dtype=float), (n_sets,)).copy()
+    payloads = np.broadcast_to(np.asarray(0.0 if payloads is None else payloads, dtype=float),
+                               (n_sets,)).copy()
     if np.any(~np.isfinite(payloads)) or np.any(payloads < 0.0):
         raise ValueError("payloads must be finite masses >= 0 kg")
     model = _BatchModel(sets, payloads)
     command = model.clamp_command(np.broadcast_to(command, (n_sets, n)).astype(float))
     start = command[:, 0] if initial_pressure is None else np.clip(
-        np.broadcast_to(np.asarray(initial_pressure, dtype=float), (n_sets,)), 0.0, model.max_pressure)
+        np.broadcast_to(np.asarray(initial_pressure, dtype=float), (n_sets,)), 0.0,
+        model.max_pressure)
     theta = np.array([q.geometry.angle_for_contraction(statics.equilibrium_contraction(q, s, m))
                       for q, s, m in zip(sets, start, payloads)], dtype=float)
     p = sets[0]
@@ -247,5 +266,6 @@ def simulate_batch(sets, t, pressure_command, payloads=None, initial_pressure=No
         thetas[:, k + 1], omegas[:, k + 1], pressures[:, k + 1] = theta, omega, pressure
     contraction, moment_arm = model.kinematics(thetas, ARRAY_MATH)
     measured = measure(p, contraction)
-    return SimResult(t=t, contraction=contraction, contraction_rate=-moment_arm * omegas, elbow_angle=thetas,
-                     elbow_rate=omegas, pressure=pressures, measured_contraction=measured, command=command)
+    return SimResult(t=t, contraction=contraction, contraction_rate=-moment_arm * omegas,
+                     elbow_angle=thetas, elbow_rate=omegas, pressure=pressures,
+                     measured_contraction=measured, command=command)

@@ -1,4 +1,5 @@
-"""Static equilibria of the arm and the feasibility check of a parameter set.
+"""
+Static equilibria of the arm and the feasibility check of a parameter set.
 
 At rest (omega = 0, P = command) the elbow torque balance of ``dynamics`` reads
 
@@ -78,7 +79,8 @@ def equilibrium_contraction(p, pressure: float, payload: float = 0.0) -> float:
 
 
 def equilibrium_pressure(p, contraction: float, payload: float = 0.0) -> float:
-    """Muscle pressure (Pa) that holds the arm at rest at ``contraction`` (m).
+    """
+    Muscle pressure (Pa) that holds the arm at rest at ``contraction`` (m).
 
     Raises ValueError when no pressure in 0..max_pressure does (the lowest such
     pressure is returned if several do).
@@ -87,7 +89,8 @@ def equilibrium_pressure(p, contraction: float, payload: float = 0.0) -> float:
         raise ValueError(f"contraction must be finite, got {contraction!r}")
     lo, hi = _search_interval(p)
     if not lo <= contraction <= hi:
-        raise ValueError(f"contraction {contraction} m is outside the geometry's reach {lo:.4f}..{hi:.4f} m")
+        raise ValueError(f"contraction {contraction} m is outside the geometry's reach "
+                         f"{lo:.4f}..{hi:.4f} m")
     model = ArmModel(p, payload)
     pressures = np.linspace(0.0, p.valve.max_pressure, _PRESSURE_SCAN)
     # torque < 0 means the muscle out-pulls gravity: the pose is held from that pressure up
@@ -95,23 +98,26 @@ def equilibrium_pressure(p, contraction: float, payload: float = 0.0) -> float:
     if torque[0] <= 0.0:
         if torque[0] == 0.0:
             return 0.0
-        raise ValueError(f"contraction {contraction * 100:.3f} cm is below the 0-bar rest pose of {p.name} "
-                         f"(payload {payload} kg): not reachable")
+        raise ValueError(f"contraction {contraction * 100:.3f} cm is below the 0-bar rest pose "
+                         f"of {p.name} (payload {payload} kg): not reachable")
     crossings = np.nonzero(torque <= 0.0)[0]
     if len(crossings) == 0:
         raise ValueError(f"contraction {contraction * 100:.3f} cm needs more than max_pressure "
                          f"{p.valve.max_pressure / 1e5:.2f} bar ({p.name}, payload {payload} kg)")
     i = crossings[0]
-    return float(brentq(lambda q: rest_torque(model, contraction, q), pressures[i - 1], pressures[i], xtol=1e-6))
+    return float(brentq(lambda q: rest_torque(model, contraction, q), pressures[i - 1],
+                        pressures[i], xtol=1e-6))
 
 
 def reachable_range(p, payload: float = 0.0) -> Reach:
-    """Contraction and angle range the arm can hold at rest over 0..max_pressure.
+    """
+    Contraction and angle range the arm can hold at rest over 0..max_pressure.
 
     Raises
     ------
     InfeasibleParams
         If no pressure lifts the arm at least ``MIN_USEFUL_STROKE`` off its 0-bar rest pose.
+
     """
     pressures = np.linspace(0.0, p.valve.max_pressure, _PRESSURE_SCAN)
     contractions = np.array([equilibrium_contraction(p, q, payload) for q in pressures])
@@ -120,11 +126,13 @@ def reachable_range(p, payload: float = 0.0) -> Reach:
     if x_max < max(x_min, 0.0) + MIN_USEFUL_STROKE:
         need = float(required_tension(p, max(x_min, 0.0), payload))
         from pam_model.muscle import static_force
-        have = float(static_force(p.muscle, p.valve.max_pressure, max(x_min, 0.0))) * p.muscle.force_gain
+        have = (float(static_force(p.muscle, p.valve.max_pressure, max(x_min, 0.0)))
+                * p.muscle.force_gain)
         raise InfeasibleParams(
-            f"{p.name}: the arm cannot hold any pose: at {p.valve.max_pressure / 1e5:.1f} bar it rests at "
-            f"{x_max * 100:.2f} cm contraction; holding it off its rest pose needs {need:.0f} N of muscle "
-            f"tension and the fitted muscle gives {have:.0f} N there (payload {payload} kg)")
+            f"{p.name}: the arm cannot hold any pose: at {p.valve.max_pressure / 1e5:.1f} bar "
+            f"it rests at {x_max * 100:.2f} cm contraction; holding it off its rest pose needs "
+            f"{need:.0f} N of muscle tension and the fitted muscle gives {have:.0f} N there "
+            f"(payload {payload} kg)")
     x_min = min(contractions)  # a weak muscle under load may rest below its 0-bar pose
     return Reach(contraction_min=float(x_min), contraction_max=x_max,
                  angle_min=_angle(p, x_max), angle_max=_angle(p, float(x_min)),
@@ -138,11 +146,13 @@ def feasibility_report(p, payload: float = 0.0) -> str:
         reach = reachable_range(p, payload)
     except InfeasibleParams as exc:
         return f"INFEASIBLE: {exc}"
-    lines = [f"{p.name} (payload {payload} kg): contraction {reach.contraction_min * 100:.2f}..{reach.contraction_max * 100:.2f} cm, "
-             f"elbow {np.degrees(reach.angle_min):.1f}..{np.degrees(reach.angle_max):.1f} deg over "
-             f"0..{p.valve.max_pressure / 1e5:.1f} bar"]
+    lines = [f"{p.name} (payload {payload} kg): contraction "
+             f"{reach.contraction_min * 100:.2f}..{reach.contraction_max * 100:.2f} cm, "
+             f"elbow {np.degrees(reach.angle_min):.1f}..{np.degrees(reach.angle_max):.1f} deg "
+             f"over 0..{p.valve.max_pressure / 1e5:.1f} bar"]
     for x in np.arange(0.005, reach.contraction_max, 0.005):
-        lines.append(f"  {x * 100:4.1f} cm: {equilibrium_pressure(p, float(x), payload) / 1e5:.2f} bar, "
+        pressure = equilibrium_pressure(p, float(x), payload)
+        lines.append(f"  {x * 100:4.1f} cm: {pressure / 1e5:.2f} bar, "
                      f"tension {float(required_tension(p, float(x), payload)):.1f} N")
     return "\n".join(lines)
 
@@ -152,4 +162,5 @@ if __name__ == "__main__":  # python -m pam_model.statics [SET_OR_PATH] [PAYLOAD
 
     from pam_model.params import load_params
     args = sys.argv[1:]
-    print(feasibility_report(load_params(args[0] if args else "rig_default"), float(args[1]) if len(args) > 1 else 0.0))
+    print(feasibility_report(load_params(args[0] if args else "rig_default"),
+                             float(args[1]) if len(args) > 1 else 0.0))

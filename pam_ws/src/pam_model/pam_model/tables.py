@@ -1,4 +1,5 @@
-"""The thesis's measured data (Tables 5.1-5.7), shipped as CSV with units in the headers.
+"""
+The thesis's measured data (Tables 5.1-5.7), shipped as CSV with units in the headers.
 
 One loader, ``load_table``, reads any of them; ``static_tables`` splits the
 combined Tables 5.1-5.5 by load. Values stay in the units of the thesis (bar,
@@ -33,7 +34,8 @@ def printed_columns(name: str) -> dict[str, list[str]]:
 
 def load_table(name: str) -> dict[str, np.ndarray]:
     """Columns of a shipped table by header name (e.g. ``"pressure_bar"``) as float arrays."""
-    return {key: np.array([float(v) for v in column]) for key, column in printed_columns(name).items()}
+    return {key: np.array([float(v) for v in column])
+            for key, column in printed_columns(name).items()}
 
 
 def static_tables() -> dict[float, dict[str, np.ndarray]]:

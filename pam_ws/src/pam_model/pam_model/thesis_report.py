@@ -1,4 +1,5 @@
-"""`pam thesis [--json]`: the thesis reproduction table.
+"""
+`pam thesis [--json]`: the thesis reproduction table.
 
 Prints ``quantity | thesis | computed | match`` (or one JSON object with
 ``--json``). Exit code 0 when every printed number the reproduction covers
@@ -23,15 +24,17 @@ def format_value(value) -> str:
 
 def format_table(rows: list[Row]) -> str:
     """Aligned text table with a ``|`` between columns."""
-    cells = [HEADER] + [(row.quantity, row.thesis, format_value(row.computed), row.match) for row in rows]
+    cells = [HEADER] + [(row.quantity, row.thesis, format_value(row.computed), row.match)
+                        for row in rows]
     widths = [max(len(line[i]) for line in cells) for i in range(len(HEADER))]
-    lines = [" | ".join(cell.ljust(width) for cell, width in zip(line, widths)).rstrip() for line in cells]
+    lines = [" | ".join(cell.ljust(width) for cell, width in zip(line, widths)).rstrip()
+             for line in cells]
     lines.insert(1, "-+-".join("-" * width for width in widths))
     return "\n".join(lines)
 
 
 def format_notes(rows: list[Row]) -> str:
-    """The quirks and sources behind the rows, each distinct note once with the rows it covers."""
+    """List the quirks and sources behind the rows, each note once with the rows it covers."""
     covered: dict[str, list[str]] = {}
     for row in rows:
         if row.note:
@@ -47,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pam thesis",
         description="Reproduce the thesis's printed numbers from its tables and formulas.")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object instead of the table")
     return parser
 
 
@@ -63,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\n" + ", ".join(f"{status}: {count}" for status, count in counts.items()))
     if not result.all_match:
         names = ", ".join(row.quantity for row in result.rows if row.match == MISMATCH)
-        print(f"pam thesis: {len(result.mismatches)} printed number(s) do not match: {names}", file=sys.stderr)
+        print(f"pam thesis: {len(result.mismatches)} printed number(s) do not match: {names}",
+              file=sys.stderr)
         return 1
     return 0
 

@@ -1,4 +1,5 @@
-"""The valve command chain: digipot tap <-> wiper volts <-> loop current <-> pressure.
+"""
+The valve command chain: digipot tap <-> wiper volts <-> loop current <-> pressure.
 
 Defaults are the thesis's hardware (interfaces.md, "Default conversion chain"):
 an MCP41xxx digipot (256 taps, wiper 0..5 V), the V-to-I circuit of section 2.4
@@ -64,7 +65,8 @@ class ValveChain:
         return _max_tap(self)
 
     def tap_for_pressure(self, pressure: float) -> int:
-        """Nearest tap to a pressure setpoint, clamped to [0, max_tap()].
+        """
+        Nearest tap to a pressure setpoint, clamped to [0, max_tap()].
 
         Raises ValueError for NaN or infinite input: a setpoint that is not a
         number must be rejected by the caller, never silently mapped to a tap.

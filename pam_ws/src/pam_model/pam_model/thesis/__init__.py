@@ -1,4 +1,5 @@
-"""Literal reproduction of the thesis's formulas and numbers (sections 1.6, 3.2-3.3, 5.1, App. F).
+"""
+Literal reproduction of the thesis's formulas and numbers (sections 1.6, 3.2-3.3, 5.1, App. F).
 
 Modules: ``lilly`` (eqs. 1.2/1.3 K and B), ``trend_lines`` (Figs 5.1-5.10),
 ``muscle`` (section 3.3.1), ``arm`` (section 3.3.2), ``ibc`` (Appendix F: pole

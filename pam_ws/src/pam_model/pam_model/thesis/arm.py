@@ -1,4 +1,5 @@
-"""Section 3.3.2: the biceps arm model and its linearisation, literally.
+"""
+Section 3.3.2: the biceps arm model and its linearisation, literally.
 
 State X = [X1, X2, X3] = [contraction x (m), elbow angle theta (rad), theta rate
 (rad/s)], input P (bar). The thesis's state equations (its sign: the muscle
@@ -59,17 +60,21 @@ class ThesisArm:
         return self.mass * self.L ** 2 / 2.0
 
     def consistent_units(self) -> "ThesisArm":
-        """The same point with xdot = 2.29 cm/s converted to m/s."""
+        """Return the same point with xdot = 2.29 cm/s converted to m/s."""
         return replace(self, contraction_rate=self.contraction_rate * CM)
 
     def angle_rate(self) -> float:
-        """X3 from eq. 3.12, ``l xdot / (ab sin theta)``, rad/s (58.13 as the thesis computes it)."""
+        """
+        Compute X3 from eq. 3.12, ``l xdot / (ab sin theta)``, rad/s.
+
+        58.13 as the thesis computes it.
+        """
         return self.l * self.contraction_rate / (self.a * self.b * np.sin(self.theta))
 
 
 def arm_state_derivative(state, pressure_bar: float, arm: ThesisArm = ThesisArm(),
                          force_law: Polynomial = FORCE_LAW_PRINTED) -> np.ndarray:
-    """The thesis's nonlinear state equations of section 3.3.2 (its signs and units)."""
+    """Evaluate the thesis's nonlinear state equations of section 3.3.2 (its signs and units)."""
     x1, x2, x3 = (float(v) for v in state)
     ab = arm.a * arm.b
     return np.array([
@@ -88,8 +93,10 @@ class ArmLinearisation:
     operating_state: np.ndarray
 
 
-def arm_linear(arm: ThesisArm = ThesisArm(), force_law: Polynomial = FORCE_LAW_PRINTED) -> ArmLinearisation:
-    """Jacobian of ``arm_state_derivative`` at the operating point, entry by entry.
+def arm_linear(arm: ThesisArm = ThesisArm(),
+               force_law: Polynomial = FORCE_LAW_PRINTED) -> ArmLinearisation:
+    """
+    Jacobian of ``arm_state_derivative`` at the operating point, entry by entry.
 
     Returns
     -------
@@ -97,6 +104,7 @@ def arm_linear(arm: ThesisArm = ThesisArm(), force_law: Polynomial = FORCE_LAW_P
         A = [[0, a12, a13], [0, 0, 1], [a31, a32, 0]], B = [0, 0, b31]; for the
         thesis's values A = [[0, 0.4038, 0.039], [0, 0, 1], [0.706, 5.72, 0]],
         B = [0, 0, 0.34].
+
     """
     ab = arm.a * arm.b
     x1, x2, x3 = arm.contraction, arm.theta, arm.angle_rate()
@@ -106,7 +114,8 @@ def arm_linear(arm: ThesisArm = ThesisArm(), force_law: Polynomial = FORCE_LAW_P
     a12 = ab * x3 * np.cos(x2) / arm.l                      # printed with X2 in place of X3
     a13 = ab * np.sin(x2) / arm.l
     a31 = ab * force * np.sin(x2) / (lever ** 2 * arm.inertia)
-    a32 = (arm.mass * arm.gravity * arm.L * np.cos(x2)      # printed with /I on the second term only
+    # printed with /I on the second term only
+    a32 = (arm.mass * arm.gravity * arm.L * np.cos(x2)
            + ab * force * np.cos(x2) / lever) / arm.inertia
     b31 = ab * force_slope * np.sin(x2) / (lever * arm.inertia)
     A = np.array([[0.0, a12, a13], [0.0, 0.0, 1.0], [a31, a32, 0.0]])
@@ -119,7 +128,8 @@ def a12_as_printed(arm: ThesisArm = ThesisArm()) -> float:
     return arm.a * arm.b * arm.theta * np.cos(arm.theta) / arm.l
 
 
-def a32_as_printed(arm: ThesisArm = ThesisArm(), force_law: Polynomial = FORCE_LAW_PRINTED) -> float:
+def a32_as_printed(arm: ThesisArm = ThesisArm(),
+                   force_law: Polynomial = FORCE_LAW_PRINTED) -> float:
     """``MgL cos X2 + ab F cos X2 / ((l - X1) 0.9)`` exactly as typeset."""
     return (arm.mass * arm.gravity * arm.L * np.cos(arm.theta)
             + arm.a * arm.b * force_law(arm.pressure_bar) * np.cos(arm.theta)
@@ -141,14 +151,17 @@ def as_printed(value: float, decimals: int, truncate: bool = False) -> float:
     return round(float(value), int(decimals))
 
 
-def appendix_f_matrices(linearisation: ArmLinearisation | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A and B as Appendix F's MATLAB scripts type them: our entries rounded as printed.
+def appendix_f_matrices(
+        linearisation: ArmLinearisation | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return A and B as Appendix F's MATLAB scripts type them: our entries rounded as printed.
 
     The pole-placement gain and closed loop of the thesis follow from these
     rounded values (K to 7 significant figures depends on the rounding).
     """
     linearisation = arm_linear() if linearisation is None else linearisation
-    A = np.array([[as_printed(linearisation.A[i, j], PRINTED_DECIMALS_A[i, j], (i, j) in TRUNCATED_ENTRIES_A)
+    A = np.array([[as_printed(linearisation.A[i, j], PRINTED_DECIMALS_A[i, j],
+                              (i, j) in TRUNCATED_ENTRIES_A)
                    for j in range(3)] for i in range(3)])
     B = np.array([as_printed(v, d) for v, d in zip(linearisation.B, PRINTED_DECIMALS_B)])
     return A, B.reshape(3, 1)

@@ -1,4 +1,5 @@
-"""Appendix F: pole placement, the closed loop and harmonic inverse-based control.
+"""
+Appendix F: pole placement, the closed loop and harmonic inverse-based control.
 
 Transcribed from the MATLAB scripts of Appendix F:
 
@@ -72,7 +73,8 @@ def closed_loop_ss(A=None, B=None, poles=POLES) -> control.StateSpace:
 
 
 def closed_loop_tf(A=None, B=None, poles=POLES) -> control.TransferFunction:
-    """G = ss2tf(A - B K, B, C, 0) with the round-off numerator term stripped.
+    """
+    G = ss2tf(A - B K, B, C, 0) with the round-off numerator term stripped.
 
     With the defaults (Appendix F's arm model) num = [0.01326, 0.137292],
     den = [1, 205, 11001, 50005].
@@ -85,15 +87,18 @@ INITIAL_STATE = (0.01, 1.4, 0.0)   # x0 of the scripts' free response
 
 
 def initial_condition_response(A=None, B=None, poles=POLES, initial_state=INITIAL_STATE):
-    """The scripts' first ``lsim(A-B*K, B, C, 0, u=0, t=0:0.01:10, x0)``: the free closed loop.
+    """
+    Run the scripts' first ``lsim(A-B*K, B, C, 0, u=0, t=0:0.01:10, x0)``: the free closed loop.
 
     Returns
     -------
     control.TimeResponseData
         ``.time`` and ``.outputs`` (contraction, m, in the linear model).
+
     """
     t = np.linspace(0.0, 10.0, 1001)    # t = 0:0.01:10
-    return control.initial_response(closed_loop_ss(A, B, poles), t, np.asarray(initial_state, float))
+    return control.initial_response(closed_loop_ss(A, B, poles), t,
+                                    np.asarray(initial_state, float))
 
 
 @lru_cache(maxsize=1)
@@ -119,12 +124,15 @@ class Harmonics:
 
     def evaluate(self, t) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        return sum((a * np.cos(w * t + p) for a, w, p in zip(self.amplitudes, self.frequencies, self.phases)),
+        return sum((a * np.cos(w * t + p)
+                    for a, w, p in zip(self.amplitudes, self.frequencies, self.phases)),
                    np.zeros_like(t))
 
 
-def harmonic_inverse(G: control.TransferFunction, amplitudes, frequencies, t, phases=None) -> np.ndarray:
-    """Inverse input of Appendix F, harmonic by harmonic.
+def harmonic_inverse(G: control.TransferFunction, amplitudes, frequencies, t,
+                     phases=None) -> np.ndarray:
+    """
+    Compute the inverse input of Appendix F, harmonic by harmonic.
 
     Parameters
     ----------
@@ -142,19 +150,23 @@ def harmonic_inverse(G: control.TransferFunction, amplitudes, frequencies, t, ph
     numpy.ndarray
         ``sum a_n |Ginv(j w_n)| cos(w_n t + phase_n + angle Ginv(j w_n))``, in the
         units of G's input.
+
     """
     amplitudes = np.asarray(amplitudes, dtype=float).ravel()
     frequencies = np.asarray(frequencies, dtype=float).ravel()
-    phases = np.zeros_like(amplitudes) if phases is None else np.asarray(phases, dtype=float).ravel()
+    phases = (np.zeros_like(amplitudes) if phases is None
+              else np.asarray(phases, dtype=float).ravel())
     if not (amplitudes.shape == frequencies.shape == phases.shape):
         raise ValueError("amplitudes, frequencies and phases must have the same length")
-    if not (np.all(np.isfinite(amplitudes)) and np.all(np.isfinite(frequencies)) and np.all(np.isfinite(phases))):
+    if not (np.all(np.isfinite(amplitudes)) and np.all(np.isfinite(frequencies))
+            and np.all(np.isfinite(phases))):
         raise ValueError("harmonics must be finite")
     response = frequency_response(G, frequencies)
     if np.any(response == 0.0):
         raise ValueError("G has a zero at one of the frequencies: it cannot be inverted there")
     inverse = 1.0 / response
-    return Harmonics(amplitudes * np.abs(inverse), frequencies, phases + np.angle(inverse)).evaluate(t)
+    return Harmonics(amplitudes * np.abs(inverse), frequencies,
+                     phases + np.angle(inverse)).evaluate(t)
 
 
 def appendix_f_time(period: float) -> np.ndarray:
@@ -166,11 +178,13 @@ def appendix_f_time(period: float) -> np.ndarray:
 
 def appendix_f_reference(waveform: str, period: float, literal: bool = True,
                          height: float = HEIGHT) -> Harmonics:
-    """The desired output's harmonics of an Appendix F script.
+    """
+    Return the desired output's harmonics of an Appendix F script.
 
     Parameters
     ----------
     waveform : {"triangle", "sinusoidal"}
+        The script's reference shape.
     period : float
         T, s (the thesis runs 0.1 and 1).
     literal : bool
@@ -179,6 +193,7 @@ def appendix_f_reference(waveform: str, period: float, literal: bool = True,
         real sine ``h/2 + (h/2) sin(2 pi t / T)``.
     height : float
         h, m.
+
     """
     if waveform not in WAVEFORMS:
         raise ValueError(f"waveform must be one of {WAVEFORMS}, got {waveform!r}")
@@ -236,7 +251,7 @@ class TrackingRun:
 
     @property
     def last_period_max_error(self) -> float:
-        """Largest |error| over the last period (the start-up transient of lsim from rest excluded)."""
+        """Largest |error| over the last period (without lsim's start-up transient from rest)."""
         return float(np.max(np.abs(self.error[self.t >= self.t[-1] - self.period])))
 
     @property
@@ -246,7 +261,8 @@ class TrackingRun:
     def summary(self) -> dict:
         return {
             "waveform": self.waveform, "period_s": self.period, "literal": self.literal,
-            "desired_min_m": float(np.min(self.desired)), "desired_max_m": float(np.max(self.desired)),
+            "desired_min_m": float(np.min(self.desired)),
+            "desired_max_m": float(np.max(self.desired)),
             "desired_mean_m": self.desired_mean,
             "peak_inverse_input": self.peak_inverse_input,
             "max_error_m": self.max_error, "rms_error_m": self.rms_error,
@@ -261,6 +277,8 @@ def tracking_run(waveform: str, period: float, literal: bool = True,
     reference = appendix_f_reference(waveform, period, literal)
     t = appendix_f_time(period)
     desired = reference.evaluate(t)
-    inverse_input = harmonic_inverse(G, reference.amplitudes, reference.frequencies, t, reference.phases)
-    achieved = np.asarray(control.forced_response(G, t, inverse_input).outputs, dtype=float).ravel()
+    inverse_input = harmonic_inverse(G, reference.amplitudes, reference.frequencies, t,
+                                     reference.phases)
+    achieved = np.asarray(control.forced_response(G, t, inverse_input).outputs,
+                          dtype=float).ravel()
     return TrackingRun(waveform, float(period), literal, t, desired, inverse_input, achieved)

@@ -1,4 +1,5 @@
-"""Spring and damping coefficients of the muscle, thesis eqs. 1.2 and 1.3 (after Lilly [13]).
+"""
+Spring and damping coefficients of the muscle, thesis eqs. 1.2 and 1.3 (after Lilly [13]).
 
 The thesis writes them in centimetres: contraction ``x`` in cm, its rate in cm/s,
 ``K`` in N/cm and ``B`` in N s/cm, so ``K(x) * x`` and ``B(xdot) * xdot`` are
@@ -30,12 +31,12 @@ def K_deflation(x_cm):
 
 
 def B_inflation(xdot_cm_per_s):
-    """Damping coefficient while inflating, N s/cm, at contraction rate ``xdot_cm_per_s`` (eq. 1.2)."""
+    """Damping coefficient while inflating, N s/cm, at ``xdot_cm_per_s`` cm/s (eq. 1.2)."""
     return B_INFLATION(xdot_cm_per_s)
 
 
 def B_deflation(xdot_cm_per_s):
-    """Damping coefficient while deflating, N s/cm, at contraction rate ``xdot_cm_per_s`` (eq. 1.3)."""
+    """Damping coefficient while deflating, N s/cm, at ``xdot_cm_per_s`` cm/s (eq. 1.3)."""
     return B_DEFLATION(xdot_cm_per_s)
 
 

@@ -1,4 +1,5 @@
-"""Section 3.3.1: the lifting-muscle model and its linearisation, literally.
+"""
+Section 3.3.1: the lifting-muscle model and its linearisation, literally.
 
 Units are the thesis's: contraction x in cm, its rate in cm/s, pressure P in bar,
 force in N, mass in kg. The model is eq. 1.1 with the inflation coefficients of
@@ -39,7 +40,8 @@ FORCE_LAW_PRINTED = Polynomial([0.0, -0.837, 1.651, 0.151])
 
 def force_law_from_area_fits(area_vs_pressure, area_vs_contraction,
                              length_cm: float = MUSCLE_LENGTH_CM) -> Polynomial:
-    """The force law the derivation of section 3.3.1 actually gives.
+    """
+    Derive the force law as section 3.3.1's derivation actually gives it.
 
     ``F = [P * A(P) - P * L * dA/dx] * 10`` with ``A(P)`` and ``A(x)`` the 5 kg trend
     lines (eq. 3.8, highest power first) and, as the thesis does, ``dA/dx`` taken
@@ -49,11 +51,13 @@ def force_law_from_area_fits(area_vs_pressure, area_vs_contraction,
     -------
     numpy.polynomial.Polynomial
         F in N as a polynomial in P (bar).
+
     """
     area_of_pressure = Polynomial(np.asarray(area_vs_pressure, dtype=float)[::-1])
     slope_at_rest = float(np.asarray(area_vs_contraction, dtype=float)[1])
     pressure = Polynomial([0.0, 1.0])
-    return (pressure * area_of_pressure - pressure * length_cm * slope_at_rest) * NEWTON_PER_BAR_CM2
+    return ((pressure * area_of_pressure - pressure * length_cm * slope_at_rest)
+            * NEWTON_PER_BAR_CM2)
 
 
 @dataclass(frozen=True)
@@ -65,12 +69,13 @@ class AccelerationModel:
     damping_term: Polynomial    # B_i(xdot) xdot / M
 
     def acceleration(self, x_cm, xdot_cm_per_s, pressure_bar):
-        return self.pressure_term(pressure_bar) - self.spring_term(x_cm) - self.damping_term(xdot_cm_per_s)
+        return (self.pressure_term(pressure_bar) - self.spring_term(x_cm)
+                - self.damping_term(xdot_cm_per_s))
 
 
 def acceleration_model(force_law: Polynomial = FORCE_LAW_PRINTED,
                        mass_kg: float = MASS_KG) -> AccelerationModel:
-    """The thesis's xddot polynomial: eq. 1.1 divided by M, inflation coefficients."""
+    """Build the thesis's xddot polynomial: eq. 1.1 divided by M, inflation coefficients."""
     if not mass_kg > 0.0:
         raise ValueError(f"mass must be positive, got {mass_kg}")
     return AccelerationModel(
@@ -96,7 +101,8 @@ def muscle_linear(x_cm: float = OPERATING_CONTRACTION_CM,
                   xdot_cm_per_s: float = OPERATING_RATE_CM_PER_S,
                   pressure_bar: float = OPERATING_PRESSURE_BAR,
                   model: AccelerationModel | None = None) -> MuscleLinearisation:
-    """Linearise the muscle model at an operating point (section 3.3.1).
+    """
+    Linearise the muscle model at an operating point (section 3.3.1).
 
     Returns
     -------
@@ -104,6 +110,7 @@ def muscle_linear(x_cm: float = OPERATING_CONTRACTION_CM,
         ``A = [[0, 1], [a21(x), a22(xdot)]]``, ``B = [0, b21(P)]`` and the
         derivative polynomials; at the thesis's point A = [[0, 1], [-10.74, -3.84]],
         B = [0, 1.52].
+
     """
     model = acceleration_model() if model is None else model
     a21 = -model.spring_term.deriv()

@@ -1,4 +1,5 @@
-"""Printed precision: does a computed number round to what the thesis printed?
+"""
+Printed precision: whether a computed number rounds to what the thesis printed.
 
 A printed number carries its own precision: ``0.4038`` means "some value within
 half a unit of the fourth decimal", ``11000`` (no decimal point) means two
@@ -18,7 +19,8 @@ _FLOAT_SLACK = 1e-14
 
 
 def last_place(printed: str) -> float:
-    """Unit in the last significant place of a printed number.
+    """
+    Return the unit in the last significant place of a printed number.
 
     Parameters
     ----------
@@ -36,6 +38,7 @@ def last_place(printed: str) -> float:
     ------
     ValueError
         If ``printed`` is not a number.
+
     """
     text = printed.strip().lower()
     float(text)  # raises ValueError with the offending text
@@ -53,7 +56,8 @@ def last_place(printed: str) -> float:
 
 
 def matches_printed(printed: str, computed: float, extra_tolerance: float = 0.0) -> bool:
-    """True when ``computed`` rounds to ``printed`` at the printed precision.
+    """
+    Tell whether ``computed`` rounds to ``printed`` at the printed precision.
 
     Parameters
     ----------
@@ -64,6 +68,7 @@ def matches_printed(printed: str, computed: float, extra_tolerance: float = 0.0)
     extra_tolerance : float, optional
         Added to the half-unit bound, for values computed from other rounded
         printed numbers (see ``propagated_tolerance``).
+
     """
     if not math.isfinite(computed):
         return False
@@ -73,7 +78,8 @@ def matches_printed(printed: str, computed: float, extra_tolerance: float = 0.0)
 
 
 def matches_truncated(printed: str, computed: float) -> bool:
-    """True when cutting ``computed`` after the printed last place gives ``printed``.
+    """
+    Tell whether cutting ``computed`` after the printed last place gives ``printed``.
 
     For numbers the thesis truncated instead of rounding (its a31 = 0.706 for
     0.70652): ``|printed| <= |computed| < |printed| + unit``, same sign.
@@ -90,7 +96,8 @@ def matches_truncated(printed: str, computed: float) -> bool:
 
 def propagated_tolerance(function: Callable[..., float], inputs: Sequence[float],
                          half_units: Sequence[float]) -> float:
-    """First-order bound on how much rounding of the inputs moves ``function``.
+    """
+    First-order bound on how much rounding of the inputs moves ``function``.
 
     Parameters
     ----------
@@ -105,6 +112,7 @@ def propagated_tolerance(function: Callable[..., float], inputs: Sequence[float]
     -------
     float
         ``sum |df/dx_i| * half_units[i]`` with central differences.
+
     """
     inputs = np.asarray(inputs, dtype=float)
     total = 0.0

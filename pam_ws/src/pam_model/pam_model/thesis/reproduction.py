@@ -1,4 +1,5 @@
-"""The thesis reproduction as rows: quantity | thesis | computed | match.
+"""
+The thesis reproduction as rows: quantity | thesis | computed | match.
 
 Everything in the "computed" column is computed here from the tables and the
 literal formulas. The thesis's printed values appear only in ``PRINTED`` below,
@@ -75,26 +76,28 @@ class Row:
 
 def compared(quantity: str, printed: str, computed: float, source: str, note: str = "",
              truncated: bool = False) -> Row:
-    """A counted row; ``truncated`` for a number the thesis cut rather than rounded."""
+    """Make a counted row; ``truncated`` for a number the thesis cut rather than rounded."""
     check = matches_truncated if truncated else matches_printed
     status = MATCH if check(printed, float(computed)) else MISMATCH
     return Row(quantity, printed, float(computed), status, source, note)
 
 
 def documented(quantity: str, printed: str, computed: float, source: str, note: str) -> Row:
-    """A printed number known not to follow; ``yes`` if it happens to."""
+    """Make the row of a printed number known not to follow; ``yes`` if it happens to."""
     status = MATCH if matches_printed(printed, float(computed)) else DOCUMENTED
     return Row(quantity, printed, float(computed), status, source, note)
 
 
-def not_printed(quantity: str, computed, source: str, note: str = "", thesis: str = "not printed") -> Row:
+def not_printed(quantity: str, computed, source: str, note: str = "",
+                thesis: str = "not printed") -> Row:
     value = float(computed) if isinstance(computed, (int, float, np.floating)) else computed
     return Row(quantity, thesis, value, NOT_PRINTED, source, note)
 
 
 def _polynomial_rows(name: str, printed, computed, variable: str, source: str) -> list[Row]:
     powers = range(len(printed), 0, -1)
-    return [compared(f"{name}: {variable}^{p} coeff" if p > 1 else f"{name}: {variable} coeff", text, value, source)
+    return [compared(f"{name}: {variable}^{p} coeff" if p > 1 else f"{name}: {variable} coeff",
+                     text, value, source)
             for p, text, value in zip(powers, printed, computed)]
 
 
@@ -106,12 +109,14 @@ def trend_line_rows(fits) -> list[Row]:
             coefficients = getattr(fit, which)
             printed = PRINTED["trend"].get((load, which))
             for power, value in zip((2, 1, 0), coefficients):
-                quantity = f"Fig {figure} {load:g} kg {which.replace('_', ' ')}: {variable}^{power} coeff"
+                quantity = (f"Fig {figure} {load:g} kg {which.replace('_', ' ')}: "
+                            f"{variable}^{power} coeff")
                 if printed:
                     source = f"{printed[0]} (Table 5.{_table_of(load)})"
                     rows.append(compared(quantity, printed[1][2 - power], value, source))
                 else:
-                    rows.append(not_printed(quantity, value, f"Table 5.{_table_of(load)}, polyfit deg 2"))
+                    rows.append(not_printed(quantity, value,
+                                            f"Table 5.{_table_of(load)}, polyfit deg 2"))
     return rows
 
 
@@ -129,7 +134,8 @@ def muscle_rows(fits) -> list[Row]:
                  "[P A(P) - P 20 dA/dx] * 10 on the 5 kg fits"),
         compared("F from eq. 3.8: P^2 coeff", PRINTED["force_law"][1], d[1], "sec 3.3.1"),
         documented("F from eq. 3.8: P coeff", PRINTED["force_law"][2], d[2], "sec 3.3.1",
-                   "the derivation gives -75.3P; the printed -0.837P is used as the thesis's input"),
+                   "the derivation gives -75.3P; "
+                   "the printed -0.837P is used as the thesis's input"),
     ]
     lin = muscle.muscle_linear()
     model = lin.model
@@ -138,23 +144,27 @@ def muscle_rows(fits) -> list[Row]:
                                       ("xddot_damping", model.damping_term, "xdot")):
         rows += _polynomial_rows(f"xddot {key.split('_')[1]} term", PRINTED[key],
                                  highest_first(polynomial, 3)[:3], variable, "sec 3.3.1")
-    for key, polynomial, variable in (("a21", lin.a21, "X1"), ("a22", lin.a22, "X2"), ("b21", lin.b21, "P")):
+    for key, polynomial, variable in (("a21", lin.a21, "X1"), ("a22", lin.a22, "X2"),
+                                      ("b21", lin.b21, "P")):
         coefficients = highest_first(polynomial, 2)
-        rows += [compared(f"{key}: {variable}^{p} coeff" if p else f"{key}: constant", text, value, "sec 3.3.1",
-                          "d xddot / d state, numpy.polynomial.deriv")
+        rows += [compared(f"{key}: {variable}^{p} coeff" if p else f"{key}: constant", text,
+                          value, "sec 3.3.1", "d xddot / d state, numpy.polynomial.deriv")
                  for p, text, value in zip((2, 1, 0), PRINTED[key], coefficients)]
     rows += _matrix_rows("muscle A", PRINTED["muscle_A"], lin.A, "sec 3.3.1")
-    rows += _matrix_rows("muscle B", (PRINTED["muscle_B"],), lin.B.reshape(1, -1), "sec 3.3.1", vector=True)
+    rows += _matrix_rows("muscle B", (PRINTED["muscle_B"],), lin.B.reshape(1, -1), "sec 3.3.1",
+                         vector=True)
     return rows
 
 
-def _matrix_rows(name, printed, computed, source, vector=False, notes=None, truncated=()) -> list[Row]:
+def _matrix_rows(name, printed, computed, source, vector=False, notes=None,
+                 truncated=()) -> list[Row]:
     rows = []
     for i, printed_row in enumerate(printed):
         for j, text in enumerate(printed_row):
             label = f"{name}[{j + 1}]" if vector else f"{name}[{i + 1},{j + 1}]"
             note = (notes or {}).get(label, "")
-            rows.append(compared(label, text, computed[i][j], source, note, truncated=(i, j) in truncated))
+            rows.append(compared(label, text, computed[i][j], source, note,
+                                 truncated=(i, j) in truncated))
     return rows
 
 
@@ -168,23 +178,27 @@ def arm_rows() -> list[Row]:
     }
     rows = [
         compared("I = M L^2 / 2 (kg m^2)", PRINTED["inertia"], arm.inertia, "sec 3.3.2"),
-        compared("X3 = l xdot / (ab sin theta) (rad/s)", PRINTED["angle_rate"], lin.angle_rate, "eq. 3.12",
-                 "xdot = 2.29 (cm/s) used with lengths in m"),
+        compared("X3 = l xdot / (ab sin theta) (rad/s)", PRINTED["angle_rate"], lin.angle_rate,
+                 "eq. 3.12", "xdot = 2.29 (cm/s) used with lengths in m"),
     ]
     rows += _matrix_rows("arm A", PRINTED["arm_A"], lin.A, "sec 3.3.2", notes=notes,
                          truncated=arm_model.TRUNCATED_ENTRIES_A)
-    rows += _matrix_rows("arm B", (PRINTED["arm_B"],), lin.B.reshape(1, -1), "sec 3.3.2", vector=True)
+    rows += _matrix_rows("arm B", (PRINTED["arm_B"],), lin.B.reshape(1, -1), "sec 3.3.2",
+                         vector=True)
     consistent = arm_model.arm_linear(arm.consistent_units())
     rows += [
         not_printed("X3 in consistent units (rad/s)", consistent.angle_rate, "eq. 3.12",
                     "xdot = 0.0229 m/s"),
         not_printed("arm A[1,2] in consistent units", consistent.A[0, 1], "sec 3.3.2"),
         documented("arm A[1,2] as typeset (ab X2 cos X2 / l)", PRINTED["arm_A"][0][1],
-                   arm_model.a12_as_printed(arm), "sec 3.3.2", "the printed formula has X2 where X3 is meant"),
+                   arm_model.a12_as_printed(arm), "sec 3.3.2",
+                   "the printed formula has X2 where X3 is meant"),
         documented("arm A[3,2] as typeset (/0.9 on 2nd term only)", PRINTED["arm_A"][2][1],
-                   arm_model.a32_as_printed(arm), "sec 3.3.2", "the printed formula misplaces 1/I"),
+                   arm_model.a32_as_printed(arm), "sec 3.3.2",
+                   "the printed formula misplaces 1/I"),
         documented("arm A[3,1] rounded (not truncated)", PRINTED["arm_A"][2][0],
-                   round(float(lin.A[2, 0]), 3), "sec 3.3.2", "0.70652 rounds to 0.707; the thesis cut it"),
+                   round(float(lin.A[2, 0]), 3), "sec 3.3.2",
+                   "0.70652 rounds to 0.707; the thesis cut it"),
         documented("arm A[3,2] with g = 9.81", PRINTED["arm_A"][2][1],
                    arm_model.arm_linear(arm_model.ThesisArm(gravity=9.81)).A[2, 1], "sec 3.3.2",
                    "5.727 prints as 5.73: the thesis used g = 9.8"),
@@ -196,18 +210,22 @@ def control_rows() -> list[Row]:
     gain = ibc.place_gain()
     G = ibc.thesis_closed_loop()
     num, den = _tf_coefficients(G)
-    rows = [compared(f"place gain K[{i + 1}]", text, value, "App. F (model-notes)", "poles -100±1j, -5")
+    rows = [compared(f"place gain K[{i + 1}]", text, value, "App. F (model-notes)",
+                     "poles -100±1j, -5")
             for i, (text, value) in enumerate(zip(PRINTED["place_gain"], gain))]
-    rows += [compared(f"closed loop num: s^{len(num) - 1 - i}", text, value, "App. F (model-notes)")
+    rows += [compared(f"closed loop num: s^{len(num) - 1 - i}", text, value,
+                      "App. F (model-notes)")
              for i, (text, value) in enumerate(zip(PRINTED["closed_loop_num"], num))]
-    rows += [compared(f"closed loop den: s^{len(den) - 1 - i}", text, value, "App. F (model-notes)",
+    rows += [compared(f"closed loop den: s^{len(den) - 1 - i}", text, value,
+                      "App. F (model-notes)",
                       f"printed to ±{0.5 * last_place(text):g}" if last_place(text) > 1 else "")
              for i, (text, value) in enumerate(zip(PRINTED["closed_loop_den"], den))]
     raw = _raw_numerator()
     rows.append(not_printed("closed loop num s^2 (round-off, stripped)", raw[0], "ss2tf",
                             f"|c| < {ibc.ROUND_OFF_TOLERANCE:g} x max|num|: C B = 0 exactly"))
     unrounded = arm_model.arm_linear()
-    rows.append(not_printed("place gain K[1] on unrounded arm A", ibc.place_gain(unrounded.A, unrounded.B)[0],
+    rows.append(not_printed("place gain K[1] on unrounded arm A",
+                            ibc.place_gain(unrounded.A, unrounded.B)[0],
                             "App. F", "App. F types A rounded as printed; K depends on it"))
     return rows
 
@@ -230,10 +248,12 @@ def table_rows() -> list[Row]:
         thesis = f"{len(check.printed)} values"
         status = MATCH if check.all_follow else DOCUMENTED
         note = "pi = 3.14" if "3.14" in check.formula else ""
-        rows.append(Row(quantity, thesis, summary_table.describe(check), status, f"Table {check.table}", note))
+        rows.append(Row(quantity, thesis, summary_table.describe(check), status,
+                        f"Table {check.table}", note))
     force = muscle.FORCE_LAW_PRINTED(2.0)
-    rows.append(documented("F(2 bar), section 3.3.1 law, vs Table 5.7 force", PRINTED["table_5_7_force_2bar"],
-                           force, "Table 5.7", "6 N from the law vs 36 N in the table"))
+    rows.append(documented("F(2 bar), section 3.3.1 law, vs Table 5.7 force",
+                           PRINTED["table_5_7_force_2bar"], force, "Table 5.7",
+                           "6 N from the law vs 36 N in the table"))
     return rows
 
 
@@ -245,20 +265,23 @@ def tracking_runs() -> list[ibc.TrackingRun]:
 def tracking_rows(runs) -> list[Row]:
     rows = []
     for run in runs:
-        label = f"App. F {run.waveform} T={run.period:g} s {'literal' if run.literal else 'corrected'}"
+        variant = "literal" if run.literal else "corrected"
+        label = f"App. F {run.waveform} T={run.period:g} s {variant}"
         context = MODEL_NOTES_PEAK_INVERSE.get((run.waveform, run.period)) if run.literal else None
         thesis = f"not printed (model-notes {context})" if context else "not printed"
-        rows.append(not_printed(f"{label}: peak inverse input", run.peak_inverse_input, "App. F", thesis=thesis,
-                                note="in the arm model's input units (bar)"))
+        rows.append(not_printed(f"{label}: peak inverse input", run.peak_inverse_input, "App. F",
+                                thesis=thesis, note="in the arm model's input units (bar)"))
         rows.append(not_printed(f"{label}: desired mean (m)", run.desired_mean, "App. F",
                                 "offset h/2 = 0.025 m when the DC term survives"))
-        rows.append(not_printed(f"{label}: max |desired - achieved| last period (m)", run.last_period_max_error,
-                                "App. F", "lsim(G, inv_ff, t) from rest"))
+        rows.append(not_printed(f"{label}: max |desired - achieved| last period (m)",
+                                run.last_period_max_error, "App. F",
+                                "lsim(G, inv_ff, t) from rest"))
     response = ibc.initial_condition_response()
-    rows.append(not_printed("App. F lsim(A-BK, x0=[0.01 1.4 0]): peak |x| (m)", float(np.max(np.abs(response.outputs))),
+    rows.append(not_printed("App. F lsim(A-BK, x0=[0.01 1.4 0]): peak |x| (m)",
+                            float(np.max(np.abs(response.outputs))),
                             "App. F", "the scripts' first, free response"))
-    rows.append(not_printed("App. F lsim(A-BK, x0=[0.01 1.4 0]): x at 10 s (m)", float(response.outputs[-1]),
-                            "App. F"))
+    rows.append(not_printed("App. F lsim(A-BK, x0=[0.01 1.4 0]): x at 10 s (m)",
+                            float(response.outputs[-1]), "App. F"))
     return rows
 
 
@@ -284,16 +307,19 @@ def reproduce() -> Reproduction:
     lin_arm = arm_model.arm_linear()
     num, den = _tf_coefficients(ibc.thesis_closed_loop())
     runs = tracking_runs()
-    rows = trend_line_rows(fits) + muscle_rows(fits) + arm_rows() + control_rows() + table_rows() + tracking_rows(runs)
+    rows = (trend_line_rows(fits) + muscle_rows(fits) + arm_rows() + control_rows()
+            + table_rows() + tracking_rows(runs))
     report = {
         "muscle_linear": {"A": lin_muscle.A.tolist(), "B": lin_muscle.B.tolist()},
         "arm_linear": {"A": lin_arm.A.tolist(), "B": lin_arm.B.tolist()},
         "place_gain": [float(k) for k in ibc.place_gain()],
         "closed_loop_tf": {"num": num, "den": den},
-        "trend_lines": {f"{load:g}": {"area_vs_contraction": [float(c) for c in fit.area_vs_contraction],
-                                      "area_vs_pressure": [float(c) for c in fit.area_vs_pressure]}
-                        for load, fit in fits.items()},
-        "appendix_f_matrices": {key: value.tolist() for key, value in zip(("A", "B"), arm_model.appendix_f_matrices())},
+        "trend_lines": {
+            f"{load:g}": {"area_vs_contraction": [float(c) for c in fit.area_vs_contraction],
+                          "area_vs_pressure": [float(c) for c in fit.area_vs_pressure]}
+            for load, fit in fits.items()},
+        "appendix_f_matrices": {key: value.tolist() for key, value
+                                in zip(("A", "B"), arm_model.appendix_f_matrices())},
         "place_poles": [[p.real, p.imag] for p in ibc.POLES],
         "tracking": [run.summary() for run in runs],
         "table_checks": [check.as_dict() for check in

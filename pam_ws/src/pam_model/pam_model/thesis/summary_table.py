@@ -1,4 +1,5 @@
-"""Tables 5.1-5.5 area columns and Table 5.7: which printed numbers follow from which.
+"""
+Tables 5.1-5.5 area columns and Table 5.7: which printed numbers follow from which.
 
 Each derived column is recomputed from the printed columns it depends on and
 compared value by value at the printed precision. A value *follows* when it
@@ -22,9 +23,6 @@ PI_THESIS = 3.14
 EXACT = "exact"
 WITHIN_INPUT_ROUNDING = "within input rounding"
 DOES_NOT_FOLLOW = "no"
-
-
-
 
 
 @dataclass(frozen=True)
@@ -56,7 +54,8 @@ class ColumnCheck:
 def check_column(table: str, column: str, formula: str, printed: Sequence[str],
                  function: Callable[..., float], inputs: Sequence[Sequence[str]],
                  labels: Sequence[str]) -> ColumnCheck:
-    """Recompute ``printed[i] = function(*inputs_i)`` and judge each value.
+    """
+    Recompute ``printed[i] = function(*inputs_i)`` and judge each value.
 
     ``inputs`` is a list of rows, each the printed strings the value depends on.
     """
@@ -109,21 +108,27 @@ def table_5_7_checks() -> list[ColumnCheck]:
         check_column("5.7", "length_cm", "L = 20 - X", column("length_cm"),
                      lambda x: MUSCLE_LENGTH_CM - x, inputs(("contraction_cm", 0)), labels),
         check_column("5.7", "delta_length_cm", "dL = L(previous) - L", column("delta_length_cm"),
-                     lambda previous, now: previous - now, inputs(("length_cm", -1), ("length_cm", 0)), labels),
+                     lambda previous, now: previous - now,
+                     inputs(("length_cm", -1), ("length_cm", 0)), labels),
         check_column("5.7", "volume_cm3", "V = (3.14/4) D_i^2 L", column("volume_cm3"),
                      lambda d, length: PI_THESIS / 4 * d ** 2 * length,
                      inputs(("inner_diameter_cm", 0), ("length_cm", 0)), labels),
         check_column("5.7", "delta_volume_cm3", "dV = V - V(previous)", column("delta_volume_cm3"),
-                     lambda now, previous: now - previous, inputs(("volume_cm3", 0), ("volume_cm3", -1)), labels),
+                     lambda now, previous: now - previous,
+                     inputs(("volume_cm3", 0), ("volume_cm3", -1)), labels),
         check_column("5.7", "dV_dL_cm2", "dV/dL = dV / dL", column("dV_dL_cm2"),
-                     lambda dv, dl: dv / dl, inputs(("delta_volume_cm3", 0), ("delta_length_cm", 0)), labels),
-        check_column("5.7", "force_practical_N", "F = 10 P dV/dL (bar cm^2 -> N)", column("force_practical_N"),
+                     lambda dv, dl: dv / dl,
+                     inputs(("delta_volume_cm3", 0), ("delta_length_cm", 0)), labels),
+        check_column("5.7", "force_practical_N", "F = 10 P dV/dL (bar cm^2 -> N)",
+                     column("force_practical_N"),
                      lambda p, dvdl: NEWTON_PER_BAR_CM2 * p * dvdl,
                      inputs(("pressure_bar", 0), ("dV_dL_cm2", 0)), labels),
-        check_column("5.7", "force_theory_N", "F = K_i(X) X (eqs. 1.1, 1.2, static)", column("force_theory_N"),
+        check_column("5.7", "force_theory_N", "F = K_i(X) X (eqs. 1.1, 1.2, static)",
+                     column("force_theory_N"),
                      lambda x: lilly.K_inflation(x) * x, inputs(("contraction_cm", 0)), labels),
         check_column("5.7", "force_theory_N", "F = 0.151P^3 + 1.651P^2 - 0.837P (section 3.3.1)",
-                     column("force_theory_N"), lambda p: FORCE_LAW_PRINTED(p), inputs(("pressure_bar", 0)), labels),
+                     column("force_theory_N"), lambda p: FORCE_LAW_PRINTED(p),
+                     inputs(("pressure_bar", 0)), labels),
     ]
 
 

@@ -1,4 +1,5 @@
-"""Quadratic trend lines of Figures 5.1-5.10, fitted to Tables 5.1-5.5.
+"""
+Quadratic trend lines of Figures 5.1-5.10, fitted to Tables 5.1-5.5.
 
 Each load gives two figures: area vs contraction (odd figures) and area vs
 pressure (even figures), area in cm^2, contraction in cm, pressure in bar. The
@@ -28,17 +29,20 @@ class TrendLines:
 
 
 def fit_quadratic(abscissa, ordinate) -> np.ndarray:
-    """Least-squares quadratic, highest power first (a spreadsheet's polynomial trend line).
+    """
+    Least-squares quadratic, highest power first (a spreadsheet's polynomial trend line).
 
     Raises
     ------
     ValueError
         With fewer than three points or non-finite data.
+
     """
     abscissa = np.asarray(abscissa, dtype=float)
     ordinate = np.asarray(ordinate, dtype=float)
     if abscissa.shape != ordinate.shape or abscissa.size < 3:
-        raise ValueError(f"a quadratic needs >= 3 paired points, got {abscissa.size} and {ordinate.size}")
+        raise ValueError("a quadratic needs >= 3 paired points, "
+                         f"got {abscissa.size} and {ordinate.size}")
     if not (np.all(np.isfinite(abscissa)) and np.all(np.isfinite(ordinate))):
         raise ValueError("trend-line data must be finite")
     return np.polyfit(abscissa, ordinate, 2)
