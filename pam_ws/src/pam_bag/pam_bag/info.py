@@ -1,4 +1,5 @@
-"""`pam bag info BAG`: topics, types, counts, start, duration, size, compression of a bag.
+"""
+`pam bag info BAG`: topics, types, counts, start, duration, size, compression of a bag.
 
 BAG is an .mcap file or a rosbag2 bag directory (totals over its data files, then
 each file). The figures come from one streaming pass over each file (so a file
@@ -61,12 +62,14 @@ class BagInfo:
 
 
 def file_info(path) -> BagInfo:
-    """Describe one MCAP file (one streaming pass).
+    """
+    Describe one MCAP file (one streaming pass).
 
     Raises
     ------
     BagError
         When the file is missing or not MCAP.
+
     """
     stream = BagStream(path)
     counts: dict[int, int] = {}
@@ -78,16 +81,17 @@ def file_info(path) -> BagInfo:
     topics = []
     for channel_id, channel in sorted(stream.channels.items()):
         schema = stream.schemas.get(channel.schema_id)
-        topics.append(TopicInfo(channel.topic, schema.name if schema else "", counts.get(channel_id, 0),
-                                channel.message_encoding, "offered_qos_profiles" in channel.metadata))
+        topics.append(TopicInfo(channel.topic, schema.name if schema else "",
+                                counts.get(channel_id, 0), channel.message_encoding,
+                                "offered_qos_profiles" in channel.metadata))
     compression = sorted(stream.compressions)
     if not compression:
         compression = ["none (unchunked)"]
     notes = []
     if stream.truncated:
         notes.append(f"file ends early: {stream.error}; counted what is readable")
-    return BagInfo(Path(path), Path(path).stat().st_size, sum(counts.values()), start, end, compression,
-                   topics, has_summary=not stream.truncated, notes=notes)
+    return BagInfo(Path(path), Path(path).stat().st_size, sum(counts.values()), start, end,
+                   compression, topics, has_summary=not stream.truncated, notes=notes)
 
 
 def _unreadable(path: Path, problem: str) -> BagInfo:
@@ -96,12 +100,14 @@ def _unreadable(path: Path, problem: str) -> BagInfo:
 
 
 def bag_info(path) -> BagInfo:
-    """Describe a BAG: one .mcap file, or a bag directory (totals over its files, and each file).
+    """
+    Describe a BAG: one .mcap file, or a bag directory (totals over its files, and each file).
 
     Raises
     ------
     BagError
         When there is no bag there (missing, not MCAP, a directory without metadata.yaml).
+
     """
     bag = resolve_bag(path)
     if not bag.is_directory:
@@ -148,7 +154,7 @@ def _fmt_size(size: int) -> str:
 
 
 def format_info(info: BagInfo) -> str:
-    """The `ros2 bag info`-like text."""
+    """Format ``info`` as `ros2 bag info` does."""
     lines = []
     if info.is_directory:
         lines.append(f"Bag directory:     {info.path}")
@@ -188,7 +194,7 @@ def format_info(info: BagInfo) -> str:
 
 def main(argv: list[str] | None = None, prog: str = "pam bag info") -> int:
     """Describe each BAG; 0 when all are complete, 1 when one is missing, no bag, or incomplete."""
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.strip().splitlines()[0])
     parser.add_argument("bags", nargs="+", metavar="BAG",
                         help=".mcap files or rosbag2 bag directories")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)

@@ -1,4 +1,5 @@
-"""rosbag2 bag directories: ``metadata.yaml`` written as a recording goes, read back for a bag.
+"""
+rosbag2 bag directories: ``metadata.yaml`` written as a recording goes, read back for a bag.
 
 A bag directory (``ros2 bag record -o DIR``) holds ``metadata.yaml`` and the data
 files ``DIR_0.mcap``, ``DIR_1.mcap``, ... (``<directory name>_<n>``). The metadata is
@@ -136,7 +137,8 @@ def _topic_entry_text(topic: TopicEntry) -> str:
 def render_metadata(files: list[FileEntry], topics: list[TopicEntry], *,
                     file_texts: list[str] | None = None,
                     path_texts: list[str] | None = None) -> str:
-    """metadata.yaml for a bag of ``files`` and ``topics``.
+    """
+    metadata.yaml for a bag of ``files`` and ``topics``.
 
     Totals (start, duration, message count) are those of the files. ``file_texts`` /
     ``path_texts``, when given, are the pre-rendered ``files`` / ``relative_file_paths``
@@ -172,7 +174,8 @@ def render_metadata(files: list[FileEntry], topics: list[TopicEntry], *,
 
 
 class MetadataWriter:
-    """Keeps ``DIR/metadata.yaml`` up to date while a bag directory is written.
+    """
+    Keeps ``DIR/metadata.yaml`` up to date while a bag directory is written.
 
     ``update`` takes the finished files (whose entries never change again: rendered
     once and cached), the open file (if any) and the topics; it costs one string
@@ -250,12 +253,14 @@ def _line_of(exc: yaml.YAMLError) -> str:
 
 
 def parse_metadata(text: str, where: str) -> BagMetadata:
-    """The reader's view of a metadata.yaml text; ``where`` names it in errors.
+    """
+    Parse a metadata.yaml text into the reader's view; ``where`` names it in errors.
 
     Raises
     ------
     BagError
         When the text is not rosbag2 metadata (one line saying why).
+
     """
     try:
         document = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
@@ -285,13 +290,15 @@ def parse_metadata(text: str, where: str) -> BagMetadata:
 
 
 def resolve_bag(path) -> Bag:
-    """The data files of a BAG argument: an .mcap file, a bag directory, or its metadata.yaml.
+    """
+    Find the data files of a BAG argument: an .mcap file, a bag directory, or its metadata.yaml.
 
     Raises
     ------
     BagError
         When there is nothing there, a directory is not a bag (no metadata.yaml), the
         metadata is not rosbag2's, or it lists a file that is missing.
+
     """
     path = Path(path)
     if path.is_file() and path.name == METADATA_FILE:

@@ -1,4 +1,5 @@
-"""`pam bag play BAG` and the `player` executable: publish a recording with its timing.
+"""
+`pam bag play BAG` and the `player` executable: publish a recording with its timing.
 
 BAG is an .mcap file or a rosbag2 bag directory, whose data files play one after
 the other in the order metadata.yaml lists them (the order they were written), on
@@ -64,8 +65,11 @@ def first_log_time(files) -> int | None:
 
 
 class Player:
-    """Publishes the messages of a bag (one file, or a bag directory's files in order) on the
-    node's publishers, with the recorded timing."""
+    """
+    Publish the messages of a bag on the node's publishers, with the recorded timing.
+
+    The bag is one file, or a bag directory's files in order.
+    """
 
     def __init__(self, node: Node, path, options: PlayOptions, log=print):
         self.node = node
@@ -102,7 +106,8 @@ class Player:
                 except ValueError as exc:
                     self.log(f"[player] warning: {channel.topic}: {exc}; using the default QoS")
                     recorded = []
-                publisher = self.node.create_publisher(msg_type, channel.topic, publisher_profile(recorded))
+                publisher = self.node.create_publisher(msg_type, channel.topic,
+                                                       publisher_profile(recorded))
         self._publishers[key] = publisher
         return publisher
 
@@ -125,7 +130,8 @@ class Player:
             self._clock_pub = self.node.create_publisher(Clock, "/clock", 10)
 
     def wait_for_matching(self) -> None:
-        """Wait until each publisher has matched the subscribers the graph shows, or the bound passes.
+        """
+        Wait until each publisher has matched the subscribers the graph shows, or the bound passes.
 
         A freshly started process learns the graph over a moment, so "all matched"
         counts only once it has held for ``settle`` s with at least one subscriber
@@ -141,11 +147,13 @@ class Player:
         settle = min(0.5, self.options.match_timeout / 4)
         last_counts, stable_since = None, time.monotonic()
         while time.monotonic() < deadline and not self._stop.is_set():
-            counts = [(p.get_subscription_count(), self.node.count_subscribers(p.topic_name)) for p in publishers]
+            counts = [(p.get_subscription_count(), self.node.count_subscribers(p.topic_name))
+                      for p in publishers]
             if counts != last_counts:
                 last_counts, stable_since = counts, time.monotonic()
                 if os.environ.get("PAM_BAG_DEBUG"):
-                    self.log(f"[player] matching {time.monotonic() - deadline + self.options.match_timeout:.3f} s: "
+                    waited = time.monotonic() - deadline + self.options.match_timeout
+                    self.log(f"[player] matching {waited:.3f} s: "
                              f"{[(p.topic_name, c) for p, c in zip(publishers, counts)]}")
             all_matched = all(matched >= in_graph for matched, in_graph in counts)
             anyone = any(in_graph > 0 for _, in_graph in counts)
@@ -199,7 +207,8 @@ class Player:
         self.published += published
         return published
 
-    def _sleep_until(self, due: float, wall_start: float, start_time: int, next_clock: float) -> float:
+    def _sleep_until(self, due: float, wall_start: float, start_time: int,
+                     next_clock: float) -> float:
         """Sleep until ``due`` (monotonic s), publishing /clock ticks on the way."""
         while not self._stop.is_set():
             now = time.monotonic()
@@ -217,7 +226,7 @@ class Player:
         return next_clock
 
     def play(self) -> int:
-        """Delay, match, then play (repeatedly with ``loop``) until done or stopped."""
+        """Delay, match, then play the bag (again with ``loop``) until done or stopped."""
         self.prepare()
         if self.options.delay > 0:
             self._stop.wait(self.options.delay)
@@ -229,7 +238,8 @@ class Player:
         return self.published
 
     def wait_for_delivery(self, timeout: float = 2.0) -> bool:
-        """Wait (bounded) until reliable subscribers acknowledged what was published.
+        """
+        Wait (bounded) until reliable subscribers acknowledged what was published.
 
         Without it the last messages can still sit in the DDS writer's history
         when the process exits, and a subscriber never gets them.
@@ -246,15 +256,19 @@ def build_parser(prog: str = "pam bag play") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description="Publish a recording (an .mcap file "
                                      "or a rosbag2 bag directory) with its timing.")
     parser.add_argument("bag", metavar="BAG", help="an .mcap file or a rosbag2 bag directory")
-    parser.add_argument("-r", "--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    parser.add_argument("-r", "--rate", type=float, default=1.0,
+                        help="playback speed factor (default 1)")
     parser.add_argument("-l", "--loop", action="store_true", help="play again and again")
     parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                         help="skip the first S seconds of the recording")
-    parser.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="play only these topics")
+    parser.add_argument("--topics", nargs="+", default=[], metavar="TOPIC",
+                        help="play only these topics")
     parser.add_argument("--clock", type=float, nargs="?", const=40.0, default=0.0, metavar="HZ",
                         help="publish /clock from the log times at HZ (default 40 when given)")
-    parser.add_argument("-d", "--delay", type=float, default=0.0, metavar="S", help="wait S s before playing")
-    parser.add_argument("--match-timeout", type=float, default=PlayOptions.match_timeout, metavar="S",
+    parser.add_argument("-d", "--delay", type=float, default=0.0, metavar="S",
+                        help="wait S s before playing")
+    parser.add_argument("--match-timeout", type=float, default=PlayOptions.match_timeout,
+                        metavar="S",
                         help="longest wait for subscribers to match before the first message "
                              f"(default {PlayOptions.match_timeout:g})")
     return parser
@@ -270,8 +284,8 @@ def parse_options(argv: list[str], prog: str = "pam bag play") -> tuple[str, Pla
             parser.error(f"--{name.replace('_', '-')} must not be negative")
     topics = tuple(t if t.startswith("/") else "/" + t for t in args.topics)
     return args.bag, PlayOptions(rate=args.rate, loop=args.loop, start_offset=args.start_offset,
-                                  topics=topics, clock_hz=args.clock, delay=args.delay,
-                                  match_timeout=args.match_timeout)
+                                 topics=topics, clock_hz=args.clock, delay=args.delay,
+                                 match_timeout=args.match_timeout)
 
 
 def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:

@@ -1,5 +1,5 @@
-"""QoS profiles in rosbag2's ``offered_qos_profiles`` YAML form, and the profiles a recorder
-or player should use.
+"""
+QoS profiles in rosbag2's ``offered_qos_profiles`` YAML form; what a recorder or player uses.
 
 rosbag2 Jazzy (metadata version >= 9) writes a YAML sequence, one mapping per
 publisher, with policy names as strings (``keep_last``, ``reliable``, ...) and
@@ -27,7 +27,7 @@ _POLICIES = {
 
 
 def default_profile() -> QoSProfile:
-    """The contract's default: reliable, volatile, keep-last 10."""
+    """Return the contract's default profile: reliable, volatile, keep-last 10."""
     return QoSProfile(depth=10)
 
 
@@ -58,7 +58,7 @@ def profile_to_dict(profile: QoSProfile) -> dict:
 
 
 def offered_qos_yaml(profiles: list[QoSProfile]) -> str:
-    """The ``offered_qos_profiles`` channel metadata value for the publishers' profiles."""
+    """Format the publishers' profiles as the ``offered_qos_profiles`` channel metadata."""
     return yaml.safe_dump([profile_to_dict(p) for p in profiles], sort_keys=False,
                           default_flow_style=False)
 
@@ -82,7 +82,7 @@ def _parse_duration(value) -> Duration:
 
 
 def profile_from_dict(entry: dict) -> QoSProfile:
-    """A QoSProfile from one entry of ``offered_qos_profiles``; history ``unknown`` -> keep-last 10."""
+    """Read one entry of ``offered_qos_profiles``; history ``unknown`` gives keep-last 10."""
     history = _parse_policy("history", entry.get("history", "keep_last"))
     depth = int(entry.get("depth", 10) or 0)
     if history not in (HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL) or depth <= 0:
@@ -94,17 +94,20 @@ def profile_from_dict(entry: dict) -> QoSProfile:
     for key in ("deadline", "lifespan", "liveliness_lease_duration"):
         if key in entry:
             setattr(profile, key, _parse_duration(entry[key]))
-    profile.avoid_ros_namespace_conventions = bool(entry.get("avoid_ros_namespace_conventions", False))
+    profile.avoid_ros_namespace_conventions = bool(
+        entry.get("avoid_ros_namespace_conventions", False))
     return profile
 
 
 def profiles_from_yaml(text: str | None) -> list[QoSProfile]:
-    """Profiles in an ``offered_qos_profiles`` value; ``[]`` when absent or empty.
+    """
+    Read the profiles in an ``offered_qos_profiles`` value; ``[]`` when absent or empty.
 
     Raises
     ------
     ValueError
         When the text is not a YAML sequence of profile mappings.
+
     """
     if not text or not text.strip():
         return []
@@ -126,10 +129,12 @@ def is_transient_local(profile: QoSProfile) -> bool:
 
 
 def subscription_profile(offered: list[QoSProfile], depth: int) -> QoSProfile:
-    """What a recorder requests to match every publisher (rosbag2's adapt_request_to_offers).
+    """
+    Choose what a recorder requests to match every publisher.
 
-    Reliable only if all publishers are reliable, transient-local only if all are;
-    ``depth`` is the recorder's own queue (deep, so bursts wait rather than drop).
+    As rosbag2's adapt_request_to_offers: reliable only if all publishers are
+    reliable, transient-local only if all are; ``depth`` is the recorder's own
+    queue (deep, so bursts wait rather than drop).
     """
     profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth)
     if offered and not all(is_reliable(p) for p in offered):
@@ -140,8 +145,12 @@ def subscription_profile(offered: list[QoSProfile], depth: int) -> QoSProfile:
 
 
 def publisher_profile(recorded: list[QoSProfile]) -> QoSProfile:
-    """What a player offers: the recorded profile if all publishers agreed, else the default
-    (rosbag2's adapt_offer_to_recorded_offers); history is keep-last 10 either way."""
+    """
+    Choose what a player offers (rosbag2's adapt_offer_to_recorded_offers).
+
+    The recorded profile if all publishers agreed, else the default; history is
+    keep-last 10 either way.
+    """
     if not recorded:
         return default_profile()
     first = recorded[0]

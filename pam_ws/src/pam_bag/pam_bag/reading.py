@@ -1,4 +1,5 @@
-"""Reading MCAP files record by record, including files cut short by a crash.
+"""
+Reading MCAP files record by record, including files cut short by a crash.
 
 A recorder killed with SIGKILL leaves a file without its summary and footer,
 and possibly with a half-written last chunk. The seeking reader needs the
@@ -44,7 +45,8 @@ class RawMessage:
 
 @dataclass
 class BagStream:
-    """Streams the messages of one MCAP file in file order.
+    """
+    Streams the messages of one MCAP file in file order.
 
     After iteration, ``channels``/``schemas`` hold every channel and schema
     seen, ``statistics``/``chunk_indexes`` the summary's records if the file
@@ -159,7 +161,7 @@ class BagStream:
 
 
 def _preview(head: bytes) -> str:
-    """The first bytes of a file, as text when they are text."""
+    """Show the first bytes of a file, as text when they are text."""
     text = head.decode("latin-1")
     if all(c.isprintable() or c in "\r\n\t" for c in text):
         return repr(text)
@@ -167,13 +169,17 @@ def _preview(head: bytes) -> str:
 
 
 def file_channels(path) -> list[tuple[Channel, Schema | None]]:
-    """The channels of one MCAP file, with their schemas: from its summary when it has one
-    (a few reads at the end of the file), else from one streaming pass.
+    """
+    Read the channels of one MCAP file, with their schemas.
+
+    From its summary when it has one (a few reads at the end of the file), else
+    from one streaming pass.
 
     Raises
     ------
     BagError
         When the file is not MCAP.
+
     """
     stream = BagStream(path)
     try:
@@ -182,12 +188,13 @@ def file_channels(path) -> list[tuple[Channel, Schema | None]]:
     except Exception:  # noqa: BLE001 - no footer, cut summary: stream it instead
         summary = None
     if summary is not None and summary.channels:
-        return [(c, summary.schemas.get(c.schema_id)) for _, c in sorted(summary.channels.items())]
+        return [(c, summary.schemas.get(c.schema_id))
+                for _, c in sorted(summary.channels.items())]
     for _ in stream:
         pass
     return [(c, stream.schemas.get(c.schema_id)) for _, c in sorted(stream.channels.items())]
 
 
 def decoder_for(message: RawMessage, factory):
-    """A callable decoding ``message.data`` with ``factory`` (mcap_ros2's DecoderFactory), or None."""
+    """Return a callable decoding ``message.data`` with mcap_ros2's ``factory``, or None."""
     return factory.decoder_for(message.channel.message_encoding, message.schema)

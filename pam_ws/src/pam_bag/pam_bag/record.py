@@ -1,4 +1,5 @@
-"""`pam bag record -o BAG (-a | TOPIC...)` and the `recorder` executable.
+"""
+`pam bag record -o BAG (-a | TOPIC...)` and the `recorder` executable.
 
 BAG is ``FILE.mcap`` (one MCAP file) or any other name, a rosbag2 bag directory
 (``metadata.yaml`` + ``NAME_0.mcap``, ...) that ``--max-bag-duration`` /
@@ -8,11 +9,10 @@ How it keeps up (6 topics at 1 kHz on a shared 2-core machine): subscriptions
 are raw (``raw=True``), so CDR bytes go to the file without deserialising, and
 instead of an executor calling one Python callback per message, one loop waits
 on all subscriptions at once and drains each ready one with ``take_message``
-and sleeps ``--batch-period`` between wake-ups so each takes a batch
-(measured: ~3x less CPU than SingleThreadedExecutor callbacks; at 6 x 1 kHz,
-50 ms batches cost the take loop ~1 % of a core less than 10 ms ones). The
-recorder's subscriptions keep a deep queue (``--queue-depth``) so bursts wait in
-the middleware rather than being dropped. A writer thread owns the file: it gets
+and sleeps ``--batch-period`` between wake-ups so each takes a batch (less CPU
+the longer the batch; bench/bench_recorder.py measures it). The recorder's
+subscriptions keep a deep queue (``--queue-depth``) so bursts wait in the
+middleware rather than being dropped. A writer thread owns the file: it gets
 batches from the take loop through a queue, unpacks them, compresses and writes
 chunks, and closes a chunk at least every ``--flush-period`` seconds. What is
 left of the recorder's CPU is mostly the middleware's own receive threads.
@@ -80,7 +80,8 @@ class TopicSelection:
 
 
 class Recorder:
-    """Subscribes to topics as they appear and streams their raw messages to a BagWriter.
+    """
+    Subscribes to topics as they appear and streams their raw messages to a BagWriter.
 
     The take loop runs in the calling thread (``run``), the writer in its own.
     """
@@ -105,7 +106,8 @@ class Recorder:
         self._stop = threading.Event()
         self.error: BagWriteError | None = None
         self.received = 0
-        self._writer_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+        self._writer_thread = threading.Thread(target=self._write_loop, name="bag-writer",
+                                               daemon=True)
 
     # -- discovery ---------------------------------------------------------------------
     def discover(self) -> list[str]:
@@ -136,7 +138,8 @@ class Recorder:
             return False  # gone again; retry at the next discovery
         offered = [info.qos_profile for info in publishers]
         type_hash = str(publishers[0].topic_type_hash) if publishers[0].topic_type_hash else ""
-        self._queue.put(ChannelSpec(topic, type_name, definition, offered_qos_yaml(offered), type_hash))
+        self._queue.put(ChannelSpec(topic, type_name, definition, offered_qos_yaml(offered),
+                                    type_hash))
         qos = subscription_profile(offered, self.queue_depth)
         sub = self.node.create_subscription(msg_type, topic, lambda _msg: None, qos, raw=True)
         self._subs.append((sub, topic))
@@ -189,7 +192,8 @@ class Recorder:
                         self.report_missing(now - started)
                 if len(wait_subs) != len(self._subs):
                     wait_subs = [sub for sub, _ in self._subs]
-                    wait_set = _rclpy.WaitSet(len(wait_subs), 0, 0, 0, 0, 0, context.handle) if wait_subs else None
+                    wait_set = (_rclpy.WaitSet(len(wait_subs), 0, 0, 0, 0, 0, context.handle)
+                                if wait_subs else None)
                 if wait_set is None:
                     time.sleep(WAIT_TIMEOUT_NS / 1e9)
                     continue
@@ -213,7 +217,8 @@ class Recorder:
                 self.report_missing(time.monotonic() - started, final=True)
 
     def _drain(self, subs) -> None:
-        """Take what every subscription holds; queue it as ``[(topic, [(data, info), ...]), ...]``.
+        """
+        Take what every subscription holds; queue it as ``[(topic, [(data, info), ...]), ...]``.
 
         Only the takes happen here: unpacking is the writer thread's.
         """
@@ -287,7 +292,8 @@ def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
                                      "rosbag2 bag directory ('ros2' profile); SIGINT/SIGTERM "
                                      "finish it cleanly.")
     parser.add_argument("topics", nargs="*", help="topics to record")
-    parser.add_argument("-a", "--all", action="store_true", help="record every visible topic, also new ones")
+    parser.add_argument("-a", "--all", action="store_true",
+                        help="record every visible topic, also new ones")
     parser.add_argument("-o", "--output", required=True, metavar="BAG",
                         help="FILE.mcap: one MCAP file; any other name: a rosbag2 bag directory "
                              "(metadata.yaml + NAME_0.mcap, NAME_1.mcap, ...)")
@@ -299,11 +305,15 @@ def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
                              f"checked at chunk boundaries (at least {MIN_SPLIT_SIZE}; "
                              "default 0: never)")
     parser.add_argument("--flush-period", type=float, default=0.5, metavar="S",
-                        help="close a chunk at least every S s: what a SIGKILL can lose (default 0.5)")
-    parser.add_argument("--chunk-size", type=int, default=1 << 20, help="chunk size, bytes (default 1 MiB)")
-    parser.add_argument("--queue-depth", type=int, default=1000, help="subscription queue depth (default 1000)")
+                        help="close a chunk at least every S s: what a SIGKILL can lose "
+                             "(default 0.5)")
+    parser.add_argument("--chunk-size", type=int, default=1 << 20,
+                        help="chunk size, bytes (default 1 MiB)")
+    parser.add_argument("--queue-depth", type=int, default=1000,
+                        help="subscription queue depth (default 1000)")
     parser.add_argument("--batch-period", type=float, default=DEFAULT_BATCH_PERIOD, metavar="S",
-                        help=f"take messages in batches at most this often (default {DEFAULT_BATCH_PERIOD}; "
+                        help="take messages in batches at most this often "
+                             f"(default {DEFAULT_BATCH_PERIOD}; "
                              "must stay well below queue-depth / message rate)")
     parser.add_argument("--discovery-period", type=float, default=0.5, metavar="S",
                         help="look for new topics every S s (default 0.5)")
@@ -336,11 +346,12 @@ def parse_args(argv: list[str], prog: str = "pam bag record") -> argparse.Namesp
 
 
 def open_writer(args) -> BagWriter:
-    """The writer ``-o`` asks for. Raises BagWriteError when it cannot start."""
+    """Open the writer ``-o`` asks for. Raises BagWriteError when it cannot start."""
     options = {"chunk_size": args.chunk_size, "flush_period": args.flush_period}
     if is_single_file(args.output):
         return BagWriter(args.output, **options)
     split = SplitPolicy(max_duration=args.max_bag_duration, max_size=args.max_bag_size)
+
     def on_new_file(path):
         print(f"[recorder] split: now writing {path}", flush=True)
     return BagDirectoryWriter(args.output, split=split, on_new_file=on_new_file, **options)
@@ -362,15 +373,17 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
         return 1
 
     try:
-        rclpy.init(args=["pam_bag_recorder", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=["pam_bag_recorder", *ros_args],
+                   signal_handler_options=SignalHandlerOptions.NO)
         node = Node("pam_bag_recorder")
     except Exception as exc:  # noqa: BLE001 - bad --ros-args, no RMW: say so, leave no clutter
         writer.discard()
         rclpy.try_shutdown()
         print(f"{prog}: cannot start ROS: {exc}", file=sys.stderr)
         return 1
-    recorder = Recorder(node, writer, TopicSelection(args.topics, args.all), queue_depth=args.queue_depth,
-                        discovery_period=args.discovery_period, batch_period=args.batch_period,
+    recorder = Recorder(node, writer, TopicSelection(args.topics, args.all),
+                        queue_depth=args.queue_depth, discovery_period=args.discovery_period,
+                        batch_period=args.batch_period,
                         log=lambda s: print(s, flush=True))
 
     def on_signal(_signum, _frame):

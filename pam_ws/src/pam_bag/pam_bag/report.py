@@ -1,4 +1,5 @@
-"""`pam report FILE.mcap [-o FILE.png] [--settle S]`: desired vs achieved contraction from a recording.
+"""
+`pam report FILE.mcap [-o FILE.png] [--settle S]`: desired vs achieved contraction of a recording.
 
 Three panels on one time axis (s from the first reference sample, by log time):
 
@@ -29,7 +30,8 @@ from pam_bag.reading import BagError, BagStream
 
 REFERENCE_TOPIC = "/tracker/reference"
 ACHIEVED_TOPICS = ("/sim/joint_states", "/joint_states", "/muscle/contraction")
-PRESSURE_TOPICS = ("/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback", "/muscle/pressure")
+PRESSURE_TOPICS = ("/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback",
+                   "/muscle/pressure")
 MUSCLE_JOINT = "muscle"
 PA_PER_BAR = 1e5  # display only: topics are in Pa
 DEFAULT_SETTLE = 2.0
@@ -69,7 +71,7 @@ class TrackingMetrics:
 
 
 def _value_of(topic: str, msg) -> float | None:
-    """The scalar a report topic carries, SI; None for a JointState without the muscle joint."""
+    """Return the scalar a report topic carries, SI; None for a JointState without the muscle."""
     if topic in ("/sim/joint_states", "/joint_states"):
         names = list(msg.name)
         if MUSCLE_JOINT not in names:
@@ -82,7 +84,8 @@ def _value_of(topic: str, msg) -> float | None:
 
 
 def load_run(path) -> RunSeries:
-    """Reference, achieved contraction and pressures of a recording.
+    """
+    Load the reference, achieved contraction and pressures of a recording.
 
     Raises
     ------
@@ -90,6 +93,7 @@ def load_run(path) -> RunSeries:
         When the file cannot be read.
     ReportError
         When the reference or every achieved-contraction topic is missing or empty.
+
     """
     from mcap_ros2.decoder import DecoderFactory
 
@@ -104,7 +108,8 @@ def load_run(path) -> RunSeries:
             decode = factory.decoder_for(message.channel.message_encoding, message.schema)
             if decode is None:
                 raise ReportError(f"{path}: cannot decode {message.topic} "
-                                  f"(encoding {message.channel.message_encoding!r}, schema {message.type_name!r})")
+                                  f"(encoding {message.channel.message_encoding!r}, "
+                                  f"schema {message.type_name!r})")
             decoders[message.channel.id] = decode
         value = _value_of(message.topic, decode(message.data))
         if value is None:
@@ -129,31 +134,38 @@ def load_run(path) -> RunSeries:
 
 
 def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
-    """(reference times ns, reference - achieved) where the achieved signal covers the time."""
+    """
+    Compute the tracking error where the achieved signal covers the reference's time.
+
+    Returns ``(reference times ns, reference - achieved)``.
+    """
     ref, ach = run.reference, run.achieved
     order = np.argsort(ach.t_ns, kind="stable")
     ach_t, ach_v = ach.t_ns[order], ach.values[order]
     inside = (ref.t_ns >= ach_t[0]) & (ref.t_ns <= ach_t[-1])
     t = ref.t_ns[inside]
-    # Interpolate in float seconds relative to the first sample: epoch ns lose precision as float.
+    # Interpolate in float seconds from the first sample: epoch ns lose precision as float.
     achieved_at_ref = np.interp((t - ach_t[0]) / 1e9, (ach_t - ach_t[0]) / 1e9, ach_v)
     return t, ref.values[inside] - achieved_at_ref
 
 
 def tracking_metrics(run: RunSeries, settle: float = DEFAULT_SETTLE) -> TrackingMetrics:
-    """RMS and max |error| over reference samples later than ``settle`` s after the first.
+    """
+    Compute RMS and max |error| over reference samples later than ``settle`` s after the first.
 
     Raises
     ------
     ReportError
         When no reference sample lies in the steady-state window.
+
     """
     t, error = tracking_error(run)
     start = run.reference.t_ns.min()
     steady = error[t >= start + int(settle * 1e9)]
     if steady.size == 0:
+        covered = (run.reference.t_ns.max() - start) / 1e9
         raise ReportError(f"no reference sample after the settle time of {settle} s "
-                          f"(the recording covers {(run.reference.t_ns.max() - start) / 1e9:.2f} s)")
+                          f"(the recording covers {covered:.2f} s)")
     return TrackingMetrics(float(np.sqrt(np.mean(steady ** 2))), float(np.max(np.abs(steady))),
                            int(steady.size), settle)
 
@@ -170,8 +182,10 @@ def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = ""
         return (series_t - t0) / 1e9
 
     fig, (ax_x, ax_p, ax_e) = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
-    ax_x.plot(seconds(run.reference.t_ns), run.reference.values * 1e3, label=f"reference {run.reference.topic}")
-    ax_x.plot(seconds(run.achieved.t_ns), run.achieved.values * 1e3, label=f"achieved {run.achieved.topic}")
+    ax_x.plot(seconds(run.reference.t_ns), run.reference.values * 1e3,
+              label=f"reference {run.reference.topic}")
+    ax_x.plot(seconds(run.achieved.t_ns), run.achieved.values * 1e3,
+              label=f"achieved {run.achieved.topic}")
     ax_x.set_ylabel("contraction (mm)")
     ax_x.legend(loc="best", fontsize="small")
     if run.pressures:
@@ -179,11 +193,13 @@ def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = ""
             ax_p.plot(seconds(series.t_ns), series.values / PA_PER_BAR, label=topic)
         ax_p.legend(loc="best", fontsize="small")
     else:
-        ax_p.text(0.5, 0.5, "no pressure topics recorded", ha="center", va="center", transform=ax_p.transAxes)
+        ax_p.text(0.5, 0.5, "no pressure topics recorded", ha="center", va="center",
+                  transform=ax_p.transAxes)
     ax_p.set_ylabel("pressure (bar)")
     t_err, error = tracking_error(run)
     ax_e.plot(seconds(t_err), error * 1e3, label="reference - achieved")
-    ax_e.axvline(metrics.settle, color="grey", linestyle="--", label=f"settle {metrics.settle:g} s")
+    ax_e.axvline(metrics.settle, color="grey", linestyle="--",
+                 label=f"settle {metrics.settle:g} s")
     ax_e.set_ylabel("error (mm)")
     ax_e.set_xlabel("time (s)")
     ax_e.legend(loc="best", fontsize="small")
@@ -200,7 +216,8 @@ def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = ""
     return out_path
 
 
-def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE) -> tuple[Path, TrackingMetrics]:
+def write_report(path, out_path=None,
+                 settle: float = DEFAULT_SETTLE) -> tuple[Path, TrackingMetrics]:
     """Load, measure and plot one recording; the PNG defaults to FILE with ``.png``."""
     run = load_run(path)
     metrics = tracking_metrics(run, settle)
@@ -209,11 +226,13 @@ def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE) -> tuple[P
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pam report", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="pam report",
+                                     description=__doc__.strip().splitlines()[0])
     parser.add_argument("file", help="a recording (.mcap)")
     parser.add_argument("-o", "--output", help="PNG to write (default: FILE with .png)")
     parser.add_argument("--settle", type=float, default=DEFAULT_SETTLE, metavar="S",
-                        help=f"ignore the first S s of the reference in RMS/max (default {DEFAULT_SETTLE:g})")
+                        help="ignore the first S s of the reference in RMS/max "
+                             f"(default {DEFAULT_SETTLE:g})")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if args.settle < 0:
         parser.error("--settle must not be negative")
@@ -223,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pam report: {exc}", file=sys.stderr)
         return 1
     print(f"wrote {out}")
-    print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, max |error| {metrics.max_error * 1e3:.3f} mm "
+    print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, "
+          f"max |error| {metrics.max_error * 1e3:.3f} mm "
           f"over {metrics.samples} samples after {metrics.settle:g} s")
     return 0
 

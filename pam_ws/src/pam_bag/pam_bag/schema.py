@@ -1,4 +1,5 @@
-"""Message definitions in rosbag2's ``ros2msg`` schema form, read from installed ``.msg`` files.
+"""
+Message definitions in rosbag2's ``ros2msg`` schema form, read from installed ``.msg`` files.
 
 rosbag2 (Jazzy) stores, for each topic type, the type's own ``.msg`` text
 followed by the text of every type it depends on, each introduced by a line of
@@ -34,12 +35,14 @@ class DefinitionNotFound(LookupError):
 
 
 def split_type_name(type_name: str) -> tuple[str, str]:
-    """``(package, Type)`` of ``pkg/msg/Type`` or ``pkg/Type``.
+    """
+    ``(package, Type)`` of ``pkg/msg/Type`` or ``pkg/Type``.
 
     Raises
     ------
     ValueError
         When the name has neither form.
+
     """
     parts = type_name.split("/")
     if len(parts) == 3 and parts[1] == "msg" and parts[0] and parts[2]:
@@ -67,7 +70,8 @@ def find_msg_file(package: str, type_name: str, prefixes: list[Path] | None = No
 
 
 def field_dependencies(msg_text: str, package: str) -> list[str]:
-    """Non-primitive field types of a ``.msg`` text, as ``pkg/Type``, in order of first use.
+    """
+    Non-primitive field types of a ``.msg`` text, as ``pkg/Type``, in order of first use.
 
     Constants (``uint8 OK=0``) are skipped; arrays (``T[]``, ``T[3]``, ``T[<=3]``)
     and bounded strings are reduced to their element type; an unqualified type
@@ -120,14 +124,17 @@ def _full_definition(type_name: str, prefixes: tuple[Path, ...]) -> str:
 
 
 def message_definition(type_name: str, prefixes: list[Path] | None = None) -> str:
-    """The full ``ros2msg`` schema text of ``pkg/msg/Type`` with all dependent definitions.
+    """
+    Build the full ``ros2msg`` schema text of ``pkg/msg/Type`` with all dependent definitions.
 
     Raises
     ------
     DefinitionNotFound
         When the type's or a dependency's ``.msg`` file is not installed.
+
     """
-    return _full_definition(type_name, tuple(prefixes if prefixes is not None else ament_prefixes()))
+    return _full_definition(type_name,
+                            tuple(prefixes if prefixes is not None else ament_prefixes()))
 
 
 def full_type_name(type_name: str) -> str:

@@ -1,4 +1,5 @@
-"""Synthetic recordings with the contract's topics (tests, benchmarks, trying `pam report`).
+"""
+Synthetic recordings with the contract's topics (tests, benchmarks, trying `pam report`).
 
 Written through pam_bag's own writer, with real CDR from rclpy's serializer.
 """
@@ -24,17 +25,19 @@ TOPIC_TYPES = {
 
 
 def channel_spec(topic: str, type_name: str) -> ChannelSpec:
-    return ChannelSpec(topic, type_name, message_definition(type_name), offered_qos_yaml([default_profile()]))
+    return ChannelSpec(topic, type_name, message_definition(type_name),
+                       offered_qos_yaml([default_profile()]))
 
 
 def reference_at(t: float) -> float:
-    """A 0.5 Hz sine around 2 cm, m."""
+    """Return the synthetic reference at ``t`` s: a 0.5 Hz sine around 2 cm, m."""
     return 0.02 + 0.01 * math.sin(2 * math.pi * 0.5 * t)
 
 
 def write_run(path, seconds: float = 4.0, rate_hz: float = 100.0, offset: float = 0.001,
               topics=TOPIC_TYPES, **writer_kwargs) -> BagWriter:
-    """A run in which the achieved contraction is the reference minus ``offset`` m.
+    """
+    Write a run in which the achieved contraction is the reference minus ``offset`` m.
 
     ``topics`` maps topic to type; besides ``TOPIC_TYPES`` it may hold
     ``/joint_states`` and ``/muscle/contraction``.

@@ -1,4 +1,5 @@
-"""Writing MCAP files in the rosbag2 "ros2" profile, with timed chunk flushes and splitting.
+"""
+Writing MCAP files in the rosbag2 "ros2" profile, with timed chunk flushes and splitting.
 
 No rclpy here: the recorder hands in channels (topic, type, schema text, QoS
 YAML) and raw CDR messages. Guarantees:
@@ -40,7 +41,8 @@ from pam_bag.schema import MESSAGE_ENCODING, SCHEMA_ENCODING, full_type_name
 PROFILE = "ros2"
 LIBRARY = "pam_bag"
 MAGIC = b"\x89MCAP0\r\n"
-# A Message record up to its data: opcode, record length, channel id, sequence, log time, publish time.
+# A Message record up to its data: opcode, record length, channel id, sequence, log time,
+# publish time.
 MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 MESSAGE_FIELDS_SIZE = 22  # the record's content before the data
 # A MessageIndex record up to its entries: opcode, record length, channel id, entries' byte length.
@@ -71,7 +73,8 @@ MIN_SPLIT_SIZE = 1024
 
 @dataclass(frozen=True)
 class SplitPolicy:
-    """When a bag directory starts its next file (0 = never), as ``ros2 bag record -d / -b``.
+    """
+    When a bag directory starts its next file (0 = never), as ``ros2 bag record -d / -b``.
 
     ``max_duration``: s from the file's first message (a message later than that starts
     the next file); ``max_size``: bytes of the file's written chunks (at least 1024).
@@ -113,16 +116,17 @@ def encoded(record) -> bytes:
 
 
 def message_index_record(channel_id: int, entries: list[int]) -> bytes:
-    """A MessageIndex record from flat ``[log_time, offset, log_time, offset, ...]``."""
+    """Encode a MessageIndex record from flat ``[log_time, offset, log_time, offset, ...]``."""
     size = 8 * len(entries)
     return (MESSAGE_INDEX_HEAD.pack(MESSAGE_INDEX_OPCODE, 6 + size, channel_id, size)
             + struct.pack(f"<{len(entries)}Q", *entries))
 
 
 class McapFile:
-    """An MCAP file written in zstd chunks: the records mcap's ``Writer`` writes, faster per message.
+    """
+    An MCAP file written in zstd chunks: the records mcap's ``Writer`` writes, faster per message.
 
-    mcap's Writer spends ~4.5 us of Python on each message (a Message object, six packs
+    mcap's Writer does much Python work per message (a Message object, six packs
     and seeks into a BytesIO, statistics); here a message is one ``struct`` pack and
     three list appends, and a chunk's message indexes, time range and counts are built
     when it closes. All other records are encoded by ``mcap.records``. The layout is
@@ -137,6 +141,7 @@ class McapFile:
     stream : binary file to write to, at its start.
     chunk_size : close a chunk once its uncompressed records pass this many bytes.
     profile, library : the Header record's fields.
+
     """
 
     def __init__(self, stream: BinaryIO, chunk_size: int, profile: str, library: str):
@@ -184,14 +189,17 @@ class McapFile:
         self._add_record(encoded(schema))
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict) -> int:
-        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
-                          schema_id=schema_id, metadata=metadata)
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=metadata)
         self._channels.append(channel)
         self._add_record(encoded(channel))
         return channel.id
 
-    def add_message(self, channel_id: int, log_time: int, publish_time: int, data: bytes, sequence: int) -> None:
+    def add_message(self, channel_id: int, log_time: int, publish_time: int, data: bytes,
+                    sequence: int) -> None:
         """Add one message (``sequence`` < 2**32) to the chunk; close the chunk once it is full."""
         index = self._indexes.get(channel_id)
         if index is None:
@@ -199,15 +207,15 @@ class McapFile:
         index.append(log_time)
         index.append(self._records_size)
         records = self._records
-        records.append(MESSAGE_HEAD.pack(MESSAGE_OPCODE, MESSAGE_FIELDS_SIZE + len(data), channel_id, sequence,
-                                         log_time, publish_time))
+        records.append(MESSAGE_HEAD.pack(MESSAGE_OPCODE, MESSAGE_FIELDS_SIZE + len(data),
+                                         channel_id, sequence, log_time, publish_time))
         records.append(data)
         self._records_size += MESSAGE_HEAD.size + len(data)
         if self._records_size > self._chunk_size:
             self.close_chunk()
 
     def close_chunk(self) -> None:
-        """Compress and write the chunk in progress and its message indexes (if it has messages)."""
+        """Compress and write the chunk in progress and its message indexes (if any messages)."""
         if not self._indexes:
             return
         data = b"".join(self._records)
@@ -227,13 +235,15 @@ class McapFile:
         index_bytes = b"".join(index_records)
         chunk_index = ChunkIndex(message_start_time=start, message_end_time=end,
                                  chunk_start_offset=self._offset, chunk_length=len(chunk),
-                                 message_index_offsets=index_offsets, message_index_length=len(index_bytes),
+                                 message_index_offsets=index_offsets,
+                                 message_index_length=len(index_bytes),
                                  compression="zstd", compressed_size=len(compressed),
                                  uncompressed_size=len(data))
         self._write(chunk + index_bytes)
         self._chunk_indexes.append(chunk_index)
         for channel_id, entries in self._indexes.items():
-            self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + len(entries) // 2
+            counted = self._channel_counts.get(channel_id, 0)
+            self._channel_counts[channel_id] = counted + len(entries) // 2
         first, last = self._time_range or (start, end)
         self._time_range = (min(first, start), max(last, end))
         self._records, self._records_size, self._indexes = [], 0, {}
@@ -250,7 +260,8 @@ class McapFile:
         start, end = self._time_range or (0, 0)
         statistics = Statistics(message_count=sum(self._channel_counts.values()),
                                 schema_count=len(self._schemas), channel_count=len(self._channels),
-                                attachment_count=0, metadata_count=0, chunk_count=len(self._chunk_indexes),
+                                attachment_count=0, metadata_count=0,
+                                chunk_count=len(self._chunk_indexes),
                                 message_start_time=start, message_end_time=end,
                                 channel_message_counts=dict(self._channel_counts))
         groups = [(Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
@@ -260,16 +271,19 @@ class McapFile:
         for opcode, records in groups:
             group = b"".join(encoded(record) for record in records)
             if group:
-                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
+                offsets.append(SummaryOffset(group_opcode=opcode,
+                                             group_start=summary_start + len(summary),
                                              group_length=len(group)))
                 summary += group
         summary_offset_start = summary_start + len(summary)
         summary += b"".join(encoded(offset) for offset in offsets)
         # The footer's CRC covers the summary and the footer's fields before the CRC.
-        footer_fields = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
+        footer_fields = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+                                    summary_offset_start)
         summary_crc = zlib.crc32(footer_fields, zlib.crc32(summary))
-        self._write(summary + encoded(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                                             summary_crc=summary_crc)) + MAGIC)
+        footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                        summary_crc=summary_crc)
+        self._write(summary + encoded(footer) + MAGIC)
         self._stream.flush()
 
 
@@ -277,7 +291,8 @@ NEVER = 1 << 63  # a split trigger that never fires (beyond any log time or file
 
 
 class BagWriter:
-    """One recording in one MCAP file (``BagDirectoryWriter``: a bag directory, split as it goes).
+    """
+    One recording in one MCAP file (``BagDirectoryWriter``: a bag directory, split as it goes).
 
     Parameters
     ----------
@@ -286,6 +301,7 @@ class BagWriter:
     flush_period : close a chunk at least this often, s (bounds the loss on SIGKILL).
     opener : opens a file for writing (tests inject failing files); default exclusive create.
     clock : monotonic seconds (tests inject).
+
     """
 
     def __init__(self, path, chunk_size: int = 1 << 20, flush_period: float = 0.5,
@@ -319,7 +335,8 @@ class BagWriter:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             if path.exists():
-                raise BagWriteError(errno.EEXIST, f"{path}: already exists (refusing to overwrite)")
+                raise BagWriteError(errno.EEXIST,
+                                    f"{path}: already exists (refusing to overwrite)")
             stream = self._opener(path)
         except BagWriteError:
             raise
@@ -336,10 +353,11 @@ class BagWriter:
             raise
 
     def _discard_unstarted(self, path: Path) -> None:
-        """A file whose header could not be written: a plain file keeps what it has."""
+        """Keep a file whose header could not be written: a plain file keeps what it has."""
 
     def _start_file(self, stream: BinaryIO) -> None:
-        self._writer = McapFile(stream, chunk_size=self.chunk_size, profile=PROFILE, library=LIBRARY)
+        self._writer = McapFile(stream, chunk_size=self.chunk_size, profile=PROFILE,
+                                library=LIBRARY)
         self._channel_ids = {}
         for spec in self._specs:
             self._register(spec)
@@ -358,7 +376,7 @@ class BagWriter:
             raise BagWriteError(errno.EIO, f"{self.current_path}: writer already failed")
 
     def _failure(self, exc: OSError, path: Path | None = None) -> BagWriteError:
-        """Mark the writer failed; the error to raise for ``exc`` (on ``path``, else the file)."""
+        """Mark the writer failed; return the error for ``exc`` (on ``path``, else the file)."""
         self._failed = True
         return BagWriteError(exc.errno, describe_os_error(exc, path or self.current_path))
 
@@ -379,9 +397,11 @@ class BagWriter:
         if spec.type_hash:
             metadata["topic_type_hash"] = spec.type_hash
         self._channel_ids[spec.topic] = self._writer.register_channel(
-            topic=spec.topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id, metadata=metadata)
+            topic=spec.topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
+            metadata=metadata)
 
-    def write(self, topic: str, log_time: int, publish_time: int, data: bytes, sequence: int = 0) -> None:
+    def write(self, topic: str, log_time: int, publish_time: int, data: bytes,
+              sequence: int = 0) -> None:
         """Add one CDR message (times in ns since the epoch) to the current chunk."""
         # The hot path of a recording (thousands of calls a second): no lambda, no _guard.
         if self._failed:
@@ -389,7 +409,8 @@ class BagWriter:
         if log_time > self._split_after_ns or self._writer.size >= self._split_size:
             self._roll_over(log_time)
         try:
-            self._writer.add_message(self._channel_ids[topic], log_time, publish_time, data, sequence & 0xFFFFFFFF)
+            self._writer.add_message(self._channel_ids[topic], log_time, publish_time, data,
+                                     sequence & 0xFFFFFFFF)
         except OSError as exc:
             raise self._failure(exc) from None
         if self._file_empty:
@@ -397,7 +418,7 @@ class BagWriter:
         self.counts[topic] += 1
 
     def _first_message(self, log_time: int) -> None:
-        """The current file got its first message (at ``log_time``)."""
+        """Note that the current file got its first message (at ``log_time``)."""
         self._file_empty = False
 
     def _roll_over(self, log_time: int) -> None:
@@ -473,12 +494,12 @@ class BagWriter:
 
     @property
     def location(self) -> Path:
-        """What the recording is: the file."""
+        """Return what the recording is: the file."""
         return self.paths[0]
 
 
 def readable_entry(path: Path) -> tuple[FileEntry, dict[str, int]]:
-    """A data file's figures as a reader finds them (one streaming pass): entry, topic counts."""
+    """Read a data file's figures as a reader finds them (one pass): entry, topic counts."""
     counts: dict[str, int] = {}
     first = last = None
     try:
@@ -493,7 +514,8 @@ def readable_entry(path: Path) -> tuple[FileEntry, dict[str, int]]:
 
 
 class BagDirectoryWriter(BagWriter):
-    """A rosbag2 bag directory: ``DIR/metadata.yaml`` and ``DIR/DIR_0.mcap``, ``DIR_1.mcap``, ...
+    """
+    A rosbag2 bag directory: ``DIR/metadata.yaml`` and ``DIR/DIR_0.mcap``, ``DIR_1.mcap``, ...
 
     With ``split`` set, the file in progress is finished (summary and all, fsynced)
     and the next one started at the first message more than ``max_duration`` s after
@@ -513,6 +535,7 @@ class BagDirectoryWriter(BagWriter):
     split : when to start the next file (default: never, one file ``DIR_0.mcap``).
     on_new_file : called with the path of each file started after the first.
     Others as ``BagWriter``.
+
     """
 
     def __init__(self, directory, split: SplitPolicy = SplitPolicy(), chunk_size: int = 1 << 20,
@@ -557,7 +580,7 @@ class BagDirectoryWriter(BagWriter):
             raise BagWriteError(exc.errno, describe_os_error(exc, directory)) from None
 
     def _remove_partial_bag(self) -> None:
-        """A bag that could not start (or is discarded): leave nothing behind."""
+        """Remove a bag that could not start (or is discarded): leave nothing behind."""
         if self._stream is not None:
             self._release()
         for path in (*self.paths, self._metadata.path):
@@ -579,7 +602,7 @@ class BagDirectoryWriter(BagWriter):
         self._remove_partial_bag()
 
     def _discard_unstarted(self, path: Path) -> None:
-        """A data file whose header did not fit is not part of the bag."""
+        """Drop a data file whose header did not fit: it is not part of the bag."""
         self._release()
         self._writer = None
         self.paths.pop()
@@ -590,7 +613,7 @@ class BagDirectoryWriter(BagWriter):
 
     @property
     def location(self) -> Path:
-        """What the recording is: the bag directory."""
+        """Return what the recording is: the bag directory."""
         return self.directory
 
     # -- metadata ------------------------------------------------------------------------
@@ -649,7 +672,8 @@ class BagDirectoryWriter(BagWriter):
             self.on_new_file(path)
 
     def close(self) -> None:
-        """Finish the last file and write the final metadata.yaml.
+        """
+        Finish the last file and write the final metadata.yaml.
 
         After a failure: release the file, then try to record what a reader finds in it.
         """
