@@ -14,7 +14,8 @@ setup(
     zip_safe=False,
     maintainer='PAM rig team',
     maintainer_email='pam-rig@example.com',
-    description='ROS-side helpers shared by the PAM nodes: message builders, diagnostics, node start-up and shutdown.',
+    description=('ROS-side helpers shared by the PAM nodes: message builders, diagnostics, '
+                 'node start-up and shutdown.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

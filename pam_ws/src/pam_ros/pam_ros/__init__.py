@@ -1,1 +1,1 @@
-"""ROS-side helpers shared by the PAM nodes: message builders, diagnostics, node start-up and shutdown."""
+"""ROS-side helpers of the PAM nodes: messages, diagnostics, parameters, start-up, shutdown."""

@@ -5,7 +5,8 @@ import importlib
 
 
 def message_class(type_name: str):
-    """The Python class of ``pkg/msg/Type`` (or ``pkg/Type``).
+    """
+    Import and return the Python class of ``pkg/msg/Type`` (or ``pkg/Type``).
 
     Raises LookupError with the reason when the package or type is not installed.
     """

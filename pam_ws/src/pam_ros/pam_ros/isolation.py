@@ -1,4 +1,5 @@
-"""DDS isolation for test sessions and benchmark runs on one machine.
+"""
+DDS isolation for test sessions and benchmark runs on one machine.
 
 Each claims a ROS_DOMAIN_ID no other holder on this machine has: an flock'ed
 file per id under /tmp/pam-ros-domains, held until its handle is closed or the
@@ -15,7 +16,8 @@ DOMAIN_LOCK_DIR = Path("/tmp/pam-ros-domains")
 
 
 def claim_domain_id(exclude=()) -> tuple[int, object]:
-    """Lock a ROS domain id (1..200, none in ``exclude``) that no other holder has.
+    """
+    Lock a ROS domain id (1..200, none in ``exclude``) that no other holder has.
 
     Returns ``(id, lock handle)``; the id stays claimed until the handle is
     closed (or the process ends).

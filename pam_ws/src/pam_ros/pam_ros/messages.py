@@ -35,7 +35,8 @@ def float64(value: float) -> Float64:
     return Float64(data=float(value))
 
 
-def fluid_pressure(pressure_pa: float, stamp: Time | None = None, frame_id: str = "muscle") -> FluidPressure:
+def fluid_pressure(pressure_pa: float, stamp: Time | None = None,
+                   frame_id: str = "muscle") -> FluidPressure:
     msg = FluidPressure()
     if stamp is not None:
         msg.header.stamp = stamp

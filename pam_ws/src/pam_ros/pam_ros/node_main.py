@@ -1,4 +1,5 @@
-"""Start-up and shutdown shared by every PAM node.
+"""
+Start-up and shutdown shared by every PAM node.
 
 ``run_node(MyNode)`` does what ros2/examples' ``main()`` does: init, spin, a
 clean shutdown on SIGINT or SIGTERM (rclpy's signal handlers cover both), plus
@@ -26,7 +27,7 @@ class ParameterError(ValueError):
 
 
 def ros_arguments(args: list[str]) -> list[list[str]]:
-    """The argument lists of each ``--ros-args ... [--]`` section of ``args``."""
+    """Return the argument lists of each ``--ros-args ... [--]`` section of ``args``."""
     sections, current = [], None
     for arg in args:
         if arg == "--ros-args":
@@ -40,7 +41,7 @@ def ros_arguments(args: list[str]) -> list[list[str]]:
 
 
 def params_files(args: list[str]) -> list[str]:
-    """The ``--params-file FILE`` paths given in the ROS arguments."""
+    """Return the ``--params-file FILE`` paths given in the ROS arguments."""
     files = []
     for section in ros_arguments(args):
         for flag, value in zip(section, section[1:]):
@@ -84,7 +85,8 @@ def check_params_file(path: str) -> None:
 
 
 def make_executor(kind: str):
-    """'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor).
+    """
+    Create the executor: 'single' (SingleThreadedExecutor) or 'events' (EventsExecutor).
 
     'events' is not the default: with rclpy 7.1.6 here its timers never fired and
     it ignored SIGINT/SIGTERM while spinning in the main thread (measured with a
@@ -100,7 +102,8 @@ def make_executor(kind: str):
 
 
 def spin_until_shutdown(executor) -> None:
-    """``executor.spin()``, ending quietly when a signal shuts the context down mid-spin.
+    """
+    Spin ``executor``, ending quietly when a signal shuts the context down mid-spin.
 
     rclpy's SIGINT/SIGTERM handler shuts the context down from the signal; if that
     lands while the executor is building its wait set, rclpy raises RCLError ("the
@@ -117,7 +120,8 @@ def spin_until_shutdown(executor) -> None:
 def ignore_further_stop_signals(name: str) -> None:
     """From now on SIGINT/SIGTERM only say that the node is already stopping."""
     def already_stopping(signum, _frame):
-        print(f"[{name}] {signal.Signals(signum).name}: already stopping", file=sys.stderr, flush=True)
+        print(f"[{name}] {signal.Signals(signum).name}: already stopping", file=sys.stderr,
+              flush=True)
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, already_stopping)
@@ -178,10 +182,11 @@ def wants_help(args: list[str]) -> bool:
 
 def main_for(node_class, executor: str = "single") -> Callable[[], None]:
     """
-    A console-script ``main`` for a node class: ``main = main_for(SimNode)``.
+    Make the console-script ``main`` of a node class.
 
-    ``--help`` prints the parameters of the class's ``SETTINGS`` dataclass (its
-    one declaration of them) and exits without starting ROS.
+    Used as ``main = main_for(SimNode)``. ``--help`` prints the parameters of
+    the class's ``SETTINGS`` dataclass (its one declaration of them) and exits
+    without starting ROS.
     """
     def main(args=None):
         argv = list(sys.argv if args is None else args)

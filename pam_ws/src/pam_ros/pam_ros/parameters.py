@@ -46,7 +46,7 @@ CHANGES_KEPT = 10
 
 
 def descriptor_for(spec: Spec) -> ParameterDescriptor:
-    """The ``ParameterDescriptor`` of a setting: type, description, constraints, read-only."""
+    """Build a setting's ``ParameterDescriptor``: type, description, constraints, read-only."""
     constraints = [text for text in (f"unit: {spec.unit}" if spec.unit else "",
                                      spec.constraint_text(),
                                      "" if spec.live else "read-only: set at start") if text]
@@ -96,6 +96,7 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
     Parameters
     ----------
     node : rclpy.node.Node
+        The node that declares the parameters.
     settings_class : type
         A dataclass whose fields are ``pam_core.settings.setting`` declarations.
     defaults : mapping, optional
@@ -197,12 +198,11 @@ class LiveSettings:
         return SetParametersResult(successful=True)
 
     def diagnostic_values(self) -> dict:
-        """What the node's ``/diagnostics`` status carries about parameter changes."""
+        """Return what the node's ``/diagnostics`` status carries about parameter changes."""
         last = self.changes[-1][1] if self.changes else "none"
         return {"parameter_changes": self.change_count, "last_parameter_change": last,
                 "parameter_sets_refused": self.refusals,
                 "last_parameter_refusal": self.last_refusal or "none"}
-
 
 
 def read_parameters(node, defaults: dict) -> dict:

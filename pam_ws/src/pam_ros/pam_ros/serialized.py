@@ -1,9 +1,10 @@
-"""Pre-serialised messages: publish CDR bytes with only their numbers patched per sample.
+"""
+Pre-serialised messages: publish CDR bytes with only their numbers patched per sample.
 
 For a loop that publishes the same message layout thousands of times a second
 (the sim's 500 Hz sensor topics): ``Publisher.publish(bytes)`` skips rclpy's
-Python -> C message conversion and the rmw's serialisation, which on this host
-were half the CPU of the sim's sensor tick.
+Python -> C message conversion and the rmw's serialisation, a large part of
+the sim's sensor tick.
 """
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ from pam_ros import messages
 
 
 class SerializedTemplate:
-    """The CDR bytes of a fixed-layout message, with its numeric fields patched per sample.
+    """
+    Hold the CDR bytes of a fixed-layout message and patch its numeric fields per sample.
 
     ``Publisher.publish(bytes)`` sends them as they are: no Python -> C message
     conversion and no serialisation per message. Strings and sequence lengths
@@ -38,6 +40,7 @@ class SerializedTemplate:
         their fields are serialised.
     formats : str
         ``struct`` code of each value ("i" int32, "I" uint32, "d" float64).
+
     """
 
     def __init__(self, msg_type, build, formats: str):
@@ -54,7 +57,7 @@ class SerializedTemplate:
             raise ValueError(f"{msg_type.__name__}: fields cannot be patched in place")
 
     def fill(self, *values) -> bytes:
-        """The message's CDR bytes with ``values`` in their fields."""
+        """Return the message's CDR bytes with ``values`` in their fields."""
         buffer = self._buffer
         for packer, offset, start, stop in self._runs:
             packer.pack_into(buffer, offset, *values[start:stop])
@@ -62,7 +65,7 @@ class SerializedTemplate:
 
 
 def _sentinel(code: str, index: int):
-    """A value of struct type ``code`` whose bytes are unlikely anywhere else in a message."""
+    """Return a value of struct type ``code`` whose bytes are unlikely elsewhere in a message."""
     if code == "d":
         return math.pi * 1.0e-7 * (index + 3)
     if code in "iI":
@@ -77,11 +80,16 @@ def _unique_offset(data: bytes, pattern: bytes) -> int:
 
 
 def _contiguous_runs(formats: str, offsets: list) -> list:
-    """[(Struct, offset, first value, last value + 1)] for runs of adjacent fields: one pack per run."""
+    """
+    Group adjacent fields into runs, one ``pack_into`` per run.
+
+    Returns ``[(Struct, offset, first value, last value + 1)]``.
+    """
     runs = []
     start = 0
     for index in range(1, len(formats) + 1):
-        if index == len(formats) or offsets[index] != offsets[index - 1] + struct.calcsize("<" + formats[index - 1]):
+        if index == len(formats) or offsets[index] != (
+                offsets[index - 1] + struct.calcsize("<" + formats[index - 1])):
             runs.append((struct.Struct("<" + formats[start:index]), offsets[start], start, index))
             start = index
     return runs
@@ -89,9 +97,10 @@ def _contiguous_runs(formats: str, offsets: list) -> list:
 
 # --- the contract's fixed-layout messages, built by pam_ros.messages -------------------
 
-def _stamped_joint_state(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate) -> JointState:
-    return messages.joint_state(Time(sec=sec, nanosec=nanosec), contraction, contraction_rate, elbow_angle,
-                                elbow_rate)
+def _stamped_joint_state(sec, nanosec, contraction, elbow_angle, contraction_rate,
+                         elbow_rate) -> JointState:
+    return messages.joint_state(Time(sec=sec, nanosec=nanosec), contraction, contraction_rate,
+                                elbow_angle, elbow_rate)
 
 
 def _stamped_fluid_pressure(sec, nanosec, pressure) -> FluidPressure:
@@ -103,21 +112,29 @@ def _clock(sec, nanosec) -> Clock:
 
 
 def float64_template() -> SerializedTemplate:
-    """std_msgs/Float64: ``fill(value)``."""
+    """Return the std_msgs/Float64 template: ``fill(value)``."""
     return SerializedTemplate(Float64, messages.float64, "d")
 
 
 def fluid_pressure_template() -> SerializedTemplate:
-    """sensor_msgs/FluidPressure as ``messages.fluid_pressure`` builds it: ``fill(sec, nanosec, pressure_pa)``."""
+    """
+    Return the sensor_msgs/FluidPressure template, as ``messages.fluid_pressure`` builds it.
+
+    ``fill(sec, nanosec, pressure_pa)``.
+    """
     return SerializedTemplate(FluidPressure, _stamped_fluid_pressure, "iId")
 
 
 def joint_state_template() -> SerializedTemplate:
-    """sensor_msgs/JointState as ``messages.joint_state`` builds it:
-    ``fill(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate)`` (serialisation order)."""
+    """
+    Return the sensor_msgs/JointState template, as ``messages.joint_state`` builds it.
+
+    ``fill(sec, nanosec, contraction, elbow_angle, contraction_rate, elbow_rate)``
+    (serialisation order).
+    """
     return SerializedTemplate(JointState, _stamped_joint_state, "iIdddd")
 
 
 def clock_template() -> SerializedTemplate:
-    """rosgraph_msgs/Clock: ``fill(sec, nanosec)``."""
+    """Return the rosgraph_msgs/Clock template: ``fill(sec, nanosec)``."""
     return SerializedTemplate(Clock, _clock, "iI")

@@ -1,11 +1,11 @@
-"""A subscription served by a thread of its own, outside the executor.
+"""
+A subscription served by a thread of its own, outside the executor.
 
 rclpy's executors rebuild a wait set over every entity of a node (parameter
-services, QoS event handlers, timers) before each callback: measured here,
-about 0.6 ms of Python per message for the tracker on a shared 2-core host,
-a third of its 2 ms budget at 500 Hz. A node that must answer each sample at
-once (the tracker, the setpoint paths of the sim and the driver) takes that
-one topic here instead: a wait set holding just this subscription, and the
+services, QoS event handlers, timers) before each callback, in Python: a
+large share of the 2 ms a 500 Hz loop has per sample. A node that must answer
+each sample at once (the tracker, the setpoint paths of the sim and the
+driver) takes that one topic here instead: a wait set holding just this subscription, and the
 callback runs as soon as the message is taken. The rest of the node (timers,
 parameters, diagnostics) stays on the ordinary executor.
 
@@ -25,7 +25,8 @@ WAIT_TIMEOUT_NS = 50_000_000  # wake up this often to notice stop() and a shut-d
 
 
 class SubscriptionThread:
-    """Take ``topic`` on a dedicated thread and call ``callback(msg)`` for each message.
+    """
+    Take ``topic`` on a dedicated thread and call ``callback(msg)`` for each message.
 
     Parameters
     ----------
@@ -37,9 +38,11 @@ class SubscriptionThread:
         Called with each deserialised message, on this thread.
     suffix : str
         Name suffix of the helper node that owns the subscription.
+
     """
 
-    def __init__(self, node: Node, msg_type, topic: str, qos, callback: Callable, suffix: str = "sub"):
+    def __init__(self, node: Node, msg_type, topic: str, qos, callback: Callable,
+                 suffix: str = "sub"):
         self._helper = Node(f"{node.get_name()}_{suffix}", context=node.context,
                             start_parameter_services=False)
         self._msg_type = msg_type

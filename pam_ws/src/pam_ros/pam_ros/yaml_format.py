@@ -1,8 +1,9 @@
-"""ROS messages as YAML, formatted like `ros2 topic echo` (rosidl_runtime_py is not installable here).
+r"""
+ROS messages as YAML, formatted like `ros2 topic echo` (rosidl_runtime_py does not install here).
 
 Fields come in ``.msg`` order from ``get_fields_and_field_types()``; nested
 messages become indented mappings, arrays and sequences YAML lists, ``byte`` and
-``octet`` values characters (so a diagnostic level prints as ``"\\0"``), exactly
+``octet`` values characters (so a diagnostic level prints as ``"\0"``), exactly
 as rosidl_runtime_py's ``message_to_yaml`` does with PyYAML.
 """
 from __future__ import annotations
@@ -15,17 +16,19 @@ import numpy
 import yaml
 
 _ARRAY_FIELD = re.compile(r"^(?P<type>.+)\[(?P<size>\d+)\]$")  # fixed-size: 'double[3]'
-_SEQUENCE_FIELD = re.compile(r"^sequence<(?P<type>[^,>]+)(?:, ?\d+)?>$")  # 'sequence<double>', bounded too
+# 'sequence<double>', bounded ones too
+_SEQUENCE_FIELD = re.compile(r"^sequence<(?P<type>[^,>]+)(?:, ?\d+)?>$")
 
 
 def is_message(value) -> bool:
-    """True for an instance of a generated ROS message class."""
+    """Tell whether ``value`` is an instance of a generated ROS message class."""
     return hasattr(value, "get_fields_and_field_types") and not isinstance(value, type)
 
 
 def message_to_dict(msg, truncate_length: int | None = None, no_arr: bool = False,
                     no_str: bool = False) -> dict:
-    """A message as plain Python values in field order (dicts, lists, str, int, float, bool).
+    """
+    Convert a message to plain Python values in field order (dicts, lists, numbers, ...).
 
     Parameters
     ----------
@@ -35,6 +38,7 @@ def message_to_dict(msg, truncate_length: int | None = None, no_arr: bool = Fals
         Strings and sequences longer than this are cut and end with ``'...'``.
     no_arr, no_str
         Replace arrays / strings by a short description, like ``ros2 topic echo --no-arr``.
+
     """
     if not is_message(msg):
         raise TypeError(f"not a ROS message: {type(msg).__name__}")
@@ -46,9 +50,10 @@ def message_to_dict(msg, truncate_length: int | None = None, no_arr: bool = Fals
 
 def message_to_yaml(msg, truncate_length: int | None = None, no_arr: bool = False,
                     no_str: bool = False) -> str:
-    """One YAML document (ending in a newline, no ``---``) for a message, as `ros2 topic echo` prints it."""
-    return yaml.dump(message_to_dict(msg, truncate_length, no_arr, no_str), Dumper=yaml.SafeDumper,
-                     sort_keys=False, allow_unicode=True, width=sys.maxsize, default_flow_style=False)
+    """Format a message as `ros2 topic echo` does: one YAML document, a final newline, no ---."""
+    return yaml.dump(message_to_dict(msg, truncate_length, no_arr, no_str),
+                     Dumper=yaml.SafeDumper, sort_keys=False, allow_unicode=True,
+                     width=sys.maxsize, default_flow_style=False)
 
 
 def _convert(value, field_type: str, truncate_length, no_arr, no_str):
@@ -67,7 +72,8 @@ def _convert(value, field_type: str, truncate_length, no_arr, no_str):
         truncated = truncate_length is not None and len(items) > truncate_length
         if truncated:
             items = items[:truncate_length]
-        converted = [_convert(item, element_type, truncate_length, no_arr, no_str) for item in items]
+        converted = [_convert(item, element_type, truncate_length, no_arr, no_str)
+                     for item in items]
         return converted + ["..."] if truncated else converted
     if is_message(value):
         return message_to_dict(value, truncate_length, no_arr, no_str)
