@@ -35,8 +35,9 @@ $(PAM): scripts/pam $(VENV)/.deps-stamp
 # Runs CMD inside the workspace environment (what `source install/setup.bash` gives).
 IN_WS = PAM_REPO=$(CURDIR) && source scripts/workspace-env.bash &&
 
+# pytest.ini's testpaths: every package's lint tests (pam_ws/src/*/test), then tests/.
 test: setup
-	$(IN_WS) python -m pytest tests $(PYTEST_ARGS)
+	$(IN_WS) python -m pytest $(PYTEST_ARGS)
 
 demo: setup
 	$(PAM) demo
