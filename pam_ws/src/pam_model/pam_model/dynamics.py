@@ -147,7 +147,7 @@ def _compile_float_derivatives(model: ArmModel):
     """
     ``reference_derivatives`` for floats, inlined into one closure (the 1 kHz hot path).
 
-    Same equations, constants bound once: ~4x fewer Python calls per evaluation.
+    Same equations, constants bound once: far fewer Python calls per evaluation.
     ``tests/unit/test_model_plant.py`` checks it against the reference to 1e-9.
     """
     m = model.muscle
