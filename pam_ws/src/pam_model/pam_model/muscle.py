@@ -159,11 +159,12 @@ def softplus(z, scale, xm=FLOAT_MATH):
 def unslackened_force(m: MuscleParams, pressure, contraction, xm=None):
     """Evaluate the static map before slack smoothing, N (negative where the muscle would push)."""
     xm = xm or backend_for(pressure, contraction)
-    return unslackened_force_at(m, free_contraction(m, pressure), compliance(m, pressure), contraction, xm)
+    return unslackened_force_at(m, free_contraction(m, pressure), compliance(m, pressure),
+                                contraction, xm)
 
 
 def unslackened_force_at(m: MuscleParams, x_free, c, contraction, xm=FLOAT_MATH):
-    """``unslackened_force`` given x_free(P) (m) and C(P) (m/N) already evaluated (arrays for batches)."""
+    """Evaluate ``unslackened_force`` from x_free(P) (m) and C(P) (m/N) already evaluated."""
     raw = (x_free - contraction) / c
     # stretched beyond rest length the braid, not the pressure, sets the stiffness
     return raw + ((1.0 / m.stretch_compliance - 1.0 / c)
@@ -236,12 +237,14 @@ def stop_force(m: MuscleParams, contraction, contraction_rate, xm=None):
 def tension(m: MuscleParams, pressure, contraction, contraction_rate, inflating=None, xm=None):
     """Total muscle tension F(P, x, v), N (the formula in the module docstring)."""
     xm = xm or backend_for(pressure, contraction, contraction_rate)
-    return tension_at(m, free_contraction(m, pressure), compliance(m, pressure), contraction, contraction_rate,
-                      inflating, xm)
+    return tension_at(m, free_contraction(m, pressure), compliance(m, pressure), contraction,
+                      contraction_rate, inflating, xm)
 
 
-def tension_at(m: MuscleParams, x_free, c, contraction, contraction_rate, inflating=None, xm=FLOAT_MATH):
-    """``tension`` given x_free(P) (m) and C(P) (m/N) already evaluated.
+def tension_at(m: MuscleParams, x_free, c, contraction, contraction_rate, inflating=None,
+               xm=FLOAT_MATH):
+    """
+    Evaluate ``tension`` from x_free(P) (m) and C(P) (m/N) already evaluated.
 
     For integrators that know the pressure in advance (``pam_model.identification``
     evaluates both for a whole run at once).

@@ -1,4 +1,5 @@
-"""The rig as a URDF, and the frame transforms of its joints, from one parameter set.
+"""
+The rig as a URDF, and the frame transforms of its joints, from one parameter set.
 
 Frames (z up; the upper arm hangs vertically, as in ``params.ArmParams``):
 
@@ -57,7 +58,7 @@ class Transform:
 
 
 def upper_arm_length(p: RigParams, length: float | None = None) -> float:
-    """The drawn upper arm, m: ``length`` if given, else elbow to the muscle's origin."""
+    """Return the drawn upper arm, m: ``length`` if given, else elbow to the muscle's origin."""
     value = p.geometry.b if length is None else float(length)
     if not (math.isfinite(value) and value >= p.geometry.b):
         raise ValueError(
@@ -68,9 +69,11 @@ def upper_arm_length(p: RigParams, length: float | None = None) -> float:
 
 
 def joints(p: RigParams, prefix: str = "", upper_length: float | None = None) -> list[Joint]:
-    """The rig's joints, parents first; frame names carry ``prefix`` (e.g. ``"left/"``)."""
+    """List the rig's joints, parents first; frame names carry ``prefix`` (e.g. ``"left/"``)."""
     upper = upper_arm_length(p, upper_length)
-    f = lambda name: prefix + name
+
+    def f(name):
+        return prefix + name
     return [
         Joint("base_to_upper_arm", "fixed", f("base_link"), f("upper_arm"), (0.0, 0.0, 0.0)),
         Joint(ELBOW_JOINT, "revolute", f("upper_arm"), f("forearm"), (0.0, 0.0, -upper)),
@@ -110,12 +113,14 @@ def joint_transforms(joint_list: list[Joint], positions: dict[str, float]) -> li
 
 
 def muscle_anchors(p: RigParams, elbow_angle: float, upper_length: float | None = None):
-    """The muscle's origin and insertion in the ``upper_arm`` frame at ``elbow_angle`` rad, m.
+    """
+    Locate the muscle's origin and insertion in the ``upper_arm`` frame at ``elbow_angle`` rad, m.
 
     Returns
     -------
     (origin, insertion) : tuple of (x, y, z) tuples
         Their distance is ``p.geometry.length_for_angle(elbow_angle)``.
+
     """
     upper = upper_arm_length(p, upper_length)
     a, b = p.geometry.a, p.geometry.b
@@ -150,7 +155,7 @@ def _sphere_link(robot, name: str, radius: float, material: str):
 def robot_description(
     p: RigParams, name: str = "pam_rig", prefix: str = "", upper_length: float | None = None
 ) -> str:
-    """The URDF (XML text) of the rig for parameter set ``p``; frame names carry ``prefix``."""
+    """Return the URDF (XML text) of the rig for set ``p``; frame names carry ``prefix``."""
     upper = upper_arm_length(p, upper_length)
     robot = ET.Element("robot", name=name)
     for material, rgba in (
