@@ -12,10 +12,12 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
     ],
     install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
     zip_safe=False,
     maintainer='PAM rig team',
     maintainer_email='pam-rig@example.com',
-    description='Physics, fitted data and control maths of the PAM biceps rig (pure Python, no ROS).',
+    description=('Physics, fitted data and control maths of the PAM biceps rig '
+                 '(pure Python, no ROS).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
