@@ -56,6 +56,7 @@ class Spec:
     choices: tuple = ()
     live: bool = False
     default_note: str = ""
+    field: str = ""    # the dataclass field; the parameter name may differ (``valve.taps``)
 
     @property
     def read_only(self) -> bool:
@@ -145,7 +146,8 @@ def _coerce(spec: Spec, value):
 
 def setting(default, description: str, *, unit: str = "", low: float | None = None,
             high: float | None = None, low_open: bool = False, high_open: bool = False,
-            choices: Iterable = (), live: bool = False, default_note: str = ""):
+            choices: Iterable = (), live: bool = False, default_note: str = "",
+            name: str = ""):
     """A dataclass field that declares one parameter.
 
     Parameters
@@ -167,9 +169,12 @@ def setting(default, description: str, *, unit: str = "", low: float | None = No
     default_note : str
         Where the default comes from when a node computes it at start (e.g.
         from ``params_file``), shown beside the default in help and tables.
+    name : str
+        The parameter's name when it is not the field's: a dotted ROS name
+        (``valve.taps`` for the field ``valve_taps``).
     """
     kind = _kind_of(default)
-    spec = Spec(name="", kind=kind, default=default, description=description, unit=unit,
+    spec = Spec(name=name, kind=kind, default=default, description=description, unit=unit,
                 low=low, high=high, low_open=low_open, high_open=high_open,
                 choices=tuple(choices), live=live, default_note=default_note)
     if spec.choices and default not in spec.choices:
@@ -184,7 +189,7 @@ def specs(cls) -> tuple[Spec, ...]:
         spec = f.metadata.get(_KEY)
         if spec is None:
             raise TypeError(f"{cls.__name__}.{f.name} is not declared with setting()")
-        out.append(dataclasses.replace(spec, name=f.name))
+        out.append(dataclasses.replace(spec, name=spec.name or f.name, field=f.name))
     return tuple(out)
 
 
@@ -193,6 +198,11 @@ def spec_of(cls, name: str) -> Spec:
         if spec.name == name:
             return spec
     raise SettingError(unknown_message(name, [s.name for s in specs(cls)]))
+
+
+def value_of(settings, name: str):
+    """Return the value of the parameter ``name`` (dotted names too) in a settings instance."""
+    return getattr(settings, spec_of(settings, name).field)
 
 
 def unknown_message(name: str, known: Iterable[str]) -> str:
@@ -215,7 +225,7 @@ def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = N
     merged = {name: spec.default for name, spec in table.items()}
     merged.update(defaults or {})
     merged.update(values)
-    checked = {name: table[name].check(value) for name, value in merged.items()}
+    checked = {table[name].field: table[name].check(value) for name, value in merged.items()}
     try:
         return cls(**checked)
     except SettingError:
@@ -238,7 +248,7 @@ def changed(current, changes: Mapping[str, Any]):
         if spec.read_only:
             raise SettingError(f"{name} is read-only (hardware or safety): set it at start, "
                                "with -p or a params file")
-        checked[name] = spec.check(value)
+        checked[spec.field] = spec.check(value)
     try:
         return dataclasses.replace(current, **checked)
     except SettingError:
@@ -251,7 +261,7 @@ def as_values(settings) -> dict:
     """{name: value} of a settings instance, lists as lists (YAML- and ROS-ready)."""
     out = {}
     for spec in specs(settings):
-        value = getattr(settings, spec.name)
+        value = getattr(settings, spec.field)
         out[spec.name] = list(value) if isinstance(value, tuple) else value
     return out
 

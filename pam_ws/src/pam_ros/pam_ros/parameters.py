@@ -27,7 +27,8 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterAlreadyDeclaredException)
 from rclpy.parameter import Parameter
 
-from pam_core.settings import SettingError, Spec, build, changed, specs, unknown_message
+from pam_core.settings import (SettingError, Spec, build, changed, specs, unknown_message,
+                               value_of)
 from pam_ros.node_main import ParameterError
 
 PARAMETER_TYPES = {
@@ -89,6 +90,63 @@ def unknown_overrides(node, declared) -> list[str]:
                   if name not in known and not name.startswith(ROS_OWN_PREFIXES))
 
 
+def _declare(node, spec: Spec, default):
+    """Declare one setting on ``node`` (or take it if declared) and return its raw value."""
+    try:
+        parameter = node.declare_parameter(spec.name, _ros_value(default), descriptor_for(spec))
+    except InvalidParameterTypeException as exc:
+        given = node._parameter_overrides.get(spec.name)
+        shown = given.value if given is not None else exc
+        raise ParameterError(f"{spec.name} must be of type {spec.kind}, got {shown!r}") from None
+    except InvalidParameterValueException:
+        given = node._parameter_overrides.get(spec.name)
+        try:
+            spec.check(given.value if given is not None else default)
+        except SettingError as error:
+            raise ParameterError(str(error)) from None
+        raise ParameterError(f"{spec.name}: value out of its range "
+                             f"{spec.constraint_text()}") from None
+    except ParameterAlreadyDeclaredException:
+        parameter = node.get_parameter(spec.name)
+    return parameter.value
+
+
+def declare_setting(node, settings_class, name: str):
+    """
+    Declare one setting ahead of the others and return its checked value.
+
+    For a setting the others' defaults depend on (``params_file``): declare it, compute
+    the defaults from its value, then :func:`declare_settings` declares the rest.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node to declare it on.
+    settings_class : type
+        A dataclass whose fields are ``pam_core.settings.setting`` declarations.
+    name : str
+        The parameter's name.
+
+    Returns
+    -------
+    object
+        The value, checked against its spec.
+
+    Raises
+    ------
+    ParameterError
+        For a value of the wrong type or out of range.
+
+    """
+    table = {spec.name: spec for spec in specs(settings_class)}
+    _widen_integer_overrides(node, table)
+    spec = table[name]
+    try:
+        return spec.check(_declare(node, spec, spec.default))
+    except SettingError as exc:
+        raise ParameterError(str(exc)) from None
+
+
 def declare_settings(node, settings_class, defaults: Mapping | None = None):
     """
     Declare every field of ``settings_class`` on ``node`` and return the checked settings.
@@ -96,6 +154,7 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
     Parameters
     ----------
     node : rclpy.node.Node
+        The node to declare them on.
     settings_class : type
         A dataclass whose fields are ``pam_core.settings.setting`` declarations.
     defaults : mapping, optional
@@ -105,6 +164,7 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
     Returns
     -------
     settings_class instance
+        The checked settings.
 
     Raises
     ------
@@ -116,26 +176,8 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
     table = {spec.name: spec for spec in specs(settings_class)}
     defaults = dict(defaults or {})
     _widen_integer_overrides(node, table)
-    values = {}
-    for name, spec in table.items():
-        default = defaults.get(name, spec.default)
-        try:
-            parameter = node.declare_parameter(name, _ros_value(default), descriptor_for(spec))
-        except InvalidParameterTypeException as exc:
-            given = node._parameter_overrides.get(name)
-            shown = given.value if given is not None else exc
-            raise ParameterError(f"{name} must be of type {spec.kind}, got {shown!r}") from None
-        except InvalidParameterValueException:
-            given = node._parameter_overrides.get(name)
-            try:
-                spec.check(given.value if given is not None else default)
-            except SettingError as error:
-                raise ParameterError(str(error)) from None
-            raise ParameterError(f"{name}: value out of its range "
-                                 f"{spec.constraint_text()}") from None
-        except ParameterAlreadyDeclaredException:
-            parameter = node.get_parameter(name)
-        values[name] = parameter.value
+    values = {name: _declare(node, spec, defaults.get(name, spec.default))
+              for name, spec in table.items()}
     unknown = unknown_overrides(node, node._parameters)
     if unknown:
         raise ParameterError("; ".join(unknown_message(name, table) for name in unknown))
@@ -190,7 +232,7 @@ class LiveSettings:
             return SetParametersResult(successful=False, reason=str(exc))
         self.current = new
         for name, value in requested.items():
-            text = f"{name}: {getattr(old, name)!r} -> {getattr(new, name)!r}"
+            text = f"{name}: {value_of(old, name)!r} -> {value_of(new, name)!r}"
             self.changes.append((time.time(), text))
             self.change_count += 1
             self.node.get_logger().info(f"parameter {text}")
