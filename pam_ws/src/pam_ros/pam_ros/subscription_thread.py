@@ -11,7 +11,10 @@ parameters, diagnostics) stays on the ordinary executor.
 
 The subscription belongs to a helper node (``<node>_<suffix>``) that no
 executor spins, so exactly one thread ever takes its messages. Callbacks run
-on this thread: guard state they share with timer callbacks.
+on this thread: guard state they share with timer callbacks. The helper sits in
+the node's namespace and ignores the process's ROS arguments: the topic is the
+name the node itself resolves (``__ns``, remaps), and a ``-r __node:=NAME``
+meant for the node does not give the helper the same name.
 """
 from __future__ import annotations
 
@@ -40,11 +43,13 @@ class SubscriptionThread:
     """
 
     def __init__(self, node: Node, msg_type, topic: str, qos, callback: Callable, suffix: str = "sub"):
-        self._helper = Node(f"{node.get_name()}_{suffix}", context=node.context,
+        self._helper = Node(f"{node.get_name()}_{suffix}", namespace=node.get_namespace(),
+                            context=node.context, use_global_arguments=False,
                             start_parameter_services=False)
         self._msg_type = msg_type
         self._callback = callback
-        self._subscription = self._helper.create_subscription(msg_type, topic, _never_called, qos)
+        self._subscription = self._helper.create_subscription(
+            msg_type, node.resolve_topic_name(topic), _never_called, qos)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{topic} taker", daemon=True)
         self.error: BaseException | None = None
