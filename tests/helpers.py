@@ -21,3 +21,38 @@ def spin_until(node, predicate, timeout: float) -> bool:
         executor.remove_node(node)
 
 
+
+
+def call_service(node, client, request, timeout: float):
+    """Call ``client`` until it answers or ``timeout`` s pass; return the response.
+
+    A reply sent before the server has matched our reply reader is lost (a known DDS
+    service race), so the request is sent again every few seconds.
+    """
+    import time as _time
+
+    assert spin_until(node, client.service_is_ready, timeout), f"no service {client.srv_name}"
+    deadline = _time.monotonic() + timeout
+    while True:
+        future = client.call_async(request)
+        if spin_until(node, future.done, min(5.0, max(0.1, deadline - _time.monotonic()))):
+            return future.result()
+        client.remove_pending_request(future)
+        assert _time.monotonic() < deadline, f"{client.srv_name} did not answer"
+
+
+def set_parameters(node, target: str, values: dict, timeout: float = 30.0) -> list:
+    """Set parameters of the node ``target`` (``/ns/name``) through its standard service.
+
+    Returns the SetParametersResult of each, in order.
+    """
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = node.create_client(SetParameters, f"{target}/set_parameters")
+    try:
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()
+                                                    for name, value in values.items()])
+        return list(call_service(node, client, request, timeout).results)
+    finally:
+        node.destroy_client(client)

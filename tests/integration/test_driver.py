@@ -294,3 +294,70 @@ def test_bad_parameters_exit_2_with_one_clear_line(ros_process, tmp_path, param,
     assert driver.popen.returncode == 2, driver.output()
     assert "parameter error" in driver.output() and message in driver.output()
     assert "Traceback" not in driver.output()
+
+
+def test_the_link_is_published_once_latched_for_late_joiners(ros_process, rclpy_node, pic):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from pam_core.driver.core import link_values
+
+    start_driver(ros_process, pic.link, "baud:=115200")
+    probe = Probe(rclpy_node)
+    probe.wait_ready()      # the driver is well past its start: this subscriber joins late
+    got = []
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    rclpy_node.create_subscription(DiagnosticStatus, "/driver/link", got.append, qos)
+    assert probe.spin_until(lambda: got, 15.0), "no latched /driver/link"
+    status = got[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.name == "link" and level(status) == 0 and "115200 baud" in status.message
+    assert values == link_values(115200, "v2")
+    assert float(values["frame_time"]) == 170 / 115200
+    assert float(values["command_time"]) == 50 / 115200
+    assert float(values["link_latency"]) == codec.link_latency(115200)
+    assert float(values["frame_rate_limit"]) == pytest.approx(677.647, abs=1e-3)
+    info = rclpy_node.get_publishers_info_by_topic("/driver/link")
+    assert len(info) == 1 and info[0].qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert info[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    probe.spin_until(lambda: len(got) > 1, 1.5)
+    assert len(got) == 1      # once per run: baud and protocol are read-only
+
+
+def test_read_only_parameters_are_refused_and_live_ones_applied(ros_process, rclpy_node, pic):
+    from rcl_interfaces.srv import DescribeParameters
+
+    from helpers import call_service, set_parameters
+
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    client = rclpy_node.create_client(DescribeParameters, "/driver/describe_parameters")
+    names = ["max_pressure", "valve.taps", "diagnostics_period", "port"]
+    described = call_service(rclpy_node, client, DescribeParameters.Request(names=names), 30.0)
+    by_name = dict(zip(names, described.descriptors))
+    assert all(d.description for d in described.descriptors)
+    assert by_name["max_pressure"].read_only and by_name["valve.taps"].read_only
+    assert not by_name["diagnostics_period"].read_only
+    assert "unit: Pa" in by_name["max_pressure"].additional_constraints
+
+    refused = set_parameters(rclpy_node, "/driver", {"max_pressure": 1.0e5})[0]
+    assert not refused.successful and "read-only" in refused.reason
+    before = len(pic.commands)
+    probe.send_setpoint(5.0e5)          # still limited by 6 bar, not 1 bar
+    got = pic.wait_for_command(lambda c: not c.vent, 10.0, after=before)
+    assert got is not None and got.command.tap == CHAIN.tap_for_pressure(5.0e5)
+
+    for value in (-1.0, "fast"):
+        result = set_parameters(rclpy_node, "/driver", {"diagnostics_period": value})[0]
+        assert not result.successful and result.reason
+    ok = set_parameters(rclpy_node, "/driver", {"diagnostics_period": 0.05})[0]
+    assert ok.successful, ok.reason
+    status = probe.diagnostics_where(lambda s: any(
+        kv.key == "last_parameter_change" and kv.value == "diagnostics_period: 1.0 -> 0.05"
+        for kv in s.values))
+    assert status is not None, "the change is not noted on /diagnostics"
+    # at 20 Hz now: ten statuses come in well under the ten seconds 1 Hz would take
+    n = len(probe.diagnostics)
+    assert probe.spin_until(lambda: len(probe.diagnostics) >= n + 10, timeout=5.0)

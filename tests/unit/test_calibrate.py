@@ -76,13 +76,14 @@ def test_non_monotonic_fit_warns(tmp_path, capsys):
 
 
 def test_written_yaml_is_accepted_by_the_driver_config(tmp_path):
-    from pam_core.driver.config import DriverConfig, default_values, rig_defaults
+    from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
+    from pam_core.settings import build
 
     rows = [(2500, 0.0), (3500, 25.0), (4500, 50.0)]
     out = tmp_path / "cal.yaml"
     assert calibrate.main([str(write_pairs(tmp_path, rows)), "-o", str(out)]) == 0
     coefficients = yaml.safe_load(out.read_text())["driver"]["ros__parameters"]["calibration"]
     rig = rig_defaults()
-    values = default_values(rig) | {"calibration": coefficients}
-    config = DriverConfig.from_values(values, rig)
+    settings = build(DriverSettings, {"calibration": coefficients}, defaults=set_defaults(rig))
+    config = configure(settings, rig)
     assert float(config.hall.contraction_for_millivolts(3500)) == pytest.approx(0.025)

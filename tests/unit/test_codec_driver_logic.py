@@ -9,11 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pam_core.driver.config import ConfigError, DriverConfig, default_values, rig_defaults
+from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
 from pam_core.driver.safety import (SetpointRejected, Watchdog, check_max_pressure, safe_command, shutdown_ramp,
                                valve_command_for_setpoint)
 from pam_core.driver.sensing import RateFilter, SensorConverter
 from pam_core.driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
+from pam_core.settings import SettingError, build, changed, spec_of, specs
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
@@ -99,6 +100,20 @@ def test_rate_filter_follows_a_ramp_and_ignores_bursts():
     assert rate.rate == 0.0
 
 
+def test_a_new_rate_cutoff_keeps_the_filtered_rate():
+    slow, changed_filter = RateFilter(cutoff_hz=1.0), RateFilter(cutoff_hz=1.0)
+    for i in range(50):
+        slow.update(i * 0.01, 0.001 * i)
+        changed_filter.update(i * 0.01, 0.001 * i)
+    changed_filter.set_cutoff(20.0)
+    assert changed_filter.rate == slow.rate   # no jump at the change
+    slow.update(0.5, 0.05)
+    changed_filter.update(0.5, 0.05)
+    assert abs(changed_filter.rate - 0.1) < abs(slow.rate - 0.1)   # then it converges faster
+    with pytest.raises(ValueError, match="cut-off"):
+        changed_filter.set_cutoff(0.0)
+
+
 def test_sensor_converter_uses_the_calibration_and_the_cosine_law():
     geometry = ArmGeometry(a=0.05, b=0.30, rest_length=0.312585)
     converter = SensorConverter(HallCalibration(), geometry, 5.0)
@@ -120,18 +135,38 @@ def test_sensor_converter_clips_an_unreachable_angle_and_says_so():
 
 # --- config ------------------------------------------------------------------------
 
-def test_default_config_matches_the_contract():
+def driver_config(**changes):
+    """DriverSettings built and configured as the node does, defaults from the default set."""
     rig = rig_defaults()
-    config = DriverConfig.from_values(default_values(rig), rig)
-    assert config.baud == 9600 and config.protocol == "v2" and config.watchdog_timeout == 0.2
+    return configure(build(DriverSettings, changes, defaults=set_defaults(rig)), rig)
+
+
+def test_default_config_matches_the_contract():
+    config = driver_config()
+    s = config.settings
+    assert s.baud == 9600 and s.protocol == "v2" and s.watchdog_timeout == 0.2
     assert config.valve.max_pressure == 6.0e5 and config.valve.max_tap() == 218
     assert config.hall.coefficients == (-0.0625, 0.025)
 
 
+def test_the_set_gives_the_defaults_that_depend_on_it():
+    thesis = rig_defaults("thesis")
+    defaults = set_defaults(thesis)
+    assert defaults["max_pressure"] == thesis.valve.max_pressure
+    assert defaults["calibration"] == tuple(thesis.hall.coefficients)
+    assert defaults["valve.taps"] == thesis.valve.taps and isinstance(defaults["valve.taps"], int)
+    assert {s.name for s in specs(DriverSettings)} >= set(defaults)
+    # the declared defaults are the default set's: README and --help show them
+    for name, value in set_defaults(rig_defaults()).items():
+        spec = spec_of(DriverSettings, name)
+        assert spec.default == value and spec.default_note, name
+
+
 @pytest.mark.parametrize("change, message", [
     ({"port": ""}, "port"),
+    ({"params_file": ""}, "params_file"),
     ({"baud": 0}, "baud"),
-    ({"baud": 9600.5}, "whole number"),
+    ({"baud": 9600.5}, "baud must be an integer"),
     ({"protocol": "v3"}, "protocol"),
     ({"calibration": [0.1]}, "calibration"),
     ({"calibration": [0.1, 0.0]}, "does not depend"),
@@ -143,23 +178,43 @@ def test_default_config_matches_the_contract():
     ({"valve.taps": 1024}, "valve.taps"),
     ({"valve.regulator_current_max": 0.001}, "regulator_current_max"),
     ({"shutdown_ramp_time": -0.1}, "shutdown_ramp_time"),
+    ({"reconnect_backoff_max": 0.01}, "reconnect_backoff_max"),
     ({"rate_filter_cutoff": "fast"}, "rate_filter_cutoff"),
+    ({"max_contraction_rate": 0.0}, "max_contraction_rate"),
+    ({"jump_tolerance": 0.0}, "jump_tolerance"),
+    ({"sensr_rate": 1.0}, "unknown parameter 'sensr_rate'"),
 ])
-def test_bad_parameters_raise_config_error_naming_them(change, message):
-    rig = rig_defaults()
-    with pytest.raises(ConfigError, match=message):
-        DriverConfig.from_values(default_values(rig) | change, rig)
+def test_bad_parameters_raise_a_setting_error_naming_them(change, message):
+    with pytest.raises(SettingError, match=message):
+        driver_config(**change)
 
 
-def test_unknown_params_file_is_a_config_error():
-    with pytest.raises(ConfigError, match="params_file"):
+def test_unknown_params_file_is_a_setting_error():
+    with pytest.raises(SettingError, match="params_file"):
         rig_defaults("no_such_set")
 
 
 def test_max_pressure_lowers_the_top_tap():
-    rig = rig_defaults()
-    config = DriverConfig.from_values(default_values(rig) | {"max_pressure": 3.0e5}, rig)
+    config = driver_config(max_pressure=3.0e5)
     assert valve_command_for_setpoint(5.0e5, config.valve).tap == 109
+
+
+def test_valve_parameters_change_the_chain_but_not_the_sets_rating():
+    config = driver_config(**{"valve.taps": 128, "max_pressure": 5.0e5})
+    assert config.valve.taps == 128 and config.valve.max_pressure == 5.0e5
+    with pytest.raises(SettingError, match="rating 600000 Pa"):
+        driver_config(**{"valve.regulator_pressure_max": 9.0e5, "max_pressure": 7.0e5})
+
+
+def test_only_tuning_is_live():
+    live = {s.name for s in specs(DriverSettings) if s.live}
+    assert live == {"rate_filter_cutoff", "diagnostics_period"}
+    settings = driver_config().settings
+    assert changed(settings, {"diagnostics_period": 0.5}).diagnostics_period == 0.5
+    for name, value in (("max_pressure", 1.0e5), ("watchdog_timeout", 1.0),
+                        ("jump_tolerance", 1.0), ("port", "/dev/null"), ("baud", 115200)):
+        with pytest.raises(SettingError, match="read-only"):
+            changed(settings, {name: value})
 
 
 # --- serial link on a pty --------------------------------------------------------------

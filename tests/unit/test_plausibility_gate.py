@@ -3,8 +3,9 @@ import math
 
 import pytest
 
-from pam_core.driver.config import ConfigError, DriverConfig, default_values, rig_defaults
+from pam_core.driver.config import DriverSettings
 from pam_core.driver.sensing import PlausibilityGate
+from pam_core.settings import SettingError, build
 from pam_model.sensor import HallCalibration
 
 FRAME = 170 / 115200   # s, one frame on the line at 115200 baud
@@ -84,8 +85,7 @@ def test_bad_gate_settings_are_errors(args):
 
 @pytest.mark.parametrize("name", ["max_contraction_rate", "jump_tolerance"])
 def test_driver_parameters_must_be_positive(name):
-    rig = rig_defaults()
-    config = DriverConfig.from_values(default_values(rig), rig)
-    assert config.max_contraction_rate == 0.5 and config.jump_tolerance == 1e-3
-    with pytest.raises(ConfigError, match=name):
-        DriverConfig.from_values(default_values(rig) | {name: 0.0}, rig)
+    settings = build(DriverSettings, {})
+    assert settings.max_contraction_rate == 0.5 and settings.jump_tolerance == 1e-3
+    with pytest.raises(SettingError, match=name):
+        build(DriverSettings, {name: 0.0})

@@ -73,6 +73,16 @@ TAP_COMMAND_LENGTH = 5      # bytes of ``T###\n``
 HOST_ALLOWANCE = 2.0e-3     # s: parse, two DDS hops and the tracker's answer (p50 on this host ~2 ms)
 
 
+def frame_time(baud: float) -> float:
+    """Time one frame takes on the line, s (170 bits / baud: 17.7 ms at 9600)."""
+    return BITS_PER_FRAME / _checked_baud(baud)
+
+
+def command_time(baud: float) -> float:
+    """Time one ``T###`` command takes on the line, s (50 bits / baud: 5.2 ms at 9600)."""
+    return TAP_COMMAND_LENGTH * BITS_PER_BYTE / _checked_baud(baud)
+
+
 def link_latency(baud: float) -> float:
     """Sample-to-effect latency of a control loop over the serial link, s.
 
@@ -81,7 +91,7 @@ def link_latency(baud: float) -> float:
     its own transmission back; plus ``HOST_ALLOWANCE``. At 9600 baud: 17.7 + 5.2 +
     2 = 24.9 ms. The tracker's ``latency`` parameter for the rig.
     """
-    return (BITS_PER_FRAME + TAP_COMMAND_LENGTH * BITS_PER_BYTE) / _checked_baud(baud) + HOST_ALLOWANCE
+    return frame_time(baud) + command_time(baud) + HOST_ALLOWANCE
 
 
 @dataclass(frozen=True)

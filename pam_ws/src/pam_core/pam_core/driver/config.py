@@ -1,31 +1,34 @@
-"""The driver's parameters: defaults from the rig parameter set, validation (no rclpy).
+"""
+The driver's parameters, one declaration each (no rclpy).
 
-``rig_defaults(params_file)`` gives the valve chain, Hall calibration and arm
-geometry of a pam_model parameter set; ``DriverConfig.from_values`` checks
-every parameter and raises ``ConfigError`` with one clear line naming the bad
-one. The node maps ConfigError to pam_ros's ParameterError (exit code 2).
+``DriverSettings`` is the one source of every parameter of the ``driver`` node:
+type, default, unit, range, description, read-only or live. The defaults marked
+"from params_file" are the declared set's values; the node computes them from
+the set it is given (``set_defaults(rig_defaults(params_file))``) and passes
+them to ``pam_ros.parameters.declare_settings``. ``configure`` turns checked
+settings and the set into what the driver runs on: the valve chain with its
+``max_pressure`` (never above the set's rating), the Hall calibration and the
+arm geometry. Every check raises ``pam_core.settings.SettingError`` naming
+the parameter; the node turns it into one line and exit code 2.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 from pam_core.driver.codec import MAX_TAP, PROTOCOLS
 from pam_core.driver.safety import check_max_pressure
+from pam_core.driver.serial_link import INITIAL_BACKOFF
+from pam_core.settings import SettingError, setting
 from pam_model.kinematics import ArmGeometry
 from pam_model.params import DEFAULT_SET, load_params
 from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
 
-# ValveChain fields a ROS parameter ``valve.<field>`` may override (max_pressure has its own).
+FROM_SET = "from params_file"
+# ValveChain fields a parameter ``valve.<field>`` overrides (max_pressure has its own).
 VALVE_FIELDS = ("taps", "wiper_full_scale", "current_at_zero_volts", "current_per_volt",
                 "regulator_current_min", "regulator_current_max", "regulator_pressure_max")
-RATED_PRESSURE = 6.0e5  # Pa, the muscle's rating (interfaces.md)
-
-
-class ConfigError(ValueError):
-    """A driver parameter is missing, of the wrong type or out of range."""
 
 
 @dataclass(frozen=True)
@@ -38,122 +41,168 @@ class Rig:
 
 
 def rig_defaults(params_file: str = DEFAULT_SET) -> Rig:
-    """The valve chain, Hall calibration and geometry of a pam_model parameter set.
+    """
+    Return the valve chain, Hall calibration and geometry of a pam_model parameter set.
 
-    ``params_file`` is a shipped set name (``rig_default``, ``thesis``) or a YAML path.
+    Parameters
+    ----------
+    params_file : str
+        A shipped set name (``rig_default``, ``thesis``) or a YAML path.
+
+    Returns
+    -------
+    Rig
+
+    Raises
+    ------
+    SettingError
+        When the set cannot be loaded, with the reason.
+
     """
     try:
         params = load_params(params_file)
     except (OSError, ValueError) as exc:  # ParamsError is a ValueError
-        raise ConfigError(f"params_file {params_file!r}: {exc}") from None
+        raise SettingError(f"params_file {params_file!r}: {exc}") from None
     return Rig(params.valve, params.hall, params.geometry)
 
 
-def _number(name: str, value, positive: bool = True, integer: bool = False) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    if positive and not value > 0:
-        raise ConfigError(f"{name} must be > 0, got {value!r}")
-    if integer:
-        if value != int(value):
-            raise ConfigError(f"{name} must be a whole number, got {value!r}")
-        return int(value)
-    return float(value)
-
-
-@dataclass(frozen=True)
-class DriverConfig:
-    """Validated driver parameters (SI units)."""
-
-    port: str
-    baud: int
-    protocol: str
-    valve: ValveChain          # carries max_pressure
-    hall: HallCalibration
-    geometry: ArmGeometry
-    watchdog_timeout: float    # s
-    rate_filter_cutoff: float  # Hz
-    shutdown_ramp_time: float  # s, 0 = vent at once
-    reconnect_backoff_max: float  # s
-    diagnostics_period: float  # s
-    max_contraction_rate: float  # m/s, a frame implying a faster motion is rejected
-    jump_tolerance: float      # m, noise and ADC steps allowed between two frames
-
-    @classmethod
-    def from_values(cls, values: dict, rig: Rig) -> "DriverConfig":
-        """Check parameter values (as read from ROS) and build the config.
-
-        ``values`` holds ``port``, ``baud``, ``protocol``, ``calibration``,
-        ``max_pressure``, ``valve.<field>`` for VALVE_FIELDS, ``watchdog_timeout``,
-        ``rate_filter_cutoff``, ``shutdown_ramp_time``, ``reconnect_backoff_max``,
-        ``diagnostics_period``, ``max_contraction_rate``, ``jump_tolerance``.
-        """
-        port = values["port"]
-        if not isinstance(port, str) or not port:
-            raise ConfigError(f"port must name a serial device, got {port!r}")
-        baud = _number("baud", values["baud"], integer=True)
-        protocol = values["protocol"]
-        if protocol not in PROTOCOLS:
-            raise ConfigError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
-
-        coefficients = values["calibration"]
-        if isinstance(coefficients, (str, bytes)) or not hasattr(coefficients, "__len__") or len(coefficients) < 2:
-            raise ConfigError(f"calibration must list at least 2 coefficients (c0, c1, ...), got {coefficients!r}")
-        coefficients = tuple(_number(f"calibration[{i}]", c, positive=False) for i, c in enumerate(coefficients))
-        if all(c == 0.0 for c in coefficients[1:]):
-            raise ConfigError(f"calibration {list(coefficients)} does not depend on the sensor voltage")
-
-        valve_changes = {}
-        for field in VALVE_FIELDS:
-            value = values[f"valve.{field}"]
-            valve_changes[field] = _number(f"valve.{field}", value, integer=(field == "taps"))
-        if not 2 <= valve_changes["taps"] <= MAX_TAP + 1:
-            raise ConfigError(f"valve.taps must be 2..{MAX_TAP + 1} (the wire carries taps 000..{MAX_TAP}), "
-                              f"got {valve_changes['taps']}")
-        if valve_changes["regulator_current_max"] <= valve_changes["regulator_current_min"]:
-            raise ConfigError("valve.regulator_current_max must be above valve.regulator_current_min")
-        valve = dataclasses.replace(rig.valve, **valve_changes)
-        max_pressure = _number("max_pressure", values["max_pressure"], positive=False)
-        try:
-            max_pressure = check_max_pressure(max_pressure, valve)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-        valve = dataclasses.replace(valve, max_pressure=max_pressure)
-        ramp_time = _number("shutdown_ramp_time", values["shutdown_ramp_time"], positive=False)
-        if ramp_time < 0.0:
-            raise ConfigError(f"shutdown_ramp_time must be >= 0 s, got {ramp_time!r}")
-
-        return cls(port=port, baud=baud, protocol=protocol, valve=valve,
-                   hall=HallCalibration(coefficients), geometry=rig.geometry,
-                   watchdog_timeout=_number("watchdog_timeout", values["watchdog_timeout"]),
-                   rate_filter_cutoff=_number("rate_filter_cutoff", values["rate_filter_cutoff"]),
-                   shutdown_ramp_time=ramp_time,
-                   reconnect_backoff_max=_number("reconnect_backoff_max", values["reconnect_backoff_max"]),
-                   diagnostics_period=_number("diagnostics_period", values["diagnostics_period"]),
-                   max_contraction_rate=_number("max_contraction_rate", values["max_contraction_rate"]),
-                   jump_tolerance=_number("jump_tolerance", values["jump_tolerance"]))
-
-
-def default_values(rig: Rig) -> dict:
-    """Parameter defaults for a rig set: the dict ``DriverConfig.from_values`` reads."""
-    values = {
-        "port": "/dev/ttyUSB0",
-        "baud": 9600,
-        "protocol": "v2",
-        "calibration": [float(c) for c in rig.hall.coefficients],
-        "max_pressure": float(rig.valve.max_pressure),
-        "watchdog_timeout": 0.2,
-        "rate_filter_cutoff": 5.0,
-        "shutdown_ramp_time": 0.3,
-        "reconnect_backoff_max": 1.0,
-        "diagnostics_period": 1.0,
-        # the plant's fastest step response (0 -> 7 bar) contracts at 0.19 m/s: 0.5 m/s is no real motion
-        "max_contraction_rate": 0.5,
-        "jump_tolerance": 1.0e-3,
-    }
+def set_defaults(rig: Rig) -> dict:
+    """Return the defaults a parameter set gives: ``{parameter name: value}``."""
+    values = {"calibration": tuple(float(c) for c in rig.hall.coefficients),
+              "max_pressure": float(rig.valve.max_pressure)}
     for field in VALVE_FIELDS:
         value = getattr(rig.valve, field)
         values[f"valve.{field}"] = int(value) if field == "taps" else float(value)
     return values
+
+
+_SET = set_defaults(rig_defaults(DEFAULT_SET))   # the declared defaults: the default set's
+
+
+def _valve(field: str, description: str, unit: str, **limits):
+    return setting(_SET[f"valve.{field}"], description, unit=unit, name=f"valve.{field}",
+                   default_note=FROM_SET, **limits)
+
+
+@dataclass(frozen=True)
+class DriverSettings:
+    """Parameters of the ``driver`` node."""
+
+    port: str = setting("/dev/ttyUSB0", "Serial device of the PIC; a symlink is followed on "
+                        "every (re)open.")
+    baud: int = setting(9600, "Line rate, 8N1; the line carries at most baud / 170 frames/s.",
+                        unit="bit/s", low=0, low_open=True)
+    protocol: str = setting("v2", "v2: sensor frames and valve commands; v1 (seed firmware): "
+                            "sensor frames only, no commands.", choices=PROTOCOLS)
+    params_file: str = setting(DEFAULT_SET, "pam_model parameter set, a name or a YAML path: "
+                               "valve chain, Hall calibration, arm geometry.")
+    calibration: tuple = setting(_SET["calibration"], "Hall polynomial from volts to "
+                                 "contraction, lowest power first (pam calibrate fits it).",
+                                 unit="m/V^k", default_note=FROM_SET)
+    max_pressure: float = setting(_SET["max_pressure"], "Highest pressure ever commanded; "
+                                  "setpoints above it are clamped to its tap. At most the "
+                                  "set's rating (its valve.max_pressure).", unit="Pa", low=0.0,
+                                  default_note=FROM_SET)
+    valve_taps: int = _valve("taps", "Digipot taps (the wire carries taps 000..255).", "",
+                             low=2, high=MAX_TAP + 1)
+    valve_wiper_full_scale: float = _valve("wiper_full_scale", "Digipot wiper voltage at the "
+                                           "top tap.", "V", low=0.0, low_open=True)
+    valve_current_at_zero_volts: float = _valve("current_at_zero_volts", "Loop current of the "
+                                                "V-to-I circuit at 0 V.", "A", low=0.0,
+                                                low_open=True)
+    valve_current_per_volt: float = _valve("current_per_volt", "Gain of the V-to-I circuit.",
+                                           "A/V", low=0.0, low_open=True)
+    valve_regulator_current_min: float = _valve("regulator_current_min", "Regulator input "
+                                                "current at 0 Pa.", "A", low=0.0, low_open=True)
+    valve_regulator_current_max: float = _valve("regulator_current_max", "Regulator input "
+                                                "current at its full-scale pressure.", "A",
+                                                low=0.0, low_open=True)
+    valve_regulator_pressure_max: float = _valve("regulator_pressure_max", "Regulator "
+                                                 "full-scale pressure.", "Pa", low=0.0,
+                                                 low_open=True)
+    watchdog_timeout: float = setting(0.2, "No valid frame for this long: V (tap 0) is sent "
+                                      "and ERROR reported; setpoints are held until frames "
+                                      "return.", unit="s", low=0.0, low_open=True)
+    rate_filter_cutoff: float = setting(5.0, "Low-pass cut-off of the contraction's finite "
+                                        "difference (the published rates).", unit="Hz",
+                                        low=0.0, low_open=True, live=True)
+    shutdown_ramp_time: float = setting(0.3, "On SIGINT/SIGTERM the tap walks down to 0 over "
+                                        "this time, then V; 0: V at once.", unit="s", low=0.0)
+    reconnect_backoff_max: float = setting(1.0, "Reopen attempts of a lost port start at "
+                                           f"{INITIAL_BACKOFF:g} s and double up to this.",
+                                           unit="s", low=INITIAL_BACKOFF)
+    diagnostics_period: float = setting(1.0, "Period of the /diagnostics status (also sent at "
+                                        "once on every state change); a rejected setpoint "
+                                        "is WARN for one period.", unit="s", low=0.0,
+                                        low_open=True, live=True)
+    max_contraction_rate: float = setting(0.5, "A well-formed frame whose contraction moved "
+                                          "faster than this since the last accepted one is "
+                                          "dropped (the plant's fastest step: 0.19 m/s).",
+                                          unit="m/s", low=0.0, low_open=True)
+    jump_tolerance: float = setting(1.0e-3, "Noise and ADC steps allowed on top of "
+                                    "max_contraction_rate between two frames.", unit="m",
+                                    low=0.0, low_open=True)
+
+    def __post_init__(self):
+        """Check the rules that tie fields together."""
+        if not self.port:
+            raise SettingError("port must name a serial device, got ''")
+        if not self.params_file:
+            raise SettingError("params_file must be a set name or a path, got ''")
+        if len(self.calibration) < 2:
+            raise SettingError("calibration must list at least 2 coefficients (c0, c1, ...), "
+                               f"got {list(self.calibration)}")
+        if all(c == 0.0 for c in self.calibration[1:]):
+            raise SettingError(f"calibration {list(self.calibration)} does not depend on the "
+                               "sensor voltage")
+        if self.valve_regulator_current_max <= self.valve_regulator_current_min:
+            raise SettingError("valve.regulator_current_max must be above "
+                               "valve.regulator_current_min")
+
+    @property
+    def commands_enabled(self) -> bool:
+        """Whether the protocol carries valve commands (v2)."""
+        return self.protocol == "v2"
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """What the driver runs on: its settings and the conversions they give (SI units)."""
+
+    settings: DriverSettings
+    valve: ValveChain          # carries max_pressure
+    hall: HallCalibration
+    geometry: ArmGeometry
+
+
+def configure(settings: DriverSettings, rig: Rig | None = None) -> DriverConfig:
+    """
+    Resolve checked settings against their parameter set.
+
+    Parameters
+    ----------
+    settings : DriverSettings
+        Checked values of every parameter.
+    rig : Rig, optional
+        The set ``settings.params_file`` names, if already loaded.
+
+    Returns
+    -------
+    DriverConfig
+
+    Raises
+    ------
+    SettingError
+        When the set cannot be loaded or ``max_pressure`` is above its rating.
+
+    """
+    rig = rig_defaults(settings.params_file) if rig is None else rig
+    changes = {field: getattr(settings, f"valve_{field}") for field in VALVE_FIELDS}
+    valve = dataclasses.replace(rig.valve, **changes)
+    try:
+        max_pressure = check_max_pressure(settings.max_pressure, valve)
+    except ValueError as exc:
+        raise SettingError(str(exc)) from None
+    valve = dataclasses.replace(valve, max_pressure=max_pressure)
+    return DriverConfig(settings=settings, valve=valve,
+                        hall=HallCalibration(settings.calibration), geometry=rig.geometry)

@@ -31,14 +31,19 @@ class RateFilter:
     """
 
     def __init__(self, cutoff_hz: float, min_interval: float = 1.0e-3, max_interval: float = 0.5):
-        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
-            raise ValueError(f"rate filter cut-off must be a positive frequency, got {cutoff_hz!r}")
-        self.time_constant = 1.0 / (2.0 * math.pi * cutoff_hz)
+        self.set_cutoff(cutoff_hz)
         self.min_interval = min_interval
         self.max_interval = max_interval
         self.rate = 0.0
         self._last_time: float | None = None
         self._last_value = 0.0
+
+    def set_cutoff(self, cutoff_hz: float) -> None:
+        """Change the cut-off (Hz) from the next sample on; the filtered rate is kept."""
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
+            raise ValueError("rate filter cut-off must be a positive frequency, "
+                             f"got {cutoff_hz!r}")
+        self.time_constant = 1.0 / (2.0 * math.pi * cutoff_hz)   # one store: never half-changed
 
     def reset(self) -> None:
         self.rate = 0.0

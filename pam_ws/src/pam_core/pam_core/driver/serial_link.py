@@ -18,10 +18,13 @@ class LinkLost(OSError):
     """The port failed or disappeared; close it and reopen later."""
 
 
+INITIAL_BACKOFF = 0.05  # s, the first reopen delay
+
+
 class ReconnectBackoff:
     """Delays between reopen attempts: ``initial``, doubling up to ``maximum``, s."""
 
-    def __init__(self, initial: float = 0.05, maximum: float = 1.0):
+    def __init__(self, initial: float = INITIAL_BACKOFF, maximum: float = 1.0):
         if not (0.0 < initial <= maximum):
             raise ValueError(f"backoff needs 0 < initial <= maximum, got {initial!r}, {maximum!r}")
         self.initial = initial

@@ -1,0 +1,225 @@
+"""pam_core.driver.core.DriverCore: the driver node's decisions, without DDS or a port."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pam_core.driver import codec
+from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
+from pam_core.driver.core import ERROR, OK, WARN, DriverCore, link_values
+from pam_core.settings import build, changed
+from pam_model.sensor import HallCalibration
+
+BAUD = 9600
+FRAME_NS = round(1e9 * 170 / BAUD)
+
+
+class FakeClock:
+    """Monotonic seconds that only move when the test says so."""
+
+    def __init__(self, t: float = 100.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def make_core(clock=None, **changes):
+    rig = rig_defaults()
+    settings = build(DriverSettings, changes, defaults=set_defaults(rig))
+    perf = iter(range(0, 10**12, 1000))   # 1 us per call
+    return DriverCore(configure(settings, rig), clock=clock or FakeClock(),
+                      perf_ns=lambda: next(perf))
+
+
+class Published(list):
+    """The samples a core publishes: (taken_ns, sample)."""
+
+    def __call__(self, taken_ns, sample):
+        self.append((taken_ns, sample))
+
+
+def frames(*millivolts, tap=0, counter=0, protocol="v2"):
+    """Consecutive frames as one read delivers them."""
+    if protocol == "v1":
+        return b"".join(codec.encode_frame(mv, protocol="v1") for mv in millivolts)
+    return b"".join(codec.encode_frame(mv, tap, counter + i) for i, mv in enumerate(millivolts))
+
+
+def connected(core, clock, millivolts=3000, tap=0):
+    """Open the link and give the core two agreeing frames (a confirmed start)."""
+    core.link_opened()
+    published = Published()
+    core.on_bytes(frames(millivolts, millivolts, tap=tap), 10**18, 0, published)
+    assert len(published) == 1
+    return published
+
+
+def test_frames_of_one_read_are_stamped_a_frame_time_apart_before_the_arrival():
+    core = make_core()
+    core.link_opened()
+    published = Published()
+    arrival_ns = 5 * 10**18
+    assert core.frame_ns == FRAME_NS
+    core.on_bytes(frames(3000, 3000, 3000), arrival_ns, 0, published)
+    # the first value of a connection is withheld until the next frame confirms it
+    assert [taken for taken, _ in published] == [arrival_ns - 2 * FRAME_NS, arrival_ns - FRAME_NS]
+    contraction = float(HallCalibration().contraction_for_millivolts(3000))
+    assert all(sample.contraction == pytest.approx(contraction) for _, sample in published)
+    values = core.diagnostic()[2]
+    assert values["good_frames"] == 3 and values["publish_latency_p99_ms"] > 0
+
+
+def test_an_implausible_frame_is_not_published_and_does_not_feed_the_watchdog():
+    clock = FakeClock()
+    core = make_core(clock)
+    connected(core, clock)
+    clock.t += 0.3      # the watchdog would trip without a credible frame
+    published = Published()
+    assert not core.on_bytes(frames(2000, counter=2), 10**18 + FRAME_NS, 0, published)  # 25 mm
+    assert published == [] and core.gate.rejected == 1
+    assert core.diagnostic()[2]["implausible_frames"] == 1
+    assert core.check_watchdog() is not None   # the rejected frame did not count as one
+
+
+def test_setpoints_are_held_until_a_valid_frame_then_mapped_to_taps():
+    clock = FakeClock()
+    core = make_core(clock)
+    action = core.on_setpoint(3.0e5)
+    assert action.held and not action.send and core.held == 1
+    core.link_opened()
+    assert core.on_setpoint(3.0e5).held   # armed, but no frame yet
+    connected(core, clock)
+    action = core.on_setpoint(3.0e5)
+    assert action.send and action.command.tap == 109
+    assert action.command.current == pytest.approx(0.0099843, abs=1e-7)
+    assert core.valve_current == action.command.current
+    ten_bar = core.on_setpoint(10.0e5)
+    assert ten_bar.command.tap == 218 and core.saturated == 1
+
+
+def test_an_unchanged_tap_is_resent_only_while_the_pic_reports_another():
+    clock = FakeClock()
+    core = make_core(clock)
+    connected(core, clock, tap=0)
+    assert core.on_setpoint(3.0e5).send
+    core.tap_written(109, latency_ns=2_000_000)
+    assert core.diagnostic()[2]["command_latency_p99_ms"] == pytest.approx(2.0)
+    # the PIC's echo still shows tap 0: the command was lost, send it again
+    core.on_bytes(frames(3000, tap=0, counter=2), 10**18 + FRAME_NS, 0, Published())
+    assert core.on_setpoint(3.0e5).send
+    # the echo shows 109: nothing to send for the same setpoint
+    core.on_bytes(frames(3000, tap=109, counter=3), 10**18 + 2 * FRAME_NS, 0, Published())
+    assert not core.on_setpoint(3.0e5).send
+    assert core.on_setpoint(2.0e5).send   # a new tap always goes out
+
+
+def test_the_watchdog_trips_once_holds_setpoints_and_clears_on_a_credible_frame():
+    clock = FakeClock()
+    core = make_core(clock)
+    assert core.check_watchdog() is None          # not armed before the link opens
+    core.link_opened()
+    clock.t += 0.25
+    error = core.check_watchdog()
+    assert error == "watchdog: no frame since the link opened, venting (V)"
+    assert core.check_watchdog() is None          # once per silence
+    level, message, values = core.diagnostic()
+    assert level == ERROR and "watchdog tripped" in message and values["watchdog"] == "tripped"
+    assert core.on_setpoint(3.0e5).held
+    published = Published()
+    assert core.on_bytes(frames(3000, 3000), 10**18, 0, published)   # recovered
+    assert core.diagnostic()[0] == OK and core.on_setpoint(3.0e5).send
+    clock.t += 0.5
+    assert core.check_watchdog().startswith("watchdog: no valid frame for 0.500 s")
+    assert core.diagnostic()[2]["watchdog_trips"] == 2
+
+
+def test_a_rejected_setpoint_is_warn_for_one_diagnostics_period():
+    clock = FakeClock()
+    core = make_core(clock)
+    connected(core, clock)
+    for bad in (math.nan, math.inf, -1.0):
+        action = core.on_setpoint(bad)
+        assert action.command is None and action.rejection and not action.send
+    level, message, values = core.diagnostic()
+    assert level == WARN and message.startswith("setpoint rejected: setpoint -1.0 Pa is negative")
+    assert values["rejected_setpoints"] == 3
+    clock.t += 0.1
+    core.on_bytes(frames(3000, counter=2), 10**18 + FRAME_NS, 0, Published())
+    clock.t += 0.95       # past the 1 s period since the last rejection
+    assert core.diagnostic()[0] == OK
+
+
+def test_link_states_are_errors_until_connected():
+    core = make_core()
+    level, message, _ = core.diagnostic()
+    assert level == ERROR and message == "serial link connecting: "
+    assert core.set_link_state("down", "cannot open /dev/x")
+    assert not core.set_link_state("down", "")      # no change
+    assert core.diagnostic()[1] == "serial link down: "
+    assert core.link_opened() and core.connects == 1
+    level, message, values = core.diagnostic()
+    assert values["link"] == "connected" and values["watchdog"] == "waiting for frames"
+
+
+def test_protocol_v1_is_sensor_only():
+    clock = FakeClock()
+    core = make_core(clock, protocol="v1")
+    assert not core.commands_enabled
+    core.link_opened()
+    published = Published()
+    core.on_bytes(frames(2500, 2500, protocol="v1"), 10**18, 0, published)
+    assert len(published) == 1 and core.applied_tap is None
+    assert core.diagnostic()[1].endswith("; sensor only (protocol v1)")
+    clock.t += 1.0
+    assert core.check_watchdog().endswith("cannot vent in protocol v1")
+
+
+def test_frame_rate_is_counted_over_the_diagnostics_period():
+    clock = FakeClock()
+    core = make_core(clock)
+    core.link_opened()
+    core.on_bytes(frames(*[3000] * 20), 10**18, 0, Published())
+    clock.t += 2.0
+    core.update_frame_rate()
+    values = core.diagnostic()[2]
+    assert values["frame_rate"] == pytest.approx(10.0)
+    assert values["frame_rate_fraction_of_line"] == pytest.approx(10.0 / (BAUD / 170))
+
+
+def test_live_settings_take_effect_without_a_jump():
+    clock = FakeClock()
+    core = make_core(clock)
+    connected(core, clock)
+    rate_filter = core.converter.rate_filter
+    rate_before = rate_filter.rate
+    core.apply(changed(core.settings, {"rate_filter_cutoff": 20.0, "diagnostics_period": 5.0}))
+    assert rate_filter.time_constant == pytest.approx(1.0 / (2 * math.pi * 20.0))
+    assert rate_filter.rate == rate_before and core.converter.rate_filter is rate_filter
+    core.on_setpoint(math.nan)
+    clock.t += 4.0
+    assert core.diagnostic()[0] == WARN   # the new period: WARN for 5 s
+
+
+def test_the_shutdown_ramp_starts_from_the_last_tap_sent():
+    core = make_core()
+    assert core.shutdown_taps(0.02) == []     # nothing sent: V at once
+    core.tap_written(200)
+    ramp = core.shutdown_taps(0.02)
+    assert len(ramp) == 14 and ramp == sorted(ramp, reverse=True) and 0 < ramp[-1] < ramp[0] < 200
+    assert make_core(shutdown_ramp_time=0.0).shutdown_taps(0.02) == []
+
+
+def test_link_values_are_exact_si_strings():
+    values = link_values(9600, "v2")
+    assert set(values) == {"baud", "protocol", "frame_time", "command_time", "link_latency",
+                           "frame_rate_limit"}
+    assert all(isinstance(v, str) for v in values.values())
+    assert values["baud"] == "9600" and values["protocol"] == "v2"
+    assert float(values["frame_time"]) == 170 / 9600
+    assert float(values["command_time"]) == 50 / 9600
+    assert float(values["link_latency"]) == codec.link_latency(9600)
+    assert float(values["link_latency"]) == pytest.approx(0.0249, abs=1e-4)
+    assert float(values["frame_rate_limit"]) == 9600 / 170
+    assert float(link_values(115200, "v1")["frame_time"]) == 170 / 115200
