@@ -235,3 +235,44 @@ def test_bad_parameters_exit_2_with_a_clear_message(ros_process, param, message)
     assert proc.popen.returncode == 2, out
     assert "parameter error" in out and message in out
     assert "Traceback" not in out
+
+
+def test_live_noise_and_payload_apply_and_read_only_sets_are_refused(ros_process, rclpy_node):
+    from pam_model import statics
+    from pam_model.params import load_params
+    from pam_model.valve import ValveChain
+
+    from helpers import set_parameters
+
+    proc = start_sim(ros_process, "seed:=5")
+    rec = Recorder(rclpy_node, sim_topics())
+    wait_running(rclpy_node, rec, proc)
+    assert len({m.data for m in rec["/muscle/contraction"][-50:]}) == 1   # at rest, no noise
+
+    for name, value, words in (("physics_rate", 500.0, "read-only"),
+                               ("max_pressure", 1.0e5, "read-only"),
+                               ("sensor_noise", -1.0, ""), ("payload", "heavy", "")):
+        result = set_parameters(rclpy_node, "/sim", {name: value})[0]
+        assert not result.successful and words in result.reason, (name, result.reason)
+
+    ok = set_parameters(rclpy_node, "/sim", {"sensor_noise": 0.01})[0]
+    assert ok.successful, ok.reason
+    t = time.monotonic()
+    assert spin_until(rclpy_node, lambda: len({m.data for m in rec.since(
+        "/muscle/contraction", t)}) > 3, 10.0), "no noise on the measured contraction after the set"
+
+    send = setpoint_publisher(rclpy_node, proc)
+    params, valve = load_params(), ValveChain()
+    pressure = valve.pressure_for_tap(valve.tap_for_pressure(3.0 * BAR))
+    unloaded = statics.equilibrium_contraction(params, pressure, 0.0)
+    loaded = statics.equilibrium_contraction(params, pressure, 0.5)
+    send(3.0 * BAR)
+    assert spin_until(rclpy_node, lambda: abs(rec["/sim/joint_states"][-1].position[0] - unloaded)
+                      < 2e-4, 15.0)
+    ok = set_parameters(rclpy_node, "/sim", {"payload": 0.5})[0]
+    assert ok.successful, ok.reason
+    assert spin_until(rclpy_node, lambda: abs(rec["/sim/joint_states"][-1].position[0] - loaded)
+                      < 2e-4, 15.0), "the arm did not settle where 0.5 kg puts it"
+    values = diag_values(rec["/diagnostics"])
+    assert spin_until(rclpy_node, lambda: (diag_values(rec["/diagnostics"]) or ({},))[0].get(
+        "parameter_changes") == "2", 5.0), values

@@ -137,3 +137,33 @@ def test_bad_parameters_exit_2_with_a_clear_message(ros_process, tmp_path, param
     assert proc.popen.returncode == 2, out
     assert "parameter error" in out and message in out
     assert not os.path.lexists(tmp_path / "pic")
+
+
+def test_live_fault_settings_act_from_the_next_frame(ros_process, rclpy_node, tmp_path):
+    from pam_core.driver.codec import FrameParser
+    from std_srvs.srv import Trigger
+
+    from helpers import set_parameters
+
+    link = str(tmp_path / "pic")
+    proc = ros_process("pam_sim", "virtual_pic", "--ros-args", "-p", f"link:={link}",
+                       "-p", "baud:=115200.0", "-p", "seed:=2")
+    wait_for_link(link, proc)
+    with serial.Serial(link, timeout=0.05) as port:
+        clean = FrameParser("v2")
+        clean.feed(read_for(port, 0.5))
+        assert clean.counters.good > 100 and clean.counters.lost == 0
+
+        refused = set_parameters(rclpy_node, "/virtual_pic", {"baud": 9600.0})[0]
+        assert not refused.successful and "read-only" in refused.reason
+        bad = set_parameters(rclpy_node, "/virtual_pic", {"drop_probability": 1.5})[0]
+        assert not bad.successful
+        ok = set_parameters(rclpy_node, "/virtual_pic", {"drop_probability": 0.2,
+                                                         "stall_duration": 0.3})
+        assert all(r.successful for r in ok), [r.reason for r in ok]
+        port.reset_input_buffer()
+        lossy = FrameParser("v2")
+        lossy.feed(read_for(port, 1.0))
+    assert lossy.counters.lost > 20 and lossy.counters.good > 100   # ~20 % of ~680 frames
+    stall = rclpy_node.create_client(Trigger, "/virtual_pic/stall")
+    assert call(rclpy_node, stall).message == "stalling for 0.3 s"

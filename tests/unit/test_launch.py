@@ -137,7 +137,8 @@ def entry_points(package: str) -> dict[str, str]:
 
 
 def node_name_in_source(module: str) -> str | None:
-    """The name a node module gives its node: ``super().__init__("name", ...)`` or ``Node("name")``."""
+    """The name a node module gives its node: ``super().__init__("name", ...)``, ``Node("name")``
+    or the node class's ``NODE_NAME = "name"``."""
     path = SRC / module.split(".")[0] / Path(*module.split(".")).with_suffix(".py")
     if not path.is_file():
         return None
@@ -145,6 +146,10 @@ def node_name_in_source(module: str) -> str | None:
     names = {call.args[0].value for call in ast.walk(tree)
              if isinstance(call, ast.Call) and ast.unparse(call.func) in ("super().__init__", "Node")
              and call.args and isinstance(call.args[0], ast.Constant) and isinstance(call.args[0].value, str)}
+    names |= {node.value.value for node in ast.walk(tree)
+              if isinstance(node, ast.Assign)
+              and [ast.unparse(t) for t in node.targets] == ["NODE_NAME"]
+              and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)}
     assert len(names) <= 1, f"{module}: several node names {names}"
     return names.pop() if names else None
 

@@ -1,5 +1,7 @@
 """SimCore: safety invariants, tap quantisation like the driver, sampling (no DDS, no real plant needed)."""
 
+import math
+
 import pytest
 
 from pam_model.kinematics import ArmGeometry
@@ -149,3 +151,94 @@ def test_measured_rate_follows_the_motion_like_the_drivers():
             rates.append(core.sample().contraction_rate)
     assert max(rates) > 0.005          # contracting: positive rate (m/s)
     assert abs(rates[-1]) < max(rates)  # settling
+
+
+# --- settings, live changes and the diagnostic ---------------------------------------------
+
+class FakeClock:
+    def __init__(self, t=50.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def test_sim_settings_keep_every_stream_at_most_the_physics_rate():
+    from pam_core.settings import SettingError, build
+    from pam_core.sim.settings import SimSettings
+
+    assert build(SimSettings, {"physics_rate": 500, "sensor_rate": 500}).physics_rate == 500.0
+    for values, name in (({"sensor_rate": 2000.0}, "sensor_rate"),
+                         ({"state_rate": 1500.0}, "state_rate"),
+                         ({"publish_clock": True, "clock_rate": 1e4}, "clock_rate")):
+        with pytest.raises(SettingError, match=f"{name} .* Hz is above physics_rate 1000 Hz"):
+            build(SimSettings, values)
+    assert build(SimSettings, {"clock_rate": 1e4}).clock_rate == 1e4   # no /clock: unused
+
+
+def test_a_sim_from_settings_checks_the_limits_against_the_set():
+    from pam_core.settings import SettingError, build
+    from pam_core.sim.settings import SimSettings, load_model, set_defaults
+    from pam_core.sim.sim_core import SimCore
+
+    params = load_model("rig_default")
+    assert set_defaults(params) == {"max_pressure": params.valve.max_pressure}
+    core = SimCore.from_settings(build(SimSettings, {"initial_pressure": 2.0 * BAR,
+                                                     "max_pressure": 4.0 * BAR}), params)
+    assert core.valve.max_pressure == 4.0 * BAR and core.physics_dt == 1e-3
+    assert core.command.tap == params.valve.tap_for_pressure(2.0 * BAR)
+    for values, words in (({"max_pressure": 7.0 * BAR}, "above the muscle's rating"),
+                          ({"initial_pressure": 5.0 * BAR, "max_pressure": 4.0 * BAR},
+                           "initial_pressure")):
+        with pytest.raises(SettingError, match=words):
+            SimCore.from_settings(build(SimSettings, values), params)
+    with pytest.raises(SettingError, match="params_file 'no_such_set'"):
+        load_model("no_such_set")
+
+
+def test_a_live_change_acts_from_the_next_tick_all_at_once():
+    from pam_model.params import load_params
+    from pam_model.plant import Plant
+
+    params = load_params()
+    valve = valve_with_limit(params.valve, 6 * BAR)
+    core = SimCore(Plant(params), valve, HallSensor(params.hall, seed=1), params.geometry, 1e-3)
+    for _ in range(10):
+        core.step()
+    core.update(sensor_noise=0.01, payload=0.5, rate_filter_cutoff=20.0)
+    core.update(sensor_noise=0.02)          # a second set before the tick: merged, newest wins
+    assert core.sensor.noise_std == 0.0 and core.plant.payload == 0.0   # not yet: between ticks
+    theta = core.plant.elbow_angle
+    core.step()
+    assert core.sensor.noise_std == 0.02 and core.plant.payload == 0.5
+    assert core._converter.rate_filter.time_constant == pytest.approx(1 / (2 * math.pi * 20.0))
+    assert abs(core.plant.elbow_angle - theta) < 1e-3    # the state carries on: no jump
+    with pytest.raises(ValueError, match="not live in the simulator: physics_rate"):
+        core.update(physics_rate=500.0)
+
+
+def test_the_sim_diagnostic_levels_and_real_time_factor():
+    from pam_core.sim.realtime import LoopStats
+    from pam_core.sim.sim_core import ERROR, OK, WARN, SimDiagnostics
+
+    clock = FakeClock()
+    core = make_core()
+    diagnostics = SimDiagnostics(core, 1000.0, 123, clock=clock)
+    stats = LoopStats()
+    for _ in range(1000):
+        core.step()
+    stats.ticks = 1000
+    clock.t += 2.0
+    level, message, values = diagnostics.status(stats, loop_start=clock.t - 2.0)
+    assert (level, message) == (OK, "running")
+    assert values["real_time_factor"] == pytest.approx(0.5)
+    assert values["real_time_factor_total"] == pytest.approx(0.5)
+    assert values["sim_epoch_ns"] == 123 and values["ticks"] == 1000
+    assert math.isnan(diagnostics.status(stats, loop_start=None)[2]["real_time_factor_total"])
+    stats.deadline_misses = 3
+    assert diagnostics.status(stats, None)[:2] == (WARN, "3 deadline misses")
+    core.submit_setpoint(float("nan"))
+    level, message, values = diagnostics.status(stats, None)
+    assert level == WARN and message.startswith("1 setpoints rejected; last: setpoint nan")
+    assert diagnostics.status(stats, None, RuntimeError("x"))[:2] == \
+        (ERROR, "physics thread stopped: RuntimeError('x')")

@@ -420,3 +420,55 @@ def test_commands_answering_every_frame_lose_none_at_115200_baud(tmp_path):
     assert pic.error is None
     assert parser.counters.good > 500 and parser.counters.bad == 0
     assert parser.counters.lost == 0 and pic.firmware.counters.commands > 500
+
+
+# --- settings and live changes ---------------------------------------------------------
+
+def test_config_from_the_nodes_settings():
+    from pam_core.settings import build
+    from pam_core.sim.settings import VirtualPicSettings
+
+    config = VirtualPicConfig.from_settings(build(VirtualPicSettings, {"protocol": "v1"}))
+    assert config.loop_delay == 0.05 and config.seed is None     # -1: the protocol's, unseeded
+    config = VirtualPicConfig.from_settings(build(VirtualPicSettings, {"loop_delay": 0.01,
+                                                                       "seed": 3}))
+    assert config.loop_delay == 0.01 and config.seed == 3
+
+
+def test_a_live_change_acts_between_two_frames(tmp_path):
+    pic = start_pic(tmp_path, baud=115200)
+    try:
+        with serial.Serial(pic.config.link, timeout=0.05) as port:
+            parser = FrameParser("v2")
+            parser.feed(read_for(port, 0.2))
+            assert parser.counters.lost == 0
+            pic.update(drop_probability=0.5, stall_duration=0.25, sensor_noise=0.01)
+            assert pic.config.stall_duration == 0.25     # for the next stall: at once
+            deadline = time.monotonic() + 2.0
+            while pic.frame_faults.drop_probability != 0.5 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert pic.firmware.sensor.noise_std == 0.01
+            parser.feed(read_for(port, 0.5))
+        assert parser.counters.lost > 50 and pic.fault_counters.frames_dropped > 50
+        values = pic.diagnostic()[2]
+        assert values["drop_probability"] == 0.5 and values["frames_dropped"] > 50
+        for bad, words in (({"drop_probability": 2.0}, "drop_probability"),
+                           ({"baud": 9600.0}, "not live in the emulated PIC: baud")):
+            with pytest.raises(ValueError, match=words):
+                pic.update(**bad)
+    finally:
+        pic.stop()
+
+
+def test_the_diagnostic_says_what_the_emulator_is_doing(tmp_path):
+    pic = start_pic(tmp_path, baud=115200)
+    try:
+        assert pic.diagnostic()[:2] == (0, "running")
+        pic.request_stall(1.0)
+        deadline = time.monotonic() + 2.0
+        while pic.diagnostic()[0] == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        level, message, values = pic.diagnostic()
+        assert (level, message) == (1, "stalled (fault injection)") and values["stalls"] == 1
+    finally:
+        pic.stop()

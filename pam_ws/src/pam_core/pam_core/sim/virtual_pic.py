@@ -1,4 +1,5 @@
-"""The rig's PIC16F877A emulated on a pseudo-terminal, backed by the plant model.
+"""
+The rig's PIC16F877A emulated on a pseudo-terminal, backed by the plant model.
 
 Run as a plain program (no ROS)::
 
@@ -40,14 +41,18 @@ import time
 import tty
 from dataclasses import dataclass
 
-from pam_core.driver.codec import BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol, encode_frame
+from pam_core.driver.codec import (BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol,
+                                   encode_frame)
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
 
 from pam_core.sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
 from pam_core.sim.realtime import Pacer, validate_rate
+from pam_core.settings import build, specs
+from pam_core.sim.settings import VirtualPicSettings, load_model
 
-DEFAULT_LINK = "/tmp/pam_virtual_pic"
+OK, WARN, ERROR = 0, 1, 2   # diagnostic_msgs/DiagnosticStatus levels
+DEFAULTS = VirtualPicSettings()   # the one declaration of the defaults
 DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in the seed firmware
 # While this host stalls the emulator, a real PIC keeps sending, and what the line
 # delivers meanwhile waits in the receiving tty's buffer (Linux N_TTY_BUF_SIZE) until the
@@ -57,7 +62,7 @@ RECEIVE_BUFFER_BYTES = 4096
 
 
 def max_catch_up(frame_period: float) -> float:
-    """Lateness (s) up to which owed frames are still sent: the receive buffer's worth of frames."""
+    """Return the lateness (s) up to which owed frames are still sent: a receive buffer's worth."""
     return RECEIVE_BUFFER_BYTES / FRAME_LENGTH * frame_period
 
 
@@ -68,19 +73,34 @@ def frame_period(baud: float, loop_delay: float) -> float:
 
 @dataclass
 class VirtualPicConfig:
-    """Settings of the emulated PIC; ``validate()`` raises ValueError naming the bad one."""
+    """
+    Settings of the emulated PIC; ``validate()`` raises ValueError naming the bad one.
 
-    link: str = DEFAULT_LINK
-    baud: float = 9600.0
-    protocol: str = "v2"
+    The defaults are ``VirtualPicSettings``'s (``loop_delay`` None: the protocol's,
+    ``seed`` None: unseeded).
+    """
+
+    link: str = DEFAULTS.link
+    baud: float = DEFAULTS.baud
+    protocol: str = DEFAULTS.protocol
     loop_delay: float | None = None       # s; None: DEFAULT_LOOP_DELAY[protocol]
-    physics_rate: float = 1000.0          # Hz, plant integration step
-    corrupt_probability: float = 0.0
-    drop_probability: float = 0.0
+    physics_rate: float = DEFAULTS.physics_rate     # Hz, plant integration step
+    corrupt_probability: float = DEFAULTS.corrupt_probability
+    drop_probability: float = DEFAULTS.drop_probability
     seed: int | None = None
-    stall_duration: float = 1.0           # s, for a stall triggered at run time
-    unplug_duration: float = 1.0          # s, for an unplug triggered at run time
-    initial_tap: int = 0
+    stall_duration: float = DEFAULTS.stall_duration     # s, for a stall triggered at run time
+    unplug_duration: float = DEFAULTS.unplug_duration   # s, for an unplug triggered at run time
+    initial_tap: int = DEFAULTS.initial_tap
+
+    @classmethod
+    def from_settings(cls, s: VirtualPicSettings) -> "VirtualPicConfig":
+        """Return the checked config of a ``virtual_pic`` node's settings (ValueError if bad)."""
+        return cls(link=s.link, baud=s.baud, protocol=s.protocol,
+                   loop_delay=None if s.loop_delay < 0 else s.loop_delay,
+                   physics_rate=s.physics_rate, corrupt_probability=s.corrupt_probability,
+                   drop_probability=s.drop_probability, seed=None if s.seed < 0 else s.seed,
+                   stall_duration=s.stall_duration, unplug_duration=s.unplug_duration,
+                   initial_tap=s.initial_tap).validate()
 
     def validate(self) -> "VirtualPicConfig":
         if not isinstance(self.link, str) or not self.link:
@@ -89,7 +109,8 @@ class VirtualPicConfig:
         if not os.path.isdir(link_dir):
             raise ValueError(f"link {self.link!r}: directory {link_dir!r} does not exist")
         if os.path.lexists(self.link) and not os.path.islink(self.link):
-            raise ValueError(f"link {self.link!r} exists and is not a symlink; refusing to replace it")
+            raise ValueError(f"link {self.link!r} exists and is not a symlink; refusing to "
+                             "replace it")
         self.baud = validate_rate("baud", self.baud)
         try:
             check_protocol(self.protocol)
@@ -99,7 +120,8 @@ class VirtualPicConfig:
             self.loop_delay = DEFAULT_LOOP_DELAY[self.protocol]
         self.loop_delay = validate_duration("loop_delay", self.loop_delay)
         self.physics_rate = validate_rate("physics_rate", self.physics_rate)
-        self.corrupt_probability = validate_probability("corrupt_probability", self.corrupt_probability)
+        self.corrupt_probability = validate_probability("corrupt_probability",
+                                                        self.corrupt_probability)
         self.drop_probability = validate_probability("drop_probability", self.drop_probability)
         self.stall_duration = validate_duration("stall_duration", self.stall_duration)
         self.unplug_duration = validate_duration("unplug_duration", self.unplug_duration)
@@ -125,19 +147,24 @@ class PicCounters:
 
 
 class PicFirmware:
-    """The closed-loop firmware's state: tap, frame counter, plant; no I/O.
+    """
+    The closed-loop firmware's state: tap, frame counter, plant; no I/O.
 
     Parameters
     ----------
     plant : pam_model.plant.Plant-like
+        The arm the firmware's valve drives.
     valve : ValveChain
         Its ``max_pressure`` bounds the taps applied.
     sensor : HallSensor
+        What the ADC reads.
     protocol : {'v2', 'v1'}
         v1 ignores commands (the seed firmware has none).
     physics_dt : float
         Plant step, s.
     initial_tap : int
+        The tap at start.
+
     """
 
     def __init__(self, plant, valve: ValveChain, sensor: HallSensor, protocol: str = "v2",
@@ -192,7 +219,8 @@ class PicFirmware:
 
 
 class PtyLink:
-    """A pseudo-terminal whose slave is reachable at a fixed symlink path.
+    """
+    A pseudo-terminal whose slave is reachable at a fixed symlink path.
 
     The emulator keeps its own slave descriptor open so the master never sees
     a hang-up while no driver has the port open; unread output is flushed when
@@ -212,7 +240,7 @@ class PtyLink:
     def open(self) -> str:
         """Create a new pty and point the link at it; return the slave's device path."""
         master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no line editing, no CR/LF mangling before the driver configures it
+        tty.setraw(slave)  # no echo, line editing or CR/LF mangling before the driver sets it up
         os.set_blocking(master, False)
         name = os.ttyname(slave)
         tmp = f"{self.link}.{os.getpid()}.tmp"
@@ -224,7 +252,7 @@ class PtyLink:
         return name
 
     def close(self) -> None:
-        """Unplug: remove the link and close both ends (the driver's reads fail, as on a real unplug)."""
+        """Unplug: remove the link and close both ends (the driver's reads fail, as on the rig)."""
         if os.path.islink(self.link) and self.slave_name is not None \
                 and os.readlink(self.link) == self.slave_name:
             os.unlink(self.link)
@@ -284,7 +312,8 @@ class GroundTruth:
 
 
 class VirtualPic:
-    """Runs a PicFirmware on a PtyLink with pacing and faults, in its own thread.
+    """
+    Run a PicFirmware on a PtyLink with pacing and faults, in its own thread.
 
     ``start()`` opens the link and starts the thread; ``stop()`` ends it and
     removes the link. ``request_stall`` / ``request_unplug`` are safe to call
@@ -297,18 +326,21 @@ class VirtualPic:
         self.config = config
         self.firmware = firmware
         self.link = PtyLink(config.link)
-        self.frame_faults = FrameFaults(config.corrupt_probability, config.drop_probability, config.seed)
+        self.frame_faults = FrameFaults(config.corrupt_probability, config.drop_probability,
+                                        config.seed)
         self.timed_faults = TimedFaults(self.frame_faults.counters)
         self.on_event = on_event or (lambda text: None)
         self.clock = clock
         self.pacer = Pacer(config.frame_period, clock=clock)
         self.max_catch_up = max_catch_up(config.frame_period)
         self.transmission_time = frame_period(config.baud, 0.0)   # s a frame takes on the line
-        self._on_the_line: tuple[float, bytes] | None = None    # (time its last bit arrives, frame)
+        self._on_the_line: tuple[float, bytes] | None = None   # (its last bit's arrival, frame)
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._resume_pacing = False
+        self._update: dict | None = None      # a live change, taken at the next iteration
+        self._update_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
         self.wall_epoch_ns = 0
@@ -318,15 +350,85 @@ class VirtualPic:
         return self.frame_faults.counters
 
     def request_stall(self, duration: float | None = None) -> None:
-        self.timed_faults.request_stall(self.config.stall_duration if duration is None else duration)
+        self.timed_faults.request_stall(self.config.stall_duration if duration is None
+                                        else duration)
 
     def request_unplug(self, duration: float | None = None) -> None:
-        self.timed_faults.request_unplug(self.config.unplug_duration if duration is None else duration)
+        self.timed_faults.request_unplug(self.config.unplug_duration if duration is None
+                                         else duration)
+
+    LIVE = ("corrupt_probability", "drop_probability", "stall_duration", "unplug_duration",
+            "sensor_noise", "payload")   # what ``update`` changes
+
+    def update(self, **change: float) -> None:
+        """
+        Change live settings (safe from any thread).
+
+        The durations hold for the next stall or unplug requested; the rest acts
+        between two frames, all at once.
+
+        Parameters
+        ----------
+        **change : float
+            Any of ``LIVE``: ``corrupt_probability``, ``drop_probability`` (per byte,
+            per frame), ``stall_duration``, ``unplug_duration`` (s), ``sensor_noise``
+            (Hall voltage noise std, V), ``payload`` (kg).
+
+        """
+        unknown = set(change) - set(self.LIVE)
+        if unknown:
+            raise ValueError(f"not live in the emulated PIC: {', '.join(sorted(unknown))}")
+        checks = {"corrupt_probability": validate_probability,
+                  "drop_probability": validate_probability,
+                  "stall_duration": validate_duration, "unplug_duration": validate_duration}
+        change = {name: checks[name](name, value) if name in checks else value
+                  for name, value in change.items()}
+        for name in ("stall_duration", "unplug_duration"):
+            if name in change:
+                setattr(self.config, name, change.pop(name))
+        if change:
+            with self._update_lock:
+                self._update = {**(self._update or {}), **change}
+
+    def _take_update(self) -> None:
+        with self._update_lock:
+            change, self._update = self._update, None
+        for name in ("corrupt_probability", "drop_probability"):
+            if name in change:
+                setattr(self.frame_faults, name, change[name])
+        if "sensor_noise" in change:
+            self.firmware.sensor.noise_std = change["sensor_noise"]
+        if "payload" in change:
+            self.firmware.plant.set_payload(change["payload"])
+
+    def diagnostic(self) -> tuple[int, str, dict]:
+        """Return (level, message, values) of the emulator now."""
+        c, f, config = self.firmware.counters, self.fault_counters, self.config
+        now = self.clock()
+        if self.error is not None:
+            level, message = ERROR, f"emulator stopped: {self.error!r}"
+        elif self.timed_faults.unplugged(now):
+            level, message = WARN, "unplugged (fault injection)"
+        elif self.timed_faults.stalled(now):
+            level, message = WARN, "stalled (fault injection)"
+        else:
+            level, message = OK, "running"
+        values = {"link": config.link, "protocol": config.protocol, "baud": config.baud,
+                  "frame_rate": 1.0 / config.frame_period, "frames_sent": c.frames_sent,
+                  "frames_unread": c.frames_unread, "frames_skipped_late": c.frames_skipped_late,
+                  "commands": c.commands, "bad_commands": c.bad_commands,
+                  "taps_clamped": c.taps_clamped, "tap": self.firmware.tap,
+                  "frames_dropped": f.frames_dropped, "frames_corrupted": f.frames_corrupted,
+                  "stalls": f.stalls, "unplugs": f.unplugs, "replugs": c.replugs,
+                  "corrupt_probability": self.frame_faults.corrupt_probability,
+                  "drop_probability": self.frame_faults.drop_probability}
+        return level, message, values
 
     def start(self) -> str:
         name = self.link.open()
         self._t0 = self.clock()
-        self.wall_epoch_ns = time.time_ns()   # wall time of plant time 0, read beside it (ground-truth stamps)
+        # wall time of plant time 0, read beside it (the ground-truth stamps)
+        self.wall_epoch_ns = time.time_ns()
         self.pacer.restart(self._t0)
         self._snapshot()
         self._thread = threading.Thread(target=self._run, name="virtual_pic", daemon=True)
@@ -363,6 +465,8 @@ class VirtualPic:
         self._on_the_line = None
 
     def _iterate(self) -> None:
+        if self._update is not None:
+            self._take_update()
         firmware, link, faults = self.firmware, self.link, self.timed_faults
         now = self.clock()
         stall, unplug = faults.take_pending(now)
@@ -377,7 +481,8 @@ class VirtualPic:
             self._on_the_line = None
             firmware.advance_to(now - self._t0)
             self._snapshot()
-            self._stop.wait(max(0.0, min(0.01, max(faults.unplugged_until, faults.stall_until) - now)))
+            until = max(faults.unplugged_until, faults.stall_until)
+            self._stop.wait(max(0.0, min(0.01, until - now)))
             self._resume_pacing = True
             return
         if not link.is_open:
@@ -409,7 +514,7 @@ class VirtualPic:
         firmware.advance_to(due - self._t0)   # the slot's time: owed frames sample the past
         self._snapshot()
         # The firmware reads the ADC, then sends (Appendix E): the frame's bytes reach the host
-        # when its 170 bits have crossed the line, not at once (a pty alone would deliver them at once).
+        # when its 170 bits have crossed the line, not at once (as a bare pty would deliver them).
         frame = self.frame_faults.apply(firmware.next_frame())
         if frame is not None:
             self._on_the_line = (due + self.transmission_time, frame)
@@ -418,18 +523,9 @@ class VirtualPic:
             firmware.counters.frames_skipped_late += self.pacer.skip_to_now()
 
 
-def load_model(params_file: str):
-    """pam_model parameters by set name or path; ValueError with the reason when it cannot load."""
-    from pam_model.params import load_params
-    try:
-        return load_params(params_file) if params_file else load_params()
-    except (OSError, KeyError, ValueError, TypeError, LookupError) as exc:
-        raise ValueError(f"params_file {params_file!r} cannot be loaded: {exc}") from None
-
-
-def build_firmware(config: VirtualPicConfig, params, payload: float = 0.0, sensor_noise: float = 0.0,
-                   plant_factory=None) -> PicFirmware:
-    """A PicFirmware on a plant at rest at the initial tap's pressure."""
+def build_firmware(config: VirtualPicConfig, params, payload: float = 0.0,
+                   sensor_noise: float = 0.0, plant_factory=None) -> PicFirmware:
+    """Return a PicFirmware on a plant at rest at the initial tap's pressure."""
     if not (math.isfinite(payload) and payload >= 0.0):
         raise ValueError(f"payload must be a mass >= 0 kg, got {payload!r}")
     if not (math.isfinite(sensor_noise) and sensor_noise >= 0.0):
@@ -443,47 +539,77 @@ def build_firmware(config: VirtualPicConfig, params, payload: float = 0.0, senso
     return PicFirmware(plant, valve, sensor, config.protocol, 1.0 / config.physics_rate, tap)
 
 
+NODE_ONLY = ("state_rate",)   # the ground-truth topics are the node's
+
+
 def parse_args(argv=None) -> argparse.Namespace:
+    """Parse the plain program's options: one per ``VirtualPicSettings`` field, and --duration."""
     parser = argparse.ArgumentParser(prog="python -m pam_core.sim.virtual_pic",
-                                     description="The rig's PIC emulated on a pseudo-terminal (no ROS).")
-    parser.add_argument("--link", default=DEFAULT_LINK, help=f"symlink to the pty slave (default {DEFAULT_LINK})")
-    parser.add_argument("--baud", type=float, default=9600.0, help="line rate that paces the frames (default 9600)")
-    parser.add_argument("--protocol", default="v2", choices=["v1", "v2"])
-    parser.add_argument("--loop-delay", type=float, default=None,
-                        help="firmware delay after each frame, s (default 0.05 for v1, 0 for v2)")
-    parser.add_argument("--physics-rate", type=float, default=1000.0)
-    parser.add_argument("--params-file", default="", help="pam_model parameter set name or YAML path")
-    parser.add_argument("--payload", type=float, default=0.0, help="load in kg")
-    parser.add_argument("--sensor-noise", type=float, default=0.0, help="Hall voltage noise std, V")
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--initial-tap", type=int, default=0)
-    parser.add_argument("--corrupt-probability", type=float, default=0.0, help="per byte")
-    parser.add_argument("--drop-probability", type=float, default=0.0, help="per frame")
-    parser.add_argument("--stall-duration", type=float, default=1.0, help="s, on SIGUSR1")
-    parser.add_argument("--unplug-duration", type=float, default=1.0, help="s, on SIGUSR2")
-    parser.add_argument("--duration", type=float, default=None, help="run this long, s (default: until SIGINT/SIGTERM)")
+                                     description="The rig's PIC emulated on a pseudo-terminal "
+                                                 "(no ROS).")
+    types = {"float": float, "int": int, "str": str}
+    for spec in specs(VirtualPicSettings):
+        if spec.name in NODE_ONLY:
+            continue
+        unit = f", {spec.unit}" if spec.unit else ""
+        parser.add_argument("--" + spec.name.replace("_", "-"), dest=spec.name,
+                            type=types[spec.kind], default=spec.default,
+                            choices=spec.choices or None,
+                            help=f"{spec.description} (default {spec.default}{unit})"
+                            .replace("%", "%%"))
+    parser.add_argument("--duration", type=float, default=None,
+                        help="run this long, s (default: until SIGINT/SIGTERM)")
     return parser.parse_args(argv)
 
 
-def config_from_args(args: argparse.Namespace) -> VirtualPicConfig:
-    return VirtualPicConfig(link=args.link, baud=args.baud, protocol=args.protocol, loop_delay=args.loop_delay,
-                            physics_rate=args.physics_rate, corrupt_probability=args.corrupt_probability,
-                            drop_probability=args.drop_probability, seed=args.seed,
-                            stall_duration=args.stall_duration, unplug_duration=args.unplug_duration,
-                            initial_tap=args.initial_tap).validate()
+def settings_from_args(args: argparse.Namespace) -> VirtualPicSettings:
+    """Return the checked settings the options give (SettingError naming a bad one)."""
+    return build(VirtualPicSettings, {spec.name: getattr(args, spec.name)
+                                      for spec in specs(VirtualPicSettings)
+                                      if spec.name not in NODE_ONLY})
+
+
+def from_settings(settings: VirtualPicSettings, on_event=None, plant_factory=None) -> VirtualPic:
+    """
+    Build the emulated PIC of a ``virtual_pic`` node (or of the plain program).
+
+    Parameters
+    ----------
+    settings : VirtualPicSettings
+        Checked settings.
+    on_event : callable, optional
+        ``on_event(text)`` for each notable event, from the emulator's thread.
+    plant_factory : callable, optional
+        ``Plant``-like class (for tests).
+
+    Returns
+    -------
+    VirtualPic
+        Not started yet.
+
+    Raises
+    ------
+    ValueError
+        Naming the bad setting (the link's directory missing, the set not loadable, ...).
+
+    """
+    config = VirtualPicConfig.from_settings(settings)
+    firmware = build_firmware(config, load_model(settings.params_file), settings.payload,
+                              settings.sensor_noise, plant_factory)
+    return VirtualPic(config, firmware, on_event=on_event)
 
 
 def main(argv=None) -> int:
-    """The plain program: run until SIGINT/SIGTERM (or --duration); exit 2 on bad arguments."""
+    """Run the plain program until SIGINT/SIGTERM (or --duration); exit 2 on bad arguments."""
     args = parse_args(argv)
     try:
-        config = config_from_args(args)
-        firmware = build_firmware(config, load_model(args.params_file), args.payload, args.sensor_noise)
+        pic = from_settings(settings_from_args(args),
+                            on_event=lambda text: print(f"virtual_pic: {text}", flush=True))
     except ValueError as exc:
         print(f"virtual_pic: error: {exc}", file=sys.stderr, flush=True)
         return 2
+    config, firmware = pic.config, pic.firmware
     done = threading.Event()
-    pic = VirtualPic(config, firmware, on_event=lambda text: print(f"virtual_pic: {text}", flush=True))
     signal.signal(signal.SIGINT, lambda *_: done.set())
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGUSR1, lambda *_: pic.request_stall())
@@ -491,7 +617,8 @@ def main(argv=None) -> int:
     try:
         pic.start()
     except OSError as exc:
-        print(f"virtual_pic: error: link {config.link!r} cannot be created: {exc}", file=sys.stderr, flush=True)
+        print(f"virtual_pic: error: link {config.link!r} cannot be created: {exc}",
+              file=sys.stderr, flush=True)
         return 2
     print(f"virtual_pic: ready at {config.link} ({config.protocol}, {config.baud:g} baud, "
           f"{1.0 / config.frame_period:.1f} frames/s)", flush=True)
@@ -502,7 +629,8 @@ def main(argv=None) -> int:
         done.wait(0.1)
     pic.stop()
     c, f = firmware.counters, pic.fault_counters
-    print(f"virtual_pic: stopped: {c.frames_sent} frames, {c.commands} commands ({c.bad_commands} bad), "
+    print(f"virtual_pic: stopped: {c.frames_sent} frames, {c.commands} commands "
+          f"({c.bad_commands} bad), "
           f"{f.frames_dropped} dropped, {f.frames_corrupted} corrupted, {f.stalls} stalls, "
           f"{f.unplugs} unplugs", flush=True)
     return 1 if pic.error is not None else 0

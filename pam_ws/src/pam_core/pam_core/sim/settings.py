@@ -1,0 +1,137 @@
+"""
+The parameters of the ``sim`` and ``virtual_pic`` nodes, one declaration each (no rclpy).
+
+``SimSettings`` and ``VirtualPicSettings`` are the one source of every default,
+unit, range, description and read-only/live flag of their nodes (and of the
+plain ``python -m pam_core.sim.virtual_pic`` program's defaults). ``max_pressure``
+defaults to the rating of the parameter set (``params_file``): the node computes
+it at start (``set_defaults``). Live settings act between two physics ticks (sim)
+or two frames (virtual_pic).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pam_core.driver.codec import PROTOCOLS
+from pam_core.driver.config import FROM_SET, DriverSettings
+from pam_core.settings import SettingError, setting
+from pam_model.params import DEFAULT_SET, load_params
+
+DEFAULT_LINK = "/tmp/pam_virtual_pic"
+_SET = load_params(DEFAULT_SET)
+
+
+def load_model(params_file: str):
+    """
+    Return pam_model parameters by set name or path ('' is the default set).
+
+    Parameters
+    ----------
+    params_file : str
+        A set name or a YAML path.
+
+    Returns
+    -------
+    pam_model.params.RigParams
+        The parameter set.
+
+    Raises
+    ------
+    SettingError
+        With the reason when it cannot load.
+
+    """
+    try:
+        return load_params(params_file) if params_file else load_params()
+    except (OSError, KeyError, ValueError, TypeError, LookupError) as exc:
+        raise SettingError(f"params_file {params_file!r} cannot be loaded: {exc}") from None
+
+
+def set_defaults(params) -> dict:
+    """Return the defaults a parameter set gives the sim: its rating as ``max_pressure``."""
+    return {"max_pressure": float(params.valve.max_pressure)}
+
+
+def _rate(default: float, description: str):
+    return setting(default, description, unit="Hz", low=0.0, low_open=True)
+
+
+PARAMS_FILE = ("pam_model parameter set, a name or a YAML path: the plant, valve chain, Hall "
+               "sensor and arm geometry.")
+PAYLOAD = "Mass at the forearm tip; a change acts from the next physics step."
+SENSOR_NOISE = "Standard deviation of the Hall voltage noise; a change acts from the next sample."
+SEED = "Seed of the sensor noise and of the fault draws; -1: unseeded."
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Parameters of the ``sim`` node."""
+
+    params_file: str = setting(DEFAULT_SET, PARAMS_FILE)
+    physics_rate: float = _rate(1000.0, "Fixed integration rate: the plant is stepped every "
+                                "1 / physics_rate s on absolute deadlines.")
+    sensor_rate: float = _rate(500.0, "Rate of muscle/contraction, joint_states and "
+                               "sim/joint_states (at most physics_rate).")
+    state_rate: float = _rate(100.0, "Rate of muscle/pressure and valve/current_command (at "
+                              "most physics_rate).")
+    publish_clock: bool = setting(False, "Publish simulated time on /clock.")
+    clock_rate: float = _rate(500.0, "Rate of /clock when publish_clock (at most physics_rate).")
+    payload: float = setting(0.0, PAYLOAD, unit="kg", low=0.0, live=True)
+    sensor_noise: float = setting(0.0, SENSOR_NOISE, unit="V", low=0.0, live=True)
+    seed: int = setting(-1, "Seed of the sensor noise; -1: unseeded.", low=-1)
+    initial_pressure: float = setting(0.0, "The plant starts at rest at the pressure of this "
+                                      "setpoint's tap (at most max_pressure).", unit="Pa",
+                                      low=0.0)
+    max_pressure: float = setting(float(_SET.valve.max_pressure), "Safety limit: setpoints "
+                                  "above it are clamped to its tap. At most the set's rating "
+                                  "(its valve.max_pressure).", unit="Pa", low=0.0,
+                                  default_note=FROM_SET)
+    rate_filter_cutoff: float = setting(DriverSettings.rate_filter_cutoff, "Low-pass cut-off "
+                                        "of the measured rates, as the driver's; a change acts "
+                                        "from the next sample.", unit="Hz", low=0.0,
+                                        low_open=True, live=True)
+
+    def __post_init__(self):
+        """Check that every stream is at most the physics rate."""
+        streams = ("sensor_rate", "state_rate") + (("clock_rate",) if self.publish_clock else ())
+        for name in streams:
+            rate = getattr(self, name)
+            if rate > self.physics_rate:
+                raise SettingError(f"{name} {rate:g} Hz is above physics_rate "
+                                   f"{self.physics_rate:g} Hz")
+
+
+@dataclass(frozen=True)
+class VirtualPicSettings:
+    """Parameters of the ``virtual_pic`` node (and the plain program's defaults)."""
+
+    link: str = setting(DEFAULT_LINK, "Symlink to the pty's slave, the path the driver opens as "
+                        "its port (give each test its own); a regular file there is never "
+                        "replaced.")
+    baud: float = setting(9600.0, "Line rate that paces the frames: 170 / baud + loop_delay s "
+                          "apart.", unit="bit/s", low=0.0, low_open=True)
+    protocol: str = setting("v2", "v2: tap and frame counter in each frame, T###/V commands "
+                            "applied; v1 (seed firmware): constant trailer, commands ignored.",
+                            choices=PROTOCOLS)
+    loop_delay: float = setting(-1.0, "Firmware delay after each frame; negative: the "
+                                "protocol's (0.05 s v1, Appendix E's Delay_ms(50); 0 s v2).",
+                                unit="s")
+    physics_rate: float = _rate(1000.0, "Integration rate of the plant between frames.")
+    state_rate: float = _rate(100.0, "Rate of the ground truth: sim/joint_states and "
+                              "muscle/pressure.")
+    params_file: str = setting(DEFAULT_SET, PARAMS_FILE)
+    payload: float = setting(0.0, PAYLOAD, unit="kg", low=0.0, live=True)
+    sensor_noise: float = setting(0.0, SENSOR_NOISE, unit="V", low=0.0, live=True)
+    seed: int = setting(-1, SEED, low=-1)
+    initial_tap: int = setting(0, "Tap applied at start; the plant starts at rest there.",
+                               low=0, high=255)
+    corrupt_probability: float = setting(0.0, "Per byte: replaced by a different byte; a "
+                                         "change acts from the next frame.", low=0.0, high=1.0,
+                                         live=True)
+    drop_probability: float = setting(0.0, "Per frame: not sent (the v2 counter still "
+                                      "advances: a gap); a change acts from the next frame.",
+                                      low=0.0, high=1.0, live=True)
+    stall_duration: float = setting(1.0, "Length of a stall triggered at run time (~/stall, "
+                                    "SIGUSR1).", unit="s", low=0.0, live=True)
+    unplug_duration: float = setting(1.0, "Length of an unplug triggered at run time "
+                                     "(~/unplug, SIGUSR2).", unit="s", low=0.0, live=True)
