@@ -1,9 +1,10 @@
 """config/rig.yaml applies to the real nodes: every parameter it sets is one the node declares,
 and the running node holds the file's value (right name, right type).
 
-The nodes are started as `pam run PKG EXE --ros-args --params-file <installed rig.yaml>`,
-all at once, and asked through their get_parameters services. A section whose
-node module is not written yet is skipped.
+Checked twice: against the nodes' settings declarations (every key declared, every value
+passing the node's checks), and on the running nodes, started as
+`pam run PKG EXE --ros-args --params-file <installed rig.yaml>`, all at once, and asked
+through their get_parameters services.
 """
 from __future__ import annotations
 
@@ -25,32 +26,81 @@ PAM = REPO / ".venv" / "bin" / "pam"
 SRC = REPO / "pam_ws" / "src"
 RIG_YAML = REPO / "pam_ws" / "install" / "pam_bringup" / "share" / "pam_bringup" / "config" / "rig.yaml"
 
-# rig.yaml section (= node name) -> (package, executable, node module)
+# rig.yaml section (= node name) -> (package, executable)
 NODES = {
-    "driver": ("pam_driver", "driver", "pam_driver/driver_node.py"),
-    "sim": ("pam_sim", "sim", "pam_sim/sim_node.py"),
-    "virtual_pic": ("pam_sim", "virtual_pic", "pam_sim/virtual_pic_node.py"),
-    "tracker": ("pam_controller", "tracker", "pam_controller/tracker_node.py"),
+    "driver": ("pam_driver", "driver"),
+    "sim": ("pam_sim", "sim"),
+    "virtual_pic": ("pam_sim", "virtual_pic"),
+    "tracker": ("pam_controller", "tracker"),
 }
-SECTIONS = sorted(yaml.safe_load((SRC / "pam_bringup" / "config" / "rig.yaml").read_text()))
+RIG = yaml.safe_load((SRC / "pam_bringup" / "config" / "rig.yaml").read_text())
+SECTIONS = sorted(RIG)
 # Given after the file (so they win): the virtual PIC's link must not collide with anyone's.
 OVERRIDES = {"virtual_pic": {"link": "pic_link"}}  # relative: placed in the fixture's tmp dir
 
 
-def written(section: str) -> bool:
-    package, _exe, module = NODES[section]
-    return (SRC / package / module).is_file()
+def check_driver(values: dict, tmp_path) -> None:
+    from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
+    from pam_core.settings import build, spec_of
+
+    rig = rig_defaults(values.get("params_file", spec_of(DriverSettings, "params_file").default))
+    configure(build(DriverSettings, values, defaults=set_defaults(rig)), rig)
+
+
+def check_sim(values: dict, tmp_path) -> None:
+    from pam_core.settings import build, spec_of
+    from pam_core.sim.settings import SimSettings, load_model, set_defaults
+    from pam_core.sim.sim_core import SimCore
+
+    params = load_model(values.get("params_file", spec_of(SimSettings, "params_file").default))
+    SimCore.from_settings(build(SimSettings, values, defaults=set_defaults(params)), params)
+
+
+def check_virtual_pic(values: dict, tmp_path) -> None:
+    import dataclasses
+
+    from pam_core.settings import build
+    from pam_core.sim.settings import VirtualPicSettings, load_model
+    from pam_core.sim.virtual_pic import VirtualPicConfig
+
+    settings = build(VirtualPicSettings, values)
+    load_model(settings.params_file)
+    # whether the link path is free is the running machine's business: checked in a tmp dir
+    VirtualPicConfig.from_settings(dataclasses.replace(settings, link=str(tmp_path / "pic")))
+
+
+# The nodes whose settings this checks; the tracker's section is checked with the tracker's.
+CHECKS = {"driver": check_driver, "sim": check_sim, "virtual_pic": check_virtual_pic}
+
+
+@pytest.mark.parametrize("section", sorted(CHECKS))
+def test_every_rig_yaml_key_is_declared_and_every_value_passes_the_nodes_checks(section,
+                                                                                 tmp_path):
+    values = RIG[section]["ros__parameters"]
+    CHECKS[section](values, tmp_path)    # SettingError names an unknown key or a bad value
+
+
+def test_rig_yaml_holds_the_rigs_values():
+    from pam_core.driver.config import rig_defaults
+
+    driver, pic = RIG["driver"]["ros__parameters"], RIG["virtual_pic"]["ros__parameters"]
+    assert driver["baud"] == 9600 and driver["protocol"] == "v2"
+    assert pic["baud"] == driver["baud"] and pic["protocol"] == driver["protocol"]
+    rating = rig_defaults(driver["params_file"]).valve.max_pressure
+    for section in ("driver", "sim"):
+        assert RIG[section]["ros__parameters"]["max_pressure"] == rating
+    # the rig's hardware and safety values are on record in the file
+    assert {"port", "baud", "protocol", "params_file", "max_pressure", "watchdog_timeout"} \
+        <= set(driver)
 
 
 @pytest.fixture(scope="module")
 def running_nodes(tmp_path_factory):
-    """Every written node of rig.yaml, started with it; the virtual PIC's link kept private."""
+    """Every node of rig.yaml, started with it; the virtual PIC's link kept private."""
     logs = tmp_path_factory.mktemp("rig_nodes")
     started = {}
     for section in SECTIONS:
-        if section not in NODES or not written(section):
-            continue
-        package, exe, _ = NODES[section]
+        package, exe = NODES[section]
         overrides = {name: str(logs / value) for name, value in OVERRIDES.get(section, {}).items()}
         extra = [a for name, value in overrides.items() for a in ("-p", f"{name}:={value}")]
         log = open(logs / f"{section}.log", "wb")
@@ -117,8 +167,6 @@ def test_rig_yaml_names_only_known_nodes():
 def test_node_declares_and_holds_every_rig_yaml_parameter(section, running_nodes, parameter_client):
     from rcl_interfaces.msg import ParameterType
 
-    if section not in running_nodes:
-        pytest.skip(f"{NODES[section][2]} is not written yet")
     popen, log, overrides = running_nodes[section]
     wanted = {**yaml.safe_load(RIG_YAML.read_text())[section]["ros__parameters"], **overrides}
     try:

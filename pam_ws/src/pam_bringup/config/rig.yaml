@@ -22,9 +22,9 @@ sim:
     params_file: rig_default
     max_pressure: 600000.0       # Pa
     physics_rate: 1000.0         # Hz, integration step 1 ms
-    sensor_rate: 500.0           # Hz, /muscle/contraction and /joint_states
-    state_rate: 100.0            # Hz, /sim/joint_states and /muscle/pressure
-    payload: 0.0                 # kg in the hand
+    sensor_rate: 500.0           # Hz, /muscle/contraction, /joint_states and /sim/joint_states
+    state_rate: 100.0            # Hz, /muscle/pressure and /valve/current_command
+    payload: 0.0                 # kg at the forearm tip
     sensor_noise: 0.0            # V, Hall sensor noise std
     publish_clock: false
 
