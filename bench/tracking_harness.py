@@ -226,18 +226,22 @@ def node_run(recording: Recording, reference) -> NodeRun:
                    sum(1 for hold_ns in recording.holds if hold_ns < recording.end_ns))
 
 
-def tracker_reference(tracker_params: dict):
-    """The reference a tracker with ``tracker_params`` follows (its own defaults otherwise)."""
-    from pam_core.control.references import make_reference
+MOTION = {"reference": "sine"}   # the tracker holds by default; every run here follows the sine
 
-    return make_reference(tracker_params.get("reference", "sine"), tracker_params.get("period", 1.0),
-                          tracker_params.get("amplitude", 0.01), tracker_params.get("offset", 0.02),
-                          tracker_params.get("csv_file", ""))
+
+def tracker_reference(tracker_params: dict):
+    """The reference a tracker with ``tracker_params`` follows (``TrackerSettings`` for the rest)."""
+    from pam_core.control.references import make_reference
+    from pam_core.control.tracker_settings import TrackerSettings
+
+    known = {k: v for k, v in tracker_params.items() if k in TrackerSettings.__dataclass_fields__}
+    s = TrackerSettings(**{**MOTION, **known})
+    return make_reference(s.reference, s.period, s.amplitude, s.offset, s.csv_file)
 
 
 def tracker_stage(tracker_params: dict) -> Stage:
     """The tracker, started first: it builds its tables, and the plant starts once it (and the recorder) are up."""
-    return Stage("tracker", ["pam_controller", "tracker", *ros_args(tracker_params)],
+    return Stage("tracker", ["pam_controller", "tracker", *ros_args({**MOTION, **tracker_params})],
                  (("tracker", "ready"), ("recorder", "subscribed to /muscle/pressure_setpoint")))
 
 

@@ -116,11 +116,11 @@ def listen_for_a_while(rec, node, seconds=1.5):
 
 
 def tracker_reference():
-    """The tracker's default reference, from its own parameters and library."""
+    """The reference the tracker follows here: its sine, from its own settings and library."""
     from pam_core.control.references import make_reference
-    from pam_controller.tracker_node import PARAMETERS
-    return make_reference(PARAMETERS["reference"], PARAMETERS["period"], PARAMETERS["amplitude"],
-                          PARAMETERS["offset"], PARAMETERS["csv_file"])
+    from pam_core.control.tracker_settings import TrackerSettings
+    s = TrackerSettings(reference="sine")
+    return make_reference(s.reference, s.period, s.amplitude, s.offset, s.csv_file)
 
 
 def ros_args(**params):
@@ -137,7 +137,8 @@ def start_pic(ros_process, link, **params):
 
 
 def start_tracker(ros_process, **params):
-    return ros_process("pam_controller", "tracker", *ros_args(**params))
+    """The tracker following its sine (it holds by default)."""
+    return ros_process("pam_controller", "tracker", *ros_args(**{"reference": "sine", **params}))
 
 
 def reference_start_ns(rec, node, procs, timeout=40.0) -> int:

@@ -13,6 +13,12 @@ def subscribe(node, msg_type, topic, store, transform=lambda m: m):
     node.create_subscription(msg_type, topic, lambda m: store.append((time.monotonic(), transform(m))), 50)
 
 
+def on_grid(stamp_ns: int, epoch_ns: int, period_ns: int = 2_000_000) -> bool:
+    """True for a stamp of the sim's 500 Hz samples (one sample's + k * 2 ms, to within 1 us)."""
+    residue = (stamp_ns - epoch_ns) % period_ns
+    return min(residue, period_ns - residue) < 1000
+
+
 def tracker_status(diagnostics):
     return [s for _, array in diagnostics for s in array.status if s.name == "tracker: control"]
 
@@ -25,7 +31,7 @@ def test_tracks_the_sim_with_stamped_safe_setpoints(ros_process, rclpy_node):
     from pam_ros.messages import ns_from_stamp
 
     sim = ros_process("pam_sim", "sim", "--ros-args", "-p", "sensor_noise:=0.003", "-p", "seed:=3")
-    tracker = ros_process("pam_controller", "tracker")
+    tracker = ros_process("pam_controller", "tracker", "--ros-args", "-p", "reference:=sine")
     setpoints, samples, errors, diagnostics = [], [], [], []
     subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
               lambda m: (ns_from_stamp(m.header.stamp), m.fluid_pressure))
@@ -43,10 +49,15 @@ def test_tracks_the_sim_with_stamped_safe_setpoints(ros_process, rclpy_node):
     # answers meet the sine 20 mm up and at full rate); median, as the host stalls at times
     start_up = sorted(abs(e) for _, e in errors[:100])
     assert start_up[len(start_up) // 2] < 2e-3, f"start-up errors, mm: {[e * 1e3 for _, e in errors[:20]]}"
-    # each answer carries the stamp of a sample the sim published
+    # each answer carries the stamp of a sample the sim published: on the sim's 2 ms sample grid
+    # (this process may miss samples on a loaded host, so the grid, not the set of samples it
+    # received); a setpoint off the grid is the watchdog's safe 0 Pa
     sample_stamps = {s for _, s in samples}
-    answered = [stamp for _, (stamp, p) in setpoints if stamp in sample_stamps]
-    assert len(answered) > 0.8 * len([1 for _, (stamp, _) in setpoints if stamp >= min(sample_stamps)])
+    epoch = min(sample_stamps)
+    assert all(on_grid(s, epoch) for s in sample_stamps)
+    answered = [stamp for _, (stamp, p) in setpoints if on_grid(stamp, epoch)]
+    assert len(answered) > 500 and set(answered) & sample_stamps
+    assert all(p == 0.0 for _, (stamp, p) in setpoints if not on_grid(stamp, epoch))
     # after the start-up transient the measured error is small (it includes ADC steps and noise)
     recent = [e for t, e in errors if t > first + 1.5]
     rms = math.sqrt(sum(e * e for e in recent) / len(recent))
@@ -68,7 +79,7 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     from pam_ros import messages
 
     tracker = ros_process("pam_controller", "tracker", "--ros-args", "-p", "watchdog_timeout:=0.2",
-                          "-p", "feedforward:=none", "-p", "feedback:=pid")
+                          "-p", "reference:=sine", "-p", "feedforward:=none", "-p", "feedback:=pid")
     setpoints, diagnostics = [], []
     subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
               lambda m: (messages.ns_from_stamp(m.header.stamp), m.fluid_pressure))
@@ -77,9 +88,9 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     assert tracker.wait_for_output("ready", timeout=30), tracker.output()
     sent = set()
 
-    def feed(duration, contraction):
+    def feed(duration, contraction, until=lambda: True):
         end = time.monotonic() + duration
-        while time.monotonic() < end:
+        while time.monotonic() < end or not (until() or time.monotonic() > end + 20.0):
             ns = time.time_ns()
             sent.add(ns)
             publisher.publish(messages.joint_state(messages.stamp_from_ns(ns), contraction, 0.0, 1.5, 0.0))
@@ -87,7 +98,8 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
 
     # wait for the tracker's subscription to match, then feed a contraction far below the reference
     assert spin_until(rclpy_node, lambda: publisher.get_subscription_count() > 0, timeout=15)
-    feed(1.0, 0.0)
+    # (it measures the sample rate from the first samples before it answers)
+    feed(1.0, 0.0, until=lambda: any(stamp in sent for _, (stamp, _) in setpoints))
     answered = [p for _, (stamp, p) in setpoints if stamp in sent]
     assert answered and max(answered) > 0.0          # the loop pushes pressure up
     stop = time.monotonic()
@@ -107,7 +119,10 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     (["-p", "feedback:=magic"], "feedback must be one of"),
     (["-p", "max_pressure:=7.0e5"], "above the muscle's rating"),
     (["-p", "reference:=csv", "-p", "csv_file:=/nonexistent.csv"], "does not exist"),
-    (["-p", "offset:=0.05", "-p", "feasibility:=refuse"], "refused"),
+    (["-p", "reference:=sine", "-p", "offset:=0.05", "-p", "feasibility:=refuse"], "refused"),
+    (["-p", "sensr_rate:=200.0"], "unknown parameter 'sensr_rate' (did you mean 'sensor_rate'?)"),
+    (["-p", "feedforward:=thesis"], "needs a periodic reference"),
+    (["-p", "poles:=-35,fast"], "poles must be comma-separated numbers"),
     (["-p", "period:=-1.0"], "period must be > 0"),
     (["-p", "lead_in:=-0.5"], "lead_in must be >= 0"),
 ])

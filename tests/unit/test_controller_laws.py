@@ -14,6 +14,7 @@ from pam_core.control.pid import Pid, PidGains
 from pam_core.control.quantise import TapSigmaDelta
 from pam_core.control.references import Sine, Steps
 from pam_core.control.saturation import Limits, safe_setpoint
+from pam_core.control.motion import Motion, Plan
 from pam_core.control.tracker import Tracker, pid_response
 from pam_model.valve import ValveChain
 
@@ -54,7 +55,8 @@ def run(tracker, plant, duration, reference_change=None):
 
 def make_tracker(reference, feedback, ilc=None, max_pressure=6e5, dither=False, feedforward=None):
     valve = ValveChain(max_pressure=max_pressure)
-    return Tracker(reference, feedforward or no_feedforward(reference), feedback, ilc, valve, dither=dither)
+    motion = Motion(0.0, reference, feedforward or no_feedforward(reference), ilc=ilc)
+    return Tracker(Plan((motion,)), feedback, valve, dither=dither)
 
 
 def constant(level):
@@ -78,7 +80,8 @@ def test_no_windup_while_saturated():
         tracker = make_tracker(constant(0.02), feedback, max_pressure=max_pressure)   # 0.02 m needs 4e5 Pa
         _, setpoints = run(tracker, plant, 1.0)
         saturated = tracker.saturation_count
-        tracker.reference = constant(0.005)              # 1e5 Pa: feasible either way
+        lower = constant(0.005)                          # 1e5 Pa: feasible either way
+        tracker.install(Plan((Motion(0.0, lower, no_feedforward(lower)),)))   # a step, on purpose
         errors, _ = run(tracker, plant, 1.0)
         return np.max(np.abs(errors[int(0.3 / DT):])), saturated, setpoints
 

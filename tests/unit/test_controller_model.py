@@ -8,18 +8,24 @@ from pam_core.control.feasibility import ClippedReference, InfeasibleReference, 
 from pam_core.control.feedforward import make_feedforward
 from pam_core.control.quantise import TapSigmaDelta
 from pam_core.control.references import Sine, Steps
-from pam_core.control.tracker import TrackerSettings, build_tracker, sensor_bias
+from pam_core.control.design import sensor_bias
+from pam_core.control.tracker import TrackerSettings, build_tracker
 from pam_model.params import load_params, scaled
 
 P = load_params()
+
+
+def sine(**values) -> TrackerSettings:
+    """The tracker's settings with the motion these tests need: the 1 Hz sine by default."""
+    return TrackerSettings(**{"reference": "sine", **values})
 
 
 @pytest.fixture(scope="module")
 def default_runs():
     """FF+FB and FF-only on the default 1 Hz sine, 4 s each, with sensor noise."""
     runs = {}
-    for name, settings in {"ours": TrackerSettings(), "ffonly": TrackerSettings(feedback="none"),
-                           "pid": TrackerSettings(feedforward="none", feedback="pid")}.items():
+    for name, settings in {"ours": sine(), "ffonly": sine(feedback="none"),
+                           "pid": sine(feedforward="none", feedback="pid")}.items():
         tracker = build_tracker(settings, P)
         runs[name] = (tracker, run_closed_loop(P, tracker, 4.0, sensor_noise=0.003, seed=5))
     return runs
@@ -37,15 +43,15 @@ def test_default_tracker_meets_the_target_in_process(default_runs):
 def test_baselines_are_far_worse(default_runs):
     ours = default_runs["ours"][1].rms_error(2.0)
     assert default_runs["pid"][1].rms_error(2.0) > 5.0 * ours
-    thesis = build_tracker(TrackerSettings(feedforward="thesis", feedback="none"), P)
+    thesis = build_tracker(sine(feedforward="thesis", feedback="none"), P)
     assert thesis.feedforward.saturated_fraction == 1.0     # the published inverse is beyond 6 bar throughout
     assert run_closed_loop(P, thesis, 2.0).rms_error(1.0) > 3.0 * ours
 
 
 def test_feedback_and_learning_handle_a_20_percent_model_error():
     model = scaled(P, 0.8)
-    ffonly = build_tracker(TrackerSettings(feedback="none"), model)
-    learning = build_tracker(TrackerSettings(ilc=True), model)
+    ffonly = build_tracker(sine(feedback="none"), model)
+    learning = build_tracker(sine(ilc=True), model)
     rms_ff = run_closed_loop(P, ffonly, 3.0, sensor_noise=0.003).rms_error(2.0)
     run = run_closed_loop(P, learning, 9.0, sensor_noise=0.003)
     assert run.rms_error(8.0) < 0.3 * rms_ff
@@ -88,20 +94,20 @@ def test_quantised_setpoints_are_tap_pressures_the_receiver_keeps():
 
 
 def test_sensor_bias_is_about_half_an_adc_step():
-    bias = sensor_bias(P, Sine(1.0))
+    bias = sensor_bias(P, *Sine(1.0).extent())
     step = 0.025 * 5.0 / 1024                                  # m per ADC count with the default calibration
     assert -0.75 * step < bias < -0.3 * step
 
 
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="feedback must be one of"):
-        TrackerSettings(feedback="magic")
+        sine(feedback="magic")
     with pytest.raises(ValueError, match="max_pressure"):
-        TrackerSettings(max_pressure=-1.0)
+        sine(max_pressure=-1.0)
     with pytest.raises(ValueError, match="feasibility"):
-        TrackerSettings(feasibility="maybe")
+        sine(feasibility="maybe")
     with pytest.raises(ValueError, match="periodic"):
-        build_tracker(TrackerSettings(ilc=True), P, reference=_one_shot())
+        build_tracker(sine(ilc=True), P, reference=_one_shot())
 
 
 def _one_shot():
@@ -113,8 +119,8 @@ def test_feedback_does_not_fight_the_regulators_slew_limit():
     # a 2 Hz sine needs ~26 bar/s, above the 20 bar/s slew: the feedforward saturates in rate;
     # an observer fed the raw command deviation took that for a disturbance (8.8 mm RMS)
     settings = {"reference": "sine", "period": 0.5}
-    ffonly = build_tracker(TrackerSettings(feedback="none", **settings), P)
-    ours = build_tracker(TrackerSettings(**settings), P)
+    ffonly = build_tracker(sine(feedback="none", **settings), P)
+    ours = build_tracker(sine(**settings), P)
     rms_ff = run_closed_loop(P, ffonly, 3.0, sensor_noise=0.003).rms_error(2.0)
     rms_ours = run_closed_loop(P, ours, 3.0, sensor_noise=0.003).rms_error(2.0)
     assert rms_ours < 2.5 * rms_ff
@@ -126,7 +132,7 @@ def test_soft_start_follows_a_blend_from_rest_instead_of_jumping(reference, peri
     first sample (the default sine starts mid-stroke and at full rate: 23 mm off without it)."""
     errors, peaks = {}, {}
     for lead_in in (0.0, 1.0):
-        settings = TrackerSettings(reference=reference, period=period, lead_in=lead_in)
+        settings = sine(reference=reference, period=period, lead_in=lead_in)
         run = run_closed_loop(P, build_tracker(settings, P), 3.0, sensor_noise=0.003, seed=3)
         first = run.t < 2.0
         errors[lead_in] = np.max(np.abs(run.reference - run.truth)[first])
@@ -136,7 +142,7 @@ def test_soft_start_follows_a_blend_from_rest_instead_of_jumping(reference, peri
 
 
 def test_soft_start_again_after_a_sample_gap_and_learning_waits_for_it():
-    tracker = build_tracker(TrackerSettings(ilc=True), P)
+    tracker = build_tracker(sine(ilc=True), P)
     first = tracker.step(0.0, 0.0)
     assert first.reference == pytest.approx(tracker.measurement_offset, abs=1e-12) and tracker.leading_in
     for k in range(1, 700):                     # through the blend (1 s) and its hand-over (0.5 s later)
@@ -154,7 +160,7 @@ def test_soft_start_again_after_a_sample_gap_and_learning_waits_for_it():
 
 def test_lead_in_must_not_be_negative():
     with pytest.raises(ValueError, match="lead_in"):
-        TrackerSettings(lead_in=-1.0)
+        sine(lead_in=-1.0)
 
 
 def test_stalls_hold_the_setpoint_and_the_tracker_counts_the_gaps():
@@ -163,7 +169,7 @@ def test_stalls_hold_the_setpoint_and_the_tracker_counts_the_gaps():
     assert len(schedule) > 3 and np.all(schedule[:, 1] > schedule[:, 0]) and np.all(schedule[:, 0] < 4.0)
     assert np.all(schedule[:, 1] - schedule[:, 0] <= stalls.max_duration)
     assert np.array_equal(schedule, stalls.schedule(4.0))            # seeded
-    tracker = build_tracker(TrackerSettings(), P)
+    tracker = build_tracker(sine(), P)
     run = run_closed_loop(P, tracker, 4.0, sensor_noise=0.003, stalls=stalls)
     long_ones = [(a, b) for a, b in schedule if b - a > 3 * 2e-3 and a > 0.01]
     assert tracker.gaps >= len(long_ones) > 0
@@ -175,16 +181,16 @@ def test_stalls_hold_the_setpoint_and_the_tracker_counts_the_gaps():
 
 def test_replayed_answer_times_hold_and_delay_the_setpoints():
     every = np.arange(1000) * 2e-3
-    nominal = run_closed_loop(P, build_tracker(TrackerSettings(), P), 2.0, sensor_noise=0.003)
+    nominal = run_closed_loop(P, build_tracker(sine(), P), 2.0, sensor_noise=0.003)
     # every sample answered 0.5 ms after it: the nominal one-physics-step latency, exactly
     prompt = AnswerTimes(every, np.full(every.size, 0.5e-3))
-    replay = run_closed_loop(P, build_tracker(TrackerSettings(), P), 2.0, sensor_noise=0.003, answers=prompt)
+    replay = run_closed_loop(P, build_tracker(sine(), P), 2.0, sensor_noise=0.003, answers=prompt)
     assert np.array_equal(replay.truth, nominal.truth)
     # samples in [1.2, 1.3) s unanswered, and the answers after 1.5 s arriving 20 ms late
     answered = (every < 1.2) | (every >= 1.3)
     delays = np.where(every >= 1.5, 20e-3, 0.5e-3)
     timed = AnswerTimes(every[answered], delays[answered])
-    tracker = build_tracker(TrackerSettings(), P)
+    tracker = build_tracker(sine(), P)
     run = run_closed_loop(P, tracker, 2.0, sensor_noise=0.003, answers=timed)
     gap = (run.t > 1.201) & (run.t < 1.299)
     assert len(set(run.setpoint[gap])) == 1 and tracker.samples == answered.sum()
@@ -196,7 +202,7 @@ def test_replayed_answer_times_hold_and_delay_the_setpoints():
 
 
 def test_tracker_counts_a_step_of_more_than_two_and_a_half_sample_periods_as_a_gap():
-    tracker = build_tracker(TrackerSettings(lead_in=0.0), P)
+    tracker = build_tracker(sine(lead_in=0.0), P)
     for t in (0.0, 0.002, 0.004, 0.008, 0.010):     # one missed sample: not a gap
         tracker.step(t, 0.02)
     assert tracker.gaps == 0

@@ -40,9 +40,9 @@ tracker:
     params_file: rig_default     # the model the feedforward inverts and the feedback is designed on
     max_pressure: 600000.0       # Pa, setpoints are clamped to [0, max_pressure]
     watchdog_timeout: 0.2        # s without a sample -> stop integrating, hold the safe setpoint
-    sensor_rate: 500.0           # Hz the designs assume: the sim's sensor_rate (rig.launch.py: the link's)
-    latency: 0.001               # s, sample to setpoint effect the feedforward leads by (rig.launch.py: the link's)
-    reference: sine              # desired contraction: offset + amplitude * sin(2 pi t / period)
+    sensor_rate: 500.0           # Hz the designs assume at start; the rate received is measured and designed for
+    latency: -1.0                # s the feedforward leads by; negative: driver/link's, else 1 ms (the sim)
+    reference: sine              # offset + amplitude * sin(2 pi t / period); the node's default is hold
     period: 1.0                  # s
     amplitude: 0.01              # m
     offset: 0.02                 # m

@@ -3,7 +3,7 @@
 Starts, each as a child process in its own process group (logs in DIR/*.log):
 the recorder (``pam run pam_bag recorder -o DIR/run.mcap -a``) first, so it is
 listening when the others start, then ``pam run pam_sim sim`` and
-``pam run pam_controller tracker``. It runs them for the duration with a
+``pam run pam_controller tracker -p reference:=sine``. It runs them for the duration with a
 progress line, stops the tracker and the sim (SIGINT, then SIGKILL after a
 grace period), the recorder last so it finishes the file cleanly, writes
 DIR/report.png with ``pam report`` and prints where the files are and the RMS
@@ -46,7 +46,9 @@ def default_children(bag_path: Path) -> list[ChildSpec]:
         ChildSpec("recorder", pam_command("run", "pam_bag", "recorder", "-o", str(bag_path), "-a"),
                   ready_text="recording to"),
         ChildSpec("sim", pam_command("run", "pam_sim", "sim")),
-        ChildSpec("tracker", pam_command("run", "pam_controller", "tracker")),
+        # the tracker holds where it finds the arm by default: the demo asks for the sine
+        ChildSpec("tracker", pam_command("run", "pam_controller", "tracker", "--ros-args",
+                                         "-p", "reference:=sine")),
     ]
 
 

@@ -28,21 +28,23 @@ import numpy as np
 
 from .observer import KalmanObserver, discretise
 from .saturation import Limits
+from .tracker_settings import default_of, parse_poles
 
 
 @dataclass(frozen=True)
 class StateFeedbackDesign:
     """Tuning of the state feedback and its observer.
 
+    The parameters of the tracker (method, poles, measurement_std,
+    disturbance_rate) take their defaults from ``TrackerSettings``.
+
     Attributes
     ----------
     method : {'place', 'lqr'}
-        'place' (default): the arm's lightly damped mode (~48 rad/s, zeta ~0.13)
-        moved to -35 +- 35j (zeta 0.7) and the regulator's lag pole only from
-        -20 to -25 rad/s. A faster pressure pole (what LQR with these output
-        weights picks, ~-2700 rad/s) asks the regulator for pressure rates far
-        beyond its slew limit, and feeds back an unmeasured pressure: it
-        measured 60x worse on the nonlinear plant.
+        'place': the arm's lightly damped mode moved to the given poles and the
+        regulator's lag pole only a little; a fast pressure pole (what LQR with
+        these output weights picks) asks the regulator for pressure rates far
+        beyond its slew limit and feeds back an unmeasured pressure.
     position_weight : float
         LQR weight on the contraction error, 1/m^2 (relative to ``pressure_weight``).
     rate_weight : float
@@ -53,37 +55,36 @@ class StateFeedbackDesign:
         Continuous closed-loop poles (rad/s, complex allowed) for 'place'; one per state
         of the model (pam_model: theta, omega, pressure).
     measurement_std : float
-        Contraction measurement noise the observer assumes, m. The sensor's own is
-        ~0.08 mm (ADC step / sqrt(12) plus 3 mV noise); the default 0.3 mm makes
-        the filter slower and robust to late sample stamps (see the README).
+        Contraction measurement noise the observer assumes, m. Above the sensor's own
+        (ADC step / sqrt(12) plus noise), the filter is slower and robust to late
+        sample stamps.
     disturbance_rate : float
         Expected drift of the input disturbance, Pa/sqrt(s): larger = faster integral action.
     deadband : float
         Innovation dead band of the observer, m (see ``KalmanObserver.correct``);
-        negative: half the ADC step of the contraction sensor. Off by default:
-        on the sim it measured worse (0.100 vs 0.084 mm RMS) than the plain filter.
+        negative: half the ADC step of the contraction sensor. Off by default
+        (bench/results.md compares).
     innovation_gate : float
-        Innovations beyond +- this (m) are clipped: a sample whose stamp is late
-        (the sim's physics thread starved) or a glitch moves the estimate by a
-        bounded step instead of kicking the disturbance estimate (~1e8 Pa/m).
-        Off by default: at 1 mm the filter could not follow the start-up
-        transient in-process and the loop stayed saturated (7 mm RMS).
+        Innovations beyond +- this (m) are clipped, so a late stamp or a glitch moves
+        the estimate by a bounded step. Off by default: a tight gate keeps the filter
+        from following the start-up transient.
     process_std : float
         White acceleration noise on the model's rate state (its second state,
         omega for pam_model), per sqrt(s): fast force errors the observer should
         follow through the state rather than through the disturbance.
+
     """
 
-    method: str = "place"
+    method: str = default_of("feedback_method")
     position_weight: float = 1.0 / (0.2e-3) ** 2
     rate_weight: float = 0.0
     pressure_weight: float = 1.0 / (0.5e5) ** 2
-    poles: tuple = (-35.0 + 35.0j, -35.0 - 35.0j, -25.0)
-    measurement_std: float = 0.3e-3
-    disturbance_rate: float = 2.0e5
+    poles: tuple = parse_poles(default_of("poles"))
+    measurement_std: float = default_of("measurement_std")
+    disturbance_rate: float = default_of("disturbance_rate")
     process_std: float = 1.0
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
-    innovation_gate: float = math.inf   # m, innovations are clipped to +- this (off: see below)
+    innovation_gate: float = math.inf   # m, innovations are clipped to +- this
 
     def __post_init__(self):
         if self.method not in ("lqr", "place"):

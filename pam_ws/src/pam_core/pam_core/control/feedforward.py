@@ -16,6 +16,9 @@ linear interpolation at each sample, so the per-sample cost is constant.
   thesis's 5 terms), its output read in the thesis's unit (bar), saturated to
   the valve. Periodic references only.
 - ``none``: zero.
+
+A ``Hold`` (constant contraction) gets the constant command that holds the
+arm there at rest (``hold_feedforward``), whatever the mode but ``none``.
 """
 from __future__ import annotations
 
@@ -62,6 +65,18 @@ class FeedforwardTable:
         """Share of the table where the unclipped command was outside the valve's range."""
         return float(np.mean(self.saturated))
 
+    @classmethod
+    def constant(cls, command: float) -> "FeedforwardTable":
+        """Return a table of one command (Pa) at every time."""
+        return cls(np.array([0.0, 1.0]), np.array([command, command]), None)
+
+    def many(self, t) -> np.ndarray:
+        """Commands at the times ``t`` (array, s since the reference started), Pa."""
+        t = np.asarray(t, dtype=float)
+        if self.period is not None:
+            t = np.mod(t, self.period)
+        return np.interp(t, self.times, self.command)
+
     def __call__(self, t: float) -> float:
         """Command at time t (s since the reference started), Pa."""
         if self.period is not None:
@@ -93,8 +108,31 @@ def _grid(reference) -> np.ndarray:
 
 
 def no_feedforward(reference) -> FeedforwardTable:
-    span = reference.period if reference.period is not None else reference.duration()
+    """Return the zero command for ``reference`` (periodic if it is)."""
+    span = reference.period if reference.period is not None else max(reference.duration(), 1.0)
     return FeedforwardTable(np.array([0.0, span]), np.zeros(2), reference.period)
+
+
+def hold_feedforward(params, position: float, max_pressure: float) -> FeedforwardTable:
+    """
+    Return the constant command that holds the arm at rest at ``position``.
+
+    Parameters
+    ----------
+    params : RigParams
+        The controller's model.
+    position : float
+        Contraction, m.
+    max_pressure : float
+        Upper clip of the command, Pa.
+
+    """
+    from pam_model import inverse
+    from pam_model.muscle import inflation_weight
+
+    weight = float(inflation_weight(params.muscle, 0.0))
+    pressure = float(inverse.pressure_for_motion(params, float(position), 0.0, 0.0, weight))
+    return FeedforwardTable.constant(min(max(pressure, 0.0), max_pressure))
 
 
 def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> FeedforwardTable:
@@ -157,7 +195,14 @@ def nonlinear_feedforward(params, reference, max_pressure: float) -> Feedforward
 
 
 def make_feedforward(mode: str, params, reference, max_pressure: float) -> FeedforwardTable:
-    """The feedforward table for a mode name (``FEEDFORWARD_MODES``)."""
+    """Return the feedforward table of a mode name (``FEEDFORWARD_MODES``) along ``reference``."""
+    from .references import Hold
+
+    if isinstance(reference, Hold) and mode != "none":
+        if mode == "thesis":
+            raise ValueError("the thesis feedforward inverts harmonics: it needs a periodic "
+                             "reference, not a hold")
+        return hold_feedforward(params, reference.position, max_pressure)
     if mode == "nonlinear":
         return nonlinear_feedforward(params, reference, max_pressure)
     if mode == "thesis":

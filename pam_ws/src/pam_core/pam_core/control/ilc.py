@@ -44,14 +44,16 @@ from typing import Callable
 
 import numpy as np
 
+from .tracker_settings import ILC_BINS, default_of
+
 
 @dataclass(frozen=True)
 class IlcConfig:
     """ILC settings; see the module docstring."""
 
-    bins: int = 100
-    harmonics: int = 8
-    gain: float = 0.5
+    bins: int = ILC_BINS
+    harmonics: int = default_of("ilc_harmonics")
+    gain: float = default_of("ilc_gain")
     guard_periods: int = 3
     divergence_factor: float = 1.5  # periods this many times the floor, guard_periods in a row: diverging
     on_divergence: str = "freeze"
@@ -165,6 +167,23 @@ class HarmonicIlc:
         self._start_period()
         self._period_index = None
         self._warmup_left = self.config.warmup_periods
+
+    def adopt(self, other: "HarmonicIlc") -> None:
+        """Continue from what ``other`` (same period, other settings) learned and measured."""
+        n = min(len(other.coefficients), len(self.coefficients))
+        self.coefficients[:n] = other.coefficients[:n]
+        self._best = (other._best[0], self.coefficients.copy())
+        self.period_rms = list(other.period_rms)
+        self._floor = other._floor
+        self._warmup_left = other._warmup_left
+        self._rebuild_table()
+
+    def close_period(self) -> None:
+        """End the current period now (a trajectory's iteration ends when it has been run)."""
+        if self._period_index is not None:
+            self._end_period()
+        self._start_period()
+        self._period_index = None
 
     def reset(self) -> None:
         self.coefficients[:] = 0.0

@@ -6,12 +6,13 @@ first-order-filtered rate of the measurement (the rig's contraction is
 quantised to ~0.12 mm, so a raw difference quotient is mostly noise).
 Anti-windup: conditional integration (``pam_core.control.saturation``).
 
-Tuning procedure (``pam_core.control.tuning.tune_pid``, the gains below came from
-it): a search over (kp, ki, kd) on the in-process closed loop
+Tuning procedure (``pam_core.control.tuning.tune_pid``, the default gains of
+``TrackerSettings`` came from it): a search over (kp, ki, kd) on the in-process closed loop
 (``pam_core.control.closed_loop``, the same Plant, sensor quantisation and noise as
 the sim) for the 1 Hz, 1-3 cm default sine, minimising the steady-state RMS
 tracking error on ground truth, with the PID alone (no feedforward), as a PID
-baseline on a rig would be tuned. See the package README for the command.
+baseline on a rig would be tuned. See the package README for the command and
+bench/results.md for the figures.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from .saturation import Limits, winds_up
+from .tracker_settings import default_of
 
 
 @dataclass(frozen=True)
@@ -37,10 +39,9 @@ class PidGains:
         Time constant of the measured-rate filter, s.
     """
 
-    # from `scripts/in-ws python -m pam_core.control.tuning` (2026-12-12): 1.61 mm RMS in-process
-    kp: float = 6.325e6
-    ki: float = 3.162e8
-    kd: float = 1.0e5
+    kp: float = default_of("pid_kp")
+    ki: float = default_of("pid_ki")
+    kd: float = default_of("pid_kd")
     rate_filter: float = 0.01
 
     def __post_init__(self):

@@ -76,9 +76,12 @@ class Reference:
 
 
 def minimum_jerk(u, duration: float):
-    """The blend ``10 u^3 - 15 u^4 + 6 u^5`` (0 -> 1 for u in [0, 1], clipped outside)
-    and its first and second time derivatives for a blend lasting ``duration`` s:
-    rate and acceleration are zero at both ends."""
+    """
+    Return the blend ``10 u^3 - 15 u^4 + 6 u^5`` and its first two time derivatives.
+
+    0 -> 1 for u in [0, 1] (clipped outside), for a blend lasting ``duration`` s:
+    rate and acceleration are zero at both ends.
+    """
     u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
     dshape = 30.0 * u * u * (1.0 - u) ** 2 / duration
@@ -228,7 +231,38 @@ class CsvProfile(Reference):
         return x, xdot, xddot
 
 
-LEAD_IN_TAIL = 1.0   # s that a lead-in runs on the plain reference after its blend
+LEAD_IN_TAIL = 1.0   # s that a blend runs on its target alone before handing over to it
+
+
+def crossfade(source, target, ramp: float):
+    """
+    Blend ``source`` into ``target`` with the minimum-jerk weight over ``ramp`` s.
+
+    ``x = xs + b(tau) (xt - xs)`` with ``b`` from :func:`minimum_jerk`, and its exact
+    rate and acceleration: at ``tau = 0`` it is ``source`` in position, rate and
+    acceleration, from ``tau = ramp`` on it is ``target``.
+
+    Parameters
+    ----------
+    source, target : tuple of arrays
+        (x, xdot, xddot) of the two motions at the same instants, SI units.
+    ramp : float
+        Blend duration, s.
+
+    Returns
+    -------
+    callable
+        ``tau -> (x, xdot, xddot)`` for the same instants, ``tau`` in s since the blend began.
+
+    """
+    xs, vs, as_ = source
+    xt, vt, at = target
+    gap, dgap, ddgap = xt - xs, vt - vs, at - as_
+
+    def at_tau(tau):
+        b, db, ddb = minimum_jerk(np.asarray(tau, dtype=float) / ramp, ramp)
+        return xs + b * gap, vs + db * gap + b * dgap, as_ + ddb * gap + 2.0 * db * dgap + b * ddgap
+    return at_tau
 
 
 @dataclass(frozen=True)
@@ -237,11 +271,11 @@ class LeadIn(Reference):
 
     On its own time axis (``tau = 0`` at the restart, which is time ``start``
     of ``base``): ``x = x0 + b(tau) (r(start + tau) - x0)`` with the
-    minimum-jerk blend ``b`` over ``ramp`` s, then ``base`` itself. Without it
-    the first sample meets a reference already mid-way (2 cm of contraction at
-    full rate for the default sine) and the feedforward's full pressure at a
-    muscle at rest: the arm overshoots. Not periodic; it lasts ``ramp`` plus
-    ``LEAD_IN_TAIL`` s, after which the base's own table takes over.
+    minimum-jerk blend ``b`` over ``ramp`` s (:func:`crossfade` from rest at
+    ``start_x``), then ``base`` itself. Without it the first sample meets a
+    reference already mid-way and the feedforward's full pressure at a muscle
+    at rest: the arm overshoots. Not periodic; it lasts ``ramp`` plus
+    ``LEAD_IN_TAIL`` s.
     """
 
     base: Reference = None
@@ -263,11 +297,108 @@ class LeadIn(Reference):
 
     def sample(self, t):
         tau = np.asarray(t, dtype=float)
-        x, xdot, xddot = self.base.sample(self.start + tau)
-        gap = x - self.start_x
-        b, db, ddb = minimum_jerk(tau / self.ramp, self.ramp)
-        return (self.start_x + b * gap, db * gap + b * xdot,
-                ddb * gap + 2.0 * db * xdot + b * xddot)
+        rest = np.full_like(tau, self.start_x), np.zeros_like(tau), np.zeros_like(tau)
+        return crossfade(rest, self.base.sample(self.start + tau), self.ramp)(tau)
+
+
+@dataclass(frozen=True)
+class Hold(Reference):
+    """A constant contraction ``position`` (m), at rest: what ``reference: hold`` holds."""
+
+    position: float = 0.0
+
+    def __post_init__(self):
+        if not math.isfinite(self.position):
+            raise ReferenceError(f"hold position must be finite, got {self.position!r}")
+
+    def duration(self) -> float:
+        return 0.0
+
+    def extent(self, samples: int = 2) -> tuple[float, float]:
+        return self.position, self.position
+
+    def sample(self, t):
+        t = np.asarray(t, dtype=float)
+        return np.full_like(t, self.position), np.zeros_like(t), np.zeros_like(t)
+
+
+@dataclass(frozen=True, eq=False)
+class Tabulated(Reference):
+    """A motion given by (x, xdot, xddot) on a uniform grid from t = 0, held at rest after it.
+
+    Between grid points x and xdot are cubic Hermite (from the tabulated rate and
+    acceleration), xddot linear, so a 1 ms grid reproduces a smooth motion to well
+    below a micrometre. After the last point it holds the last position (the motion
+    is expected to end at rest).
+
+    Attributes
+    ----------
+    step : float
+        Grid spacing, s.
+    x, xdot, xddot : tuple of float
+        Values at ``k * step``, SI units.
+    """
+
+    step: float = 1e-3
+    x: tuple = ()
+    xdot: tuple = ()
+    xddot: tuple = ()
+
+    def __post_init__(self):
+        if not (len(self.x) == len(self.xdot) == len(self.xddot) >= 2):
+            raise ReferenceError("a tabulated motion needs >= 2 points of x, xdot and xddot")
+        if not (math.isfinite(self.step) and self.step > 0.0):
+            raise ReferenceError(f"tabulated step must be > 0 s, got {self.step!r}")
+        arrays = tuple(np.asarray(v, dtype=float) for v in (self.x, self.xdot, self.xddot))
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ReferenceError("a tabulated motion must be finite everywhere")
+        object.__setattr__(self, "_arrays", arrays)
+
+    @classmethod
+    def of(cls, step: float, x, xdot, xddot) -> "Tabulated":
+        """Tabulate arrays (any sequence) on a grid of ``step`` s."""
+        return cls(period=None, step=float(step), x=tuple(np.asarray(x, float).tolist()),
+                   xdot=tuple(np.asarray(xdot, float).tolist()),
+                   xddot=tuple(np.asarray(xddot, float).tolist()))
+
+    def duration(self) -> float:
+        return self.step * (len(self.x) - 1)
+
+    def sample(self, t):
+        if isinstance(t, float):
+            return self._scalar(t)
+        t = np.asarray(t, dtype=float)
+        x, v, a = self._arrays
+        n = len(x) - 1
+        position = np.clip(t / self.step, 0.0, float(n))
+        i = np.minimum(position.astype(int), n - 1)
+        u = position - i
+        h = self.step
+        x_out = _hermite(u, x[i], x[i + 1], h * v[i], h * v[i + 1])
+        v_out = _hermite(u, v[i], v[i + 1], h * a[i], h * a[i + 1])
+        a_out = a[i] + u * (a[i + 1] - a[i])
+        after = t > self.duration()
+        return (np.where(after, x[-1], x_out), np.where(after, 0.0, v_out),
+                np.where(after, 0.0, a_out))
+
+    def _scalar(self, t: float):
+        x, v, a = self.x, self.xdot, self.xddot
+        n = len(x) - 1
+        if t >= n * self.step:
+            return x[-1], 0.0, 0.0
+        position = max(t / self.step, 0.0)
+        i = int(position)
+        u, h = position - i, self.step
+        return (_hermite(u, x[i], x[i + 1], h * v[i], h * v[i + 1]),
+                _hermite(u, v[i], v[i + 1], h * a[i], h * a[i + 1]), a[i] + u * (a[i + 1] - a[i]))
+
+
+def _hermite(u, p0, p1, m0, m1):
+    """Cubic Hermite between p0 and p1 with end slopes m0, m1 (per unit u), at u in [0, 1]."""
+    u2 = u * u
+    u3 = u2 * u
+    return ((2.0 * u3 - 3.0 * u2 + 1.0) * p0 + (u3 - 2.0 * u2 + u) * m0
+            + (-2.0 * u3 + 3.0 * u2) * p1 + (u3 - u2) * m1)
 
 
 def load_csv_profile(path) -> CsvProfile:

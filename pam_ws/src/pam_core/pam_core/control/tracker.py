@@ -1,91 +1,54 @@
-"""The tracker without ROS: one call per sensor sample -> one pressure setpoint.
+"""
+The tracker without ROS: one call per sensor sample -> one pressure setpoint.
 
-``Tracker.step(t, measured)`` composes, for the sample taken at ``t`` (s since
-the reference started):
+``Tracker.step(t, measured)`` composes, for the sample taken at ``t`` (s of
+the tracker's time, from its first sample):
 
-    setpoint = clamp(feedforward(t) + ilc(t) + feedback(error), 0, max_pressure)
+    setpoint = clamp(feedforward(t + lead) + learned(t) + feedback(error), 0, max_pressure)
 
-then (``dither``) quantises it to a tap with first-order noise shaping, and
-tells the feedback's observer what was really commanded. The node
-(``tracker_node``) only feeds it samples and publishes what it returns;
-``build_tracker`` assembles it from the node's settings, and the in-process
+where the desired state, the feedforward and the learned input come from the
+tracker's plan (``pam_core.control.motion``: a hold, a periodic reference, a
+trajectory, the blends between them). It then (``dither``) quantises the
+setpoint to a tap with first-order noise shaping, and tells the feedback's
+observer what was really commanded. The node only feeds it samples and
+publishes what it returns (``pam_core.control.supervisor`` around it);
+``build_tracker`` assembles it from ``TrackerSettings``, and the in-process
 closed loop (``pam_core.control.closed_loop``) runs the very same object.
 
 Safety: the setpoint is always finite and in [0, max_pressure] (non-finite
 intermediate values give 0 Pa, the valve's minimum, and count as saturation).
-``interrupt()`` (the node's watchdog) stops integration and forgets the sample
+``interrupt()`` (the watchdog) stops integration and forgets the sample
 timing, so nothing is integrated across a gap in the samples.
 
 Soft start: at the first sample, and at the first after an interrupt, the
-reference is blended in from the contraction measured then over ``lead_in`` s
-(``references.LeadIn``), with a feedforward inverted along that blend, and the
-learned input faded in with it; learning resumes after the blend.
+plan is blended in from the contraction measured then over ``lead_in`` s
+(``motion.blend_motions`` from rest), with a feedforward inverted along that
+blend and the learned input faded in with it; learning resumes after the
+blend. A plan that holds where it finds the arm (``reference: hold``) starts
+as a hold of the measured contraction instead.
+
+Changes on the running tracker (``install``, between two samples): a new plan
+(built off the sample path, continuous with the old one by construction), and
+a new feedback, whose output is crossfaded from the old one's over the blend
+time while both run, with the old one's state carried over where it means the
+same (the observer's estimate, the PID's integral).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
-import numpy as np
-
-from .feedback import StateFeedback, StateFeedbackDesign
-from .feedforward import FEEDFORWARD_MODES, FeedforwardTable, make_feedforward
-from .ilc import HarmonicIlc, IlcConfig
-from .pid import Pid, PidGains
+from .design import Designer, pid_response, sensor_bias, sensor_step  # noqa: F401 (the API)
+from .feedback import StateFeedback
+from .motion import Motion, Plan
+from .pid import Pid
 from .quantise import TapSigmaDelta
-from .references import LEAD_IN_TAIL, REFERENCE_KINDS, LeadIn, Reference, make_reference, minimum_jerk
+from .references import Reference
 from .saturation import Limits, safe_setpoint
+from .tracker_settings import (DEFAULT_LATENCY, FEEDBACK_MODES, TrackerSettings,  # noqa: F401
+                               feedforward_lead)
 
-FEEDBACK_MODES = ("state", "pid", "none")
 GAP_PERIODS = 2.5   # a sample step this many nominal periods long means samples went unanswered
-
-
-@dataclass(frozen=True)
-class TrackerSettings:
-    """Everything the tracker is built from (the node's parameters, SI units)."""
-
-    reference: str = "sine"
-    period: float = 1.0
-    amplitude: float = 0.01
-    offset: float = 0.02
-    csv_file: str = ""
-    feedforward: str = "nonlinear"
-    feedback: str = "state"
-    ilc: bool = False
-    max_pressure: float = 6.0e5
-    sensor_rate: float = 500.0          # Hz, the sample rate the discrete designs assume
-    latency: float = 1.0e-3             # s, sample to setpoint taking effect (DDS + the sim's physics tick)
-    feasibility: str = "clip"           # 'clip' | 'refuse' | 'warn'
-    dither: bool = True
-    unbias_sensor: bool = True          # add back the ADC's mean flooring error (see sensor_bias)
-    lead_in: float = 1.0                # s, soft (re)start: blend the reference in from the measured contraction
-    state: StateFeedbackDesign = field(default_factory=StateFeedbackDesign)
-    pid: PidGains = field(default_factory=PidGains)
-    ilc_config: IlcConfig = field(default_factory=IlcConfig)
-
-    def __post_init__(self):
-        if self.reference not in REFERENCE_KINDS:
-            raise ValueError(f"reference must be one of {', '.join(REFERENCE_KINDS)}, got {self.reference!r}")
-        if self.feedforward not in FEEDFORWARD_MODES:
-            raise ValueError(f"feedforward must be one of {', '.join(FEEDFORWARD_MODES)}, got {self.feedforward!r}")
-        if self.feedback not in FEEDBACK_MODES:
-            raise ValueError(f"feedback must be one of {', '.join(FEEDBACK_MODES)}, got {self.feedback!r}")
-        if self.feasibility not in ("clip", "refuse", "warn"):
-            raise ValueError(f"feasibility must be 'clip', 'refuse' or 'warn', got {self.feasibility!r}")
-        if not (math.isfinite(self.max_pressure) and self.max_pressure > 0.0):
-            raise ValueError(f"max_pressure must be a positive pressure in Pa, got {self.max_pressure!r}")
-        if not (math.isfinite(self.sensor_rate) and self.sensor_rate > 0.0):
-            raise ValueError(f"sensor_rate must be a positive rate in Hz, got {self.sensor_rate!r}")
-        if not (math.isfinite(self.latency) and 0.0 <= self.latency < 1.0):
-            raise ValueError(f"latency must be in [0, 1) s, got {self.latency!r}")
-        if not (math.isfinite(self.lead_in) and self.lead_in >= 0.0):
-            raise ValueError(f"lead_in must be >= 0 s (0: no soft start), got {self.lead_in!r}")
-
-    @property
-    def feedforward_lead(self) -> float:
-        """How far ahead the feedforward is read, s: the setpoint acts from ``latency``
-        after the sample until the next one answers, on average latency + half a period."""
-        return self.latency + 0.5 / self.sensor_rate
 
 
 @dataclass(frozen=True)
@@ -121,14 +84,14 @@ class RunningRms:
 
 
 class RegulatorModel:
-    """The valve regulator as pam_model describes it: first-order lag with a slew limit.
+    """
+    Model the valve regulator as pam_model describes it: first-order lag with a slew limit.
 
     Run twice by the tracker, on the feedforward alone and on the published
     setpoints, so the state observer is told the command deviation that the
     *slew-limited* regulator turns into pressure: ``du = dP + tau d(dP)/dt``.
     Below the slew limit that is exactly setpoint - feedforward; beyond it the
-    observer does not mistake the slewing for a disturbance to cancel (which
-    measured 8.8 mm RMS on the 2 Hz sine against 0.2 mm for feedforward alone).
+    observer does not mistake the slewing for a disturbance to cancel.
     """
 
     def __init__(self, time_constant: float, slew_rate: float):
@@ -137,7 +100,7 @@ class RegulatorModel:
         self.pressure: float | None = None
 
     def rate(self, command: float) -> float:
-        """dP/dt now for a command, Pa/s."""
+        """Return dP/dt now for a command, Pa/s."""
         raw = (command - self.pressure) / self.time_constant
         return min(max(raw, -self.slew_rate), self.slew_rate)
 
@@ -151,15 +114,25 @@ class RegulatorModel:
         self.pressure = None
 
 
+def carry_over(old, new) -> None:
+    """Give ``new`` feedback the state of ``old`` where it means the same (bumpless change)."""
+    if isinstance(old, StateFeedback) and isinstance(new, StateFeedback):
+        if old.observer.state.shape == new.observer.state.shape:
+            new.observer.reset(old.observer.state)
+            new.applied(old._applied)
+    elif isinstance(old, Pid) and isinstance(new, Pid):
+        new.integral, new._last_measured, new._rate = old.integral, old._last_measured, old._rate
+
+
 class Tracker:
-    """Feedforward + feedback + learning, per sample; see the module docstring.
+    """
+    Feedforward + feedback + learning, per sample; see the module docstring.
 
     Parameters
     ----------
-    reference : Reference
-    feedforward : FeedforwardTable
+    plan : Plan
+        What it aims at (``motion``).
     feedback : StateFeedback, Pid or None
-    ilc : HarmonicIlc or None
     valve : pam_model.valve.ValveChain
         With ``max_pressure`` set to the tracker's limit.
     dither : bool
@@ -172,25 +145,31 @@ class Tracker:
     regulator : pam_model RegulatorParams, optional
         Lag and slew of the valve, for the observer's effective input (``RegulatorModel``).
     lead_in : float
-        Blend time of the soft (re)start, s; 0 starts on the reference directly.
-    lead_in_feedforward : callable, optional
-        ``Reference -> FeedforwardTable`` for a lead-in (the feedforward mode's own
-        inversion); without it the lead-in blends the reference only.
+        Blend time of the soft (re)start, s; 0 starts on the plan directly.
     sample_period : float, optional
         Nominal time between samples, s: a step of more than ``GAP_PERIODS`` of them
         is counted as a gap (samples went unanswered; ``gaps``, in the diagnostics).
+    designer : Designer, optional
+        Builds the (re)start's blend and holds; without it ``lead_in`` must be 0 and
+        the plan must not hold where it finds the arm.
+    settings : TrackerSettings, optional
+        For the designer: feedforward mode of blends and holds.
+
     """
 
-    def __init__(self, reference: Reference, feedforward: FeedforwardTable, feedback, ilc: HarmonicIlc | None,
-                 valve, dither: bool = True, feedforward_lead: float = 0.0, measurement_offset: float = 0.0,
-                 regulator=None, lead_in: float = 0.0, lead_in_feedforward=None,
-                 sample_period: float | None = None):
-        self.reference = reference
+    def __init__(self, plan: Plan, feedback, valve, dither: bool = True,
+                 feedforward_lead: float = 0.0, measurement_offset: float = 0.0, regulator=None,
+                 lead_in: float = 0.0, sample_period: float | None = None,
+                 designer: Designer | None = None, settings: TrackerSettings | None = None):
+        if designer is None and (lead_in > 0.0 or plan.at(0.0).kind == "hold_here"):
+            raise ValueError("a tracker with a soft start or a hold needs a designer")
+        self.plan = plan
+        self.designer = designer
+        self.settings = settings
+        self.lead_in = lead_in
+        self.sample_period = sample_period
         self.gap = GAP_PERIODS * sample_period if sample_period is not None else math.inf
         self.gaps = 0
-        self.lead_in = lead_in
-        self.lead_in_feedforward = lead_in_feedforward
-        self._lead_in: tuple[LeadIn, FeedforwardTable | None] | None = None
         self._regulators = None
         if regulator is not None:
             self._regulators = (RegulatorModel(regulator.time_constant, regulator.slew_rate),
@@ -198,59 +177,126 @@ class Tracker:
         self._last_commands = None
         self.measurement_offset = measurement_offset
         self.feedforward_lead = feedforward_lead
-        self.feedforward = feedforward
         self.feedback = feedback
-        self.ilc = ilc
+        self._fade = None          # (old feedback, start t, duration s) while a change blends in
         self.valve = valve
         self.max_pressure = valve.max_pressure
         self.limits = Limits(0.0, self.max_pressure)
         self.quantiser = TapSigmaDelta(valve) if dither else None
         self.saturation_count = 0
         self.samples = 0
-        self.rms = RunningRms(max(reference.period or 1.0, 1.0))
+        period = plan.last.reference.period
+        self.rms = RunningRms(max(period or 1.0, 1.0))
         self._last_t: float | None = None
+        self.last_output: TrackerOutput | None = None
 
+    # --- what the plan holds, for diagnostics and tests ----------------------
+    @property
+    def running(self) -> bool:
+        """Return True once a sample was answered since the start or the last interrupt."""
+        return self._last_t is not None
+
+    @property
+    def last_t(self) -> float | None:
+        """Tracker time of the last answered sample, s (None before one, or after an interrupt)."""
+        return self._last_t
+
+    @property
+    def target(self) -> Motion:
+        """Return the motion the plan ends in (a blend's target)."""
+        return self.plan.last
+
+    @property
+    def reference(self) -> Reference:
+        return self.plan.last.reference
+
+    @property
+    def feedforward(self):
+        return self.plan.last.feedforward
+
+    @property
+    def ilc(self):
+        """Return the learned input of the plan's last motion (None if it does not learn)."""
+        return self.plan.last.ilc
+
+    @property
+    def leading_in(self) -> bool:
+        """Return True while a blend (a soft (re)start or a change) is being followed."""
+        return self._last_t is not None and self.plan.at(self._last_t).kind == "blend"
+
+    # --- changes --------------------------------------------------------------
     def interrupt(self) -> None:
-        """Samples stopped: stop integrating; the next sample starts the loop afresh."""
+        """Stop integrating (samples stopped); the next sample starts the loop afresh."""
         self._last_t = None
         if self.feedback is not None:
             self.feedback.reset()
-        if self.ilc is not None:
-            self.ilc.interrupt()
+        self._fade = None
+        for motion in self.plan.motions:
+            if motion.ilc is not None:
+                motion.ilc.interrupt()
         if self.quantiser is not None:
             self.quantiser.reset()
         if self._regulators is not None:
             for model in self._regulators:
                 model.reset()
         self._last_commands = None
-        self._lead_in = None
 
-    @property
-    def leading_in(self) -> bool:
-        """True while a soft (re)start's blend is being followed."""
-        return self._lead_in is not None
+    def install(self, plan: Plan | None = None, feedback=False, fade: float = 0.0,
+                fade_start: float | None = None, **configuration) -> None:
+        """
+        Put a change into effect now (call between two samples).
 
-    def _start_lead_in(self, t: float, measured: float) -> None:
-        lead = LeadIn(period=None, base=self.reference, start=t, start_x=measured, ramp=self.lead_in)
-        table = self.lead_in_feedforward(lead) if self.lead_in_feedforward is not None else None
-        self._lead_in = (lead, table)
+        Parameters
+        ----------
+        plan : Plan, optional
+            The new plan (continuous with the running one where it takes over).
+        feedback : StateFeedback, Pid or None, optional
+            A new feedback (``False``: keep the running one). Its output is crossfaded
+            from the old one's over ``fade`` s from ``fade_start`` (default: the last
+            sample's time), the old one's state carried over where it means the same.
+        fade, fade_start : float
+            s.
+        **configuration
+            ``feedforward_lead``, ``measurement_offset``, ``sample_period``, ``dither``,
+            ``lead_in``, ``settings``: replace those.
 
-    def _targets(self, t: float):
-        """(x, xdot, feedforward, learned-input weight) for the sample at t."""
-        if self._lead_in is not None:
-            lead, table = self._lead_in
-            tau = t - lead.start
-            if tau < lead.ramp + 0.5 * LEAD_IN_TAIL:   # hand over inside the tail, where both agree
-                x, xdot, _ = lead.sample(tau)
-                ff = table(tau + self.feedforward_lead) if table is not None else \
-                    self.feedforward(t + self.feedforward_lead)
-                return float(x), float(xdot), ff, float(minimum_jerk(tau / lead.ramp, lead.ramp)[0])
-            self._lead_in = None
-        x, xdot, _ = self.reference.sample(t)
-        return float(x), float(xdot), self.feedforward(t + self.feedforward_lead), 1.0
+        """
+        if plan is not None:
+            self.plan = plan
+        if feedback is not False and feedback is not self.feedback:
+            old = self.feedback
+            carry_over(old, feedback)
+            start = fade_start if fade_start is not None else (self._last_t or 0.0)
+            self._fade = (old, start, fade) if fade > 0.0 and self.running else None
+            self.feedback = feedback
+        for name, value in configuration.items():
+            if name == "dither":
+                if value != (self.quantiser is not None):
+                    self.quantiser = TapSigmaDelta(self.valve) if value else None
+            elif name == "sample_period":
+                self.sample_period = value
+                self.gap = GAP_PERIODS * value
+            elif name in ("feedforward_lead", "measurement_offset", "lead_in", "settings"):
+                setattr(self, name, value)
+            else:
+                raise TypeError(f"install() got an unknown setting {name!r}")
 
+    def _restart(self, t: float, measured: float) -> None:
+        """Start (or restart after an interrupt) on the plan, from the contraction measured."""
+        motion = self.plan.at(t)
+        if motion.kind == "hold_here":
+            self.plan = Plan((self.designer.hold(self.settings, measured, t),))
+            return
+        if self.lead_in <= 0.0:
+            return
+        blend, handover = self.designer.blend(self.designer.rest(measured, t), motion, t,
+                                              self.lead_in, self.settings.feedforward)
+        later = tuple(m for m in self.plan.motions if m.start > handover.start)
+        self.plan = Plan((blend, handover) + later)
+
+    # --- the per-sample path ----------------------------------------------------
     def _effective_deviation(self, setpoint: float, ff: float, dt: float) -> float:
-        """Command deviation the slew-limited regulator makes of (setpoint, feedforward), Pa."""
+        """Return the command deviation the slew-limited regulator makes of (setpoint, ff), Pa."""
         if self._regulators is None:
             return setpoint - ff
         nominal, actual = self._regulators
@@ -262,139 +308,105 @@ class Tracker:
             actual.advance(setpoint, 0.0)
         self._last_commands = (ff, setpoint)
         tau = nominal.time_constant
-        return (actual.pressure - nominal.pressure) + tau * (actual.rate(setpoint) - nominal.rate(ff))
+        return (actual.pressure - nominal.pressure) + tau * (actual.rate(setpoint)
+                                                             - nominal.rate(ff))
+
+    @staticmethod
+    def _feedback_term(feedback, error, xdot, measured, dt, limits) -> tuple[float, bool]:
+        if isinstance(feedback, StateFeedback):
+            return feedback.update(error, dt, limits)
+        if isinstance(feedback, Pid):
+            return feedback.update(error, xdot, measured, dt, limits)
+        return 0.0, False
 
     def step(self, t: float, measured: float) -> TrackerOutput:
-        """Answer the sample taken at t (s since the reference start), measured contraction m."""
+        """Answer the sample taken at t (s of tracker time), measured contraction m."""
         if not (math.isfinite(t) and math.isfinite(measured)):
             raise ValueError(f"sample is not finite: t={t!r}, measured={measured!r}")
         measured = measured + self.measurement_offset
-        if self._last_t is None and self.lead_in > 0.0:
-            self._start_lead_in(t, measured)
-        x, xdot, ff, learned_weight = self._targets(t)
+        if self._last_t is None:
+            self._restart(t, measured)
+        plan = self.plan
+        motion = plan.at(t)
+        x, xdot, _ = motion.state(t)
+        t_ff = t + self.feedforward_lead
+        ff = plan.at(t_ff).feedforward_at(t_ff)
+        learned = motion.learned(t)
         error = x - measured
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
         self.gaps += dt > self.gap
-        learned = learned_weight * self.ilc.correction(t) if self.ilc is not None else 0.0
         limits = self.limits.shifted(ff + learned)
-        fb, fb_saturated = 0.0, False
-        if isinstance(self.feedback, StateFeedback):
-            fb, fb_saturated = self.feedback.update(error, dt, limits)
-        elif isinstance(self.feedback, Pid):
-            fb, fb_saturated = self.feedback.update(error, xdot, measured, dt, limits)
+        fb, fb_saturated = self._feedback_term(self.feedback, error, xdot, measured, dt, limits)
+        fade = self._fade
+        if fade is not None:
+            old, start, duration = fade
+            u = (t - start) / duration
+            if u >= 1.0:
+                self._fade = fade = None
+            else:
+                fb_old, _ = self._feedback_term(old, error, xdot, measured, dt, limits)
+                w = 0.0 if u <= 0.0 else u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+                fb = fb_old + w * (fb - fb_old)
         command, saturated = safe_setpoint(ff + learned + fb, self.max_pressure)
         saturated = saturated or fb_saturated
         setpoint = self.quantiser.quantise(command) if self.quantiser is not None else command
-        if isinstance(self.feedback, StateFeedback):
-            self.feedback.applied(self._effective_deviation(setpoint, ff, dt))
-        if self.ilc is not None and self._lead_in is None:   # the blend is not a periodic residual
-            self.ilc.record(t, error)
+        if isinstance(self.feedback, StateFeedback) or (
+                fade is not None and isinstance(fade[0], StateFeedback)):
+            deviation = self._effective_deviation(setpoint, ff, dt)
+            for law in (self.feedback, fade[0] if fade is not None else None):
+                if isinstance(law, StateFeedback):
+                    law.applied(deviation)
+        motion.record(t, error)
         self.samples += 1
         self.saturation_count += int(saturated)
         self.rms.add(error, dt)
-        return TrackerOutput(setpoint, command, ff, fb, learned, x, error, saturated)
+        out = TrackerOutput(setpoint, command, ff, fb, learned, x, error, saturated)
+        self.last_output = out
+        return out
 
 
 # --- assembly ------------------------------------------------------------------
 
-BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisation point
-
-
-def linear_model(params, reference: Reference):
-    """(A, B, C) of pam_model's linearisation at the reference's mid contraction.
-
-    Linearised at the rest pose but with the regulator inflating at 5 times the
-    hysteresis blend width (``muscle.blend_pressure_rate``): exactly at dP/dt = 0
-    the blend's slope makes the passive force jump with the command (a direct
-    command-to-acceleration term and friction-like damping) that a moving
-    trajectory never sees. Input: valve pressure command (Pa); output:
-    contraction (m); deviations from that point.
+def build_tracker(settings: TrackerSettings, params, reference: Reference | None = None,
+                  sensor_rate: float | None = None, latency: float | None = None) -> Tracker:
     """
-    from pam_model.linearise import equilibrium_state, linearise_at
+    Assemble a Tracker from settings and a pam_model parameter set (the controller's model).
 
-    low, high = reference.extent()
-    state, command = equilibrium_state(params, 0.5 * (low + high))
-    rate = BRANCH_RATE_FACTOR * params.muscle.blend_pressure_rate
-    system = linearise_at(params, state, command + params.regulator.time_constant * rate)
-    return np.asarray(system.A, float), np.asarray(system.B, float), np.asarray(system.C, float)
+    Parameters
+    ----------
+    settings : TrackerSettings
+        What to build.
+    params : RigParams
+        The controller's model.
+    reference : Reference, optional
+        Overrides the one the settings describe (already checked or clipped).
+    sensor_rate : float, optional
+        Sample rate to design for, Hz (default ``settings.sensor_rate``).
+    latency : float, optional
+        Sample to setpoint effect, s (default: the settings' when explicit, else 1 ms).
 
+    Raises
+    ------
+    pam_core.settings.SettingError
+        (a ValueError) with the reason, for an infeasible combination.
 
-def sensor_step(params, reference: Reference) -> float:
-    """Contraction per ADC step of the Hall sensor at the reference's mid value, m."""
-    from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV
-
-    low, high = reference.extent()
-    volts = params.hall.volts_for_contraction(0.5 * (low + high))
-    step_v = ADC_FULL_SCALE_MV / 1000.0 / (1 << ADC_BITS)
-    return float(abs(params.hall.contraction_for_volts(volts + step_v) - params.hall.contraction_for_volts(volts)))
-
-
-def sensor_bias(params, reference: Reference, samples: int = 4001) -> float:
-    """Mean of (reading - true contraction) of the noise-free sensor over the reference's range, m.
-
-    The PIC floors twice (the 10-bit ADC, then ``ADC * 5000 >> 10``), so the
-    contraction read back is low by about half a step (~0.06 mm) on average. An
-    integrating loop would drive the *reading* onto the reference and leave the
-    true contraction that far above it; the tracker adds this bias back.
-    Computed through ``pam_model.sensor.HallSensor``, the chain the rig uses.
     """
-    from pam_model.sensor import HallSensor
-
-    low, high = reference.extent()
-    sensor = HallSensor(params.hall)
-    truth = np.linspace(low, high, samples)
-    return float(np.mean([sensor.measure(x) - x for x in truth]))
-
-
-def pid_response(a, b, c, gains: PidGains, omega: float) -> complex:
-    """Closed-loop contraction per added pressure at omega with a PID around the model."""
-    s = 1j * omega
-    plant = complex((c @ np.linalg.solve(s * np.eye(a.shape[0]) - a, b))[0, 0])
-    controller = gains.kp + gains.ki / s + gains.kd * s / (gains.rate_filter * s + 1.0)
-    return plant / (1.0 + plant * controller)
-
-
-def build_tracker(settings: TrackerSettings, params, reference: Reference | None = None) -> Tracker:
-    """Assemble a Tracker from settings and a pam_model parameter set (the controller's model).
-
-    ``reference`` overrides the one the settings describe (already checked or clipped).
-    Raises ValueError (with the reason) for an infeasible combination.
-    """
+    designer = Designer(settings, params)
     if reference is None:
-        reference = make_reference(settings.reference, settings.period, settings.amplitude,
-                                   settings.offset, settings.csv_file)
-    valve = replace(params.valve, max_pressure=min(settings.max_pressure, params.valve.max_pressure))
-    feedforward = make_feedforward(settings.feedforward, params, reference, valve.max_pressure)
-    dt = 1.0 / settings.sensor_rate
-    need_model = settings.feedback == "state" or settings.ilc
-    a = b = c = None
-    if need_model:
-        a, b, c = linear_model(params, reference)
-    feedback = None
-    if settings.feedback == "state":
-        design = settings.state
-        if design.deadband < 0.0:
-            design = replace(design, deadband=0.5 * sensor_step(params, reference))
-        feedback = StateFeedback(a, b, c, dt, design)
-    elif settings.feedback == "pid":
-        feedback = Pid(settings.pid)
-    ilc = None
-    if settings.ilc:
-        if reference.period is None:
-            raise ValueError("ilc needs a periodic reference")
-        if isinstance(feedback, StateFeedback):
-            response = lambda w: feedback.closed_loop_response(a, b, c, w, dt)   # noqa: E731
-        elif isinstance(feedback, Pid):
-            response = lambda w: pid_response(a, b, c, settings.pid, w)          # noqa: E731
-        else:
-            response = lambda w: pid_response(a, b, c, PidGains(0.0, 0.0, 0.0), w)  # noqa: E731
-        ilc = HarmonicIlc(reference.period, response, settings.ilc_config)
-    offset = -sensor_bias(params, reference) if settings.unbias_sensor else 0.0
-    lead_in_feedforward = None
-    if settings.feedforward == "nonlinear":   # 'thesis' stays as published; 'none' has nothing to blend
-        lead_in_feedforward = lambda lead: make_feedforward("nonlinear", params, lead, valve.max_pressure)  # noqa: E731
-    return Tracker(reference, feedforward, feedback, ilc, valve, dither=settings.dither,
-                   feedforward_lead=settings.feedforward_lead, measurement_offset=offset,
-                   regulator=params.regulator, lead_in=settings.lead_in, lead_in_feedforward=lead_in_feedforward,
-                   sample_period=dt)
+        reference, _report = designer.reference(settings)
+    rate = settings.sensor_rate if sensor_rate is None else sensor_rate
+    if latency is None:
+        latency = settings.explicit_latency if settings.explicit_latency is not None \
+            else DEFAULT_LATENCY
+    controller = designer.controller(settings, rate, designer.design_point(settings, reference))
+    if reference is None:
+        first = Motion(0.0, designer.rest(settings.offset, 0.0).last.reference,
+                       designer.rest(settings.offset, 0.0).last.feedforward, kind="hold_here")
+    else:
+        first = designer.motion(settings, reference, 0.0, controller)
+    return Tracker(Plan((first,)), controller.feedback, designer.valve, dither=settings.dither,
+                   feedforward_lead=feedforward_lead(latency, rate),
+                   measurement_offset=designer.measurement_offset(settings, reference),
+                   regulator=params.regulator, lead_in=settings.lead_in,
+                   sample_period=1.0 / rate, designer=designer, settings=settings)

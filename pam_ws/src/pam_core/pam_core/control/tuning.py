@@ -5,8 +5,8 @@ PID alone (no feedforward: the classic baseline), on the default reference
 (1 Hz sine, 1-3 cm), the default rig, the sim's sensor noise and ADC, scored by
 the RMS error on ground truth after ``settle`` s; unstable or saturating
 candidates score by their (large) error like any other. The best grid point is
-then refined by a second grid at a third of the spacing around it. The gains in
-``pid.PidGains`` came from::
+then refined by a second grid at a third of the spacing around it. The default
+gains (``TrackerSettings.pid_kp``, ``pid_ki``, ``pid_kd``) came from::
 
     scripts/in-ws python -m pam_core.control.tuning
 
@@ -26,7 +26,9 @@ def score_pid(params, gains, duration: float = 4.0, settle: float = 2.0, sensor_
     from .closed_loop import run_closed_loop
     from .tracker import TrackerSettings, build_tracker
 
-    tracker = build_tracker(TrackerSettings(feedforward="none", feedback="pid", pid=gains), params)
+    settings = TrackerSettings(reference="sine", feedforward="none", feedback="pid",
+                               pid_kp=gains.kp, pid_ki=gains.ki, pid_kd=gains.kd)
+    tracker = build_tracker(settings, params)
     run = run_closed_loop(params, tracker, duration, sensor_noise=sensor_noise)
     rms = run.rms_error(settle)
     return rms if math.isfinite(rms) else math.inf

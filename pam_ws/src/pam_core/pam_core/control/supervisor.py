@@ -1,0 +1,524 @@
+"""
+The tracker node's logic without ROS: samples in, setpoints out, supervised.
+
+``TrackerSupervisor`` wraps a ``Tracker`` with what a node must add around it,
+all testable without DDS (the node, ``pam_controller.tracker_node``, is
+wiring: parameters, topics, threads):
+
+- samples: checked (finite contraction, advancing stamp; the rest counted and
+  warned), the tracker's time axis from the first answered sample's stamp;
+- the sample rate: measured from the first samples' stamps (``estimate_rate``);
+  the feedback redesigned once if it differs from ``sensor_rate`` by more than
+  ``rate_tolerance``, logged; refused (safe setpoint, ERROR) if no design fits;
+- the link: a driver's ``driver/link`` values give the latency the feedforward
+  leads by, unless ``latency`` was set;
+- the watchdog: no sample for ``watchdog_timeout`` -> interrupt (no
+  integration), the safe setpoint (0 Pa) until samples return, then a soft
+  restart;
+- live settings: checked and built off the sample path, installed between two
+  samples, blended in (``change_settings``);
+- the diagnostic level, message and values, and the log lines they imply.
+
+Threads: every public method takes the supervisor's lock where it touches the
+tracker, and the builds of a change run outside it, so a sample is never kept
+waiting for more than an install.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from typing import Callable
+
+from pam_core.settings import SettingError
+
+from .design import Designer
+from .motion import Motion, Plan
+from .tracker import Tracker, TrackerOutput
+from .tracker_settings import DEFAULT_LATENCY, TrackerSettings, feedforward_lead
+
+OK, WARN, ERROR = 0, 1, 2            # diagnostic_msgs/DiagnosticStatus levels
+RATE_INTERVALS = 20                  # sample intervals the rate is measured over
+RATE_SPREAD = 0.25                   # intervals within +-25 % of the median count as regular
+COMPUTE_KEPT = 1000                  # answered samples the compute-time percentiles cover
+REFERENCE_FIELDS = ("reference", "period", "amplitude", "offset", "csv_file", "feasibility")
+FEEDBACK_FIELDS = ("feedback", "feedback_method", "poles", "measurement_std",
+                   "disturbance_rate", "pid_kp", "pid_ki", "pid_kd")
+LEARNING_FIELDS = ("ilc", "ilc_gain", "ilc_harmonics")
+FIRST_BUILD_ESTIMATE = 0.25          # s a blend's build is assumed to take before one is timed
+
+
+def estimate_rate(stamps_ns) -> tuple[float, float]:
+    """
+    Return (rate Hz, share of regular intervals) of a run of sample stamps.
+
+    The tracker takes the newest sample (keep-last 1), so when it is slow the stamps it
+    sees skip samples: their intervals are whole multiples of the sensor's period, give
+    or take the stamps' jitter. The period is the stamps' span over the number of
+    periods in it, each interval counted as the whole multiple of a base interval (a low
+    percentile's cluster), then once more of the period that gives; the share is the
+    fraction of intervals within ``RATE_SPREAD`` of their multiple of that period.
+
+    Parameters
+    ----------
+    stamps_ns : sequence of int
+        Increasing sample stamps, ns.
+
+    """
+    intervals = [(b - a) * 1e-9 for a, b in zip(stamps_ns, stamps_ns[1:])]
+    if not intervals or min(intervals) <= 0.0:
+        raise ValueError("need at least two increasing stamps to measure a rate")
+    ordered = sorted(intervals)
+    low = ordered[len(ordered) // 10]
+    cluster = [i for i in ordered if i <= 1.5 * low]
+    period = cluster[len(cluster) // 2]
+    for _refine in range(2):
+        periods = [max(1, round(i / period)) for i in intervals]
+        period = sum(intervals) / sum(periods)
+    regular = sum(abs(i / period - k) <= RATE_SPREAD for i, k in zip(intervals, periods))
+    return 1.0 / period, regular / len(intervals)
+
+
+def _percentile(values, q: float) -> float:
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(round(q / 100.0 * (len(ordered) - 1))))]
+
+
+class TrackerSupervisor:
+    """
+    The tracker with its supervision (see the module docstring).
+
+    Parameters
+    ----------
+    settings : TrackerSettings
+        Checked settings (``pam_core.settings.build``).
+    params : RigParams
+        The controller's model, already loaded and scaled.
+    log : callable
+        ``log(level, text)`` with level 'debug', 'info', 'warning' or 'error'.
+    clock : callable
+        Monotonic time, s (the watchdog's and the rate window's clock).
+
+    Raises
+    ------
+    SettingError
+        If the settings describe nothing the tracker can follow (the node exits 2).
+
+    """
+
+    def __init__(self, settings: TrackerSettings, params, log: Callable[[str, str], None],
+                 clock: Callable[[], float] = time.monotonic):
+        if settings.max_pressure > params.valve.max_pressure:
+            raise SettingError(f"max_pressure {settings.max_pressure:g} Pa is above the muscle's "
+                               f"rating {params.valve.max_pressure:g} Pa")
+        self.lock = threading.RLock()
+        self.log = log
+        self.clock = clock
+        self.settings = settings
+        self.designer = Designer(settings, params)
+        reference, self.report = self.designer.reference(settings)
+        self.rate = settings.sensor_rate           # what the feedback is designed for, Hz
+        self.measured_rate: float | None = None
+        self.latency = settings.explicit_latency
+        self.latency_source = "parameter" if self.latency is not None else "default"
+        if self.latency is None:
+            self.latency = DEFAULT_LATENCY
+        self.link: dict = {}
+        self.controller = self.designer.controller(
+            settings, self.rate, self.designer.design_point(settings, reference))
+        if reference is None:
+            first = Motion(0.0, self.designer.rest(settings.offset, 0.0).last.reference,
+                           self.designer.rest(settings.offset, 0.0).last.feedforward,
+                           kind="hold_here")
+        else:
+            first = self.designer.motion(settings, reference, 0.0, self.controller)
+        self.tracker = Tracker(
+            Plan((first,)), self.controller.feedback, self.designer.valve, dither=settings.dither,
+            feedforward_lead=feedforward_lead(self.latency, self.rate),
+            measurement_offset=self.designer.measurement_offset(settings, reference),
+            regulator=params.regulator, lead_in=settings.lead_in, sample_period=1.0 / self.rate,
+            designer=self.designer, settings=settings)
+        self.state = "measuring"          # measuring -> running <-> holding_safe; or refused
+        self.refusal = ""
+        self._rate_stamps: list[int] = []
+        self.start_stamp_ns: int | None = None
+        self.last_stamp_ns: int | None = None
+        self.last_sample_wall: float | None = None
+        self.started_wall = clock()
+        self.rejected = 0
+        self.last_rejection = ""
+        self.max_compute = 0.0
+        self.compute_times: deque = deque(maxlen=COMPUTE_KEPT)
+        self._rate_window = (clock(), 0)
+        self.loop_rate = 0.0
+        self._ilc_status = "learning"
+        self._ilc_periods = 0
+        self._build_estimate = FIRST_BUILD_ESTIMATE
+        self.changes_applied = 0
+        self.last_change = "none"
+
+    # --- what it does, in words -------------------------------------------------
+    def describe(self) -> str:
+        """Return one line of what the tracker follows and how to command it."""
+        s = self.settings
+        if s.reference == "hold":
+            what = ("reference hold: holds the contraction it finds at its first sample; "
+                    "send a trajectory on tracker/joint_trajectory (`pam move POSITION`) or set "
+                    "reference (`pam param set /tracker reference sine`)")
+        elif s.reference == "csv":
+            what = f"reference csv {s.csv_file}"
+        else:
+            what = (f"reference {s.reference} period {s.period:g} s, amplitude {s.amplitude:g} m, "
+                    f"offset {s.offset:g} m")
+        return (f"{what}; feedforward {s.feedforward}, feedback {s.feedback}, "
+                f"ilc {'on' if s.ilc else 'off'}; max_pressure {self.tracker.max_pressure:g} Pa")
+
+    def problems(self) -> list[str]:
+        """Return what the start-up feasibility check warned about."""
+        return list(self.report.problems) if self.report is not None else []
+
+    # --- samples ----------------------------------------------------------------
+    def reject(self, reason: str) -> None:
+        """Count and warn about a sample the node could not read (e.g. no ``muscle`` joint)."""
+        with self.lock:
+            self._reject(reason)
+
+    def _reject(self, reason: str) -> None:
+        self.rejected += 1
+        if self.rejected == 1 or self.rejected % 100 == 0:
+            self.log("warning", f"sample ignored ({self.rejected} so far): {reason}")
+        self.last_rejection = reason
+
+    def on_sample(self, stamp_ns: int, measured: float) -> TrackerOutput | None:
+        """
+        Answer one sample (its stamp, ns, and the measured contraction, m).
+
+        Returns
+        -------
+        TrackerOutput or None
+            None when the sample is not answered (rejected, the rate still being
+            measured, or the tracker refused to run).
+
+        """
+        with self.lock:
+            return self._on_sample(stamp_ns, measured)
+
+    def _on_sample(self, stamp_ns: int, measured: float) -> TrackerOutput | None:
+        started = time.perf_counter()
+        if not math.isfinite(measured):
+            self._reject(f"contraction is not finite: {measured!r}")
+            return None
+        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+            self._reject(f"stamp does not advance ({stamp_ns} ns after {self.last_stamp_ns} ns)")
+            return None
+        self.last_stamp_ns = stamp_ns
+        self.last_sample_wall = self.clock()
+        if self.state == "refused":
+            return None
+        if self.state == "measuring":
+            self._measure(stamp_ns)
+            return None
+        if self.start_stamp_ns is None:
+            self.start_stamp_ns = stamp_ns
+        if self.state == "holding_safe" or not self.tracker.running:
+            self.state = "running"
+            self.log("info", "samples arriving: tracking")
+        t = (stamp_ns - self.start_stamp_ns) * 1e-9
+        was_running = self.tracker.running
+        out = self.tracker.step(t, measured)
+        if not was_running:
+            self._announce_start()
+        # a (re)start may build its lead-in inside this step: the watchdog counts from its end
+        self.last_sample_wall = self.clock()
+        elapsed = time.perf_counter() - started
+        self.compute_times.append(elapsed)
+        self.max_compute = max(self.max_compute, elapsed)
+        return out
+
+    def _announce_start(self) -> None:
+        motion = self.tracker.plan.at(self.tracker.last_t)
+        if motion.kind == "hold":
+            self.log("info", f"holding {motion.reference.position * 1e3:.2f} mm "
+                     "(the contraction found)")
+
+    def _measure(self, stamp_ns: int) -> None:
+        stamps = self._rate_stamps
+        stamps.append(stamp_ns)
+        if len(stamps) <= RATE_INTERVALS:
+            return
+        rate, regular = estimate_rate(stamps)
+        self._rate_stamps = []
+        self.measured_rate = rate
+        if regular < 0.5:
+            self.log("warning", f"sample intervals are irregular ({regular:.0%} within "
+                     f"{RATE_SPREAD:.0%} of a whole number of periods): designing for "
+                     f"{rate:.4g} Hz")
+        if abs(rate / self.rate - 1.0) <= self.settings.rate_tolerance:
+            self.log("info", f"sample rate {rate:.4g} Hz measured: as designed "
+                     f"({self.rate:.4g} Hz)")
+        else:
+            try:
+                self._redesign(rate)
+            except SettingError as exc:
+                self.state = "refused"
+                self.refusal = (f"samples arrive at {rate:.4g} Hz, not the {self.rate:.4g} Hz "
+                                f"designed for, and no design fits: {exc}")
+                self.log("error", f"refusing to track: {self.refusal}; holding the safe "
+                         "setpoint (0 Pa)")
+                return
+            self.log("warning", f"sample rate {rate:.4g} Hz measured, not the configured "
+                     f"sensor_rate {self.settings.sensor_rate:.4g} Hz: redesigned for "
+                     f"{rate:.4g} Hz (latency {self.latency * 1e3:.1f} ms, {self.latency_source})")
+        self.state = "running"
+
+    def _redesign(self, rate: float) -> None:
+        """Design the feedback (and the learning that depends on it) for ``rate`` Hz, once."""
+        settings, tracker = self.settings, self.tracker
+        controller = self.designer.controller(settings, rate, self.controller.point)
+        target = tracker.plan.last
+        if target.ilc is not None:
+            target = self.designer.motion(settings, target.reference, target.start, controller,
+                                          origin=target.origin)
+        tracker.install(Plan(tracker.plan.motions[:-1] + (target,)), feedback=controller.feedback,
+                        sample_period=1.0 / rate,
+                        feedforward_lead=feedforward_lead(self.latency, rate))
+        self.controller = controller
+        self.rate = rate
+
+    # --- the link ---------------------------------------------------------------
+    def on_link(self, values: dict) -> None:
+        """
+        Take what a driver publishes of its link (``driver/link``: baud, link_latency, ...).
+
+        The latency becomes the link's unless ``latency`` was set explicitly.
+        """
+        from pam_core.driver.codec import link_latency
+
+        with self.lock:
+            self.link = dict(values)
+            latency = _number(values.get("link_latency"))
+            if latency is None and _number(values.get("baud")) is not None:
+                latency = link_latency(_number(values["baud"]))
+            if latency is None or not (0.0 <= latency < 1.0):
+                self.log("warning", f"driver/link without a usable latency: {values}")
+                return
+            if self.settings.explicit_latency is not None:
+                self.log("info", f"link latency {latency * 1e3:.1f} ms (driver/link); keeping "
+                         f"the latency parameter, {self.latency * 1e3:.1f} ms")
+                return
+            if self.latency_source == "driver/link" and math.isclose(latency, self.latency):
+                return
+            self.latency, self.latency_source = latency, "driver/link"
+            self.tracker.install(feedforward_lead=feedforward_lead(latency, self.rate))
+            self.log("info", f"latency {latency * 1e3:.1f} ms from driver/link "
+                     f"(baud {values.get('baud', '?')}): the feedforward leads by it")
+
+    # --- the watchdog -----------------------------------------------------------
+    def check(self) -> bool:
+        """
+        Run the watchdog; return True if the node should publish the safe setpoint now.
+
+        No sample for ``watchdog_timeout``: the tracker stops integrating (it restarts
+        softly when samples return) and the safe setpoint is commanded.
+        """
+        with self.lock:
+            now = self.clock()
+            timeout = self.settings.watchdog_timeout
+            stale = self.last_sample_wall is None or now - self.last_sample_wall > timeout
+            if self.state == "refused":
+                return True
+            if not stale:
+                return False
+            if self.state == "running" and self.tracker.running:
+                self.state = "holding_safe"
+                self.tracker.interrupt()
+                self.log("error", f"no sample for {timeout:g} s: holding 0 Pa until samples "
+                         "return")
+            elif self.state == "measuring":
+                self._rate_stamps = []     # a gap is not an interval of the rate
+            return self.last_sample_wall is not None or now - self.started_wall > timeout
+
+    @property
+    def holding_safe(self) -> bool:
+        """Return True while nothing but the safe setpoint is commanded."""
+        return self.state in ("holding_safe", "refused") or not self.tracker.running
+
+    # --- live settings ----------------------------------------------------------
+    def change_settings(self, old: TrackerSettings, new: TrackerSettings) -> None:
+        """
+        Put a checked live change into effect (``LiveSettings``'s apply callback).
+
+        Builds what the change needs outside the lock, then installs it between two
+        samples; a change of what the tracker aims at blends in over ``blend_time``
+        from the desired state it reaches when the blend begins.
+
+        Raises
+        ------
+        SettingError
+            With the reason, for a change the model cannot follow (nothing changes).
+
+        """
+        changed = {name for name in vars(new) if getattr(old, name) != getattr(new, name)}
+        if not changed:
+            return
+        for _attempt in range(3):
+            if self._try_change(new, changed):
+                return
+        raise SettingError("the tracker's plan kept changing under the change; try again")
+
+    def _try_change(self, new: TrackerSettings, changed: set) -> bool:
+        designer = self.designer
+        with self.lock:
+            plan, running, last_t = self.tracker.plan, self.tracker.running, self.tracker.last_t
+            wall = self.last_sample_wall
+        ref_changed = bool(changed & set(REFERENCE_FIELDS))
+        fb_changed = bool(changed & set(FEEDBACK_FIELDS))
+        learning_changed = bool(changed & set(LEARNING_FIELDS))
+        ff_changed = "feedforward" in changed
+        reference = plan.last.reference if plan.last.kind in ("reference",) else None
+        if ref_changed:
+            reference, _report = designer.reference(new, live=True)
+        point = designer.design_point(new, reference)
+        controller = self.controller
+        if fb_changed or abs(point - controller.point) > 2e-3:
+            controller = designer.controller(new, self.rate, point)
+        retarget = (ref_changed or ff_changed or learning_changed
+                    or controller is not self.controller)
+        start = None
+        if running:
+            elapsed = max(0.0, self.clock() - wall) if wall is not None else 0.0
+            start = last_t + elapsed + self._build_estimate
+        new_plan = plan
+        if retarget:
+            target = self._target(new, reference, plan, controller, start, ref_changed)
+            if not running:
+                new_plan = Plan((target,))
+            else:
+                built = time.perf_counter()
+                policy = "crossfade" if ff_changed else "invert"
+                blend, handover = designer.blend(plan, target, start, new.blend_time,
+                                                 new.feedforward, policy)
+                self._build_estimate = max(0.05, 1.5 * (time.perf_counter() - built))
+                new_plan = plan.then(start, blend, handover)
+        offset = self.tracker.measurement_offset
+        if ref_changed or "unbias_sensor" in changed:
+            offset = designer.measurement_offset(new, reference)
+        with self.lock:
+            if self.tracker.plan is not plan:
+                return False
+            late = running and self.tracker.last_t is not None and self.tracker.last_t > start
+            feedback = controller.feedback if controller is not self.controller else False
+            self.tracker.install(new_plan if retarget else None, feedback=feedback,
+                                 fade=new.blend_time, fade_start=start,
+                                 measurement_offset=offset, dither=new.dither,
+                                 lead_in=new.lead_in, settings=new)
+            self.controller = controller
+            self.settings = new
+            what = self._plan_text(new_plan.last)
+            self.changes_applied += 1
+            self.last_change = what
+        if retarget and running:
+            self.log("info", f"blending into {what} over {new.blend_time:g} s"
+                     + (" (began a sample late)" if late else ""))
+        elif retarget:
+            self.log("info", f"now {what}")
+        return True
+
+    def _target(self, new, reference, plan: Plan, controller, start, ref_changed) -> Motion:
+        """Return the motion a live change leads into."""
+        designer = self.designer
+        current = plan.last
+        if reference is None:      # hold: where the plan is when the change begins
+            if start is None:
+                return Motion(0.0, current.reference, current.feedforward, kind="hold_here")
+            return designer.hold(new, plan.state(start)[0], start)
+        same_period = (current.kind == "reference" and current.reference.period is not None
+                       and reference.period is not None
+                       and math.isclose(current.reference.period, reference.period))
+        origin = current.origin if same_period else start
+        previous = current.ilc if (same_period and not ref_changed) else None
+        return designer.motion(new, reference, 0.0 if start is None else start, controller,
+                               origin=0.0 if origin is None else origin, previous_ilc=previous)
+
+    @staticmethod
+    def _plan_text(motion: Motion) -> str:
+        if motion.kind in ("hold", "hold_here"):
+            if motion.kind == "hold_here":
+                return "hold (of the contraction found at the start)"
+            return f"hold {motion.reference.position * 1e3:.2f} mm"
+        return type(motion.reference).__name__.lower()
+
+    # --- diagnostics --------------------------------------------------------------
+    def diagnostic(self) -> tuple[int, str, dict]:
+        """
+        Return (level, message, values) of the tracker's status now.
+
+        Also logs what changed in the learning since the last call.
+        """
+        with self.lock:
+            return self._diagnostic()
+
+    def _diagnostic(self) -> tuple[int, str, dict]:
+        tracker = self.tracker
+        now = self.clock()
+        start, count = self._rate_window
+        if now - start >= 0.5:
+            self.loop_rate = (tracker.samples - count) / (now - start)
+            self._rate_window = (now, tracker.samples)
+        ilc = tracker.ilc
+        if ilc is not None and ilc.status != self._ilc_status:
+            self._ilc_status = ilc.status
+            rms = ", ".join(f"{r * 1e3:.3f}" for r in ilc.period_rms[-6:])
+            self.log("warning", f"ilc {ilc.status} (last periods' RMS error, mm: {rms})")
+        if ilc is not None and len(ilc.period_rms) != self._ilc_periods:
+            self._ilc_periods = len(ilc.period_rms)
+            if ilc.period_rms:
+                self.log("info", f"ilc period {self._ilc_periods}: "
+                         f"{ilc.period_rms[-1] * 1e3:.3f} mm RMS measured")
+        problems = self.problems()
+        if self.state == "refused":
+            level, message = ERROR, f"refused: {self.refusal}"
+        elif self.state == "measuring":
+            level = OK if self.last_sample_wall is not None else ERROR
+            message = ("measuring the sample rate (0 Pa)" if self.last_sample_wall is not None
+                       else "waiting for samples (0 Pa)")
+        elif self.holding_safe:
+            level, message = ERROR, "no samples: holding 0 Pa"
+        elif ilc is not None and ilc.frozen:
+            level, message = WARN, f"ilc {ilc.status}"
+        elif problems and tracker.target.kind == "reference":
+            level, message = WARN, f"tracking; reference: {problems[0]}"
+        else:
+            level, message = OK, "tracking"
+        values = {
+            "loop_rate": self.loop_rate,
+            "samples": tracker.samples,
+            "saturation_count": tracker.saturation_count,
+            "rms_error": tracker.rms.value,
+            "samples_rejected": self.rejected,
+            "sample_gaps": tracker.gaps,
+            "max_compute_time": self.max_compute,
+            "compute_time_p50": _percentile(self.compute_times, 50),
+            "compute_time_p99": _percentile(self.compute_times, 99),
+            "design_rate": self.rate,
+            "measured_rate": self.measured_rate if self.measured_rate is not None else -1.0,
+            "latency": self.latency,
+            "latency_source": self.latency_source,
+            "aim": self._plan_text(tracker.target),
+            "feedforward": self.settings.feedforward,
+            "feedback": self.settings.feedback,
+            "ilc": ilc.status if ilc is not None else "off",
+            "reference_start_ns": self.start_stamp_ns if self.start_stamp_ns is not None else -1,
+        }
+        return level, message, values
+
+
+def _number(value) -> float | None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None

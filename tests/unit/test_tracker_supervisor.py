@@ -1,0 +1,285 @@
+"""
+The tracker's supervisor without DDS.
+
+Rate measurement, link latency, watchdog, rejections, hold, live changes blended in
+(continuous reference, feedforward and command), refusals.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pam_core.control.supervisor import ERROR, OK, RATE_INTERVALS, TrackerSupervisor, estimate_rate
+from pam_core.control.tracker_settings import TrackerSettings
+from pam_core.settings import SettingError, changed
+from pam_model.params import load_params
+from pam_model.plant import Plant
+from pam_model.sensor import HallSensor
+
+P = load_params()
+EPOCH = 1_800_000_000 * 10 ** 9     # ns: sample stamps are wall-clock times
+
+
+class Clock:
+    """A monotonic clock the test moves."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+class Rig:
+    """The supervisor closing the loop on the in-process plant (pam_core.sim.sim_core)."""
+
+    def __init__(self, settings: TrackerSettings, rate: float = 500.0, noise: float = 0.003):
+        from pam_core.sim.sim_core import SimCore, valve_with_limit
+
+        self.logs: list[tuple[str, str]] = []
+        self.clock = Clock()
+        self.supervisor = TrackerSupervisor(settings, P, self.log, clock=self.clock)
+        self.rate = rate
+        self.ratio = int(round(1000.0 / rate)) if rate >= 100.0 else 1
+        physics = rate * self.ratio
+        self.core = SimCore(Plant(P), valve_with_limit(P.valve, 6e5),
+                            HallSensor(P.hall, noise_std=noise, seed=4), P.geometry,
+                            1.0 / physics, 0.0)
+        self.k = 0
+        self.outputs: list = []     # (sample time s, TrackerOutput or None, true contraction m)
+
+    def log(self, level, text):
+        self.logs.append((level, text))
+
+    def said(self, words: str) -> bool:
+        return any(words in text for _, text in self.logs)
+
+    def run(self, duration: float):
+        for _ in range(int(round(duration * self.rate))):
+            for _ in range(self.ratio):
+                self.core.step()
+            sample = self.core.sample()
+            self.k += 1
+            self.clock.now += 1.0 / self.rate
+            stamp = EPOCH + round(self.k * 1e9 / self.rate)
+            out = self.supervisor.on_sample(stamp, sample.contraction)
+            if out is not None:
+                self.core.submit_setpoint(out.setpoint)
+            self.outputs.append((self.k / self.rate, out, sample.true_contraction))
+        return self
+
+    def settle(self, duration: float):
+        """Step the plant alone (no samples reach the tracker)."""
+        for _ in range(int(round(duration * self.rate * self.ratio))):
+            self.core.step()
+        return self
+
+    def answered(self, since: float = 0.0):
+        return [(t, out, truth) for t, out, truth in self.outputs
+                if out is not None and t >= since]
+
+    def series(self, field: str, since: float = 0.0) -> np.ndarray:
+        return np.array([getattr(out, field) for _, out, _ in self.answered(since)])
+
+
+def sine(**values) -> TrackerSettings:
+    return TrackerSettings(**{"reference": "sine", **values})
+
+
+def test_estimate_rate_is_robust_to_jitter_and_skipped_samples():
+    rng = np.random.default_rng(3)
+    stamps = [round(k * 1e9 / 56.47 + rng.normal(0.0, 1.5e6)) for k in range(60)]
+    rate, regular = estimate_rate(stamps)
+    assert rate == pytest.approx(56.47, rel=0.01) and regular > 0.8
+    # a busy taker skips samples (keep-last 1): intervals of 1, 2, 3 periods
+    taken = [round(k * 2e6) for k in np.cumsum(rng.integers(1, 4, size=60))]
+    rate, regular = estimate_rate(taken)
+    assert rate == pytest.approx(500.0, rel=1e-6) and regular == 1.0
+
+
+def test_it_measures_the_sample_rate_and_redesigns_once_for_the_rigs():
+    rig = Rig(sine(), rate=56.47).run(RATE_INTERVALS / 56.47 + 0.5)
+    sup = rig.supervisor
+    unanswered = [out for _, out, _ in rig.outputs[:RATE_INTERVALS + 1]]
+    assert all(out is None for out in unanswered)          # nothing commanded while measuring
+    assert rig.answered() and sup.rate == pytest.approx(56.47, rel=1e-3)
+    assert sup.tracker.sample_period == pytest.approx(1.0 / 56.47, rel=1e-3)
+    assert rig.said("redesigned for 56.47 Hz")
+    assert sup.diagnostic()[2]["design_rate"] == pytest.approx(56.47, rel=1e-3)
+
+
+def test_a_rate_within_the_tolerance_keeps_the_design():
+    rig = Rig(sine(sensor_rate=500.0)).run(0.2)
+    assert rig.supervisor.rate == 500.0 and rig.said("as designed")
+
+
+def test_a_rate_no_design_fits_is_refused_with_the_safe_setpoint():
+    rig = Rig(sine(), rate=10.0).run(5.0)
+    sup = rig.supervisor
+    assert not rig.answered() and sup.state == "refused"
+    assert sup.check()                                     # the node publishes 0 Pa
+    level, message, _ = sup.diagnostic()
+    assert level == ERROR and "refused" in message and "10 Hz" in message
+    assert any(level == "error" and "refusing to track" in text for level, text in rig.logs)
+
+
+def test_the_link_sets_the_latency_unless_it_was_given():
+    auto = Rig(sine()).supervisor
+    auto.on_link({"baud": "9600", "link_latency": "0.0249", "frame_rate_limit": "56.47"})
+    assert auto.latency == pytest.approx(0.0249) and auto.latency_source == "driver/link"
+    assert auto.tracker.feedforward_lead == pytest.approx(0.0249 + 0.5 / 500.0)
+    from pam_core.driver.codec import link_latency
+    auto.on_link({"baud": "115200"})            # the formula when only the baud is given
+    assert auto.latency == pytest.approx(link_latency(115200))
+    fixed = Rig(sine(latency=0.005)).supervisor
+    fixed.on_link({"baud": "9600", "link_latency": "0.0249"})
+    assert fixed.latency == 0.005 and fixed.latency_source == "parameter"
+
+
+def test_watchdog_holds_the_safe_setpoint_then_restarts_softly():
+    rig = Rig(sine()).run(1.5)
+    sup = rig.supervisor
+    assert not sup.check() and sup.diagnostic()[0] == OK
+    rig.clock.now += 0.25                                    # no sample for 0.25 s
+    assert sup.check() and sup.state == "holding_safe" and not sup.tracker.running
+    assert sup.diagnostic()[0] == ERROR and rig.said("holding 0 Pa")
+    rig.run(0.1)
+    assert sup.state == "running" and rig.said("samples arriving")
+    assert sup.tracker.leading_in                           # blended in again from where it is
+
+
+def test_bad_samples_are_counted_and_ignored():
+    sup = Rig(sine()).supervisor
+    assert sup.on_sample(EPOCH, float("nan")) is None
+    assert sup.on_sample(EPOCH + 2_000_000, 0.0) is None     # measuring
+    assert sup.on_sample(EPOCH + 1_000_000, 0.0) is None     # stamp going back
+    assert sup.rejected == 2 and "does not advance" in sup.last_rejection
+
+
+def test_hold_is_the_default_and_holds_where_it_finds_the_arm():
+    rig = Rig(TrackerSettings())
+    rig.core.submit_setpoint(2.5e5)                          # someone left the arm up
+    rig.settle(2.0).run(2.0)
+    start = rig.supervisor.tracker.plan.last
+    assert start.kind == "hold" and 0.005 < start.reference.position < 0.04
+    rig.run(2.0)
+    truth = np.array([truth for _, _, truth in rig.answered(2.0)])
+    assert np.ptp(truth) < 1.0e-3 and abs(np.mean(truth) - start.reference.position) < 0.5e-3
+    assert rig.said("holding") and "hold" in rig.supervisor.describe()
+
+
+def steps(values: np.ndarray) -> float:
+    return float(np.max(np.abs(np.diff(values))))
+
+
+def window(rig, field, start, end):
+    return np.array([getattr(out, field) for t, out, _ in rig.answered(start) if t < end])
+
+
+def test_a_new_amplitude_blends_in_without_a_step():
+    """
+    Check that across the blend the sample-to-sample steps stay within the sines' own.
+
+    Steps of the reference, the feedforward and the command, against what the old and the
+    new sine make on their own (the feedforward's hysteresis-branch switches make its
+    largest steps, at the same phase every period).
+    """
+    rig = Rig(sine()).run(3.0)
+    sup = rig.supervisor
+    sup.change_settings(sup.settings, changed(sup.settings, {"amplitude": 0.015}))
+    blend = sup.tracker.plan.motions[-2]
+    assert blend.kind == "blend" and 3.0 < blend.start < 3.5
+    rig.run(6.0)
+    end = blend.start + sup.settings.blend_time + 1.0
+    for field in ("reference", "feedforward", "setpoint"):
+        own = max(steps(window(rig, field, 1.5, blend.start)), steps(window(rig, field, end, 9.0)))
+        assert steps(window(rig, field, blend.start - 0.01, end)) < 1.1 * own, field
+    x = rig.series("reference", 6.0)
+    assert np.max(x) == pytest.approx(0.035, abs=2e-4)
+    assert np.min(x) == pytest.approx(0.005, abs=2e-4)
+    assert sup.settings.amplitude == 0.015 and rig.said("blending into sine")
+
+
+def test_hold_to_sine_and_back_blend_from_the_desired_state():
+    rig = Rig(TrackerSettings()).run(1.0)
+    sup = rig.supervisor
+    held = sup.tracker.plan.last.reference.position
+    sup.change_settings(sup.settings, changed(sup.settings, {"reference": "sine"}))
+    rig.run(3.0)
+    x = rig.series("reference", 0.9)
+    assert steps(x) < 2.0 * 0.02 * math.pi * 2 / 500.0 and abs(x[0] - held) < 1e-4
+    assert np.ptp(rig.series("reference", 3.0)) > 0.015
+    sup.change_settings(sup.settings, changed(sup.settings, {"reference": "hold"}))
+    rig.run(2.5)
+    tail = rig.series("reference", 6.0)
+    assert np.ptp(tail) < 1e-9
+    assert steps(rig.series("reference", 3.5)) < 2.0 * 0.02 * math.pi * 2 / 500.0
+
+
+def test_a_feedback_change_fades_the_command_over_the_blend():
+    rig = Rig(sine()).run(3.0)
+    sup = rig.supervisor
+    typical = steps(rig.series("setpoint", 2.0))
+    observer = sup.tracker.feedback.observer.state.copy()
+    sup.change_settings(sup.settings, changed(sup.settings, {"feedback": "pid"}))
+    rig.run(0.004)
+    assert sup.tracker._fade is not None                    # both run while it fades
+    rig.run(2.0)
+    assert sup.tracker._fade is None and steps(rig.series("setpoint", 2.9)) < 2.0 * typical
+    sup.change_settings(sup.settings, changed(sup.settings, {
+        "feedback": "state", "poles": "-30+30j, -30-30j, -25"}))
+    assert np.all(np.isfinite(observer))
+    rig.run(2.0)
+    assert steps(rig.series("setpoint", 4.9)) < 2.0 * typical
+
+
+def test_a_feedforward_mode_change_crossfades_the_feedforward():
+    rig = Rig(sine()).run(3.0)
+    sup = rig.supervisor
+    typical = steps(rig.series("feedforward", 2.0))
+    sup.change_settings(sup.settings, changed(sup.settings, {"feedforward": "none"}))
+    rig.run(2.5)
+    ff = rig.series("feedforward", 2.9)
+    assert steps(ff) < 2.0 * typical and ff[-1] == 0.0
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"amplitude": 0.04}, "reaches only"),
+    ({"offset": 0.06}, "reaches only"),
+    ({"reference": "csv", "csv_file": "/nonexistent.csv"}, "does not exist"),
+    ({"feedforward": "thesis"}, "periodic"),
+])
+def test_an_infeasible_live_set_is_refused_and_changes_nothing(change, words):
+    settings = sine() if "feedforward" not in change else TrackerSettings()
+    rig = Rig(settings).run(1.5)
+    sup = rig.supervisor
+    plan, feedback = sup.tracker.plan, sup.tracker.feedback
+    with pytest.raises(SettingError, match=words):
+        sup.change_settings(sup.settings, changed(sup.settings, change))
+    assert sup.tracker.plan is plan and sup.tracker.feedback is feedback
+    assert sup.settings == settings
+
+
+def test_a_change_while_measuring_or_holding_safe_takes_effect_at_the_start():
+    rig = Rig(TrackerSettings())
+    sup = rig.supervisor
+    sup.change_settings(sup.settings, changed(sup.settings, {"reference": "sine"}))
+    rig.run(2.5)
+    assert np.ptp(rig.series("reference", 2.0)) > 0.005      # leads in from rest, then the sine
+
+
+def test_diagnostics_say_what_it_does():
+    rig = Rig(sine())
+    level, message, values = rig.supervisor.diagnostic()
+    assert level == ERROR and "waiting for samples" in message
+    rig.run(0.02)
+    assert "measuring the sample rate" in rig.supervisor.diagnostic()[1]
+    rig.run(1.0)
+    level, message, values = rig.supervisor.diagnostic()
+    assert (level, message) == (OK, "tracking")
+    for key in ("loop_rate", "samples", "saturation_count", "rms_error", "design_rate",
+                "measured_rate", "latency", "latency_source", "aim", "reference_start_ns"):
+        assert key in values
+    assert values["reference_start_ns"] > EPOCH and values["aim"] in ("sine", "tabulated")
