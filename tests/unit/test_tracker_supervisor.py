@@ -138,6 +138,17 @@ def test_the_link_sets_the_latency_unless_it_was_given():
     assert fixed.latency == 0.005 and fixed.latency_source == "parameter"
 
 
+def test_a_link_arriving_while_tracking_ramps_the_lead_in():
+    rig = Rig(sine()).run(3.0)
+    sup = rig.supervisor
+    typical = steps(rig.series("feedforward", 1.6))     # a period, with its branch switch
+    sup.on_link({"baud": "9600", "link_latency": "0.0249"})
+    assert sup.tracker._lead_ramp is not None
+    rig.run(2.0)
+    assert sup.tracker._lead_ramp is None
+    assert steps(rig.series("feedforward", 2.9)) < 1.1 * typical
+
+
 def test_watchdog_holds_the_safe_setpoint_then_restarts_softly():
     rig = Rig(sine()).run(1.5)
     sup = rig.supervisor

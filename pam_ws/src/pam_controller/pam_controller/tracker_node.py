@@ -127,6 +127,7 @@ class TrackerNode(Node):
 
     def _on_link(self, msg: DiagnosticStatus) -> None:
         self.supervisor.on_link({kv.key: kv.value for kv in msg.values})
+        self.publish_diagnostics()
 
     # --- the watchdog (its own thread: live changes may keep the executor busy) -------
     def _watch(self) -> None:

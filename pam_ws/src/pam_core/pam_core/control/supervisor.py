@@ -293,7 +293,8 @@ class TrackerSupervisor:
         """
         Take what a driver publishes of its link (``driver/link``: baud, link_latency, ...).
 
-        The latency becomes the link's unless ``latency`` was set explicitly.
+        The latency becomes the link's unless ``latency`` was set explicitly (a running
+        tracker ramps its feedforward lead to it over ``blend_time``).
         """
         from pam_core.driver.codec import link_latency
 
@@ -312,7 +313,8 @@ class TrackerSupervisor:
             if self.latency_source == "driver/link" and math.isclose(latency, self.latency):
                 return
             self.latency, self.latency_source = latency, "driver/link"
-            self.tracker.install(feedforward_lead=feedforward_lead(latency, self.rate))
+            self.tracker.install(feedforward_lead=feedforward_lead(latency, self.rate),
+                                 fade=self.settings.blend_time)
             self.log("info", f"latency {latency * 1e3:.1f} ms from driver/link "
                      f"(baud {values.get('baud', '?')}): the feedforward leads by it")
 

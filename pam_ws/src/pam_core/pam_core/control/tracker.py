@@ -177,6 +177,7 @@ class Tracker:
         self._last_commands = None
         self.measurement_offset = measurement_offset
         self.feedforward_lead = feedforward_lead
+        self._lead_ramp = None     # (old lead s, start t, duration s) while a new lead ramps in
         self.feedback = feedback
         self._fade = None          # (old feedback, start t, duration s) while a change blends in
         self.valve = valve
@@ -231,6 +232,7 @@ class Tracker:
         if self.feedback is not None:
             self.feedback.reset()
         self._fade = None
+        self._lead_ramp = None
         for motion in self.plan.motions:
             if motion.ilc is not None:
                 motion.ilc.interrupt()
@@ -258,7 +260,8 @@ class Tracker:
             s.
         **configuration
             ``feedforward_lead``, ``measurement_offset``, ``sample_period``, ``dither``,
-            ``lead_in``, ``settings``: replace those.
+            ``lead_in``, ``settings``: replace those (a new lead ramps in over ``fade``
+            while the tracker runs, so the feedforward does not step).
 
         """
         if plan is not None:
@@ -276,7 +279,12 @@ class Tracker:
             elif name == "sample_period":
                 self.sample_period = value
                 self.gap = GAP_PERIODS * value
-            elif name in ("feedforward_lead", "measurement_offset", "lead_in", "settings"):
+            elif name == "feedforward_lead":
+                if self.running and fade > 0.0 and value != self.feedforward_lead:
+                    start = fade_start if fade_start is not None else self._last_t
+                    self._lead_ramp = (self._current_lead(start), start, fade)
+                self.feedforward_lead = value
+            elif name in ("measurement_offset", "lead_in", "settings"):
                 setattr(self, name, value)
             else:
                 raise TypeError(f"install() got an unknown setting {name!r}")
@@ -293,6 +301,19 @@ class Tracker:
                                               self.lead_in, self.settings.feedforward)
         later = tuple(m for m in self.plan.motions if m.start > handover.start)
         self.plan = Plan((blend, handover) + later)
+
+    def _current_lead(self, t: float) -> float:
+        """Return the feedforward lead at tracker time t, s (ramping after a change)."""
+        ramp = self._lead_ramp
+        if ramp is None:
+            return self.feedforward_lead
+        old, start, duration = ramp
+        u = (t - start) / duration
+        if u >= 1.0:
+            self._lead_ramp = None
+            return self.feedforward_lead
+        w = 0.0 if u <= 0.0 else u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+        return old + w * (self.feedforward_lead - old)
 
     # --- the per-sample path ----------------------------------------------------
     def _effective_deviation(self, setpoint: float, ff: float, dt: float) -> float:
@@ -329,7 +350,7 @@ class Tracker:
         plan = self.plan
         motion = plan.at(t)
         x, xdot, _ = motion.state(t)
-        t_ff = t + self.feedforward_lead
+        t_ff = t + (self.feedforward_lead if self._lead_ramp is None else self._current_lead(t))
         ff = plan.at(t_ff).feedforward_at(t_ff)
         learned = motion.learned(t)
         error = x - measured
