@@ -11,78 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import ERROR, OK, RATE_INTERVALS, TrackerSupervisor, estimate_rate
+from pam_core.control.supervisor import ERROR, OK, RATE_INTERVALS, estimate_rate
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.settings import SettingError, changed
-from pam_model.params import load_params
-from pam_model.plant import Plant
-from pam_model.sensor import HallSensor
-
-P = load_params()
-EPOCH = 1_800_000_000 * 10 ** 9     # ns: sample stamps are wall-clock times
-
-
-class Clock:
-    """A monotonic clock the test moves."""
-
-    def __init__(self):
-        self.now = 100.0
-
-    def __call__(self):
-        return self.now
-
-
-class Rig:
-    """The supervisor closing the loop on the in-process plant (pam_core.sim.sim_core)."""
-
-    def __init__(self, settings: TrackerSettings, rate: float = 500.0, noise: float = 0.003):
-        from pam_core.sim.sim_core import SimCore, valve_with_limit
-
-        self.logs: list[tuple[str, str]] = []
-        self.clock = Clock()
-        self.supervisor = TrackerSupervisor(settings, P, self.log, clock=self.clock)
-        self.rate = rate
-        self.ratio = int(round(1000.0 / rate)) if rate >= 100.0 else 1
-        physics = rate * self.ratio
-        self.core = SimCore(Plant(P), valve_with_limit(P.valve, 6e5),
-                            HallSensor(P.hall, noise_std=noise, seed=4), P.geometry,
-                            1.0 / physics, 0.0)
-        self.k = 0
-        self.outputs: list = []     # (sample time s, TrackerOutput or None, true contraction m)
-
-    def log(self, level, text):
-        self.logs.append((level, text))
-
-    def said(self, words: str) -> bool:
-        return any(words in text for _, text in self.logs)
-
-    def run(self, duration: float):
-        for _ in range(int(round(duration * self.rate))):
-            for _ in range(self.ratio):
-                self.core.step()
-            sample = self.core.sample()
-            self.k += 1
-            self.clock.now += 1.0 / self.rate
-            stamp = EPOCH + round(self.k * 1e9 / self.rate)
-            out = self.supervisor.on_sample(stamp, sample.contraction)
-            if out is not None:
-                self.core.submit_setpoint(out.setpoint)
-            self.outputs.append((self.k / self.rate, out, sample.true_contraction))
-        return self
-
-    def settle(self, duration: float):
-        """Step the plant alone (no samples reach the tracker)."""
-        for _ in range(int(round(duration * self.rate * self.ratio))):
-            self.core.step()
-        return self
-
-    def answered(self, since: float = 0.0):
-        return [(t, out, truth) for t, out, truth in self.outputs
-                if out is not None and t >= since]
-
-    def series(self, field: str, since: float = 0.0) -> np.ndarray:
-        return np.array([getattr(out, field) for _, out, _ in self.answered(since)])
-
+from tracker_rig import EPOCH, Rig, steps
 
 def sine(**values) -> TrackerSettings:
     return TrackerSettings(**{"reference": "sine", **values})
@@ -179,10 +111,6 @@ def test_hold_is_the_default_and_holds_where_it_finds_the_arm():
     truth = np.array([truth for _, _, truth in rig.answered(2.0)])
     assert np.ptp(truth) < 1.0e-3 and abs(np.mean(truth) - start.reference.position) < 0.5e-3
     assert rig.said("holding") and "hold" in rig.supervisor.describe()
-
-
-def steps(values: np.ndarray) -> float:
-    return float(np.max(np.abs(np.diff(values))))
 
 
 def window(rig, field, start, end):

@@ -13,6 +13,7 @@ VERBS = {
     "topic": ("pam_bringup.topic", "list, echo and measure topics (like `ros2 topic`)"),
     "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
+    "move": ("pam_bringup.move", "send the tracker a trajectory and wait for its outcome"),
     "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
     "calibrate": ("pam_core.driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),

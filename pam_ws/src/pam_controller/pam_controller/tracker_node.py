@@ -8,24 +8,30 @@ own and answered, stamped with the sample's stamp, on
 ``muscle/pressure_setpoint`` first, then ``tracker/reference``,
 ``tracker/error``, ``tracker/feedforward`` and ``tracker/feedback``. A
 watchdog thread commands 0 Pa while no sample arrives; ``driver/link`` gives
-the link's latency; ``/diagnostics`` carries the status at 1 Hz and on every
-change. Parameters: ``TrackerSettings`` (``pam run pam_controller tracker
---help``, the package README).
+the link's latency; trajectories on ``tracker/joint_trajectory`` are built on a
+worker thread and their outcomes published on ``tracker/trajectory_status``;
+``/diagnostics`` carries the status at 1 Hz and on every change. Parameters:
+``TrackerSettings`` (``pam run pam_controller tracker --help``, the README).
 """
 from __future__ import annotations
 
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
+from action_msgs.msg import GoalInfo, GoalStatus, GoalStatusArray
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
+from unique_identifier_msgs.msg import UUID
 
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
+from pam_core.control.trajectory import TrajectoryRequest
 from pam_core.settings import SettingError
 from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
@@ -36,8 +42,8 @@ QOS_DEPTH = 10
 SAMPLE_QOS_DEPTH = 1    # a tracker that fell behind answers the newest sample, not a backlog
 WATCHDOG_PERIOD = 0.05  # s
 DIAGNOSTICS_PERIOD = 1.0  # s
-LINK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)   # driver/link, statuses
 # Builds of live changes run beside the sample thread: a short GIL switch interval keeps
 # them from holding a waiting sample for the default 5 ms.
 SWITCH_INTERVAL = 0.0005  # s
@@ -64,8 +70,11 @@ class TrackerNode(Node):
         super().__init__("tracker")
         sys.setswitchinterval(SWITCH_INTERVAL)
         settings = declare_settings(self, TrackerSettings)
+        # trajectories and aborts are built here, one at a time, off the sample thread
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tracker build")
         try:
-            self.supervisor = TrackerSupervisor(settings, load_model(settings), self._log)
+            self.supervisor = TrackerSupervisor(settings, load_model(settings), self._log,
+                                                submit=self._worker.submit)
         except SettingError as exc:
             raise ParameterError(str(exc)) from None
         self.live = LiveSettings(self, settings, self.supervisor.change_settings)
@@ -77,13 +86,19 @@ class TrackerNode(Node):
                                                      QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "tracker/feedback", QOS_DEPTH)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
+        self.pub_status = self.create_publisher(GoalStatusArray, "tracker/trajectory_status",
+                                                LATCHED)
         # the answer's messages go out pre-serialised (pam_ros.serialized): five rclpy message
         # conversions per sample were most of the answer's own time at 500 Hz
         self._pressure_cdr = serialized.fluid_pressure_template()
         self._float64_cdr = serialized.float64_template()
         self._diagnostics_lock = threading.Lock()
         self._published_state = None
-        self.create_subscription(DiagnosticStatus, "driver/link", self._on_link, LINK_QOS)
+        self._goal_reports = 0
+        self.supervisor.on_goals = self._publish_goals
+        self.create_subscription(DiagnosticStatus, "driver/link", self._on_link, LATCHED)
+        self.create_subscription(JointTrajectory, "tracker/joint_trajectory", self._on_trajectory,
+                                 QOS_DEPTH)
         self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="tracker watchdog",
@@ -125,6 +140,25 @@ class TrackerNode(Node):
             self.pub_feedback.publish(pressure(sec, nanosec, out.feedback))
         self._publish_on_change()
 
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        received = time.time_ns()
+        points = tuple((p.time_from_start.sec + p.time_from_start.nanosec * 1e-9,
+                        tuple(p.positions), tuple(p.velocities), tuple(p.accelerations))
+                       for p in msg.points)
+        request = TrajectoryRequest(tuple(msg.joint_names), points,
+                                    messages.ns_from_stamp(msg.header.stamp), received)
+        self._worker.submit(self.supervisor.trajectory, request)
+
+    def _publish_goals(self, goals) -> None:
+        """Publish the recent trajectories' statuses (called by the supervisor at each change)."""
+        self._goal_reports += 1
+        if not self.context.ok():
+            return
+        self.pub_status.publish(GoalStatusArray(status_list=[GoalStatus(
+            goal_info=GoalInfo(goal_id=UUID(uuid=list(goal.uuid)),
+                               stamp=messages.stamp_from_ns(goal.stamp_ns)),
+            status=goal.status) for goal in goals]))
+
     def _on_link(self, msg: DiagnosticStatus) -> None:
         self.supervisor.on_link({kv.key: kv.value for kv in msg.values})
         self.publish_diagnostics()
@@ -138,8 +172,11 @@ class TrackerNode(Node):
             self._publish_on_change()
 
     # --- diagnostics ---------------------------------------------------------------
+    def _state(self) -> tuple:
+        return self.supervisor.state, self.supervisor.tracker.running, self._goal_reports
+
     def _publish_on_change(self) -> None:
-        if (self.supervisor.state, self.supervisor.tracker.running) != self._published_state:
+        if self._state() != self._published_state:
             self.publish_diagnostics()
 
     def publish_diagnostics(self) -> None:
@@ -147,7 +184,7 @@ class TrackerNode(Node):
         if not self.context.ok():
             return
         with self._diagnostics_lock:
-            self._published_state = (self.supervisor.state, self.supervisor.tracker.running)
+            self._published_state = self._state()
             level, message, values = self.supervisor.diagnostic()
             values.update(self.live.diagnostic_values())
             status = messages.diagnostic_status("tracker: control", level, message, values)
@@ -159,6 +196,7 @@ class TrackerNode(Node):
         self._samples.stop()
         self._stop.set()
         self._watchdog.join(timeout=1.0)
+        self._worker.shutdown(wait=True, cancel_futures=True)
 
 
 # SingleThreadedExecutor: with this node's timer beside the subscriptions, rclpy 7.1.6's

@@ -76,15 +76,20 @@ class Motion:
         The trajectory this motion executes (the supervisor's bookkeeping).
     end : float
         Tracker time at which a trajectory's last point is due, s (inf otherwise).
+    window : float, optional
+        A trajectory's learning window from its start, s: its learned input applies
+        (tapered in and out) and its errors are recorded over it, and the iteration
+        ends with it. Without it the learning is periodic (``ilc.period``).
 
     """
 
     __slots__ = ("start", "reference", "feedforward", "origin", "ilc", "kind", "blend", "goal",
-                 "end")
+                 "end", "window", "_iteration")
 
     def __init__(self, start: float, reference: Reference, feedforward: FeedforwardTable,
                  origin: float | None = None, ilc=None, kind: str = "reference",
-                 blend: Blend | None = None, goal=None, end: float = math.inf):
+                 blend: Blend | None = None, goal=None, end: float = math.inf,
+                 window: float | None = None):
         if kind not in KINDS:
             raise ValueError(f"motion kind must be one of {', '.join(KINDS)}, got {kind!r}")
         self.start = float(start)
@@ -96,6 +101,8 @@ class Motion:
         self.blend = blend
         self.goal = goal
         self.end = end
+        self.window = window
+        self._iteration = "waiting"      # a windowed learning: waiting -> recording -> closed
 
     def __repr__(self) -> str:
         return f"Motion({self.kind}, start={self.start:.4f}, {type(self.reference).__name__})"
@@ -121,18 +128,48 @@ class Motion:
         if self.blend is not None:
             w = self.blend.weight(t)
             return (1.0 - w) * self.blend.source.learned(t) + w * self.blend.target.learned(t)
-        if self.ilc is not None:
-            return self.ilc.correction(t - self.origin)
-        return 0.0
+        if self.ilc is None:
+            return 0.0
+        tau = t - self.origin
+        if self.window is None:
+            return self.ilc.correction(tau)
+        if not 0.0 <= tau < self.window:
+            return 0.0
+        return window_taper(tau / self.window) * self.ilc.correction(tau)
 
     def record(self, t: float, error: float) -> None:
         """Give the motion's learning one error sample (m) at tracker time t."""
-        if self.ilc is not None and self.blend is None:
-            self.ilc.record(t - self.origin, error)
+        if self.ilc is None or self.blend is not None:
+            return
+        tau = t - self.origin
+        if self.window is None:
+            self.ilc.record(tau, error)
+        elif self._iteration != "closed":
+            if tau >= self.window:          # the execution is over: learn from it
+                self.ilc.close_period()
+                self._iteration = "closed"
+            elif tau >= 0.0:
+                if self._iteration == "waiting":    # nothing of another execution mixes in
+                    self.ilc.interrupt()
+                    self._iteration = "recording"
+                self.ilc.record(tau, error)
 
     def extent(self) -> tuple[float, float]:
         """(min, max) desired contraction of the motion, m."""
         return self.reference.extent()
+
+
+TAPER = 0.1   # share of a learning window at each end over which the learned input fades
+
+
+def window_taper(u: float) -> float:
+    """Return the learned input's weight at ``u`` (0..1) of its window: 1 but near the ends."""
+    edge = min(u, 1.0 - u) / TAPER
+    if edge >= 1.0:
+        return 1.0
+    if edge <= 0.0:
+        return 0.0
+    return edge * edge * edge * (10.0 - 15.0 * edge + 6.0 * edge * edge)
 
 
 class Plan:

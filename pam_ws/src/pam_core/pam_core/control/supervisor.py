@@ -17,6 +17,11 @@ wiring: parameters, topics, threads):
   restart;
 - live settings: checked and built off the sample path, installed between two
   samples, blended in (``change_settings``);
+- trajectories (``trajectory``): validated, interpolated from the desired state
+  where they take over, checked for what the muscle can do (or slowed down) and
+  learned from when repeated, all off the sample path; then followed, their goal
+  statuses kept (ACCEPTED, EXECUTING, SUCCEEDED, CANCELED, ABORTED, the last
+  ``GOALS_KEPT``) and reported (``on_goals``) at every change;
 - the diagnostic level, message and values, and the log lines they imply.
 
 Threads: every public method takes the supervisor's lock where it touches the
@@ -28,15 +33,21 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
+import uuid
+from collections import OrderedDict, deque
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from pam_core.settings import SettingError
 
 from .design import Designer
+from .feedforward import no_feedforward
+from .ilc import HarmonicIlc
 from .motion import Motion, Plan
 from .tracker import Tracker, TrackerOutput
-from .tracker_settings import DEFAULT_LATENCY, TrackerSettings, feedforward_lead
+from .tracker_settings import ILC_BINS, DEFAULT_LATENCY, TrackerSettings, feedforward_lead
+from .trajectory import (SLOW_DOWN_FACTORS, TrajectoryRejected, TrajectoryRequest, check_motion,
+                         interpolate, validate)
 
 OK, WARN, ERROR = 0, 1, 2            # diagnostic_msgs/DiagnosticStatus levels
 RATE_INTERVALS = 20                  # sample intervals the rate is measured over
@@ -47,6 +58,56 @@ FEEDBACK_FIELDS = ("feedback", "feedback_method", "poles", "measurement_std",
                    "disturbance_rate", "pid_kp", "pid_ki", "pid_kd")
 LEARNING_FIELDS = ("ilc", "ilc_gain", "ilc_harmonics")
 FIRST_BUILD_ESTIMATE = 0.25          # s a blend's build is assumed to take before one is timed
+# action_msgs/GoalStatus
+ACCEPTED, EXECUTING, SUCCEEDED, CANCELED, ABORTED = 1, 2, 4, 5, 6
+STATUS_NAMES = {ACCEPTED: "ACCEPTED", EXECUTING: "EXECUTING", SUCCEEDED: "SUCCEEDED",
+                CANCELED: "CANCELED", ABORTED: "ABORTED"}
+GOALS_KEPT = 10                      # trajectory statuses reported
+LEARNED_KEPT = 8                     # repeated trajectories whose learned input is kept
+LATE_START = 0.02                    # s a trajectory may start after its planned start
+ABORT_BLEND = 0.3                    # s over which an aborted trajectory blends into a hold
+SETTLE_WINDOW = 0.25                 # s of a trajectory's learning window after its end, at least
+
+
+@dataclass(eq=False)
+class Goal:
+    """
+    One trajectory's status, as ``tracker/trajectory_status`` reports it.
+
+    Attributes
+    ----------
+    uuid : bytes
+        16 bytes, fresh for each trajectory received.
+    stamp_ns : int
+        ``header.stamp`` of the trajectory when non-zero, else when it was received.
+    status : int
+        ``action_msgs/GoalStatus`` value (``STATUS_NAMES``).
+    reason : str
+        Why it was aborted or canceled ('' otherwise).
+    final_error : float
+        Error at the sample that ended it, m (nan before).
+    slow_down : float
+        Factor its time was stretched by (``infeasible: slow_down``), 1 otherwise.
+
+    """
+
+    uuid: bytes
+    stamp_ns: int
+    status: int = 0
+    joint: str = ""
+    reason: str = ""
+    final_error: float = math.nan
+    slow_down: float = 1.0
+    points: int = 0
+
+    @property
+    def name(self) -> str:
+        """Return a short id for the log: the first 8 hex digits of the UUID."""
+        return self.uuid.hex()[:8]
+
+    @property
+    def done(self) -> bool:
+        return self.status in (SUCCEEDED, CANCELED, ABORTED)
 
 
 def estimate_rate(stamps_ns) -> tuple[float, float]:
@@ -101,6 +162,11 @@ class TrackerSupervisor:
         ``log(level, text)`` with level 'debug', 'info', 'warning' or 'error'.
     clock : callable
         Monotonic time, s (the watchdog's and the rate window's clock).
+    wall_ns : callable
+        Wall time, ns since the epoch (the clock of the sample and trajectory stamps).
+    submit : callable, optional
+        ``submit(work)`` runs ``work()`` off the sample path (the node's worker thread);
+        by default it runs at once.
 
     Raises
     ------
@@ -110,13 +176,18 @@ class TrackerSupervisor:
     """
 
     def __init__(self, settings: TrackerSettings, params, log: Callable[[str, str], None],
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 wall_ns: Callable[[], int] = time.time_ns,
+                 submit: Callable[[Callable[[], None]], None] | None = None):
         if settings.max_pressure > params.valve.max_pressure:
             raise SettingError(f"max_pressure {settings.max_pressure:g} Pa is above the muscle's "
                                f"rating {params.valve.max_pressure:g} Pa")
         self.lock = threading.RLock()
         self.log = log
         self.clock = clock
+        self.wall_ns = wall_ns
+        self.submit = submit if submit is not None else (lambda work: work())
+        self.params = params
         self.settings = settings
         self.designer = Designer(settings, params)
         reference, self.report = self.designer.reference(settings)
@@ -159,6 +230,14 @@ class TrackerSupervisor:
         self._build_estimate = FIRST_BUILD_ESTIMATE
         self.changes_applied = 0
         self.last_change = "none"
+        self.goals: deque = deque(maxlen=GOALS_KEPT)
+        self.on_goals: Callable[[list], None] = lambda goals: None
+        self._executing: Goal | None = None
+        self._trajectory_lock = threading.Lock()     # one trajectory built at a time, in order
+        self._trajectory_estimate = (0.1, 0.05)     # s, and s per s of duration, to build one
+        self._warm_up()
+        self._learned: OrderedDict = OrderedDict()   # trajectory key -> HarmonicIlc
+        self.trajectories = 0
 
     # --- what it does, in words -------------------------------------------------
     def describe(self) -> str:
@@ -231,6 +310,7 @@ class TrackerSupervisor:
         out = self.tracker.step(t, measured)
         if not was_running:
             self._announce_start()
+        self._follow_goals(t, measured, out)
         # a (re)start may build its lead-in inside this step: the watchdog counts from its end
         self.last_sample_wall = self.clock()
         elapsed = time.perf_counter() - started
@@ -339,6 +419,8 @@ class TrackerSupervisor:
                 self.tracker.interrupt()
                 self.log("error", f"no sample for {timeout:g} s: holding 0 Pa until samples "
                          "return")
+                self._abort_trajectories(f"no sample for {timeout:g} s (the watchdog's safe "
+                                         "hold): holding where the arm is when samples return")
             elif self.state == "measuring":
                 self._rate_stamps = []     # a gap is not an interval of the rate
             return self.last_sample_wall is not None or now - self.started_wall > timeout
@@ -380,6 +462,12 @@ class TrackerSupervisor:
         fb_changed = bool(changed & set(FEEDBACK_FIELDS))
         learning_changed = bool(changed & set(LEARNING_FIELDS))
         ff_changed = "feedforward" in changed
+        moving = [m.goal for m in plan.motions if m.kind == "trajectory" and not m.goal.done]
+        if moving and ff_changed and not ref_changed:
+            raise SettingError("feedforward cannot change while a trajectory runs (its table is "
+                               "the mode's); set it when it has ended")
+        if moving and not ref_changed:       # gains and learning: the trajectory goes on
+            learning_changed = ff_changed = False
         reference = plan.last.reference if plan.last.kind in ("reference",) else None
         if ref_changed:
             reference, _report = designer.reference(new, live=True)
@@ -388,7 +476,7 @@ class TrackerSupervisor:
         if fb_changed or abs(point - controller.point) > 2e-3:
             controller = designer.controller(new, self.rate, point)
         retarget = (ref_changed or ff_changed or learning_changed
-                    or controller is not self.controller)
+                    or (controller is not self.controller and not moving))
         start = None
         if running:
             elapsed = max(0.0, self.clock() - wall) if wall is not None else 0.0
@@ -419,6 +507,9 @@ class TrackerSupervisor:
                                  lead_in=new.lead_in, settings=new)
             self.controller = controller
             self.settings = new
+            if retarget:
+                for goal in moving:
+                    self._finish(goal, CANCELED, f"replaced by reference {new.reference}")
             what = self._plan_text(new_plan.last)
             self.changes_applied += 1
             self.last_change = what
@@ -447,11 +538,244 @@ class TrackerSupervisor:
 
     @staticmethod
     def _plan_text(motion: Motion) -> str:
+        if motion.kind == "trajectory":
+            return f"trajectory {motion.goal.name}"
         if motion.kind in ("hold", "hold_here"):
             if motion.kind == "hold_here":
                 return "hold (of the contraction found at the start)"
             return f"hold {motion.reference.position * 1e3:.2f} mm"
         return type(motion.reference).__name__.lower()
+
+    # --- trajectories -------------------------------------------------------------
+    def trajectory(self, request: TrajectoryRequest) -> Goal:
+        """
+        Take a trajectory: validate, build and install it, or abort it with the reason.
+
+        Runs off the sample path (the node's worker). Returns its goal, ACCEPTED (the
+        per-sample path makes it EXECUTING, then SUCCEEDED, CANCELED or ABORTED) or ABORTED.
+        A build that overran the start it planned is redone for a later start (with the
+        slow-down factor found), so what the tracker follows never jumps.
+        """
+        goal = Goal(uuid.uuid4().bytes, request.goal_stamp_ns)
+        self.trajectories += 1
+        with self._trajectory_lock:
+            try:
+                factor = 1.0
+                for _attempt in range(4):
+                    installed, factor = self._try_trajectory(goal, request, factor)
+                    if installed:
+                        return goal
+                raise TrajectoryRejected("the tracker's plan kept changing while it was built; "
+                                         "send it again")
+            except (TrajectoryRejected, SettingError) as exc:
+                with self.lock:
+                    self.goals.append(goal)
+                    self._finish(goal, ABORTED, str(exc), level="warning")
+        return goal
+
+    def _warm_up(self) -> None:
+        """Build a trajectory once at start, so the first one received is not slowed by imports."""
+        request = TrajectoryRequest(("muscle",), ((0.2, (self.settings.offset,), (), ()),))
+        trajectory = validate(request, self.designer.reach, self.params.geometry, 0)
+        motion = interpolate(trajectory, (self.settings.offset, 0.0, 0.0), self.params.geometry)
+        check_motion(self.params, motion, self.designer.reach, self.designer.max_pressure)
+
+    def _build_time(self, duration: float) -> float:
+        """Return how long a build of a trajectory lasting ``duration`` s is expected to take."""
+        fixed, per_second = self._trajectory_estimate
+        return fixed + per_second * duration
+
+    def _try_trajectory(self, goal: Goal, request: TrajectoryRequest,
+                        hint: float) -> tuple[bool, float]:
+        """Build for the earliest start the build allows; install it; (installed, factor)."""
+        designer = self.designer
+        with self.lock:
+            if self.state != "running" or not self.tracker.running:
+                raise TrajectoryRejected("the tracker is not tracking (no samples yet, or the "
+                                         "watchdog's safe hold): nothing to start from")
+            plan, last_t, wall = self.tracker.plan, self.tracker.last_t, self.last_sample_wall
+            start_ns, settings, controller = self.start_stamp_ns, self.settings, self.controller
+        trajectory = validate(request, designer.reach, self.params.geometry, self.wall_ns())
+        goal.joint, goal.points = trajectory.joint, len(trajectory.points)
+        if settings.feedforward == "thesis":
+            raise TrajectoryRejected("feedforward thesis inverts harmonics: it cannot follow "
+                                     "a trajectory")
+        began = time.perf_counter()
+        earliest = (last_t + max(0.0, self.clock() - wall)
+                    + self._build_time(trajectory.duration * hint))
+        start, shift = earliest, 0.0
+        if trajectory.stamp_ns:                 # JTC timing: the points are due at stamp + time
+            begin = (trajectory.stamp_ns - start_ns) * 1e-9
+            start = max(begin, earliest)
+            shift = start - begin
+        # a redone build keeps the slow-down found, stretched from the trajectory's own start
+        remaining = (trajectory.stretched(hint) if hint != 1.0 else trajectory).after(shift)
+        if not remaining.points:
+            raise TrajectoryRejected("starts entirely in the past: its last point is due before "
+                                     "the tracker can start it")
+        remaining = replace(remaining, points=tuple(
+            replace(p, time=p.time - shift) for p in remaining.points))
+        state = plan.state(start)
+        motion_ref, check, more, single = self._feasible(remaining, state, settings)
+        factor = hint * more
+        table = check.table if settings.feedforward == "nonlinear" else no_feedforward(motion_ref)
+        duration = remaining.duration * more
+        window = duration + max(settings.goal_time, SETTLE_WINDOW)
+        ilc = self._learning(settings, (trajectory.key(), round(state[0], 4), round(state[1], 3),
+                                        factor), window, controller) if settings.ilc else None
+        motion = Motion(start, motion_ref, table, kind="trajectory", goal=goal,
+                        end=start + duration, ilc=ilc, window=window if ilc else None)
+        fixed, per_second = self._trajectory_estimate
+        fixed = min(1.0, max(0.05, 0.7 * fixed + 0.3 * 1.5 * (single - per_second * duration)))
+        self._trajectory_estimate = (fixed, per_second)
+        with self.lock:
+            if self.tracker.plan is not plan:
+                return False, factor
+            if self.tracker.last_t is not None and self.tracker.last_t > start + LATE_START:
+                overran = time.perf_counter() - began
+                self._trajectory_estimate = (min(2.0, max(fixed, 1.5 * overran)), per_second)
+                return False, factor
+            for dropped in plan.dropped_from(start):
+                if dropped.kind == "trajectory" and not dropped.goal.done:
+                    self._finish(dropped.goal, CANCELED, f"replaced by trajectory {goal.name} "
+                                 "before it started")
+            self.tracker.install(plan.then(start, motion))
+            goal.status, goal.slow_down = ACCEPTED, factor
+            self.goals.append(goal)
+            self._report_goals()
+        slowed = f", slowed down {factor:.3g}x to be feasible" if factor > 1.0 else ""
+        self.log("info", f"trajectory {goal.name} accepted: {goal.points} point(s) of "
+                 f"{trajectory.joint}, {duration:.3g} s from t = {start:.3f} s{slowed}")
+        return True, factor
+
+    def _feasible(self, trajectory, state, settings):
+        """Return (motion, check, slow-down factor, s the last build took) the muscle can make."""
+        geometry, reach, limit = self.params.geometry, self.designer.reach, self.designer.max_pressure
+
+        def build(factor):
+            began = time.perf_counter()
+            motion = interpolate(trajectory.stretched(factor) if factor != 1.0 else trajectory,
+                                 state, geometry)
+            check = check_motion(self.params, motion, reach, limit)
+            return motion, check, time.perf_counter() - began
+
+        motion, check, took = build(1.0)
+        if check.ok:
+            return motion, check, 1.0, took
+        first = check
+        if settings.infeasible == "slow_down" and check.table is not None:
+            for factor in SLOW_DOWN_FACTORS:
+                motion, check, took = build(factor)
+                if check.ok:
+                    self.log("warning", f"trajectory slowed down {factor:.3g}x: "
+                             f"{first.problems[0]}")
+                    return motion, check, factor, took
+        raise TrajectoryRejected("the muscle cannot make it: " + "; ".join(first.problems)
+                                 + ("" if settings.infeasible == "slow_down"
+                                    else " (infeasible: slow_down would stretch it)"))
+
+    def _learning(self, settings, key, window: float, controller) -> HarmonicIlc:
+        """Return the learned input of a repeated trajectory (a new one the first time)."""
+        found = self._learned.get(key)
+        if found is not None and math.isclose(found.period, window):
+            self._learned.move_to_end(key)
+            return found
+        harmonics = max(1, min(ILC_BINS // 2 - 1,
+                               round(settings.ilc_harmonics * window / settings.period)))
+        ilc = HarmonicIlc(window, controller.response,
+                          settings.ilc_config(harmonics=harmonics, warmup_periods=0))
+        self._learned[key] = ilc
+        while len(self._learned) > LEARNED_KEPT:
+            self._learned.popitem(last=False)
+        return ilc
+
+    def _finish(self, goal: Goal, status: int, reason: str = "", error: float = math.nan,
+                level: str = "") -> None:
+        """End a goal (call under the lock): its status, reason, the log, the report."""
+        goal.status, goal.reason = status, reason
+        if math.isfinite(error):
+            goal.final_error = error
+        if self._executing is goal:
+            self._executing = None
+        words = f"trajectory {goal.name} {STATUS_NAMES[status]}"
+        if math.isfinite(goal.final_error):
+            words += f", final error {goal.final_error * 1e3:.3f} mm"
+        if reason:
+            words += f": {reason}"
+        self.log(level or ("info" if status == SUCCEEDED else "warning"), words)
+        self._report_goals()
+
+    def _report_goals(self) -> None:
+        self.on_goals(list(self.goals))
+
+    def _follow_goals(self, t: float, measured: float, out: TrackerOutput) -> None:
+        """Per sample: EXECUTING when a trajectory takes over, then how it ends."""
+        motion = self.tracker.plan.at(t)
+        goal = motion.goal
+        if goal is not self._executing:
+            previous = self._executing
+            if previous is not None and previous.status == EXECUTING:
+                self._finish(previous, CANCELED, "replaced by a newer trajectory")
+            self._executing = None
+            if goal is not None and goal.status == ACCEPTED:
+                goal.status = EXECUTING
+                self._executing = goal
+                self._report_goals()
+        goal = self._executing
+        if goal is None:
+            return
+        settings, error = self.settings, out.error
+        if t < motion.end:
+            if 0.0 < settings.path_tolerance < abs(error):
+                self._finish(goal, ABORTED, f"path tolerance {settings.path_tolerance * 1e3:g} mm "
+                             f"exceeded ({error * 1e3:.3f} mm, {t - motion.start:.3f} s in): "
+                             "holding the position", error)
+                self.submit(lambda: self._hold_at(measured + self.tracker.measurement_offset))
+        elif abs(error) <= settings.goal_tolerance:
+            self._finish(goal, SUCCEEDED, "", error)
+        elif t > motion.end + settings.goal_time:
+            self._finish(goal, ABORTED, f"not within goal_tolerance "
+                         f"{settings.goal_tolerance * 1e3:g} mm {settings.goal_time:g} s after "
+                         "its end", error)
+
+    def _hold_at(self, position: float) -> None:
+        """Blend from the running plan into a hold of ``position`` (after an abort)."""
+        for _attempt in range(3):
+            with self.lock:
+                if not self.tracker.running:
+                    return
+                plan, last_t, wall = self.tracker.plan, self.tracker.last_t, self.last_sample_wall
+                settings = self.settings
+            start = last_t + max(0.0, self.clock() - wall) + self._build_estimate
+            target = self.designer.hold(settings, position, start)
+            blend, handover = self.designer.blend(plan, target, start, ABORT_BLEND,
+                                                  settings.feedforward)
+            with self.lock:
+                if self.tracker.plan is plan:
+                    self.tracker.install(plan.then(start, blend, handover))
+                    return
+
+    def _abort_trajectories(self, reason: str) -> None:
+        """Abort every trajectory not done (call under the lock); hold where the arm is found."""
+        moving = [m for m in self.tracker.plan.motions
+                  if m.kind == "trajectory" and not m.goal.done]
+        for motion in moving:
+            self._finish(motion.goal, ABORTED, reason)
+        if moving:
+            last = self.tracker.plan.last
+            self.tracker.install(Plan((Motion(0.0, last.reference, last.feedforward,
+                                              kind="hold_here"),)))
+
+    def _trajectory_values(self) -> dict:
+        if not self.goals:
+            return {"trajectories": 0, "last_trajectory": "none"}
+        goal = self.goals[-1]
+        return {"trajectories": self.trajectories,
+                "last_trajectory": f"{goal.name} {STATUS_NAMES.get(goal.status, '?')}",
+                "last_trajectory_stamp_ns": goal.stamp_ns,
+                "last_trajectory_reason": goal.reason or "none",
+                "last_trajectory_final_error": goal.final_error,
+                "last_trajectory_slow_down": goal.slow_down}
 
     # --- diagnostics --------------------------------------------------------------
     def diagnostic(self) -> tuple[int, str, dict]:
@@ -515,6 +839,7 @@ class TrackerSupervisor:
             "ilc": ilc.status if ilc is not None else "off",
             "reference_start_ns": self.start_stamp_ns if self.start_stamp_ns is not None else -1,
         }
+        values.update(self._trajectory_values())
         return level, message, values
 
 
