@@ -1,11 +1,14 @@
 """`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
 
 Each verb lives in its own module with a ``main(argv) -> int``; modules are
-imported only when their verb runs, so `pam thesis` never loads rclpy.
+imported only when their verb runs, so `pam thesis` never loads rclpy. A closed
+output pipe (`pam ... | head`) ends any verb quietly, exit code 141 (128 + SIGPIPE).
 """
 from __future__ import annotations
 
 import importlib
+import os
+import signal
 import sys
 
 VERBS = {
@@ -17,6 +20,8 @@ VERBS = {
     "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
     "calibrate": ("pam_core.driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
+    "bridge": ("pam_bringup.bridge.cli", "live Foxglove WebSocket server for the graph (like foxglove_bridge)"),
+    "identify": ("pam_bringup.identify", "excite and record the rig, then fit a parameter set to it"),
 }
 
 
@@ -46,7 +51,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pam: verb {verb!r} is not in this build ({module_name} is not installed; "
               "run `make setup`)", file=sys.stderr)
         return 2
-    return int(module.main(rest) or 0)
+    try:
+        code = int(module.main(rest) or 0)
+        sys.stdout.flush()  # here, not at exit: a pipe closed early fails inside the try
+    except BrokenPipeError:
+        # The reader went away (`pam bag info x.mcap | head`): stop quietly, with the code of a
+        # tool killed by SIGPIPE; stdout goes to /dev/null so the flush at exit cannot fail again.
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a file descriptor (embedded, tests)
+            pass
+        return 128 + signal.SIGPIPE
+    return code
 
 
 if __name__ == "__main__":
