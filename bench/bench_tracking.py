@@ -1,6 +1,6 @@
 """Tracking benchmarks: our tracker vs PID vs the thesis IBC, real nodes and in-process.
 
-Headline rows (``tracking_rms_*``, ``tracker_latency_*``) come from real
+Headline rows (``tracking_rms_*``; ``tracker_latency_*`` are bench_trajectory's) come from real
 processes: ``pam run pam_sim sim`` (sensor noise 3 mV, ADC, valve lag + slew,
 hysteresis) and ``pam run pam_controller tracker``, measured on ground truth
 (/sim/joint_states) after the start-up transient, all in one run of this module
@@ -128,16 +128,6 @@ def node_rows(quick: bool) -> list[dict]:
     rms = {mode: float(np.median(values)) for mode, values in runs.items()}
     replayed = {mode: float(np.median(values)) for mode, values in replays.items()}
     each = "; ".join(f"{mode} {runs_text(values, holds[mode])}" for mode, values in runs.items() if len(values) > 1)
-    latency, statuses = run_nodes(MODES["ours"], 5.0 if quick else 10.0, latency_only=True)
-    tracker, sim = statuses.get("tracker: control", {}), statuses.get("sim: realtime", {})
-    ticks = max(1, int(sim.get("ticks", "0")))
-    # where the time goes: the tracker's own receive -> publish, and the sim's late ticks (a
-    # late tick publishes a sample whose stamp, its simulated time, is already old)
-    parts = (f"tracker's own receive->publish p50/p99 {float(tracker.get('compute_time_p50', 'nan')) * 1e3:.2f}/"
-             f"{float(tracker.get('compute_time_p99', 'nan')) * 1e3:.2f} ms (its diagnostics); sim ticks late "
-             f"> 1 ms {int(sim.get('deadline_misses', '0')) / ticks * 100:.1f} %, max lateness "
-             f"{float(sim.get('max_lateness', 'nan')) * 1e3:.0f} ms (its diagnostics); "
-             f"{latency.size} setpoints")
     note = ("real nodes (pam run pam_sim sim + pam run pam_controller tracker, recorded by pam_bag recorder), "
             "1 Hz sine 1-3 cm, sim sensor_noise 3 mV; RMS on /sim/joint_states after the start-up transient"
             + (f"; median of alternating runs ({each})" if each else ""))
@@ -163,12 +153,7 @@ def node_rows(quick: bool) -> list[dict]:
                     + "; with every sample answered 1 ms after it: "
                     + f"{pct(inprocess_rms('sine_1hz', mode, quick)):.3g} %")
           for mode in ("ours", "ilc")],
-        row("tracker_latency_p99_ms", float(np.percentile(latency, 99) * 1e3), "ms", "p50 ms",
-            float(np.percentile(latency, 50) * 1e3), target="<= 2",
-            notes="sample stamp to the setpoint's arrival at the recorder (one extra DDS hop beyond the sim), "
-                  "separate run recording the setpoints only (receive time stamped by the middleware on arrival); "
-                  + parts),
-    ]
+    ]   # tracker_latency_* rows: bench_trajectory (against a minimal relay, a trajectory running)
 
 
 def runs_text(rms_values, holds) -> str:

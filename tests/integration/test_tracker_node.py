@@ -10,11 +10,12 @@ pytestmark = pytest.mark.integration
 
 
 def subscribe(node, msg_type, topic, store, transform=lambda m: m):
-    node.create_subscription(msg_type, topic, lambda m: store.append((time.monotonic(), transform(m))), 50)
+    node.create_subscription(msg_type, topic,
+                             lambda m: store.append((time.monotonic(), transform(m))), 50)
 
 
 def on_grid(stamp_ns: int, epoch_ns: int, period_ns: int = 2_000_000) -> bool:
-    """True for a stamp of the sim's 500 Hz samples (one sample's + k * 2 ms, to within 1 us)."""
+    """Return True for a stamp of the sim's 500 Hz samples (one's + k * 2 ms, within 1 us)."""
     residue = (stamp_ns - epoch_ns) % period_ns
     return min(residue, period_ns - residue) < 1000
 
@@ -35,20 +36,24 @@ def test_tracks_the_sim_with_stamped_safe_setpoints(ros_process, rclpy_node):
     setpoints, samples, errors, diagnostics = [], [], [], []
     subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
               lambda m: (ns_from_stamp(m.header.stamp), m.fluid_pressure))
-    subscribe(rclpy_node, JointState, "/joint_states", samples, lambda m: ns_from_stamp(m.header.stamp))
+    subscribe(rclpy_node, JointState, "/joint_states", samples,
+              lambda m: ns_from_stamp(m.header.stamp))
     subscribe(rclpy_node, Float64, "/tracker/error", errors, lambda m: m.data)
     subscribe(rclpy_node, DiagnosticArray, "/diagnostics", diagnostics)
     assert tracker.wait_for_output("ready", timeout=30), tracker.output()
-    assert spin_until(rclpy_node, lambda: len(errors) > 500, timeout=30), (sim.output(), tracker.output())
+    assert spin_until(rclpy_node, lambda: len(errors) > 500, timeout=30), \
+        (sim.output(), tracker.output())
     first = time.monotonic()
-    spin_until(rclpy_node, lambda: time.monotonic() - first > 4.0 and tracker_status(diagnostics), timeout=15)
+    spin_until(rclpy_node, lambda: time.monotonic() - first > 4.0 and tracker_status(diagnostics),
+               timeout=15)
 
     values = [p for _, (_, p) in setpoints]
     assert all(math.isfinite(p) and 0.0 <= p <= 6.0e5 for p in values)
     # soft start: the reference is blended in from the arm at rest (without it the first
     # answers meet the sine 20 mm up and at full rate); median, as the host stalls at times
     start_up = sorted(abs(e) for _, e in errors[:100])
-    assert start_up[len(start_up) // 2] < 2e-3, f"start-up errors, mm: {[e * 1e3 for _, e in errors[:20]]}"
+    assert start_up[len(start_up) // 2] < 2e-3, \
+        f"start-up errors, mm: {[e * 1e3 for _, e in errors[:20]]}"
     # each answer carries the stamp of a sample the sim published: on the sim's 2 ms sample grid
     # (this process may miss samples on a loaded host, so the grid, not the set of samples it
     # received); a setpoint off the grid is the watchdog's safe 0 Pa
@@ -79,7 +84,8 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     from pam_ros import messages
 
     tracker = ros_process("pam_controller", "tracker", "--ros-args", "-p", "watchdog_timeout:=0.2",
-                          "-p", "reference:=sine", "-p", "feedforward:=none", "-p", "feedback:=pid")
+                          "-p", "reference:=sine", "-p", "feedforward:=none",
+                          "-p", "feedback:=pid")
     setpoints, diagnostics = [], []
     subscribe(rclpy_node, FluidPressure, "/muscle/pressure_setpoint", setpoints,
               lambda m: (messages.ns_from_stamp(m.header.stamp), m.fluid_pressure))
@@ -93,7 +99,8 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
         while time.monotonic() < end or not (until() or time.monotonic() > end + 20.0):
             ns = time.time_ns()
             sent.add(ns)
-            publisher.publish(messages.joint_state(messages.stamp_from_ns(ns), contraction, 0.0, 1.5, 0.0))
+            publisher.publish(messages.joint_state(messages.stamp_from_ns(ns), contraction, 0.0,
+                                                   1.5, 0.0))
             spin_until(rclpy_node, lambda: False, timeout=0.005)
 
     # wait for the tracker's subscription to match, then feed a contraction far below the reference

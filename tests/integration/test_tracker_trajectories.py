@@ -1,7 +1,9 @@
 """
-Trajectories against the sim, as real processes: `pam move`, the status sequence, each
-rejection (ABORTED with the reason, the arm left alone), replacement without a jump (the
-replaced one CANCELED), the elbow mapping, feasibility both ways.
+Trajectories against the sim, as real processes.
+
+`pam move`, the status sequence, each rejection (ABORTED with the reason, the arm left alone),
+replacement without a jump (the replaced one CANCELED), the elbow mapping, feasibility both
+ways.
 
 One sim + tracker pair serves the module (the tracker holds between the tests). Its watchdog
 timeout is 1 s: a sample gap of the loaded 2-core host that trips the 0.2 s default aborts the
@@ -29,7 +31,7 @@ ABORTED, SUCCEEDED, CANCELED = 6, 4, 5
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    """sim + tracker (reference hold), started once; stopped at the end of the module."""
+    """Start sim + tracker (reference hold) once; stop them at the end of the module."""
     logs = tmp_path_factory.mktemp("trajectories")
     sim = RosProcess([PAM, "run", "pam_sim", "sim", "--ros-args", "-p", "sensor_noise:=0.003"],
                      logs / "sim.log")
@@ -45,7 +47,7 @@ def rig(tmp_path_factory):
 
 @pytest.fixture
 def listener(rclpy_node):
-    """The test's subscriptions: statuses by stamp, references, diagnostics; a publisher."""
+    """Return the test's subscriptions (statuses, references, diagnostics) and a publisher."""
     from action_msgs.msg import GoalStatusArray
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy

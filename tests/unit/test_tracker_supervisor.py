@@ -16,6 +16,7 @@ from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.settings import SettingError, changed
 from tracker_rig import EPOCH, Rig, steps
 
+
 def sine(**values) -> TrackerSettings:
     return TrackerSettings(**{"reference": "sine", **values})
 

@@ -35,7 +35,7 @@ def request(*points, joint="muscle", stamp_ns=0, received_ns=EPOCH):
 
 
 def numeric(motion, t, dt=1e-4):
-    """Return numeric (xdot, xddot) of a tabulated motion at t."""
+    """Return the numeric rate and acceleration of a tabulated motion at t."""
     x = lambda s: np.asarray(motion.sample(np.asarray(s, float))[0])      # noqa: E731
     v = lambda s: np.asarray(motion.sample(np.asarray(s, float))[1])      # noqa: E731
     return (x(t + dt) - x(t - dt)) / (2 * dt), (v(t + dt) - v(t - dt)) / (2 * dt)

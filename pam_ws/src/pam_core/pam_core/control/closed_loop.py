@@ -1,4 +1,5 @@
-"""The tracker against the simulator's core in-process: faster than real time, no DDS.
+"""
+The tracker against the simulator's core in-process: faster than real time, no DDS.
 
 Runs the very objects the nodes run: ``pam_core.sim.sim_core.SimCore`` (pam_model's
 Plant behind the valve's tap quantisation and the Hall sensor's ADC and noise)
@@ -24,8 +25,12 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Stalls:
-    """Random pauses of the tracker: starts at ``rate`` per s (Poisson), exponential
-    durations of mean ``mean_duration`` s, at most ``max_duration`` s; seeded."""
+    """
+    Random pauses of the tracker, seeded.
+
+    Starts at ``rate`` per s (Poisson), exponential durations of mean
+    ``mean_duration`` s, at most ``max_duration`` s.
+    """
 
     rate: float = 4.0
     mean_duration: float = 0.03
@@ -35,23 +40,29 @@ class Stalls:
     def schedule(self, duration: float) -> np.ndarray:
         """(start, end) rows of the stalls in [0, duration) s."""
         rng = np.random.default_rng(self.seed)
-        starts = np.cumsum(rng.exponential(1.0 / self.rate, size=int(duration * self.rate * 2 + 10)))
+        count = int(duration * self.rate * 2 + 10)
+        starts = np.cumsum(rng.exponential(1.0 / self.rate, size=count))
         starts = starts[starts < duration]
-        lengths = np.minimum(rng.exponential(self.mean_duration, size=starts.size), self.max_duration)
+        lengths = np.minimum(rng.exponential(self.mean_duration, size=starts.size),
+                             self.max_duration)
         return np.column_stack([starts, starts + lengths])
 
 
 @dataclass(frozen=True)
 class AnswerTimes:
-    """The answer timing of a recorded run: the tracker answered the samples taken at
-    ``stamps`` (s from the reference start, ascending) and each setpoint arrived
-    ``delays`` s after its sample's stamp; every other sample went unanswered."""
+    """
+    The answer timing of a recorded run.
+
+    The tracker answered the samples taken at ``stamps`` (s from the reference start,
+    ascending) and each setpoint arrived ``delays`` s after its sample's stamp; every
+    other sample went unanswered.
+    """
 
     stamps: np.ndarray
     delays: np.ndarray
 
     def delay(self, t: float, sample_period: float) -> float | None:
-        """Arrival delay of the answer to the sample taken at t (s), or None if it went unanswered."""
+        """Return the answer's delay to the sample taken at t (s), None if it went unanswered."""
         i = int(np.searchsorted(self.stamps, t - 0.5 * sample_period))
         if i < len(self.stamps) and abs(self.stamps[i] - t) < 0.5 * sample_period:
             return float(self.delays[i])
@@ -87,18 +98,29 @@ class ClosedLoopRun:
 def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float = 500.0,
                     physics_rate: float = 1000.0, sensor_noise: float = 0.0, seed: int = 1,
                     payload: float = 0.0, initial_pressure: float = 0.0, delay_steps: int = 1,
-                    stalls: Stalls | None = None, answers: AnswerTimes | None = None) -> ClosedLoopRun:
-    """Run ``tracker`` on the simulated rig for ``duration`` s (see the module docstring).
+                    stalls: Stalls | None = None,
+                    answers: AnswerTimes | None = None) -> ClosedLoopRun:
+    """
+    Run ``tracker`` on the simulated rig for ``duration`` s (see the module docstring).
 
     Parameters
     ----------
     plant_params : RigParams
         The plant's parameters (may differ from the tracker's model).
     tracker : Tracker
+        What answers the samples.
+    duration : float
+        Simulated time, s.
     sensor_rate, physics_rate : float
         Hz; physics_rate must be a multiple of sensor_rate.
     sensor_noise : float
         Hall voltage noise std, V (the sim's ``sensor_noise``).
+    seed : int
+        Of the sensor noise.
+    payload : float
+        In the hand, kg.
+    initial_pressure : float
+        The plant's pressure at rest at the start, Pa.
     delay_steps : int
         Physics steps between a sample and its setpoint taking effect.
     stalls : Stalls, optional
@@ -107,6 +129,7 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
         A recorded run's timing (instead of ``delay_steps`` and ``stalls``): each answered
         sample's setpoint takes effect at the first physics step at or after its arrival
         (at least one step after the sample), in arrival order.
+
     """
     from collections import deque
 
@@ -116,12 +139,15 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
 
     ratio = int(round(physics_rate / sensor_rate))
     if ratio < 1 or abs(ratio * sensor_rate - physics_rate) > 1e-6 * physics_rate:
-        raise ValueError(f"physics_rate {physics_rate} Hz must be a multiple of sensor_rate {sensor_rate} Hz")
+        raise ValueError(f"physics_rate {physics_rate} Hz must be a multiple of sensor_rate "
+                         f"{sensor_rate} Hz")
     if not 0 <= delay_steps <= ratio - 1:
-        raise ValueError(f"delay_steps must be in 0..{ratio - 1} at these rates, got {delay_steps}")
+        raise ValueError(f"delay_steps must be in 0..{ratio - 1} at these rates, "
+                         f"got {delay_steps}")
     valve = valve_with_limit(plant_params.valve, tracker.max_pressure)
     core = SimCore(Plant(plant_params, initial_pressure=initial_pressure, payload=payload), valve,
-                   HallSensor(plant_params.hall, noise_std=sensor_noise, seed=seed), plant_params.geometry,
+                   HallSensor(plant_params.hall, noise_std=sensor_noise, seed=seed),
+                   plant_params.geometry,
                    1.0 / physics_rate, initial_pressure)
     samples = int(round(duration * sensor_rate))
     rows = np.empty((samples, 10))

@@ -28,6 +28,10 @@ from .pid import Pid, PidGains
 from .references import Hold, Reference, ReferenceError, make_reference
 
 BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisation point
+# Near the bottom of the stroke the muscle needs several times more pressure per mm: a
+# feedback designed there is unstable higher up, one designed higher up limit-cycles there.
+# Holds are designed where they hold; moves no lower than this, then the hold at their end.
+MOVE_DESIGN_FLOOR = 8e-3   # m
 MIN_SAMPLE_RATE = 20.0     # Hz: below it the default poles (|p| ~ 50 rad/s) are not discrete-safe
 
 
@@ -177,13 +181,29 @@ class Designer:
             raise SettingError("feedforward 'thesis' inverts harmonics: it needs a periodic "
                                "reference (hold and trajectories are not)")
 
-    def design_point(self, settings, reference: Reference | None) -> float:
-        """Return the contraction the feedback is linearised at for ``reference``, m."""
-        if reference is None:
+    def design_point(self, settings, reference: Reference | None,
+                     hold_at: float | None = None) -> float:
+        """
+        Return the contraction the feedback is linearised at, m.
+
+        A periodic reference: its mid contraction; a hold: where it holds (``hold_at``), or
+        ``offset`` before it is known.
+        """
+        if hold_at is not None:
+            point = hold_at
+        elif reference is None:
             point = settings.offset
         else:
             low, high = reference.extent()
             point = 0.5 * (low + high)
+        return self.clamped(point)
+
+    def move_point(self, low: float) -> float:
+        """Return where the feedback of a move whose lowest contraction is ``low`` is designed."""
+        return self.clamped(max(low, MOVE_DESIGN_FLOOR))
+
+    def clamped(self, point: float) -> float:
+        """Return ``point`` (m) clamped into the reachable stroke."""
         reach = self.reach
         return min(max(point, reach.contraction_min), reach.contraction_max)
 

@@ -1,4 +1,5 @@
-"""Can the rig follow a reference? Stroke, valve range, regulator slew and bandwidth.
+"""
+Can the rig follow a reference? Stroke, valve range, regulator slew and bandwidth.
 
 ``check_feasibility`` lists every problem it finds:
 
@@ -60,7 +61,8 @@ class ClippedReference(Reference):
     def sample(self, t):
         x, xdot, xddot = self.inner.sample(t)
         inside = (x >= self.low) & (x <= self.high)
-        return np.clip(x, self.low, self.high), np.where(inside, xdot, 0.0), np.where(inside, xddot, 0.0)
+        return (np.clip(x, self.low, self.high), np.where(inside, xdot, 0.0),
+                np.where(inside, xddot, 0.0))
 
     def duration(self) -> float:
         return self.inner.duration()
@@ -78,7 +80,8 @@ def check_feasibility(params, reference: Reference, max_pressure: float) -> Feas
     low, high = reference.extent()
     tau = float(params.regulator.time_constant)
     bandwidth = 1.0 / (2.0 * math.pi * tau) if tau > 0.0 else math.inf
-    report = FeasibilityReport((reach.contraction_min, reach.contraction_max), (low, high), bandwidth)
+    report = FeasibilityReport((reach.contraction_min, reach.contraction_max), (low, high),
+                               bandwidth)
     if low < reach.contraction_min - 1e-9 or high > reach.contraction_max + 1e-9:
         report.stroke_violation = True
         report.problems.append(
@@ -96,7 +99,8 @@ def check_feasibility(params, reference: Reference, max_pressure: float) -> Feas
                     f"reference has a significant harmonic at {top:.2f} Hz, above the regulator's "
                     f"bandwidth {bandwidth:.2f} Hz (time constant {tau * 1e3:.0f} ms)")
     if isinstance(reference, Steps) and reference.transition == 0.0:
-        report.problems.append("ideal steps: no valve or muscle follows the edges (use smooth_steps)")
+        report.problems.append("ideal steps: no valve or muscle follows the edges "
+                               "(use smooth_steps)")
         return report
     if not report.stroke_violation:
         from .feedforward import nonlinear_feedforward
@@ -112,12 +116,14 @@ def check_feasibility(params, reference: Reference, max_pressure: float) -> Feas
         report.peak_pressure_rate = float(rate.max()) if rate.size else 0.0
         if raw.min() < 0.0 or raw.max() > max_pressure:
             report.problems.append(
-                f"the feedforward needs {raw.min() / 1e5:.2f}..{raw.max() / 1e5:.2f} bar, outside the valve's "
+                f"the feedforward needs {raw.min() / 1e5:.2f}..{raw.max() / 1e5:.2f} bar, "
+                f"outside the valve's "
                 f"0..{max_pressure / 1e5:.2f} bar: it will saturate")
         slew = float(params.regulator.slew_rate)
         if report.peak_pressure_rate > slew:
             report.problems.append(
-                f"the reference needs the muscle pressure to change at {report.peak_pressure_rate / 1e5:.1f} bar/s, "
+                f"the reference needs the muscle pressure to change at "
+                f"{report.peak_pressure_rate / 1e5:.1f} bar/s, "
                 f"above the regulator's "
                 f"slew rate {slew / 1e5:.1f} bar/s")
     return report

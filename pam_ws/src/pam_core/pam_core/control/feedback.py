@@ -1,4 +1,5 @@
-"""State feedback around the reference trajectory, with a disturbance observer for integral action.
+"""
+State feedback around the reference trajectory, with a disturbance observer for integral action.
 
 The feedforward drives the plant along the reference; what remains is a small
 deviation ``d = state - nominal state``, governed near the operating point by
@@ -33,7 +34,8 @@ from .tracker_settings import default_of, parse_poles
 
 @dataclass(frozen=True)
 class StateFeedbackDesign:
-    """Tuning of the state feedback and its observer.
+    """
+    Tuning of the state feedback and its observer.
 
     The parameters of the tracker (method, poles, measurement_std,
     disturbance_rate) take their defaults from ``TrackerSettings``.
@@ -90,7 +92,8 @@ class StateFeedbackDesign:
         if self.method not in ("lqr", "place"):
             raise ValueError(f"feedback method must be 'lqr' or 'place', got {self.method!r}")
         if not self.innovation_gate > 0.0:
-            raise ValueError(f"feedback innovation_gate must be > 0 m, got {self.innovation_gate!r}")
+            raise ValueError("feedback innovation_gate must be > 0 m, "
+                             f"got {self.innovation_gate!r}")
         for name in ("position_weight", "rate_weight", "pressure_weight", "measurement_std",
                      "disturbance_rate", "process_std"):
             value = getattr(self, name)
@@ -100,16 +103,23 @@ class StateFeedbackDesign:
             raise ValueError("feedback pressure_weight and measurement_std must be > 0")
 
 
+def _matrices(a, b, c):
+    """Return (A, B, C) as float arrays of shapes (n, n), (n, 1), (1, n)."""
+    return (np.asarray(a, float), np.asarray(b, float).reshape(-1, 1),
+            np.asarray(c, float).reshape(1, -1))
+
+
 def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
     """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
     import control
 
-    a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+    a, b, c = _matrices(a, b, c)
     ad, bd = discretise(a, b, dt)
     if design.method == "place":
         poles = np.asarray(design.poles, dtype=complex)
         if poles.size != a.shape[0]:
-            raise ValueError(f"pole placement needs {a.shape[0]} poles for this model, got {poles.size}")
+            raise ValueError(f"pole placement needs {a.shape[0]} poles for this model, "
+                             f"got {poles.size}")
         if np.any(poles.real >= 0.0):
             raise ValueError(f"poles must be in the left half plane, got {design.poles}")
         return np.asarray(control.place(ad, bd, np.exp(poles * dt)), float).reshape(1, -1)
@@ -121,7 +131,8 @@ def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
 
 
 class StateFeedback:
-    """Observer-based state feedback with disturbance cancellation (integral action).
+    """
+    Observer-based state feedback with disturbance cancellation (integral action).
 
     Parameters
     ----------
@@ -131,10 +142,12 @@ class StateFeedback:
     nominal_dt : float
         Sample period the design assumes, s.
     design : StateFeedbackDesign
+
     """
 
-    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign = StateFeedbackDesign()):
-        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign | None = None):
+        design = design if design is not None else StateFeedbackDesign()
+        a, b, c = _matrices(a, b, c)
         n = a.shape[0]
         self.design = design
         self.gain = state_gain(a, b, c, nominal_dt, design)
@@ -149,7 +162,8 @@ class StateFeedback:
         # (pam_model.linearise: [theta, omega, pressure])
         process[1, 1] = design.process_std ** 2
         process[n, n] = design.disturbance_rate ** 2
-        self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process, design.measurement_std ** 2)
+        self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process,
+                                       design.measurement_std ** 2)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
         self._applied = 0.0
 
@@ -163,7 +177,8 @@ class StateFeedback:
         return float(self.observer.state[-1])
 
     def update(self, error: float, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
-        """One sample: returns (feedback command Pa, saturated).
+        """
+        One sample: returns (feedback command Pa, saturated).
 
         Parameters
         ----------
@@ -173,11 +188,13 @@ class StateFeedback:
             Time since the previous sample, s.
         limits : Limits, optional
             Range this command may take (the valve range minus feedforward and ILC).
+
         """
         if dt > 0.0:
             self.observer.predict(self._applied, dt)
         # the model's output is measured - reference
-        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0), self.design.innovation_gate)
+        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
+                                         self.design.innovation_gate)
         command = -float(self._full_gain @ estimate)
         saturated = False
         if limits is not None:
@@ -188,18 +205,19 @@ class StateFeedback:
         return command, saturated
 
     def applied(self, command: float) -> None:
-        """Tell the observer what was really applied (after the final clamp and tap quantisation)."""
+        """Tell the observer the command really applied, after the final clamp and the taps."""
         self._applied = command
 
     def closed_loop_response(self, a, b, c, omega: float, dt: float) -> complex:
-        """Contraction per added pressure at omega (rad/s) with this loop closed (sampled model).
+        """
+        Contraction per added pressure at omega (rad/s) with this loop closed (sampled model).
 
         With an observer fed the applied input, an input added to the command
         sees ``C (zI - Ad + Bd K)^-1 Bd`` (the estimation error is not excited
         by it) with the disturbance estimate, which only rejects slow inputs,
         neglected above its bandwidth.
         """
-        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+        a, b, c = _matrices(a, b, c)
         ad, bd = discretise(a, b, dt)
         z = np.exp(1j * omega * dt)
         closed = ad - bd @ self.gain

@@ -1,4 +1,5 @@
-"""Feedforward pressure commands along a reference: ``nonlinear`` (default), ``thesis``, ``none``.
+"""
+Feedforward pressure commands along a reference: ``nonlinear`` (default), ``thesis``, ``none``.
 
 Each mode is computed once, on a 1 ms grid over one period of the reference
 (or the profile's duration), clipped to the valve's range, and looked up by
@@ -33,7 +34,8 @@ GRID_STEP = 1e-3   # s
 
 
 class FeedforwardTable:
-    """A precomputed command, periodic or held after its end.
+    """
+    A precomputed command, periodic or held after its end.
 
     Parameters
     ----------
@@ -45,6 +47,7 @@ class FeedforwardTable:
         If set, ``times`` covers exactly one period and the table repeats.
     saturated : array of bool, optional
         Where the unclipped command left the valve's range.
+
     """
 
     def __init__(self, times, command, period: float | None, saturated=None, muscle_pressure=None):
@@ -56,7 +59,8 @@ class FeedforwardTable:
             raise ValueError("feedforward command is not finite everywhere")
         self.period = period
         self.step = float(self.times[1] - self.times[0])
-        self.saturated = np.zeros(self.times.shape, bool) if saturated is None else np.asarray(saturated, bool)
+        self.saturated = (np.zeros(self.times.shape, bool) if saturated is None
+                          else np.asarray(saturated, bool))
         self.muscle_pressure = muscle_pressure
         self._values = self.command.tolist()     # plain floats: faster per-sample lookup
 
@@ -136,7 +140,7 @@ def hold_feedforward(params, position: float, max_pressure: float) -> Feedforwar
 
 
 def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> FeedforwardTable:
-    """The thesis's IBC input along ``reference``, bar -> Pa, saturated to [0, max_pressure]."""
+    """Return the thesis's IBC input along ``reference``, bar -> Pa, clipped to the valve."""
     from pam_model.thesis.ibc import harmonic_inverse, thesis_closed_loop
 
     if reference.period is None:
@@ -145,11 +149,13 @@ def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> Feedfo
     amplitudes, frequencies, phases = reference.harmonics(terms)
     raw = harmonic_inverse(thesis_closed_loop(), amplitudes, frequencies, t, phases) * BAR
     clipped = np.clip(raw, 0.0, max_pressure)
-    return FeedforwardTable(t, clipped, reference.period, saturated=(raw < 0.0) | (raw > max_pressure))
+    return FeedforwardTable(t, clipped, reference.period,
+                            saturated=(raw < 0.0) | (raw > max_pressure))
 
 
 def muscle_pressure_along(params, t, x, xdot, xddot, iterations: int = 2):
-    """Muscle pressure (Pa) that makes the model follow (x, xdot, xddot) sampled at t.
+    """
+    Muscle pressure (Pa) that makes the model follow (x, xdot, xddot) sampled at t.
 
     The plant's hysteresis branch (Lilly's inflation or deflation terms) follows
     the sign of dP/dt (``pam_model.muscle.inflation_weight``), which depends on the
@@ -167,7 +173,8 @@ def muscle_pressure_along(params, t, x, xdot, xddot, iterations: int = 2):
 
 
 def nonlinear_feedforward(params, reference, max_pressure: float) -> FeedforwardTable:
-    """Model inversion along ``reference`` (see the module docstring), clipped to [0, max_pressure].
+    """
+    Model inversion along ``reference`` (see the module docstring), clipped to [0, max_pressure].
 
     A periodic reference is inverted over three periods and the middle one
     kept, so the lag compensation sees the wrap-around; a one-shot profile is
@@ -191,7 +198,8 @@ def nonlinear_feedforward(params, reference, max_pressure: float) -> Feedforward
     command, pressure = command[keep], pressure[keep]
     clipped = np.clip(command, 0.0, max_pressure)
     return FeedforwardTable(base, clipped, reference.period,
-                            saturated=(command < 0.0) | (command > max_pressure), muscle_pressure=pressure)
+                            saturated=(command < 0.0) | (command > max_pressure),
+                            muscle_pressure=pressure)
 
 
 def make_feedforward(mode: str, params, reference, max_pressure: float) -> FeedforwardTable:

@@ -1,4 +1,5 @@
-"""Iterative learning control: learn the periodic residual from period to period.
+"""
+Iterative learning control: learn the periodic residual from period to period.
 
 Harmonic (frequency-domain) ILC. During each period the measured tracking error
 is averaged into ``bins`` phase bins. At the end of the period its Fourier
@@ -55,10 +56,10 @@ class IlcConfig:
     harmonics: int = default_of("ilc_harmonics")
     gain: float = default_of("ilc_gain")
     guard_periods: int = 3
-    divergence_factor: float = 1.5  # periods this many times the floor, guard_periods in a row: diverging
+    divergence_factor: float = 1.5  # guard_periods in a row this many times the floor: diverging
     on_divergence: str = "freeze"
     max_correction: float = 2.0e5   # Pa, bound on the learned input's amplitude
-    warmup_periods: int = 2         # periods after a (re)start that are watched but not learned from
+    warmup_periods: int = 2         # periods after a (re)start watched but not learned from
     outlier_factor: float = 3.0     # a period this many times the floor is not learned from
     max_resumes: int = 3            # times learning resumes (at half the gain each) after a stop
 
@@ -66,7 +67,8 @@ class IlcConfig:
         if self.bins < 8:
             raise ValueError(f"ILC bins must be >= 8, got {self.bins}")
         if not 1 <= self.harmonics < self.bins // 2:
-            raise ValueError(f"ILC harmonics must be in 1..{self.bins // 2 - 1}, got {self.harmonics}")
+            raise ValueError(f"ILC harmonics must be in 1..{self.bins // 2 - 1}, "
+                             f"got {self.harmonics}")
         if not 0.0 < self.gain < 1.0:
             raise ValueError(f"ILC gain must be in (0, 1) for a monotonic update, got {self.gain}")
         if not self.outlier_factor > 1.0:
@@ -80,11 +82,13 @@ class IlcConfig:
         if self.guard_periods < 1:
             raise ValueError(f"ILC guard_periods must be >= 1, got {self.guard_periods}")
         if self.on_divergence not in ("freeze", "reset"):
-            raise ValueError(f"ILC on_divergence must be 'freeze' or 'reset', got {self.on_divergence!r}")
+            raise ValueError("ILC on_divergence must be 'freeze' or 'reset', "
+                             f"got {self.on_divergence!r}")
 
 
 class HarmonicIlc:
-    """Periodic learned feedforward, updated once per period.
+    """
+    Periodic learned feedforward, updated once per period.
 
     Parameters
     ----------
@@ -94,17 +98,22 @@ class HarmonicIlc:
         ``omega (rad/s) -> complex``: contraction (m) per added pressure (Pa)
         at that angular frequency, with the feedback loop closed.
     config : IlcConfig
+
     """
 
-    def __init__(self, period: float, plant_response: Callable[[float], complex], config: IlcConfig = IlcConfig()):
+    def __init__(self, period: float, plant_response: Callable[[float], complex],
+                 config: IlcConfig | None = None):
+        config = config if config is not None else IlcConfig()
         if not (math.isfinite(period) and period > 0.0):
             raise ValueError(f"ILC needs a periodic reference, got period {period!r}")
         self.period = period
         self.config = config
         w0 = 2.0 * math.pi / period
-        response = np.array([complex(plant_response(k * w0)) for k in range(1, config.harmonics + 1)])
+        response = np.array([complex(plant_response(k * w0))
+                             for k in range(1, config.harmonics + 1)])
         if not np.all(np.isfinite(response)) or np.any(np.abs(response) == 0.0):
-            raise ValueError("ILC plant_response must be finite and non-zero at every learned harmonic")
+            raise ValueError("ILC plant_response must be finite and non-zero at every learned "
+                             "harmonic")
         self._full_learning = config.gain / response     # Pa per m, per harmonic
         self._learning = self._full_learning
         self.coefficients = np.zeros(config.harmonics, dtype=complex)   # U_k, Pa
@@ -127,7 +136,8 @@ class HarmonicIlc:
         position = (t % self.period) / self.period * self.config.bins
         i = int(position) % self.config.bins
         frac = position - int(position)
-        return float(self._table[i] * (1.0 - frac) + self._table[(i + 1) % self.config.bins] * frac)
+        table = self._table
+        return float(table[i] * (1.0 - frac) + table[(i + 1) % self.config.bins] * frac)
 
     # --- learning ------------------------------------------------------
     def record(self, t: float, error: float) -> None:
@@ -148,8 +158,11 @@ class HarmonicIlc:
 
     @property
     def floor(self) -> float:
-        """Lowest median of three consecutive period RMS errors (the lowest single one
-        before there are three), m; inf before the first period."""
+        """
+        Return the lowest median of three consecutive period RMS errors, m.
+
+        The lowest single one before there are three; inf before the first period.
+        """
         return self._floor
 
     def _add_period_rms(self, rms: float) -> None:
@@ -162,8 +175,11 @@ class HarmonicIlc:
             self._floor = min(recent, float(np.median(history[-3:])))
 
     def interrupt(self) -> None:
-        """Discard the current period's samples (e.g. a sensor gap), keep what was learned;
-        the next ``warmup_periods`` (the loop's restart transient) are not learned from."""
+        """
+        Discard the current period's samples (e.g. a sensor gap), keep what was learned.
+
+        The next ``warmup_periods`` (the loop's restart transient) are not learned from.
+        """
         self._start_period()
         self._period_index = None
         self._warmup_left = self.config.warmup_periods
@@ -233,7 +249,8 @@ class HarmonicIlc:
         spectrum = np.fft.rfft(errors) / self.config.bins * 2.0
         # the bins sample the error at their centres: undo the half-bin delay
         k = np.arange(1, self.config.harmonics + 1)
-        error_k = spectrum[1:self.config.harmonics + 1] * np.exp(-1j * np.pi * k / self.config.bins)
+        error_k = (spectrum[1:self.config.harmonics + 1]
+                   * np.exp(-1j * np.pi * k / self.config.bins))
         self.coefficients += self._learning * error_k
         peak = np.sum(np.abs(self.coefficients))
         if peak > self.config.max_correction:
@@ -259,7 +276,8 @@ class HarmonicIlc:
             self.frozen = False
             self._outliers = 0
             self._good_since_stop = 0
-            self.status = f"learning (resumed {self.resumes}x, gain {self.config.gain * 0.5 ** self.resumes:g})"
+            gain = self.config.gain * 0.5 ** self.resumes
+            self.status = f"learning (resumed {self.resumes}x, gain {gain:g})"
 
     def _stop_learning(self) -> None:
         if self.config.on_divergence == "freeze":
@@ -268,7 +286,8 @@ class HarmonicIlc:
                            f"kept the best period's input ({self._best[0] * 1e3:.3f} mm)")
         else:
             self.coefficients[:] = 0.0
-            self.status = f"reset: error grew to {self.period_rms[-1] * 1e3:.3f} mm RMS; learned input cleared"
+            self.status = (f"reset: error grew to {self.period_rms[-1] * 1e3:.3f} mm RMS; "
+                           "learned input cleared")
         if self.resumes < self.config.max_resumes:
             self.status += "; resumes after good periods"
         else:

@@ -1,4 +1,5 @@
-"""State estimation from the contraction alone: a steady-state discrete Kalman filter.
+"""
+State estimation from the contraction alone: a steady-state discrete Kalman filter.
 
 The rig measures only the contraction (10-bit ADC, ~0.12 mm steps, noisy). The
 tracker needs the contraction rate, the muscle pressure and an input
@@ -30,7 +31,8 @@ def discretise(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.
 
 
 class Discretiser:
-    """ZOH (Ad, Bd) of one continuous model for any step, cheap per call.
+    """
+    ZOH (Ad, Bd) of one continuous model for any step, cheap per call.
 
     Uses the eigendecomposition ``A = V diag(l) V^-1``: ``Ad = V diag(e^(l dt)) V^-1``,
     ``Bd = V diag((e^(l dt) - 1) / l) V^-1 B`` (dt where l = 0). scipy's expm on
@@ -60,8 +62,10 @@ class Discretiser:
         return ad.real, bd.real
 
 
-def kalman_gain(ad: np.ndarray, cd: np.ndarray, process_cov: np.ndarray, measurement_var: float) -> np.ndarray:
-    """Steady-state (current-estimator) Kalman gain M for x+ = x- + M (y - C x-).
+def kalman_gain(ad: np.ndarray, cd: np.ndarray, process_cov: np.ndarray,
+                measurement_var: float) -> np.ndarray:
+    """
+    Steady-state (current-estimator) Kalman gain M for x+ = x- + M (y - C x-).
 
     Parameters
     ----------
@@ -73,6 +77,7 @@ def kalman_gain(ad: np.ndarray, cd: np.ndarray, process_cov: np.ndarray, measure
         Process noise covariance per step.
     measurement_var : float
         Measurement noise variance (m^2).
+
     """
     p = scipy.linalg.solve_discrete_are(ad.T, cd.T, process_cov, np.array([[measurement_var]]))
     s = cd @ p @ cd.T + measurement_var
@@ -80,7 +85,8 @@ def kalman_gain(ad: np.ndarray, cd: np.ndarray, process_cov: np.ndarray, measure
 
 
 class KalmanObserver:
-    """Predict/correct estimator on ``x' = A x + B u``, ``y = C x``.
+    """
+    Predict/correct estimator on ``x' = A x + B u``, ``y = C x``.
 
     Parameters
     ----------
@@ -92,6 +98,7 @@ class KalmanObserver:
         Continuous-time process noise intensity; scaled by dt for the design.
     measurement_var : float
         m^2.
+
     """
 
     def __init__(self, a, b, c, nominal_dt: float, process_cov, measurement_var: float):
@@ -101,13 +108,15 @@ class KalmanObserver:
             raise ValueError(f"nominal_dt must be > 0 s, got {nominal_dt!r}")
         self.nominal_dt = nominal_dt
         ad, _ = discretise(self.a, self.b, nominal_dt)
-        self.gain = kalman_gain(ad, self.c, np.asarray(process_cov, float) * nominal_dt, measurement_var)
+        self.gain = kalman_gain(ad, self.c, np.asarray(process_cov, float) * nominal_dt,
+                                measurement_var)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._discretiser = Discretiser(self.a, self.b)
         self.state = np.zeros(self.a.shape[0])
 
     def reset(self, state=None) -> None:
-        self.state = np.zeros(self.a.shape[0]) if state is None else np.asarray(state, float).copy()
+        n = self.a.shape[0]
+        self.state = np.zeros(n) if state is None else np.asarray(state, float).copy()
 
     def _matrices(self, dt: float):
         key = max(1, int(round(dt * 1e4)))      # 0.1 ms grid
@@ -126,7 +135,8 @@ class KalmanObserver:
         return self.state
 
     def correct(self, y: float, deadband: float = 0.0, gate: float = math.inf) -> np.ndarray:
-        """Fuse one measurement of the output.
+        """
+        Fuse one measurement of the output.
 
         ``deadband`` (output units): a quantised measurement only says the output
         lies within half a step of the reading, so only the part of the innovation

@@ -1,4 +1,5 @@
-"""PID on the contraction error: the baseline the state-feedback tracker is measured against.
+"""
+PID on the contraction error: the baseline the state-feedback tracker is measured against.
 
 ``u = kp e + ki int(e) + kd de/dt`` in Pa, with e = reference - measured
 contraction (m). The derivative uses the reference's analytic rate minus a
@@ -25,7 +26,8 @@ from .tracker_settings import default_of
 
 @dataclass(frozen=True)
 class PidGains:
-    """PID gains on contraction error.
+    """
+    PID gains on contraction error.
 
     Attributes
     ----------
@@ -37,6 +39,7 @@ class PidGains:
         Pa s/m.
     rate_filter : float
         Time constant of the measured-rate filter, s.
+
     """
 
     kp: float = default_of("pid_kp")
@@ -65,7 +68,8 @@ class Pid:
 
     def update(self, error: float, reference_rate: float, measured: float, dt: float,
                limits: Limits | None = None, integrate: bool = True) -> tuple[float, bool]:
-        """One step; returns (output Pa, saturated).
+        """
+        One step; returns (output Pa, saturated).
 
         Parameters
         ----------
@@ -82,6 +86,7 @@ class Pid:
             the integral is not grown in the saturated direction.
         integrate : bool
             False freezes the integral (e.g. while the watchdog holds the safe state).
+
         """
         g = self.gains
         if self._last_measured is not None and dt > 0.0:

@@ -1,4 +1,5 @@
-"""Noise-shaped quantisation of the pressure command to the valve's digipot taps.
+"""
+Noise-shaped quantisation of the pressure command to the valve's digipot taps.
 
 The driver and the sim both send the *nearest* tap (256 taps over 0..7 bar,
 ~2.7 kPa a tap, ~0.2 mm of contraction at mid-stroke). A setpoint held between
@@ -18,7 +19,8 @@ from pam_model.valve import ValveChain
 
 
 class TapSigmaDelta:
-    """First-order sigma-delta from a continuous pressure command to tap pressures.
+    """
+    First-order sigma-delta from a continuous pressure command to tap pressures.
 
     Parameters
     ----------
@@ -27,11 +29,13 @@ class TapSigmaDelta:
     max_carry : float
         Bound on the carried quantisation error, Pa (a tap by default), so a
         command pinned at a limit does not build up a debt.
+
     """
 
     def __init__(self, valve: ValveChain, max_carry: float | None = None):
         self.valve = valve
-        self.max_carry = max_carry if max_carry is not None else valve.pressure_for_tap(1) - valve.pressure_for_tap(0)
+        tap_step = valve.pressure_for_tap(1) - valve.pressure_for_tap(0)
+        self.max_carry = max_carry if max_carry is not None else tap_step
         self.carry = 0.0
 
     def reset(self) -> None:

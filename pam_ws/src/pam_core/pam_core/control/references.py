@@ -1,4 +1,5 @@
-"""Contraction references for the tracker: sine, triangle, steps, smoothed steps, CSV.
+"""
+Contraction references for the tracker: sine, triangle, steps, smoothed steps, CSV.
 
 Every reference gives the desired contraction ``x`` (m), its rate ``xdot`` (m/s)
 and acceleration ``xddot`` (m/s^2) analytically, for scalar or array time, so the
@@ -32,12 +33,14 @@ class ReferenceError(ValueError):
 
 @dataclass(frozen=True)
 class Reference:
-    """Base class: a desired contraction trajectory.
+    """
+    Base class: a desired contraction trajectory.
 
     Attributes
     ----------
     period : float or None
         Repetition period in s, None for a profile that does not repeat.
+
     """
 
     period: float | None
@@ -59,7 +62,8 @@ class Reference:
         return float(self.period)
 
     def harmonics(self, count: int, samples: int = 4096):
-        """Fourier series of one period: ``x(t) = sum_k a_k cos(w_k t + phi_k)``.
+        """
+        Fourier series of one period: ``x(t) = sum_k a_k cos(w_k t + phi_k)``.
 
         Returns (amplitudes m, angular frequencies rad/s, phases rad) for
         k = 0..count-1 (k = 0 is the mean, phase 0). Computed from the
@@ -112,12 +116,14 @@ class Sine(Reference):
     def sample(self, t):
         w = 2.0 * np.pi / self.period
         s, c = np.sin(w * np.asarray(t, dtype=float)), np.cos(w * np.asarray(t, dtype=float))
-        return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
+        a = self.amplitude
+        return self.offset + a * s, a * w * c, -a * w * w * s
 
 
 @dataclass(frozen=True)
 class Triangle(Reference):
-    """A triangle wave with half-cosine velocity blends of ``corner`` s at each corner.
+    """
+    A triangle wave with half-cosine velocity blends of ``corner`` s at each corner.
 
     Starts at the offset, rising, like ``Sine``. The straight segments run at
     ``v = 2A / (T/2 - corner + 2 corner / pi)`` so the peaks stay at offset +- A.
@@ -130,7 +136,8 @@ class Triangle(Reference):
     def __post_init__(self):
         _check_shape(self.period, self.amplitude, self.offset)
         if not 0.0 < self.corner_fraction <= 0.5:
-            raise ReferenceError(f"corner_fraction must be in (0, 0.5], got {self.corner_fraction}")
+            raise ReferenceError("corner_fraction must be in (0, 0.5], "
+                                 f"got {self.corner_fraction}")
 
     def sample(self, t):
         period, amp = self.period, self.amplitude
@@ -149,7 +156,8 @@ class Triangle(Reference):
         x = np.where(in_first, x_min + rise * (1.0 - np.cos(k * s)),
                      np.where(in_last, x_min + 2.0 * amp - rise * (1.0 - np.cos(k * (half - s))),
                               x_min + rise + v * (s - b)))
-        xdot = np.where(in_first, v * np.sin(k * s), np.where(in_last, v * np.sin(k * (half - s)), v))
+        xdot = np.where(in_first, v * np.sin(k * s),
+                        np.where(in_last, v * np.sin(k * (half - s)), v))
         xddot = np.where(in_first, v * k * np.cos(k * s),
                          np.where(in_last, -v * k * np.cos(k * (half - s)), 0.0))
         xdot = np.where(descending, -xdot, xdot)
@@ -158,7 +166,8 @@ class Triangle(Reference):
 
 @dataclass(frozen=True)
 class Steps(Reference):
-    """Square wave between offset - A and offset + A, high for the first half period.
+    """
+    Square wave between offset - A and offset + A, high for the first half period.
 
     With ``transition`` > 0 (s) each edge is a minimum-jerk blend
     ``10 s^3 - 15 s^4 + 6 s^5`` centred on the edge, so x, xdot and xddot are
@@ -198,7 +207,8 @@ class Steps(Reference):
 
 @dataclass(frozen=True)
 class CsvProfile(Reference):
-    """A contraction profile from a CSV file of (time s, contraction m) rows.
+    """
+    A contraction profile from a CSV file of (time s, contraction m) rows.
 
     Interpolated by a cubic spline, so xdot and xddot are the spline's
     derivatives. If the last contraction equals the first (within 1 um) the
@@ -261,13 +271,15 @@ def crossfade(source, target, ramp: float):
 
     def at_tau(tau):
         b, db, ddb = minimum_jerk(np.asarray(tau, dtype=float) / ramp, ramp)
-        return xs + b * gap, vs + db * gap + b * dgap, as_ + ddb * gap + 2.0 * db * dgap + b * ddgap
+        return (xs + b * gap, vs + db * gap + b * dgap,
+                as_ + ddb * gap + 2.0 * db * dgap + b * ddgap)
     return at_tau
 
 
 @dataclass(frozen=True)
 class LeadIn(Reference):
-    """A reference blended in from where the muscle is, for a soft (re)start.
+    """
+    A reference blended in from where the muscle is, for a soft (re)start.
 
     On its own time axis (``tau = 0`` at the restart, which is time ``start``
     of ``base``): ``x = x0 + b(tau) (r(start + tau) - x0)`` with the
@@ -324,7 +336,8 @@ class Hold(Reference):
 
 @dataclass(frozen=True, eq=False)
 class Tabulated(Reference):
-    """A motion given by (x, xdot, xddot) on a uniform grid from t = 0, held at rest after it.
+    """
+    A motion given by (x, xdot, xddot) on a uniform grid from t = 0, held at rest after it.
 
     Between grid points x and xdot are cubic Hermite (from the tabulated rate and
     acceleration), xddot linear, so a 1 ms grid reproduces a smooth motion to well
@@ -337,6 +350,7 @@ class Tabulated(Reference):
         Grid spacing, s.
     x, xdot, xddot : tuple of float
         Values at ``k * step``, SI units.
+
     """
 
     step: float = 1e-3
@@ -402,7 +416,8 @@ def _hermite(u, p0, p1, m0, m1):
 
 
 def load_csv_profile(path) -> CsvProfile:
-    """Read a (time s, contraction m) CSV into a ``CsvProfile``.
+    """
+    Read a (time s, contraction m) CSV into a ``CsvProfile``.
 
     A first row that does not parse as numbers is taken as a header. Raises
     ReferenceError naming the file and line for a missing file, a bad number,
@@ -417,7 +432,8 @@ def load_csv_profile(path) -> CsvProfile:
             if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
                 continue
             if len(row) < 2:
-                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, contraction m), got {row}")
+                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, "
+                                     f"contraction m), got {row}")
             try:
                 t, x = float(row[0]), float(row[1])
             except ValueError:
@@ -427,7 +443,8 @@ def load_csv_profile(path) -> CsvProfile:
             if not (math.isfinite(t) and math.isfinite(x)):
                 raise ReferenceError(f"{path}:{line_no}: not finite: {row[:2]}")
             if times and t <= times[-1]:
-                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase (previous {times[-1]} s)")
+                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase "
+                                     f"(previous {times[-1]} s)")
             times.append(t)
             values.append(x)
     if len(times) < 4:
@@ -438,18 +455,22 @@ def load_csv_profile(path) -> CsvProfile:
 
 
 def make_reference(kind: str = "sine", period: float = 1.0, amplitude: float = 0.01,
-                   offset: float = 0.02, csv_file: str = "", transition: float | None = None) -> Reference:
-    """Build a reference from the tracker's parameters.
+                   offset: float = 0.02, csv_file: str = "",
+                   transition: float | None = None) -> Reference:
+    """
+    Build a reference from the tracker's parameters.
 
     Parameters
     ----------
     kind : {'sine', 'triangle', 'step', 'smooth_steps', 'csv'}
+        The shape.
     period, amplitude, offset : float
         s, m (half peak-to-peak), m. Ignored for 'csv' (the file gives the values).
     csv_file : str
         Path of the profile for 'csv'.
     transition : float, optional
         Edge duration of 'smooth_steps' in s (default: a tenth of the period).
+
     """
     if kind == "sine":
         return Sine(period=period, amplitude=amplitude, offset=offset)

@@ -1,4 +1,5 @@
-"""Actuator limits shared by every control law: the valve's 0..max_pressure range.
+"""
+Actuator limits shared by every control law: the valve's 0..max_pressure range.
 
 Anti-windup convention used by every integrating controller here
 (conditional integration, a.k.a. clamping): each controller is told the range
@@ -28,7 +29,7 @@ class Limits:
         return min(max(value, self.low), self.high)
 
     def shifted(self, offset: float) -> "Limits":
-        """The range left for a term when ``offset`` of the command is already used."""
+        """Return the range left for a term when ``offset`` of the command is already used."""
         return Limits(self.low - offset, self.high - offset) if math.isfinite(offset) else self
 
     def side(self, value: float) -> int:
@@ -37,7 +38,8 @@ class Limits:
 
 
 def safe_setpoint(value: float, max_pressure: float) -> tuple[float, bool]:
-    """Clamp a pressure command into [0, max_pressure]; NaN/inf become 0 Pa (the safe state).
+    """
+    Clamp a pressure command into [0, max_pressure]; NaN/inf become 0 Pa (the safe state).
 
     Returns
     -------
@@ -45,6 +47,7 @@ def safe_setpoint(value: float, max_pressure: float) -> tuple[float, bool]:
         Pa, always finite and inside the valve range.
     saturated : bool
         True if the command had to be changed.
+
     """
     if not math.isfinite(value):
         return 0.0, True
@@ -53,7 +56,8 @@ def safe_setpoint(value: float, max_pressure: float) -> tuple[float, bool]:
 
 
 def winds_up(side: int, error_sign: float) -> bool:
-    """True if integrating an error of this sign drives further into the saturated side.
+    """
+    Return True if integrating an error of this sign drives further into saturation.
 
     The controllers here have a positive gain (more contraction error -> more
     pressure), so a positive error pushes the output up.

@@ -38,6 +38,8 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass, replace
 from typing import Callable
 
+import numpy as np
+
 from pam_core.settings import SettingError
 
 from .design import Designer
@@ -66,6 +68,8 @@ GOALS_KEPT = 10                      # trajectory statuses reported
 LEARNED_KEPT = 8                     # repeated trajectories whose learned input is kept
 LATE_START = 0.02                    # s a trajectory may start after its planned start
 ABORT_BLEND = 0.3                    # s over which an aborted trajectory blends into a hold
+FEEDBACK_HANDOVER = 0.2              # s over which a move's or a hold's own feedback fades in
+DESIGN_STEP = 1e-3                   # m a design point moves before the feedback is redone
 SETTLE_WINDOW = 0.25                 # s of a trajectory's learning window after its end, at least
 
 
@@ -88,6 +92,8 @@ class Goal:
         Error at the sample that ended it, m (nan before).
     slow_down : float
         Factor its time was stretched by (``infeasible: slow_down``), 1 otherwise.
+    start_ns : int
+        When its motion began (stamp time, ns; -1 before it was accepted).
 
     """
 
@@ -99,6 +105,8 @@ class Goal:
     final_error: float = math.nan
     slow_down: float = 1.0
     points: int = 0
+    start_ns: int = -1
+    holder: object = None   # the Controller of the hold at its end (installed then)
 
     @property
     def name(self) -> str:
@@ -321,8 +329,27 @@ class TrackerSupervisor:
     def _announce_start(self) -> None:
         motion = self.tracker.plan.at(self.tracker.last_t)
         if motion.kind == "hold":
-            self.log("info", f"holding {motion.reference.position * 1e3:.2f} mm "
-                     "(the contraction found)")
+            position = motion.reference.position
+            self.log("info", f"holding {position * 1e3:.2f} mm (the contraction found)")
+            self.submit(lambda: self._design_for(self.designer.design_point(
+                self.settings, None, hold_at=position)))
+
+    def _controller_at(self, point: float, settings=None):
+        """Return the running controller if designed near ``point``, else a new design there."""
+        settings = settings or self.settings
+        if abs(point - self.controller.point) < DESIGN_STEP:
+            return self.controller
+        return self.designer.controller(settings, self.rate, point)
+
+    def _design_for(self, point: float, start: float | None = None) -> None:
+        """Install a feedback designed at ``point`` (m), fading in (off the sample path)."""
+        controller = self._controller_at(point)
+        if controller is self.controller:
+            return
+        with self.lock:
+            self.tracker.install(feedback=controller.feedback, fade=FEEDBACK_HANDOVER,
+                                 fade_start=start)
+            self.controller = controller
 
     def _measure(self, stamp_ns: int) -> None:
         stamps = self._rate_stamps
@@ -471,7 +498,12 @@ class TrackerSupervisor:
         reference = plan.last.reference if plan.last.kind in ("reference",) else None
         if ref_changed:
             reference, _report = designer.reference(new, live=True)
-        point = designer.design_point(new, reference)
+        hold_at = None
+        if reference is None and running and ref_changed:   # to hold: where the plan is then
+            hold_at = plan.state(last_t)[0]
+        elif reference is None and not ref_changed:          # a hold or a move: its own point
+            hold_at = self.controller.point
+        point = designer.design_point(new, reference, hold_at)
         controller = self.controller
         if fb_changed or abs(point - controller.point) > 2e-3:
             controller = designer.controller(new, self.rate, point)
@@ -618,6 +650,11 @@ class TrackerSupervisor:
         state = plan.state(start)
         motion_ref, check, more, single = self._feasible(remaining, state, settings)
         factor = hint * more
+        path = np.asarray(motion_ref.x)
+        mover = self._controller_at(designer.move_point(float(path.min())), settings)
+        holder = self.designer.controller(settings, self.rate,
+                                          designer.clamped(float(path[-1])))
+        controller = mover
         table = check.table if settings.feedforward == "nonlinear" else no_feedforward(motion_ref)
         duration = remaining.duration * more
         window = duration + max(settings.goal_time, SETTLE_WINDOW)
@@ -625,6 +662,7 @@ class TrackerSupervisor:
                                         factor), window, controller) if settings.ilc else None
         motion = Motion(start, motion_ref, table, kind="trajectory", goal=goal,
                         end=start + duration, ilc=ilc, window=window if ilc else None)
+        goal.holder = holder
         fixed, per_second = self._trajectory_estimate
         fixed = min(1.0, max(0.05, 0.7 * fixed + 0.3 * 1.5 * (single - per_second * duration)))
         self._trajectory_estimate = (fixed, per_second)
@@ -639,8 +677,13 @@ class TrackerSupervisor:
                 if dropped.kind == "trajectory" and not dropped.goal.done:
                     self._finish(dropped.goal, CANCELED, f"replaced by trajectory {goal.name} "
                                  "before it started")
-            self.tracker.install(plan.then(start, motion))
+            self.tracker.install(plan.then(start, motion),
+                                 feedback=(mover.feedback if mover is not self.controller
+                                           else False),
+                                 fade=FEEDBACK_HANDOVER, fade_start=start)
+            self.controller = mover
             goal.status, goal.slow_down = ACCEPTED, factor
+            goal.start_ns = start_ns + round(start * 1e9)
             self.goals.append(goal)
             self._report_goals()
         slowed = f", slowed down {factor:.3g}x to be feasible" if factor > 1.0 else ""
@@ -650,7 +693,8 @@ class TrackerSupervisor:
 
     def _feasible(self, trajectory, state, settings):
         """Return (motion, check, slow-down factor, s the last build took) the muscle can make."""
-        geometry, reach, limit = self.params.geometry, self.designer.reach, self.designer.max_pressure
+        geometry, reach = self.params.geometry, self.designer.reach
+        limit = self.designer.max_pressure
 
         def build(factor):
             began = time.perf_counter()
@@ -731,7 +775,12 @@ class TrackerSupervisor:
                              f"exceeded ({error * 1e3:.3f} mm, {t - motion.start:.3f} s in): "
                              "holding the position", error)
                 self.submit(lambda: self._hold_at(measured + self.tracker.measurement_offset))
-        elif abs(error) <= settings.goal_tolerance:
+            return
+        if goal.holder is not None:           # the hold at its end gets its own design
+            self.tracker.install(feedback=goal.holder.feedback, fade=FEEDBACK_HANDOVER,
+                                 fade_start=t)
+            self.controller, goal.holder = goal.holder, None
+        if abs(error) <= settings.goal_tolerance:
             self._finish(goal, SUCCEEDED, "", error)
         elif t > motion.end + settings.goal_time:
             self._finish(goal, ABORTED, f"not within goal_tolerance "
@@ -750,9 +799,14 @@ class TrackerSupervisor:
             target = self.designer.hold(settings, position, start)
             blend, handover = self.designer.blend(plan, target, start, ABORT_BLEND,
                                                   settings.feedforward)
+            holder = self._controller_at(self.designer.clamped(position), settings)
             with self.lock:
                 if self.tracker.plan is plan:
-                    self.tracker.install(plan.then(start, blend, handover))
+                    self.tracker.install(plan.then(start, blend, handover),
+                                         feedback=holder.feedback
+                                         if holder is not self.controller else False,
+                                         fade=ABORT_BLEND, fade_start=start)
+                    self.controller = holder
                     return
 
     def _abort_trajectories(self, reason: str) -> None:
@@ -773,6 +827,7 @@ class TrackerSupervisor:
         return {"trajectories": self.trajectories,
                 "last_trajectory": f"{goal.name} {STATUS_NAMES.get(goal.status, '?')}",
                 "last_trajectory_stamp_ns": goal.stamp_ns,
+                "last_trajectory_start_ns": goal.start_ns,
                 "last_trajectory_reason": goal.reason or "none",
                 "last_trajectory_final_error": goal.final_error,
                 "last_trajectory_slow_down": goal.slow_down}

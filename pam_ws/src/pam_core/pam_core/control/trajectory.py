@@ -80,7 +80,7 @@ class TrajectoryRequest:
 
     @property
     def goal_stamp_ns(self) -> int:
-        """Return the stamp of its goal status: ``header.stamp`` when set, else the receipt time."""
+        """Return its goal status's stamp: ``header.stamp`` when set, else the receipt time."""
         return self.stamp_ns if self.stamp_ns else self.received_ns
 
 
@@ -116,7 +116,7 @@ class Trajectory:
         return replace(self, points=tuple(p for p in self.points if p.time > start))
 
     def stretched(self, factor: float) -> "Trajectory":
-        """Return it ``factor`` times slower: times x factor, rates / factor, accelerations / factor^2."""
+        """Return it ``factor`` times slower (times x f, rates / f, accelerations / f^2)."""
         return replace(self, points=tuple(TrajectoryPoint(
             p.time * factor, p.position,
             None if p.velocity is None else p.velocity / factor,
@@ -131,6 +131,7 @@ def validate(request: TrajectoryRequest, reach, geometry, now_ns: int) -> Trajec
     Parameters
     ----------
     request : TrajectoryRequest
+        What was received.
     reach : pam_model.statics.Reach
         The contraction (and angle) range the muscle reaches over 0..max_pressure.
     geometry : pam_model.kinematics.ArmGeometry
@@ -186,7 +187,8 @@ def validate(request: TrajectoryRequest, reach, geometry, now_ns: int) -> Trajec
                                  f"{(now_ns - request.stamp_ns) * 1e-9 - last.time:.3f} s ago)")
     for i, point in enumerate(points):
         x = _contraction(joint, point.position, geometry)
-        if not (reach.contraction_min - STROKE_MARGIN <= x <= reach.contraction_max + STROKE_MARGIN):
+        low, high = reach.contraction_min, reach.contraction_max
+        if not low - STROKE_MARGIN <= x <= high + STROKE_MARGIN:
             unit = f" ({point.position:.4g} rad)" if joint == "elbow" else ""
             raise TrajectoryRejected(
                 f"point {i}: contraction {x * 1e3:.2f} mm{unit} is outside the reachable stroke "
@@ -316,6 +318,7 @@ def interpolate(trajectory: Trajectory, start_state, geometry, step: float = GRI
     start_state : tuple
         The tracker's desired contraction (x, xdot, xddot) at the start, SI units.
     geometry : pam_model.kinematics.ArmGeometry
+        For ``elbow`` trajectories.
     step : float
         Grid, s.
 
@@ -363,7 +366,8 @@ def check_motion(params, motion: Tabulated, reach, max_pressure: float) -> Motio
     if low < reach.contraction_min - STROKE_MARGIN or high > reach.contraction_max + STROKE_MARGIN:
         check.problems.append(
             f"the interpolated path spans {low * 1e3:.2f}..{high * 1e3:.2f} mm, outside the "
-            f"reachable stroke {reach.contraction_min * 1e3:.2f}..{reach.contraction_max * 1e3:.2f} mm")
+            f"reachable stroke {reach.contraction_min * 1e3:.2f}.."
+            f"{reach.contraction_max * 1e3:.2f} mm")
         return check
     limited = params.with_changes(valve=replace(params.valve, max_pressure=max_pressure))
     table = nonlinear_feedforward(limited, motion, max_pressure)

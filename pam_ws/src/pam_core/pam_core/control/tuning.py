@@ -1,4 +1,5 @@
-"""Tuning procedures, run on the in-process closed loop (``pam_core.control.closed_loop``).
+"""
+Tuning procedures, run on the in-process closed loop (``pam_core.control.closed_loop``).
 
 PID baseline (``tune_pid``): a logarithmic grid search over (kp, ki, kd) with the
 PID alone (no feedforward: the classic baseline), on the default reference
@@ -21,7 +22,8 @@ import sys
 import numpy as np
 
 
-def score_pid(params, gains, duration: float = 4.0, settle: float = 2.0, sensor_noise: float = 0.003) -> float:
+def score_pid(params, gains, duration: float = 4.0, settle: float = 2.0,
+              sensor_noise: float = 0.003) -> float:
     """Steady RMS tracking error (m) of a PID-only tracker on the in-process rig."""
     from .closed_loop import run_closed_loop
     from .tracker import TrackerSettings, build_tracker
@@ -40,7 +42,8 @@ def tune_pid(params, kp_grid=None, ki_grid=None, kd_grid=None, log=print):
 
     kp_grid = kp_grid if kp_grid is not None else np.geomspace(2e6, 2e8, 5)
     ki_grid = ki_grid if ki_grid is not None else np.geomspace(1e7, 1e9, 5)
-    kd_grid = kd_grid if kd_grid is not None else np.concatenate([[0.0], np.geomspace(1e4, 1e6, 3)])
+    if kd_grid is None:
+        kd_grid = np.concatenate([[0.0], np.geomspace(1e4, 1e6, 3)])
     best = (math.inf, None)
     for kp, ki, kd in itertools.product(kp_grid, ki_grid, kd_grid):
         gains = PidGains(kp=float(kp), ki=float(ki), kd=float(kd))
@@ -50,8 +53,10 @@ def tune_pid(params, kp_grid=None, ki_grid=None, kd_grid=None, log=print):
             best = (rms, gains)
     g = best[1]
     ratio = 10 ** (1 / 3)
-    for kp, ki, kd in itertools.product((g.kp / ratio, g.kp, g.kp * ratio), (g.ki / ratio, g.ki, g.ki * ratio),
-                                        (g.kd / ratio, g.kd, g.kd * ratio) if g.kd > 0 else (0.0,)):
+    around = itertools.product((g.kp / ratio, g.kp, g.kp * ratio),
+                               (g.ki / ratio, g.ki, g.ki * ratio),
+                               (g.kd / ratio, g.kd, g.kd * ratio) if g.kd > 0 else (0.0,))
+    for kp, ki, kd in around:
         gains = PidGains(kp=float(kp), ki=float(ki), kd=float(kd))
         rms = score_pid(params, gains)
         log(f"refine kp {kp:.3g} ki {ki:.3g} kd {kd:.3g}: {rms * 1e3:.4f} mm")
