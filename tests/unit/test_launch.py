@@ -137,7 +137,8 @@ def entry_points(package: str) -> dict[str, str]:
 
 
 def node_name_in_source(module: str) -> str | None:
-    """The name a node module gives its node: ``super().__init__("name", ...)`` or ``Node("name")``."""
+    """The name a node module gives its node: ``super().__init__("name", ...)``, ``Node("name")``
+    or the node class's ``NODE_NAME = "name"``."""
     path = SRC / module.split(".")[0] / Path(*module.split(".")).with_suffix(".py")
     if not path.is_file():
         return None
@@ -145,6 +146,10 @@ def node_name_in_source(module: str) -> str | None:
     names = {call.args[0].value for call in ast.walk(tree)
              if isinstance(call, ast.Call) and ast.unparse(call.func) in ("super().__init__", "Node")
              and call.args and isinstance(call.args[0], ast.Constant) and isinstance(call.args[0].value, str)}
+    names |= {node.value.value for node in ast.walk(tree)
+              if isinstance(node, ast.Assign)
+              and [ast.unparse(t) for t in node.targets] == ["NODE_NAME"]
+              and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)}
     assert len(names) <= 1, f"{module}: several node names {names}"
     return names.pop() if names else None
 
@@ -156,8 +161,13 @@ def suite_executables() -> dict[tuple[str, str], str]:
             for exe, module in entry_points(pkg.name).items()}
 
 
+ANY_NAMESPACE = "/**/"  # rig.yaml's keys: the node in any namespace
+
+
 def rig_config() -> dict:
-    return yaml.safe_load(RIG_YAML.read_text())
+    """rig.yaml's sections by node name (its keys are ``/**/NAME``)."""
+    return {key.removeprefix(ANY_NAMESPACE): value
+            for key, value in yaml.safe_load(RIG_YAML.read_text()).items()}
 
 
 # ---------------------------------------------------------------- tests
@@ -225,6 +235,9 @@ def test_rig_launch_takes_the_port_and_sim_launch_can_record():
 
 
 def test_rig_yaml_is_a_ros2_parameter_file():
+    keys = list(yaml.safe_load(RIG_YAML.read_text()))
+    assert all(key.startswith(ANY_NAMESPACE) for key in keys), \
+        f"rig.yaml keys must be /**/NODE so they apply under a namespace too: {keys}"
     config = rig_config()
     assert isinstance(config, dict) and config
     for node, section in config.items():

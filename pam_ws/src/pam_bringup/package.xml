@@ -22,6 +22,10 @@
   <!-- not in rosdep: pip install foxglove-schemas-protobuf (pinned in requirements.txt) -->
   <exec_depend>python3-foxglove-schemas-protobuf</exec_depend>
   <exec_depend>pam_model</exec_depend>
+  <exec_depend>pam_core</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
   <exec_depend>pam_driver</exec_depend>
   <exec_depend>pam_sim</exec_depend>
   <exec_depend>pam_controller</exec_depend>

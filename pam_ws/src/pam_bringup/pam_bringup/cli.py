@@ -1,4 +1,5 @@
-"""`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
+"""
+`pam`: the ros2 verbs this project's users need, for machines without ros2cli.
 
 Each verb lives in its own module with a ``main(argv) -> int``; modules are
 imported only when their verb runs, so `pam thesis` never loads rclpy. A closed
@@ -13,19 +14,27 @@ import sys
 
 VERBS = {
     "run": ("pam_bringup.run", "run an executable of a built package (like `ros2 run`)"),
-    "topic": ("pam_bringup.topic", "list, echo and measure topics (like `ros2 topic`)"),
+    "topic": ("pam_bringup.topic", "list, echo, measure and publish topics (like `ros2 topic`)"),
+    "param": ("pam_bringup.param", "list, get, set, describe and dump node parameters "
+                                   "(like `ros2 param`)"),
     "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
+    "rig": ("pam_bringup.rig", "driver + tracker on the serial rig (what rig.launch.py does)"),
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
     "move": ("pam_bringup.move", "send the tracker a trajectory and wait for its outcome"),
-    "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, then the report"),
+    "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, "
+                                 "then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
-    "calibrate": ("pam_core.driver.calibrate", "fit the Hall sensor calibration from (mV, mm) pairs"),
-    "bridge": ("pam_bringup.bridge.cli", "live Foxglove WebSocket server for the graph (like foxglove_bridge)"),
-    "identify": ("pam_bringup.identify", "excite and record the rig, then fit a parameter set to it"),
+    "calibrate": ("pam_core.driver.calibrate",
+                  "fit the Hall sensor calibration from (mV, mm) pairs"),
+    "bridge": ("pam_bringup.bridge.cli",
+               "live Foxglove WebSocket server for the graph (like foxglove_bridge)"),
+    "identify": ("pam_bringup.identify",
+                 "excite and record the rig, then fit a parameter set to it"),
 }
 
 
 def usage() -> str:
+    """Return the text of `pam --help`."""
     width = max(len(v) for v in VERBS)
     lines = ["usage: pam VERB [args...]", "", "verbs:"]
     lines += [f"  {verb:<{width}}  {help_}" for verb, (_, help_) in VERBS.items()]
@@ -34,6 +43,7 @@ def usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one verb; its exit code."""
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())

@@ -1,17 +1,20 @@
-"""A subscription served by a thread of its own, outside the executor.
+"""
+A subscription served by a thread of its own, outside the executor.
 
 rclpy's executors rebuild a wait set over every entity of a node (parameter
-services, QoS event handlers, timers) before each callback: measured here,
-about 0.6 ms of Python per message for the tracker on a shared 2-core host,
-a third of its 2 ms budget at 500 Hz. A node that must answer each sample at
-once (the tracker, the setpoint paths of the sim and the driver) takes that
-one topic here instead: a wait set holding just this subscription, and the
+services, QoS event handlers, timers) before each callback, in Python: a
+large share of the 2 ms a 500 Hz loop has per sample. A node that must answer
+each sample at once (the tracker, the setpoint paths of the sim and the
+driver) takes that one topic here instead: a wait set holding just this subscription, and the
 callback runs as soon as the message is taken. The rest of the node (timers,
 parameters, diagnostics) stays on the ordinary executor.
 
 The subscription belongs to a helper node (``<node>_<suffix>``) that no
 executor spins, so exactly one thread ever takes its messages. Callbacks run
-on this thread: guard state they share with timer callbacks.
+on this thread: guard state they share with timer callbacks. The helper sits in
+the node's namespace and ignores the process's ROS arguments: the topic is the
+name the node itself resolves (``__ns``, remaps), and a ``-r __node:=NAME``
+meant for the node does not give the helper the same name.
 """
 from __future__ import annotations
 
@@ -25,7 +28,8 @@ WAIT_TIMEOUT_NS = 50_000_000  # wake up this often to notice stop() and a shut-d
 
 
 class SubscriptionThread:
-    """Take ``topic`` on a dedicated thread and call ``callback(msg)`` for each message.
+    """
+    Take ``topic`` on a dedicated thread and call ``callback(msg)`` for each message.
 
     Parameters
     ----------
@@ -37,14 +41,18 @@ class SubscriptionThread:
         Called with each deserialised message, on this thread.
     suffix : str
         Name suffix of the helper node that owns the subscription.
+
     """
 
-    def __init__(self, node: Node, msg_type, topic: str, qos, callback: Callable, suffix: str = "sub"):
-        self._helper = Node(f"{node.get_name()}_{suffix}", context=node.context,
+    def __init__(self, node: Node, msg_type, topic: str, qos, callback: Callable,
+                 suffix: str = "sub"):
+        self._helper = Node(f"{node.get_name()}_{suffix}", namespace=node.get_namespace(),
+                            context=node.context, use_global_arguments=False,
                             start_parameter_services=False)
         self._msg_type = msg_type
         self._callback = callback
-        self._subscription = self._helper.create_subscription(msg_type, topic, _never_called, qos)
+        self._subscription = self._helper.create_subscription(
+            msg_type, node.resolve_topic_name(topic), _never_called, qos)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{topic} taker", daemon=True)
         self.error: BaseException | None = None
