@@ -15,6 +15,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-websockets</exec_depend>
   <exec_depend>python3-protobuf</exec_depend>
   <!-- not in rosdep: pip install foxglove-schemas-protobuf (pinned in requirements.txt) -->

@@ -20,6 +20,7 @@ VERBS = {
     "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
     "rig": ("pam_bringup.rig", "driver + tracker on the serial rig (what rig.launch.py does)"),
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
+    "move": ("pam_bringup.move", "send the tracker a trajectory and wait for its outcome"),
     "demo": ("pam_bringup.demo", "sim + tracker + recorder for the default reference, "
                                  "then the report"),
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),

@@ -1,4 +1,5 @@
-"""State feedback around the reference trajectory, with a disturbance observer for integral action.
+"""
+State feedback around the reference trajectory, with a disturbance observer for integral action.
 
 The feedforward drives the plant along the reference; what remains is a small
 deviation ``d = state - nominal state``, governed near the operating point by
@@ -28,21 +29,24 @@ import numpy as np
 
 from .observer import KalmanObserver, discretise
 from .saturation import Limits
+from .tracker_settings import default_of, parse_poles
 
 
 @dataclass(frozen=True)
 class StateFeedbackDesign:
-    """Tuning of the state feedback and its observer.
+    """
+    Tuning of the state feedback and its observer.
+
+    The parameters of the tracker (method, poles, measurement_std,
+    disturbance_rate) take their defaults from ``TrackerSettings``.
 
     Attributes
     ----------
     method : {'place', 'lqr'}
-        'place' (default): the arm's lightly damped mode (~48 rad/s, zeta ~0.13)
-        moved to -35 +- 35j (zeta 0.7) and the regulator's lag pole only from
-        -20 to -25 rad/s. A faster pressure pole (what LQR with these output
-        weights picks, ~-2700 rad/s) asks the regulator for pressure rates far
-        beyond its slew limit, and feeds back an unmeasured pressure: it
-        measured 60x worse on the nonlinear plant.
+        'place': the arm's lightly damped mode moved to the given poles and the
+        regulator's lag pole only a little; a fast pressure pole (what LQR with
+        these output weights picks) asks the regulator for pressure rates far
+        beyond its slew limit and feeds back an unmeasured pressure.
     position_weight : float
         LQR weight on the contraction error, 1/m^2 (relative to ``pressure_weight``).
     rate_weight : float
@@ -53,43 +57,43 @@ class StateFeedbackDesign:
         Continuous closed-loop poles (rad/s, complex allowed) for 'place'; one per state
         of the model (pam_model: theta, omega, pressure).
     measurement_std : float
-        Contraction measurement noise the observer assumes, m. The sensor's own is
-        ~0.08 mm (ADC step / sqrt(12) plus 3 mV noise); the default 0.3 mm makes
-        the filter slower and robust to late sample stamps (see the README).
+        Contraction measurement noise the observer assumes, m. Above the sensor's own
+        (ADC step / sqrt(12) plus noise), the filter is slower and robust to late
+        sample stamps.
     disturbance_rate : float
         Expected drift of the input disturbance, Pa/sqrt(s): larger = faster integral action.
     deadband : float
         Innovation dead band of the observer, m (see ``KalmanObserver.correct``);
-        negative: half the ADC step of the contraction sensor. Off by default:
-        on the sim it measured worse (0.100 vs 0.084 mm RMS) than the plain filter.
+        negative: half the ADC step of the contraction sensor. Off by default
+        (bench/results.md compares).
     innovation_gate : float
-        Innovations beyond +- this (m) are clipped: a sample whose stamp is late
-        (the sim's physics thread starved) or a glitch moves the estimate by a
-        bounded step instead of kicking the disturbance estimate (~1e8 Pa/m).
-        Off by default: at 1 mm the filter could not follow the start-up
-        transient in-process and the loop stayed saturated (7 mm RMS).
+        Innovations beyond +- this (m) are clipped, so a late stamp or a glitch moves
+        the estimate by a bounded step. Off by default: a tight gate keeps the filter
+        from following the start-up transient.
     process_std : float
         White acceleration noise on the model's rate state (its second state,
         omega for pam_model), per sqrt(s): fast force errors the observer should
         follow through the state rather than through the disturbance.
+
     """
 
-    method: str = "place"
+    method: str = default_of("feedback_method")
     position_weight: float = 1.0 / (0.2e-3) ** 2
     rate_weight: float = 0.0
     pressure_weight: float = 1.0 / (0.5e5) ** 2
-    poles: tuple = (-35.0 + 35.0j, -35.0 - 35.0j, -25.0)
-    measurement_std: float = 0.3e-3
-    disturbance_rate: float = 2.0e5
+    poles: tuple = parse_poles(default_of("poles"))
+    measurement_std: float = default_of("measurement_std")
+    disturbance_rate: float = default_of("disturbance_rate")
     process_std: float = 1.0
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
-    innovation_gate: float = math.inf   # m, innovations are clipped to +- this (off: see below)
+    innovation_gate: float = math.inf   # m, innovations are clipped to +- this
 
     def __post_init__(self):
         if self.method not in ("lqr", "place"):
             raise ValueError(f"feedback method must be 'lqr' or 'place', got {self.method!r}")
         if not self.innovation_gate > 0.0:
-            raise ValueError(f"feedback innovation_gate must be > 0 m, got {self.innovation_gate!r}")
+            raise ValueError("feedback innovation_gate must be > 0 m, "
+                             f"got {self.innovation_gate!r}")
         for name in ("position_weight", "rate_weight", "pressure_weight", "measurement_std",
                      "disturbance_rate", "process_std"):
             value = getattr(self, name)
@@ -99,16 +103,23 @@ class StateFeedbackDesign:
             raise ValueError("feedback pressure_weight and measurement_std must be > 0")
 
 
+def _matrices(a, b, c):
+    """Return (A, B, C) as float arrays of shapes (n, n), (n, 1), (1, n)."""
+    return (np.asarray(a, float), np.asarray(b, float).reshape(-1, 1),
+            np.asarray(c, float).reshape(1, -1))
+
+
 def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
     """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
     import control
 
-    a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+    a, b, c = _matrices(a, b, c)
     ad, bd = discretise(a, b, dt)
     if design.method == "place":
         poles = np.asarray(design.poles, dtype=complex)
         if poles.size != a.shape[0]:
-            raise ValueError(f"pole placement needs {a.shape[0]} poles for this model, got {poles.size}")
+            raise ValueError(f"pole placement needs {a.shape[0]} poles for this model, "
+                             f"got {poles.size}")
         if np.any(poles.real >= 0.0):
             raise ValueError(f"poles must be in the left half plane, got {design.poles}")
         return np.asarray(control.place(ad, bd, np.exp(poles * dt)), float).reshape(1, -1)
@@ -120,7 +131,8 @@ def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
 
 
 class StateFeedback:
-    """Observer-based state feedback with disturbance cancellation (integral action).
+    """
+    Observer-based state feedback with disturbance cancellation (integral action).
 
     Parameters
     ----------
@@ -130,10 +142,12 @@ class StateFeedback:
     nominal_dt : float
         Sample period the design assumes, s.
     design : StateFeedbackDesign
+
     """
 
-    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign = StateFeedbackDesign()):
-        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign | None = None):
+        design = design if design is not None else StateFeedbackDesign()
+        a, b, c = _matrices(a, b, c)
         n = a.shape[0]
         self.design = design
         self.gain = state_gain(a, b, c, nominal_dt, design)
@@ -148,7 +162,8 @@ class StateFeedback:
         # (pam_model.linearise: [theta, omega, pressure])
         process[1, 1] = design.process_std ** 2
         process[n, n] = design.disturbance_rate ** 2
-        self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process, design.measurement_std ** 2)
+        self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process,
+                                       design.measurement_std ** 2)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
         self._applied = 0.0
 
@@ -162,7 +177,8 @@ class StateFeedback:
         return float(self.observer.state[-1])
 
     def update(self, error: float, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
-        """One sample: returns (feedback command Pa, saturated).
+        """
+        One sample: returns (feedback command Pa, saturated).
 
         Parameters
         ----------
@@ -172,11 +188,13 @@ class StateFeedback:
             Time since the previous sample, s.
         limits : Limits, optional
             Range this command may take (the valve range minus feedforward and ILC).
+
         """
         if dt > 0.0:
             self.observer.predict(self._applied, dt)
         # the model's output is measured - reference
-        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0), self.design.innovation_gate)
+        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
+                                         self.design.innovation_gate)
         command = -float(self._full_gain @ estimate)
         saturated = False
         if limits is not None:
@@ -187,18 +205,19 @@ class StateFeedback:
         return command, saturated
 
     def applied(self, command: float) -> None:
-        """Tell the observer what was really applied (after the final clamp and tap quantisation)."""
+        """Tell the observer the command really applied, after the final clamp and the taps."""
         self._applied = command
 
     def closed_loop_response(self, a, b, c, omega: float, dt: float) -> complex:
-        """Contraction per added pressure at omega (rad/s) with this loop closed (sampled model).
+        """
+        Contraction per added pressure at omega (rad/s) with this loop closed (sampled model).
 
         With an observer fed the applied input, an input added to the command
         sees ``C (zI - Ad + Bd K)^-1 Bd`` (the estimation error is not excited
         by it) with the disturbance estimate, which only rejects slow inputs,
         neglected above its bandwidth.
         """
-        a, b, c = np.asarray(a, float), np.asarray(b, float).reshape(-1, 1), np.asarray(c, float).reshape(1, -1)
+        a, b, c = _matrices(a, b, c)
         ad, bd = discretise(a, b, dt)
         z = np.exp(1j * omega * dt)
         closed = ad - bd @ self.gain

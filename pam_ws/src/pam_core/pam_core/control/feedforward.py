@@ -1,4 +1,5 @@
-"""Feedforward pressure commands along a reference: ``nonlinear`` (default), ``thesis``, ``none``.
+"""
+Feedforward pressure commands along a reference: ``nonlinear`` (default), ``thesis``, ``none``.
 
 Each mode is computed once, on a 1 ms grid over one period of the reference
 (or the profile's duration), clipped to the valve's range, and looked up by
@@ -16,6 +17,9 @@ linear interpolation at each sample, so the per-sample cost is constant.
   thesis's 5 terms), its output read in the thesis's unit (bar), saturated to
   the valve. Periodic references only.
 - ``none``: zero.
+
+A ``Hold`` (constant contraction) gets the constant command that holds the
+arm there at rest (``hold_feedforward``), whatever the mode but ``none``.
 """
 from __future__ import annotations
 
@@ -30,7 +34,8 @@ GRID_STEP = 1e-3   # s
 
 
 class FeedforwardTable:
-    """A precomputed command, periodic or held after its end.
+    """
+    A precomputed command, periodic or held after its end.
 
     Parameters
     ----------
@@ -42,6 +47,7 @@ class FeedforwardTable:
         If set, ``times`` covers exactly one period and the table repeats.
     saturated : array of bool, optional
         Where the unclipped command left the valve's range.
+
     """
 
     def __init__(self, times, command, period: float | None, saturated=None, muscle_pressure=None):
@@ -53,7 +59,8 @@ class FeedforwardTable:
             raise ValueError("feedforward command is not finite everywhere")
         self.period = period
         self.step = float(self.times[1] - self.times[0])
-        self.saturated = np.zeros(self.times.shape, bool) if saturated is None else np.asarray(saturated, bool)
+        self.saturated = (np.zeros(self.times.shape, bool) if saturated is None
+                          else np.asarray(saturated, bool))
         self.muscle_pressure = muscle_pressure
         self._values = self.command.tolist()     # plain floats: faster per-sample lookup
 
@@ -61,6 +68,18 @@ class FeedforwardTable:
     def saturated_fraction(self) -> float:
         """Share of the table where the unclipped command was outside the valve's range."""
         return float(np.mean(self.saturated))
+
+    @classmethod
+    def constant(cls, command: float) -> "FeedforwardTable":
+        """Return a table of one command (Pa) at every time."""
+        return cls(np.array([0.0, 1.0]), np.array([command, command]), None)
+
+    def many(self, t) -> np.ndarray:
+        """Commands at the times ``t`` (array, s since the reference started), Pa."""
+        t = np.asarray(t, dtype=float)
+        if self.period is not None:
+            t = np.mod(t, self.period)
+        return np.interp(t, self.times, self.command)
 
     def __call__(self, t: float) -> float:
         """Command at time t (s since the reference started), Pa."""
@@ -93,12 +112,35 @@ def _grid(reference) -> np.ndarray:
 
 
 def no_feedforward(reference) -> FeedforwardTable:
-    span = reference.period if reference.period is not None else reference.duration()
+    """Return the zero command for ``reference`` (periodic if it is)."""
+    span = reference.period if reference.period is not None else max(reference.duration(), 1.0)
     return FeedforwardTable(np.array([0.0, span]), np.zeros(2), reference.period)
 
 
+def hold_feedforward(params, position: float, max_pressure: float) -> FeedforwardTable:
+    """
+    Return the constant command that holds the arm at rest at ``position``.
+
+    Parameters
+    ----------
+    params : RigParams
+        The controller's model.
+    position : float
+        Contraction, m.
+    max_pressure : float
+        Upper clip of the command, Pa.
+
+    """
+    from pam_model import inverse
+    from pam_model.muscle import inflation_weight
+
+    weight = float(inflation_weight(params.muscle, 0.0))
+    pressure = float(inverse.pressure_for_motion(params, float(position), 0.0, 0.0, weight))
+    return FeedforwardTable.constant(min(max(pressure, 0.0), max_pressure))
+
+
 def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> FeedforwardTable:
-    """The thesis's IBC input along ``reference``, bar -> Pa, saturated to [0, max_pressure]."""
+    """Return the thesis's IBC input along ``reference``, bar -> Pa, clipped to the valve."""
     from pam_model.thesis.ibc import harmonic_inverse, thesis_closed_loop
 
     if reference.period is None:
@@ -107,11 +149,13 @@ def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> Feedfo
     amplitudes, frequencies, phases = reference.harmonics(terms)
     raw = harmonic_inverse(thesis_closed_loop(), amplitudes, frequencies, t, phases) * BAR
     clipped = np.clip(raw, 0.0, max_pressure)
-    return FeedforwardTable(t, clipped, reference.period, saturated=(raw < 0.0) | (raw > max_pressure))
+    return FeedforwardTable(t, clipped, reference.period,
+                            saturated=(raw < 0.0) | (raw > max_pressure))
 
 
 def muscle_pressure_along(params, t, x, xdot, xddot, iterations: int = 2):
-    """Muscle pressure (Pa) that makes the model follow (x, xdot, xddot) sampled at t.
+    """
+    Muscle pressure (Pa) that makes the model follow (x, xdot, xddot) sampled at t.
 
     The plant's hysteresis branch (Lilly's inflation or deflation terms) follows
     the sign of dP/dt (``pam_model.muscle.inflation_weight``), which depends on the
@@ -129,7 +173,8 @@ def muscle_pressure_along(params, t, x, xdot, xddot, iterations: int = 2):
 
 
 def nonlinear_feedforward(params, reference, max_pressure: float) -> FeedforwardTable:
-    """Model inversion along ``reference`` (see the module docstring), clipped to [0, max_pressure].
+    """
+    Model inversion along ``reference`` (see the module docstring), clipped to [0, max_pressure].
 
     A periodic reference is inverted over three periods and the middle one
     kept, so the lag compensation sees the wrap-around; a one-shot profile is
@@ -153,11 +198,19 @@ def nonlinear_feedforward(params, reference, max_pressure: float) -> Feedforward
     command, pressure = command[keep], pressure[keep]
     clipped = np.clip(command, 0.0, max_pressure)
     return FeedforwardTable(base, clipped, reference.period,
-                            saturated=(command < 0.0) | (command > max_pressure), muscle_pressure=pressure)
+                            saturated=(command < 0.0) | (command > max_pressure),
+                            muscle_pressure=pressure)
 
 
 def make_feedforward(mode: str, params, reference, max_pressure: float) -> FeedforwardTable:
-    """The feedforward table for a mode name (``FEEDFORWARD_MODES``)."""
+    """Return the feedforward table of a mode name (``FEEDFORWARD_MODES``) along ``reference``."""
+    from .references import Hold
+
+    if isinstance(reference, Hold) and mode != "none":
+        if mode == "thesis":
+            raise ValueError("the thesis feedforward inverts harmonics: it needs a periodic "
+                             "reference, not a hold")
+        return hold_feedforward(params, reference.position, max_pressure)
     if mode == "nonlinear":
         return nonlinear_feedforward(params, reference, max_pressure)
     if mode == "thesis":

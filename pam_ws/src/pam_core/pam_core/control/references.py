@@ -1,4 +1,5 @@
-"""Contraction references for the tracker: sine, triangle, steps, smoothed steps, CSV.
+"""
+Contraction references for the tracker: sine, triangle, steps, smoothed steps, CSV.
 
 Every reference gives the desired contraction ``x`` (m), its rate ``xdot`` (m/s)
 and acceleration ``xddot`` (m/s^2) analytically, for scalar or array time, so the
@@ -32,12 +33,14 @@ class ReferenceError(ValueError):
 
 @dataclass(frozen=True)
 class Reference:
-    """Base class: a desired contraction trajectory.
+    """
+    Base class: a desired contraction trajectory.
 
     Attributes
     ----------
     period : float or None
         Repetition period in s, None for a profile that does not repeat.
+
     """
 
     period: float | None
@@ -59,7 +62,8 @@ class Reference:
         return float(self.period)
 
     def harmonics(self, count: int, samples: int = 4096):
-        """Fourier series of one period: ``x(t) = sum_k a_k cos(w_k t + phi_k)``.
+        """
+        Fourier series of one period: ``x(t) = sum_k a_k cos(w_k t + phi_k)``.
 
         Returns (amplitudes m, angular frequencies rad/s, phases rad) for
         k = 0..count-1 (k = 0 is the mean, phase 0). Computed from the
@@ -76,9 +80,12 @@ class Reference:
 
 
 def minimum_jerk(u, duration: float):
-    """The blend ``10 u^3 - 15 u^4 + 6 u^5`` (0 -> 1 for u in [0, 1], clipped outside)
-    and its first and second time derivatives for a blend lasting ``duration`` s:
-    rate and acceleration are zero at both ends."""
+    """
+    Return the blend ``10 u^3 - 15 u^4 + 6 u^5`` and its first two time derivatives.
+
+    0 -> 1 for u in [0, 1] (clipped outside), for a blend lasting ``duration`` s:
+    rate and acceleration are zero at both ends.
+    """
     u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     shape = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
     dshape = 30.0 * u * u * (1.0 - u) ** 2 / duration
@@ -109,12 +116,14 @@ class Sine(Reference):
     def sample(self, t):
         w = 2.0 * np.pi / self.period
         s, c = np.sin(w * np.asarray(t, dtype=float)), np.cos(w * np.asarray(t, dtype=float))
-        return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
+        a = self.amplitude
+        return self.offset + a * s, a * w * c, -a * w * w * s
 
 
 @dataclass(frozen=True)
 class Triangle(Reference):
-    """A triangle wave with half-cosine velocity blends of ``corner`` s at each corner.
+    """
+    A triangle wave with half-cosine velocity blends of ``corner`` s at each corner.
 
     Starts at the offset, rising, like ``Sine``. The straight segments run at
     ``v = 2A / (T/2 - corner + 2 corner / pi)`` so the peaks stay at offset +- A.
@@ -127,7 +136,8 @@ class Triangle(Reference):
     def __post_init__(self):
         _check_shape(self.period, self.amplitude, self.offset)
         if not 0.0 < self.corner_fraction <= 0.5:
-            raise ReferenceError(f"corner_fraction must be in (0, 0.5], got {self.corner_fraction}")
+            raise ReferenceError("corner_fraction must be in (0, 0.5], "
+                                 f"got {self.corner_fraction}")
 
     def sample(self, t):
         period, amp = self.period, self.amplitude
@@ -146,7 +156,8 @@ class Triangle(Reference):
         x = np.where(in_first, x_min + rise * (1.0 - np.cos(k * s)),
                      np.where(in_last, x_min + 2.0 * amp - rise * (1.0 - np.cos(k * (half - s))),
                               x_min + rise + v * (s - b)))
-        xdot = np.where(in_first, v * np.sin(k * s), np.where(in_last, v * np.sin(k * (half - s)), v))
+        xdot = np.where(in_first, v * np.sin(k * s),
+                        np.where(in_last, v * np.sin(k * (half - s)), v))
         xddot = np.where(in_first, v * k * np.cos(k * s),
                          np.where(in_last, -v * k * np.cos(k * (half - s)), 0.0))
         xdot = np.where(descending, -xdot, xdot)
@@ -155,7 +166,8 @@ class Triangle(Reference):
 
 @dataclass(frozen=True)
 class Steps(Reference):
-    """Square wave between offset - A and offset + A, high for the first half period.
+    """
+    Square wave between offset - A and offset + A, high for the first half period.
 
     With ``transition`` > 0 (s) each edge is a minimum-jerk blend
     ``10 s^3 - 15 s^4 + 6 s^5`` centred on the edge, so x, xdot and xddot are
@@ -195,7 +207,8 @@ class Steps(Reference):
 
 @dataclass(frozen=True)
 class CsvProfile(Reference):
-    """A contraction profile from a CSV file of (time s, contraction m) rows.
+    """
+    A contraction profile from a CSV file of (time s, contraction m) rows.
 
     Interpolated by a cubic spline, so xdot and xddot are the spline's
     derivatives. If the last contraction equals the first (within 1 um) the
@@ -228,20 +241,53 @@ class CsvProfile(Reference):
         return x, xdot, xddot
 
 
-LEAD_IN_TAIL = 1.0   # s that a lead-in runs on the plain reference after its blend
+LEAD_IN_TAIL = 1.0   # s that a blend runs on its target alone before handing over to it
+
+
+def crossfade(source, target, ramp: float):
+    """
+    Blend ``source`` into ``target`` with the minimum-jerk weight over ``ramp`` s.
+
+    ``x = xs + b(tau) (xt - xs)`` with ``b`` from :func:`minimum_jerk`, and its exact
+    rate and acceleration: at ``tau = 0`` it is ``source`` in position, rate and
+    acceleration, from ``tau = ramp`` on it is ``target``.
+
+    Parameters
+    ----------
+    source, target : tuple of arrays
+        (x, xdot, xddot) of the two motions at the same instants, SI units.
+    ramp : float
+        Blend duration, s.
+
+    Returns
+    -------
+    callable
+        ``tau -> (x, xdot, xddot)`` for the same instants, ``tau`` in s since the blend began.
+
+    """
+    xs, vs, as_ = source
+    xt, vt, at = target
+    gap, dgap, ddgap = xt - xs, vt - vs, at - as_
+
+    def at_tau(tau):
+        b, db, ddb = minimum_jerk(np.asarray(tau, dtype=float) / ramp, ramp)
+        return (xs + b * gap, vs + db * gap + b * dgap,
+                as_ + ddb * gap + 2.0 * db * dgap + b * ddgap)
+    return at_tau
 
 
 @dataclass(frozen=True)
 class LeadIn(Reference):
-    """A reference blended in from where the muscle is, for a soft (re)start.
+    """
+    A reference blended in from where the muscle is, for a soft (re)start.
 
     On its own time axis (``tau = 0`` at the restart, which is time ``start``
     of ``base``): ``x = x0 + b(tau) (r(start + tau) - x0)`` with the
-    minimum-jerk blend ``b`` over ``ramp`` s, then ``base`` itself. Without it
-    the first sample meets a reference already mid-way (2 cm of contraction at
-    full rate for the default sine) and the feedforward's full pressure at a
-    muscle at rest: the arm overshoots. Not periodic; it lasts ``ramp`` plus
-    ``LEAD_IN_TAIL`` s, after which the base's own table takes over.
+    minimum-jerk blend ``b`` over ``ramp`` s (:func:`crossfade` from rest at
+    ``start_x``), then ``base`` itself. Without it the first sample meets a
+    reference already mid-way and the feedforward's full pressure at a muscle
+    at rest: the arm overshoots. Not periodic; it lasts ``ramp`` plus
+    ``LEAD_IN_TAIL`` s.
     """
 
     base: Reference = None
@@ -263,15 +309,115 @@ class LeadIn(Reference):
 
     def sample(self, t):
         tau = np.asarray(t, dtype=float)
-        x, xdot, xddot = self.base.sample(self.start + tau)
-        gap = x - self.start_x
-        b, db, ddb = minimum_jerk(tau / self.ramp, self.ramp)
-        return (self.start_x + b * gap, db * gap + b * xdot,
-                ddb * gap + 2.0 * db * xdot + b * xddot)
+        rest = np.full_like(tau, self.start_x), np.zeros_like(tau), np.zeros_like(tau)
+        return crossfade(rest, self.base.sample(self.start + tau), self.ramp)(tau)
+
+
+@dataclass(frozen=True)
+class Hold(Reference):
+    """A constant contraction ``position`` (m), at rest: what ``reference: hold`` holds."""
+
+    position: float = 0.0
+
+    def __post_init__(self):
+        if not math.isfinite(self.position):
+            raise ReferenceError(f"hold position must be finite, got {self.position!r}")
+
+    def duration(self) -> float:
+        return 0.0
+
+    def extent(self, samples: int = 2) -> tuple[float, float]:
+        return self.position, self.position
+
+    def sample(self, t):
+        t = np.asarray(t, dtype=float)
+        return np.full_like(t, self.position), np.zeros_like(t), np.zeros_like(t)
+
+
+@dataclass(frozen=True, eq=False)
+class Tabulated(Reference):
+    """
+    A motion given by (x, xdot, xddot) on a uniform grid from t = 0, held at rest after it.
+
+    Between grid points x and xdot are cubic Hermite (from the tabulated rate and
+    acceleration), xddot linear, so a 1 ms grid reproduces a smooth motion to well
+    below a micrometre. After the last point it holds the last position (the motion
+    is expected to end at rest).
+
+    Attributes
+    ----------
+    step : float
+        Grid spacing, s.
+    x, xdot, xddot : tuple of float
+        Values at ``k * step``, SI units.
+
+    """
+
+    step: float = 1e-3
+    x: tuple = ()
+    xdot: tuple = ()
+    xddot: tuple = ()
+
+    def __post_init__(self):
+        if not (len(self.x) == len(self.xdot) == len(self.xddot) >= 2):
+            raise ReferenceError("a tabulated motion needs >= 2 points of x, xdot and xddot")
+        if not (math.isfinite(self.step) and self.step > 0.0):
+            raise ReferenceError(f"tabulated step must be > 0 s, got {self.step!r}")
+        arrays = tuple(np.asarray(v, dtype=float) for v in (self.x, self.xdot, self.xddot))
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ReferenceError("a tabulated motion must be finite everywhere")
+        object.__setattr__(self, "_arrays", arrays)
+
+    @classmethod
+    def of(cls, step: float, x, xdot, xddot) -> "Tabulated":
+        """Tabulate arrays (any sequence) on a grid of ``step`` s."""
+        return cls(period=None, step=float(step), x=tuple(np.asarray(x, float).tolist()),
+                   xdot=tuple(np.asarray(xdot, float).tolist()),
+                   xddot=tuple(np.asarray(xddot, float).tolist()))
+
+    def duration(self) -> float:
+        return self.step * (len(self.x) - 1)
+
+    def sample(self, t):
+        if isinstance(t, float):
+            return self._scalar(t)
+        t = np.asarray(t, dtype=float)
+        x, v, a = self._arrays
+        n = len(x) - 1
+        position = np.clip(t / self.step, 0.0, float(n))
+        i = np.minimum(position.astype(int), n - 1)
+        u = position - i
+        h = self.step
+        x_out = _hermite(u, x[i], x[i + 1], h * v[i], h * v[i + 1])
+        v_out = _hermite(u, v[i], v[i + 1], h * a[i], h * a[i + 1])
+        a_out = a[i] + u * (a[i + 1] - a[i])
+        after = t > self.duration()
+        return (np.where(after, x[-1], x_out), np.where(after, 0.0, v_out),
+                np.where(after, 0.0, a_out))
+
+    def _scalar(self, t: float):
+        x, v, a = self.x, self.xdot, self.xddot
+        n = len(x) - 1
+        if t >= n * self.step:
+            return x[-1], 0.0, 0.0
+        position = max(t / self.step, 0.0)
+        i = int(position)
+        u, h = position - i, self.step
+        return (_hermite(u, x[i], x[i + 1], h * v[i], h * v[i + 1]),
+                _hermite(u, v[i], v[i + 1], h * a[i], h * a[i + 1]), a[i] + u * (a[i + 1] - a[i]))
+
+
+def _hermite(u, p0, p1, m0, m1):
+    """Cubic Hermite between p0 and p1 with end slopes m0, m1 (per unit u), at u in [0, 1]."""
+    u2 = u * u
+    u3 = u2 * u
+    return ((2.0 * u3 - 3.0 * u2 + 1.0) * p0 + (u3 - 2.0 * u2 + u) * m0
+            + (-2.0 * u3 + 3.0 * u2) * p1 + (u3 - u2) * m1)
 
 
 def load_csv_profile(path) -> CsvProfile:
-    """Read a (time s, contraction m) CSV into a ``CsvProfile``.
+    """
+    Read a (time s, contraction m) CSV into a ``CsvProfile``.
 
     A first row that does not parse as numbers is taken as a header. Raises
     ReferenceError naming the file and line for a missing file, a bad number,
@@ -286,7 +432,8 @@ def load_csv_profile(path) -> CsvProfile:
             if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
                 continue
             if len(row) < 2:
-                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, contraction m), got {row}")
+                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, "
+                                     f"contraction m), got {row}")
             try:
                 t, x = float(row[0]), float(row[1])
             except ValueError:
@@ -296,7 +443,8 @@ def load_csv_profile(path) -> CsvProfile:
             if not (math.isfinite(t) and math.isfinite(x)):
                 raise ReferenceError(f"{path}:{line_no}: not finite: {row[:2]}")
             if times and t <= times[-1]:
-                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase (previous {times[-1]} s)")
+                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase "
+                                     f"(previous {times[-1]} s)")
             times.append(t)
             values.append(x)
     if len(times) < 4:
@@ -307,18 +455,22 @@ def load_csv_profile(path) -> CsvProfile:
 
 
 def make_reference(kind: str = "sine", period: float = 1.0, amplitude: float = 0.01,
-                   offset: float = 0.02, csv_file: str = "", transition: float | None = None) -> Reference:
-    """Build a reference from the tracker's parameters.
+                   offset: float = 0.02, csv_file: str = "",
+                   transition: float | None = None) -> Reference:
+    """
+    Build a reference from the tracker's parameters.
 
     Parameters
     ----------
     kind : {'sine', 'triangle', 'step', 'smooth_steps', 'csv'}
+        The shape.
     period, amplitude, offset : float
         s, m (half peak-to-peak), m. Ignored for 'csv' (the file gives the values).
     csv_file : str
         Path of the profile for 'csv'.
     transition : float, optional
         Edge duration of 'smooth_steps' in s (default: a tenth of the period).
+
     """
     if kind == "sine":
         return Sine(period=period, amplitude=amplitude, offset=offset)
