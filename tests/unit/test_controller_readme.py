@@ -35,6 +35,6 @@ def test_readme_parameter_table_is_the_settings():
 
 def test_rig_yaml_tracker_section_is_valid_settings():
     section = yaml.safe_load((SRC / "pam_bringup" / "config" / "rig.yaml").read_text())
-    values = section["tracker"]["ros__parameters"]
+    values = section["/**/tracker"]["ros__parameters"]
     settings = build(TrackerSettings, values)        # unknown names, types, ranges: refused
     assert settings.reference == values["reference"]

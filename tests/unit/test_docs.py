@@ -147,7 +147,9 @@ def test_every_topic_of_the_table_is_created_by_its_publishers():
     assert len(rows) >= 10
     for topic, type_name, publishers in rows:
         type_class = type_name.split("/")[-1]
-        assert publishers, f"{topic}: no node of the suite named as its publisher"
+        if not publishers:   # published by tools and applications: a node must take it
+            assert any(("sub", topic, type_class) in topics for topics in created.values()), \
+                f"{topic}: neither published nor subscribed by a node of the suite"
         for node in publishers:
             assert ("pub", topic, type_class) in created[node], \
                 f"{topic} ({type_class}): {node} ({NODE_MODULES[node].name}) does not publish it"
@@ -162,7 +164,8 @@ def test_every_topic_a_node_creates_is_in_a_table():
 
 def test_topics_being_added_are_not_yet_created_and_names_are_relative():
     created = {topic for topics in all_created().values() for _k, topic, _t in topics}
-    for topic, _type, _publishers in topic_rows("Being added"):
+    being_added = re.search(r"^#+ Being added", INTERFACES.read_text(), re.M)
+    for topic, _type, _publishers in topic_rows("Being added") if being_added else []:
         assert topic not in created, f"{topic} is created now: move its row to the topics table"
     for path in NODE_MODULES.values():
         for _kind, topic, _type in created_topics(path):
