@@ -11,34 +11,13 @@ import time
 import numpy as np
 import pytest
 
-from helpers import spin_until
+from helpers import call_service, set_parameters, spin_until
 
 pytestmark = pytest.mark.integration
 
 
-def call(node, client, request, what: str, timeout: float = 30.0):
-    """Call a service, asking again if a reply is lost (a DDS service race on a loaded host)."""
-    assert spin_until(node, client.service_is_ready, timeout), f"no {what} service"
-    deadline = time.monotonic() + timeout
-    while True:
-        future = client.call_async(request)
-        if spin_until(node, future.done, min(5.0, max(0.1, deadline - time.monotonic()))):
-            return future.result()
-        client.remove_pending_request(future)
-        assert time.monotonic() < deadline, f"{what} did not answer"
-
-
 def set_parameter(node, name: str, value, target: str = "/tracker"):
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-
-    client = node.create_client(SetParameters, f"{target}/set_parameters")
-    try:
-        message = Parameter(name, value=value).to_parameter_msg()
-        request = SetParameters.Request(parameters=[message])
-        return call(node, client, request, "set_parameters").results[0]
-    finally:
-        node.destroy_client(client)
+    return set_parameters(node, target, {name: value})[0]
 
 
 def status_values(diagnostics, name="tracker: control"):
@@ -62,8 +41,8 @@ def test_live_sets_on_the_running_tracker(ros_process, rclpy_node):
         (sim.output(), tracker.output())
 
     client = rclpy_node.create_client(DescribeParameters, "/tracker/describe_parameters")
-    described = call(rclpy_node, client, DescribeParameters.Request(
-        names=["max_pressure", "amplitude", "latency"]), "describe_parameters").descriptors
+    described = call_service(rclpy_node, client, DescribeParameters.Request(
+        names=["max_pressure", "amplitude", "latency"]), 30.0).descriptors
     max_pressure, amplitude, latency = described
     assert max_pressure.read_only and not amplitude.read_only and latency.read_only
     assert "clamped" in max_pressure.description

@@ -106,7 +106,8 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     # wait for the tracker's subscription to match, then feed a contraction far below the reference
     assert spin_until(rclpy_node, lambda: publisher.get_subscription_count() > 0, timeout=15)
     # (it measures the sample rate from the first samples before it answers)
-    feed(1.0, 0.0, until=lambda: any(stamp in sent for _, (stamp, _) in setpoints))
+    # (the reference leads in from where the arm is: the first answers may be 0 Pa)
+    feed(1.0, 0.0, until=lambda: any(stamp in sent and p > 0.0 for _, (stamp, p) in setpoints))
     answered = [p for _, (stamp, p) in setpoints if stamp in sent]
     assert answered and max(answered) > 0.0          # the loop pushes pressure up
     stop = time.monotonic()

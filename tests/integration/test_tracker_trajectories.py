@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import PAM, RosProcess
-from helpers import spin_until
+from helpers import set_parameters, spin_until
 
 pytestmark = pytest.mark.integration
 
@@ -186,16 +186,14 @@ def test_elbow_trajectories_map_through_the_geometry(rig, rclpy_node, listener):
 
 
 def test_slow_down_makes_an_infeasible_move_feasible(rig, rclpy_node, listener):
-    from test_tracker_live import set_parameter
-
     assert pam_move("0.03", "--duration", "0.8").returncode == 0
-    assert set_parameter(rclpy_node, "infeasible", "slow_down").successful
+    assert set_parameters(rclpy_node, "/tracker", {"infeasible": "slow_down"})[0].successful
     try:
         result = pam_move("0.005", "--duration", "0.1")     # down 25 mm in 0.1 s: too fast
         assert result.returncode == 0, result.stdout + result.stderr
         assert rig[1].wait_for_output("slowed down", timeout=5)
     finally:
-        assert set_parameter(rclpy_node, "infeasible", "reject").successful
+        assert set_parameters(rclpy_node, "/tracker", {"infeasible": "reject"})[0].successful
     result = pam_move("0.03", "--duration", "0.08")
     assert result.returncode == 1 and "cannot make it" in result.stderr, result.stderr
 
