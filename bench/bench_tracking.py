@@ -201,16 +201,24 @@ def rig_rows(quick: bool) -> list[dict]:
     """Rig in the loop at the PIC's line rate: virtual_pic + driver + tracker, beside the in-process 56 Hz case."""
     import numpy as np
 
-    from tracking_harness import run_rig
+    from tracking_harness import run_rig, run_rig_cli
 
-    durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "pid": (6.0, 3.0) if quick else (10.0, 5.0)}
+    durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "pid": (6.0, 3.0) if quick else (10.0, 5.0),
+                 "cli": (6.0, 3.0) if quick else (14.0, 6.0)}
     # ours is the median of RIG_REPEATS runs: one run at 3.69 mm and the next, minutes later, at
     # 0.33 mm (2026-12-12 20:58), as the host's stalls came and went
-    order = ["ours"] * (1 if quick else RIG_REPEATS) + ["pid"]
+    # "cli": `pam rig --port ... --baud 9600 --reference sine`, as the README's bring-up runs it
+    order = ["ours", "cli"] * (1 if quick else RIG_REPEATS) + ["pid"]
     runs, inproc, lags, trips = {}, {}, {}, {}
     for mode in order:
         duration, settle = durations[mode]
-        result = run_rig(MODES[mode], duration)
+        result = run_rig_cli(duration) if mode == "cli" else run_rig(MODES[mode], duration)
+        if mode == "cli":
+            runs.setdefault(mode, []).append(result.rms_error(settle))
+            trips.setdefault(mode, []).append(result.watchdog_trips)
+            print(f"  pam rig: {runs[mode][-1] * 1e3:.4f} mm RMS after {settle:g} s "
+                  f"({result.samples} truth samples); watchdog holds {result.watchdog_trips}", flush=True)
+            continue
         runs.setdefault(mode, []).append(result.rms_error(settle))
         trips.setdefault(mode, []).append(result.watchdog_trips)
         if mode not in inproc:
@@ -236,6 +244,12 @@ def rig_rows(quick: bool) -> list[dict]:
         row("tracking_rig_56hz_pid_pct", pct(rms["pid"]), "% of p-p", "pid in-process 56 Hz (same run)",
             pct(inproc["pid"]), command=RIG_COMMAND,
             notes=f"rig ours in the same run: {pct(rms['ours']):.3g} %; " + note),
+        row("tracking_rig_cli_rms_pct", pct(rms["cli"]), "% of p-p", "ours in-process 56 Hz (same run)",
+            pct(inproc["ours"]), command=RIG_COMMAND, target="<= 2 (ratio)",
+            notes=f"median of {runs_text(runs['cli'], trips['cli'])}; pam rig --port PTY --baud 9600 "
+                  "--reference sine against pam run pam_sim virtual_pic (9600 baud, v2, sensor_noise 3 mV, "
+                  "seed 7): the tracker with rig.yaml's values and the rate and latency the baud implies; "
+                  "RMS on /sim/joint_states as the rows above; target: within 2x the in-process 56 Hz case"),
         row("tracking_rig_56hz_sample_stamp_lag_ms", float(np.percentile(lag, 50) * 1e3), "ms", "p99 ms",
             float(np.percentile(lag, 99) * 1e3), command=RIG_COMMAND,
             notes="driver's /joint_states stamp minus virtual_pic's ground-truth stamp of the latest snapshot at "

@@ -40,8 +40,8 @@ SEED = 7
 SETTLED = 1.0          # s after the reference start before latencies count (discovery, warm-up)
 
 
-def start(args, env, log):
-    return subprocess.Popen([str(PAM), "run", *args], stdout=log, stderr=subprocess.STDOUT,
+def start(args, env, log, verb: str = "run"):
+    return subprocess.Popen([str(PAM), verb, *args], stdout=log, stderr=subprocess.STDOUT,
                             start_new_session=True, env=env)
 
 
@@ -79,6 +79,7 @@ class Stage:
     name: str
     args: list
     waits: tuple = ()
+    verb: str = "run"   # the pam verb: `pam run PKG EXE ...`, or `pam rig ...`
 
 
 @dataclass
@@ -120,7 +121,7 @@ def record_run(stages: list[Stage], topics: list[str], duration: float, log_dir:
     try:
         for stage in stages:
             files.append(open(logs[stage.name], "wb"))
-            procs[stage.name] = start(stage.args, env, files[-1])
+            procs[stage.name] = start(stage.args, env, files[-1], stage.verb)
             for name, text in stage.waits:
                 _wait_for(logs[name], text.encode(), procs[name], 60, f"{name}: no {text!r}")
         time.sleep(duration)
@@ -268,6 +269,25 @@ def run_nodes(tracker_params: dict, duration: float, sim_params: dict | None = N
     if latency_only:
         return setpoint_latencies(recording), recording.statuses
     return node_run(recording, reference)
+
+
+def run_rig_cli(duration: float, baud: int = 9600, log_dir: Path | None = None) -> NodeRun:
+    """Run virtual_pic + ``pam rig --port PTY --baud BAUD --reference sine`` for ``duration`` s.
+
+    What a user types on the bench (the README's bring-up): `pam rig` starts the
+    driver and the tracker with the values the baud implies and rig.yaml's; the
+    tracker's settings otherwise are its defaults.
+    """
+    reference = tracker_reference({})
+    log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-rig-cli-"))
+    link = log_dir / "pic"
+    pic_args = {"link": link, "baud": float(baud), "sensor_noise": SENSOR_NOISE, "seed": SEED}
+    stages = [Stage("virtual_pic", ["pam_sim", "virtual_pic", *ros_args(pic_args)],
+                    (("virtual_pic", "ready at"), ("recorder", "subscribed to /sim/joint_states"))),
+              Stage("rig", ["--port", str(link), "--baud", str(baud), "--reference", "sine"],
+                    (("rig", "samples arriving"),), verb="rig")]
+    topics = ["/muscle/pressure_setpoint", "/diagnostics", "/sim/joint_states", "/joint_states"]
+    return node_run(record_run(stages, topics, duration, log_dir), reference)
 
 
 def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_params: dict | None = None,
