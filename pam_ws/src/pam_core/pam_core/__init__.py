@@ -1,4 +1,5 @@
-"""Pure cores of the PAM rig nodes: no rclpy here, ever.
+"""
+Pure cores of the PAM rig nodes: no rclpy here, ever.
 
 - ``pam_core.driver``: the PIC serial protocol, sensing, safety and the driver's core;
 - ``pam_core.sim``: the simulator's core, its real-time loop and the emulated PIC;

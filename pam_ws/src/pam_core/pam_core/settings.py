@@ -1,4 +1,5 @@
-"""One declaration per parameter: a node's settings as a dataclass (pure, no rclpy).
+"""
+One declaration per parameter: a node's settings as a dataclass (pure, no rclpy).
 
 Each field of a settings dataclass is made with :func:`setting`, which carries
 everything a parameter needs: type (from the default), default, unit,
@@ -23,6 +24,7 @@ Examples
 100.0
 >>> changed(build(Example, {}), {"mode": "slow"}).mode
 'slow'
+
 """
 from __future__ import annotations
 
@@ -63,7 +65,7 @@ class Spec:
         return not self.live
 
     def constraint_text(self) -> str:
-        """The range or choices in words: ``> 0``, ``0 .. 6e+05``, ``one of: a, b``."""
+        """Return the range or choices in words: ``> 0``, ``[0, 600000]``, ``one of: a, b``."""
         if self.choices:
             return "one of: " + ", ".join(str(c) for c in self.choices)
         low, high = self.low, self.high
@@ -87,11 +89,14 @@ class Spec:
         if self.choices and value not in self.choices:
             raise SettingError(f"{self.name} must be {self.constraint_text()}; got {value!r}")
         if self.kind in ("int", "float"):
-            low_bad = self.low is not None and (value <= self.low if self.low_open else value < self.low)
-            high_bad = self.high is not None and (value >= self.high if self.high_open else value > self.high)
+            low_bad = self.low is not None and (value <= self.low if self.low_open
+                                                else value < self.low)
+            high_bad = self.high is not None and (value >= self.high if self.high_open
+                                                  else value > self.high)
             if low_bad or high_bad:
                 unit = f" {self.unit}" if self.unit else ""
-                raise SettingError(f"{self.name} must be {self.constraint_text()}{unit}; got {value!r}")
+                raise SettingError(
+                    f"{self.name} must be {self.constraint_text()}{unit}; got {value!r}")
         return value
 
 
@@ -109,7 +114,8 @@ def _kind_of(default) -> str:
     if isinstance(default, tuple) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                           for v in default):
         return "float_list"
-    raise TypeError(f"a setting's default must be bool, int, float, str or a tuple, got {default!r}")
+    raise TypeError(
+        f"a setting's default must be bool, int, float, str or a tuple, got {default!r}")
 
 
 def _coerce(spec: Spec, value):
@@ -148,7 +154,8 @@ def setting(default, description: str, *, unit: str = "", low: float | None = No
             high: float | None = None, low_open: bool = False, high_open: bool = False,
             choices: Iterable = (), live: bool = False, default_note: str = "",
             name: str = ""):
-    """A dataclass field that declares one parameter.
+    """
+    Return a dataclass field that declares one parameter.
 
     Parameters
     ----------
@@ -161,6 +168,8 @@ def setting(default, description: str, *, unit: str = "", low: float | None = No
         SI unit of the value ('' for none).
     low, high : float, optional
         Bounds; inclusive unless ``low_open`` / ``high_open``.
+    low_open, high_open : bool
+        True to exclude the bound itself (``> low`` instead of ``>= low``).
     choices : iterable of str
         The allowed values of a string setting.
     live : bool
@@ -172,6 +181,7 @@ def setting(default, description: str, *, unit: str = "", low: float | None = No
     name : str
         The parameter's name when it is not the field's: a dotted ROS name
         (``valve.taps`` for the field ``valve_taps``).
+
     """
     kind = _kind_of(default)
     spec = Spec(name=name, kind=kind, default=default, description=description, unit=unit,
@@ -183,7 +193,7 @@ def setting(default, description: str, *, unit: str = "", low: float | None = No
 
 
 def specs(cls) -> tuple[Spec, ...]:
-    """The specs of a settings dataclass (class or instance), in declaration order."""
+    """Return the specs of a settings dataclass (class or instance), in declaration order."""
     out = []
     for f in dataclasses.fields(cls):
         spec = f.metadata.get(_KEY)
@@ -215,8 +225,11 @@ def unknown_message(name: str, known: Iterable[str]) -> str:
 
 
 def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = None):
-    """An instance of ``cls`` from ``values`` (any subset; the rest from ``defaults``, then the
-    declared defaults). Each value is checked against its spec first; unknown names are an error.
+    """
+    Return an instance of ``cls`` from ``values``.
+
+    ``values`` may be any subset; the rest come from ``defaults``, then the declared
+    defaults. Each value is checked against its spec first; unknown names are an error.
     """
     table = {s.name: s for s in specs(cls)}
     for name in values:
@@ -235,7 +248,8 @@ def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = N
 
 
 def changed(current, changes: Mapping[str, Any]):
-    """``current`` with ``changes`` applied, checked; read-only settings are refused.
+    """
+    Return ``current`` with ``changes`` applied, checked; read-only settings are refused.
 
     Raises SettingError with the reason; ``current`` is never modified.
     """
@@ -282,8 +296,9 @@ def _default_text(spec: Spec) -> str:
 
 
 def help_text(cls, node_name: str) -> str:
-    """The parameter list that ``pam run PKG EXE --help`` prints."""
-    lines = [f"parameters of {node_name} (set with --ros-args -p NAME:=VALUE or --params-file FILE;",
+    """Return the parameter list that ``pam run PKG EXE --help`` prints."""
+    lines = [f"parameters of {node_name} "
+             "(set with --ros-args -p NAME:=VALUE or --params-file FILE;",
              "live ones also on the running node, e.g. `pam param set`):", ""]
     for spec in specs(cls):
         unit = f" {spec.unit}" if spec.unit else ""
@@ -295,11 +310,11 @@ def help_text(cls, node_name: str) -> str:
 
 
 def markdown_table(cls) -> str:
-    """The README's parameter table of a settings class."""
+    """Return the README's parameter table of a settings class."""
     rows = ["| parameter | type | default | unit | range | live | description |",
             "|---|---|---|---|---|---|---|"]
     for spec in specs(cls):
         rows.append(f"| `{spec.name}` | {spec.kind} | {_default_text(spec)} | {spec.unit} | "
-                    f"{spec.constraint_text().replace('|', '/')} | {'yes' if spec.live else 'no'} | "
-                    f"{spec.description} |")
+                    f"{spec.constraint_text().replace('|', '/')} | "
+                    f"{'yes' if spec.live else 'no'} | {spec.description} |")
     return "\n".join(rows)

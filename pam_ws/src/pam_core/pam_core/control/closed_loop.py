@@ -8,10 +8,10 @@ let the tracker answer it, apply the setpoint after ``delay_steps`` physics
 steps (the sample-to-setpoint latency of the real nodes), step on. With
 ``stalls`` the answering side is descheduled now and then, as the tracker
 process is on a loaded host: the samples of a stall go unanswered and the
-setpoint is held (measured on the real nodes here: about 4 gaps a second of
-10 ms or more, up to ~0.2 s). With ``answers`` the timing of a recorded node
-run is replayed instead: the samples it answered, each setpoint taking effect
-when it arrived, the others unanswered. Used for
+setpoint is held (``Stalls``' defaults follow the gaps measured on the real
+nodes: see the host-timing rows in bench/results.md). With ``answers`` the
+timing of a recorded node run is replayed instead: the samples it answered,
+each setpoint taking effect when it arrived, the others unanswered. Used for
 tuning (``pam_core.control.tuning``), the extended benchmark table and the
 figures; the headline benchmark rows come from the real nodes.
 """

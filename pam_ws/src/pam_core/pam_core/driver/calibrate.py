@@ -1,4 +1,5 @@
-"""`pam calibrate`: fit the Hall sensor calibration from (mV, mm) pairs measured against a scale.
+"""
+`pam calibrate`: fit the Hall sensor calibration from (mV, mm) pairs measured against a scale.
 
 Input: a CSV with two columns, the sensor output in millivolts as the PIC sends
 it and the contraction read on the scale in millimetres (an optional header row
@@ -43,7 +44,8 @@ def read_pairs(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if not any(cells) or cells[0].startswith("#"):
             continue
         if len(cells) != 2:
-            raise CalibrationInputError(f"{path}:{number}: expected 2 columns (mV, mm), got {len(cells)}: {row}")
+            raise CalibrationInputError(
+                f"{path}:{number}: expected 2 columns (mV, mm), got {len(cells)}: {row}")
         try:
             mv, mm = float(cells[0]), float(cells[1])
         except ValueError:
@@ -53,58 +55,73 @@ def read_pairs(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if not (math.isfinite(mv) and math.isfinite(mm)):
             raise CalibrationInputError(f"{path}:{number}: values must be finite: {row}")
         if not 0.0 <= mv <= MAX_MILLIVOLTS:
-            raise CalibrationInputError(f"{path}:{number}: {mv:g} mV is outside the sensor's 0..{MAX_MILLIVOLTS} mV")
+            raise CalibrationInputError(
+                f"{path}:{number}: {mv:g} mV is outside the sensor's 0..{MAX_MILLIVOLTS} mV")
         millivolts.append(mv)
         contraction.append(mm * MM)
     return np.array(millivolts), np.array(contraction)
 
 
 def fit(millivolts: np.ndarray, contraction_m: np.ndarray, degree: int):
-    """Coefficients and residuals (m); CalibrationInputError when the pairs cannot determine the fit."""
+    """
+    Fit the calibration polynomial: return its coefficients and the residuals (m).
+
+    Raise CalibrationInputError when the pairs cannot determine the fit.
+    """
     if degree < 1:
         raise CalibrationInputError(f"degree must be >= 1, got {degree}")
     distinct = len(np.unique(millivolts))
     if distinct < degree + 1:
-        raise CalibrationInputError(f"a degree-{degree} fit needs at least {degree + 1} distinct millivolt values, "
-                                    f"got {distinct} (in {len(millivolts)} pairs)")
+        raise CalibrationInputError(
+            f"a degree-{degree} fit needs at least {degree + 1} distinct millivolt values, "
+            f"got {distinct} (in {len(millivolts)} pairs)")
     coefficients, residuals = fit_calibration(millivolts, contraction_m, degree)
     return coefficients, residuals
 
 
 def is_monotonic(coefficients, millivolts: np.ndarray) -> bool:
-    """Whether the fitted curve is strictly monotonic over the measured range (one contraction per voltage)."""
+    """
+    Tell whether the fitted curve is strictly monotonic over the measured range.
+
+    Monotonic means one contraction per voltage.
+    """
     volts = np.linspace(millivolts.min(), millivolts.max(), 200) / 1000.0
     slope = np.diff(HallCalibration(tuple(coefficients)).contraction_for_volts(volts))
     return bool(np.all(slope > 0) or np.all(slope < 0))
 
 
 def parameter_yaml(coefficients, node_name: str, source: str, degree: int, rms_m: float) -> str:
-    """The driver's ROS parameter file for these coefficients."""
+    """Return the driver's ROS parameter file for these coefficients."""
     header = (f"# Hall calibration fitted by `pam calibrate` from {source}\n"
-              f"# degree {degree}, RMS residual {rms_m / MM:.3f} mm; x[m] = c0 + c1*V + c2*V^2 + ... (V in volts)\n")
+              f"# degree {degree}, RMS residual {rms_m / MM:.3f} mm; "
+              "x[m] = c0 + c1*V + c2*V^2 + ... (V in volts)\n")
     body = {node_name: {"ros__parameters": {"calibration": [float(c) for c in coefficients]}}}
     return header + yaml.safe_dump(body, default_flow_style=None, sort_keys=False)
 
 
 def report(millivolts, contraction_m, coefficients, residuals) -> str:
-    lines = ["coefficients (lowest power first, m/V^k): " + ", ".join(f"{c:.6g}" for c in coefficients),
+    lines = ["coefficients (lowest power first, m/V^k): "
+             + ", ".join(f"{c:.6g}" for c in coefficients),
              f"{'mV':>8} {'measured mm':>12} {'fitted mm':>10} {'residual mm':>12}"]
     for mv, x, r in zip(millivolts, contraction_m, residuals):
         lines.append(f"{mv:8.0f} {x / MM:12.3f} {(x - r) / MM:10.3f} {r / MM:12.4f}")
     rms = float(np.sqrt(np.mean(np.square(residuals))))
-    lines.append(f"RMS residual {rms / MM:.4f} mm, max |residual| {np.max(np.abs(residuals)) / MM:.4f} mm "
+    lines.append(f"RMS residual {rms / MM:.4f} mm, "
+                 f"max |residual| {np.max(np.abs(residuals)) / MM:.4f} mm "
                  f"over {len(residuals)} pairs")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pam calibrate", description=__doc__.splitlines()[0],
-                                     epilog="Example: pam calibrate pairs.csv --degree 2 -o calibration.yaml")
+    parser = argparse.ArgumentParser(
+        prog="pam calibrate", description=__doc__.strip().splitlines()[0],
+        epilog="Example: pam calibrate pairs.csv --degree 2 -o calibration.yaml")
     parser.add_argument("pairs", type=Path, help="CSV of (millivolts, contraction mm) pairs")
     parser.add_argument("--degree", type=int, default=1, help="polynomial degree (default 1)")
     parser.add_argument("-o", "--output", type=Path,
                         help="write the driver parameter YAML here (default: print it)")
-    parser.add_argument("--node-name", default="driver", help="node name in the YAML (default: driver)")
+    parser.add_argument("--node-name", default="driver",
+                        help="node name in the YAML (default: driver)")
     args = parser.parse_args(argv)
     try:
         millivolts, contraction = read_pairs(args.pairs)
@@ -125,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             args.output.write_text(text)
         except OSError as exc:
-            print(f"pam calibrate: cannot write {args.output}: {exc.strerror or exc}", file=sys.stderr)
+            print(f"pam calibrate: cannot write {args.output}: {exc.strerror or exc}",
+                  file=sys.stderr)
             return 2
         print(f"wrote {args.output}")
     return 0

@@ -1,4 +1,5 @@
-"""The PIC16F877A serial protocol, both directions, without rclpy.
+r"""
+The PIC16F877A serial protocol, both directions, without rclpy.
 
 One codec for both ends of the link: the driver parses frames and encodes
 commands; the virtual PIC (pam_sim) encodes frames and decodes commands.
@@ -13,8 +14,8 @@ PIC to host, 17 ASCII bytes per frame, no line ending (thesis Appendix E)::
 fields: ``nnn`` is the digipot tap now applied (000..255) and ``mmm`` a frame
 counter modulo 1000, so a gap means lost frames.
 
-Host to PIC (``v2`` only): ``T###\\n`` sets the digipot tap (000..255) and
-``V\\n`` vents (tap 000).
+Host to PIC (``v2`` only): ``T###\n`` sets the digipot tap (000..255) and
+``V\n`` vents (tap 000).
 
 Both protocols check the full frame shape (``A``, digits, ``N``/``M`` and the
 ``H789`` end mark) and the millivolt range; ``v2`` also checks the tap range.
@@ -70,7 +71,9 @@ def line_frame_rate(baud: float) -> float:
 
 
 TAP_COMMAND_LENGTH = 5      # bytes of ``T###\n``
-HOST_ALLOWANCE = 2.0e-3     # s: parse, two DDS hops and the tracker's answer (p50 on this host ~2 ms)
+# s: parse, two DDS hops and the tracker's answer; the measured figures are the driver and
+# tracker latency rows in bench/results.md.
+HOST_ALLOWANCE = 2.0e-3
 
 
 def frame_time(baud: float) -> float:
@@ -84,7 +87,8 @@ def command_time(baud: float) -> float:
 
 
 def link_latency(baud: float) -> float:
-    """Sample-to-effect latency of a control loop over the serial link, s.
+    """
+    Return the sample-to-effect latency of a control loop over the serial link, s.
 
     The PIC reads its ADC and then sends the frame (Appendix E), so the sample is
     a frame's transmission old when the host has it; the answer's ``T###`` takes
@@ -96,7 +100,8 @@ def link_latency(baud: float) -> float:
 
 @dataclass(frozen=True)
 class Frame:
-    """One decoded PIC frame.
+    """
+    One decoded PIC frame.
 
     Attributes
     ----------
@@ -106,6 +111,7 @@ class Frame:
         Digipot tap the PIC applies now (v2), None in v1.
     counter : int or None
         Frame counter modulo 1000 (v2), None in v1.
+
     """
 
     millivolts: int
@@ -139,7 +145,8 @@ def _check_int(name: str, value, low: int, high: int) -> int:
 
 def encode_frame(millivolts: int, tap: int | None = None, counter: int | None = None,
                  protocol: str = "v2") -> bytes:
-    """The 17 bytes the PIC sends for one sample.
+    """
+    Return the 17 bytes the PIC sends for one sample.
 
     Parameters
     ----------
@@ -151,11 +158,13 @@ def encode_frame(millivolts: int, tap: int | None = None, counter: int | None = 
     counter : int, optional
         Frame count, any int >= 0 (sent modulo 1000); required for v2, ignored in v1.
     protocol : {'v2', 'v1'}
+        Frame layout to encode.
 
     Raises
     ------
     ProtocolError
         For a value outside its field's range, or a missing v2 field.
+
     """
     check_protocol(protocol)
     _check_int("millivolts", millivolts, 0, MAX_MILLIVOLTS)
@@ -225,7 +234,8 @@ class LinkCounters:
 
 
 class FrameParser:
-    """Streaming frame parser: feed it whatever the port returned, get whole frames.
+    """
+    Streaming frame parser: feed it whatever the port returned, get whole frames.
 
     Resynchronises on ``A``; keeps at most one partial frame between calls.
     Counts good, bad and (v2) lost frames in ``counters``.
@@ -233,6 +243,8 @@ class FrameParser:
     Parameters
     ----------
     protocol : {'v2', 'v1'}
+        Frame layout to expect.
+
     """
 
     def __init__(self, protocol: str = "v2"):
@@ -242,7 +254,11 @@ class FrameParser:
         self._last_counter: int | None = None
 
     def reset(self) -> None:
-        """Forget the partial frame and the counter sequence (after a reconnect); keep the totals."""
+        """
+        Forget the partial frame and the counter sequence; keep the totals.
+
+        For a reconnect: the next frame starts a new sequence.
+        """
         self._pending = b""
         self._last_counter = None
 
@@ -297,23 +313,25 @@ class FrameParser:
 # --- host -> PIC ---------------------------------------------------------------
 
 def encode_tap_command(tap: int) -> bytes:
-    """``T###\\n`` for a digipot tap 0..255."""
+    r"""Return ``T###\n`` for a digipot tap 0..255."""
     _check_int("tap", tap, 0, MAX_TAP)
     return b"T%03d\n" % tap
 
 
 def encode_vent() -> bytes:
-    """``V\\n``: vent now (tap 0)."""
+    r"""Return ``V\n``: vent now (tap 0)."""
     return b"V\n"
 
 
 def parse_command(line: bytes) -> Command:
-    """Decode one command, with or without its ``\\n``: ``b'T109\\n'`` -> Command(tap=109).
+    r"""
+    Decode one command, with or without its ``\n``: ``b'T109\n'`` -> Command(tap=109).
 
     Raises
     ------
     ProtocolError
         For anything but ``T`` + three digits (000..255) or ``V``.
+
     """
     body = bytes(line)
     if body.endswith(b"\n"):
@@ -330,9 +348,10 @@ def parse_command(line: bytes) -> Command:
 
 
 class CommandParser:
-    """Streaming command decoder for the PIC end: feed received bytes, get commands.
+    r"""
+    Streaming command decoder for the PIC end: feed received bytes, get commands.
 
-    Commands end at ``\\n``; a line that is not a command is counted in ``bad``
+    Commands end at ``\n``; a line that is not a command is counted in ``bad``
     and dropped, and a line longer than any command is dropped without waiting
     for its end, so noise cannot grow the buffer.
     """
@@ -374,5 +393,5 @@ class CommandParser:
 
 
 def encode_frames(samples: Iterable[tuple[int, int, int]], protocol: str = "v2") -> bytes:
-    """Concatenated frames for (millivolts, tap, counter) samples (tests, benchmarks)."""
+    """Return the frames for (millivolts, tap, counter) samples, joined (tests, benchmarks)."""
     return b"".join(encode_frame(mv, tap, counter, protocol) for mv, tap, counter in samples)

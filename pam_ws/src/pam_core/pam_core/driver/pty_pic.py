@@ -1,4 +1,5 @@
-"""A scripted PIC on a pseudo-terminal, for the driver's tests and benchmarks.
+"""
+A scripted PIC on a pseudo-terminal, for the driver's tests and benchmarks.
 
 Not the rig emulator (that is pam_sim's ``virtual_pic``, backed by the plant
 model): this one sends whatever millivolts it is told, at a fixed pace, and
@@ -29,7 +30,8 @@ class ReceivedCommand:
 
 
 class PtyPic:
-    """A pty whose slave is reachable at ``link``; a thread plays the PIC on the master.
+    """
+    A pty whose slave is reachable at ``link``; a thread plays the PIC on the master.
 
     Parameters
     ----------
@@ -38,10 +40,13 @@ class PtyPic:
     rate : float
         Frames per second (a pty ignores the baud rate: this thread paces itself).
     protocol : {'v2', 'v1'}
+        Frame layout to send.
     millivolts : int
         Initial sensor output sent in each frame.
     millivolts_for_frame : callable, optional
-        ``f(frame_number) -> millivolts``, overriding ``millivolts`` (to tag frames in benchmarks).
+        ``f(frame_number) -> millivolts``, overriding ``millivolts`` (to tag frames in
+        benchmarks).
+
     """
 
     def __init__(self, link, rate: float = 50.0, protocol: str = "v2", millivolts: int = 3000,
@@ -92,7 +97,7 @@ class PtyPic:
                 os.close(fd)
 
     def replug(self) -> None:
-        """A new pty under the same path (as a re-plugged USB adapter)."""
+        """Open a new pty under the same path (as a re-plugged USB adapter)."""
         self._open_pty()
 
     def close(self) -> None:
@@ -111,7 +116,8 @@ class PtyPic:
         try:
             os.write(self._master, data)
         except OSError as exc:
-            if exc.errno not in (errno.EAGAIN, errno.EIO):  # full buffer / nobody on the slave: a dropped frame
+            # full buffer / nobody on the slave: a dropped frame
+            if exc.errno not in (errno.EAGAIN, errno.EIO):
                 raise
 
     def _run(self) -> None:
@@ -129,7 +135,8 @@ class PtyPic:
                 time.sleep(0.005)
                 continue
             try:
-                ready, _, _ = select.select([master], [], [], max(0.0, next_frame - time.monotonic()))
+                ready, _, _ = select.select([master], [], [],
+                                            max(0.0, next_frame - time.monotonic()))
             except (OSError, ValueError):
                 continue  # unplugged while waiting
             if ready:
@@ -145,7 +152,8 @@ class PtyPic:
             millivolts = (self.millivolts if self.millivolts_for_frame is None
                           else self.millivolts_for_frame(self.frames_sent))
             frame = codec.encode_frame(millivolts, self.tap, self.counter, self.protocol)
-            if self.record_times:  # taken before the write: latencies measured from it are not flattered
+            # taken before the write: latencies measured from it are not flattered
+            if self.record_times:
                 self.frame_times_ns.append(time.time_ns())
             self._write(frame)
             self.counter += 1
@@ -163,8 +171,13 @@ class PtyPic:
             self.commands.append(ReceivedCommand(now, command, wall))
 
     # --- what a test asks ------------------------------------------------------------
-    def wait_for_command(self, predicate, timeout: float, after: int = 0) -> ReceivedCommand | None:
-        """First received command (index >= ``after``) for which ``predicate(command)`` holds."""
+    def wait_for_command(self, predicate, timeout: float,
+                         after: int = 0) -> ReceivedCommand | None:
+        """
+        Wait for a command (index >= ``after``) for which ``predicate(command)`` holds.
+
+        Return the first such received command, or None after ``timeout`` seconds.
+        """
         deadline = time.monotonic() + timeout
         while True:
             for received in self.commands[after:]:
@@ -176,7 +189,10 @@ class PtyPic:
 
 
 def tag_adc(frame: int, top: int) -> int:
-    """ADC count that frame number ``frame`` carries in a tagged stream: a triangle 0..top..0.
+    """
+    Return the ADC count frame number ``frame`` carries in a tagged stream.
+
+    The counts form a triangle 0..top..0.
 
     A triangle, not a sawtooth: consecutive frames differ by one count, so the
     stream is a motion the driver's plausibility gate accepts (a wrap from top to
@@ -192,7 +208,8 @@ def frames_with_tag(adc: int, top: int) -> tuple[int, ...]:
 
 
 def main(argv=None) -> int:
-    """Run a PtyPic as its own process (benchmarks: no GIL shared with the measuring side).
+    """
+    Run a PtyPic as its own process (benchmarks: no GIL shared with the measuring side).
 
     Prints ``ready <path>``; then reads commands on stdin: ``start N`` records the
     write time of the next N frames and stops after them, ``sending 0|1`` pauses or
@@ -204,12 +221,13 @@ def main(argv=None) -> int:
 
     from pam_model.sensor import millivolts_for_adc
 
-    parser = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=main.__doc__.strip().splitlines()[0])
     parser.add_argument("link")
     parser.add_argument("--rate", type=float, required=True, help="frames/s")
     parser.add_argument("--protocol", default="v2")
     parser.add_argument("--tag-top", type=int, default=1023,
-                        help="frame n carries the millivolts of ADC count tag_adc(n, top): a triangle 0..top..0")
+                        help="frame n carries the millivolts of ADC count tag_adc(n, top): "
+                             "a triangle 0..top..0")
     args = parser.parse_args(argv)
     pic = PtyPic(args.link, rate=args.rate, protocol=args.protocol,
                  millivolts_for_frame=lambda n: millivolts_for_adc(tag_adc(n, args.tag_top)))
@@ -233,7 +251,8 @@ def main(argv=None) -> int:
                 Path(rest[0]).write_text(json.dumps({
                     "first_frame": first, "frames_sent": pic.frames_sent,
                     "frame_times_ns": pic.frame_times_ns,
-                    "commands": [[c.wall_ns, c.command.tap, c.command.vent] for c in pic.commands]}))
+                    "commands": [[c.wall_ns, c.command.tap, c.command.vent]
+                                 for c in pic.commands]}))
             elif verb == "quit":
                 break
             print(f"ok {verb}", flush=True)

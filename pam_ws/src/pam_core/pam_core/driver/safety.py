@@ -1,4 +1,5 @@
-"""The driver's safety rules as pure functions and state machines (no rclpy, no serial).
+"""
+The driver's safety rules as pure functions and state machines (no rclpy, no serial).
 
 - a setpoint becomes the nearest tap within [0, tap of max_pressure]
   (``ValveChain.tap_for_pressure``); NaN, infinite or negative setpoints are
@@ -30,35 +31,44 @@ class ValveCommand:
 
 
 def valve_command_for_setpoint(pressure: float, chain: ValveChain) -> ValveCommand:
-    """The tap, current and pressure a setpoint (Pa gauge) commands, within the chain's limits.
+    """
+    Return the tap, current and pressure a setpoint (Pa gauge) commands, within the limits.
+
+    The limits are the chain's: tap 0 to the tap of ``chain.max_pressure``.
 
     Raises
     ------
     SetpointRejected
         For NaN, infinite or negative setpoints.
+
     """
     if not math.isfinite(pressure):
         raise SetpointRejected(f"setpoint {pressure!r} Pa is not finite")
     if pressure < 0.0:
         raise SetpointRejected(f"setpoint {pressure!r} Pa is negative (gauge pressure)")
     tap = chain.tap_for_pressure(pressure)
-    return ValveCommand(tap=tap, current=chain.current_for_tap(tap), pressure=chain.pressure_for_tap(tap),
+    return ValveCommand(tap=tap, current=chain.current_for_tap(tap),
+                        pressure=chain.pressure_for_tap(tap),
                         saturated=pressure > chain.max_pressure)
 
 
 def safe_command(chain: ValveChain) -> ValveCommand:
     """Tap 0, the valve's minimum: the state the driver falls back to."""
-    return ValveCommand(tap=0, current=chain.current_for_tap(0), pressure=chain.pressure_for_tap(0),
-                        saturated=False)
+    return ValveCommand(tap=0, current=chain.current_for_tap(0),
+                        pressure=chain.pressure_for_tap(0), saturated=False)
 
 
 def check_max_pressure(max_pressure: float, chain: ValveChain) -> float:
-    """``max_pressure`` if it is a usable limit for ``chain``, else ValueError saying why.
+    """
+    Return ``max_pressure`` if it is a usable limit for ``chain``, else raise ValueError.
+
+    The error says why.
 
     ``chain.max_pressure`` is the muscle's rating from the rig parameter set: a
     node parameter may lower the limit, never raise it above the rating.
     """
-    if not (isinstance(max_pressure, (int, float)) and math.isfinite(max_pressure) and max_pressure >= 0.0):
+    if not (isinstance(max_pressure, (int, float)) and math.isfinite(max_pressure)
+            and max_pressure >= 0.0):
         raise ValueError(f"max_pressure must be a finite pressure >= 0 Pa, got {max_pressure!r}")
     if max_pressure > chain.max_pressure:
         raise ValueError(f"max_pressure {max_pressure:g} Pa is above the muscle's rating "
@@ -67,7 +77,8 @@ def check_max_pressure(max_pressure: float, chain: ValveChain) -> float:
 
 
 class Watchdog:
-    """Trips when no valid frame arrived for ``timeout`` s; clears on the next valid frame.
+    """
+    Trips when no valid frame arrived for ``timeout`` s; clears on the next valid frame.
 
     Time is passed in (monotonic seconds), so the rules are testable without waiting.
     ``arm(t)`` starts the count (port opened); before that, and after a trip, setpoints
@@ -89,7 +100,7 @@ class Watchdog:
         self._last_frame = None
 
     def frame(self, now: float) -> bool:
-        """A valid frame arrived; return True if this cleared a trip."""
+        """Note that a valid frame arrived; return True if this cleared a trip."""
         self._last_frame = now
         if self._armed_at is None:
             self._armed_at = now
@@ -120,7 +131,10 @@ class Watchdog:
 
 
 def shutdown_ramp(from_tap: int, duration: float, step_period: float) -> list[int]:
-    """Taps to send, one per ``step_period``, walking from ``from_tap`` down to 0 in ``duration`` s.
+    """
+    Return the taps to send, one per ``step_period``, from ``from_tap`` down to 0.
+
+    The walk takes ``duration`` s.
 
     Ends with 0; an empty ramp (``duration`` 0 or tap already 0) is ``[0]``.
     """

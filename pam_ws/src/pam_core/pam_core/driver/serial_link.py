@@ -1,4 +1,5 @@
-"""The serial port under the driver: exclusive open, non-blocking reads, loss detection.
+"""
+The serial port under the driver: exclusive open, non-blocking reads, loss detection.
 
 No rclpy here. ``SerialLink`` turns every way a port can fail (a USB adapter
 unplugged, a pty whose far end closed, a path that vanished) into one
@@ -41,7 +42,8 @@ class ReconnectBackoff:
 
 
 class SerialLink:
-    """One serial port, opened exclusively with pyserial.
+    """
+    One serial port, opened exclusively with pyserial.
 
     Parameters
     ----------
@@ -52,6 +54,7 @@ class SerialLink:
         Line rate; 8N1.
     write_timeout : float
         Seconds a write may block before it counts as failed.
+
     """
 
     def __init__(self, port: str, baud: int, write_timeout: float = 0.1):
@@ -70,7 +73,8 @@ class SerialLink:
         try:
             self._serial = serial.Serial(self.port, self.baud, bytesize=serial.EIGHTBITS,
                                          parity=serial.PARITY_NONE, stopbits=serial.STOPBITS_ONE,
-                                         timeout=0, write_timeout=self.write_timeout, exclusive=True)
+                                         timeout=0, write_timeout=self.write_timeout,
+                                         exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             self._serial = None
             raise LinkLost(f"cannot open {self.port}: {exc}") from None
@@ -84,12 +88,14 @@ class SerialLink:
                 pass  # already gone: nothing left to release
 
     def read_available(self, timeout: float) -> bytes:
-        """Wait up to ``timeout`` s for input and return all of it (b"" if none came).
+        """
+        Wait up to ``timeout`` s for input and return all of it (b"" if none came).
 
         Raises
         ------
         LinkLost
             If the port is closed, errors, or hangs up (readable but empty).
+
         """
         port = self._serial
         if port is None:

@@ -1,4 +1,5 @@
-"""Fault injection for the virtual PIC's serial link, seeded so tests can repeat it.
+"""
+Fault injection for the virtual PIC's serial link, seeded so tests can repeat it.
 
 Per frame: dropped with ``drop_probability`` (the counter still advances, so
 the receiver sees a gap in ``mmm``), otherwise each byte is replaced with
@@ -16,7 +17,7 @@ import numpy as np
 
 
 def validate_probability(name: str, value) -> float:
-    """A probability in [0, 1], else ValueError naming the parameter."""
+    """Return ``value`` as a probability in [0, 1], else raise ValueError naming the parameter."""
     try:
         p = float(value)
     except (TypeError, ValueError):
@@ -27,7 +28,7 @@ def validate_probability(name: str, value) -> float:
 
 
 def validate_duration(name: str, value) -> float:
-    """A finite duration >= 0 s, else ValueError naming the parameter."""
+    """Return ``value`` as a finite duration >= 0 s, else raise ValueError naming the parameter."""
     try:
         d = float(value)
     except (TypeError, ValueError):
@@ -56,12 +57,13 @@ class FrameFaults:
     counters: FaultCounters = field(default_factory=FaultCounters)
 
     def __post_init__(self):
-        self.corrupt_probability = validate_probability("corrupt_probability", self.corrupt_probability)
+        self.corrupt_probability = validate_probability("corrupt_probability",
+                                                        self.corrupt_probability)
         self.drop_probability = validate_probability("drop_probability", self.drop_probability)
         self._rng = np.random.default_rng(self.seed)
 
     def apply(self, frame: bytes) -> bytes | None:
-        """The frame as it goes on the wire: ``None`` when dropped, else possibly corrupted."""
+        """Return the frame as it goes on the wire: ``None`` when dropped, else maybe corrupted."""
         if self.drop_probability > 0.0 and self._rng.random() < self.drop_probability:
             self.counters.frames_dropped += 1
             return None
@@ -80,7 +82,8 @@ class FrameFaults:
 
 
 class TimedFaults:
-    """Stall and unplug windows on a monotonic clock.
+    """
+    Stall and unplug windows on a monotonic clock.
 
     ``stall(now, duration)``: no frames until ``now + duration``.
     ``unplug(now, duration)``: the link is gone until ``now + duration``, then

@@ -1,4 +1,5 @@
-"""Fixed-rate loops locked to the wall clock by absolute deadlines.
+"""
+Fixed-rate loops locked to the wall clock by absolute deadlines.
 
 A loop that sleeps ``dt`` after each step drifts by the step's own run time and
 by every late wake-up. These loops instead keep ``next_deadline += period`` and
@@ -42,7 +43,7 @@ class LoopStats:
 
 
 def validate_rate(name: str, rate: float) -> float:
-    """A positive, finite rate in Hz, else ValueError naming the parameter."""
+    """Return ``rate`` as a positive, finite rate in Hz, else raise ValueError naming it."""
     try:
         value = float(rate)
     except (TypeError, ValueError):
@@ -53,7 +54,8 @@ def validate_rate(name: str, rate: float) -> float:
 
 
 class DeadlineLoop:
-    """Call ``tick(k)`` at ``start + k * period`` on the monotonic clock.
+    """
+    Call ``tick(k)`` at ``start + k * period`` on the monotonic clock.
 
     Parameters
     ----------
@@ -67,10 +69,13 @@ class DeadlineLoop:
         one period).
     clock, sleep : callable, optional
         Monotonic clock in s and a sleep function (for tests).
+
     """
 
-    def __init__(self, period: float, tick: Callable[[int], object], miss_tolerance: float | None = None,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(self, period: float, tick: Callable[[int], object],
+                 miss_tolerance: float | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
         if not (period > 0.0 and period < float("inf")):
             raise ValueError(f"period must be positive and finite, got {period!r}")
         self.period = float(period)
@@ -95,7 +100,8 @@ class DeadlineLoop:
         return self.start_time + k * self.period
 
     def run(self, max_ticks: int | None = None, start_time: float | None = None) -> LoopStats:
-        """Run ticks until ``stop()`` (or ``max_ticks`` ticks); return the stats.
+        """
+        Run ticks until ``stop()`` (or ``max_ticks`` ticks); return the stats.
 
         ``start_time`` (monotonic s) is the deadline of tick 0, default now.
         """
@@ -125,7 +131,8 @@ class DeadlineLoop:
 
 
 class Pacer:
-    """Absolute-deadline pacing for a producer that sleeps in its own loop.
+    """
+    Absolute-deadline pacing for a producer that sleeps in its own loop.
 
     ``wait()`` blocks until the next due time and returns its index; unlike
     DeadlineLoop it lets the caller do other things (read a port) between
@@ -158,7 +165,11 @@ class Pacer:
         return done
 
     def skip_to_now(self) -> int:
-        """Drop the ticks that are already past (after a stall); return how many were dropped."""
+        """
+        Drop the ticks that are already past (after a stall).
+
+        Return how many were dropped.
+        """
         behind = int((self.clock() - self.start_time) // self.period) - self.index
         if behind > 0:
             self.index += behind
@@ -167,7 +178,11 @@ class Pacer:
 
 
 class RateDivider:
-    """Which ticks of a fast loop carry a slower stream: tick k fires when floor(k * slow / fast) advances."""
+    """
+    Which ticks of a fast loop carry a slower stream.
+
+    Tick k fires when floor(k * slow / fast) advances.
+    """
 
     def __init__(self, fast_rate: float, slow_rate: float):
         if slow_rate > fast_rate:
@@ -176,4 +191,5 @@ class RateDivider:
 
     def fires(self, k: int) -> bool:
         # Exact for the usual integer ratios; k = 0 always fires.
-        return k == 0 or math.floor(k * self.ratio + 1e-9) != math.floor((k - 1) * self.ratio + 1e-9)
+        return k == 0 or (math.floor(k * self.ratio + 1e-9)
+                          != math.floor((k - 1) * self.ratio + 1e-9))
