@@ -1,8 +1,8 @@
 """
 The real rig: the PIC serial driver + tracker.
 
-    ros2 launch pam_bringup rig.launch.py [port:=/dev/ttyUSB0] [sensor_rate:=56.5] [latency:=0.0249]
-                                          [namespace:=left]
+    ros2 launch pam_bringup rig.launch.py [port:=/dev/ttyUSB0] [sensor_rate:=56.5]
+                                          [latency:=0.0249] [namespace:=left]
 
 Needs a full ROS 2 Jazzy install (launch_ros); without one, start the same
 nodes with `pam run` (see README.md). Parameters come from config/rig.yaml;
@@ -39,7 +39,8 @@ def generate_launch_description():
         # Sample to effect over the link: the frame's transmission (the PIC reads, then sends),
         # the T### command's, and ~2 ms on the host (pam_core.driver.codec.link_latency(9600)).
         DeclareLaunchArgument('latency', default_value='0.0249',
-                              description='sample-to-setpoint-effect latency the tracker leads by, s'),
+                              description=('sample-to-setpoint-effect latency the tracker '
+                                           'leads by, s')),
         Node(package='pam_driver', executable='driver', name='driver',
              namespace=namespace,
              parameters=[rig_config, {'port': LaunchConfiguration('port')}], output='screen'),
