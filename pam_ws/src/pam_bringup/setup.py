@@ -17,6 +17,7 @@ setup(
         (os.path.join('share', PACKAGE, 'foxglove'), glob('foxglove/*.json')),
     ],
     install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
     zip_safe=False,
     maintainer='PAM rig team',
     maintainer_email='pam-rig@example.com',

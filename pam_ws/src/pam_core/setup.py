@@ -11,6 +11,7 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
     ],
     install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
     zip_safe=False,
     maintainer='PAM rig team',
     maintainer_email='pam-rig@example.com',
