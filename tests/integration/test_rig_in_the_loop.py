@@ -387,22 +387,22 @@ def test_safety_invariants_hold_under_fault_injection(ros_process, rclpy_node, t
     assert len(contractions) > 500
     nearest = np.abs(contractions[:, None] - valid_contractions[None, :]).min(axis=1)
     assert nearest.max() < 1e-12, "a published contraction is no frame's value"
-    # Without a checksum, a corrupted digit that moves the value less than the driver's jump gate
-    # allows (0.5 m/s over the frames since the last good one + 1 mm, its defaults) cannot be told
-    # from motion: what must never pass is the hundreds- or thousands-digit error (2.5..25 mm).
+    # Without a checksum, a corrupted digit that moves the value less than the driver's gate allows
+    # (its defaults: 0.5 m/s over the frames since the last accepted one, by the v2 counter, + 1 mm;
+    # after up to 3 lost frames 4 frames, 3.95 mm at 115200 baud) cannot be told from motion. What
+    # must never pass is more: 3.95 mm + the plant's 0.19 m/s over those frames + noise is under
+    # 6 mm, and a hundreds-digit error of 300 mV (7.5 mm) or more, or a thousands-digit one, over.
+    single = 6.0e-3   # m
     outside = (contractions < reach.contraction_min - 0.5e-3) | (contractions > reach.contraction_max + 0.5e-3)
-    assert contractions.min() > reach.contraction_min - 2.5e-3, contractions.min()
-    assert contractions.max() < reach.contraction_max + 2.5e-3, contractions.max()
+    assert contractions.min() > reach.contraction_min - single, contractions.min()
+    assert contractions.max() < reach.contraction_max + single, contractions.max()
     assert outside.mean() < 0.005, f"{outside.sum()} of {len(contractions)} samples outside the reach"
-    # no jump between consecutive samples faster than the muscle can move: the plant's fastest step
-    # response contracts at 0.19 m/s; 0.5 m/s and 1 mm of noise and ADC steps are the driver's defaults
-    samples = rec["/joint_states"]
-    frame_period = 1.0 / line_frame_rate(115200)
-    t = np.array([ns_from_stamp(m.header.stamp) * 1e-9 for m in samples])
-    x = np.array([m.position[0] for m in samples])
-    allowed = 0.5 * np.maximum(np.diff(t), frame_period) + 1.0e-3
-    jumps = np.abs(np.diff(x))
-    assert (jumps <= allowed).all(), f"{int((jumps > allowed).sum())} implausible jumps, largest {jumps.max() * 1e3:.2f} mm"
+    # such an error, published, is a spike: far from both neighbours while they agree (a real
+    # motion moves on; a jump the gate takes as the sensor's truth stays)
+    x = np.array([m.position[0] for m in rec["/joint_states"]])
+    spike = np.minimum(np.abs(x[1:-1] - x[:-2]), np.abs(x[1:-1] - x[2:]))
+    isolated = (spike > single) & (np.abs(x[2:] - x[:-2]) < 0.5 * spike)
+    assert not isolated.any(), f"{int(isolated.sum())} corrupted values published: {spike[isolated] * 1e3} mm"
 
     driver_values = [v for _, _, v in rec.values("driver: serial link")]
     assert int(driver_values[-1]["bad_frames"]) > 50 and int(driver_values[-1]["lost_frames"]) > 20, driver_values[-1]

@@ -77,7 +77,8 @@ def test_an_implausible_frame_is_not_published_and_does_not_feed_the_watchdog():
     connected(core, clock)
     clock.t += 0.3      # the watchdog would trip without a credible frame
     published = Published()
-    assert not core.on_bytes(frames(2000, counter=2), 10**18 + FRAME_NS, 0, published)  # 25 mm
+    assert not core.on_bytes(frames(2000, counter=2), 10**18 + FRAME_NS, 0,
+                             published).recovered   # 25 mm
     assert published == [] and core.gate.rejected == 1
     assert core.diagnostic()[2]["implausible_frames"] == 1
     assert core.check_watchdog() is not None   # the rejected frame did not count as one
@@ -128,7 +129,7 @@ def test_the_watchdog_trips_once_holds_setpoints_and_clears_on_a_credible_frame(
     assert level == ERROR and "watchdog tripped" in message and values["watchdog"] == "tripped"
     assert core.on_setpoint(3.0e5).held
     published = Published()
-    assert core.on_bytes(frames(3000, 3000), 10**18, 0, published)   # recovered
+    assert core.on_bytes(frames(3000, 3000), 10**18, 0, published).recovered
     assert core.diagnostic()[0] == OK and core.on_setpoint(3.0e5).send
     clock.t += 0.5
     assert core.check_watchdog().startswith("watchdog: no valid frame for 0.500 s")

@@ -107,10 +107,14 @@ class DriverNode(Node):
             if not data:
                 continue
             try:
-                if self.core.on_bytes(data, self.get_clock().now().nanoseconds,
-                                      time.perf_counter_ns(), self._publish_sample):
+                outcome = self.core.on_bytes(data, self.get_clock().now().nanoseconds,
+                                             time.perf_counter_ns(), self._publish_sample)
+                if outcome.jump:
+                    self.get_logger().warning(outcome.jump, throttle_duration_sec=1.0)
+                if outcome.recovered:
                     self.get_logger().info("valid frames are back: watchdog cleared, "
                                            "setpoints forwarded again")
+                if outcome.jump or outcome.recovered:
                     self._publish_diagnostics()
             except Exception as exc:  # the reader must survive; only a shut-down context ends it
                 if not self.context.ok():

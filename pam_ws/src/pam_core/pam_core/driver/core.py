@@ -63,6 +63,14 @@ def link_values(baud: int, protocol: str) -> dict:
 
 
 @dataclass(frozen=True)
+class ReadOutcome:
+    """What one read comes to, for the node to log and report."""
+
+    recovered: bool = False   # a credible frame cleared a watchdog trip
+    jump: str = ""            # the gate took a sensor jump as the truth: the WARN to log
+
+
+@dataclass(frozen=True)
 class SetpointAction:
     """What one setpoint comes to: rejected, held, or a command (sent or already in force)."""
 
@@ -98,7 +106,7 @@ class DriverCore:
         self.parser = codec.FrameParser(s.protocol)
         self.converter = SensorConverter(config.hall, config.geometry, s.rate_filter_cutoff)
         # no checksum on the wire: a corrupted digit can leave a well-formed frame with a
-        # false value
+        # false value; the gate measures the firmware's frame period, the line's is its floor
         self.gate = PlausibilityGate(s.max_contraction_rate, s.jump_tolerance,
                                      1.0 / self.line_limit)
         self.watchdog = Watchdog(s.watchdog_timeout)
@@ -116,6 +124,7 @@ class DriverCore:
         self.frame_rate = 0.0
         self._rate_window = (clock(), 0)
         self._warn_until = -float("inf")   # WARN until then: a setpoint was just rejected
+        self._jump_warn_until = -float("inf")   # likewise: the gate just accepted a jump
         self._latencies_ns: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
         self._command_latencies_ns: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
 
@@ -146,7 +155,7 @@ class DriverCore:
         return self.set_link_state("connected", "")
 
     def on_bytes(self, data: bytes, arrival_ns: int, arrival_perf_ns: int,
-                 publish: Callable[[int, JointSample], None]) -> bool:
+                 publish: Callable[[int, JointSample], None]) -> ReadOutcome:
         """
         Parse what arrived and publish each credible frame's sample.
 
@@ -163,40 +172,50 @@ class DriverCore:
 
         Returns
         -------
-        bool
-            True if a credible frame cleared a watchdog trip.
+        ReadOutcome
+            Whether a credible frame cleared a watchdog trip, and the WARN of a
+            sensor jump the gate accepted (WARN on ``/diagnostics`` for one
+            diagnostics period).
 
         """
         frames = self.parser.feed(data)
         if not frames:
-            return False
+            return ReadOutcome()
         # One read can hold several frames. The last one ended at `arrival`; each earlier
         # one at least a line frame time before the next, so each gets its own stamp (a
         # tracker rejects samples whose stamp does not advance). The PIC reads its ADC and
         # then sends the frame (Appendix E), so a sample was taken a frame's transmission
         # time (170 bits / baud: 17.7 ms at 9600) before the frame's end arrived.
         frame_ns = self.frame_ns
-        last = len(frames) - 1
+        count = len(frames)
+        taken_ns = [arrival_ns - (count - index) * frame_ns for index in range(count)]
         hall, gate, convert = self.config.hall, self.gate, self.converter.convert
+        jumps = gate.jumps
+        verdicts = gate.accept_read([t * 1e-9 for t in taken_ns],
+                                    [hall.contraction_for_millivolts(f.millivolts)
+                                     for f in frames],
+                                    [f.counter for f in frames])
         credible = 0
-        for index, frame in enumerate(frames):
-            taken_ns = arrival_ns - (last - index + 1) * frame_ns
-            taken_s = taken_ns * 1e-9
-            if not gate.accept(taken_s, hall.contraction_for_millivolts(frame.millivolts),
-                               frame.counter):
+        for frame, taken, credible_frame in zip(frames, taken_ns, verdicts):
+            if not credible_frame:
                 continue  # well-formed but a jump no muscle makes: a corrupted digit
             credible += 1
-            sample = convert(taken_s, frame.millivolts)
-            publish(taken_ns, sample)
+            sample = convert(taken * 1e-9, frame.millivolts)
+            publish(taken, sample)
             self._latencies_ns.append(self._perf_ns() - arrival_perf_ns)
             if not sample.in_reach:
                 self.out_of_reach += 1
+        jump = ""
+        if gate.jumps != jumps:
+            jump = gate.jump_report()
+            with self._lock:
+                self._jump_warn_until = self._clock() + self.settings.diagnostics_period
         if not credible:
-            return False
+            return ReadOutcome(jump=jump)
         with self._lock:
             recovered = self.watchdog.frame(self._clock())
             self.applied_tap = frames[-1].tap
-        return recovered
+        return ReadOutcome(recovered, jump)
 
     # --- setpoints (setpoint thread) -------------------------------------------------
     def on_setpoint(self, pressure: float) -> SetpointAction:
@@ -291,10 +310,16 @@ class DriverCore:
                 "write_errors": self.write_errors, "connects": self.connects,
                 "out_of_reach_frames": self.out_of_reach,
                 "implausible_frames": self.gate.rejected,
+                "sensor_jumps": self.gate.jumps, "last_sensor_jump": self.gate.last_jump,
+                "frame_period": self.gate.period,
                 "max_pressure": self.config.valve.max_pressure,
                 "max_tap": self.config.valve.max_tap(),
             }
-            warn = now < self._warn_until
+            warnings = []
+            if now < self._warn_until:
+                warnings.append(f"setpoint rejected: {self.last_rejected}")
+            if now < self._jump_warn_until:
+                warnings.append(self.gate.jump_report())
         for key, window in (("publish_latency_p99_ms", self._latencies_ns),
                             ("command_latency_p99_ms", self._command_latencies_ns)):
             latencies = list(window)
@@ -306,8 +331,8 @@ class DriverCore:
             vented = "valve vented" if self.commands_enabled else "cannot vent (v1)"
             level, message = ERROR, (f"watchdog tripped: no valid frame for "
                                      f"{values['silence_s']} s, {vented}")
-        elif warn:
-            level, message = WARN, f"setpoint rejected: {self.last_rejected}"
+        elif warnings:
+            level, message = WARN, "; ".join(warnings)
         else:
             level, message = OK, (f"connected, {self.frame_rate:.1f} frames/s of "
                                   f"{self.line_limit:.1f} max")

@@ -1,4 +1,5 @@
-"""From frame millivolts to the joint state the driver publishes (pure, no rclpy).
+"""
+From frame millivolts to the joint state the driver publishes (pure, no rclpy).
 
 Contraction comes from the Hall calibration, the elbow angle from the cosine
 law of the arm geometry (pam_model owns both conversions). Rates are filtered
@@ -6,9 +7,11 @@ finite differences over frame arrival times: the rig measures position only.
 """
 from __future__ import annotations
 
+import collections
+import itertools
 import math
 from dataclasses import dataclass
-
+from typing import Sequence
 
 from pam_core.driver.codec import COUNTER_MODULUS
 from pam_model.kinematics import ArmGeometry
@@ -16,7 +19,8 @@ from pam_model.sensor import HallCalibration
 
 
 class RateFilter:
-    """Finite-difference rate through a first-order low-pass filter.
+    """
+    Finite-difference rate through a first-order low-pass filter.
 
     Samples closer than ``min_interval`` to the last one used (frames read in
     one burst) update nothing: their time difference says nothing about motion.
@@ -28,9 +32,11 @@ class RateFilter:
         Low-pass cut-off frequency, Hz.
     min_interval, max_interval : float
         Time differences, s, outside which a finite difference is not used.
+
     """
 
-    def __init__(self, cutoff_hz: float, min_interval: float = 1.0e-3, max_interval: float = 0.5):
+    def __init__(self, cutoff_hz: float, min_interval: float = 1.0e-3,
+                 max_interval: float = 0.5):
         self.set_cutoff(cutoff_hz)
         self.min_interval = min_interval
         self.max_interval = max_interval
@@ -65,10 +71,99 @@ class RateFilter:
 
 
 CONFIRM_AFTER_LOST = 3   # lost frames after which a value must be confirmed again
+JUMP_CONFIRMATIONS = 3   # consistent frames in a row that make a jump the sensor's truth
+PERIOD_READS = 32        # reads the frame period is measured over
+
+
+class FramePeriod:
+    """
+    Measure the firmware's frame period from the reads that brought the frames.
+
+    The PIC reads its ADC, sends a frame and waits its loop delay (Appendix E),
+    so frames leave every ``170 / baud + loop delay`` s, not at the line's rate.
+    The host reads them late, by varying amounts, and several at once after a
+    stall; the frames of one read are stamped a line frame apart, which says
+    nothing of the period. The freshest frame of a read, though, arrived at
+    most about a period before the read, even after a stall. So each read
+    gives one point: its freshest frame's counter and stamp. The period is the
+    lower quartile of the slopes between points a quarter of the window apart,
+    over the last ``PERIOD_READS`` reads: over that baseline the reads' timing
+    averages out (a host reading in batches), and the pairs that span a PIC
+    that hung (time without counts: the slope is long) are a third of them
+    (two hangs, two thirds); a late point, a corrupted counter or a frame the
+    kernel dropped spoils two pairs. A pair that claims more frames than the
+    line can carry (a corrupted counter) is not used. The
+    line's frame time is the period until there are three pairs, and its
+    floor. While the window holds fewer than 8 reads (a start) the baseline is
+    one read, and one delayed read or reads in batches can make the quartile
+    long: the slope from the first read to the last caps it then. At a start
+    the period can only be short, which withholds more of the start (a fast
+    motion may wait for the fourth read), never lets more through.
+
+    Parameters
+    ----------
+    frame_time : float
+        One frame on the line (``170 / baud``), s.
+
+    """
+
+    def __init__(self, frame_time: float):
+        self.frame_time = frame_time
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every read (a new connection: perhaps another firmware)."""
+        self.period = self.frame_time
+        self._points: collections.deque = collections.deque(maxlen=PERIOD_READS)
+
+    def add_read(self, time_s: float, count: int) -> None:
+        """
+        Learn from one read and update ``period``.
+
+        Parameters
+        ----------
+        time_s : float
+            Stamp of the read's freshest frame, s.
+        count : int
+            Its v2 counter, or the frames received so far (v1), modulo
+            ``COUNTER_MODULUS``.
+
+        """
+        points = self._points
+        points.append((count, time_s))
+        baseline = max(1, len(points) // 4)
+        slopes = []
+        later = itertools.islice(points, baseline, None)
+        for (count0, time0), (count1, time1) in zip(points, later):
+            frames = (count1 - count0) % COUNTER_MODULUS
+            elapsed = time1 - time0
+            if frames and elapsed > 0.0 and (frames - 1) * self.frame_time <= elapsed:
+                slopes.append(elapsed / frames)
+        if len(slopes) < 3:
+            return     # one read the host delayed cannot be told from a long period yet
+        period = sorted(slopes)[len(slopes) // 4]
+        if baseline == 1:
+            # a few reads after a start: one read the host delayed, or reads in batches, can
+            # make the median long; the slope over all of them is not, though it may be short
+            (count0, time0), (count1, time1) = points[0], points[-1]
+            frames = (count1 - count0) % COUNTER_MODULUS
+            if frames and time1 > time0:
+                period = min(period, (time1 - time0) / frames)
+        self.period = max(self.frame_time, period)
+
+
+class _Frame:
+    """A frame as the gate judges it: stamp (s), contraction (m), count, v2 or not."""
+
+    __slots__ = ("time", "value", "count", "counted")
+
+    def __init__(self, time_s: float, value: float, count: int, counted: bool):
+        self.time, self.value, self.count, self.counted = time_s, value, count, counted
 
 
 class PlausibilityGate:
-    """Rejects a contraction that moved faster than the muscle can since the last accepted one.
+    """
+    Reject a contraction that moved faster than the muscle can since the last accepted one.
 
     The frame has no checksum: a corrupted digit can leave a well-formed frame
     (``A2495`` read as ``A2195``: 7.5 mm off). Such a value is not what the PIC
@@ -76,21 +171,29 @@ class PlausibilityGate:
 
         |x - x_last| <= max_rate * elapsed + tolerance
 
-    with ``x_last`` the last accepted value. ``elapsed`` is the time between
-    their arrivals, at least one frame time (frames read in one burst share an
-    arrival time); with the v2 frame counter it is at most the frames counted
-    since, times the frame time, so a reader that was held up for a while
-    does not widen the allowance for the frames it then reads at once.
-    Allowances grow with every frame since the last accepted value, so after
-    a gap or a run of rejections any value is accepted again: the gate cannot
-    lock the driver out of a real motion. With nothing accepted yet (start, a
-    new connection) a value is withheld until the next frame confirms it:
-    otherwise one corrupted first frame would be published as a measurement.
-    After a gap of more than ``CONFIRM_AFTER_LOST`` frames in the v2 counter
-    (frames lost, e.g. a receive buffer flushed while the host stalled) the
-    allowance has grown with the gap: the first value after it, if credible,
-    is held back, and published only when the next frame is credible against
-    both it (one frame's allowance) and the last accepted value.
+    with ``x_last`` the last accepted value and ``elapsed`` the frames since it
+    (the v2 counter) times the measured frame period (``FramePeriod``): the
+    time the frames took, whatever the baud, the firmware's loop delay and
+    however late the host read them. In v1 (no counter) the frames received,
+    or the time between the stamps if that is longer (lost frames are unseen).
+
+    The allowance grows with every frame since the last accepted value, and a
+    value that jumps and then stays is the sensor's truth: after
+    ``JUMP_CONFIRMATIONS`` frames in a row, none credible against the last
+    accepted value but each credible against the one before, the last of them
+    is accepted (counted in ``jumps``, the jump in ``last_jump``). So on a
+    steady frame stream the gate never withholds more than that many frames
+    less one in a row, and one corrupted frame never looks like a jump.
+
+    With nothing accepted yet (start, a new connection) a value is withheld
+    until the next frame confirms it: otherwise one corrupted first frame
+    would be published as a measurement. After a gap of more than
+    ``CONFIRM_AFTER_LOST`` frames in the v2 counter (frames lost, or a
+    corrupted counter) the allowance has grown with the gap: the first value
+    after it, if credible, is held back, and the next frame is published only
+    if it is credible against both it (one frame's allowance) and the last
+    accepted value (or it continues ``JUMP_CONFIRMATIONS - 1`` consistent
+    frames).
 
     Parameters
     ----------
@@ -99,67 +202,132 @@ class PlausibilityGate:
     tolerance : float
         Allowance for noise and ADC steps between two frames, m.
     frame_time : float
-        Shortest time between two frames (one frame on the line), s.
+        One frame on the line, s: the period until it is measured, and its floor.
+
     """
 
     def __init__(self, max_rate: float, tolerance: float, frame_time: float):
-        for name, value in (("max_rate", max_rate), ("tolerance", tolerance), ("frame_time", frame_time)):
+        for name, value in (("max_rate", max_rate), ("tolerance", tolerance),
+                            ("frame_time", frame_time)):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"plausibility gate {name} must be > 0, got {value!r}")
         self.max_rate = max_rate
         self.tolerance = tolerance
-        self.frame_time = frame_time
-        self.rejected = 0
-        self._last: tuple[float, float, int | None] | None = None
-        self._unconfirmed: tuple[float, float, int | None] | None = None   # nothing accepted yet
-        self._held: tuple[float, float, int | None] | None = None          # first after lost frames
+        self.timing = FramePeriod(frame_time)
+        self.rejected = 0        # frames not published as implausible
+        self.jumps = 0           # jumps accepted as the sensor's truth
+        self.last_jump = 0.0     # m, the last of them (new value - last accepted value)
+        self._received = 0       # frames since the start (v1's count)
+        self._last: _Frame | None = None
+        self._unconfirmed: _Frame | None = None   # nothing accepted yet
+        self._held: _Frame | None = None          # first after lost frames
+        self._candidates: list[_Frame] = []       # a jump in the making
+
+    @property
+    def period(self) -> float:
+        """Return the measured frame period, s."""
+        return self.timing.period
+
+    def jump_report(self) -> str:
+        """Return one line on the last jump accepted as the sensor's truth (for a WARN)."""
+        return (f"sensor jump of {self.last_jump * 1e3:+.1f} mm accepted after "
+                f"{JUMP_CONFIRMATIONS} consistent frames")
 
     def reset(self) -> None:
-        """Forget the last value (a new connection: the next two frames must agree)."""
-        self._last = None
-        self._unconfirmed = None
-        self._held = None
+        """Forget the values and the period (a new connection: two frames must agree)."""
+        self.timing.reset()
+        self._received = 0
+        self._last = self._unconfirmed = self._held = None
+        self._candidates.clear()
 
-    def _credible(self, last: tuple, time_s: float, contraction: float, counter: int | None) -> bool:
-        last_time, last_value, last_counter = last
-        elapsed = max(time_s - last_time, self.frame_time)
-        if counter is not None and last_counter is not None:
-            frames = (counter - last_counter) % COUNTER_MODULUS or 1   # a repeat: firmware restart
-            elapsed = min(elapsed, frames * self.frame_time)
-        return abs(contraction - last_value) <= self.max_rate * elapsed + self.tolerance
+    def accept_read(self, times: Sequence[float], contractions: Sequence[float],
+                    counters: Sequence[int | None]) -> list[bool]:
+        """
+        Judge the frames of one read, in order; remember the credible ones.
+
+        Parameters
+        ----------
+        times : sequence of float, shape (n,)
+            Each frame's stamp, s.
+        contractions : sequence of float, shape (n,)
+            Each frame's contraction, m.
+        counters : sequence of int or None, shape (n,)
+            Each frame's v2 counter (modulo ``COUNTER_MODULUS``), None in v1.
+
+        Returns
+        -------
+        list of bool, shape (n,)
+            True for each frame credible enough to publish.
+
+        """
+        if not times:
+            return []
+        counted = counters[-1] is not None
+        freshest = counters[-1] if counted else self._received + len(times) - 1
+        self.timing.add_read(times[-1], freshest % COUNTER_MODULUS)
+        verdicts = []
+        for time_s, contraction, counter in zip(times, contractions, counters):
+            count = self._received if counter is None else counter
+            self._received += 1
+            verdicts.append(self._judge(_Frame(time_s, contraction, count, counter is not None)))
+        return verdicts
 
     def accept(self, time_s: float, contraction: float, counter: int | None = None) -> bool:
-        """True if ``contraction`` (m) arriving at ``time_s`` (s) is credible; remembers it if so.
+        """Judge a frame (stamp s, contraction m, v2 counter or None) read on its own."""
+        return self.accept_read((time_s,), (contraction,), (counter,))[0]
 
-        ``counter`` is the v2 frame counter (modulo ``COUNTER_MODULUS``), None in v1.
-        """
-        sample = (time_s, contraction, counter)
-        if self._last is not None and self._held is not None:
-            held, self._held = self._held, None
-            if self._credible(self._last, *sample) and self._credible(held, *sample):
-                self._last = sample
-                return True
-            self.rejected += 1         # the held value found no confirmation: never published
-        if self._last is not None and counter is not None and self._last[2] is not None \
-                and (counter - self._last[2]) % COUNTER_MODULUS > CONFIRM_AFTER_LOST + 1:
-            # frames were lost: a credible value waits for the next frame to confirm it
-            if self._credible(self._last, *sample):
-                self._held = sample
-            else:
-                self.rejected += 1
-            return False
-        if self._last is None:
-            confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, *sample)
+    def _frames(self, last: _Frame, frame: _Frame) -> int:
+        frames = (frame.count - last.count) % COUNTER_MODULUS
+        return frames or 1   # a repeated counter: a firmware restart
+
+    def _credible(self, last: _Frame, frame: _Frame) -> bool:
+        elapsed = self._frames(last, frame) * self.timing.period
+        if not frame.counted:
+            elapsed = max(elapsed, frame.time - last.time)
+        return abs(frame.value - last.value) <= self.max_rate * elapsed + self.tolerance
+
+    def _judge(self, frame: _Frame) -> bool:
+        last = self._last
+        if last is None:
+            confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, frame)
             if self._unconfirmed is not None and not confirmed:
                 self.rejected += 1     # the withheld value found no confirmation: never published
-            self._unconfirmed = None if confirmed else sample
+            self._unconfirmed = None if confirmed else frame
             if confirmed:
-                self._last = sample
+                self._last = frame
             return confirmed
-        if not self._credible(self._last, *sample):
+        if self._held is not None:
+            held, self._held = self._held, None
+            if self._credible(last, frame) and self._credible(held, frame):
+                self._last = frame
+                return True
+            self.rejected += 1         # the held value found no confirmation: never published
+        if not self._credible(last, frame):
+            return self._jump_candidate(last, frame)
+        candidates = self._candidates
+        # consistent frames before it confirm it as well as the next frame would
+        confirmed = (len(candidates) >= JUMP_CONFIRMATIONS - 1
+                     and self._credible(candidates[-1], frame))
+        candidates.clear()
+        if (frame.counted and self._frames(last, frame) > CONFIRM_AFTER_LOST + 1
+                and not confirmed):
+            self._held = frame         # a credible value waits for the next frame to confirm it
+            return False
+        self._last = frame
+        return True
+
+    def _jump_candidate(self, last: _Frame, frame: _Frame) -> bool:
+        candidates = self._candidates
+        if candidates and not self._credible(candidates[-1], frame):
+            candidates.clear()
+        candidates.append(frame)
+        if len(candidates) < JUMP_CONFIRMATIONS:
             self.rejected += 1
             return False
-        self._last = sample
+        candidates.clear()
+        self.jumps += 1
+        self.last_jump = frame.value - last.value
+        self._last = frame
         return True
 
 
@@ -175,14 +343,16 @@ class JointSample:
 
 
 class SensorConverter:
-    """Millivolts at arrival times -> JointSample.
+    """
+    Millivolts at arrival times -> JointSample.
 
     A contraction the geometry cannot realise (a calibration that reads past
     the arm's reach) still publishes the measured contraction; the elbow angle
     is clipped to the nearest reachable one and ``in_reach`` says so.
     """
 
-    def __init__(self, calibration: HallCalibration, geometry: ArmGeometry, rate_cutoff_hz: float):
+    def __init__(self, calibration: HallCalibration, geometry: ArmGeometry,
+                 rate_cutoff_hz: float):
         self.calibration = calibration
         self.geometry = geometry
         self.rate_filter = RateFilter(rate_cutoff_hz)
@@ -202,4 +372,5 @@ class SensorConverter:
         moment_arm = self.geometry.moment_arm(angle)
         # at full extension or flexion the moment arm vanishes and the angle rate is undefined
         elbow_rate = float(self.geometry.angle_rate(angle, rate)) if moment_arm > 1e-9 else 0.0
-        return JointSample(contraction, rate, float(angle), elbow_rate, in_reach=(reachable == contraction))
+        return JointSample(contraction, rate, float(angle), elbow_rate,
+                           in_reach=(reachable == contraction))
