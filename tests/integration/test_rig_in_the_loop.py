@@ -44,6 +44,9 @@ def level(status) -> int:
     return status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
 
 
+HISTORY_DEPTH = 5000   # messages kept per topic until this process takes them
+
+
 class Recorder:
     """Subscriptions keeping (receive monotonic time, message) per topic; removable one by one."""
 
@@ -57,7 +60,10 @@ class Recorder:
         """Start recording more topics ({topic: type})."""
         for topic, msg_type in topics.items():
             self.data.setdefault(topic, [])
-            self.subscriptions[topic] = self.node.create_subscription(msg_type, topic, self._keeper(topic), 200)
+            # deep: on a loaded host this process can fall a second behind the 677 Hz /joint_states,
+            # and a sample lost here would look like a gap in the driver's stream
+            self.subscriptions[topic] = self.node.create_subscription(msg_type, topic, self._keeper(topic),
+                                                                      HISTORY_DEPTH)
 
     def _keeper(self, topic):
         rows = self.data[topic]
@@ -452,7 +458,11 @@ def test_safety_invariants_hold_under_fault_injection(ros_process, rclpy_node, t
     assert safe_current in [m.data for _, m in rec.between("/valve/current_command", asked)]
     # the tracker held 0 Pa (its hold messages are stamped when sent)
     held = [m.fluid_pressure for m in stamped_between("/muscle/pressure_setpoint", silent_from + 0.35, back_at)]
-    assert len(held) >= 3 and set(held) == {0.0}, held
+    assert len(held) >= 3 and set(held) == {0.0}, (
+        held, silent_from, back_at,
+        [(ns_from_stamp(m.header.stamp) * 1e-9, m.fluid_pressure)
+         for m in stamped_between("/muscle/pressure_setpoint", silent_from - 0.3, back_at + 0.3)],
+        tracker.output()[-3000:])
     # resumed: frames, non-zero setpoints, commands above the safe state, driver OK again
     assert spin_until(rclpy_node, lambda: any(m.fluid_pressure > 1.0e5 for m in
                                               stamped_between("/muscle/pressure_setpoint", back_at + 0.2)), 5.0)

@@ -12,7 +12,8 @@ PAM = Path(__file__).resolve().parents[2] / ".venv" / "bin" / "pam"
 
 
 def run_pam(*args):
-    return subprocess.run([str(PAM), "thesis", *args], capture_output=True, text=True, timeout=60)
+    # a bound on a hang: on a loaded host the run takes minutes
+    return subprocess.run([str(PAM), "thesis", *args], capture_output=True, text=True, timeout=300)
 
 
 @pytest.fixture(scope="module")
