@@ -4,7 +4,8 @@ DDS isolation: each pytest session takes a ROS_DOMAIN_ID no other session on
 this machine holds (pam_ros.isolation: an flock'ed file per id), and
 discovery is limited to localhost, so two `make test` runs at once, or a test
 run beside a demo, never see each other's topics. Every process a test starts
-through ``ros_process`` is stopped (SIGINT, then SIGKILL) when the test ends.
+through ``ros_process`` is stopped (SIGINT, then SIGKILL) when the test ends, whether it
+passed or failed, and also when the run itself is stopped (Ctrl-C, SIGTERM, SIGHUP).
 """
 from __future__ import annotations
 
@@ -43,6 +44,24 @@ def pytest_configure(config):
     os.environ.pop("ROS_STATIC_PEERS", None)
     os.environ.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
     os.environ["PYTHONUNBUFFERED"] = "1"
+    # A runner stopped with SIGTERM/SIGHUP (a timeout, a closed terminal) still tears the
+    # fixtures down, as on Ctrl-C: the processes tests started live in their own sessions
+    # and would otherwise outlive it.
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _interrupt)
+
+
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def pytest_unconfigure(config):
+    """Kill what is still running of the processes tests started (a teardown that failed)."""
+    for proc in list(_RUNNING):
+        proc.kill_group()
+
+
+_RUNNING: set = set()  # RosProcess instances not stopped yet
 
 
 class RosProcess:
@@ -54,6 +73,7 @@ class RosProcess:
         self._log = open(log_path, "wb")
         self.popen = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
                                       start_new_session=True, env=env)
+        _RUNNING.add(self)
 
     @property
     def pid(self) -> int:
@@ -70,6 +90,21 @@ class RosProcess:
         if self.alive():
             os.killpg(self.popen.pid, signum)
 
+    def kill_group(self) -> None:
+        """SIGKILL the whole group (children left behind too) and reap the process, once."""
+        if self not in _RUNNING:
+            return  # done already: its pid may belong to another process by now
+        try:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        try:
+            self.popen.wait(5)
+        except subprocess.TimeoutExpired:
+            pass
+        _RUNNING.discard(self)
+        self._log.close()
+
     def stop(self, timeout: float = 10.0) -> int:
         """SIGINT, wait, then SIGKILL the whole group; return the exit code."""
         if self.alive():
@@ -78,15 +113,7 @@ class RosProcess:
                 self.popen.wait(timeout)
             except subprocess.TimeoutExpired:
                 pass
-        if self.alive():
-            os.killpg(self.popen.pid, signal.SIGKILL)
-            self.popen.wait(5)
-        else:
-            try:  # children left behind in the group
-                os.killpg(self.popen.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        self._log.close()
+        self.kill_group()
         return self.popen.returncode
 
     def wait_for_output(self, text: str, timeout: float = 15.0) -> bool:
@@ -109,14 +136,21 @@ def ros_process(tmp_path):
 
     def start(*pam_run_args, argv=None, name=None, env=None):
         command = argv if argv is not None else [PAM, "run", *pam_run_args]
-        label = name or "-".join(str(a) for a in (pam_run_args[:2] or [Path(str(command[0])).name]))
+        label = name or "-".join(
+            str(a) for a in (pam_run_args[:2] or [Path(str(command[0])).name]))
         proc = RosProcess(command, tmp_path / f"{label}-{len(started)}.log", env=env)
         started.append(proc)
         return proc
 
-    yield start
-    for proc in reversed(started):
-        proc.stop()
+    try:
+        yield start
+    finally:
+        try:
+            for proc in reversed(started):
+                proc.stop()
+        finally:  # an error or a second Ctrl-C stopping one still kills the rest
+            for proc in started:
+                proc.kill_group()
 
 
 @pytest.fixture
@@ -146,5 +180,3 @@ def rclpy_node():
     finally:
         node.destroy_node()
         context.try_shutdown()
-
-
