@@ -244,31 +244,3 @@ class LiveSettings:
         return {"parameter_changes": self.change_count, "last_parameter_change": last,
                 "parameter_sets_refused": self.refusals,
                 "last_parameter_refusal": self.last_refusal or "none"}
-
-
-def read_parameters(node, defaults: dict) -> dict:
-    """
-    Declare ``defaults`` (name -> default) dynamically typed and return the checked values.
-
-    Transitional: nodes move to :func:`declare_settings`; this goes when the last one has.
-    """
-    from pam_core.settings import _coerce
-
-    values = {}
-    for name, default in defaults.items():
-        value = node.declare_parameter(
-            name, default, ParameterDescriptor(dynamic_typing=True)).value
-        spec = Spec(name=name, kind=_kind_default(default), default=default, description="")
-        try:
-            values[name] = _coerce(spec, value)
-            if spec.kind == "float":
-                spec.check(values[name])
-        except SettingError as exc:
-            raise ParameterError(str(exc)) from None
-    return values
-
-
-def _kind_default(default) -> str:
-    from pam_core.settings import _kind_of
-
-    return _kind_of(tuple(default) if isinstance(default, list) else default)
