@@ -20,7 +20,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from bridge_clients import CLIENTS, NodeClient, SdkClient, free_port
+from bridge_clients import CLIENTS, SdkClient, free_port
 from helpers import spin_until
 from pam_bag.schema import message_definition
 
@@ -203,10 +203,11 @@ def test_client_publishing_reaches_ros_and_is_refused_where_not_allowed(
     client = clients(subprotocol, url)
     client.wait_for(lambda e: e["event"] == "serverInfo")
     channel = client.advertise("/tracker/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
-    pub_ready = lambda: any(
-        i.node_name == "bridge_publish"
-        for i in rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory")  # noqa: E731
-    )
+
+    def pub_ready() -> bool:
+        return any(i.node_name == "bridge_publish"
+                   for i in rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory"))
+
     assert spin_until(rclpy_node, pub_ready, 20), proc.output()
     time.sleep(1.0)  # let the new publisher and our subscriber match (DDS discovery)
     trajectory = JointTrajectory(
@@ -255,8 +256,6 @@ def test_allow_publish_adds_topics(bridge, clients, rclpy_node):
 def test_urdf_transforms_and_the_muscle_follow_the_joint_states(
     subprotocol, bridge, clients, ros_process, rclpy_node
 ):
-    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     from pam_model import urdf
@@ -403,13 +402,25 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
         code, err = run("--port", port)
         assert code == 2 and f"cannot serve on 127.0.0.1:{port}" in err, err
     code, err = run("--port", 70000)
-    assert code == 2 and "--port must be 0..65535" in err
+    assert code == 2 and "argument --port: port must be [0, 65535]; got 70000" in err, err
     code, err = run("--tls-cert", tmp_path / "c.pem")
     assert code == 2 and "both --tls-cert and --tls-key" in err
     code, err = run(
         "--port", 0, "--tls-cert", tmp_path / "none.pem", "--tls-key", tmp_path / "none.pem"
     )
     assert code == 2 and "cannot serve on 127.0.0.1:0" in err, err
+    code, err = run("--queue-depth", 0)
+    assert code == 2 and "argument --queue-depth: queue_depth must be [1, 100000]" in err, err
+    # parameters after --ros-args: the node's own checks, one line naming the parameter
+    for args, line in (
+        (["-p", "topics:=/a"], "[bridge] parameter error: topics must be of type str_list"),
+        (["-p", "transfrom_rate:=5.0"],
+         "unknown parameter 'transfrom_rate' (did you mean 'transform_rate'?)"),
+        (["-p", "transform_rate:=0.0"], "transform_rate must be (0, 1000] Hz; got 0.0"),
+        (["-p", 'allow_publish:=[""]'], "allow_publish must not hold empty names"),
+    ):
+        code, err = run("--port", 0, "--ros-args", *args)
+        assert code == 2 and line in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):
@@ -601,3 +612,64 @@ def test_demo_with_the_bridge_shows_the_arm_moving(ros_process, tmp_path):
     finally:
         client.close()
     assert demo.popen.wait(90) == 0, demo.output()[-3000:]
+
+
+def test_own_parameters_are_described_the_live_one_acts_and_read_only_ones_are_refused(
+    bridge, clients, ros_process, rclpy_node
+):
+    """The bridge's settings through the standard services and its own parameters capability:
+    ``transform_rate`` is live (the transforms thin out), the rest read-only, among them
+    ``allow_publish``: no client can widen what clients may publish."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import DescribeParameters
+
+    from pam_bringup.bridge.settings import BridgeSettings
+    from pam_core.settings import spec_of
+
+    publisher(ros_process, "/joint_states", rate=50.0, kind="joint_state")
+    url, proc = bridge()
+    describe = rclpy_node.create_client(DescribeParameters, "/bridge/describe_parameters")
+    assert spin_until(rclpy_node, describe.service_is_ready, 30)
+    future = describe.call_async(
+        DescribeParameters.Request(names=["port", "allow_publish", "transform_rate"])
+    )
+    assert spin_until(rclpy_node, future.done, 30)
+    port, allow, rate = future.result().descriptors
+    assert port.read_only and allow.read_only and not rate.read_only
+    assert rate.description == spec_of(BridgeSettings, "transform_rate").description
+    assert "unit: Hz" in rate.additional_constraints
+    assert port.integer_range[0].to_value == 65535
+
+    client = clients("foxglove.sdk.v1", url)
+    client.wait_for(lambda e: e["event"] == "serverInfo")
+    client.set_parameters(
+        [{"name": "/bridge.allow_publish", "value": ["/muscle/pressure_setpoint"]}], "widen"
+    )
+    refused = client.wait_status("refused the set", 30)
+    assert "/bridge.allow_publish" in refused["message"] and "read-only" in refused["message"]
+    client.advertise("/muscle/pressure_setpoint", "sensor_msgs/msg/FluidPressure")
+    assert client.wait_status("not allowed")["level"] == 2  # still refused
+
+    sub = client.subscribe(client.wait_channel("/bridge/transforms", 30)["id"])
+    client.messages(sub, 3, timeout=30)
+    client.set_parameters([{"name": "/bridge.transform_rate", "value": 0.5}], "slow")
+    event = client.wait_for(
+        lambda e: e["event"] == "parameterValues" and e["values"].get("id") == "slow", 30
+    )
+    assert event["values"]["parameters"][0]["value"] == 0.5
+    reports: list = []
+    rclpy_node.create_subscription(
+        DiagnosticArray, "/diagnostics",
+        lambda m: reports.extend(s for s in m.status if s.name == "bridge: clients"), 10)
+
+    def changes() -> int:
+        values = [{kv.key: kv.value for kv in s.values} for s in reports]
+        return max((int(v["parameter_changes"]) for v in values), default=0)
+
+    assert spin_until(rclpy_node, lambda: changes() == 1, 30), reports[-1:]
+    # from now on at most one output per 2 s: two outputs on, a joint state received at
+    # least 2 s later (less the time of one turn of the take thread; noise only adds)
+    stamps = [m["timestamp"] for m in client.messages(sub, 6, timeout=120)][1:]
+    gaps = [(b - a) * 1e-9 for a, b in zip(stamps, stamps[2:])]
+    assert all(gap > 1.5 for gap in gaps), gaps
+    assert proc.alive()

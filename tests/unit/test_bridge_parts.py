@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import re
 import struct
 from pathlib import Path
 
@@ -13,12 +14,11 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 
 from pam_bringup.bridge import parameter_values as pv
 from pam_bringup.bridge import protocol, scene
-from pam_bringup.bridge.cli import build_parser, ros_arguments
+from pam_bringup.bridge.cli import build_parser, ros_arguments, settings_values
 from pam_bringup.bridge.feeds import Feed, Outbox
 from pam_bringup.bridge.layout import layout_text, ready_trajectory
 from pam_bringup.bridge.protocol import ProtocolError
-from pam_bringup.bridge.settings import PARAMETERS, settings_from_parameters, split_names
-from pam_ros.node_main import ParameterError
+from pam_bringup.bridge.settings import BridgeSettings
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -118,38 +118,73 @@ def test_malformed_binary_is_a_protocol_error(data, reason):
 def test_outbox_drops_the_oldest_when_full_and_counts_it():
     wakes = []
     box = Outbox(3, lambda: wakes.append(1))
-    for k in range(5):
+    for k in range(4):
         box.push(bytes([k]))
-    assert box.dropped == 2 and box.pushed == 5 and len(box) == 3
-    assert [box.pop(), box.pop(), box.pop(), box.pop()] == [b"\x02", b"\x03", b"\x04", None]
-    assert len(wakes) == 1  # one wake-up for the burst: the consumer had not re-armed
+    box.push_many([b"\x04", b"\x05"])
+    assert box.dropped == 3 and box.pushed == 6 and len(box) == 3
+    assert box.take_all() == [b"\x03", b"\x04", b"\x05"] and box.take_all() == []
+    assert len(wakes) == 1  # one wake-up for the burst: the consumer had not taken
 
 
-def test_outbox_wakes_again_after_the_consumer_rearms():
+def test_outbox_wakes_again_once_the_consumer_has_taken():
     wakes = []
     box = Outbox(10, lambda: wakes.append(1))
     box.push(b"a")
-    box.rearm()
-    assert box.pop() == b"a"
-    box.push(b"b")
-    box.push(b"c")
-    assert len(wakes) == 2
+    assert box.take_all() == [b"a"]
+    box.push_many([b"b", b"c"])
+    box.push(b"d")
+    assert len(wakes) == 2 and box.take_all() == [b"b", b"c", b"d"]
 
 
-def test_feed_fans_out_framed_messages_and_replays_latched_ones():
+@pytest.mark.parametrize("size", [0, 1, 112, 113, 114, 1000, 65522, 65523, 200_000])
+def test_message_frames_are_the_websocket_frames_of_message_data(size):
+    from websockets.frames import Frame, Opcode
+
+    payload = bytes(range(256)) * (size // 256) + bytes(size % 256)
+    expected = Frame(Opcode.BINARY, protocol.message_data(7, 1_234_567_890_123, payload))
+    assert protocol.message_frame(7, 1_234_567_890_123, payload) == expected.serialize(
+        mask=False, extensions=[]
+    )
+
+
+def test_feeds_stage_their_batches_and_each_outbox_is_flushed_once():
+    wakes = []
+    box = Outbox(10, lambda: wakes.append(1))
+    a, b = Feed("/a", "std_msgs/msg/Float64"), Feed("/b", "std_msgs/msg/Float64")
+    a.add_target(box, 1)
+    b.add_target(box, 2)
+    staged: list = []
+    a.deliver_batch([(1, b"a1"), (2, b"a2")], staged)
+    b.deliver_batch([(3, b"b1")], staged)
+    assert staged == [box] and len(box) == 0 and not wakes  # nothing pushed before the flush
+    for outbox in staged:
+        outbox.flush()
+    assert len(wakes) == 1 and box.take_all() == [
+        protocol.message_frame(1, 1, b"a1"),
+        protocol.message_frame(1, 2, b"a2"),
+        protocol.message_frame(2, 3, b"b1"),
+    ]
+
+
+def test_feed_fans_out_framed_batches_taps_the_newest_and_replays_latched_ones():
     feed = Feed("/robot_description", "std_msgs/msg/String", transient_local=True)
+    tapped = []
+    feed.add_tap(lambda t, p: tapped.append((t, p)))
     early = Outbox(10, lambda: None)
     feed.add_target(early, 4)
-    feed.deliver(100, b"urdf")
+    feed.deliver_batch([(100, b"urdf"), (101, b"urdf2")])
+    assert tapped == [(101, b"urdf2")]  # a tap keeps the latest: the batch's newest only
     late = Outbox(10, lambda: None)
     feed.add_target(late, 9)  # subscribes after the message: gets the latched copy
-    assert early.pop() == protocol.message_data(4, 100, b"urdf")
-    assert late.pop() == protocol.message_data(9, 100, b"urdf")
+    assert early.take_all() == [protocol.message_frame(4, 100, b"urdf"),
+                                protocol.message_frame(4, 101, b"urdf2")]
+    assert late.take_all() == [protocol.message_frame(9, 101, b"urdf2")]
     feed.remove_outbox(early)
     feed.deliver(200, b"x")
-    assert early.pop() is None and late.pop() == protocol.message_data(9, 200, b"x")
-    assert feed.wanted
+    assert early.take_all() == [] and late.take_all() == [protocol.message_frame(9, 200, b"x")]
+    assert feed.delivered == 3 and feed.wanted
     feed.remove_outbox(late, 9)
+    feed.remove_tap(feed.taps[0])
     assert not feed.wanted
 
 
@@ -229,31 +264,47 @@ def test_parameter_names_are_node_dot_parameter():
 # --- settings and CLI ---------------------------------------------------------------------
 
 
-def test_settings_lists_and_errors():
-    s = settings_from_parameters({**PARAMETERS, "topics": "/joint_states, /tracker/*", "port": 0})
+def test_settings_are_one_declaration_with_lists_ranges_and_rules():
+    from pam_core.settings import SettingError, build, specs
+
+    s = build(BridgeSettings, {"topics": ["/joint_states", "/tracker/*"], "port": 0})
     assert s.topics == ("/joint_states", "/tracker/*") and s.port == 0
     assert s.allow_publish == ("tracker/joint_trajectory",) and s.host == "127.0.0.1"
-    assert split_names("  ") == ()
+    assert build(BridgeSettings, {}).topics == ("/*",)
+    assert all(spec.description.endswith(".") for spec in specs(BridgeSettings))
+    assert [spec.name for spec in specs(BridgeSettings) if spec.live] == ["transform_rate"]
     for change, reason in (
-        ({"port": 70000}, "port"),
-        ({"queue_depth": 0}, "queue_depth"),
-        ({"transform_rate": 0.0}, "transform_rate"),
-        ({"tls_certfile": "c.pem"}, "tls_keyfile"),
+        ({"port": 70000}, "port must be [0, 65535]"),
+        ({"queue_depth": 0}, "queue_depth must be [1, 100000]"),
+        ({"transform_rate": 0.0}, "transform_rate must be (0, 1000] Hz"),
+        ({"topics": "/a /b"}, "topics must be a list"),
+        ({"allow_publish": [""]}, "allow_publish must not hold empty names"),
+        ({"host": " "}, "host must name an address"),
+        ({"tls_certfile": "c.pem"}, "TLS needs both tls_certfile and tls_keyfile"),
     ):
-        with pytest.raises(ParameterError, match=reason):
-            settings_from_parameters({**PARAMETERS, **change})
+        with pytest.raises(SettingError, match=re.escape(reason)):
+            build(BridgeSettings, change)
 
 
-def test_cli_options_become_ros_parameters():
-    args = build_parser().parse_args(
-        ["--port", "9000", "--topics", "/a", "/b/*", "--allow-publish", "/x"]
+def test_cli_options_are_the_settings_and_become_ros_parameters():
+    from pam_core.settings import spec_of
+
+    parser = build_parser()
+    values = settings_values(
+        parser.parse_args(["--port", "9000", "--topics", "/a", "/b/*", "--allow-publish", "/x"])
     )
-    ros = ros_arguments(args)
+    assert values == {"port": 9000, "topics": ("/a", "/b/*"),
+                      "allow_publish": ("tracker/joint_trajectory", "/x")}
+    ros = ros_arguments(values)
     assert ros[0] == "--ros-args"
     pairs = dict(ros[i + 1].split(":=", 1) for i in range(1, len(ros), 2))
-    assert pairs["port"] == "9000" and pairs["host"] == '"127.0.0.1"'
-    assert json.loads(pairs["topics"]) == "/a /b/*"
-    assert json.loads(pairs["allow_publish"]) == "tracker/joint_trajectory /x"
+    assert pairs["port"] == "9000" and json.loads(pairs["topics"]) == ["/a", "/b/*"]
+    assert json.loads(pairs["allow_publish"]) == ["tracker/joint_trajectory", "/x"]
+    assert settings_values(parser.parse_args([])) == {}  # defaults stay the node's
+    helps = {a.dest: a.help for a in parser._actions}
+    assert spec_of(BridgeSettings, "queue_depth").description.rstrip(".") in helps["queue_depth"]
+    assert "Default 256." in helps["queue_depth"] and "[1, 100000]" in helps["queue_depth"]
+    assert "(with --tls-key)" in helps["tls_certfile"]
 
 
 # --- scene ---------------------------------------------------------------------------------

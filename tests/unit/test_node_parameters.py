@@ -1,5 +1,5 @@
-"""The driver's, sim's and virtual_pic's parameters come from one declaration each: the README
-tables, `--help` and the defaults of the plain virtual PIC program are those declarations."""
+"""The driver's, sim's, virtual_pic's and bridge's parameters come from one declaration each:
+the README tables, `--help` and the plain virtual PIC program's defaults are those declarations."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from pam_bringup.bridge.settings import BridgeSettings
 from pam_core.driver.config import DriverSettings
 from pam_core.settings import help_text, markdown_table, specs
 from pam_core.sim.settings import SimSettings, VirtualPicSettings
@@ -20,6 +21,7 @@ NODES = [  # (package, executable, node name, settings, README)
     ("pam_driver", "driver", "driver", DriverSettings, SRC / "pam_driver" / "README.md"),
     ("pam_sim", "sim", "sim", SimSettings, SRC / "pam_sim" / "README.md"),
     ("pam_sim", "virtual_pic", "virtual_pic", VirtualPicSettings, SRC / "pam_sim" / "README.md"),
+    ("pam_bringup", "bridge", "bridge", BridgeSettings, SRC / "pam_bringup" / "README.md"),
 ]
 IDS = [exe for _, exe, *_ in NODES]
 
@@ -41,6 +43,7 @@ def test_help_lists_the_declared_parameters_without_starting_ros(package, exe, n
 
 
 def test_the_node_classes_carry_their_declarations():
+    from pam_bringup.bridge.node import BridgeNode
     from pam_driver.driver_node import DriverNode
     from pam_sim.sim_node import SimNode
     from pam_sim.virtual_pic_node import VirtualPicNode
@@ -49,6 +52,17 @@ def test_the_node_classes_carry_their_declarations():
     assert (SimNode.SETTINGS, SimNode.NODE_NAME) == (SimSettings, "sim")
     assert (VirtualPicNode.SETTINGS, VirtualPicNode.NODE_NAME) == (VirtualPicSettings,
                                                                    "virtual_pic")
+    assert (BridgeNode.SETTINGS, BridgeNode.NODE_NAME) == (BridgeSettings, "bridge")
+
+
+def test_pam_bridge_help_lists_every_parameter_and_its_options_are_declared_ones():
+    from pam_bringup.bridge.cli import OPTIONS
+
+    done = subprocess.run([str(PAM), "bridge", "--help"], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert help_text(BridgeSettings, "bridge") in done.stdout
+    assert set(OPTIONS) <= {s.name for s in specs(BridgeSettings)}
 
 
 def test_the_plain_virtual_pic_program_takes_its_defaults_from_the_declaration():

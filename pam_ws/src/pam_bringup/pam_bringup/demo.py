@@ -191,9 +191,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="start-up time left out of the RMS error (default: pam report's)")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run sim and tracker under /NS (e.g. left: /left/joint_states)")
-    parser.add_argument("--bridge", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                        help="also run the Foxglove bridge (`pam bridge`) on PORT (default 8765) "
-                             "to watch live")
+    from pam_bringup.bridge.settings import BridgeSettings
+    from pam_core.settings import spec_of
+
+    port = spec_of(BridgeSettings, "port").default
+    parser.add_argument("--bridge", type=int, nargs="?", const=port, default=None, metavar="PORT",
+                        help=f"also run the Foxglove bridge (`pam bridge`) on PORT (default "
+                             f"{port}) to watch live")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")

@@ -156,7 +156,7 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], args=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as exc:
-        name = node.get_name() if node is not None else getattr(node_factory, "__name__", "node")
+        name = node.get_name() if node is not None else name
         print(f"[{name}] parameter error: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

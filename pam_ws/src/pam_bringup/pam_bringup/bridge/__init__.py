@@ -1,4 +1,5 @@
-"""The Foxglove bridge: a live WebSocket view of the graph.
+"""
+The Foxglove bridge: a live WebSocket view of the graph.
 
 ``pam bridge``, or ``ros2 run pam_bringup bridge``.
 

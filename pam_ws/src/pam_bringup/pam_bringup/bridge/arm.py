@@ -1,4 +1,5 @@
-"""The arm in 3D: ``/joint_states`` and the muscle's pressure into transforms and a scene.
+"""
+The arm in 3D: ``/joint_states`` and the muscle's pressure into transforms and a scene.
 
 Taps on the joint-state and pressure feeds keep only the newest message; on the take
 thread, at most ``rate`` times a second and only when a new joint state came, the newest
@@ -23,7 +24,8 @@ PRESSURE_FRESH_NS = 1_000_000_000  # a measured pressure older than this gives w
 
 
 class ArmView:
-    """Derived channels of the arm; ``tick(now_ns)`` runs on the take thread.
+    """
+    Derived channels of the arm; ``tick(now_ns)`` runs on the take thread.
 
     Parameters
     ----------
@@ -35,6 +37,7 @@ class ArmView:
         Hz, at most, of the output.
     transforms_feed, scene_feed : Feed
         Where the encoded messages go.
+
     """
 
     def __init__(self, params, prefix: str, rate: float, transforms_feed, scene_feed):
@@ -51,7 +54,11 @@ class ArmView:
         self._next_ns = 0
         self.published = 0
 
-    # taps: called on the take thread with each message
+    def set_rate(self, rate: float) -> None:
+        """Change the highest output rate, Hz (a live parameter; from the next output on)."""
+        self.period_ns = int(1e9 / rate)
+
+    # taps: called on the take thread with the newest message of each take
     def on_joint_state(self, receive_ns: int, data: bytes) -> None:
         self._joint_state = (receive_ns, data)
         self._fresh = True

@@ -1,22 +1,23 @@
-"""`pam bridge [--port 8765] [--host 127.0.0.1] [--topics T...] [--allow-publish T...]`.
+"""
+Run ``pam bridge [--port 8765] [--host 127.0.0.1] [--topics T...] [--allow-publish T...]``.
 
-Runs the ``bridge`` node in this process (as ``ros2 run pam_bringup bridge`` with the
-options turned into ``--ros-args -p`` parameters); ``--ros-args ...`` at the end pass
-through (a namespace, a remap, ``--params-file``). SIGINT/SIGTERM stop it.
+Runs the ``bridge`` node in this process (as ``ros2 run pam_bringup bridge``). Each option
+is one of the node's settings (``settings.BridgeSettings``): its type, check, default and
+help text come from that declaration, and the options given become ``--ros-args -p``
+parameters (options left out leave the node's defaults, or a params file, in charge);
+``--ros-args ...`` at the end pass through (a namespace, a remap, ``--params-file``, any
+other parameter). SIGINT/SIGTERM stop it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
-from pam_bringup.bridge.settings import (
-    DEFAULT_ALLOW_PUBLISH,
-    DEFAULT_HOST,
-    DEFAULT_PORT,
-    PARAMETERS,
-)
+from pam_core.settings import SettingError, build, help_text, spec_of
+from pam_bringup.bridge.settings import BridgeSettings
 
 EPILOG = """\
 Open Foxglove (app or web), "Open connection", "Foxglove WebSocket", ws://localhost:PORT,
@@ -24,7 +25,26 @@ and import the layout share/pam_bringup/foxglove/pam_rig_layout.json. Other mach
 WebSocket has no authentication, so keep --host 127.0.0.1 and tunnel,
   ssh -N -L 8765:localhost:8765 user@rig-host
 then open ws://localhost:8765 there; or serve wss:// with --tls-cert/--tls-key.
+
+Each option above sets one parameter (--tls-cert: tls_certfile); the others go after
+--ros-args, e.g.
+  pam bridge --ros-args -p transform_rate:=20.0
+(there, --params-file FILE is a ROS parameter file, not the model's set).
 """
+
+# setting -> (option, metavar); lists take one or more values
+OPTIONS = {
+    "port": ("--port", "PORT"),
+    "host": ("--host", "ADDRESS"),
+    "topics": ("--topics", "T"),
+    "allow_publish": ("--allow-publish", "T"),
+    "queue_depth": ("--queue-depth", "N"),
+    "params_file": ("--params-file", "SET"),
+    "tls_certfile": ("--tls-cert", "PEM"),
+    "tls_keyfile": ("--tls-key", "PEM"),
+}
+ADDED = ("allow_publish",)  # options that add to the setting's default rather than replace it
+_PARSE = {"int": int, "float": float, "str": str, "str_list": str}
 
 
 def layout_path() -> str:
@@ -41,77 +61,97 @@ def layout_path() -> str:
         return str(Path(__file__).resolve().parents[2] / "foxglove" / "pam_rig_layout.json")
 
 
+def _with_options(text: str) -> str:
+    """``text`` with the settings' names (``tls_keyfile``) given as their options."""
+    for name, (option, _) in OPTIONS.items():
+        if "_" in name:  # 'port' and 'host' are words too
+            text = re.sub(rf"\b{name}\b", option, text)
+    return text
+
+
+def _value_type(name: str):
+    """Parse one option value as the setting's type and check it against its spec."""
+    spec = spec_of(BridgeSettings, name)
+    parse = _PARSE[spec.kind]
+
+    def convert(text: str):
+        try:
+            value = parse(text)
+        except ValueError:
+            what = "an integer" if spec.kind == "int" else "a number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        if spec.kind != "str_list":
+            try:
+                spec.check(value)
+            except SettingError as exc:
+                raise argparse.ArgumentTypeError(str(exc)) from None
+        return value
+
+    convert.__name__ = spec.kind  # what argparse names in its own messages
+    return convert
+
+
+def _help(name: str) -> str:
+    spec = spec_of(BridgeSettings, name)
+    default = spec.default
+    if spec.default_note:
+        shown = spec.default_note
+    elif isinstance(default, tuple):
+        shown = " ".join(default)
+    else:
+        shown = repr(default) if isinstance(default, str) else f"{default:g}"
+    text = _with_options(spec.description)
+    if spec.constraint_text():
+        text += f" Range {spec.constraint_text()}{' ' + spec.unit if spec.unit else ''}."
+    if name in ADDED:
+        return text + f" Added to the default, {shown}."
+    return text + f" Default {shown}."
+
+
 def build_parser(prog: str = "pam bridge") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog,
-        epilog=EPILOG,
+        epilog=EPILOG + "\n" + help_text(BridgeSettings, "bridge"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Live Foxglove WebSocket server for the ROS graph (foxglove.sdk.v1 and "
         "foxglove.websocket.v1 clients), with the arm in 3D.",
     )
-    parser.add_argument(
-        "--port",
-        type=int,
-        default=DEFAULT_PORT,
-        help=f"TCP port (default {DEFAULT_PORT}; 0: any free port)",
-    )
-    parser.add_argument(
-        "--host",
-        default=DEFAULT_HOST,
-        help=f"address to bind (default {DEFAULT_HOST}: this machine only)",
-    )
-    parser.add_argument(
-        "--topics",
-        nargs="+",
-        metavar="T",
-        default=[],
-        help="offer only these topics (names or shell patterns; default all)",
-    )
-    parser.add_argument(
-        "--allow-publish",
-        nargs="+",
-        metavar="T",
-        default=[],
-        help=f"topics clients may publish to, besides /{DEFAULT_ALLOW_PUBLISH}",
-    )
-    parser.add_argument(
-        "--queue-depth",
-        type=int,
-        default=PARAMETERS["queue_depth"],
-        help="messages queued per client before the oldest is dropped "
-        f"(default {PARAMETERS['queue_depth']})",
-    )
-    parser.add_argument(
-        "--params-file",
-        default="",
-        metavar="SET",
-        help="pam_model parameter set for the URDF (default rig_default)",
-    )
-    parser.add_argument(
-        "--tls-cert", default="", metavar="PEM", help="serve wss:// with this certificate"
-    )
-    parser.add_argument("--tls-key", default="", metavar="PEM", help="... and this private key")
+    for name, (option, metavar) in OPTIONS.items():
+        is_list = spec_of(BridgeSettings, name).kind == "str_list"
+        parser.add_argument(option, dest=name, type=_value_type(name), metavar=metavar,
+                            nargs="+" if is_list else None, default=argparse.SUPPRESS,
+                            help=_help(name).replace("%", "%%"))
     return parser
 
 
+def settings_values(args: argparse.Namespace) -> dict:
+    """Return the settings the options give: {setting name: value}, lists as tuples."""
+    values = {}
+    for name in OPTIONS:
+        if not hasattr(args, name):
+            continue
+        value = getattr(args, name)
+        if isinstance(value, list):
+            value = tuple(value)
+            if name in ADDED:
+                default = spec_of(BridgeSettings, name).default
+                value = default + tuple(v for v in value if v not in default)
+        values[name] = value
+    return values
+
+
 def _param(name: str, value) -> list[str]:
-    # JSON strings are YAML double-quoted scalars: "127.0.0.1" or "::" stay strings
-    text = json.dumps(value) if isinstance(value, str) else str(value)
+    # JSON strings and lists of them are YAML flow scalars and sequences: "127.0.0.1" or
+    # "::" stay strings, ["/a", "/b/*"] a string array
+    text = json.dumps(list(value) if isinstance(value, tuple) else value)
     return ["-p", f"{name}:={text}"]
 
 
-def ros_arguments(args: argparse.Namespace) -> list[str]:
+def ros_arguments(values: dict) -> list[str]:
+    """Return ``--ros-args -p name:=value ...`` for the given settings values."""
     out = ["--ros-args"]
-    out += _param("port", args.port) + _param("host", args.host)
-    if args.topics:
-        out += _param("topics", " ".join(args.topics))
-    if args.allow_publish:
-        out += _param("allow_publish", " ".join([DEFAULT_ALLOW_PUBLISH, *args.allow_publish]))
-    out += _param("queue_depth", args.queue_depth)
-    if args.params_file:
-        out += _param("params_file", args.params_file)
-    if args.tls_cert or args.tls_key:
-        out += _param("tls_certfile", args.tls_cert) + _param("tls_keyfile", args.tls_key)
+    for name, value in values.items():
+        out += _param(name, value)
     return out
 
 
@@ -120,25 +160,23 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     passthrough = []
     if "--ros-args" in argv:
         cut = argv.index("--ros-args")
-        argv, passthrough = argv[:cut], argv[cut + 1 :]
+        argv, passthrough = argv[:cut], argv[cut + 1:]
     parser = build_parser(prog)
-    args = parser.parse_args(argv)
-    if not 0 <= args.port <= 65535:
-        parser.error(f"--port must be 0..65535, got {args.port}")
-    if args.queue_depth < 1:
-        parser.error(f"--queue-depth must be >= 1, got {args.queue_depth}")
-    if bool(args.tls_cert) != bool(args.tls_key):
-        parser.error("TLS needs both --tls-cert and --tls-key")
+    values = settings_values(parser.parse_args(argv))
+    try:
+        settings = build(BridgeSettings, values)
+    except SettingError as exc:  # a rule across settings: say it with the options' names
+        parser.error(_with_options(str(exc)))
     from pam_bringup.bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
     print(
         f"[bridge] Foxglove: Open connection, Foxglove WebSocket, "
-        f"ws://localhost:{args.port or 'PORT'}; "
+        f"ws://localhost:{settings.port or 'PORT'}; "
         f"layout: {layout_path()}",
         flush=True,
     )
-    return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(args), *passthrough])
+    return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(values), *passthrough])
 
 
 if __name__ == "__main__":

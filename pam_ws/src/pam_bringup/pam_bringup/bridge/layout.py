@@ -1,4 +1,5 @@
-"""The Foxglove layout shipped with the bridge (``foxglove/pam_rig_layout.json``).
+"""
+The Foxglove layout shipped with the bridge (``foxglove/pam_rig_layout.json``).
 
 Foxglove's layout file (the form "Import layout" reads and "Export layout" writes, which
 Lichtblick reads too): ``configById`` (one config per panel, keyed ``Type!id``) and a
@@ -23,7 +24,7 @@ READY_POINTS = ((0.025, 2), (0.010, 4))
 
 
 def ready_trajectory() -> dict:
-    """The Publish panel's message, as the ROS 2 message's fields."""
+    """Return the Publish panel's message, as the ROS 2 message's fields."""
     return {
         "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""},
         "joint_names": ["muscle"],
@@ -64,7 +65,7 @@ def _plot(title: str, series: list[dict], y_label: str) -> dict:
 
 
 def layout(bridge_node: str = "/bridge", frame_prefix: str = "") -> dict:
-    """The layout for a bridge node named ``bridge_node`` (its transforms and muscle channels)."""
+    """Return the layout for the bridge node ``bridge_node`` (its transforms, muscle channels)."""
     base = frame_prefix + "base_link"
     three_d = {
         "followTf": base,

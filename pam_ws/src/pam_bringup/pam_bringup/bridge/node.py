@@ -1,4 +1,5 @@
-"""``bridge``: a Foxglove WebSocket server for the live graph (``ros2 run pam_bringup bridge``).
+"""
+``bridge``: a Foxglove WebSocket server for the live graph (``ros2 run pam_bringup bridge``).
 
 Threads: the executor (this node: graph discovery, ``/diagnostics``, the URDF on
 ``robot_description``), the take thread (``taker.Taker``: the raw subscriptions, only for
@@ -16,7 +17,6 @@ import fnmatch
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import String
@@ -34,12 +34,12 @@ from pam_bringup.bridge.arm import ArmView
 from pam_bringup.bridge.feeds import Feed
 from pam_bringup.bridge.parameters import ParameterWorker
 from pam_bringup.bridge.server import BridgeServer
-from pam_bringup.bridge.settings import PARAMETERS, settings_from_parameters
+from pam_bringup.bridge.settings import ALL_TOPICS, BridgeSettings
 from pam_bringup.bridge.taker import Taker
 from pam_ros import messages
 from pam_ros.introspection import message_class
 from pam_ros.node_main import ParameterError, main_for
-from pam_ros.parameters import read_parameters
+from pam_ros.parameters import LiveSettings, declare_settings
 
 ROS_QUEUE_DEPTH = 100  # the bridge's subscription queues: batches wait there, not drop
 DIAGNOSTICS_PERIOD = 1.0  # s
@@ -47,25 +47,28 @@ JOINT_STATES, PRESSURE, SETPOINT = "joint_states", "muscle/pressure", "muscle/pr
 
 
 class BridgeNode(Node):
-    """Parameters -> BridgeSettings; graph -> channels; clients -> feeds and publishers."""
+    """Serve the live graph to Foxglove clients: channels, feeds, publishers, the arm in 3D."""
+
+    SETTINGS = BridgeSettings
+    NODE_NAME = "bridge"
 
     def __init__(self):
-        super().__init__("bridge")
+        super().__init__(self.NODE_NAME)
         from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
         from pam_model.params import load_params
         from pam_model.urdf import robot_description
 
-        self.settings = s = settings_from_parameters(read_parameters(self, PARAMETERS))
-        self.add_on_set_parameters_callback(self._refuse_changes)
+        self.settings = s = declare_settings(self, BridgeSettings)
         try:
             params = load_params(s.params_file) if s.params_file else load_params()
             urdf_text = robot_description(params, prefix=s.frame_prefix)
         except ValueError as exc:
             raise ParameterError(f"params_file {s.params_file!r}: {exc}") from None
         self.publishable = tuple(sorted({self.resolve_topic(t) for t in s.allow_publish}))
-        self._patterns = tuple(self._absolute(t) for t in s.topics)
+        patterns = () if ALL_TOPICS in s.topics else s.topics
+        self._patterns = tuple(self._absolute(t) for t in patterns)
         self._publish_node = Node(f"{self.get_name()}_publish", namespace=self.get_namespace(),
                                   context=self.context, start_parameter_services=False)
 
@@ -82,6 +85,7 @@ class BridgeNode(Node):
                                      (self.scene_feed, SceneUpdate))]
         self.arm = ArmView(params, s.frame_prefix, s.transform_rate, self.transforms_feed,
                            self.scene_feed)
+        self.live = LiveSettings(self, s, self._apply)
         self._arm_sources = [
             (self._feed(self.resolve_topic(topic), type_name), tap) for topic, type_name, tap in (
                 (JOINT_STATES, "sensor_msgs/msg/JointState", self.arm.on_joint_state),
@@ -125,7 +129,7 @@ class BridgeNode(Node):
         return self.get_namespace().rstrip("/") + "/" + name.lstrip("~/")
 
     def resolve_topic(self, name: str) -> str:
-        """The absolute name of ``name`` in this node's namespace; ProtocolError if invalid."""
+        """Return ``name`` made absolute in this node's namespace; ProtocolError if invalid."""
         try:
             return self.resolve_topic_name(name)
         except Exception as exc:  # noqa: BLE001 - rclpy raises its own exception kinds
@@ -162,7 +166,8 @@ class BridgeNode(Node):
             self.taker.release(feed.topic)
             return
         offered = [info.qos_profile for info in self.get_publishers_info_by_topic(feed.topic)]
-        qos = subscription_profile(offered, ROS_QUEUE_DEPTH)
+        # taps alone (the arm view) keep only the newest: a queue of one, one take a turn
+        qos = subscription_profile(offered, ROS_QUEUE_DEPTH if feed.targets else 1)
         feed.transient_local = is_transient_local(qos)
         self.taker.want(feed, qos)
 
@@ -180,9 +185,13 @@ class BridgeNode(Node):
 
     # -- graph ---------------------------------------------------------------------------
     def _present(self, topic: str) -> bool:
-        """A publisher, or a subscriber other than the bridge's own (as foxglove_bridge offers
-        subscribed-only topics too: a client learns the type it may publish there)."""
-        if self.get_publishers_info_by_topic(topic):
+        """
+        Tell whether ``topic`` has a publisher, or a subscriber other than the bridge's own.
+
+        As foxglove_bridge does, subscribed-only topics are offered too: a client learns the
+        type it may publish there.
+        """
+        if self.count_publishers(topic):  # the common case, without building info objects
             return True
         return any(
             (info.node_name, info.node_namespace) != self._taker_name
@@ -228,14 +237,10 @@ class BridgeNode(Node):
         if added or removed:
             self.server.post(self.server.update_channels, added, removed)
 
-    # -- parameters of the bridge itself -----------------------------------------------------
-    def _refuse_changes(self, params) -> SetParametersResult:
-        names = ", ".join(p.name for p in params)
-        return SetParametersResult(
-            successful=False,
-            reason=f"the bridge reads its settings at "
-            f"start ({names}): restart it to change them",
-        )
+    # -- parameters of the bridge itself (read-only ones are refused by rclpy) ----------------
+    def _apply(self, old: BridgeSettings, new: BridgeSettings) -> None:
+        if new.transform_rate != old.transform_rate:
+            self.arm.set_rate(new.transform_rate)
 
     # -- diagnostics -------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
@@ -260,6 +265,7 @@ class BridgeNode(Node):
             "messages_taken": self.taker.taken,
             "dropped_total": dropped,
             "arm_updates": self.arm.published,
+            **self.live.diagnostic_values(),
         }
         for x in sessions:
             values[f"client {x.id}"] = (

@@ -1,4 +1,5 @@
-"""ROS 2 parameters as the Foxglove protocol names and carries them.
+"""
+ROS 2 parameters as the Foxglove protocol names and carries them.
 
 Names follow foxglove_bridge: ``<node's fully qualified name>.<parameter>``, e.g.
 ``/tracker.amplitude`` or ``/left/tracker.amplitude``; the first ``.`` splits them (node
@@ -22,12 +23,14 @@ SEPARATOR = "."
 
 
 def split_name(full_name: str) -> tuple[str, str]:
-    """``("/node", "param")`` of ``"/node.param"``.
+    """
+    ``("/node", "param")`` of ``"/node.param"``.
 
     Raises
     ------
     ProtocolError
         When the name has no node part or no parameter part.
+
     """
     node, sep, param = full_name.partition(SEPARATOR)
     if not sep or not node.startswith("/") or len(node) < 2 or not param:
@@ -83,7 +86,8 @@ def _is_number(v) -> bool:
 
 
 def from_ws(entry: dict, current_type: int | None = None) -> ParameterValue:
-    """The ParameterValue a client's ``setParameters`` entry asks for.
+    """
+    Return the ParameterValue a client's ``setParameters`` entry asks for.
 
     ``current_type`` (a ParameterType) is the parameter's type on its node, if known: a
     whole number sent for a double parameter without a type hint stays a double (the
@@ -93,6 +97,7 @@ def from_ws(entry: dict, current_type: int | None = None) -> ParameterValue:
     ------
     ProtocolError
         A value no ROS parameter type holds (mixed arrays, objects, bad base64, ...).
+
     """
     value, hint, name = entry.get("value"), entry.get("type"), entry.get("name", "?")
     out = ParameterValue()

@@ -1,4 +1,5 @@
-"""Other nodes' parameters through their standard services, for the parameters capability.
+"""
+Other nodes' parameters through their standard services, for the parameters capability.
 
 Each node offers ``/NODE/list_parameters``, ``/NODE/get_parameters`` and
 ``/NODE/set_parameters`` (rcl_interfaces); rclpy's ``AsyncParameterClient`` calls them.
@@ -28,7 +29,8 @@ SPIN_PERIOD = 0.5  # s at most between looks at stop; a job wakes the worker at 
 
 
 class ParameterWorker:
-    """Get and set parameters of any node; report parameter events.
+    """
+    Get and set parameters of any node; report parameter events.
 
     Parameters
     ----------
@@ -39,6 +41,7 @@ class ParameterWorker:
     on_event : callable
         ``on_event(entries)`` with parameterValues entries of changed parameters; called
         on the worker thread.
+
     """
 
     def __init__(self, node: Node, timeout: float, on_event: Callable[[list[dict]], None]):
@@ -151,7 +154,7 @@ class ParameterWorker:
         return sorted(set(found))
 
     def _values(self, node_name: str, names: list[str]):
-        """ParameterValues of ``names`` on the node, or None when it does not answer."""
+        """Return the ParameterValues of ``names`` on the node, or None when it does not answer."""
         client = self._ready(node_name)
         if client is None:
             return None

@@ -1,4 +1,5 @@
-"""The Foxglove WebSocket protocol v1 on the wire: server messages built, client messages checked.
+"""
+The Foxglove WebSocket protocol v1 on the wire: server messages built, client messages checked.
 
 Both subprotocols this bridge accepts carry the same messages. ``foxglove.websocket.v1``
 is the published ws-protocol spec (foxglove/ws-protocol, docs/spec.md, as of its last
@@ -128,6 +129,48 @@ def message_data(subscription_id: int, receive_time_ns: int, payload: bytes) -> 
     return _SERVER_MESSAGE.pack(MESSAGE_DATA, subscription_id, receive_time_ns) + payload
 
 
+# A Message Data message as a whole WebSocket frame (RFC 6455 5.2: FIN, binary, unmasked as
+# from a server, no extension), built with one pack: the bridge writes a batch of these to
+# the socket at once instead of one ``send`` each. The frame's length is big-endian, the
+# message's fields little-endian; the 16- and 64-bit lengths are byte-swapped to fit one
+# little-endian struct.
+_WS_BINARY = 0x82
+_FRAME_7 = struct.Struct("<BBBIQ")
+_FRAME_16 = struct.Struct("<BBHBIQ")
+_FRAME_64 = struct.Struct("<BBQBIQ")
+
+
+def message_frame(subscription_id: int, receive_time_ns: int, payload: bytes) -> bytes:
+    """
+    Return Message Data as a complete WebSocket binary frame, ready for the socket.
+
+    Parameters
+    ----------
+    subscription_id : int
+        The client's subscription id (uint32).
+    receive_time_ns : int
+        Receive time, ns since the epoch (uint64).
+    payload : bytes
+        The message (raw CDR for ROS topics).
+
+    Returns
+    -------
+    bytes
+        The frame header (2, 4 or 10 bytes), then ``message_data(...)``.
+
+    """
+    size = _SERVER_MESSAGE.size + len(payload)
+    if size < 126:
+        head = _FRAME_7.pack(_WS_BINARY, size, MESSAGE_DATA, subscription_id, receive_time_ns)
+    elif size < 65536:
+        head = _FRAME_16.pack(_WS_BINARY, 126, ((size & 0xFF) << 8) | (size >> 8), MESSAGE_DATA,
+                              subscription_id, receive_time_ns)
+    else:
+        head = _FRAME_64.pack(_WS_BINARY, 127, int.from_bytes(size.to_bytes(8, "big"), "little"),
+                              MESSAGE_DATA, subscription_id, receive_time_ns)
+    return head + payload
+
+
 # --- client messages ---------------------------------------------------------------------
 
 
@@ -177,12 +220,14 @@ class ClientRequest:
 
 
 def parse_text(text: str) -> ClientRequest:
-    """Check one client text message.
+    """
+    Check one client text message.
 
     Raises
     ------
     ProtocolError
         Not JSON, not an object, an unknown ``op`` or a field missing or of the wrong type.
+
     """
     try:
         message = json.loads(text)
@@ -245,13 +290,15 @@ def parse_text(text: str) -> ClientRequest:
 
 
 def parse_binary(data: bytes) -> tuple[int, bytes]:
-    """``(client channel id, payload)`` of a Client Message Data message.
+    """
+    ``(client channel id, payload)`` of a Client Message Data message.
 
     Raises
     ------
     ProtocolError
         Empty, too short, or an opcode other than Message Data (service calls and playback
         control are capabilities this server does not offer).
+
     """
     if not data:
         raise ProtocolError("empty binary message")
@@ -267,4 +314,4 @@ def parse_binary(data: bytes) -> tuple[int, bytes]:
             f"{_CLIENT_MESSAGE.size}-byte header"
         )
     _, channel_id = _CLIENT_MESSAGE.unpack_from(data)
-    return channel_id, bytes(data[_CLIENT_MESSAGE.size :])
+    return channel_id, bytes(data[_CLIENT_MESSAGE.size:])

@@ -1,4 +1,5 @@
-"""What the 3D panel draws: the arm's frame transforms and the muscle, as Foxglove messages.
+"""
+What the 3D panel draws: the arm's frame transforms and the muscle, as Foxglove messages.
 
 Both are Foxglove's own schemas (``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``)
 in protobuf encoding, from Foxglove's ``foxglove-schemas-protobuf`` package; the
@@ -25,7 +26,7 @@ UNKNOWN_RGB = (0.6, 0.6, 0.6)  # no pressure seen yet: grey
 
 
 def descriptor_set(message_class) -> bytes:
-    """Serialised FileDescriptorSet of the message's .proto file and everything it imports."""
+    """Return the FileDescriptorSet (serialised) of the message's .proto and its imports."""
     fds = descriptor_pb2.FileDescriptorSet()
     seen: set[str] = set()
 
@@ -84,8 +85,12 @@ def muscle_scene(
     stamp_ns: int,
     source: str = "",
 ) -> bytes:
-    """``foxglove.SceneUpdate``: the muscle as a line from ``origin`` to ``insertion`` (m, in
-    ``frame_id``) coloured by ``pressure`` (Pa), with its pressure in bar as a label."""
+    """
+    Return a serialised ``foxglove.SceneUpdate`` drawing the muscle.
+
+    The muscle is a line from ``origin`` to ``insertion`` (m, in ``frame_id``) coloured by
+    ``pressure`` (Pa), with its pressure in bar as a label.
+    """
     msg = SceneUpdate()
     entity = msg.entities.add()
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)

@@ -1,11 +1,13 @@
-"""The WebSocket server: Foxglove protocol v1 sessions on an asyncio loop of its own.
+"""
+The WebSocket server: Foxglove protocol v1 sessions on an asyncio loop of its own.
 
 Built on the ``websockets`` package. The handshake offers ``foxglove.sdk.v1`` (what the
 current Foxglove app asks for, and prefers) and ``foxglove.websocket.v1`` (the published
 spec, e.g. @foxglove/ws-protocol's FoxgloveClient, Lichtblick); a client offering
-neither gets HTTP 400. Each session has an ``Outbox`` that the take thread fills and a
-sender task that drains it; control messages (advertise, status, parameter values) are
-sent from the loop directly. Per-message compression is off: it would cost CPU on every
+neither gets HTTP 400. Each session has an ``Outbox`` that the take thread fills with
+framed messages and a sender task that writes all it holds in one socket write per
+wake-up; control messages (advertise, status, parameter values) are sent from the loop
+directly. Per-message compression is off: it would cost CPU on every
 message for data that is mostly small binary frames.
 
 Everything the loop needs from ROS goes through ``ros`` (the bridge node): feeds to want
@@ -26,6 +28,7 @@ from dataclasses import dataclass, field
 from rclpy.serialization import deserialize_message
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.protocol import State
 
 from pam_bag.schema import MESSAGE_ENCODING, full_type_name
 from pam_bringup.bridge import protocol
@@ -68,7 +71,8 @@ class Session:
 
 
 class BridgeServer:
-    """Serve the channels of ``ros`` to WebSocket clients.
+    """
+    Serve the channels of ``ros`` to WebSocket clients.
 
     Parameters
     ----------
@@ -81,6 +85,7 @@ class BridgeServer:
         (a ParameterWorker) and ``log(text)``.
     name : str
         The server name clients show.
+
     """
 
     def __init__(self, settings, ros, name: str):
@@ -251,16 +256,30 @@ class BridgeServer:
         )
 
     async def _sender(self, session: Session) -> None:
+        """
+        Write what the outbox holds, all of it at once, then wait for the socket to take it.
+
+        The frames are whole WebSocket frames (``protocol.message_frame``; no extension is
+        ever negotiated, ``compression=None``), written to the transport between the
+        library's own writes, which are whole frames too. ``drain`` is websockets' flow
+        control: it returns at once unless the client lags and the transport's buffer is
+        above its limit; meanwhile the outbox fills and drops its oldest frames.
+        """
         outbox, wake, connection = session.outbox, session.wake, session.connection
+        transport = connection.transport
         try:
             while True:
                 await wake.wait()
                 wake.clear()
-                outbox.rearm()
-                while (frame := outbox.pop()) is not None:
-                    await connection.send(frame)
-                    session.sent += 1
-        except ConnectionClosed:
+                frames = outbox.take_all()
+                if not frames:
+                    continue
+                if connection.protocol.state is not State.OPEN:
+                    return  # closing: the queued frames go with the connection
+                transport.write(b"".join(frames))
+                session.sent += len(frames)
+                await connection.drain()
+        except (ConnectionClosed, ConnectionError):
             pass
 
     # -- client messages -----------------------------------------------------------------
@@ -389,7 +408,7 @@ class BridgeServer:
             await self._send(session, protocol.parameter_values(after, request_id))
 
     def parameter_event(self, entries: list[dict]) -> None:
-        """Changed parameters (loop thread): to every session subscribed to them."""
+        """Send changed parameters to every session subscribed to them (loop thread)."""
         for session in list(self.sessions.values()):
             wanted = [
                 e

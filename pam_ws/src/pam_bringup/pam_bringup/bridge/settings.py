@@ -1,116 +1,82 @@
-"""The bridge's settings: one frozen dataclass, read once from the node's parameters.
+"""
+The bridge's settings: one declaration (``pam_core.settings``) for the node and the CLI.
 
-Lists (``topics``, ``allow_publish``) are strings of names separated by spaces or
-commas, so that ``-p topics:="/joint_states /tracker/*"`` works with the project's
-parameter helper; ``pam bridge --topics A B`` joins them. Topic names may be relative
-(resolved in the node's namespace) and ``topics`` entries may be shell-style patterns.
+``BridgeSettings`` is the source of every default, unit, range and description: the
+node declares it (``pam_ros.parameters.declare_settings``), ``pam run pam_bringup bridge
+--help`` prints it, and ``pam bridge``'s options (``cli.py``) take their types, checks,
+defaults and help texts from it. Topic names may be relative (resolved in the node's
+namespace); ``topics`` entries may be shell-style patterns.
+
+Only ``transform_rate`` is live. The server's address, port and TLS are fixed once it
+listens; ``allow_publish`` is read-only on purpose: the bridge's own parameters can be
+set through its parameters capability, so a live one would let any WebSocket client
+widen what clients may publish (the pressure setpoint, say).
 """
 
 from __future__ import annotations
 
-import math
-import re
 from dataclasses import dataclass
 
-from pam_ros.node_main import ParameterError
+from pam_core.settings import SettingError, setting
 
-DEFAULT_PORT = 8765
-DEFAULT_HOST = "127.0.0.1"
+ALL_TOPICS = "/*"
 DEFAULT_ALLOW_PUBLISH = "tracker/joint_trajectory"
 
-# name -> default; the default's type is the parameter's type (pam_ros.parameters)
-PARAMETERS = {
-    "port": DEFAULT_PORT,
-    "host": DEFAULT_HOST,
-    "topics": "",
-    "allow_publish": DEFAULT_ALLOW_PUBLISH,
-    "queue_depth": 256,
-    "batch_period": 0.005,
-    "transform_rate": 50.0,
-    "discovery_period": 0.5,
-    "parameter_timeout": 2.0,
-    "params_file": "",
-    "frame_prefix": "",
-    "tls_certfile": "",
-    "tls_keyfile": "",
-}
 
-DESCRIPTIONS = {
-    "port": "TCP port of the WebSocket server (0: any free port, printed at start)",
-    "host": "address to bind; 127.0.0.1 keeps it on this machine (the WebSocket has no "
-    "authentication: reach it through an SSH tunnel or TLS)",
-    "topics": "topics to offer, names or shell patterns separated by spaces (empty: all)",
-    "allow_publish": "topics clients may publish to, separated by spaces",
-    "queue_depth": "messages queued per client before the oldest is dropped",
-    "batch_period": "s between the bridge's takes from its ROS subscriptions",
-    "transform_rate": "Hz, at most, of the arm's frame transforms and muscle scene",
-    "discovery_period": "s between looks at the graph for topics that came or went",
-    "parameter_timeout": "s to wait for a node's parameter services",
-    "params_file": "pam_model parameter set (name or path) the URDF is generated from",
-    "frame_prefix": "prefix of the URDF's frame names (e.g. 'left/' for a second rig)",
-    "tls_certfile": "PEM certificate: serve wss:// instead of ws:// (with tls_keyfile)",
-    "tls_keyfile": "PEM private key of tls_certfile",
-}
-
-_SPLIT = re.compile(r"[\s,]+")
-
-
-def split_names(text: str) -> tuple[str, ...]:
-    """``"a, b  c"`` -> ``("a", "b", "c")``."""
-    return tuple(part for part in _SPLIT.split(text.strip()) if part)
+def _positive(default: float, description: str, unit: str, high: float, live: bool = False):
+    return setting(default, description, unit=unit, low=0.0, low_open=True, high=high, live=live)
 
 
 @dataclass(frozen=True)
 class BridgeSettings:
-    """The bridge's configuration (see ``DESCRIPTIONS`` for each field)."""
+    """Parameters of the ``bridge`` node."""
 
-    port: int = DEFAULT_PORT
-    host: str = DEFAULT_HOST
-    topics: tuple[str, ...] = ()
-    allow_publish: tuple[str, ...] = (DEFAULT_ALLOW_PUBLISH,)
-    queue_depth: int = 256
-    batch_period: float = 0.005
-    transform_rate: float = 50.0
-    discovery_period: float = 0.5
-    parameter_timeout: float = 2.0
-    params_file: str = ""
-    frame_prefix: str = ""
-    tls_certfile: str = ""
-    tls_keyfile: str = ""
+    port: int = setting(
+        8765, "TCP port of the WebSocket server (0: any free port, printed at start).",
+        low=0, high=65535)
+    host: str = setting(
+        "127.0.0.1", "Address to bind; 127.0.0.1 keeps the server on this machine (the "
+        "WebSocket has no authentication: reach it through an SSH tunnel or TLS).")
+    topics: tuple = setting(
+        (ALL_TOPICS,), "Topics to offer: names or shell-style patterns, relative ones in the "
+        f"node's namespace ('{ALL_TOPICS}': every topic).")
+    allow_publish: tuple = setting(
+        (DEFAULT_ALLOW_PUBLISH,), "Topics clients may publish to (relative ones in the node's "
+        "namespace).")
+    queue_depth: int = setting(
+        256, "Messages queued per client before its oldest are dropped (a slow client).",
+        low=1, high=100_000)
+    batch_period: float = setting(
+        0.01, "Time between the take thread's turns: each turn takes every message that came "
+        "and writes it to each client in one go (fewer wake-ups, up to this much latency).",
+        unit="s", low=0.0, high=1.0)
+    transform_rate: float = _positive(
+        50.0, "Highest rate of the arm's frame transforms and muscle scene; a change acts "
+        "from the next transform.", "Hz", 1000.0, live=True)
+    discovery_period: float = _positive(
+        0.5, "Time between looks at the graph for topics that came or went.", "s", 60.0)
+    parameter_timeout: float = _positive(
+        2.0, "Time to wait for a node's parameter services.", "s", 60.0)
+    params_file: str = setting(
+        "", "pam_model parameter set (a name or a YAML path) the URDF is generated from.",
+        default_note="'': the default set")
+    frame_prefix: str = setting(
+        "", "Prefix of the URDF's frame names (e.g. 'left/' for a second rig).")
+    tls_certfile: str = setting(
+        "", "PEM certificate: serve wss:// instead of ws:// (with tls_keyfile).")
+    tls_keyfile: str = setting("", "PEM private key of tls_certfile.")
+
+    def __post_init__(self):
+        if not self.host.strip() or self.host != self.host.strip():
+            raise SettingError(f"host must name an address to bind, e.g. 127.0.0.1; "
+                               f"got {self.host!r}")
+        for name in ("topics", "allow_publish"):
+            if any(not entry.strip() for entry in getattr(self, name)):
+                raise SettingError(f"{name} must not hold empty names; got "
+                                   f"{list(getattr(self, name))!r}")
+        if bool(self.tls_certfile) != bool(self.tls_keyfile):
+            raise SettingError("TLS needs both tls_certfile and tls_keyfile")
 
     @property
     def tls(self) -> bool:
         return bool(self.tls_certfile)
-
-
-def settings_from_parameters(cfg: dict) -> BridgeSettings:
-    """BridgeSettings from the parameter values; ParameterError names a bad one."""
-    if not 0 <= cfg["port"] <= 65535:
-        raise ParameterError(f"port must be 0..65535, got {cfg['port']}")
-    if not cfg["host"].strip():
-        raise ParameterError("host must name an address to bind, e.g. 127.0.0.1")
-    if cfg["queue_depth"] < 1:
-        raise ParameterError(f"queue_depth must be >= 1, got {cfg['queue_depth']}")
-    for name in ("batch_period",):
-        if not 0.0 <= cfg[name] <= 1.0:
-            raise ParameterError(f"{name} must be 0..1 s, got {cfg[name]!r}")
-    for name in ("transform_rate", "discovery_period", "parameter_timeout"):
-        if not (math.isfinite(cfg[name]) and cfg[name] > 0.0):
-            raise ParameterError(f"{name} must be > 0, got {cfg[name]!r}")
-    if bool(cfg["tls_certfile"]) != bool(cfg["tls_keyfile"]):
-        raise ParameterError("TLS needs both tls_certfile and tls_keyfile")
-    return BridgeSettings(
-        port=cfg["port"],
-        host=cfg["host"].strip(),
-        topics=split_names(cfg["topics"]),
-        allow_publish=split_names(cfg["allow_publish"]),
-        queue_depth=cfg["queue_depth"],
-        batch_period=cfg["batch_period"],
-        transform_rate=cfg["transform_rate"],
-        discovery_period=cfg["discovery_period"],
-        parameter_timeout=cfg["parameter_timeout"],
-        params_file=cfg["params_file"],
-        frame_prefix=cfg["frame_prefix"],
-        tls_certfile=cfg["tls_certfile"],
-        tls_keyfile=cfg["tls_keyfile"],
-    )

@@ -1,11 +1,15 @@
-"""The bridge's ROS subscriptions, taken raw on a thread of their own.
+"""
+The bridge's ROS subscriptions, taken raw on a thread of their own.
 
 As the recorder does (``pam_bag.record``): one wait set over every subscription, each
 ready one drained with ``take_message(raw=True)``, then a short sleep so that each
 wake-up takes a batch (``batch_period``) rather than one message: an executor calling
-one Python callback per message cost several times more CPU at these rates. Raw CDR
-bytes and the middleware's receive time go to the topic's ``Feed``; nothing on this
-thread waits on a socket.
+one Python callback per message cost several times more CPU at these rates. Only the
+subscriptions the wait set found ready are taken from; each topic's batch (raw CDR
+bytes and the middleware's receive times) goes to its ``Feed`` in one call, which
+stages the framed messages in the subscribed clients' outboxes; each outbox is
+flushed once per turn, so a client is woken at most once per ``batch_period``.
+Nothing on this thread waits on a socket.
 
 Subscriptions belong to a helper node that no executor spins and are created and
 destroyed only on this thread: other threads say what they want (``want``/``release``)
@@ -24,7 +28,8 @@ WAIT_TIMEOUT_NS = 50_000_000  # the loop looks at wants, stop and the context th
 
 
 class Taker:
-    """Raw subscriptions for the feeds that are wanted, served on one thread.
+    """
+    Raw subscriptions for the feeds that are wanted, served on one thread.
 
     Parameters
     ----------
@@ -34,6 +39,7 @@ class Taker:
         s between wake-ups; 0 takes each message as it comes.
     ticks : list of callables
         Called with the time (ns) after each batch (the arm view's throttled output).
+
     """
 
     def __init__(self, node: Node, batch_period: float, ticks=()):
@@ -48,7 +54,7 @@ class Taker:
         self._lock = threading.Lock()
         self._wanted: dict[str, tuple] = {}  # topic -> (feed, qos)
         self._version = 0
-        self._live: dict[str, tuple] = {}  # topic -> (subscription, feed)
+        self._live: dict[str, tuple] = {}  # topic -> (subscription, feed, qos)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bridge-taker", daemon=True)
         self.error: BaseException | None = None
@@ -88,18 +94,17 @@ class Taker:
         with self._lock:
             wanted = dict(self._wanted)
         changed = False
-        for topic in [
-            t for t in self._live if t not in wanted or wanted[t][0] is not self._live[t][1]
-        ]:
-            subscription, _ = self._live.pop(topic)
-            self._helper.destroy_subscription(subscription)
-            changed = True
+        for topic, (subscription, feed, qos) in list(self._live.items()):
+            if topic not in wanted or wanted[topic] != (feed, qos):  # gone, or a new QoS
+                del self._live[topic]
+                self._helper.destroy_subscription(subscription)
+                changed = True
         for topic, (feed, qos) in wanted.items():
             if topic not in self._live:
                 subscription = self._helper.create_subscription(
                     feed.msg_class, topic, _never_called, qos, raw=True
                 )
-                self._live[topic] = (subscription, feed)
+                self._live[topic] = (subscription, feed, qos)
                 changed = True
         return changed
 
@@ -107,13 +112,15 @@ class Taker:
         context = self._helper.context
         seen_version = -1
         wait_set, entries = None, []
+        staged: list = []  # outboxes holding frames of this turn, flushed once at its end
         try:
             while not self._stop.is_set() and context.ok():
                 if self._version != seen_version:
                     seen_version = self._version
                     if self._apply_wants() or wait_set is None:
                         entries = [
-                            (sub.handle, sub.msg_type, feed) for sub, feed in self._live.values()
+                            (sub.handle, sub.msg_type, feed)
+                            for sub, feed, _ in self._live.values()
                         ]
                         wait_set = (
                             _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, context.handle)
@@ -125,18 +132,25 @@ class Taker:
                     self._stop.wait(WAIT_TIMEOUT_NS / 1e9)
                 else:
                     wait_set.clear_entities()
-                    for handle, _, _ in entries:
-                        wait_set.add_subscription(handle)
+                    indices = [wait_set.add_subscription(handle) for handle, _, _ in entries]
                     wait_set.wait(WAIT_TIMEOUT_NS)
-                    for handle, msg_type, feed in entries:
+                    ready = wait_set.is_ready
+                    for index, (handle, msg_type, feed) in zip(indices, entries):
+                        if not ready("subscription", index):
+                            continue  # nothing new: no take that would find nothing
                         take = handle.take_message
+                        batch = []
                         while (taken := take(msg_type, True)) is not None:
-                            data, info = taken
-                            self.taken += 1
-                            feed.deliver(info["received_timestamp"], data)
+                            batch.append((taken[1]["received_timestamp"], taken[0]))
+                        if batch:
+                            self.taken += len(batch)
+                            feed.deliver_batch(batch, staged)
                 now = time.time_ns()
                 for tick in self._ticks:
                     tick(now)
+                for outbox in staged:  # one push and at most one wake-up per client and turn
+                    outbox.flush()
+                staged.clear()
                 rest = self._batch_period - (time.monotonic() - woke)
                 if rest > 0 and wait_set is not None:
                     time.sleep(rest)
