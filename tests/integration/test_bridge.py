@@ -568,7 +568,9 @@ def test_a_slow_client_loses_its_oldest_messages_counted_on_diagnostics_the_othe
                 for s in reports
             )
 
-        assert spin_until(rclpy_node, dropped, 120), (proc.output()[-2000:], reports[-1:])
+        # and enough sent for the check below: drops can show before 50 ticks on a busy host
+        assert spin_until(rclpy_node, lambda: dropped() and sent[0] >= 60, 120), (
+            proc.output()[-2000:], reports[-1:])
         rclpy_node.destroy_timer(timer)
         got = [
             deserialize_message(m["data"], Float64).data
