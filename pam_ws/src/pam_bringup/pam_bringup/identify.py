@@ -36,6 +36,7 @@ import yaml
 
 SETPOINT_TOPIC = "muscle/pressure_setpoint"
 JOINT_STATES_TOPIC = "joint_states"
+CURRENT_TOPIC = "valve/current_command"  # what the valve applied (sim, driver)
 MUSCLE_JOINT = "muscle"
 BAG_NAME = "run.mcap"
 EXPERIMENT_FILE = "experiment.yaml"
@@ -48,7 +49,7 @@ DISCOVERY_SETTLE = 3.5
 ZERO_REPEATS = 5  # 0 Pa is published this many times at the end (10 ms apart)
 QOS_DEPTH = 10
 # recorded beside the two the fit reads (when present): the rig's word, the sim's true pressure
-EXTRA_TOPICS = ("/diagnostics", "valve/current_command", "muscle/pressure")
+EXTRA_TOPICS = ("/diagnostics", CURRENT_TOPIC, "muscle/pressure")
 
 
 class IdentifyError(RuntimeError):
@@ -185,6 +186,7 @@ def run_experiment(args) -> int:
         "payload": args.payload,
         "setpoint_topic": setpoint_topic,
         "joint_states_topic": joint_topic,
+        "current_topic": node.resolve_topic_name(CURRENT_TOPIC),
         "bag": BAG_NAME,
         "started_ns": None,
         "held_out": list(plan.held_out),
@@ -399,6 +401,19 @@ def _joint_state(data: bytes) -> tuple[int, float | None]:
     return stamp, float(values[index])
 
 
+def _float64(data: bytes) -> float:
+    """Return the value of a serialised std_msgs/Float64."""
+    cdr = _Cdr(data)
+    return float(cdr.take("<d", 8)[0])
+
+
+def _beside(topic: str, name: str) -> str:
+    """Return ``name`` in the namespace of ``topic`` (e.g. /left/muscle/... -> /left/NAME)."""
+    suffix = "/" + SETPOINT_TOPIC
+    namespace = topic[: -len(suffix)] if topic.endswith(suffix) else ""
+    return f"{namespace}/{name}"
+
+
 def _fluid_pressure(data: bytes) -> float:
     cdr = _Cdr(data)
     cdr.stamp_ns()
@@ -447,8 +462,10 @@ def load_recording(
             raise IdentifyError(f"{path / EXPERIMENT_FILE}: expected a mapping")
     setpoint_topic = experiment.get("setpoint_topic", "/" + SETPOINT_TOPIC)
     joint_topic = experiment.get("joint_states_topic", "/" + JOINT_STATES_TOPIC)
-    wanted = {setpoint_topic, joint_topic, *extra_topics}
+    current_topic = experiment.get("current_topic", _beside(setpoint_topic, CURRENT_TOPIC))
+    wanted = {setpoint_topic, joint_topic, current_topic, *extra_topics}
     command_t, command, sample_t, sample_receipt, contraction = [], [], [], [], []
+    sample_sent, current_sent, current, command_sent = [], [], [], []
     extra = {topic: ([], []) for topic in extra_topics}
     topics_seen: set[str] = set()
 
@@ -469,8 +486,12 @@ def load_recording(
                         value = _fluid_pressure(message.data)
                     except (ValueError, struct.error):
                         value = deserialize_message(message.data, FluidPressure).fluid_pressure
-                    command_t.append(message.log_time)  # receipt: when the consumer had it
+                    command_t.append(message.log_time)
+                    command_sent.append(message.publish_time or message.log_time)
                     command.append(value)
+                elif message.topic == current_topic:
+                    current_sent.append(message.publish_time or message.log_time)
+                    current.append(_float64(message.data))
                 else:
                     try:
                         stamp, value = _joint_state(message.data)
@@ -481,6 +502,7 @@ def load_recording(
                     if message.topic == joint_topic:
                         sample_t.append(stamp)
                         sample_receipt.append(message.log_time)
+                        sample_sent.append(message.publish_time or message.log_time)
                         contraction.append(value)
                     else:
                         extra[message.topic][0].append(stamp)
@@ -505,11 +527,19 @@ def load_recording(
         raise IdentifyError(
             f"{path}: no messages on {' and '.join(missing)} (topics in the recording: {have})"
         )
-    origin = experiment.get("started_ns") or min(command_t)
-    receipt, stamps = np.asarray(sample_receipt, np.int64), np.asarray(sample_t, np.int64)
-    command_t = on_sample_clock(np.asarray(command_t, np.int64), receipt, stamps)
-    late = late_samples(receipt, stamps)
-    seconds = lambda ns: (np.asarray(ns, dtype=np.int64) - int(origin)) * 1e-9  # noqa: E731
+    origin = int(experiment.get("started_ns") or min(command_t))
+    seconds = lambda ns: (np.asarray(ns, dtype=np.int64) - origin) * 1e-9  # noqa: E731
+    receipt, sent, stamps = seconds(sample_receipt), seconds(sample_sent), seconds(sample_t)
+    # a setpoint acts when the source took it: sent, plus the usual delivery delay (the
+    # recorder's receipt of one is late when the recorder itself is starved), then on the
+    # source's clock (less the samples' usual receipt-minus-sent: delivery and any offset
+    # between the clocks), then on the samples' clock through their own (sent, stamp) pairs
+    command_receipt, command_sent = seconds(command_t), seconds(command_sent)
+    delivery = float(np.median(command_receipt - command_sent))
+    offset = float(np.median(receipt - sent)) - delivery
+    command_t = on_sample_clock(command_sent + delivery - offset, sent, stamps)
+    applied_t = on_sample_clock(seconds(current_sent), sent, stamps) if current else None
+    late = late_samples(sent, stamps)
     held = experiment.get("held_out")
     segments = tuple(
         (s["name"], s["kind"], float(s["start"]), float(s["end"]))
@@ -517,15 +547,17 @@ def load_recording(
         if isinstance(s, dict)
     )
     rec = Recording(
-        command_t=seconds(command_t),
+        command_t=command_t,
         command=np.asarray(command, float),
-        t=seconds(sample_t),
+        t=stamps,
         contraction=np.asarray(contraction, float),
         payload=float(experiment.get("payload", 0.0) if payload is None else payload),
         held_out=tuple(held) if held else None,
         segments=segments,
         name=str(path),
         late=late,
+        applied_t=applied_t,
+        applied_current=np.asarray(current, float) if current else None,
     )
     return rec, {topic: (seconds(t), np.asarray(v, float)) for topic, (t, v) in extra.items()}
 

@@ -93,10 +93,18 @@ DEFAULT_HELD_OUT = (
     0.2  # fraction of a recording held out at its end when it names no held-out part
 )
 MIN_SAMPLES = 200
-LATE = (
-    0.05  # s later than usual: a sample whose source was starved (its setpoints' timing is unsure)
-)
-LATE_RECOVERY = 0.5  # s after a late sample left out of the fit and of the held-out error
+# s later than usual: a sample whose source was starved (without the applied command, the
+# setpoints' timing around it is unsure)
+LATE = 0.05
+LATE_RECOVERY = 0.5  # s after an unsure stretch left out of the fit and of the held-out error
+# s: the valve may take a setpoint this much before or after its receipt (on the samples' clock)
+# and still count as applied on time
+TIMING_TOLERANCE = 3.0e-3
+# Pa s: the applied command's unknown timing inside an observation interval may move this much
+# pressure-time (a 3 bar step known to +-5 ms moves 1500) before the stretch is left out; 40 Pa s
+# through a 50-65 ms regulator is ~0.6 kPa, ~3 um of contraction
+UNSURE_IMPULSE = 150.0
+SEARCH_BACK = 256  # setpoints searched back for the one an observation shows
 FREE_KNOTS = 3  # x_free fitted at 1/3, 2/3, 3/3 of max_pressure
 COMPLIANCE_KNOTS = 2  # s fitted at 1/2, 2/2 of max_pressure
 QUASI_STATIC_WINDOW = 0.6  # s: a sample is quasi-static if the command moved <= ...
@@ -109,7 +117,8 @@ class RecordingError(ValueError):
 
 @dataclass(frozen=True)
 class Recording:
-    """One recorded run as arrays, times in s from a common origin.
+    """
+    One recorded run as arrays, times in s on the samples' clock from a common origin.
 
     Parameters
     ----------
@@ -125,6 +134,14 @@ class Recording:
     segments : tuple of (name, kind, start, end)
         Named parts (from the excitation plan), for plots.
     name : str
+        What the recording is called in messages.
+    late : array (n,) of bool or None
+        Per sample: its source published it ``LATE`` s later than usual (a starved source).
+    applied_t, applied_current : array (n_a,) or None
+        The valve current actually commanded (A, ``valve/current_command``) and when (s):
+        the fit takes the command from it where the setpoints' timing disagrees
+        (``applied_timeline``); None: the setpoints alone.
+
     """
 
     command_t: np.ndarray
@@ -135,12 +152,12 @@ class Recording:
     held_out: tuple | None = None
     segments: tuple = ()
     name: str = "run"
-    late: np.ndarray | None = (
-        None  # bool per sample: its source published it late (see on_sample_clock)
-    )
+    late: np.ndarray | None = None
+    applied_t: np.ndarray | None = None
+    applied_current: np.ndarray | None = None
 
     def checked(self) -> "Recording":
-        """This recording sorted and validated; RecordingError with the reason otherwise."""
+        """Return this recording sorted and validated; RecordingError with the reason otherwise."""
         ct, cu = np.asarray(self.command_t, float), np.asarray(self.command, float)
         t, x = np.asarray(self.t, float), np.asarray(self.contraction, float)
         if ct.ndim != 1 or ct.shape != cu.shape or len(ct) == 0:
@@ -174,6 +191,17 @@ class Recording:
             raise RecordingError(
                 f"{self.name}: payload must be a mass >= 0 kg, got {self.payload!r}"
             )
+        at, ai = self.applied_t, self.applied_current
+        if at is not None or ai is not None:
+            at, ai = np.asarray(at, float), np.asarray(ai, float)
+            if at.ndim != 1 or at.shape != ai.shape:
+                raise RecordingError(f"{self.name}: one applied current per applied time needed")
+            keep = np.isfinite(at) & np.isfinite(ai)
+            at, ai = at[keep], ai[keep]
+            order = np.argsort(at, kind="stable")
+            at, ai = at[order], ai[order]
+            if len(at) == 0:
+                at = ai = None
         held = self.held_out
         if held is None:
             held = (t[-1] - DEFAULT_HELD_OUT * (t[-1] - t[0]), t[-1] + 1e-9)
@@ -181,43 +209,170 @@ class Recording:
         if not held[0] < held[1]:
             raise RecordingError(f"{self.name}: held-out part {held} is empty")
         return dataclasses.replace(
-            self, command_t=ct, command=cu, t=t, contraction=x, held_out=held, late=late
+            self, command_t=ct, command=cu, t=t, contraction=x, held_out=held, late=late,
+            applied_t=at, applied_current=ai,
         )
 
-    def disturbed(self, times: np.ndarray, after: float = LATE_RECOVERY) -> np.ndarray:
-        """True for times within ``after`` s after a late sample (a checked recording)."""
-        late_t = self.t[self.late]
-        if len(late_t) == 0:
-            return np.zeros(len(times), bool)
-        i = np.searchsorted(late_t, times, side="right") - 1
-        return (i >= 0) & (times - late_t[np.maximum(i, 0)] <= after)
 
-
-def late_samples(sample_receipt, sample_stamp, tolerance=LATE * 1e9) -> np.ndarray:
-    """True for samples received ``tolerance`` (same unit) later after their stamp than usual."""
-    lag = np.asarray(sample_receipt) - np.asarray(sample_stamp)
+def late_samples(sample_sent, sample_stamp, tolerance=LATE) -> np.ndarray:
+    """Return True for samples sent ``tolerance`` (same unit) later after their stamp than usual."""
+    lag = np.asarray(sample_sent) - np.asarray(sample_stamp)
     return lag - np.median(lag) > tolerance if len(lag) else np.zeros(0, bool)
 
 
-def on_sample_clock(setpoint_receipt, sample_receipt, sample_stamp) -> np.ndarray:
-    """Setpoint receipt times moved onto the samples' clock (any unit, e.g. ns; arrays).
-
-    A sample's receipt minus its stamp is how late its source published it. In the
-    usual case that is a steady few ms and nothing moves. When the source ran late
-    (a stalled sim catching up on its ticks: stamps are simulated time), a setpoint
-    received then took effect at the state the source was in, so it moves back by
-    how much later than usual the first sample received after it was.
+def on_sample_clock(times, sample_sent, sample_stamp) -> np.ndarray:
     """
-    setpoint_receipt = np.asarray(setpoint_receipt)
-    receipt = np.asarray(sample_receipt)
-    lag = receipt - np.asarray(sample_stamp)
-    if len(lag) == 0:
-        return setpoint_receipt
-    order = np.argsort(receipt, kind="stable")
-    receipt, lag = receipt[order], lag[order]
-    baseline = np.median(lag)
-    after = np.minimum(np.searchsorted(receipt, setpoint_receipt), len(lag) - 1)
-    return setpoint_receipt - np.maximum(lag[after] - baseline, 0)
+    Return wall-clock ``times`` moved onto the samples' clock (float arrays, one unit).
+
+    ``sample_sent`` is when each sample left its source (the publish time, on the
+    source's wall clock) and ``sample_stamp`` the state it carries (for the sim,
+    simulated time). A setpoint taken at wall time w acts on the state the source
+    was in at w: between two samples sent around w, interpolated. When the source
+    keeps up, sent minus stamp is a steady fraction of a ms and nothing moves; when it
+    stalls and catches up (a starved sim running its ticks late), everything it took
+    during the stall lands on the states it then computed. Outside the samples' span
+    the nearest lag holds.
+    """
+    times = np.asarray(times, float)
+    sent, stamp = np.asarray(sample_sent, float), np.asarray(sample_stamp, float)
+    if len(sent) == 0:
+        return times
+    order = np.argsort(sent, kind="stable")
+    sent, stamp = sent[order], stamp[order]
+    out = np.interp(times, sent, stamp)
+    before, after = times < sent[0], times > sent[-1]
+    out[before] = times[before] - sent[0] + stamp[0]
+    out[after] = times[after] - sent[-1] + stamp[-1]
+    return out
+
+
+@dataclass
+class Timeline:
+    """
+    The command the valve applied, as a zero-order hold, and where its timing is unsure.
+
+    Parameters
+    ----------
+    t, pressure : array (n,)
+        s, Pa: each value is in force from its time to the next.
+    unsure : array (k, 2)
+        [start, end] s of stretches whose timing the data do not pin down (each moves more
+        than ``UNSURE_IMPULSE`` of pressure-time), to leave out with ``LATE_RECOVERY`` after.
+    off_timing : int
+        Observations of the applied command that contradict the setpoints' timing.
+    observations : int
+        Observations of the applied command (0: the setpoints alone).
+
+    """
+
+    t: np.ndarray
+    pressure: np.ndarray
+    unsure: np.ndarray
+    off_timing: int = 0
+    observations: int = 0
+
+    def disturbed(self, times: np.ndarray, after: float = LATE_RECOVERY) -> np.ndarray:
+        """Return True for ``times`` (s) inside an unsure stretch or ``after`` s after one."""
+        return _in_spans(np.asarray(times, float), self.unsure, after)
+
+    def overlaps(self, start: float, end: float, after: float = LATE_RECOVERY) -> bool:
+        """Return True when [start, end) s meets an unsure stretch or the ``after`` s past it."""
+        u = self.unsure
+        return bool(np.any((u[:, 0] < end) & (u[:, 1] + after >= start))) if len(u) else False
+
+
+def _in_spans(times: np.ndarray, spans: np.ndarray, after: float) -> np.ndarray:
+    if len(spans) == 0:
+        return np.zeros(len(times), bool)
+    starts = spans[:, 0]
+    reach = np.maximum.accumulate(spans[:, 1] + after)  # spans sorted by start
+    i = np.searchsorted(starts, times, side="right") - 1
+    return (i >= 0) & (times <= reach[np.maximum(i, 0)])
+
+
+def applied_timeline(
+    setpoint_t, setpoint_u, applied_t, applied_u, tolerance=TIMING_TOLERANCE,
+    unsure_impulse=UNSURE_IMPULSE, initial=0.0,
+) -> Timeline:
+    """
+    Return the command the valve applied, from the setpoints and what it reported applying.
+
+    Parameters
+    ----------
+    setpoint_t, setpoint_u : array (n,)
+        s (sorted), Pa: the setpoints as the valve quantises them, from their receipt.
+    applied_t, applied_u : array (m,)
+        s (sorted), Pa: observations of the command in force (``valve/current_command``
+        through the valve chain): the sim's at its state rate, the driver's at each write.
+    tolerance : float
+        s a setpoint may act before or after its receipt and still be on time.
+    unsure_impulse : float
+        Pa s: an off-timing change whose pressure-time is unknown by more is unsure.
+    initial : float
+        Pa in force before the first setpoint.
+
+    Returns
+    -------
+    Timeline
+        The setpoints at their own times wherever the observations agree with them (the
+        fine timing); in an interval between two observations that contradicts them (a
+        setpoint applied late by a starved consumer, or early against a late receipt),
+        the observations: the change in the middle of a periodic observation interval
+        (uncertain by half of it), at the observation of an event stream's (the driver
+        reports at each write).
+
+    """
+    st, su = np.asarray(setpoint_t, float), np.asarray(setpoint_u, float)
+    at, au = np.asarray(applied_t, float), np.asarray(applied_u, float)
+    n = len(st)
+    if len(at) == 0:
+        return Timeline(st, su, np.empty((0, 2)))
+    late_due = np.searchsorted(st, at - tolerance, side="right") - 1  # due by then
+    reachable = np.searchsorted(st, at + tolerance, side="right") - 1  # could be in force
+    # changes[i]: the next index after i whose value differs from su[i] (n if none)
+    differs = np.concatenate([np.nonzero(su[1:] != su[:-1])[0] + 1, [n]])
+    changes = differs[np.searchsorted(differs, np.arange(n), side="right")]
+    events_t: list = []
+    events_u: list = []
+    unsure = []
+    off = 0
+    matched = -1  # last setpoint index known in force
+    prev_t, prev_u, prev_ok = -math.inf, float(initial), True
+    for j in range(len(at)):
+        tj, uj = float(at[j]), float(au[j])
+        found = -1
+        lowest = max(matched, int(reachable[j]) - SEARCH_BACK, 0)
+        for i in range(int(reachable[j]), lowest - 1, -1):
+            if su[i] == uj:
+                found = i
+                break
+        if found < 0:
+            ok = matched < 0 and uj == initial  # before the first setpoint: the initial command
+        else:
+            # a later setpoint with another value was due by now and is not in force: late
+            ok = not (late_due[j] > found and changes[found] <= late_due[j])
+        off += not ok
+        if ok and prev_ok:  # both ends of the interval agree with the setpoints: their timing
+            for i in range(matched + 1, found + 1):
+                events_t.append(min(max(st[i], prev_t), tj))
+                events_u.append(su[i])
+        elif uj != prev_u:  # the change happened somewhere in (prev_t, tj]: the middle
+            width = tj - prev_t if math.isfinite(prev_t) else 0.0
+            if abs(uj - prev_u) * 0.5 * width > unsure_impulse:
+                unsure.append((prev_t, tj))
+            events_t.append(tj - 0.5 * width)
+            events_u.append(uj)
+        matched = max(matched, found)
+        prev_t, prev_u, prev_ok = tj, uj, ok
+    for i in range(matched + 1, n):
+        events_t.append(max(st[i], prev_t))
+        events_u.append(su[i])
+    if not events_t:
+        events_t, events_u = [st[0]], [su[0]]
+    return Timeline(
+        np.asarray(events_t, float), np.asarray(events_u, float),
+        np.asarray(unsure, float).reshape(-1, 2), off, len(at),
+    )
 
 
 @dataclass(frozen=True)
@@ -686,16 +841,17 @@ def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
 
 @dataclass
 class _Prepared:
-    """A checked recording with its quantised command as a cumulative integral."""
+    """A checked recording with the applied command as a cumulative integral."""
 
     rec: Recording
+    timeline: Timeline
     event_t: np.ndarray  # s, command events (plus a far point)
-    event_u: np.ndarray  # Pa, tap-quantised setpoint from each event
+    event_u: np.ndarray  # Pa, tap-quantised command from each event
     cumulative: np.ndarray  # Pa s, integral of the command up to each event
     quasi_static: np.ndarray  # bool per contraction sample
 
     def command_at(self, times: np.ndarray) -> np.ndarray:
-        """The quantised setpoint in force at ``times`` (0 before the first)."""
+        """Return the quantised command in force at ``times`` (0 before the first)."""
         i = np.searchsorted(self.event_t, times, side="right") - 1
         return np.where(i >= 0, self.event_u[np.clip(i, 0, len(self.event_u) - 1)], 0.0)
 
@@ -703,27 +859,46 @@ class _Prepared:
         return np.interp(times, self.event_t, self.cumulative, left=0.0)
 
 
+def _tap_table(p: RigParams) -> tuple[np.ndarray, np.ndarray]:
+    valve = p.valve
+    taps = np.arange(valve.max_tap() + 1)
+    return (
+        np.array([valve.current_for_tap(int(k)) for k in taps]),
+        np.array([valve.pressure_for_tap(int(k)) for k in taps]),
+    )
+
+
 def quantise_command(p: RigParams, pressure: np.ndarray) -> np.ndarray:
-    """Setpoints as the valve applies them: the nearest tap within [0, max_pressure]."""
+    """Return setpoints as the valve applies them: the nearest tap within [0, max_pressure]."""
     valve = p.valve
     table = np.array([valve.pressure_for_tap(k) for k in range(valve.taps)])
     return np.array([table[valve.tap_for_pressure(float(u))] for u in pressure])
 
 
+def applied_pressure(p: RigParams, current: np.ndarray) -> np.ndarray:
+    """Return the tap pressures (Pa) of reported valve currents (A), through ``p``'s chain."""
+    currents, pressures = _tap_table(p)
+    tap = np.rint(np.interp(current, currents, np.arange(len(currents)))).astype(int)
+    return pressures[tap]
+
+
 def _prepare(rec: Recording, base: RigParams) -> _Prepared:
     u = quantise_command(base, rec.command)
-    t = rec.command_t
+    if rec.applied_t is not None:
+        timeline = applied_timeline(
+            rec.command_t, u, rec.applied_t, applied_pressure(base, rec.applied_current)
+        )
+    else:  # the setpoints alone: unsure where the source ran late
+        late_t = rec.t[rec.late]
+        timeline = Timeline(rec.command_t, u, np.stack([late_t, late_t], axis=-1))
+    t, u = timeline.t, timeline.pressure
     far = max(t[-1], rec.t[-1]) + 1e3
     event_t = np.concatenate([t, [far]])
     durations = np.diff(event_t)
     cumulative = np.concatenate([[0.0], np.cumsum(u * durations)])
-    prepared = _Prepared(
-        rec, event_t, np.concatenate([u, [u[-1]]]), cumulative, np.zeros(len(rec.t), bool)
-    )
     # quasi-static: the command moved little over the window before the sample
     lo = np.searchsorted(t, rec.t - QUASI_STATIC_WINDOW)
     hi = np.searchsorted(t, rec.t, side="right")
-    quasi = np.zeros(len(rec.t), bool)
     run_max = _sliding(u, lo, hi, np.maximum)
     run_min = _sliding(u, lo, hi, np.minimum)
     quasi = (
@@ -731,8 +906,9 @@ def _prepare(rec: Recording, base: RigParams) -> _Prepared:
         & (rec.t - QUASI_STATIC_WINDOW >= t[0])
         & (run_max - run_min <= QUASI_STATIC_RANGE)
     )
-    prepared.quasi_static = quasi
-    return prepared
+    return _Prepared(
+        rec, timeline, event_t, np.concatenate([u, [u[-1]]]), cumulative, quasi
+    )
 
 
 def _sliding(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, op) -> np.ndarray:
@@ -784,7 +960,16 @@ class _Windows:
             res_frac=self.res_frac[rows], res_measured=self.res_measured[rows])
 
 
-def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: float) -> _Windows:
+def _windows(
+    prepared: list[_Prepared], window: float, burn_in: float, step: float, leave_out: bool = True
+) -> _Windows:
+    """
+    Cut the training parts into windows.
+
+    With ``leave_out`` the samples in and ``LATE_RECOVERY`` after an unsure stretch of the
+    command are no residuals, and a window left with less than a quarter of its samples
+    is dropped.
+    """
     starts, recs, payloads, x0s, v0s = [], [], [], [], []
     res_w, res_k, res_f, res_y = [], [], [], []
     steps = int(round((window + burn_in) / step))
@@ -798,8 +983,10 @@ def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: flo
             while s + 0.25 * window <= part_end:
                 end = min(s + window, part_end)
                 rows = np.nonzero((t >= s) & (t < end))[0]
-                span = (t >= s - burn_in - LATE_RECOVERY) & (t < end)
-                if len(rows) >= 3 and not np.any(rec.late[span]):
+                every = len(rows)
+                if leave_out and prep.timeline.overlaps(s - burn_in, end):
+                    rows = rows[~prep.timeline.disturbed(t[rows])]
+                if len(rows) >= max(3, 0.25 * every):
                     w = len(starts)
                     begin = s - burn_in
                     x0, v0 = _local_state(t, x, begin)
@@ -1078,11 +1265,7 @@ def fit(
     prepared = [_prepare(r, base) for r in recordings]
     windows = _windows(prepared, window, burn_in, step)
     # every window the run has, before late samples and outliers are left out
-    unflagged = [
-        dataclasses.replace(p, rec=dataclasses.replace(p.rec, late=np.zeros(len(p.rec.t), bool)))
-        for p in prepared
-    ]
-    all_windows = _windows(unflagged, window, burn_in, step)
+    all_windows = _windows(prepared, window, burn_in, step, leave_out=False)
     bias = adc_bias(base)
     objective = _Objective(space, prepared, windows, bias)
     n_q = len(space.names)
@@ -1224,16 +1407,7 @@ def fit(
         f"only {len(windows.start)} of {len(all_windows.start)} windows were usable: "
         "repeat the run "
         "on a quieter host (or rig) for a better fit"]
-    late = sum(int(np.count_nonzero(r.late)) for r in recordings)
-    notes = (
-        []
-        if not late
-        else [
-            f"{late} samples arrived more than {LATE * 1e3:g} ms later than usual (a starved "
-            "source): the "
-            f"{LATE_RECOVERY:g} s after each are left out of the fit and of the held-out error"
-        ]
-    )
+    notes = _timing_notes(prepared)
     notes += notes_extra + [
         f"dead time {dead * 1e3:.1f} ms is not a field of the parameter set: the tracker's "
         "`latency` "
@@ -1264,6 +1438,34 @@ def fit(
         correlations=correlations,
         notes=notes,
     )
+
+
+def _timing_notes(prepared: list) -> list:
+    """Say how the command's timing was taken, and how much of it was left out."""
+    notes = []
+    for prep in prepared:
+        tl, rec = prep.timeline, prep.rec
+        unsure_s = float(np.sum(np.diff(tl.unsure, axis=1))) if len(tl.unsure) else 0.0
+        left_out = float(np.mean(tl.disturbed(rec.t))) if len(tl.unsure) else 0.0
+        name = f"{rec.name}: " if len(prepared) > 1 else ""
+        if tl.observations:
+            text = (f"{name}the command is the valve's applied one ({tl.observations} reports of "
+                    f"valve/current_command) with the setpoints' timing where they agree")
+            if tl.off_timing:
+                text += (f"; {tl.off_timing} reports disagreed with the setpoints' timing by over "
+                         f"{TIMING_TOLERANCE * 1e3:g} ms (a starved consumer)")
+        else:
+            late = int(np.count_nonzero(rec.late))
+            text = f"{name}the command is the setpoints (no valve/current_command recorded)"
+            if late:
+                text += (f"; {late} samples arrived more than {LATE * 1e3:g} ms later than usual "
+                         "(a starved source), so the setpoints' timing around them is unsure")
+        if left_out:
+            text += (f"; {len(tl.unsure)} unsure stretches ({unsure_s:.2f} s) and the "
+                     f"{LATE_RECOVERY:g} s after each, {100 * left_out:.0f} % of the samples, are "
+                     "left out of the fit and of the held-out error")
+        notes.append(text)
+    return notes
 
 
 OUTLIER = 3.0   # a window whose residual RMS is this many times the median window's is left out
@@ -1362,11 +1564,13 @@ class SimulatedRun:
     predicted: np.ndarray  # the simulated measurement: x + sensor_zero + adc_bias
     measured: np.ndarray
     pressure: np.ndarray  # simulated muscle pressure at the sample times
-    command: np.ndarray  # quantised, delayed setpoint in force at the sample times
+    command: np.ndarray  # quantised, delayed command in force at the sample times
+    usable: np.ndarray  # bool: not in or just after an unsure stretch of the command
 
     @property
     def rms(self) -> float:
-        return _rms(self.predicted - self.measured)
+        """Return the RMS error (m) over the usable samples."""
+        return _rms((self.predicted - self.measured)[self.usable])
 
 
 def simulate_recording(
@@ -1397,7 +1601,7 @@ def _simulate_prepared(
     rows = np.nonzero((rec.t >= start) & (rec.t < end))[0]
     if len(rows) == 0:
         empty = np.empty(0)
-        return SimulatedRun(empty, empty, empty, empty, empty)
+        return SimulatedRun(empty, empty, empty, empty, empty, np.empty(0, bool))
     t_begin = rec.t[rows[0]] - settle
     t_end = rec.t[rows[-1]] + 1e-3
     # grid: 2 ms plus every command change (after the dead time): the zero-order hold is exact
@@ -1417,6 +1621,7 @@ def _simulate_prepared(
         rec.contraction[rows],
         np.interp(times, grid, result.pressure),
         prep.command_at(times - dead_time),
+        ~prep.timeline.disturbed(times),
     )
 
 
@@ -1426,7 +1631,7 @@ def _held_out_error(prepared, params, base, dead, zero, bias):
         start, end = prep.rec.held_out
         fitted = _simulate_prepared(params, prep, dead, zero, bias, start, end)
         default = _simulate_prepared(base, prep, 0.0, 0.0, bias, start, end)
-        clean = ~prep.rec.disturbed(fitted.t)
+        clean = fitted.usable
         errors.append((fitted.predicted - fitted.measured)[clean])
         errors_default.append((default.predicted - default.measured)[clean])
     e, e0 = np.concatenate(errors), np.concatenate(errors_default)
