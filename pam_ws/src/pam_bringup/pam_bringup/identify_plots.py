@@ -1,4 +1,5 @@
-"""Figures of `pam identify fit --plot DIR`: measured against the fitted (and the default) model.
+"""
+Figures of `pam identify fit --plot DIR`: measured against the fitted (and the default) model.
 
 - ``static_map.png``: contraction against the simulated muscle pressure over the
   quasi-static ramps (or every quasi-static sample), one panel per recording (load);

@@ -1,4 +1,5 @@
-"""The identification experiment's pressure schedule (what ``pam identify run`` publishes).
+"""
+The identification experiment's pressure schedule (what ``pam identify run`` publishes).
 
 One plan, as a zero-order-held setpoint sequence on a uniform grid, with named
 segments (times in s from the start of the plan):
@@ -95,7 +96,7 @@ class ExcitationPlan:
         raise KeyError(f"no segment {name!r}")
 
     def pressure_at(self, time_s: float) -> float:
-        """The setpoint in force at ``time_s`` s (0 before the start, the last after the end)."""
+        """Return the setpoint in force at ``time_s`` s (0 before the start, the last after it)."""
         if time_s < self.t[0]:
             return 0.0
         return float(
@@ -106,7 +107,8 @@ class ExcitationPlan:
 def multisine(
     t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, seed: int = 0
 ) -> np.ndarray:
-    """Schroeder-phased multisine with unit peak over ``t``, log-spaced lines in ``band`` Hz.
+    """
+    Schroeder-phased multisine with unit peak over ``t``, log-spaced lines in ``band`` Hz.
 
     ``seed`` rotates the line frequencies slightly so two segments differ.
     """
@@ -127,12 +129,14 @@ def multisine(
 def excitation_plan(
     duration: float = DEFAULT_DURATION, max_pressure: float = 6.0e5, rate: float = DEFAULT_RATE
 ) -> ExcitationPlan:
-    """The schedule for ``duration`` s at ``rate`` Hz, never above ``max_pressure`` Pa.
+    """
+    Return the schedule for ``duration`` s at ``rate`` Hz, never above ``max_pressure`` Pa.
 
     Raises
     ------
     ValueError
         For a duration below ``MIN_DURATION``, a non-positive pressure limit or rate.
+
     """
     if not (math.isfinite(duration) and duration >= MIN_DURATION):
         raise ValueError(f"duration must be at least {MIN_DURATION:g} s, got {duration!r}")

@@ -1,4 +1,5 @@
-"""Fit the rig model to a recorded run: a parameter set, its uncertainty, what data cannot tell.
+"""
+Fit the rig model to a recorded run: a parameter set, its uncertainty, what data cannot tell.
 
 Input: one or more ``Recording`` objects (the commanded pressure setpoints and the
 measured contraction, as ``pam identify fit`` reads them from ``/muscle/pressure_setpoint``
@@ -70,7 +71,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -104,6 +107,7 @@ TIMING_TOLERANCE = 3.0e-3
 # pressure-time (a 3 bar step known to +-5 ms moves 1500) before the stretch is left out; 40 Pa s
 # through a 50-65 ms regulator is ~0.6 kPa, ~3 um of contraction
 UNSURE_IMPULSE = 150.0
+SOFTPLUS_REACH = 40.0  # widths above which softplus(z) - z is exp(-40) of the width: nothing
 SEARCH_BACK = 256  # setpoints searched back for the one an observation shows
 FREE_KNOTS = 3  # x_free fitted at 1/3, 2/3, 3/3 of max_pressure
 COMPLIANCE_KNOTS = 2  # s fitted at 1/2, 2/2 of max_pressure
@@ -215,7 +219,7 @@ class Recording:
 
 
 def late_samples(sample_sent, sample_stamp, tolerance=LATE) -> np.ndarray:
-    """Return True for samples sent ``tolerance`` (same unit) later after their stamp than usual."""
+    """Return True for samples sent ``tolerance`` (s) later after their stamp than usual."""
     lag = np.asarray(sample_sent) - np.asarray(sample_stamp)
     return lag - np.median(lag) > tolerance if len(lag) else np.zeros(0, bool)
 
@@ -659,7 +663,8 @@ class _Space:
         self.covered = set(names)
 
     def map_coefficients(self, theta, prefix: str) -> tuple:
-        """Polynomial coefficients (cm or cm/N, bar powers) of x_free or s for theta (..., n).
+        """
+        Polynomial coefficients (cm or cm/N, bar powers) of x_free or s for theta (..., n).
 
         The fitted map is the default one times a correction g(P), a polynomial through
         the correction factors value/default at the covered knots (one knot: a constant
@@ -708,7 +713,7 @@ class _Space:
         return theta[..., self.index[name]]
 
     def params(self, theta: np.ndarray, name: str, description: str) -> RigParams:
-        """The validated RigParams for one theta (n,); ParamsError when it is not a valid set."""
+        """Return the validated RigParams for one theta (n,); ParamsError for an invalid set."""
         base = self.base
         v = lambda key: float(self.value(theta, key))  # noqa: E731
         inflation, deflation = self.stiffness(v("hysteresis_gain"))
@@ -746,8 +751,10 @@ class _Space:
 
 
 def _poly(coefficients, value):
-    out = 0.0
-    for c in reversed(list(coefficients)):
+    """Return the polynomial (lowest power first; floats or arrays) at ``value`` (Horner)."""
+    coefficients = list(coefficients)
+    out = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
         out = out * value + c
     return out
 
@@ -768,49 +775,104 @@ def _floats(values) -> tuple:
 
 
 class _LaneModel(ArmModel):
-    """``ArmModel`` whose fitted parameters are arrays over lanes (windows x perturbations)."""
+    """
+    ``ArmModel`` whose fitted parameters are arrays over lanes (windows x perturbations).
+
+    ``arm_derivatives`` is ``muscle.tension_at`` and ``ArmModel.derivatives`` written out
+    with what does not change along a lane's integration taken out of the loop: the
+    pressure terms (``pressure_terms``), and Lilly's stiffness as K_mean -+ h K_half.
+    """
 
     def __init__(self, space: _Space, theta: np.ndarray, payloads: np.ndarray):
         base = space.base
         super().__init__(base, 0.0)
-        arm = base.arm
+        arm, m = base.arm, base.muscle
         payloads = np.asarray(payloads, float)
         value = lambda key: space.value(theta, key)  # noqa: E731
-        inflation, deflation = space.stiffness(value("hysteresis_gain"))
-        self.muscle = dataclasses.replace(
-            base.muscle,
-            free_contraction_cm=space.free_coefficients(theta),
-            compliance_cm_per_N=space.compliance_coefficients(theta),
-            stiffness_inflation=inflation,
-            stiffness_deflation=deflation,
-            force_gain=value("force_gain"),
-            damping_gain=value("damping_gain"),
-        )
+        self.free_cm = space.free_coefficients(theta)
+        self.compliance_cm = space.compliance_coefficients(theta)
+        self.hysteresis = value("hysteresis_gain")
+        self.force_gain = value("force_gain")
+        self.damping_gain = value("damping_gain")
+        self.k_mean, self.k_half = space._k_mean, space._k_half
         self.inertia = value("forearm_inertia") + payloads * arm.forearm_length**2
         self.gravity_moment = value("gravity_moment") + arm.gravity * payloads * arm.forearm_length
         self.joint_damping = value("joint_damping")
         self.time_constant = value("time_constant")
         self.slew_rate = value("slew_rate")
         self.float_rk4_step = None  # arrays only
+        self._m = m
 
     def pressure_terms(self, pressure, pressure_rate) -> tuple:
-        """(x_free(P), C(P), blend weight) for pressures and rates known ahead (... x lanes)."""
-        m = self.muscle
-        return (
-            muscle_law.free_contraction(m, pressure),
-            muscle_law.compliance(m, pressure),
-            muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH),
-        )
+        """
+        Return what the force law needs of the pressure, for pressures known ahead.
+
+        Parameters
+        ----------
+        pressure, pressure_rate : array (k, lanes)
+            Pa, Pa/s.
+
+        Returns
+        -------
+        tuple of arrays (k, lanes)
+            x_free(P) (m), 1/C(P) (N/m), 1/c_stretch - 1/C(P) (N/m), then the coefficients
+            (lowest power first, x in cm) of K(x) = (gain - 1) K_mean - h (1 - 2 w) K_half
+            (N/m), then those of damping_gain B_w(|v|) (v in cm/s), w the inflation weight:
+            the tension is gain F_static + K(x) x - B v - F_stop.
+
+        """
+        m = self._m
+        p_bar = pressure / BAR
+        x_free = _poly(self.free_cm, p_bar) * CM
+        inv_c = 1.0 / (m.stretch_compliance + _poly(self.compliance_cm, p_bar) * CM)
+        w = muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH)
+        h_blend = self.hysteresis * (1.0 - 2.0 * w)
+        k_mean, k_half = _padded(self.k_mean, self.k_half)
+        stiffness = [(self.force_gain - 1.0) * km - h_blend * kh for km, kh in zip(k_mean, k_half)]
+        b_i, b_d = _padded(m.damping_inflation, m.damping_deflation)
+        damping = [self.damping_gain * (d + w * (i - d)) for i, d in zip(b_i, b_d)]
+        self._split = (3, 3 + len(stiffness))
+        return (x_free, inv_c, 1.0 / m.stretch_compliance - inv_c, *stiffness, *damping)
 
     def arm_derivatives(self, theta, omega, terms):
-        """(dtheta/dt, domega/dt) given ``pressure_terms`` now: ``reference_derivatives``
-        less the regulator, which ``regulator_step`` integrates exactly beforehand."""
-        x_free, c, w = terms
-        x, r = self.kinematics(theta, ARRAY_MATH)
+        """Return (dtheta/dt, domega/dt) given ``pressure_terms`` now (the regulator is apart)."""
+        x_free, inv_c, braid = terms[:3]
+        stiffness, damping = terms[3:self._split[1]], terms[self._split[1]:]
+        m = self._m
+        cos_t = np.cos(theta)
+        # the elbow works inside (0, pi), where sin = sqrt(1 - cos^2) (a fifth of np.sin's cost)
+        sin_t = np.sqrt(np.maximum(1.0 - cos_t * cos_t, 0.0))
+        length = np.sqrt(self.a2_b2 - (2.0 * self.a_b) * cos_t)
+        x = self.rest_length - length
+        r = self.a_b * sin_t / length
         v = -r * omega
-        force = muscle_law.tension_at(self.muscle, x_free, c, x, v, w, ARRAY_MATH)
-        torque = self.gravity_moment * np.sin(theta) - force * r - self.joint_damping * omega
+        raw = (x_free - x) * inv_c
+        # softplus(z, s) is z itself to 1e-17 for z > 40 s: computed only where it is not
+        smoothing = muscle_law.STRETCH_SMOOTHING
+        near = np.flatnonzero(x < SOFTPLUS_REACH * smoothing)  # near or below rest length
+        if len(near):
+            raw[near] += braid[near] * _softplus(-x[near], smoothing)
+        static = raw
+        slack = np.flatnonzero(raw < SOFTPLUS_REACH * m.slack_force)  # slack or nearly
+        if len(slack):
+            static = raw.copy()
+            static[slack] = _softplus(raw[slack], m.slack_force)
+        x_cm = x * (1.0 / CM)
+        v_cm = np.abs(v) * (1.0 / CM)
+        force = self.force_gain * static + _poly(stiffness, x_cm) * x - _poly(damping, v_cm) * v
+        stop = np.flatnonzero((x > m.stroke) | (x < 0.0))  # the end stops (muscle.stop_force)
+        if len(stop):
+            xs, vs = x[stop], v[stop]
+            over = np.maximum(xs - m.stroke, 0.0)
+            ramp = np.minimum((over + np.maximum(-xs, 0.0)) * (1.0 / muscle_law.STOP_RAMP), 1.0)
+            force[stop] -= m.stop_stiffness * over + m.stop_damping * ramp * vs
+        torque = self.gravity_moment * sin_t - force * r - self.joint_damping * omega
         return omega, torque / self.inertia
+
+
+def _softplus(z, scale):
+    """Return ``muscle.softplus`` for arrays (its very formula, in one ufunc)."""
+    return scale * np.logaddexp(0.0, z * (1.0 / scale))
 
 
 def regulator_step(pressure, command, duration, time_constant, slew_rate):
@@ -827,7 +889,8 @@ def regulator_step(pressure, command, duration, time_constant, slew_rate):
 
 
 def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
-    """Mean (reading - true contraction) of the noise-free Hall chain over [low, high] m.
+    """
+    Mean (reading - true contraction) of the noise-free Hall chain over [low, high] m.
 
     The PIC floors twice (10-bit ADC, then ``ADC * 5000 >> 10``): readings are low
     by about half a step on average (the tracker's ``sensor_bias`` adds it back).
@@ -950,7 +1013,7 @@ class _Windows:
     res_measured: np.ndarray  # per residual: measured contraction, m
 
     def subset(self, keep: np.ndarray) -> "_Windows":
-        """The windows where ``keep`` (bool per window) holds, residuals renumbered."""
+        """Return the windows where ``keep`` (bool per window) holds, residuals renumbered."""
         rows = keep[self.res_window]
         renumber = np.cumsum(keep) - 1
         return dataclasses.replace(
@@ -1034,8 +1097,100 @@ def _local_state(
 # --- the objective -------------------------------------------------------------------
 
 
+MIN_SPLIT_WINDOWS = 4  # windows per process below which one process integrates them all
+
+
+class _Helper:
+    """A forked process that integrates one half of the windows (``_Objective._predict``)."""
+
+    def __init__(self, objective):
+        import multiprocessing
+
+        context = multiprocessing.get_context("fork")
+        self._conn, child = context.Pipe()
+        # forked: the objective is inherited, not pickled
+        self._process = context.Process(
+            target=_serve, args=(child, objective), daemon=True, name="identification"
+        )
+        self._process.start()
+        child.close()
+        weakref.finalize(self, _Helper._end, self._conn, self._process)
+
+    @staticmethod
+    def available() -> bool:
+        """Return True where a second process can help: fork exists and 2 cores are ours."""
+        import multiprocessing
+
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:
+            cores = os.cpu_count() or 1
+        return cores >= 2 and "fork" in multiprocessing.get_all_start_methods()
+
+    def send(self, work) -> None:
+        """Send q columns (an array) to integrate, or (function, arguments) to call."""
+        try:
+            self._conn.send(work)
+        except (OSError, EOFError):
+            pass  # receive() answers None
+
+    def receive(self):
+        """Return the helper's answer, or None when it is gone (the caller does its part)."""
+        try:
+            answer = self._conn.recv()
+        except (OSError, EOFError):
+            return None
+        if isinstance(answer, BaseException):
+            raise answer
+        return answer
+
+    def close(self) -> None:
+        self._end(self._conn, self._process)
+
+    @staticmethod
+    def _end(conn, process) -> None:
+        if conn.closed:
+            return
+        try:
+            conn.send(None)
+        except (OSError, EOFError):
+            pass
+        process.join(timeout=5.0)
+        if process.is_alive():
+            process.kill()
+            process.join()
+        conn.close()
+
+
+def _serve(conn, objective) -> None:
+    """Answer work (``_Helper.send``) until None: the helper's loop."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the fitting process's to handle
+    while True:
+        try:
+            q_columns = conn.recv()
+        except (OSError, EOFError):
+            return
+        if q_columns is None:
+            return
+        try:
+            if isinstance(q_columns, tuple):  # (function, arguments): any other work
+                answer = q_columns[0](*q_columns[1])
+            else:
+                answer = objective._predict(q_columns)
+        except Exception as exc:  # noqa: BLE001 - raised again in the fitting process
+            answer = exc
+        conn.send(answer)
+
+
 class _Objective:
-    """Residuals and their finite-difference Jacobian from one lane-vectorised integration."""
+    """
+    Residuals and their finite-difference Jacobian from one lane-vectorised integration.
+
+    With ``processes`` 2 the windows are split in halves, one integrated by a forked
+    helper process (``_Helper``) while this one integrates the other; ``close`` ends it.
+    """
 
     def __init__(
         self,
@@ -1044,6 +1199,7 @@ class _Objective:
         windows: _Windows,
         bias: float,
         fd_step: float = 1e-3,
+        processes: int = 1,
     ):
         self.space = space
         self.prepared = prepared
@@ -1051,12 +1207,36 @@ class _Objective:
         self.bias = bias
         self.fd_step = fd_step
         self.evaluations = 0
-        self._cache = None
+        self.free = np.ones(len(space.names), bool)
+        self.q_fixed = np.zeros(len(space.names))
+        self._cache = None  # (q_free, residual, jacobian)
+        self._regulator = [space.index[k] for k in ("time_constant", "slew_rate", "dead_time")]
+        self._helper = None
+        self._local = self
+        count = len(windows.start)
+        if processes > 1 and count >= 2 * MIN_SPLIT_WINDOWS and _Helper.available():
+            first = np.arange(count) < count // 2
+            self._helper = _Helper(_Objective(space, prepared, windows.subset(first), bias))
+            self._local = _Objective(space, prepared, windows.subset(~first), bias)
+
+    @property
+    def helper(self):
+        """Return the helper process (``_Helper``) or None."""
+        return self._helper
+
+    def close(self) -> None:
+        """End the helper process, if any."""
+        if self._helper is not None:
+            self._helper.close()
+            self._helper = None
+            self._local = self
 
     def set_free(self, free: np.ndarray, q_fixed: np.ndarray) -> None:
-        self.free = np.asarray(free, bool)
-        self.q_fixed = np.asarray(q_fixed, float).copy()
-        self._cache = None
+        free, q_fixed = np.asarray(free, bool), np.asarray(q_fixed, float)
+        if not (np.array_equal(free, self.free) and np.array_equal(q_fixed, self.q_fixed)):
+            self._cache = None
+        self.free = free.copy()
+        self.q_fixed = q_fixed.copy()
 
     def full_q(self, q_free: np.ndarray) -> np.ndarray:
         q = self.q_fixed.copy()
@@ -1064,12 +1244,16 @@ class _Objective:
         return q
 
     def residuals(self, q_free: np.ndarray) -> np.ndarray:
+        """Return the residual of every sample, m, at the free coordinates ``q_free``."""
         return self._evaluate(np.asarray(q_free, float))[0]
 
     def jacobian(self, q_free: np.ndarray) -> np.ndarray:
+        """Return d residuals / d q_free (forward differences)."""
         return self._evaluate(np.asarray(q_free, float))[1]
 
     def _evaluate(self, q_free: np.ndarray):
+        # the Jacobian's columns with the residuals: trf asks for it at nearly every point it
+        # evaluates, and one integration of all columns costs less than two of fewer
         if self._cache is not None and np.array_equal(self._cache[0], q_free):
             return self._cache[1], self._cache[2]
         q = self.full_q(q_free)
@@ -1085,7 +1269,7 @@ class _Objective:
             qj[j] += d
             columns.append(qj)
             deltas.append(d)
-        y = self._predict(np.array(columns))  # (n_columns, n_res)
+        y = self._predict_split(np.array(columns))  # (n_columns, n_res)
         zero = space.value(space.theta(q), "sensor_zero")
         residual = y[0] + zero + self.bias - self.w.res_measured
         jac = np.empty((len(residual), len(free_idx)))
@@ -1100,8 +1284,35 @@ class _Objective:
         self._cache = (q_free.copy(), residual, jac)
         return residual, jac
 
+    def _predict_split(self, q_columns: np.ndarray) -> np.ndarray:
+        """Return ``_predict`` over every window, the first half by the helper if there is one."""
+        if self._helper is None:
+            return self._predict(q_columns)
+        self._helper.send(q_columns)
+        mine = self._local._predict(q_columns)
+        theirs = self._helper.receive()
+        if theirs is None:  # the helper is gone: its half here
+            self._helper = None
+            theirs = _Objective(
+                self.space, self.prepared, self.w.subset(np.arange(len(self.w.start))
+                                                         < len(self.w.start) // 2), self.bias
+            )._predict(q_columns)
+        return np.concatenate([theirs, mine], axis=1)
+
     def _predict(self, q_columns: np.ndarray) -> np.ndarray:
-        """Simulated contraction at every residual's time per column of q: (n_columns, n_res)."""
+        """
+        Return the simulated contraction at every residual's time per column of q.
+
+        Parameters
+        ----------
+        q_columns : array (n_columns, n_q)
+            Normalised coordinates, one set per column (the point and its perturbations).
+
+        Returns
+        -------
+        array (n_columns, n_res)
+
+        """
         space, w = self.space, self.w
         n_cols, n_win = len(q_columns), len(w.start)
         theta_cols = space.theta(q_columns)  # (n_cols, n_q)
@@ -1115,26 +1326,30 @@ class _Objective:
         x0 = np.clip(np.repeat(w.x0, n_cols) - zero - self.bias, *_contraction_range(space.base))
         theta0 = np.asarray(geometry.angle_for_contraction(x0), float)
         omega0 = np.asarray(geometry.angle_rate(theta0, np.repeat(w.v0, n_cols)), float)
+        # the pressure depends on the regulator's quantities only: once per distinct set of them
+        regulator = theta_cols[:, self._regulator]
+        distinct, which = np.unique(regulator, axis=0, return_inverse=True)
+        n_reg = len(distinct)
         pressure, pressure_rate = self._pressures(
-            np.repeat(w.start, n_cols),
-            np.repeat(w.recording, n_cols),
-            model.time_constant,
-            model.slew_rate,
-            space.value(theta, "dead_time"),
+            np.repeat(w.start, n_reg),
+            np.repeat(w.recording, n_reg),
+            np.tile(distinct[:, 0], n_win),
+            np.tile(distinct[:, 1], n_win),
+            np.tile(distinct[:, 2], n_win),
         )
+        spread = (np.arange(n_win)[:, None] * n_reg + np.ravel(which)[None, :]).ravel()
         h, n = w.step, w.steps
         f = model.arm_derivatives
         th, om = theta0, omega0
         thetas = np.empty((n + 1, lanes))
         thetas[0] = th
-        x_free, c, blend = model.pressure_terms(
-            pressure, pressure_rate
-        )  # (2n + 1, lanes) each, at once
+        # (2n + 1, lanes) each, at once
+        terms = model.pressure_terms(pressure[:, spread], pressure_rate[:, spread])
         with np.errstate(all="ignore"):
             for k in range(n):  # RK4 on the arm, the pressure terms given at the stage times
-                t0 = (x_free[2 * k], c[2 * k], blend[2 * k])
-                t1 = (x_free[2 * k + 1], c[2 * k + 1], blend[2 * k + 1])
-                t2 = (x_free[2 * k + 2], c[2 * k + 2], blend[2 * k + 2])
+                t0 = tuple(a[2 * k] for a in terms)
+                t1 = tuple(a[2 * k + 1] for a in terms)
+                t2 = tuple(a[2 * k + 2] for a in terms)
                 k1t, k1w = f(th, om, t0)
                 k2t, k2w = f(th + 0.5 * h * k1t, om + 0.5 * h * k1w, t1)
                 k3t, k3w = f(th + 0.5 * h * k2t, om + 0.5 * h * k2w, t1)
@@ -1149,7 +1364,8 @@ class _Objective:
         return x[k, lane] * (1.0 - frac) + x[k + 1, lane] * frac
 
     def _pressures(self, starts, recording_of, tau, slew, dead):
-        """Muscle pressure and its rate at every half step of every lane: (2 n + 1, lanes) each.
+        """
+        Muscle pressure and its rate at every half step of every lane: (2 n + 1, lanes) each.
 
         The regulator is integrated exactly (``regulator_step``) through the zero-order-held,
         delayed command: in each half step the command in force at its start, then from the
@@ -1157,7 +1373,6 @@ class _Objective:
         """
         w = self.w
         half = 0.5 * w.step
-        lanes = len(starts)
         times = starts[None, :] + half * np.arange(2 * w.steps + 1)[:, None] - dead[None, :]
         at_start = np.empty_like(times)
         first_change = np.empty_like(times)
@@ -1195,8 +1410,11 @@ class _Objective:
         return pressure, rate
 
     def _initial_pressure(self, starts, recording_of, tau, dead) -> np.ndarray:
-        """Regulator pressure at each lane's start: the command through the linear lag (the
-        burn-in absorbs the rest)."""
+        """
+        Return the regulator pressure (Pa) at each lane's start.
+
+        The command through the linear lag; the burn-in absorbs the rest.
+        """
         ages = np.arange(0.0, 0.6, 2e-3)
         out = np.empty(len(starts))
         for r, prep in enumerate(self.prepared):
@@ -1230,12 +1448,15 @@ def fit(
     threshold: float = THRESHOLD,
     max_evaluations: int = 40,
     log=None,
+    processes: int = 2,
 ) -> IdentificationResult:
-    """Fit a full parameter set to ``recordings`` starting from ``base`` (module docstring).
+    """
+    Fit a full parameter set to ``recordings`` starting from ``base`` (module docstring).
 
     Parameters
     ----------
     recordings : Recording or list of Recording
+        The runs (one per payload, say), each checked (``Recording.checked``).
     base : RigParams
         The default set: the start, what an unidentifiable quantity keeps, and the
         valve chain and Hall calibration the recordings were made with.
@@ -1248,11 +1469,21 @@ def fit(
         Bound on least_squares' function evaluations per pass.
     log : callable, optional
         Called with progress lines.
+    processes : int
+        1, or 2: the windows are integrated in two processes (where there are 2 cores).
+    name, description : str
+        The fitted set's name and description (in its params file).
+
+    Returns
+    -------
+    IdentificationResult
+        The fitted set, the estimates with their intervals, the errors and notes.
 
     Raises
     ------
     RecordingError
         For recordings the fit cannot use.
+
     """
     started = time.perf_counter()
     log = log or (lambda _text: None)
@@ -1267,7 +1498,6 @@ def fit(
     # every window the run has, before late samples and outliers are left out
     all_windows = _windows(prepared, window, burn_in, step, leave_out=False)
     bias = adc_bias(base)
-    objective = _Objective(space, prepared, windows, bias)
     n_q = len(space.names)
     free = np.ones(n_q, bool)
     q = np.zeros(n_q)
@@ -1279,129 +1509,139 @@ def fit(
         free[j] = False
         dropped[j] = reason + "; the map there follows the default's shape"
         log(f"fit: {name} not identifiable ({dropped[j]})")
-    objective.set_free(free, q)
-    default_residual = objective.residuals(q[free])
-    training_rms_default = _rms(default_residual)
-    log(
-        f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, "
-        f"{len(default_residual)} samples; "
-        f"default set: training RMS {training_rms_default * 1e3:.3f} mm"
-    )
-    # stop when a step gains less than half a noise variance of the sum of squares: a move well
-    # inside the confidence interval of even the least determined direction
-    ftol = max(1e-7, 0.5 / len(default_residual))
-    notes_extra: list[str] = []
-    marginal_ci: dict[int, float] = {}
-    correlation_time = 1.0
-    jac = None
-    residual = default_residual
-    for attempt in range(6):
-        objective.set_free(free, q)
-        idx = np.nonzero(free)[0]
-        # optimised as q + 1: trf's first trust radius is |x0|, which is ~0 at the default itself
-        result = least_squares(
-            lambda x: objective.residuals(x - 1.0),
-            q[free] + 1.0,
-            jac=lambda x: objective.jacobian(x - 1.0),
-            bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0),
-            method="trf",
-            x_scale="jac",
-            ftol=ftol,
-            xtol=1e-5,
-            gtol=1e-8,
-            max_nfev=max_evaluations,
-        )
-        q[free] = result.x - 1.0
-        residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-        if attempt == 0:
-            outliers = _outlier_windows(residual, windows.res_window, len(windows.start))
-            if np.any(outliers) and not np.all(outliers):
-                windows = windows.subset(~outliers)
-                objective = _Objective(space, prepared, windows, bias)
-                objective.set_free(free, q)
-                residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-                left_out = int(np.count_nonzero(outliers))
-                notes_extra.append(f"{left_out} of {len(outliers)} windows left out: their "
-                                   f"residual was over {OUTLIER:g}x the median window's "
-                                   "(a disturbed source?)")
-                log(f"fit: {notes_extra[-1]}")
-        log(
-            f"fit: pass {attempt + 1}, {len(idx)} free, "
-            f"training RMS {_rms(residual) * 1e3:.4f} mm "
-            f"({result.nfev} evaluations, {result.message})"
-        )
-        correlation_time = _correlation_time(residual, windows.res_window)
-        sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
-        newly = _unidentifiable(jac, idx, space, sigma2, threshold, marginal_ci)
-        if not newly:
-            break
-        for j, reason in newly.items():
-            dropped[j] = reason
-            free[j] = False
-            q[j] = 0.0  # not identifiable: the default
-            log(f"fit: {space.names[j]} not identifiable ({reason}); kept at its default")
-    # final covariance over the free quantities
-    idx = np.nonzero(free)[0]
-    if jac.shape[1] != len(idx):  # the last pass fixed more: evaluate the reduced set once more
-        objective.set_free(free, q)
-        residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-    sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
-    cov = sigma2 * np.linalg.pinv(jac.T @ jac)
-    theta = space.theta(q)
-    estimates = []
-    for j, quantity in enumerate(space.quantities):
-        if free[j]:
-            i = int(np.nonzero(idx == j)[0][0])
-            ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
-            at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
-            estimates.append(
-                Estimate(
-                    quantity.name,
-                    quantity.unit,
-                    quantity.display,
-                    float(space.default[j]),
-                    float(theta[j]),
-                    ci,
-                    True,
-                    "at a bound" if at_bound else "",
-                    at_bound,
-                    quantity.description,
-                )
-            )
-        else:
-            ci = marginal_ci.get(j, math.inf) * space.reference[j]
-            value = (
-                space.knot_value(theta, quantity.name)
-                if quantity.name in space.coverage
-                else float(space.default[j])
-            )
-            estimates.append(
-                Estimate(
-                    quantity.name,
-                    quantity.unit,
-                    quantity.display,
-                    float(space.default[j]),
-                    value,
-                    ci,
-                    False,
-                    dropped.get(j, ""),
-                    False,
-                    quantity.description,
-                )
-            )
-    correlations = {}
-    std = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    corr = cov / np.outer(std, std)
-    for a in range(len(idx)):
-        for b in range(a + 1, len(idx)):
-            if abs(corr[a, b]) >= 0.9:
-                correlations[(space.names[idx[a]], space.names[idx[b]])] = float(corr[a, b])
+    # after set_covered: a helper process forks with the space as it is now
+    objective = _Objective(space, prepared, windows, bias, processes=processes)
     try:
-        params = space.params(theta, name, description)
-    except ParamsError as exc:
-        raise RecordingError(f"the fitted set is not a valid parameter set: {exc}") from None
-    dead, zero = float(space.value(theta, "dead_time")), float(space.value(theta, "sensor_zero"))
-    held, held_default, held_samples = _held_out_error(prepared, params, base, dead, zero, bias)
+        objective.set_free(free, q)
+        default_residual = objective.residuals(q[free])
+        training_rms_default = _rms(default_residual)
+        log(
+            f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, "
+            f"{len(default_residual)} samples; "
+            f"default set: training RMS {training_rms_default * 1e3:.3f} mm"
+        )
+        # stop when a step gains less than half a noise variance of the sum of squares: a move well
+        # inside the confidence interval of even the least determined direction
+        ftol = max(1e-7, 0.5 / len(default_residual))
+        notes_extra: list[str] = []
+        marginal_ci: dict[int, float] = {}
+        correlation_time = 1.0
+        jac = None
+        residual = default_residual
+        for attempt in range(6):
+            objective.set_free(free, q)
+            idx = np.nonzero(free)[0]
+            # optimised as q + 1: trf's first trust radius is |x0|, ~0 at the default itself
+            result = least_squares(
+                lambda x: objective.residuals(x - 1.0),
+                q[free] + 1.0,
+                jac=lambda x: objective.jacobian(x - 1.0),
+                bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0),
+                method="trf",
+                x_scale="jac",
+                ftol=ftol,
+                xtol=1e-5,
+                gtol=1e-8,
+                max_nfev=max_evaluations,
+            )
+            q[free] = result.x - 1.0
+            residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+            if attempt == 0:
+                outliers = _outlier_windows(residual, windows.res_window, len(windows.start))
+                if np.any(outliers) and not np.all(outliers):
+                    windows = windows.subset(~outliers)
+                    objective.close()
+                    objective = _Objective(space, prepared, windows, bias, processes=processes)
+                    objective.set_free(free, q)
+                    residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+                    left_out = int(np.count_nonzero(outliers))
+                    notes_extra.append(f"{left_out} of {len(outliers)} windows left out: their "
+                                       f"residual was over {OUTLIER:g}x the median window's "
+                                       "(a disturbed source?)")
+                    log(f"fit: {notes_extra[-1]}")
+            log(
+                f"fit: pass {attempt + 1}, {len(idx)} free, "
+                f"training RMS {_rms(residual) * 1e3:.4f} mm "
+                f"({result.nfev} evaluations, {result.message})"
+            )
+            correlation_time = _correlation_time(residual, windows.res_window)
+            dof = max(len(residual) - len(idx), 1)
+            sigma2 = float(residual @ residual) / dof * correlation_time
+            newly = _unidentifiable(jac, idx, space, sigma2, threshold, marginal_ci)
+            if not newly:
+                break
+            for j, reason in newly.items():
+                dropped[j] = reason
+                free[j] = False
+                q[j] = 0.0  # not identifiable: the default
+                log(f"fit: {space.names[j]} not identifiable ({reason}); kept at its default")
+        # final covariance over the free quantities
+        idx = np.nonzero(free)[0]
+        if jac.shape[1] != len(idx):  # the last pass fixed more: the reduced set once more
+            objective.set_free(free, q)
+            residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+        sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
+        cov = sigma2 * np.linalg.pinv(jac.T @ jac)
+        theta = space.theta(q)
+        estimates = []
+        for j, quantity in enumerate(space.quantities):
+            if free[j]:
+                i = int(np.nonzero(idx == j)[0][0])
+                ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
+                at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
+                estimates.append(
+                    Estimate(
+                        quantity.name,
+                        quantity.unit,
+                        quantity.display,
+                        float(space.default[j]),
+                        float(theta[j]),
+                        ci,
+                        True,
+                        "at a bound" if at_bound else "",
+                        at_bound,
+                        quantity.description,
+                    )
+                )
+            else:
+                ci = marginal_ci.get(j, math.inf) * space.reference[j]
+                value = (
+                    space.knot_value(theta, quantity.name)
+                    if quantity.name in space.coverage
+                    else float(space.default[j])
+                )
+                estimates.append(
+                    Estimate(
+                        quantity.name,
+                        quantity.unit,
+                        quantity.display,
+                        float(space.default[j]),
+                        value,
+                        ci,
+                        False,
+                        dropped.get(j, ""),
+                        False,
+                        quantity.description,
+                    )
+                )
+        correlations = {}
+        std = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        corr = cov / np.outer(std, std)
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                if abs(corr[a, b]) >= 0.9:
+                    correlations[(space.names[idx[a]], space.names[idx[b]])] = float(corr[a, b])
+        try:
+            params = space.params(theta, name, description)
+        except ParamsError as exc:
+            raise RecordingError(f"the fitted set is not a valid parameter set: {exc}") from None
+        dead = float(space.value(theta, "dead_time"))
+        zero = float(space.value(theta, "sensor_zero"))
+        held, held_default, held_samples = _held_out_error(
+            prepared, params, base, dead, zero, bias, objective.helper
+        )
+    finally:
+        objective.close()
     noise = noise_floor(recordings, [p.quasi_static for p in prepared])
     notes_extra += [] if len(windows.start) >= 0.5 * len(all_windows.start) else [
         f"only {len(windows.start)} of {len(all_windows.start)} windows were usable: "
@@ -1472,8 +1712,12 @@ OUTLIER = 3.0   # a window whose residual RMS is this many times the median wind
 
 
 def _outlier_windows(residual: np.ndarray, window_of: np.ndarray, count: int) -> np.ndarray:
-    """Windows whose residual RMS is over ``OUTLIER`` x the median window's: data the model cannot
-    follow (a source that applied setpoints late, a glitch), not information about parameters."""
+    """
+    Return True for the windows whose residual RMS is over ``OUTLIER`` x the median window's.
+
+    Data the model cannot follow (a source that applied setpoints late, a glitch), not
+    information about parameters.
+    """
     sums = np.bincount(window_of, weights=residual ** 2, minlength=count)
     counts = np.maximum(np.bincount(window_of, minlength=count), 1)
     rms = np.sqrt(sums / counts)
@@ -1583,7 +1827,8 @@ def simulate_recording(
     base: RigParams | None = None,
     settle: float = HELD_OUT_SETTLE,
 ) -> SimulatedRun:
-    """Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s ahead.
+    """
+    Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s ahead.
 
     The recorded setpoints are quantised to taps with ``base``'s valve chain (the one
     the recording was made with; default ``p``'s) and delayed by ``dead_time`` s; the
@@ -1625,12 +1870,18 @@ def _simulate_prepared(
     )
 
 
-def _held_out_error(prepared, params, base, dead, zero, bias):
+def _held_out_error(prepared, params, base, dead, zero, bias, helper=None):
+    """Return (RMS fitted, RMS default, samples) over the held-out parts (default by helper)."""
     errors, errors_default = [], []
     for prep in prepared:
         start, end = prep.rec.held_out
+        default_args = (base, prep, 0.0, 0.0, bias, start, end)
+        if helper is not None:
+            helper.send((_simulate_prepared, default_args))
         fitted = _simulate_prepared(params, prep, dead, zero, bias, start, end)
-        default = _simulate_prepared(base, prep, 0.0, 0.0, bias, start, end)
+        default = helper.receive() if helper is not None else None
+        if default is None:
+            default = _simulate_prepared(*default_args)
         clean = fitted.usable
         errors.append((fitted.predicted - fitted.measured)[clean])
         errors_default.append((default.predicted - default.measured)[clean])
@@ -1639,7 +1890,8 @@ def _held_out_error(prepared, params, base, dead, zero, bias):
 
 
 def noise_floor(recordings, quasi_static) -> float:
-    """Measurement noise std, m, from second differences of the quasi-static samples.
+    """
+    Measurement noise std, m, from second differences of the quasi-static samples.
 
     For white noise of std sigma, ``x[k+1] - 2 x[k] + x[k-1]`` has variance ``6 sigma^2``;
     on quasi-static samples the signal adds almost nothing to it.
@@ -1664,7 +1916,7 @@ def _shown(value: float, scale: float) -> str:
 
 
 def report_table(result: IdentificationResult) -> str:
-    """The per-quantity table and the errors, as plain text."""
+    """Return the per-quantity table and the errors, as plain text."""
     rows = [("parameter", "unit", "default", "fitted", "95% CI +-", "identifiable")]
     for e in result.estimates:
         rows.append(
@@ -1701,7 +1953,7 @@ def report_table(result: IdentificationResult) -> str:
 
 
 def _plain(value):
-    """numpy scalars and containers as plain Python (for YAML)."""
+    """Return numpy scalars and containers as plain Python (for YAML)."""
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -1716,7 +1968,7 @@ def _plain(value):
 
 
 def report_dict(result: IdentificationResult) -> dict:
-    """The report as plain data (for the side file), SI units; an undetermined interval is None."""
+    """Return the report as plain data (side file), SI units; an undetermined interval is None."""
     return _plain(
         {
             "parameters": {
