@@ -70,7 +70,7 @@ def noise_floor() -> float:
 
 @pytest.mark.slow
 def test_run_then_fit_identifies_the_sim(tmp_path, ros_process):
-    start_sim(ros_process)
+    sim = start_sim(ros_process)
     run_dir = tmp_path / "run"
     # --watchdog 1.0: on this shared 2-core host the sim's stream has stalled past 0.2 s now
     # and then; this test is about the fit (the watchdog's own test below keeps the default)
@@ -84,6 +84,9 @@ def test_run_then_fit_identifies_the_sim(tmp_path, ros_process):
     )
     assert rec.command.max() <= 6.0e5 and rec.command.min() >= 0.0 and rec.command[-1] == 0.0
     assert len(rec.t) > 0.5 * 500 * 40  # most of the sim's 500 Hz samples
+    assert (run_dir / "run" / "metadata.yaml").is_file()  # a bag directory
+    assert "recording to" in (run_dir / "recorder.log").read_text()
+    sim.stop()  # the fit reads the recording: the host's cores are the fit's
 
     fitted = tmp_path / "fitted.yaml"
     done = subprocess.run(
@@ -117,11 +120,10 @@ def test_run_then_fit_identifies_the_sim(tmp_path, ros_process):
     true = load_params(str(SECOND_BUILD))
     rec, _ = load_recording(run_dir)
     start, end = rec.held_out
-    clean = ~rec.checked().disturbed(rec.t[(rec.t >= start) & (rec.t < end)])
     with_true = simulate_recording(
         true, rec, start, end, report["dead_time_s"], 0.0, base=load_params()
     )
-    true_rms = math.sqrt(((with_true.predicted - with_true.measured)[clean] ** 2).mean())
+    true_rms = with_true.rms  # over the samples the fit's held-out error counts too
     assert report["held_out_rms_m"] < 1.15 * true_rms + 5e-6, (
         report["held_out_rms_m"],
         true_rms,
@@ -129,8 +131,16 @@ def test_run_then_fit_identifies_the_sim(tmp_path, ros_process):
     )
     assert true_rms < 3 * floor
     assert report["held_out_rms_default_m"] > 5 * report["held_out_rms_m"]
-    inertia = report["parameters"]["forearm_inertia"]
-    if inertia["identifiable"]:
+    # with one payload every torque's scale is one direction (the report says so): what the
+    # run does tell is the forearm's inertia against its weight, and the inertia itself once
+    # the muscle's force scale is identified too
+    identified = {k for k, v in report["parameters"].items() if v["identifiable"]}
+    if {"forearm_inertia", "gravity_moment"} <= identified:
+        true_moment = true.arm.gravity * true.arm.forearm_mass * true.arm.com_distance
+        fitted_moment = report["parameters"]["gravity_moment"]["value"]
+        ratio = params.arm.forearm_inertia / fitted_moment
+        assert abs(ratio / (true.arm.forearm_inertia / true_moment) - 1.0) < 0.1, ratio
+    if {"forearm_inertia", "force_gain"} <= identified:
         assert (
             abs(params.arm.forearm_inertia - true.arm.forearm_inertia)
             < 0.15 * true.arm.forearm_inertia
@@ -152,15 +162,15 @@ def test_run_refuses_while_the_tracker_commands(tmp_path, ros_process):
     assert wait_for_exit(identify, 60) == 1, identify.output()
     output = identify.output()
     assert "another node publishes /muscle/pressure_setpoint" in output and "/tracker" in output
-    assert not (tmp_path / "run" / "run.mcap").exists()  # nothing recorded, nothing published
+    assert not (tmp_path / "run" / "run").exists()  # nothing recorded, nothing published
 
 
 def test_watchdog_sends_zero_and_finishes_the_recording(tmp_path, ros_process):
     sim = start_sim(ros_process)
     run_dir = tmp_path / "run"
     identify = start_identify(ros_process, run_dir, "--duration", "60")
-    assert identify.wait_for_output("of excitation", timeout=60), identify.output()
-    time.sleep(3.0)
+    # the schedule is past its first hold: setpoints have gone out and been recorded
+    assert identify.wait_for_output("ramp_slow", timeout=60), identify.output()
     # the sim node freezes (pam run keeps it in a process group of its own): no more joint_states
     nodes = psutil.Process(sim.pid).children(recursive=True)
     assert nodes
@@ -182,8 +192,8 @@ def test_ctrl_c_sends_zero_and_finishes_the_recording(tmp_path, ros_process):
     start_sim(ros_process)
     run_dir = tmp_path / "run"
     identify = start_identify(ros_process, run_dir, "--duration", "60", "--watchdog", "1.0")
-    assert identify.wait_for_output("of excitation", timeout=60), identify.output()
-    time.sleep(4.0)
+    assert identify.wait_for_output("ramp_slow", timeout=60), identify.output()
+    time.sleep(0.5)  # a little of the ramp (the schedule keeps its own deadlines), then Ctrl-C
     identify.signal(signal.SIGINT)
     assert wait_for_exit(identify, 60) == 130, identify.output()
     rec, experiment = recorded(run_dir)

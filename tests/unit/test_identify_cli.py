@@ -61,14 +61,13 @@ def test_directory_without_a_recording(tmp_path, capsys):
     line = one_error_line(
         capsys, main(["fit", str(tmp_path / "empty"), "-o", str(tmp_path / "f.yaml")])
     )
-    assert "no .mcap recording" in line
+    assert "not a bag directory" in line
 
 
 def test_recording_without_the_topics(tmp_path, capsys):
-    run = tmp_path / "run"
-    run.mkdir()
-    synthetic(run / "run.mcap", seconds=2.0, topics={"/tracker/reference": "std_msgs/msg/Float64"})
-    line = one_error_line(capsys, main(["fit", str(run), "-o", str(tmp_path / "f.yaml")]))
+    path = tmp_path / "run.mcap"
+    synthetic(path, seconds=2.0, topics={"/tracker/reference": "std_msgs/msg/Float64"})
+    line = one_error_line(capsys, main(["fit", str(path), "-o", str(tmp_path / "f.yaml")]))
     assert "/muscle/pressure_setpoint and /joint_states" in line and "/tracker/reference" in line
     assert not (tmp_path / "f.yaml").exists()
 
@@ -123,10 +122,29 @@ def test_run_refuses_bad_options_before_touching_ros(tmp_path, capsys):
     assert main(["run", "-o", str(tmp_path / "r"), "--max-pressure", "-1"]) == 2
 
 
+def test_bag_directories_are_read_as_their_files(tmp_path, monkeypatch):
+    """A bag directory (metadata.yaml + NAME_n.mcap), split or not, reads as the one file."""
+    from pam_bag import synthetic as synthetic_bags
+    from pam_bag.metadata import data_file_name
+    from pam_bag.writer import BagDirectoryWriter, SplitPolicy
+
+    single, _ = load_recording(synthetic(tmp_path / "one.mcap"))
+    for name, split in (("whole", SplitPolicy()), ("split", SplitPolicy(max_duration=7.0))):
+        monkeypatch.setattr(  # write_run's messages, into a bag directory
+            synthetic_bags, "BagWriter", lambda path, s=split: BagDirectoryWriter(path, split=s)
+        )
+        synthetic(tmp_path / name)
+        for path in (tmp_path / name, tmp_path / name / "metadata.yaml"):
+            rec, _ = load_recording(path)
+            assert np.array_equal(rec.t, single.t) and np.array_equal(rec.command, single.command)
+        assert (tmp_path / name / data_file_name(tmp_path / name, 0)).is_file()
+    assert (tmp_path / "split" / data_file_name(tmp_path / "split", 1)).is_file()
+
+
 def test_experiment_file_gives_payload_and_held_out(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    synthetic(run / "run.mcap")
+    synthetic(run / "run.mcap")  # a run recorded before bags were directories
     from pam_bag.synthetic import T0_NS
 
     (run / "experiment.yaml").write_text(
@@ -138,6 +156,9 @@ def test_experiment_file_gives_payload_and_held_out(tmp_path):
                 "segments": [{"name": "hold_zero", "kind": "hold", "start": 0.0, "end": 1.0}],
             }
         )
+    )
+    (run / "experiment.yaml").write_text(
+        (run / "experiment.yaml").read_text() + "bag: run.mcap\n"
     )
     rec, _ = load_recording(run)
     assert rec.payload == 0.25 and rec.held_out == (15.0, 19.0)

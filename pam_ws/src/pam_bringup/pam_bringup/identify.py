@@ -1,17 +1,20 @@
-"""`pam identify run -o DIR`, `pam identify fit DIR -o FILE.yaml`: a parameter set for your rig.
+"""
+`pam identify run -o DIR`, `pam identify fit DIR -o FILE.yaml`: a parameter set for your rig.
 
 ``run`` excites the rig through the ordinary topics: it publishes the schedule of
 ``pam_model.excitation`` on ``muscle/pressure_setpoint`` (sensor_msgs/FluidPressure,
 stamped) and watches ``joint_states``, so it runs the same against ``pam_sim sim``,
 ``virtual_pic`` + ``driver`` and the rig. The project's recorder (``pam run pam_bag
-recorder -a``) writes DIR/run.mcap; DIR/experiment.yaml says what was run (schedule,
-payload, the held-out part, how it ended). Safety: every setpoint is clamped to
+recorder``) writes the bag directory DIR/run (``metadata.yaml`` + ``run_0.mcap``, its
+log DIR/recorder.log); DIR/experiment.yaml says what was run (schedule, payload, the
+held-out part, how it ended). Safety: every setpoint is clamped to
 ``--max-pressure``; another publisher of the setpoint topic (a tracker) is refused
 before anything is sent and ends the run if it appears later; no ``joint_states`` for
 ``--watchdog`` s, Ctrl-C or SIGTERM: 0 Pa is published, then the recording is finished
 cleanly (exit 1 for the watchdog, 130 for a signal).
 
-``fit`` reads one or more such directories (or any MCAP file with the two topics),
+``fit`` reads one or more such directories (or any bag directory or MCAP file with the
+two topics),
 fits with ``pam_model.identification`` starting from ``--base`` (the set the driver
 converted the recording with), writes FILE.yaml in the layout every node's
 ``params_file`` loads (the report as comments at its top), FILE.report.yaml (the report
@@ -23,7 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import math
-import os
 import signal
 import struct
 import sys
@@ -38,7 +40,8 @@ SETPOINT_TOPIC = "muscle/pressure_setpoint"
 JOINT_STATES_TOPIC = "joint_states"
 CURRENT_TOPIC = "valve/current_command"  # what the valve applied (sim, driver)
 MUSCLE_JOINT = "muscle"
-BAG_NAME = "run.mcap"
+BAG_NAME = "run"  # the bag directory in DIR (metadata.yaml + run_0.mcap)
+RECORDER_LOG = "recorder.log"
 EXPERIMENT_FILE = "experiment.yaml"
 DEFAULT_WATCHDOG = 0.2  # s, the contract's watchdog_timeout
 START_TIMEOUT = 15.0  # s to wait for the first /joint_states and for the recorder
@@ -57,7 +60,7 @@ class IdentifyError(RuntimeError):
 
 
 class Interrupted(Exception):
-    pass
+    """A stop signal (SIGINT, SIGTERM) arrived during the run."""
 
 
 # --- run ---------------------------------------------------------------------------
@@ -147,6 +150,7 @@ def run_experiment(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     experiment_path = out / EXPERIMENT_FILE
     bag_path = out / BAG_NAME
+    log_path = out / RECORDER_LOG
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
@@ -247,7 +251,7 @@ def run_experiment(args) -> int:
         for s in stop_signals:
             signal.signal(s, lambda signum, _f: pending.append(signal.Signals(signum).name))
         try:
-            recorder = Child(spec, out)
+            recorder = Child(spec, log_path)
         finally:
             for s in stop_signals:
                 signal.signal(s, on_signal)
@@ -351,7 +355,8 @@ def run_experiment(args) -> int:
 
 
 class _Cdr:
-    """Little-endian CDR reader for the two message types the fit reads (header, then fields).
+    """
+    Little-endian CDR reader for the message types the fit reads (header, then fields).
 
     rclpy's deserialiser builds a Python message per sample (about 5x slower); anything
     unexpected raises ValueError and the caller falls back to it.
@@ -374,7 +379,7 @@ class _Cdr:
 
     def string(self) -> bytes:
         (length,) = self.take("<I", 4)
-        text = self.data[self.offset : self.offset + length - 1]
+        text = self.data[self.offset:self.offset + length - 1]
         self.offset += length
         return text
 
@@ -420,29 +425,53 @@ def _fluid_pressure(data: bytes) -> float:
     return float(cdr.take("<d", 8)[0])
 
 
-def _bag_files(path: Path) -> list[Path]:
-    if path.is_file():
-        return [path]
-    if not path.exists():
-        raise IdentifyError(f"{path}: no such file or directory")
-    files = sorted(path.glob("*.mcap"))
-    if not files:
-        raise IdentifyError(f"{path}: no .mcap recording in it")
-    return files
+def _bag_files(path: Path, experiment: dict) -> list[Path]:
+    """
+    Return the data files of a run directory, a bag directory or an .mcap file.
+
+    A run directory (with experiment.yaml) names its bag (``bag``: a bag directory, or
+    the .mcap file of a run recorded before bags were directories).
+    """
+    from pam_bag.metadata import resolve_bag
+    from pam_bag.reading import BagError
+
+    if path.is_dir() and (path / EXPERIMENT_FILE).is_file():
+        path = path / str(experiment.get("bag", BAG_NAME))
+    try:
+        return resolve_bag(path).files
+    except BagError as exc:
+        raise IdentifyError(str(exc)) from None
 
 
 def load_recording(
     path, payload: float | None = None, allow_truncated: bool = False, extra_topics: tuple = ()
 ):
-    """A ``pam_model.identification.Recording`` from a run directory (or one .mcap file).
+    """
+    Read a ``pam_model.identification.Recording`` from a run, a bag directory or an .mcap file.
 
-    Returns ``(recording, extra)`` where ``extra`` maps each of ``extra_topics``
-    (JointState topics, e.g. ``/sim/joint_states``) to ``(t, contraction)`` on the same time axis.
+    Parameters
+    ----------
+    path : str or Path
+        A directory of ``pam identify run`` (its experiment.yaml gives the topics, payload
+        and held-out part), a bag directory, its metadata.yaml, or one .mcap file.
+    payload : float, optional
+        kg at the tip; None: as experiment.yaml says, else 0.
+    allow_truncated : bool
+        Read what a file the recorder did not finish holds instead of refusing it.
+    extra_topics : tuple of str
+        JointState topics (e.g. ``/sim/joint_states``) to read beside the fit's.
+
+    Returns
+    -------
+    (Recording, dict)
+        The recording, and each of ``extra_topics`` as ``(t, contraction)`` (s, m) on the
+        recording's time axis.
 
     Raises
     ------
     IdentifyError
         For a missing path, an unreadable or truncated file, or missing topics.
+
     """
     import numpy as np
     from rclpy.serialization import deserialize_message
@@ -477,7 +506,7 @@ def load_recording(
             float(msg.position[names.index(MUSCLE_JOINT)]) if MUSCLE_JOINT in names else None
         )
 
-    for bag in _bag_files(path):
+    for bag in _bag_files(path, experiment):
         stream = BagStream(bag, topics=wanted)
         try:
             for message in stream:
@@ -671,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="excite the rig (or sim) and record it",
         description="Excitation experiment through muscle/pressure_setpoint and joint_states, "
-        "recorded to DIR/run.mcap. Stop the tracker first.",
+        "recorded to the bag directory DIR/run. Stop the tracker first.",
     )
     run.add_argument(
         "-o", "--output", required=True, metavar="DIR", help="new (or empty) directory for the run"
@@ -724,10 +753,11 @@ def build_parser() -> argparse.ArgumentParser:
         "fit",
         help="fit a parameter set to recorded runs",
         description="Fit the model to one or more runs (directories from `pam identify run`, "
-        "or .mcap files with muscle/pressure_setpoint and joint_states).",
+        "or bag directories or .mcap files with muscle/pressure_setpoint and joint_states).",
     )
     fit_p.add_argument(
-        "recordings", nargs="+", metavar="DIR", help="run directories or .mcap files"
+        "recordings", nargs="+", metavar="DIR",
+        help="run directories, bag directories or .mcap files"
     )
     fit_p.add_argument(
         "-o", "--output", required=True, metavar="FILE.yaml", help="the parameter set to write"
