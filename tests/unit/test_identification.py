@@ -129,6 +129,31 @@ def test_windowed_prediction_equals_the_batch_simulator():
     assert np.max(np.abs(residual)) < 60e-6
 
 
+def test_helper_process_integrates_the_same_residuals():
+    """Half the windows in a forked helper: the residuals and Jacobian of one process."""
+    true = load_params("second_build")
+    rec, _ = record(true, excitation_plan(40.0), load_params())
+    space = _Space(load_params())
+    prepared = [_prepare(rec.checked(), space.base)]
+    windows = _windows(prepared, 2.0, 0.5, 5e-3)
+    one = _Objective(space, prepared, windows, bias=0.0, processes=1)
+    two = _Objective(space, prepared, windows, bias=0.0, processes=2)
+    try:
+        if two.helper is None:
+            pytest.skip("no second core or no fork here: one process integrates all windows")
+        free = np.ones(len(space.names), bool)
+        free[space.index["free_contraction_2bar"]] = False
+        q = np.random.default_rng(5).normal(0.0, 0.05, int(free.sum()))
+        for objective in (one, two):
+            objective.set_free(free, np.zeros(len(space.names)))
+        assert np.array_equal(one.residuals(q), two.residuals(q))
+        assert np.array_equal(one.jacobian(q), two.jacobian(q))
+        process = two.helper._process
+    finally:
+        two.close()
+    assert not process.is_alive()
+
+
 @pytest.mark.slow
 def test_fit_recovers_a_second_build_to_the_noise_floor(identified):
     base, true, rec, run, result = identified
