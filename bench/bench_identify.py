@@ -56,7 +56,7 @@ def ffonly_rms(plant, model) -> float:
     from pam_core.control.references import make_reference
     from pam_core.control.tracker import TrackerSettings, build_tracker
 
-    settings = TrackerSettings(feedback="none")
+    settings = TrackerSettings(feedback="none", reference="sine")  # the 1 Hz sine of issue 14
     reference = make_reference(
         settings.reference, settings.period, settings.amplitude, settings.offset
     )
