@@ -1,17 +1,20 @@
-"""`pam identify run -o DIR`, `pam identify fit DIR -o FILE.yaml`: a parameter set for your rig.
+"""
+`pam identify run -o DIR`, `pam identify fit DIR -o FILE.yaml`: a parameter set for your rig.
 
 ``run`` excites the rig through the ordinary topics: it publishes the schedule of
 ``pam_model.excitation`` on ``muscle/pressure_setpoint`` (sensor_msgs/FluidPressure,
 stamped) and watches ``joint_states``, so it runs the same against ``pam_sim sim``,
 ``virtual_pic`` + ``driver`` and the rig. The project's recorder (``pam run pam_bag
-recorder -a``) writes DIR/run.mcap; DIR/experiment.yaml says what was run (schedule,
-payload, the held-out part, how it ended). Safety: every setpoint is clamped to
+recorder``) writes the bag directory DIR/run (``metadata.yaml`` + ``run_0.mcap``, its
+log DIR/recorder.log); DIR/experiment.yaml says what was run (schedule, payload, the
+held-out part, how it ended). Safety: every setpoint is clamped to
 ``--max-pressure``; another publisher of the setpoint topic (a tracker) is refused
 before anything is sent and ends the run if it appears later; no ``joint_states`` for
 ``--watchdog`` s, Ctrl-C or SIGTERM: 0 Pa is published, then the recording is finished
 cleanly (exit 1 for the watchdog, 130 for a signal).
 
-``fit`` reads one or more such directories (or any MCAP file with the two topics),
+``fit`` reads one or more such directories (or any bag directory or MCAP file with the
+two topics),
 fits with ``pam_model.identification`` starting from ``--base`` (the set the driver
 converted the recording with), writes FILE.yaml in the layout every node's
 ``params_file`` loads (the report as comments at its top), FILE.report.yaml (the report
@@ -23,7 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import math
-import os
 import signal
 import struct
 import sys
@@ -36,8 +38,10 @@ import yaml
 
 SETPOINT_TOPIC = "muscle/pressure_setpoint"
 JOINT_STATES_TOPIC = "joint_states"
+CURRENT_TOPIC = "valve/current_command"  # what the valve applied (sim, driver)
 MUSCLE_JOINT = "muscle"
-BAG_NAME = "run.mcap"
+BAG_NAME = "run"  # the bag directory in DIR (metadata.yaml + run_0.mcap)
+RECORDER_LOG = "recorder.log"
 EXPERIMENT_FILE = "experiment.yaml"
 DEFAULT_WATCHDOG = 0.2  # s, the contract's watchdog_timeout
 START_TIMEOUT = 15.0  # s to wait for the first /joint_states and for the recorder
@@ -48,7 +52,7 @@ DISCOVERY_SETTLE = 3.5
 ZERO_REPEATS = 5  # 0 Pa is published this many times at the end (10 ms apart)
 QOS_DEPTH = 10
 # recorded beside the two the fit reads (when present): the rig's word, the sim's true pressure
-EXTRA_TOPICS = ("/diagnostics", "valve/current_command", "muscle/pressure")
+EXTRA_TOPICS = ("/diagnostics", CURRENT_TOPIC, "muscle/pressure")
 
 
 class IdentifyError(RuntimeError):
@@ -56,7 +60,7 @@ class IdentifyError(RuntimeError):
 
 
 class Interrupted(Exception):
-    pass
+    """A stop signal (SIGINT, SIGTERM) arrived during the run."""
 
 
 # --- run ---------------------------------------------------------------------------
@@ -146,6 +150,7 @@ def run_experiment(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     experiment_path = out / EXPERIMENT_FILE
     bag_path = out / BAG_NAME
+    log_path = out / RECORDER_LOG
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
@@ -185,6 +190,7 @@ def run_experiment(args) -> int:
         "payload": args.payload,
         "setpoint_topic": setpoint_topic,
         "joint_states_topic": joint_topic,
+        "current_topic": node.resolve_topic_name(CURRENT_TOPIC),
         "bag": BAG_NAME,
         "started_ns": None,
         "held_out": list(plan.held_out),
@@ -245,7 +251,7 @@ def run_experiment(args) -> int:
         for s in stop_signals:
             signal.signal(s, lambda signum, _f: pending.append(signal.Signals(signum).name))
         try:
-            recorder = Child(spec, out)
+            recorder = Child(spec, log_path)
         finally:
             for s in stop_signals:
                 signal.signal(s, on_signal)
@@ -349,7 +355,8 @@ def run_experiment(args) -> int:
 
 
 class _Cdr:
-    """Little-endian CDR reader for the two message types the fit reads (header, then fields).
+    """
+    Little-endian CDR reader for the message types the fit reads (header, then fields).
 
     rclpy's deserialiser builds a Python message per sample (about 5x slower); anything
     unexpected raises ValueError and the caller falls back to it.
@@ -372,7 +379,7 @@ class _Cdr:
 
     def string(self) -> bytes:
         (length,) = self.take("<I", 4)
-        text = self.data[self.offset : self.offset + length - 1]
+        text = self.data[self.offset:self.offset + length - 1]
         self.offset += length
         return text
 
@@ -399,35 +406,72 @@ def _joint_state(data: bytes) -> tuple[int, float | None]:
     return stamp, float(values[index])
 
 
+def _float64(data: bytes) -> float:
+    """Return the value of a serialised std_msgs/Float64."""
+    cdr = _Cdr(data)
+    return float(cdr.take("<d", 8)[0])
+
+
+def _beside(topic: str, name: str) -> str:
+    """Return ``name`` in the namespace of ``topic`` (e.g. /left/muscle/... -> /left/NAME)."""
+    suffix = "/" + SETPOINT_TOPIC
+    namespace = topic[: -len(suffix)] if topic.endswith(suffix) else ""
+    return f"{namespace}/{name}"
+
+
 def _fluid_pressure(data: bytes) -> float:
     cdr = _Cdr(data)
     cdr.stamp_ns()
     return float(cdr.take("<d", 8)[0])
 
 
-def _bag_files(path: Path) -> list[Path]:
-    if path.is_file():
-        return [path]
-    if not path.exists():
-        raise IdentifyError(f"{path}: no such file or directory")
-    files = sorted(path.glob("*.mcap"))
-    if not files:
-        raise IdentifyError(f"{path}: no .mcap recording in it")
-    return files
+def _bag_files(path: Path, experiment: dict) -> list[Path]:
+    """
+    Return the data files of a run directory, a bag directory or an .mcap file.
+
+    A run directory (with experiment.yaml) names its bag (``bag``: a bag directory, or
+    the .mcap file of a run recorded before bags were directories).
+    """
+    from pam_bag.metadata import resolve_bag
+    from pam_bag.reading import BagError
+
+    if path.is_dir() and (path / EXPERIMENT_FILE).is_file():
+        path = path / str(experiment.get("bag", BAG_NAME))
+    try:
+        return resolve_bag(path).files
+    except BagError as exc:
+        raise IdentifyError(str(exc)) from None
 
 
 def load_recording(
     path, payload: float | None = None, allow_truncated: bool = False, extra_topics: tuple = ()
 ):
-    """A ``pam_model.identification.Recording`` from a run directory (or one .mcap file).
+    """
+    Read a ``pam_model.identification.Recording`` from a run, a bag directory or an .mcap file.
 
-    Returns ``(recording, extra)`` where ``extra`` maps each of ``extra_topics``
-    (JointState topics, e.g. ``/sim/joint_states``) to ``(t, contraction)`` on the same time axis.
+    Parameters
+    ----------
+    path : str or Path
+        A directory of ``pam identify run`` (its experiment.yaml gives the topics, payload
+        and held-out part), a bag directory, its metadata.yaml, or one .mcap file.
+    payload : float, optional
+        kg at the tip; None: as experiment.yaml says, else 0.
+    allow_truncated : bool
+        Read what a file the recorder did not finish holds instead of refusing it.
+    extra_topics : tuple of str
+        JointState topics (e.g. ``/sim/joint_states``) to read beside the fit's.
+
+    Returns
+    -------
+    (Recording, dict)
+        The recording, and each of ``extra_topics`` as ``(t, contraction)`` (s, m) on the
+        recording's time axis.
 
     Raises
     ------
     IdentifyError
         For a missing path, an unreadable or truncated file, or missing topics.
+
     """
     import numpy as np
     from rclpy.serialization import deserialize_message
@@ -447,8 +491,10 @@ def load_recording(
             raise IdentifyError(f"{path / EXPERIMENT_FILE}: expected a mapping")
     setpoint_topic = experiment.get("setpoint_topic", "/" + SETPOINT_TOPIC)
     joint_topic = experiment.get("joint_states_topic", "/" + JOINT_STATES_TOPIC)
-    wanted = {setpoint_topic, joint_topic, *extra_topics}
+    current_topic = experiment.get("current_topic", _beside(setpoint_topic, CURRENT_TOPIC))
+    wanted = {setpoint_topic, joint_topic, current_topic, *extra_topics}
     command_t, command, sample_t, sample_receipt, contraction = [], [], [], [], []
+    sample_sent, current_sent, current, command_sent = [], [], [], []
     extra = {topic: ([], []) for topic in extra_topics}
     topics_seen: set[str] = set()
 
@@ -460,7 +506,7 @@ def load_recording(
             float(msg.position[names.index(MUSCLE_JOINT)]) if MUSCLE_JOINT in names else None
         )
 
-    for bag in _bag_files(path):
+    for bag in _bag_files(path, experiment):
         stream = BagStream(bag, topics=wanted)
         try:
             for message in stream:
@@ -469,8 +515,12 @@ def load_recording(
                         value = _fluid_pressure(message.data)
                     except (ValueError, struct.error):
                         value = deserialize_message(message.data, FluidPressure).fluid_pressure
-                    command_t.append(message.log_time)  # receipt: when the consumer had it
+                    command_t.append(message.log_time)
+                    command_sent.append(message.publish_time or message.log_time)
                     command.append(value)
+                elif message.topic == current_topic:
+                    current_sent.append(message.publish_time or message.log_time)
+                    current.append(_float64(message.data))
                 else:
                     try:
                         stamp, value = _joint_state(message.data)
@@ -481,6 +531,7 @@ def load_recording(
                     if message.topic == joint_topic:
                         sample_t.append(stamp)
                         sample_receipt.append(message.log_time)
+                        sample_sent.append(message.publish_time or message.log_time)
                         contraction.append(value)
                     else:
                         extra[message.topic][0].append(stamp)
@@ -505,11 +556,19 @@ def load_recording(
         raise IdentifyError(
             f"{path}: no messages on {' and '.join(missing)} (topics in the recording: {have})"
         )
-    origin = experiment.get("started_ns") or min(command_t)
-    receipt, stamps = np.asarray(sample_receipt, np.int64), np.asarray(sample_t, np.int64)
-    command_t = on_sample_clock(np.asarray(command_t, np.int64), receipt, stamps)
-    late = late_samples(receipt, stamps)
-    seconds = lambda ns: (np.asarray(ns, dtype=np.int64) - int(origin)) * 1e-9  # noqa: E731
+    origin = int(experiment.get("started_ns") or min(command_t))
+    seconds = lambda ns: (np.asarray(ns, dtype=np.int64) - origin) * 1e-9  # noqa: E731
+    receipt, sent, stamps = seconds(sample_receipt), seconds(sample_sent), seconds(sample_t)
+    # a setpoint acts when the source took it: sent, plus the usual delivery delay (the
+    # recorder's receipt of one is late when the recorder itself is starved), then on the
+    # source's clock (less the samples' usual receipt-minus-sent: delivery and any offset
+    # between the clocks), then on the samples' clock through their own (sent, stamp) pairs
+    command_receipt, command_sent = seconds(command_t), seconds(command_sent)
+    delivery = float(np.median(command_receipt - command_sent))
+    offset = float(np.median(receipt - sent)) - delivery
+    command_t = on_sample_clock(command_sent + delivery - offset, sent, stamps)
+    applied_t = on_sample_clock(seconds(current_sent), sent, stamps) if current else None
+    late = late_samples(sent, stamps)
     held = experiment.get("held_out")
     segments = tuple(
         (s["name"], s["kind"], float(s["start"]), float(s["end"]))
@@ -517,15 +576,17 @@ def load_recording(
         if isinstance(s, dict)
     )
     rec = Recording(
-        command_t=seconds(command_t),
+        command_t=command_t,
         command=np.asarray(command, float),
-        t=seconds(sample_t),
+        t=stamps,
         contraction=np.asarray(contraction, float),
         payload=float(experiment.get("payload", 0.0) if payload is None else payload),
         held_out=tuple(held) if held else None,
         segments=segments,
         name=str(path),
         late=late,
+        applied_t=applied_t,
+        applied_current=np.asarray(current, float) if current else None,
     )
     return rec, {topic: (seconds(t), np.asarray(v, float)) for topic, (t, v) in extra.items()}
 
@@ -639,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="excite the rig (or sim) and record it",
         description="Excitation experiment through muscle/pressure_setpoint and joint_states, "
-        "recorded to DIR/run.mcap. Stop the tracker first.",
+        "recorded to the bag directory DIR/run. Stop the tracker first.",
     )
     run.add_argument(
         "-o", "--output", required=True, metavar="DIR", help="new (or empty) directory for the run"
@@ -692,10 +753,11 @@ def build_parser() -> argparse.ArgumentParser:
         "fit",
         help="fit a parameter set to recorded runs",
         description="Fit the model to one or more runs (directories from `pam identify run`, "
-        "or .mcap files with muscle/pressure_setpoint and joint_states).",
+        "or bag directories or .mcap files with muscle/pressure_setpoint and joint_states).",
     )
     fit_p.add_argument(
-        "recordings", nargs="+", metavar="DIR", help="run directories or .mcap files"
+        "recordings", nargs="+", metavar="DIR",
+        help="run directories, bag directories or .mcap files"
     )
     fit_p.add_argument(
         "-o", "--output", required=True, metavar="FILE.yaml", help="the parameter set to write"

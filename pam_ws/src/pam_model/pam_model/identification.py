@@ -1,4 +1,5 @@
-"""Fit the rig model to a recorded run: a parameter set, its uncertainty, what data cannot tell.
+"""
+Fit the rig model to a recorded run: a parameter set, its uncertainty, what data cannot tell.
 
 Input: one or more ``Recording`` objects (the commanded pressure setpoints and the
 measured contraction, as ``pam identify fit`` reads them from ``/muscle/pressure_setpoint``
@@ -70,7 +71,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,10 +96,19 @@ DEFAULT_HELD_OUT = (
     0.2  # fraction of a recording held out at its end when it names no held-out part
 )
 MIN_SAMPLES = 200
-LATE = (
-    0.05  # s later than usual: a sample whose source was starved (its setpoints' timing is unsure)
-)
-LATE_RECOVERY = 0.5  # s after a late sample left out of the fit and of the held-out error
+# s later than usual: a sample whose source was starved (without the applied command, the
+# setpoints' timing around it is unsure)
+LATE = 0.05
+LATE_RECOVERY = 0.5  # s after an unsure stretch left out of the fit and of the held-out error
+# s: the valve may take a setpoint this much before or after its receipt (on the samples' clock)
+# and still count as applied on time
+TIMING_TOLERANCE = 3.0e-3
+# Pa s: the applied command's unknown timing inside an observation interval may move this much
+# pressure-time (a 3 bar step known to +-5 ms moves 1500) before the stretch is left out; 40 Pa s
+# through a 50-65 ms regulator is ~0.6 kPa, ~3 um of contraction
+UNSURE_IMPULSE = 150.0
+SOFTPLUS_REACH = 40.0  # widths above which softplus(z) - z is exp(-40) of the width: nothing
+SEARCH_BACK = 256  # setpoints searched back for the one an observation shows
 FREE_KNOTS = 3  # x_free fitted at 1/3, 2/3, 3/3 of max_pressure
 COMPLIANCE_KNOTS = 2  # s fitted at 1/2, 2/2 of max_pressure
 QUASI_STATIC_WINDOW = 0.6  # s: a sample is quasi-static if the command moved <= ...
@@ -109,7 +121,8 @@ class RecordingError(ValueError):
 
 @dataclass(frozen=True)
 class Recording:
-    """One recorded run as arrays, times in s from a common origin.
+    """
+    One recorded run as arrays, times in s on the samples' clock from a common origin.
 
     Parameters
     ----------
@@ -125,6 +138,14 @@ class Recording:
     segments : tuple of (name, kind, start, end)
         Named parts (from the excitation plan), for plots.
     name : str
+        What the recording is called in messages.
+    late : array (n,) of bool or None
+        Per sample: its source published it ``LATE`` s later than usual (a starved source).
+    applied_t, applied_current : array (n_a,) or None
+        The valve current actually commanded (A, ``valve/current_command``) and when (s):
+        the fit takes the command from it where the setpoints' timing disagrees
+        (``applied_timeline``); None: the setpoints alone.
+
     """
 
     command_t: np.ndarray
@@ -135,12 +156,12 @@ class Recording:
     held_out: tuple | None = None
     segments: tuple = ()
     name: str = "run"
-    late: np.ndarray | None = (
-        None  # bool per sample: its source published it late (see on_sample_clock)
-    )
+    late: np.ndarray | None = None
+    applied_t: np.ndarray | None = None
+    applied_current: np.ndarray | None = None
 
     def checked(self) -> "Recording":
-        """This recording sorted and validated; RecordingError with the reason otherwise."""
+        """Return this recording sorted and validated; RecordingError with the reason otherwise."""
         ct, cu = np.asarray(self.command_t, float), np.asarray(self.command, float)
         t, x = np.asarray(self.t, float), np.asarray(self.contraction, float)
         if ct.ndim != 1 or ct.shape != cu.shape or len(ct) == 0:
@@ -174,6 +195,17 @@ class Recording:
             raise RecordingError(
                 f"{self.name}: payload must be a mass >= 0 kg, got {self.payload!r}"
             )
+        at, ai = self.applied_t, self.applied_current
+        if at is not None or ai is not None:
+            at, ai = np.asarray(at, float), np.asarray(ai, float)
+            if at.ndim != 1 or at.shape != ai.shape:
+                raise RecordingError(f"{self.name}: one applied current per applied time needed")
+            keep = np.isfinite(at) & np.isfinite(ai)
+            at, ai = at[keep], ai[keep]
+            order = np.argsort(at, kind="stable")
+            at, ai = at[order], ai[order]
+            if len(at) == 0:
+                at = ai = None
         held = self.held_out
         if held is None:
             held = (t[-1] - DEFAULT_HELD_OUT * (t[-1] - t[0]), t[-1] + 1e-9)
@@ -181,43 +213,170 @@ class Recording:
         if not held[0] < held[1]:
             raise RecordingError(f"{self.name}: held-out part {held} is empty")
         return dataclasses.replace(
-            self, command_t=ct, command=cu, t=t, contraction=x, held_out=held, late=late
+            self, command_t=ct, command=cu, t=t, contraction=x, held_out=held, late=late,
+            applied_t=at, applied_current=ai,
         )
 
-    def disturbed(self, times: np.ndarray, after: float = LATE_RECOVERY) -> np.ndarray:
-        """True for times within ``after`` s after a late sample (a checked recording)."""
-        late_t = self.t[self.late]
-        if len(late_t) == 0:
-            return np.zeros(len(times), bool)
-        i = np.searchsorted(late_t, times, side="right") - 1
-        return (i >= 0) & (times - late_t[np.maximum(i, 0)] <= after)
 
-
-def late_samples(sample_receipt, sample_stamp, tolerance=LATE * 1e9) -> np.ndarray:
-    """True for samples received ``tolerance`` (same unit) later after their stamp than usual."""
-    lag = np.asarray(sample_receipt) - np.asarray(sample_stamp)
+def late_samples(sample_sent, sample_stamp, tolerance=LATE) -> np.ndarray:
+    """Return True for samples sent ``tolerance`` (s) later after their stamp than usual."""
+    lag = np.asarray(sample_sent) - np.asarray(sample_stamp)
     return lag - np.median(lag) > tolerance if len(lag) else np.zeros(0, bool)
 
 
-def on_sample_clock(setpoint_receipt, sample_receipt, sample_stamp) -> np.ndarray:
-    """Setpoint receipt times moved onto the samples' clock (any unit, e.g. ns; arrays).
-
-    A sample's receipt minus its stamp is how late its source published it. In the
-    usual case that is a steady few ms and nothing moves. When the source ran late
-    (a stalled sim catching up on its ticks: stamps are simulated time), a setpoint
-    received then took effect at the state the source was in, so it moves back by
-    how much later than usual the first sample received after it was.
+def on_sample_clock(times, sample_sent, sample_stamp) -> np.ndarray:
     """
-    setpoint_receipt = np.asarray(setpoint_receipt)
-    receipt = np.asarray(sample_receipt)
-    lag = receipt - np.asarray(sample_stamp)
-    if len(lag) == 0:
-        return setpoint_receipt
-    order = np.argsort(receipt, kind="stable")
-    receipt, lag = receipt[order], lag[order]
-    baseline = np.median(lag)
-    after = np.minimum(np.searchsorted(receipt, setpoint_receipt), len(lag) - 1)
-    return setpoint_receipt - np.maximum(lag[after] - baseline, 0)
+    Return wall-clock ``times`` moved onto the samples' clock (float arrays, one unit).
+
+    ``sample_sent`` is when each sample left its source (the publish time, on the
+    source's wall clock) and ``sample_stamp`` the state it carries (for the sim,
+    simulated time). A setpoint taken at wall time w acts on the state the source
+    was in at w: between two samples sent around w, interpolated. When the source
+    keeps up, sent minus stamp is a steady fraction of a ms and nothing moves; when it
+    stalls and catches up (a starved sim running its ticks late), everything it took
+    during the stall lands on the states it then computed. Outside the samples' span
+    the nearest lag holds.
+    """
+    times = np.asarray(times, float)
+    sent, stamp = np.asarray(sample_sent, float), np.asarray(sample_stamp, float)
+    if len(sent) == 0:
+        return times
+    order = np.argsort(sent, kind="stable")
+    sent, stamp = sent[order], stamp[order]
+    out = np.interp(times, sent, stamp)
+    before, after = times < sent[0], times > sent[-1]
+    out[before] = times[before] - sent[0] + stamp[0]
+    out[after] = times[after] - sent[-1] + stamp[-1]
+    return out
+
+
+@dataclass
+class Timeline:
+    """
+    The command the valve applied, as a zero-order hold, and where its timing is unsure.
+
+    Parameters
+    ----------
+    t, pressure : array (n,)
+        s, Pa: each value is in force from its time to the next.
+    unsure : array (k, 2)
+        [start, end] s of stretches whose timing the data do not pin down (each moves more
+        than ``UNSURE_IMPULSE`` of pressure-time), to leave out with ``LATE_RECOVERY`` after.
+    off_timing : int
+        Observations of the applied command that contradict the setpoints' timing.
+    observations : int
+        Observations of the applied command (0: the setpoints alone).
+
+    """
+
+    t: np.ndarray
+    pressure: np.ndarray
+    unsure: np.ndarray
+    off_timing: int = 0
+    observations: int = 0
+
+    def disturbed(self, times: np.ndarray, after: float = LATE_RECOVERY) -> np.ndarray:
+        """Return True for ``times`` (s) inside an unsure stretch or ``after`` s after one."""
+        return _in_spans(np.asarray(times, float), self.unsure, after)
+
+    def overlaps(self, start: float, end: float, after: float = LATE_RECOVERY) -> bool:
+        """Return True when [start, end) s meets an unsure stretch or the ``after`` s past it."""
+        u = self.unsure
+        return bool(np.any((u[:, 0] < end) & (u[:, 1] + after >= start))) if len(u) else False
+
+
+def _in_spans(times: np.ndarray, spans: np.ndarray, after: float) -> np.ndarray:
+    if len(spans) == 0:
+        return np.zeros(len(times), bool)
+    starts = spans[:, 0]
+    reach = np.maximum.accumulate(spans[:, 1] + after)  # spans sorted by start
+    i = np.searchsorted(starts, times, side="right") - 1
+    return (i >= 0) & (times <= reach[np.maximum(i, 0)])
+
+
+def applied_timeline(
+    setpoint_t, setpoint_u, applied_t, applied_u, tolerance=TIMING_TOLERANCE,
+    unsure_impulse=UNSURE_IMPULSE, initial=0.0,
+) -> Timeline:
+    """
+    Return the command the valve applied, from the setpoints and what it reported applying.
+
+    Parameters
+    ----------
+    setpoint_t, setpoint_u : array (n,)
+        s (sorted), Pa: the setpoints as the valve quantises them, from their receipt.
+    applied_t, applied_u : array (m,)
+        s (sorted), Pa: observations of the command in force (``valve/current_command``
+        through the valve chain): the sim's at its state rate, the driver's at each write.
+    tolerance : float
+        s a setpoint may act before or after its receipt and still be on time.
+    unsure_impulse : float
+        Pa s: an off-timing change whose pressure-time is unknown by more is unsure.
+    initial : float
+        Pa in force before the first setpoint.
+
+    Returns
+    -------
+    Timeline
+        The setpoints at their own times wherever the observations agree with them (the
+        fine timing); in an interval between two observations that contradicts them (a
+        setpoint applied late by a starved consumer, or early against a late receipt),
+        the observations: the change in the middle of a periodic observation interval
+        (uncertain by half of it), at the observation of an event stream's (the driver
+        reports at each write).
+
+    """
+    st, su = np.asarray(setpoint_t, float), np.asarray(setpoint_u, float)
+    at, au = np.asarray(applied_t, float), np.asarray(applied_u, float)
+    n = len(st)
+    if len(at) == 0:
+        return Timeline(st, su, np.empty((0, 2)))
+    late_due = np.searchsorted(st, at - tolerance, side="right") - 1  # due by then
+    reachable = np.searchsorted(st, at + tolerance, side="right") - 1  # could be in force
+    # changes[i]: the next index after i whose value differs from su[i] (n if none)
+    differs = np.concatenate([np.nonzero(su[1:] != su[:-1])[0] + 1, [n]])
+    changes = differs[np.searchsorted(differs, np.arange(n), side="right")]
+    events_t: list = []
+    events_u: list = []
+    unsure = []
+    off = 0
+    matched = -1  # last setpoint index known in force
+    prev_t, prev_u, prev_ok = -math.inf, float(initial), True
+    for j in range(len(at)):
+        tj, uj = float(at[j]), float(au[j])
+        found = -1
+        lowest = max(matched, int(reachable[j]) - SEARCH_BACK, 0)
+        for i in range(int(reachable[j]), lowest - 1, -1):
+            if su[i] == uj:
+                found = i
+                break
+        if found < 0:
+            ok = matched < 0 and uj == initial  # before the first setpoint: the initial command
+        else:
+            # a later setpoint with another value was due by now and is not in force: late
+            ok = not (late_due[j] > found and changes[found] <= late_due[j])
+        off += not ok
+        if ok and prev_ok:  # both ends of the interval agree with the setpoints: their timing
+            for i in range(matched + 1, found + 1):
+                events_t.append(min(max(st[i], prev_t), tj))
+                events_u.append(su[i])
+        elif uj != prev_u:  # the change happened somewhere in (prev_t, tj]: the middle
+            width = tj - prev_t if math.isfinite(prev_t) else 0.0
+            if abs(uj - prev_u) * 0.5 * width > unsure_impulse:
+                unsure.append((prev_t, tj))
+            events_t.append(tj - 0.5 * width)
+            events_u.append(uj)
+        matched = max(matched, found)
+        prev_t, prev_u, prev_ok = tj, uj, ok
+    for i in range(matched + 1, n):
+        events_t.append(max(st[i], prev_t))
+        events_u.append(su[i])
+    if not events_t:
+        events_t, events_u = [st[0]], [su[0]]
+    return Timeline(
+        np.asarray(events_t, float), np.asarray(events_u, float),
+        np.asarray(unsure, float).reshape(-1, 2), off, len(at),
+    )
 
 
 @dataclass(frozen=True)
@@ -504,7 +663,8 @@ class _Space:
         self.covered = set(names)
 
     def map_coefficients(self, theta, prefix: str) -> tuple:
-        """Polynomial coefficients (cm or cm/N, bar powers) of x_free or s for theta (..., n).
+        """
+        Polynomial coefficients (cm or cm/N, bar powers) of x_free or s for theta (..., n).
 
         The fitted map is the default one times a correction g(P), a polynomial through
         the correction factors value/default at the covered knots (one knot: a constant
@@ -553,7 +713,7 @@ class _Space:
         return theta[..., self.index[name]]
 
     def params(self, theta: np.ndarray, name: str, description: str) -> RigParams:
-        """The validated RigParams for one theta (n,); ParamsError when it is not a valid set."""
+        """Return the validated RigParams for one theta (n,); ParamsError for an invalid set."""
         base = self.base
         v = lambda key: float(self.value(theta, key))  # noqa: E731
         inflation, deflation = self.stiffness(v("hysteresis_gain"))
@@ -591,8 +751,10 @@ class _Space:
 
 
 def _poly(coefficients, value):
-    out = 0.0
-    for c in reversed(list(coefficients)):
+    """Return the polynomial (lowest power first; floats or arrays) at ``value`` (Horner)."""
+    coefficients = list(coefficients)
+    out = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
         out = out * value + c
     return out
 
@@ -613,49 +775,104 @@ def _floats(values) -> tuple:
 
 
 class _LaneModel(ArmModel):
-    """``ArmModel`` whose fitted parameters are arrays over lanes (windows x perturbations)."""
+    """
+    ``ArmModel`` whose fitted parameters are arrays over lanes (windows x perturbations).
+
+    ``arm_derivatives`` is ``muscle.tension_at`` and ``ArmModel.derivatives`` written out
+    with what does not change along a lane's integration taken out of the loop: the
+    pressure terms (``pressure_terms``), and Lilly's stiffness as K_mean -+ h K_half.
+    """
 
     def __init__(self, space: _Space, theta: np.ndarray, payloads: np.ndarray):
         base = space.base
         super().__init__(base, 0.0)
-        arm = base.arm
+        arm, m = base.arm, base.muscle
         payloads = np.asarray(payloads, float)
         value = lambda key: space.value(theta, key)  # noqa: E731
-        inflation, deflation = space.stiffness(value("hysteresis_gain"))
-        self.muscle = dataclasses.replace(
-            base.muscle,
-            free_contraction_cm=space.free_coefficients(theta),
-            compliance_cm_per_N=space.compliance_coefficients(theta),
-            stiffness_inflation=inflation,
-            stiffness_deflation=deflation,
-            force_gain=value("force_gain"),
-            damping_gain=value("damping_gain"),
-        )
+        self.free_cm = space.free_coefficients(theta)
+        self.compliance_cm = space.compliance_coefficients(theta)
+        self.hysteresis = value("hysteresis_gain")
+        self.force_gain = value("force_gain")
+        self.damping_gain = value("damping_gain")
+        self.k_mean, self.k_half = space._k_mean, space._k_half
         self.inertia = value("forearm_inertia") + payloads * arm.forearm_length**2
         self.gravity_moment = value("gravity_moment") + arm.gravity * payloads * arm.forearm_length
         self.joint_damping = value("joint_damping")
         self.time_constant = value("time_constant")
         self.slew_rate = value("slew_rate")
         self.float_rk4_step = None  # arrays only
+        self._m = m
 
     def pressure_terms(self, pressure, pressure_rate) -> tuple:
-        """(x_free(P), C(P), blend weight) for pressures and rates known ahead (... x lanes)."""
-        m = self.muscle
-        return (
-            muscle_law.free_contraction(m, pressure),
-            muscle_law.compliance(m, pressure),
-            muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH),
-        )
+        """
+        Return what the force law needs of the pressure, for pressures known ahead.
+
+        Parameters
+        ----------
+        pressure, pressure_rate : array (k, lanes)
+            Pa, Pa/s.
+
+        Returns
+        -------
+        tuple of arrays (k, lanes)
+            x_free(P) (m), 1/C(P) (N/m), 1/c_stretch - 1/C(P) (N/m), then the coefficients
+            (lowest power first, x in cm) of K(x) = (gain - 1) K_mean - h (1 - 2 w) K_half
+            (N/m), then those of damping_gain B_w(|v|) (v in cm/s), w the inflation weight:
+            the tension is gain F_static + K(x) x - B v - F_stop.
+
+        """
+        m = self._m
+        p_bar = pressure / BAR
+        x_free = _poly(self.free_cm, p_bar) * CM
+        inv_c = 1.0 / (m.stretch_compliance + _poly(self.compliance_cm, p_bar) * CM)
+        w = muscle_law.inflation_weight(m, pressure_rate, ARRAY_MATH)
+        h_blend = self.hysteresis * (1.0 - 2.0 * w)
+        k_mean, k_half = _padded(self.k_mean, self.k_half)
+        stiffness = [(self.force_gain - 1.0) * km - h_blend * kh for km, kh in zip(k_mean, k_half)]
+        b_i, b_d = _padded(m.damping_inflation, m.damping_deflation)
+        damping = [self.damping_gain * (d + w * (i - d)) for i, d in zip(b_i, b_d)]
+        self._split = (3, 3 + len(stiffness))
+        return (x_free, inv_c, 1.0 / m.stretch_compliance - inv_c, *stiffness, *damping)
 
     def arm_derivatives(self, theta, omega, terms):
-        """(dtheta/dt, domega/dt) given ``pressure_terms`` now: ``reference_derivatives``
-        less the regulator, which ``regulator_step`` integrates exactly beforehand."""
-        x_free, c, w = terms
-        x, r = self.kinematics(theta, ARRAY_MATH)
+        """Return (dtheta/dt, domega/dt) given ``pressure_terms`` now (the regulator is apart)."""
+        x_free, inv_c, braid = terms[:3]
+        stiffness, damping = terms[3:self._split[1]], terms[self._split[1]:]
+        m = self._m
+        cos_t = np.cos(theta)
+        # the elbow works inside (0, pi), where sin = sqrt(1 - cos^2) (a fifth of np.sin's cost)
+        sin_t = np.sqrt(np.maximum(1.0 - cos_t * cos_t, 0.0))
+        length = np.sqrt(self.a2_b2 - (2.0 * self.a_b) * cos_t)
+        x = self.rest_length - length
+        r = self.a_b * sin_t / length
         v = -r * omega
-        force = muscle_law.tension_at(self.muscle, x_free, c, x, v, w, ARRAY_MATH)
-        torque = self.gravity_moment * np.sin(theta) - force * r - self.joint_damping * omega
+        raw = (x_free - x) * inv_c
+        # softplus(z, s) is z itself to 1e-17 for z > 40 s: computed only where it is not
+        smoothing = muscle_law.STRETCH_SMOOTHING
+        near = np.flatnonzero(x < SOFTPLUS_REACH * smoothing)  # near or below rest length
+        if len(near):
+            raw[near] += braid[near] * _softplus(-x[near], smoothing)
+        static = raw
+        slack = np.flatnonzero(raw < SOFTPLUS_REACH * m.slack_force)  # slack or nearly
+        if len(slack):
+            static = raw.copy()
+            static[slack] = _softplus(raw[slack], m.slack_force)
+        x_cm = x * (1.0 / CM)
+        v_cm = np.abs(v) * (1.0 / CM)
+        force = self.force_gain * static + _poly(stiffness, x_cm) * x - _poly(damping, v_cm) * v
+        stop = np.flatnonzero((x > m.stroke) | (x < 0.0))  # the end stops (muscle.stop_force)
+        if len(stop):
+            xs, vs = x[stop], v[stop]
+            over = np.maximum(xs - m.stroke, 0.0)
+            ramp = np.minimum((over + np.maximum(-xs, 0.0)) * (1.0 / muscle_law.STOP_RAMP), 1.0)
+            force[stop] -= m.stop_stiffness * over + m.stop_damping * ramp * vs
+        torque = self.gravity_moment * sin_t - force * r - self.joint_damping * omega
         return omega, torque / self.inertia
+
+
+def _softplus(z, scale):
+    """Return ``muscle.softplus`` for arrays (its very formula, in one ufunc)."""
+    return scale * np.logaddexp(0.0, z * (1.0 / scale))
 
 
 def regulator_step(pressure, command, duration, time_constant, slew_rate):
@@ -672,7 +889,8 @@ def regulator_step(pressure, command, duration, time_constant, slew_rate):
 
 
 def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
-    """Mean (reading - true contraction) of the noise-free Hall chain over [low, high] m.
+    """
+    Mean (reading - true contraction) of the noise-free Hall chain over [low, high] m.
 
     The PIC floors twice (10-bit ADC, then ``ADC * 5000 >> 10``): readings are low
     by about half a step on average (the tracker's ``sensor_bias`` adds it back).
@@ -686,16 +904,17 @@ def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
 
 @dataclass
 class _Prepared:
-    """A checked recording with its quantised command as a cumulative integral."""
+    """A checked recording with the applied command as a cumulative integral."""
 
     rec: Recording
+    timeline: Timeline
     event_t: np.ndarray  # s, command events (plus a far point)
-    event_u: np.ndarray  # Pa, tap-quantised setpoint from each event
+    event_u: np.ndarray  # Pa, tap-quantised command from each event
     cumulative: np.ndarray  # Pa s, integral of the command up to each event
     quasi_static: np.ndarray  # bool per contraction sample
 
     def command_at(self, times: np.ndarray) -> np.ndarray:
-        """The quantised setpoint in force at ``times`` (0 before the first)."""
+        """Return the quantised command in force at ``times`` (0 before the first)."""
         i = np.searchsorted(self.event_t, times, side="right") - 1
         return np.where(i >= 0, self.event_u[np.clip(i, 0, len(self.event_u) - 1)], 0.0)
 
@@ -703,27 +922,46 @@ class _Prepared:
         return np.interp(times, self.event_t, self.cumulative, left=0.0)
 
 
+def _tap_table(p: RigParams) -> tuple[np.ndarray, np.ndarray]:
+    valve = p.valve
+    taps = np.arange(valve.max_tap() + 1)
+    return (
+        np.array([valve.current_for_tap(int(k)) for k in taps]),
+        np.array([valve.pressure_for_tap(int(k)) for k in taps]),
+    )
+
+
 def quantise_command(p: RigParams, pressure: np.ndarray) -> np.ndarray:
-    """Setpoints as the valve applies them: the nearest tap within [0, max_pressure]."""
+    """Return setpoints as the valve applies them: the nearest tap within [0, max_pressure]."""
     valve = p.valve
     table = np.array([valve.pressure_for_tap(k) for k in range(valve.taps)])
     return np.array([table[valve.tap_for_pressure(float(u))] for u in pressure])
 
 
+def applied_pressure(p: RigParams, current: np.ndarray) -> np.ndarray:
+    """Return the tap pressures (Pa) of reported valve currents (A), through ``p``'s chain."""
+    currents, pressures = _tap_table(p)
+    tap = np.rint(np.interp(current, currents, np.arange(len(currents)))).astype(int)
+    return pressures[tap]
+
+
 def _prepare(rec: Recording, base: RigParams) -> _Prepared:
     u = quantise_command(base, rec.command)
-    t = rec.command_t
+    if rec.applied_t is not None:
+        timeline = applied_timeline(
+            rec.command_t, u, rec.applied_t, applied_pressure(base, rec.applied_current)
+        )
+    else:  # the setpoints alone: unsure where the source ran late
+        late_t = rec.t[rec.late]
+        timeline = Timeline(rec.command_t, u, np.stack([late_t, late_t], axis=-1))
+    t, u = timeline.t, timeline.pressure
     far = max(t[-1], rec.t[-1]) + 1e3
     event_t = np.concatenate([t, [far]])
     durations = np.diff(event_t)
     cumulative = np.concatenate([[0.0], np.cumsum(u * durations)])
-    prepared = _Prepared(
-        rec, event_t, np.concatenate([u, [u[-1]]]), cumulative, np.zeros(len(rec.t), bool)
-    )
     # quasi-static: the command moved little over the window before the sample
     lo = np.searchsorted(t, rec.t - QUASI_STATIC_WINDOW)
     hi = np.searchsorted(t, rec.t, side="right")
-    quasi = np.zeros(len(rec.t), bool)
     run_max = _sliding(u, lo, hi, np.maximum)
     run_min = _sliding(u, lo, hi, np.minimum)
     quasi = (
@@ -731,8 +969,9 @@ def _prepare(rec: Recording, base: RigParams) -> _Prepared:
         & (rec.t - QUASI_STATIC_WINDOW >= t[0])
         & (run_max - run_min <= QUASI_STATIC_RANGE)
     )
-    prepared.quasi_static = quasi
-    return prepared
+    return _Prepared(
+        rec, timeline, event_t, np.concatenate([u, [u[-1]]]), cumulative, quasi
+    )
 
 
 def _sliding(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, op) -> np.ndarray:
@@ -774,7 +1013,7 @@ class _Windows:
     res_measured: np.ndarray  # per residual: measured contraction, m
 
     def subset(self, keep: np.ndarray) -> "_Windows":
-        """The windows where ``keep`` (bool per window) holds, residuals renumbered."""
+        """Return the windows where ``keep`` (bool per window) holds, residuals renumbered."""
         rows = keep[self.res_window]
         renumber = np.cumsum(keep) - 1
         return dataclasses.replace(
@@ -784,7 +1023,16 @@ class _Windows:
             res_frac=self.res_frac[rows], res_measured=self.res_measured[rows])
 
 
-def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: float) -> _Windows:
+def _windows(
+    prepared: list[_Prepared], window: float, burn_in: float, step: float, leave_out: bool = True
+) -> _Windows:
+    """
+    Cut the training parts into windows.
+
+    With ``leave_out`` the samples in and ``LATE_RECOVERY`` after an unsure stretch of the
+    command are no residuals, and a window left with less than a quarter of its samples
+    is dropped.
+    """
     starts, recs, payloads, x0s, v0s = [], [], [], [], []
     res_w, res_k, res_f, res_y = [], [], [], []
     steps = int(round((window + burn_in) / step))
@@ -798,8 +1046,10 @@ def _windows(prepared: list[_Prepared], window: float, burn_in: float, step: flo
             while s + 0.25 * window <= part_end:
                 end = min(s + window, part_end)
                 rows = np.nonzero((t >= s) & (t < end))[0]
-                span = (t >= s - burn_in - LATE_RECOVERY) & (t < end)
-                if len(rows) >= 3 and not np.any(rec.late[span]):
+                every = len(rows)
+                if leave_out and prep.timeline.overlaps(s - burn_in, end):
+                    rows = rows[~prep.timeline.disturbed(t[rows])]
+                if len(rows) >= max(3, 0.25 * every):
                     w = len(starts)
                     begin = s - burn_in
                     x0, v0 = _local_state(t, x, begin)
@@ -847,8 +1097,100 @@ def _local_state(
 # --- the objective -------------------------------------------------------------------
 
 
+MIN_SPLIT_WINDOWS = 4  # windows per process below which one process integrates them all
+
+
+class _Helper:
+    """A forked process that integrates one half of the windows (``_Objective._predict``)."""
+
+    def __init__(self, objective):
+        import multiprocessing
+
+        context = multiprocessing.get_context("fork")
+        self._conn, child = context.Pipe()
+        # forked: the objective is inherited, not pickled
+        self._process = context.Process(
+            target=_serve, args=(child, objective), daemon=True, name="identification"
+        )
+        self._process.start()
+        child.close()
+        weakref.finalize(self, _Helper._end, self._conn, self._process)
+
+    @staticmethod
+    def available() -> bool:
+        """Return True where a second process can help: fork exists and 2 cores are ours."""
+        import multiprocessing
+
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:
+            cores = os.cpu_count() or 1
+        return cores >= 2 and "fork" in multiprocessing.get_all_start_methods()
+
+    def send(self, work) -> None:
+        """Send q columns (an array) to integrate, or (function, arguments) to call."""
+        try:
+            self._conn.send(work)
+        except (OSError, EOFError):
+            pass  # receive() answers None
+
+    def receive(self):
+        """Return the helper's answer, or None when it is gone (the caller does its part)."""
+        try:
+            answer = self._conn.recv()
+        except (OSError, EOFError):
+            return None
+        if isinstance(answer, BaseException):
+            raise answer
+        return answer
+
+    def close(self) -> None:
+        self._end(self._conn, self._process)
+
+    @staticmethod
+    def _end(conn, process) -> None:
+        if conn.closed:
+            return
+        try:
+            conn.send(None)
+        except (OSError, EOFError):
+            pass
+        process.join(timeout=5.0)
+        if process.is_alive():
+            process.kill()
+            process.join()
+        conn.close()
+
+
+def _serve(conn, objective) -> None:
+    """Answer work (``_Helper.send``) until None: the helper's loop."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the fitting process's to handle
+    while True:
+        try:
+            q_columns = conn.recv()
+        except (OSError, EOFError):
+            return
+        if q_columns is None:
+            return
+        try:
+            if isinstance(q_columns, tuple):  # (function, arguments): any other work
+                answer = q_columns[0](*q_columns[1])
+            else:
+                answer = objective._predict(q_columns)
+        except Exception as exc:  # noqa: BLE001 - raised again in the fitting process
+            answer = exc
+        conn.send(answer)
+
+
 class _Objective:
-    """Residuals and their finite-difference Jacobian from one lane-vectorised integration."""
+    """
+    Residuals and their finite-difference Jacobian from one lane-vectorised integration.
+
+    With ``processes`` 2 the windows are split in halves, one integrated by a forked
+    helper process (``_Helper``) while this one integrates the other; ``close`` ends it.
+    """
 
     def __init__(
         self,
@@ -857,6 +1199,7 @@ class _Objective:
         windows: _Windows,
         bias: float,
         fd_step: float = 1e-3,
+        processes: int = 1,
     ):
         self.space = space
         self.prepared = prepared
@@ -864,12 +1207,36 @@ class _Objective:
         self.bias = bias
         self.fd_step = fd_step
         self.evaluations = 0
-        self._cache = None
+        self.free = np.ones(len(space.names), bool)
+        self.q_fixed = np.zeros(len(space.names))
+        self._cache = None  # (q_free, residual, jacobian)
+        self._regulator = [space.index[k] for k in ("time_constant", "slew_rate", "dead_time")]
+        self._helper = None
+        self._local = self
+        count = len(windows.start)
+        if processes > 1 and count >= 2 * MIN_SPLIT_WINDOWS and _Helper.available():
+            first = np.arange(count) < count // 2
+            self._helper = _Helper(_Objective(space, prepared, windows.subset(first), bias))
+            self._local = _Objective(space, prepared, windows.subset(~first), bias)
+
+    @property
+    def helper(self):
+        """Return the helper process (``_Helper``) or None."""
+        return self._helper
+
+    def close(self) -> None:
+        """End the helper process, if any."""
+        if self._helper is not None:
+            self._helper.close()
+            self._helper = None
+            self._local = self
 
     def set_free(self, free: np.ndarray, q_fixed: np.ndarray) -> None:
-        self.free = np.asarray(free, bool)
-        self.q_fixed = np.asarray(q_fixed, float).copy()
-        self._cache = None
+        free, q_fixed = np.asarray(free, bool), np.asarray(q_fixed, float)
+        if not (np.array_equal(free, self.free) and np.array_equal(q_fixed, self.q_fixed)):
+            self._cache = None
+        self.free = free.copy()
+        self.q_fixed = q_fixed.copy()
 
     def full_q(self, q_free: np.ndarray) -> np.ndarray:
         q = self.q_fixed.copy()
@@ -877,12 +1244,16 @@ class _Objective:
         return q
 
     def residuals(self, q_free: np.ndarray) -> np.ndarray:
+        """Return the residual of every sample, m, at the free coordinates ``q_free``."""
         return self._evaluate(np.asarray(q_free, float))[0]
 
     def jacobian(self, q_free: np.ndarray) -> np.ndarray:
+        """Return d residuals / d q_free (forward differences)."""
         return self._evaluate(np.asarray(q_free, float))[1]
 
     def _evaluate(self, q_free: np.ndarray):
+        # the Jacobian's columns with the residuals: trf asks for it at nearly every point it
+        # evaluates, and one integration of all columns costs less than two of fewer
         if self._cache is not None and np.array_equal(self._cache[0], q_free):
             return self._cache[1], self._cache[2]
         q = self.full_q(q_free)
@@ -898,7 +1269,7 @@ class _Objective:
             qj[j] += d
             columns.append(qj)
             deltas.append(d)
-        y = self._predict(np.array(columns))  # (n_columns, n_res)
+        y = self._predict_split(np.array(columns))  # (n_columns, n_res)
         zero = space.value(space.theta(q), "sensor_zero")
         residual = y[0] + zero + self.bias - self.w.res_measured
         jac = np.empty((len(residual), len(free_idx)))
@@ -913,8 +1284,35 @@ class _Objective:
         self._cache = (q_free.copy(), residual, jac)
         return residual, jac
 
+    def _predict_split(self, q_columns: np.ndarray) -> np.ndarray:
+        """Return ``_predict`` over every window, the first half by the helper if there is one."""
+        if self._helper is None:
+            return self._predict(q_columns)
+        self._helper.send(q_columns)
+        mine = self._local._predict(q_columns)
+        theirs = self._helper.receive()
+        if theirs is None:  # the helper is gone: its half here
+            self._helper = None
+            theirs = _Objective(
+                self.space, self.prepared, self.w.subset(np.arange(len(self.w.start))
+                                                         < len(self.w.start) // 2), self.bias
+            )._predict(q_columns)
+        return np.concatenate([theirs, mine], axis=1)
+
     def _predict(self, q_columns: np.ndarray) -> np.ndarray:
-        """Simulated contraction at every residual's time per column of q: (n_columns, n_res)."""
+        """
+        Return the simulated contraction at every residual's time per column of q.
+
+        Parameters
+        ----------
+        q_columns : array (n_columns, n_q)
+            Normalised coordinates, one set per column (the point and its perturbations).
+
+        Returns
+        -------
+        array (n_columns, n_res)
+
+        """
         space, w = self.space, self.w
         n_cols, n_win = len(q_columns), len(w.start)
         theta_cols = space.theta(q_columns)  # (n_cols, n_q)
@@ -928,26 +1326,30 @@ class _Objective:
         x0 = np.clip(np.repeat(w.x0, n_cols) - zero - self.bias, *_contraction_range(space.base))
         theta0 = np.asarray(geometry.angle_for_contraction(x0), float)
         omega0 = np.asarray(geometry.angle_rate(theta0, np.repeat(w.v0, n_cols)), float)
+        # the pressure depends on the regulator's quantities only: once per distinct set of them
+        regulator = theta_cols[:, self._regulator]
+        distinct, which = np.unique(regulator, axis=0, return_inverse=True)
+        n_reg = len(distinct)
         pressure, pressure_rate = self._pressures(
-            np.repeat(w.start, n_cols),
-            np.repeat(w.recording, n_cols),
-            model.time_constant,
-            model.slew_rate,
-            space.value(theta, "dead_time"),
+            np.repeat(w.start, n_reg),
+            np.repeat(w.recording, n_reg),
+            np.tile(distinct[:, 0], n_win),
+            np.tile(distinct[:, 1], n_win),
+            np.tile(distinct[:, 2], n_win),
         )
+        spread = (np.arange(n_win)[:, None] * n_reg + np.ravel(which)[None, :]).ravel()
         h, n = w.step, w.steps
         f = model.arm_derivatives
         th, om = theta0, omega0
         thetas = np.empty((n + 1, lanes))
         thetas[0] = th
-        x_free, c, blend = model.pressure_terms(
-            pressure, pressure_rate
-        )  # (2n + 1, lanes) each, at once
+        # (2n + 1, lanes) each, at once
+        terms = model.pressure_terms(pressure[:, spread], pressure_rate[:, spread])
         with np.errstate(all="ignore"):
             for k in range(n):  # RK4 on the arm, the pressure terms given at the stage times
-                t0 = (x_free[2 * k], c[2 * k], blend[2 * k])
-                t1 = (x_free[2 * k + 1], c[2 * k + 1], blend[2 * k + 1])
-                t2 = (x_free[2 * k + 2], c[2 * k + 2], blend[2 * k + 2])
+                t0 = tuple(a[2 * k] for a in terms)
+                t1 = tuple(a[2 * k + 1] for a in terms)
+                t2 = tuple(a[2 * k + 2] for a in terms)
                 k1t, k1w = f(th, om, t0)
                 k2t, k2w = f(th + 0.5 * h * k1t, om + 0.5 * h * k1w, t1)
                 k3t, k3w = f(th + 0.5 * h * k2t, om + 0.5 * h * k2w, t1)
@@ -962,7 +1364,8 @@ class _Objective:
         return x[k, lane] * (1.0 - frac) + x[k + 1, lane] * frac
 
     def _pressures(self, starts, recording_of, tau, slew, dead):
-        """Muscle pressure and its rate at every half step of every lane: (2 n + 1, lanes) each.
+        """
+        Muscle pressure and its rate at every half step of every lane: (2 n + 1, lanes) each.
 
         The regulator is integrated exactly (``regulator_step``) through the zero-order-held,
         delayed command: in each half step the command in force at its start, then from the
@@ -970,7 +1373,6 @@ class _Objective:
         """
         w = self.w
         half = 0.5 * w.step
-        lanes = len(starts)
         times = starts[None, :] + half * np.arange(2 * w.steps + 1)[:, None] - dead[None, :]
         at_start = np.empty_like(times)
         first_change = np.empty_like(times)
@@ -1008,8 +1410,11 @@ class _Objective:
         return pressure, rate
 
     def _initial_pressure(self, starts, recording_of, tau, dead) -> np.ndarray:
-        """Regulator pressure at each lane's start: the command through the linear lag (the
-        burn-in absorbs the rest)."""
+        """
+        Return the regulator pressure (Pa) at each lane's start.
+
+        The command through the linear lag; the burn-in absorbs the rest.
+        """
         ages = np.arange(0.0, 0.6, 2e-3)
         out = np.empty(len(starts))
         for r, prep in enumerate(self.prepared):
@@ -1043,12 +1448,15 @@ def fit(
     threshold: float = THRESHOLD,
     max_evaluations: int = 40,
     log=None,
+    processes: int = 2,
 ) -> IdentificationResult:
-    """Fit a full parameter set to ``recordings`` starting from ``base`` (module docstring).
+    """
+    Fit a full parameter set to ``recordings`` starting from ``base`` (module docstring).
 
     Parameters
     ----------
     recordings : Recording or list of Recording
+        The runs (one per payload, say), each checked (``Recording.checked``).
     base : RigParams
         The default set: the start, what an unidentifiable quantity keeps, and the
         valve chain and Hall calibration the recordings were made with.
@@ -1061,11 +1469,21 @@ def fit(
         Bound on least_squares' function evaluations per pass.
     log : callable, optional
         Called with progress lines.
+    processes : int
+        1, or 2: the windows are integrated in two processes (where there are 2 cores).
+    name, description : str
+        The fitted set's name and description (in its params file).
+
+    Returns
+    -------
+    IdentificationResult
+        The fitted set, the estimates with their intervals, the errors and notes.
 
     Raises
     ------
     RecordingError
         For recordings the fit cannot use.
+
     """
     started = time.perf_counter()
     log = log or (lambda _text: None)
@@ -1078,13 +1496,8 @@ def fit(
     prepared = [_prepare(r, base) for r in recordings]
     windows = _windows(prepared, window, burn_in, step)
     # every window the run has, before late samples and outliers are left out
-    unflagged = [
-        dataclasses.replace(p, rec=dataclasses.replace(p.rec, late=np.zeros(len(p.rec.t), bool)))
-        for p in prepared
-    ]
-    all_windows = _windows(unflagged, window, burn_in, step)
+    all_windows = _windows(prepared, window, burn_in, step, leave_out=False)
     bias = adc_bias(base)
-    objective = _Objective(space, prepared, windows, bias)
     n_q = len(space.names)
     free = np.ones(n_q, bool)
     q = np.zeros(n_q)
@@ -1096,144 +1509,145 @@ def fit(
         free[j] = False
         dropped[j] = reason + "; the map there follows the default's shape"
         log(f"fit: {name} not identifiable ({dropped[j]})")
-    objective.set_free(free, q)
-    default_residual = objective.residuals(q[free])
-    training_rms_default = _rms(default_residual)
-    log(
-        f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, "
-        f"{len(default_residual)} samples; "
-        f"default set: training RMS {training_rms_default * 1e3:.3f} mm"
-    )
-    # stop when a step gains less than half a noise variance of the sum of squares: a move well
-    # inside the confidence interval of even the least determined direction
-    ftol = max(1e-7, 0.5 / len(default_residual))
-    notes_extra: list[str] = []
-    marginal_ci: dict[int, float] = {}
-    correlation_time = 1.0
-    jac = None
-    residual = default_residual
-    for attempt in range(6):
-        objective.set_free(free, q)
-        idx = np.nonzero(free)[0]
-        # optimised as q + 1: trf's first trust radius is |x0|, which is ~0 at the default itself
-        result = least_squares(
-            lambda x: objective.residuals(x - 1.0),
-            q[free] + 1.0,
-            jac=lambda x: objective.jacobian(x - 1.0),
-            bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0),
-            method="trf",
-            x_scale="jac",
-            ftol=ftol,
-            xtol=1e-5,
-            gtol=1e-8,
-            max_nfev=max_evaluations,
-        )
-        q[free] = result.x - 1.0
-        residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-        if attempt == 0:
-            outliers = _outlier_windows(residual, windows.res_window, len(windows.start))
-            if np.any(outliers) and not np.all(outliers):
-                windows = windows.subset(~outliers)
-                objective = _Objective(space, prepared, windows, bias)
-                objective.set_free(free, q)
-                residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-                left_out = int(np.count_nonzero(outliers))
-                notes_extra.append(f"{left_out} of {len(outliers)} windows left out: their "
-                                   f"residual was over {OUTLIER:g}x the median window's "
-                                   "(a disturbed source?)")
-                log(f"fit: {notes_extra[-1]}")
-        log(
-            f"fit: pass {attempt + 1}, {len(idx)} free, "
-            f"training RMS {_rms(residual) * 1e3:.4f} mm "
-            f"({result.nfev} evaluations, {result.message})"
-        )
-        correlation_time = _correlation_time(residual, windows.res_window)
-        sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
-        newly = _unidentifiable(jac, idx, space, sigma2, threshold, marginal_ci)
-        if not newly:
-            break
-        for j, reason in newly.items():
-            dropped[j] = reason
-            free[j] = False
-            q[j] = 0.0  # not identifiable: the default
-            log(f"fit: {space.names[j]} not identifiable ({reason}); kept at its default")
-    # final covariance over the free quantities
-    idx = np.nonzero(free)[0]
-    if jac.shape[1] != len(idx):  # the last pass fixed more: evaluate the reduced set once more
-        objective.set_free(free, q)
-        residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
-    sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
-    cov = sigma2 * np.linalg.pinv(jac.T @ jac)
-    theta = space.theta(q)
-    estimates = []
-    for j, quantity in enumerate(space.quantities):
-        if free[j]:
-            i = int(np.nonzero(idx == j)[0][0])
-            ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
-            at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
-            estimates.append(
-                Estimate(
-                    quantity.name,
-                    quantity.unit,
-                    quantity.display,
-                    float(space.default[j]),
-                    float(theta[j]),
-                    ci,
-                    True,
-                    "at a bound" if at_bound else "",
-                    at_bound,
-                    quantity.description,
-                )
-            )
-        else:
-            ci = marginal_ci.get(j, math.inf) * space.reference[j]
-            value = (
-                space.knot_value(theta, quantity.name)
-                if quantity.name in space.coverage
-                else float(space.default[j])
-            )
-            estimates.append(
-                Estimate(
-                    quantity.name,
-                    quantity.unit,
-                    quantity.display,
-                    float(space.default[j]),
-                    value,
-                    ci,
-                    False,
-                    dropped.get(j, ""),
-                    False,
-                    quantity.description,
-                )
-            )
-    correlations = {}
-    std = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    corr = cov / np.outer(std, std)
-    for a in range(len(idx)):
-        for b in range(a + 1, len(idx)):
-            if abs(corr[a, b]) >= 0.9:
-                correlations[(space.names[idx[a]], space.names[idx[b]])] = float(corr[a, b])
+    # after set_covered: a helper process forks with the space as it is now
+    objective = _Objective(space, prepared, windows, bias, processes=processes)
     try:
-        params = space.params(theta, name, description)
-    except ParamsError as exc:
-        raise RecordingError(f"the fitted set is not a valid parameter set: {exc}") from None
-    dead, zero = float(space.value(theta, "dead_time")), float(space.value(theta, "sensor_zero"))
-    held, held_default, held_samples = _held_out_error(prepared, params, base, dead, zero, bias)
+        objective.set_free(free, q)
+        default_residual = objective.residuals(q[free])
+        training_rms_default = _rms(default_residual)
+        log(
+            f"fit: {len(recordings)} recording(s), {len(windows.start)} windows, "
+            f"{len(default_residual)} samples; "
+            f"default set: training RMS {training_rms_default * 1e3:.3f} mm"
+        )
+        # stop when a step gains less than half a noise variance of the sum of squares: a move well
+        # inside the confidence interval of even the least determined direction
+        ftol = max(1e-7, 0.5 / len(default_residual))
+        notes_extra: list[str] = []
+        marginal_ci: dict[int, float] = {}
+        correlation_time = 1.0
+        jac = None
+        residual = default_residual
+        for attempt in range(6):
+            objective.set_free(free, q)
+            idx = np.nonzero(free)[0]
+            # optimised as q + 1: trf's first trust radius is |x0|, ~0 at the default itself
+            result = least_squares(
+                lambda x: objective.residuals(x - 1.0),
+                q[free] + 1.0,
+                jac=lambda x: objective.jacobian(x - 1.0),
+                bounds=(space.q_lower[free] + 1.0, space.q_upper[free] + 1.0),
+                method="trf",
+                x_scale="jac",
+                ftol=ftol,
+                xtol=1e-5,
+                gtol=1e-8,
+                max_nfev=max_evaluations,
+            )
+            q[free] = result.x - 1.0
+            residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+            if attempt == 0:
+                outliers = _outlier_windows(residual, windows.res_window, len(windows.start))
+                if np.any(outliers) and not np.all(outliers):
+                    windows = windows.subset(~outliers)
+                    objective.close()
+                    objective = _Objective(space, prepared, windows, bias, processes=processes)
+                    objective.set_free(free, q)
+                    residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+                    left_out = int(np.count_nonzero(outliers))
+                    notes_extra.append(f"{left_out} of {len(outliers)} windows left out: their "
+                                       f"residual was over {OUTLIER:g}x the median window's "
+                                       "(a disturbed source?)")
+                    log(f"fit: {notes_extra[-1]}")
+            log(
+                f"fit: pass {attempt + 1}, {len(idx)} free, "
+                f"training RMS {_rms(residual) * 1e3:.4f} mm "
+                f"({result.nfev} evaluations, {result.message})"
+            )
+            correlation_time = _correlation_time(residual, windows.res_window)
+            dof = max(len(residual) - len(idx), 1)
+            sigma2 = float(residual @ residual) / dof * correlation_time
+            newly = _unidentifiable(jac, idx, space, sigma2, threshold, marginal_ci)
+            if not newly:
+                break
+            for j, reason in newly.items():
+                dropped[j] = reason
+                free[j] = False
+                q[j] = 0.0  # not identifiable: the default
+                log(f"fit: {space.names[j]} not identifiable ({reason}); kept at its default")
+        # final covariance over the free quantities
+        idx = np.nonzero(free)[0]
+        if jac.shape[1] != len(idx):  # the last pass fixed more: the reduced set once more
+            objective.set_free(free, q)
+            residual, jac = objective.residuals(q[free]), objective.jacobian(q[free])
+        sigma2 = float(residual @ residual) / max(len(residual) - len(idx), 1) * correlation_time
+        cov = sigma2 * np.linalg.pinv(jac.T @ jac)
+        theta = space.theta(q)
+        estimates = []
+        for j, quantity in enumerate(space.quantities):
+            if free[j]:
+                i = int(np.nonzero(idx == j)[0][0])
+                ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
+                at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
+                estimates.append(
+                    Estimate(
+                        quantity.name,
+                        quantity.unit,
+                        quantity.display,
+                        float(space.default[j]),
+                        float(theta[j]),
+                        ci,
+                        True,
+                        "at a bound" if at_bound else "",
+                        at_bound,
+                        quantity.description,
+                    )
+                )
+            else:
+                ci = marginal_ci.get(j, math.inf) * space.reference[j]
+                value = (
+                    space.knot_value(theta, quantity.name)
+                    if quantity.name in space.coverage
+                    else float(space.default[j])
+                )
+                estimates.append(
+                    Estimate(
+                        quantity.name,
+                        quantity.unit,
+                        quantity.display,
+                        float(space.default[j]),
+                        value,
+                        ci,
+                        False,
+                        dropped.get(j, ""),
+                        False,
+                        quantity.description,
+                    )
+                )
+        correlations = {}
+        std = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        corr = cov / np.outer(std, std)
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                if abs(corr[a, b]) >= 0.9:
+                    correlations[(space.names[idx[a]], space.names[idx[b]])] = float(corr[a, b])
+        try:
+            params = space.params(theta, name, description)
+        except ParamsError as exc:
+            raise RecordingError(f"the fitted set is not a valid parameter set: {exc}") from None
+        dead = float(space.value(theta, "dead_time"))
+        zero = float(space.value(theta, "sensor_zero"))
+        held, held_default, held_samples = _held_out_error(
+            prepared, params, base, dead, zero, bias, objective.helper
+        )
+    finally:
+        objective.close()
     noise = noise_floor(recordings, [p.quasi_static for p in prepared])
     notes_extra += [] if len(windows.start) >= 0.5 * len(all_windows.start) else [
         f"only {len(windows.start)} of {len(all_windows.start)} windows were usable: "
         "repeat the run "
         "on a quieter host (or rig) for a better fit"]
-    late = sum(int(np.count_nonzero(r.late)) for r in recordings)
-    notes = (
-        []
-        if not late
-        else [
-            f"{late} samples arrived more than {LATE * 1e3:g} ms later than usual (a starved "
-            "source): the "
-            f"{LATE_RECOVERY:g} s after each are left out of the fit and of the held-out error"
-        ]
-    )
+    notes = _timing_notes(prepared)
     notes += notes_extra + [
         f"dead time {dead * 1e3:.1f} ms is not a field of the parameter set: the tracker's "
         "`latency` "
@@ -1266,12 +1680,44 @@ def fit(
     )
 
 
+def _timing_notes(prepared: list) -> list:
+    """Say how the command's timing was taken, and how much of it was left out."""
+    notes = []
+    for prep in prepared:
+        tl, rec = prep.timeline, prep.rec
+        unsure_s = float(np.sum(np.diff(tl.unsure, axis=1))) if len(tl.unsure) else 0.0
+        left_out = float(np.mean(tl.disturbed(rec.t))) if len(tl.unsure) else 0.0
+        name = f"{rec.name}: " if len(prepared) > 1 else ""
+        if tl.observations:
+            text = (f"{name}the command is the valve's applied one ({tl.observations} reports of "
+                    f"valve/current_command) with the setpoints' timing where they agree")
+            if tl.off_timing:
+                text += (f"; {tl.off_timing} reports disagreed with the setpoints' timing by over "
+                         f"{TIMING_TOLERANCE * 1e3:g} ms (a starved consumer)")
+        else:
+            late = int(np.count_nonzero(rec.late))
+            text = f"{name}the command is the setpoints (no valve/current_command recorded)"
+            if late:
+                text += (f"; {late} samples arrived more than {LATE * 1e3:g} ms later than usual "
+                         "(a starved source), so the setpoints' timing around them is unsure")
+        if left_out:
+            text += (f"; {len(tl.unsure)} unsure stretches ({unsure_s:.2f} s) and the "
+                     f"{LATE_RECOVERY:g} s after each, {100 * left_out:.0f} % of the samples, are "
+                     "left out of the fit and of the held-out error")
+        notes.append(text)
+    return notes
+
+
 OUTLIER = 3.0   # a window whose residual RMS is this many times the median window's is left out
 
 
 def _outlier_windows(residual: np.ndarray, window_of: np.ndarray, count: int) -> np.ndarray:
-    """Windows whose residual RMS is over ``OUTLIER`` x the median window's: data the model cannot
-    follow (a source that applied setpoints late, a glitch), not information about parameters."""
+    """
+    Return True for the windows whose residual RMS is over ``OUTLIER`` x the median window's.
+
+    Data the model cannot follow (a source that applied setpoints late, a glitch), not
+    information about parameters.
+    """
     sums = np.bincount(window_of, weights=residual ** 2, minlength=count)
     counts = np.maximum(np.bincount(window_of, minlength=count), 1)
     rms = np.sqrt(sums / counts)
@@ -1362,11 +1808,13 @@ class SimulatedRun:
     predicted: np.ndarray  # the simulated measurement: x + sensor_zero + adc_bias
     measured: np.ndarray
     pressure: np.ndarray  # simulated muscle pressure at the sample times
-    command: np.ndarray  # quantised, delayed setpoint in force at the sample times
+    command: np.ndarray  # quantised, delayed command in force at the sample times
+    usable: np.ndarray  # bool: not in or just after an unsure stretch of the command
 
     @property
     def rms(self) -> float:
-        return _rms(self.predicted - self.measured)
+        """Return the RMS error (m) over the usable samples."""
+        return _rms((self.predicted - self.measured)[self.usable])
 
 
 def simulate_recording(
@@ -1379,7 +1827,8 @@ def simulate_recording(
     base: RigParams | None = None,
     settle: float = HELD_OUT_SETTLE,
 ) -> SimulatedRun:
-    """Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s ahead.
+    """
+    Free-run simulation of ``rec`` with ``p`` over [start, end) s, from rest ``settle`` s ahead.
 
     The recorded setpoints are quantised to taps with ``base``'s valve chain (the one
     the recording was made with; default ``p``'s) and delayed by ``dead_time`` s; the
@@ -1397,7 +1846,7 @@ def _simulate_prepared(
     rows = np.nonzero((rec.t >= start) & (rec.t < end))[0]
     if len(rows) == 0:
         empty = np.empty(0)
-        return SimulatedRun(empty, empty, empty, empty, empty)
+        return SimulatedRun(empty, empty, empty, empty, empty, np.empty(0, bool))
     t_begin = rec.t[rows[0]] - settle
     t_end = rec.t[rows[-1]] + 1e-3
     # grid: 2 ms plus every command change (after the dead time): the zero-order hold is exact
@@ -1417,16 +1866,23 @@ def _simulate_prepared(
         rec.contraction[rows],
         np.interp(times, grid, result.pressure),
         prep.command_at(times - dead_time),
+        ~prep.timeline.disturbed(times),
     )
 
 
-def _held_out_error(prepared, params, base, dead, zero, bias):
+def _held_out_error(prepared, params, base, dead, zero, bias, helper=None):
+    """Return (RMS fitted, RMS default, samples) over the held-out parts (default by helper)."""
     errors, errors_default = [], []
     for prep in prepared:
         start, end = prep.rec.held_out
+        default_args = (base, prep, 0.0, 0.0, bias, start, end)
+        if helper is not None:
+            helper.send((_simulate_prepared, default_args))
         fitted = _simulate_prepared(params, prep, dead, zero, bias, start, end)
-        default = _simulate_prepared(base, prep, 0.0, 0.0, bias, start, end)
-        clean = ~prep.rec.disturbed(fitted.t)
+        default = helper.receive() if helper is not None else None
+        if default is None:
+            default = _simulate_prepared(*default_args)
+        clean = fitted.usable
         errors.append((fitted.predicted - fitted.measured)[clean])
         errors_default.append((default.predicted - default.measured)[clean])
     e, e0 = np.concatenate(errors), np.concatenate(errors_default)
@@ -1434,7 +1890,8 @@ def _held_out_error(prepared, params, base, dead, zero, bias):
 
 
 def noise_floor(recordings, quasi_static) -> float:
-    """Measurement noise std, m, from second differences of the quasi-static samples.
+    """
+    Measurement noise std, m, from second differences of the quasi-static samples.
 
     For white noise of std sigma, ``x[k+1] - 2 x[k] + x[k-1]`` has variance ``6 sigma^2``;
     on quasi-static samples the signal adds almost nothing to it.
@@ -1459,7 +1916,7 @@ def _shown(value: float, scale: float) -> str:
 
 
 def report_table(result: IdentificationResult) -> str:
-    """The per-quantity table and the errors, as plain text."""
+    """Return the per-quantity table and the errors, as plain text."""
     rows = [("parameter", "unit", "default", "fitted", "95% CI +-", "identifiable")]
     for e in result.estimates:
         rows.append(
@@ -1496,7 +1953,7 @@ def report_table(result: IdentificationResult) -> str:
 
 
 def _plain(value):
-    """numpy scalars and containers as plain Python (for YAML)."""
+    """Return numpy scalars and containers as plain Python (for YAML)."""
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -1511,7 +1968,7 @@ def _plain(value):
 
 
 def report_dict(result: IdentificationResult) -> dict:
-    """The report as plain data (for the side file), SI units; an undetermined interval is None."""
+    """Return the report as plain data (side file), SI units; an undetermined interval is None."""
     return _plain(
         {
             "parameters": {
