@@ -270,21 +270,36 @@ def test_a_repeated_trajectory_learns_from_its_executions():
     assert sup.tracker.ilc is not None and len(sup.tracker.ilc.period_rms) >= 4
 
 
-def test_a_long_trajectory_is_built_while_samples_are_answered():
+def test_a_long_trajectory_is_built_while_samples_are_answered(monkeypatch):
     rig = holding_rig()
     sup = rig.supervisor
     held = sup.tracker.plan.last.reference.position
     times = np.linspace(0.01, 10.0, 1000)
     positions = held + 0.015 * np.sin(np.pi * times / 10.0) ** 2
     long = request(*zip(times, positions), received_ns=rig.wall_ns())
+    # the build is held inside its feasibility check until 20 samples have been answered:
+    # a build that kept the supervisor's lock would block them, and the wait would time out
+    building, answered_enough, released = threading.Event(), threading.Event(), []
+    feasible = sup._feasible
+
+    def held_feasible(*args):
+        building.set()
+        released.append(answered_enough.wait(timeout=20.0))
+        return feasible(*args)
+
+    monkeypatch.setattr(sup, "_feasible", held_feasible)
     result = []
     builder = threading.Thread(target=lambda: result.append(sup.trajectory(long)))
     builder.start()
+    assert building.wait(timeout=20.0)
     answered = 0
-    while builder.is_alive():
+    while answered < 20 and builder.is_alive():
         before = len(rig.answered())
         rig.run(0.01)
         answered += len(rig.answered()) - before
-    builder.join()
-    assert answered > 10 and result and result[0].status in (ACCEPTED, EXECUTING), \
+    answered_enough.set()
+    builder.join(timeout=60.0)       # the rig stands still meanwhile: the start planned holds
+    assert not builder.is_alive()
+    assert released and released[0], "samples went unanswered while the trajectory was built"
+    assert answered >= 20 and result and result[0].status in (ACCEPTED, EXECUTING), \
         (answered, result and result[0].reason)
