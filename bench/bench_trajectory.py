@@ -286,9 +286,9 @@ def run(quick: bool) -> list[dict]:
             notes="the same move 5 times with ilc: true; RMS per execution (mm): "
             + ", ".join(f"{r * 1e3:.3f}" for r, _ in learning) + retried),
         row("tracker_latency_p99_ms", p["tracker"][99], "ms", "minimal relay p99 ms",
-            p["relay"][99], target="<= 1.5x the relay's", notes=latency_note),
+            p["relay"][99], target="<= 1.5 (ratio)", notes=latency_note),
         row("tracker_latency_p50_ms", p["tracker"][50], "ms", "minimal relay p50 ms",
-            p["relay"][50], target="<= 1.25x the relay's", notes=latency_note),
+            p["relay"][50], target="<= 1.25 (ratio)", notes=latency_note),
     ]
 
 

@@ -183,12 +183,12 @@ def main(argv=None) -> int:
         print(f"== {path.name}", flush=True)
         try:
             new_rows, window = run_module(module, args.quick, args.tries)
+            new_rows = [check_row({**row, **window}, path.name) for row in new_rows]
         except Exception:  # one broken benchmark must not lose the others' figures
             traceback.print_exc()
             failed.append(path.name)
             continue
         for row in new_rows:
-            row = check_row({**row, **window}, path.name)
             if row["window"] == "noisy":
                 row["notes"] = ("NOISY WINDOW (no quiet one in "
                                 f"{row['windows_tried']} tries). " + row.get("notes", ""))
@@ -197,12 +197,13 @@ def main(argv=None) -> int:
             print(f"   {row['name']}: {row['value']} {row['unit']} (peer {row['peer']}: "
                   f"{row['peer_value']})" + ("" if met is None else
                                              (" met" if met else " NOT MET")), flush=True)
+        if not args.quick:   # after each module: a later failure keeps these figures
+            ordered = sorted(rows.values(), key=lambda r: r["name"])
+            RESULTS_JSON.write_text(json.dumps(ordered, indent=2) + "\n")
+            write_markdown(ordered)
     if args.quick:
         print("quick run: results not written")
     else:
-        ordered = sorted(rows.values(), key=lambda r: r["name"])
-        RESULTS_JSON.write_text(json.dumps(ordered, indent=2) + "\n")
-        write_markdown(ordered)
         print(f"wrote {RESULTS_JSON} and {RESULTS_MD}")
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
