@@ -171,8 +171,9 @@ def _loss(stamps) -> tuple[int, int, int]:
 
 
 def run(quick: bool) -> list[dict]:
-    """Soak for 30 minutes (3 with ``quick``) and report the four rows."""
-    duration = 180.0 if quick else 1800.0
+    """Soak for 30 minutes (3 with ``quick``; BENCH_SOAK_MINUTES overrides) and report the rows."""
+    minutes_asked = os.environ.get("BENCH_SOAK_MINUTES")
+    duration = 60.0 * float(minutes_asked) if minutes_asked else (180.0 if quick else 1800.0)
     block = 60.0 if quick else BLOCK
     log_dir = Path(tempfile.mkdtemp(prefix="pam-bench-soak-"))
     result = soak(duration, log_dir)

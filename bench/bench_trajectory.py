@@ -173,7 +173,8 @@ def executions(bag: Path, count: int) -> list[tuple[float, float]]:
     return out
 
 
-def move_runs(repeats: int, ilc: bool, log_dir: Path, failures: list) -> list[tuple[float, float]]:
+def move_runs(repeats: int, ilc: bool, log_dir: Path, failures: list,
+              sim_params: dict | None = None) -> list[tuple[float, float]]:
     """
     Run the tracker (hold) and the sim, settle at BASE, then the move ``repeats`` times.
 
@@ -186,7 +187,8 @@ def move_runs(repeats: int, ilc: bool, log_dir: Path, failures: list) -> list[tu
         session.start("tracker", [str(PAM), "run", "pam_controller", "tracker",
                                   *ros_args(tracker)], "ready")
         session.start("sim", [str(PAM), "run", "pam_sim", "sim",
-                              *ros_args({"sensor_noise": SENSOR_NOISE, "seed": SEED})],
+                              *ros_args({"sensor_noise": SENSOR_NOISE, "seed": SEED,
+                                         **(sim_params or {})})],
                       "sim: physics", ("recorder", "subscribed to /sim/joint_states"),
                       ("recorder", "subscribed to /diagnostics"), ("tracker", "holding"))
         session.move([(1.0, BASE)])                 # the hold the moves start from
@@ -247,6 +249,14 @@ def run(quick: bool) -> list[dict]:
     failures: list = []
     p2p = move_runs(1 if quick else 3, False, log_dir / "p2p", failures)
     learning = move_runs(5, True, log_dir / "ilc", failures)
+    # the same on a plant the tracker's model does not describe (params/second_build.yaml:
+    # another build of the rig): what repetition learning is for
+    try:
+        other = move_runs(5, True, log_dir / "ilc_second_build", failures,
+                          {"params_file": "second_build"})
+    except RuntimeError as exc:
+        print(f"  ilc on second_build: no figure ({exc})", flush=True)
+        other = None
     retried = (f"; {len(failures)} move(s) sent again: " + "; ".join(failures)) if failures else ""
     rms = float(np.median([r for r, _ in p2p]))
     final = float(np.median([f for _, f in p2p]))
@@ -285,6 +295,14 @@ def run(quick: bool) -> list[dict]:
             first * 1e3, target="<= 0.3", ratio=fifth / first,
             notes="the same move 5 times with ilc: true; RMS per execution (mm): "
             + ", ".join(f"{r * 1e3:.3f}" for r, _ in learning) + retried),
+        *([row("trajectory_ilc_repeat5_over_first_second_build", other[-1][0] / other[0][0], "x",
+               "first execution RMS mm", other[0][0] * 1e3, target="<= 0.3",
+               ratio=other[-1][0] / other[0][0],
+               notes="as trajectory_ilc_repeat5_over_first, the sim running params_file "
+               "second_build (free contraction -8 %, compliance +15 %, force gain 0.9, forearm "
+               "+20 % mass, regulator lag 65 ms, ...) while the tracker keeps the default model; "
+               "RMS per execution (mm): " + ", ".join(f"{r * 1e3:.3f}" for r, _ in other))]
+          if other else []),
         row("tracker_latency_p99_ms", p["tracker"][99], "ms", "minimal relay p99 ms",
             p["relay"][99], target="<= 1.5 (ratio)", notes=latency_note),
         row("tracker_latency_p50_ms", p["tracker"][50], "ms", "minimal relay p50 ms",
