@@ -321,7 +321,8 @@ def test_at_9600_baud_it_tracks_without_lost_frames_and_sigint_vents(ros_process
     procs = [pic, driver, tracker]
     error_rms, span, _ = measure_loop(rec, rclpy_node, procs, reference)
     print(f"typical RMS at 9600 baud {error_rms * 1e3:.3f} mm")
-    assert error_rms < FOLLOWS_BOUND, f"{error_rms * 1e3:.3f} mm RMS at 9600 baud"
+    assert error_rms < FOLLOWS_BOUND, (f"{error_rms * 1e3:.3f} mm RMS at 9600 baud",
+                                       driver.output()[-2000:], tracker.output()[-2000:])
     assert span > 0.012, f"truth swept only {span * 1e3:.1f} mm of the 20 mm sine"
 
     # every frame the PIC sent arrived: no counter gap, nothing malformed, none left unread
