@@ -157,16 +157,17 @@ def test_a_killed_split_recorder_leaves_a_readable_bag(rclpy_node, ros_process, 
     recorder.popen.wait(10)
 
     files = resolve_bag(bag).files
-    assert [p.name for p in files] == ["killed_0.mcap", "killed_1.mcap", "killed_2.mcap"]
+    names = [p.name for p in files]     # the kill may land after one more split: 3 files or more
+    assert len(names) >= 3 and names == [f"killed_{i}.mcap" for i in range(len(names))], names
     values = [v for v, _, _ in recorded(files, topic)]
     assert values == [float(k) for k in range(int(values[0]), int(values[0]) + len(values))]
     described = bag_info(bag)
-    assert [f.has_summary for f in described.files] == [True, True, False]
-    assert described.files[2].message_count > 0 and described.message_count == len(values)
+    assert [f.has_summary for f in described.files] == [True] * (len(names) - 1) + [False]
+    assert described.files[-1].message_count > 0 and described.message_count == len(values)
     info = pam_bag_info(bag)
     assert info.returncode == 1 and "Traceback" not in info.stderr
     assert info.stderr.count("\n") == 1
-    assert "incomplete: killed_2.mcap: file ends early" in info.stderr
+    assert f"incomplete: {names[-1]}: file ends early" in info.stderr
 
 
 def test_a_full_disk_stops_the_recorder_with_one_line_and_keeps_every_file(ros_process, tmp_path):
