@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from processes import stop_group
+from processes import stop_group, tree_cpu_seconds
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -215,20 +215,6 @@ def _result(proc) -> object:
     raise RuntimeError(f"no result from {proc.args[:3]}: {out[-2000:]}")
 
 
-def _cpu(pid: int) -> float:
-    import psutil
-
-    total = 0.0
-    root = psutil.Process(pid)
-    for proc in [root, *root.children(recursive=True)]:
-        try:
-            t = proc.cpu_times()
-            total += t.user + t.system
-        except psutil.NoSuchProcess:
-            pass
-    return total
-
-
 def _free_port() -> int:
     import socket
 
@@ -258,9 +244,9 @@ def forward_run(seconds: float, n_clients: int) -> dict:
         )
         try:
             _line(publisher, "start", "publisher")
-            b0, f0, t0 = _cpu(bridge.pid), _cpu(floor.pid), time.monotonic()
+            b0, f0, t0 = tree_cpu_seconds(bridge.pid), tree_cpu_seconds(floor.pid), time.monotonic()
             done = _line(publisher, "done", "publisher")
-            b1, f1, t1 = _cpu(bridge.pid), _cpu(floor.pid), time.monotonic()
+            b1, f1, t1 = tree_cpu_seconds(bridge.pid), tree_cpu_seconds(floor.pid), time.monotonic()
             publisher.wait(30)
         finally:
             for proc in (publisher, client, floor):

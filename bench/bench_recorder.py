@@ -26,6 +26,8 @@ import textwrap
 import time
 from pathlib import Path
 
+from processes import tree_cpu_seconds
+
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
 TOPICS = [f"/bench/recorder/t{i}" for i in range(6)]
@@ -107,20 +109,6 @@ def read_line_starting(proc, prefix: str) -> str:
             return line
         seen.append(line)
     raise RuntimeError(f"publisher ended before {prefix!r}: {''.join(seen)}")
-
-
-def tree_cpu_seconds(pid: int) -> float:
-    import psutil
-
-    total = 0.0
-    root = psutil.Process(pid)
-    for proc in [root, *root.children(recursive=True)]:
-        try:
-            t = proc.cpu_times()
-            total += t.user + t.system
-        except psutil.NoSuchProcess:
-            pass
-    return total
 
 
 def measure_loss_and_cpu(seconds: float) -> dict:

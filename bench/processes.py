@@ -19,3 +19,18 @@ def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
     except ProcessLookupError:
         pass
     proc.wait(5)
+
+
+def tree_cpu_seconds(pid: int) -> float:
+    """Return the CPU seconds (user + system) of ``pid`` and its children so far."""
+    import psutil
+
+    total = 0.0
+    root = psutil.Process(pid)
+    for proc in [root, *root.children(recursive=True)]:
+        try:
+            t = proc.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
