@@ -3,7 +3,9 @@ Soak: sim + tracker + recorder (a bag split every 60 s) for 30 minutes.
 
 Rows: ``soak_rss_growth_mb`` (the worst process's resident memory growth after
 the first minute; target <= 5 MB), ``soak_cpu_drift_pct`` (the worst process's
-CPU change between the first and the last 5 minutes; <= 10 %),
+CPU change between the first and the last 5 minutes; <= 10 %; beside it the
+host's speed over the same blocks: the CPU time a fixed workload takes in this
+process, so a change of the host shows apart from one of the nodes),
 ``soak_recorder_loss`` (ground-truth samples missing from the bag: the sim
 stamps them on a 2 ms grid, so the grid says what was published; 0) and
 ``soak_tracking_rms_drift_pct`` (tracking RMS on ground truth, median of the
@@ -31,6 +33,7 @@ SAMPLE_PERIOD = 10.0    # s between resource samples
 SPLIT = 60              # s per bag file
 WARM_UP = 60.0          # s before memory growth counts
 BLOCK = 300.0           # s: first and last blocks compared for drift
+WORKLOAD_LOOPS = 200_000  # ~10 ms of pure Python per run
 TRACKER = {"reference": "sine", "period": 1.0, "amplitude": 0.01, "offset": 0.02}
 TOPICS = ["/sim/joint_states", "/muscle/pressure_setpoint", "/tracker/reference", "/diagnostics",
           "/joint_states", "/muscle/pressure"]
@@ -41,6 +44,22 @@ def _tree(pid: int):
 
     proc = psutil.Process(pid)
     return [proc, *proc.children(recursive=True)]
+
+
+def _workload_seconds() -> float:
+    """CPU time of a fixed pure-Python workload in this thread, s (the least of 5 runs).
+
+    Thread CPU time leaves out preemption; what changes it is the host's speed per
+    instruction (frequency, cache and core sharing), which changes the nodes' CPU too.
+    """
+    best = float("inf")
+    for _ in range(5):
+        start = time.thread_time()
+        total = 0
+        for i in range(WORKLOAD_LOOPS):
+            total += i * i
+        best = min(best, time.thread_time() - start)
+    return best
 
 
 def _sample(pids: dict) -> dict:
@@ -103,7 +122,7 @@ def soak(duration: float, log_dir: Path) -> dict:
         "tracker": ["run", "pam_controller", "tracker", *ros_args(TRACKER)],
         "sim": ["run", "pam_sim", "sim", *ros_args({"sensor_noise": SENSOR_NOISE, "seed": SEED})],
     }
-    procs, files, samples = {}, [], []
+    procs, files, samples, workload = {}, [], [], []
     try:
         for name, args in commands.items():
             files.append(open(log_dir / f"{name}.log", "wb"))
@@ -119,6 +138,7 @@ def soak(duration: float, log_dir: Path) -> dict:
                 raise RuntimeError(f"{', '.join(dead)} stopped during the soak: see {log_dir}")
             samples.append((time.monotonic() - started, _sample({n: p.pid for n, p in
                                                                  procs.items()})))
+            workload.append((samples[-1][0], _workload_seconds()))
     finally:
         for name in ("sim", "tracker", "recorder"):
             if name in procs:
@@ -127,8 +147,15 @@ def soak(duration: float, log_dir: Path) -> dict:
             f.close()
         lock.close()
     stamps, positions, start_ns, nfiles = _read_bag(bag)
-    return {"samples": samples, "stamps": stamps, "positions": positions, "start_ns": start_ns,
+    return {"samples": samples, "workload": workload, "stamps": stamps, "positions": positions,
+            "start_ns": start_ns,
             "files": nfiles}
+
+
+def _rss_after_warm_up(samples) -> dict:
+    """{process: RSS bytes at the first sample after WARM_UP}."""
+    first = next(s for t, s in samples if t >= WARM_UP)
+    return {name: rss for name, (rss, _cpu) in first.items()}
 
 
 def _rss_growth(samples) -> dict:
@@ -143,6 +170,11 @@ def _cpu_percent(samples, start: float, end: float) -> dict:
     inside = [(t, s) for t, s in samples if start <= t <= end]
     (t0, s0), (t1, s1) = inside[0], inside[-1]
     return {name: 100.0 * (s1[name][1] - s0[name][1]) / (t1 - t0) for name in s0 if name in s1}
+
+
+def _workload_ms(workload, start: float, end: float) -> float:
+    """Median CPU time of the fixed workload between ``start`` and ``end`` s, ms."""
+    return 1e3 * float(np.median([w for t, w in workload if start <= t <= end]))
 
 
 def _tracking_rms_per_minute(stamps, positions, start_ns) -> list[tuple[float, float]]:
@@ -186,6 +218,12 @@ def run(quick: bool) -> list[dict]:
     drift = {n: 100.0 * (cpu_last[n] - cpu_first[n]) / cpu_first[n] for n in cpu_first
              if cpu_first[n] > 0.5}
     worst_drift = max(drift, key=lambda n: abs(drift[n]))
+    workload_first = _workload_ms(result["workload"], 0.0, block)
+    workload_last = _workload_ms(result["workload"], end - block, end)
+    per_minute = {n: [] for n in cpu_first}
+    for minute in range(int(end // 60.0)):
+        for n, cpu in _cpu_percent(samples, minute * 60.0, (minute + 1) * 60.0).items():
+            per_minute.setdefault(n, []).append(cpu)
     expected, recorded, duplicates = _loss(result["stamps"])
     minutes = _tracking_rms_per_minute(result["stamps"], result["positions"], result["start_ns"])
     span = minutes[-1][0] + 60.0
@@ -197,16 +235,23 @@ def run(quick: bool) -> list[dict]:
               f"{SAMPLE_PERIOD:g} s")
     return [
         {"name": "soak_rss_growth_mb", "value": round(growth[worst_growth], 2), "unit": "MB",
-         "peer": f"the same process's RSS after {WARM_UP:g} s", "peer_value": None,
+         "peer": f"the same process's RSS after {WARM_UP:g} s, MB",
+         "peer_value": round(_rss_after_warm_up(samples)[worst_growth] / 1e6, 1),
          "ratio": None, "target": "<= 5", "command": COMMAND,
          "notes": f"{window}; worst {worst_growth}; growth per process (MB): "
                   + ", ".join(f"{n} {g:.2f}" for n, g in growth.items())},
         {"name": "soak_cpu_drift_pct", "value": round(abs(drift[worst_drift]), 2), "unit": "%",
-         "peer": f"CPU of the first {block / 60:g} min, % of a core ({worst_drift})",
-         "peer_value": round(cpu_first[worst_drift], 2), "ratio": None, "target": "<= 10",
-         "command": COMMAND,
-         "notes": f"{window}; first / last {block / 60:g} min, % of a core: "
-                  + ", ".join(f"{n} {cpu_first[n]:.1f} / {cpu_last[n]:.1f}" for n in cpu_first)},
+         "peer": "the host's own change over the same blocks: CPU time of a fixed workload "
+                 "in the benchmark process, %",
+         "peer_value": round(100.0 * (workload_last / workload_first - 1.0), 2), "ratio": None,
+         "target": "<= 10", "command": COMMAND,
+         "notes": f"{window}; worst {worst_drift} ({drift[worst_drift]:+.1f} %); first / last "
+                  f"{block / 60:g} min, % of a core: "
+                  + ", ".join(f"{n} {cpu_first[n]:.1f} / {cpu_last[n]:.1f}" for n in cpu_first)
+                  + f"; the fixed workload: {workload_first:.2f} / {workload_last:.2f} ms; "
+                  "per minute, % of a core: "
+                  + "; ".join(f"{n} " + " ".join(f"{c:.1f}" for c in cpus)
+                              for n, cpus in per_minute.items())},
         {"name": "soak_recorder_loss", "value": expected - recorded, "unit": "messages",
          "peer": "ground-truth samples published (the sim's 2 ms stamp grid)",
          "peer_value": expected, "ratio": (expected - recorded) / expected, "target": "<= 0",
