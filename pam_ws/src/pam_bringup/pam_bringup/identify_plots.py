@@ -37,6 +37,28 @@ def _largest_step(rec) -> tuple[float, float]:
     return float(t[i] - 0.3), float(t[i] + 1.2)
 
 
+def _curves(ax, fit_run, default_run, x="t", labels=True, ms=1.5, fit_label="fitted",
+            default_label="default") -> None:
+    """Plot measured (dots), fitted (line) and default (dashed) contraction, mm, against ``x``."""
+    def along(run):
+        return run.t if x == "t" else run.pressure / 1e5
+
+    ax.plot(along(fit_run), fit_run.measured * 1e3, ".", ms=ms, color="0.55",
+            label="measured" if labels else None)
+    ax.plot(along(fit_run), fit_run.predicted * 1e3, "-", lw=1.0, color="C0",
+            label=fit_label if labels else None)
+    ax.plot(along(default_run), default_run.predicted * 1e3, "--", lw=1.0, color="C3",
+            label=default_label if labels else None)
+
+
+def _finish(ax, ylabel: str, title: str | None = None) -> None:
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+
+
 def write_plots(result, recordings, out_dir: Path) -> list[Path]:
     """Write the three figures into ``out_dir`` (created); returns their paths."""
     import matplotlib
@@ -49,124 +71,55 @@ def write_plots(result, recordings, out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     fitted, base = result.params, result.base
     dead, zero = result.dead_time, result.sensor_zero
+    paths = []
 
     def runs(rec, start, end):
-        return (
-            simulate_recording(fitted, rec, start, end, dead, zero, base=base),
-            simulate_recording(base, rec, start, end, base=base),
-        )
+        return (simulate_recording(fitted, rec, start, end, dead, zero, base=base),
+                simulate_recording(base, rec, start, end, base=base))
 
-    paths = []
+    def save(fig, name: str) -> None:
+        fig.tight_layout()
+        paths.append(out_dir / name)
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
     # static map per load
-    fig, axes = plt.subplots(
-        1, len(recordings), figsize=(6.0 * len(recordings), 4.5), squeeze=False
-    )
+    fig, axes = plt.subplots(1, len(recordings), figsize=(6.0 * len(recordings), 4.5),
+                             squeeze=False)
     for ax, rec in zip(axes[0], recordings):
         for k, (start, end) in enumerate(_ramp_parts(rec)):
-            fit_run, default_run = runs(rec, start, end)
-            label = k == 0
-            ax.plot(
-                fit_run.pressure / 1e5,
-                fit_run.measured * 1e3,
-                ".",
-                ms=1.5,
-                color="0.55",
-                label="measured" if label else None,
-            )
-            ax.plot(
-                fit_run.pressure / 1e5,
-                fit_run.predicted * 1e3,
-                "-",
-                lw=1.0,
-                color="C0",
-                label="fitted" if label else None,
-            )
-            ax.plot(
-                default_run.pressure / 1e5,
-                default_run.predicted * 1e3,
-                "--",
-                lw=1.0,
-                color="C3",
-                label="default" if label else None,
-            )
+            _curves(ax, *runs(rec, start, end), x="pressure", labels=k == 0)
         ax.set_xlabel("muscle pressure (simulated), bar")
-        ax.set_ylabel("contraction, mm")
-        ax.set_title(f"static map, payload {rec.payload:g} kg")
-        ax.grid(alpha=0.3)
+        _finish(ax, "contraction, mm", f"static map, payload {rec.payload:g} kg")
         ax.legend(loc="upper left")
-    fig.tight_layout()
-    paths.append(out_dir / "static_map.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save(fig, "static_map.png")
 
     # a step
     rec = recordings[0]
-    start, end = _largest_step(rec)
-    fit_run, default_run = runs(rec, start, end)
+    fit_run, default_run = runs(rec, *_largest_step(rec))
     fig, (ax, axp) = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True)
-    ax.plot(fit_run.t, fit_run.measured * 1e3, ".", ms=2, color="0.55", label="measured")
-    ax.plot(fit_run.t, fit_run.predicted * 1e3, "-", color="C0", label="fitted")
-    ax.plot(default_run.t, default_run.predicted * 1e3, "--", color="C3", label="default")
-    ax.set_ylabel("contraction, mm")
-    ax.set_title(f"largest step ({rec.name})")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    axp.step(
-        fit_run.t, fit_run.command / 1e5, where="post", color="0.3", label="setpoint (delayed)"
-    )
+    _curves(ax, fit_run, default_run, ms=2)
+    _finish(ax, "contraction, mm", f"largest step ({rec.name})")
+    axp.step(fit_run.t, fit_run.command / 1e5, where="post", color="0.3",
+             label="setpoint (delayed)")
     axp.plot(fit_run.t, fit_run.pressure / 1e5, color="C0", label="pressure, fitted")
-    axp.plot(
-        default_run.t, default_run.pressure / 1e5, "--", color="C3", label="pressure, default"
-    )
+    axp.plot(default_run.t, default_run.pressure / 1e5, "--", color="C3",
+             label="pressure, default")
     axp.set_xlabel("time, s")
-    axp.set_ylabel("bar")
-    axp.legend()
-    axp.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out_dir / "step.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    _finish(axp, "bar")
+    save(fig, "step.png")
 
     # held-out part
-    start, end = rec.held_out
-    fit_run, default_run = runs(rec, start, end)
+    fit_run, default_run = runs(rec, *rec.held_out)
     fig, (ax, axe) = plt.subplots(2, 1, figsize=(10.0, 6.0), sharex=True)
-    ax.plot(fit_run.t, fit_run.measured * 1e3, ".", ms=1.5, color="0.55", label="measured")
-    ax.plot(
-        fit_run.t,
-        fit_run.predicted * 1e3,
-        "-",
-        lw=1.0,
-        color="C0",
-        label=f"fitted (RMS {fit_run.rms * 1e3:.3f} mm)",
-    )
-    ax.plot(
-        default_run.t,
-        default_run.predicted * 1e3,
-        "--",
-        lw=1.0,
-        color="C3",
-        label=f"default (RMS {default_run.rms * 1e3:.3f} mm)",
-    )
-    ax.set_ylabel("contraction, mm")
-    ax.set_title(f"held-out part, free-run simulation ({rec.name})")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    axe.plot(
-        fit_run.t,
-        (fit_run.predicted - fit_run.measured) * 1e3,
-        lw=0.8,
-        color="C0",
-        label="fitted - measured",
-    )
+    _curves(ax, fit_run, default_run, fit_label=f"fitted (RMS {fit_run.rms * 1e3:.3f} mm)",
+            default_label=f"default (RMS {default_run.rms * 1e3:.3f} mm)")
+    _finish(ax, "contraction, mm", f"held-out part, free-run simulation ({rec.name})")
+    axe.plot(fit_run.t, (fit_run.predicted - fit_run.measured) * 1e3, lw=0.8, color="C0",
+             label="fitted - measured")
     axe.axhline(result.noise_floor * 1e3, color="0.5", ls=":", label="noise floor")
     axe.axhline(-result.noise_floor * 1e3, color="0.5", ls=":")
     axe.set_xlabel("time, s")
-    axe.set_ylabel("error, mm")
-    axe.legend()
-    axe.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out_dir / "held_out.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    _finish(axe, "error, mm")
+    save(fig, "held_out.png")
     return paths
