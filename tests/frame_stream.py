@@ -7,8 +7,8 @@ reads whatever has arrived: a little late (scheduling latency), sometimes only
 every few ms (a loaded host batches), and not at all during a stall, after which
 one read returns the whole backlog (the kernel buffer holds 4095 bytes: frames
 beyond it are lost). Frames read together are stamped as the driver stamps them
-(``DriverCore.on_bytes``): the read time less one line frame time for the last,
-one more for each earlier one. Faults: frames lost on the line, one digit of a
+(``pam_core.driver.sensing.read_stamps_ns``, in ``run_gate``): the read time less
+one line frame time for the freshest, the measured period for each earlier one. Faults: frames lost on the line, one digit of a
 frame replaced by another digit (what the parser cannot see), a PIC that hangs for a
 while (time passes, its counter does not), a real jump in the sensor value that stays,
 a reconnect (the driver resets the gate).
@@ -20,6 +20,7 @@ import random
 from dataclasses import dataclass, field
 
 from pam_core.driver import codec
+from pam_core.driver.sensing import read_stamps_ns
 from pam_model.sensor import HallCalibration, adc_for_volts, millivolts_for_adc
 
 HALL = HallCalibration()
@@ -196,9 +197,17 @@ def reads(frames: list[Received]) -> list[list[Received]]:
 def run_gate(gate, frames: list[Received]) -> list[Received]:
     """Feed the frames to ``gate`` read by read as ``DriverCore.on_bytes`` does (reset on each
     reconnect); keep the verdicts."""
+    frame_ns = round(gate.timing.frame_time * 1e9)
+    last_ns = None
     for read in reads(frames):
         if read[0].after_reset:
             gate.reset()
+        # the driver's own stamps: they depend on the period the gate has measured so far
+        arrival_ns = round(read[-1].stamp * 1e9) + frame_ns
+        stamps = read_stamps_ns(arrival_ns, len(read), frame_ns, round(gate.period * 1e9), last_ns)
+        last_ns = stamps[-1]
+        for frame, stamp_ns in zip(read, stamps):
+            frame.stamp = stamp_ns * 1e-9
         verdicts = gate.accept_read([f.stamp for f in read], [f.contraction for f in read],
                                     [f.counter for f in read])
         for frame, verdict in zip(read, verdicts):

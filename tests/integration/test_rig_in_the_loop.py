@@ -157,9 +157,14 @@ def reference_start_ns(rec, node, procs, timeout=40.0) -> int:
                 found.append(int(values["reference_start_ns"]))
                 return True
         return not all(p.alive() for p in procs)
-    assert spin_until(node, started, timeout) and found, "\n".join(
-        f"--- {' '.join(p.argv[1:4])}: exit {p.popen.poll()}\n{p.output()[-3000:]}" for p in procs)
+    assert spin_until(node, started, timeout) and found, outputs(procs)
     return found[0]
+
+
+def outputs(procs) -> str:
+    """The processes' exit states and the ends of their output, for a failure's message."""
+    return "\n".join(f"--- {' '.join(p.argv[1:4])}: exit {p.popen.poll()}\n{p.output()[-3000:]}"
+                     for p in procs)
 
 
 def wait_for_truth_until(rec, node, procs, stamp_ns, timeout=40.0):
@@ -214,12 +219,14 @@ def measure_loop(rec, node, procs, reference, fast_window=0.0):
     return typical_rms(errors), float(x.max() - x.min()), info
 
 
-def assert_reference_is_the_trackers(rec, reference):
+def assert_reference_is_the_trackers(rec, reference, procs):
     published = np.array([m.data for m in rec["/tracker/reference"]])
     low, high = reference.extent()
-    assert len(published) > 100
-    assert published.min() >= low - 1e-6 and published.max() <= high + 1e-6   # extent() is sampled
-    assert published.min() < low + 1e-3 and published.max() > high - 1e-3   # it swept the whole sine
+    assert len(published) > 100, outputs(procs)
+    # extent() is sampled; and it swept the whole sine
+    assert published.min() >= low - 1e-6 and published.max() <= high + 1e-6, outputs(procs)
+    assert published.min() < low + 1e-3 and published.max() > high - 1e-3, (
+        published.min(), published.max(), outputs(procs))
 
 
 def assert_sensor_topics_flow(rec, label):
@@ -246,7 +253,7 @@ def test_virtual_pic_through_the_driver_tracks_like_the_sim(ros_process, rclpy_n
     tracker = start_tracker(ros_process)
     sim_rms, sim_span, sim_info = measure_loop(rec, rclpy_node, [sim, tracker], reference, fast_window=1.5)
     assert_sensor_topics_flow(rec, "sim")
-    assert_reference_is_the_trackers(rec, reference)
+    assert_reference_is_the_trackers(rec, reference, [sim, tracker])
     tracker.stop()
     sim.stop()
     spin_until(rclpy_node, lambda: False, 0.3)   # let the last messages of the sim loop drain
@@ -262,7 +269,7 @@ def test_virtual_pic_through_the_driver_tracks_like_the_sim(ros_process, rclpy_n
     procs = [pic, driver, tracker]
     pic_rms, pic_span, pic_info = measure_loop(rec, rclpy_node, procs, reference, fast_window=1.5)
     assert_sensor_topics_flow(rec, "virtual_pic + driver")
-    assert_reference_is_the_trackers(rec, reference)
+    assert_reference_is_the_trackers(rec, reference, procs)
 
     # the tracker cannot tell them apart: the same topics, types and joints
     assert pic_info["types"] == sim_info["types"], (pic_info, sim_info)

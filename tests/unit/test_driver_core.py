@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from pam_core.driver import codec
@@ -69,6 +70,37 @@ def test_frames_of_one_read_are_stamped_a_frame_time_apart_before_the_arrival():
     assert all(sample.contraction == pytest.approx(contraction) for _, sample in published)
     values = core.diagnostic()[2]
     assert values["good_frames"] == 3 and values["publish_latency_p99_ms"] > 0
+
+
+def test_read_stamps_are_a_measured_period_apart_and_always_advance():
+    from pam_core.driver.sensing import read_stamps_ns
+    # three frames of a 67 ms firmware loop in one read: the freshest a line frame before it
+    assert read_stamps_ns(10**9, 3, FRAME_NS, 67_000_000) == [
+        10**9 - FRAME_NS - 2 * 67_000_000, 10**9 - FRAME_NS - 67_000_000, 10**9 - FRAME_NS]
+    # a backlog that would reach back before the previous read is spread after it instead
+    after = 10**9 - 50_000_000
+    stamps = read_stamps_ns(10**9, 4, FRAME_NS, 67_000_000, after_ns=after)
+    assert all(b > a for a, b in zip([after, *stamps], stamps)) and stamps[-1] == 10**9 - FRAME_NS
+    # a read at or before the previous one (the clock stepped back): still after it
+    assert read_stamps_ns(10**9, 2, FRAME_NS, FRAME_NS, after_ns=10**9) == [10**9 + 1, 10**9 + 2]
+
+
+def test_a_backlog_is_stamped_at_the_firmwares_period_after_the_last_read():
+    core = make_core()
+    core.link_opened()
+    published = Published()
+    period_ns = 67_000_000            # 9600 baud would be 17.7 ms; this firmware waits 50 ms more
+    arrival = 10**18
+    for counter in range(40):         # one frame per read: the gate measures the period
+        arrival += period_ns
+        core.on_bytes(frames(3000, counter=counter), arrival, 0, published)
+    assert core.gate.period == pytest.approx(period_ns * 1e-9, rel=0.01)
+    before = published[-1][0]
+    arrival += 5 * period_ns          # a stall of the host: five frames in one read
+    core.on_bytes(frames(3000, 3000, 3000, 3000, 3000, counter=40), arrival, 0, published)
+    stamps = [taken for taken, _ in published[-5:]]
+    assert stamps[-1] == arrival - core.frame_ns and stamps[0] > before
+    assert np.diff(stamps) == pytest.approx(period_ns, rel=0.01)
 
 
 def test_an_implausible_frame_is_not_published_and_does_not_feed_the_watchdog():

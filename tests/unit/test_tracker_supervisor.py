@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import ERROR, OK, RATE_INTERVALS, estimate_rate
+from pam_core.control.supervisor import (ERROR, OK, RATE_INTERVALS, RATE_WINDOW,
+                                         estimate_rate)
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.settings import SettingError, changed
 from tracker_rig import EPOCH, Rig, steps
@@ -32,6 +33,38 @@ def test_estimate_rate_is_robust_to_jitter_and_skipped_samples():
     assert rate == pytest.approx(500.0, rel=1e-6) and regular == 1.0
 
 
+def test_estimate_rate_is_not_fooled_by_a_backlog_after_a_stall():
+    # 500 Hz with a 40-sample backlog read at once, 0.75 ms apart (an emulator catching up):
+    # the old low-percentile base took 1331 Hz for the rate here
+    stamps = [round(k * 2e6) for k in range(150)]
+    stamps += [stamps[-1] + 20_000_000 + round(k * 0.75e6) for k in range(40)]
+    rate, regular = estimate_rate(stamps)
+    assert rate == pytest.approx(500.0, rel=0.01) and 0.7 < regular < 0.85
+
+
+def test_the_rate_is_measured_until_two_windows_agree():
+    from pam_core.control.supervisor import RATE_TRIES
+    rig = Rig(sine())
+    sup = rig.supervisor
+    stamp = 10**18
+
+    def window(period_ns, count):       # a window: RATE_WINDOW (0.25 s) of stamps
+        nonlocal stamp
+        for _ in range(count):
+            stamp += period_ns
+            assert sup.on_sample(stamp, 0.02) is None or sup.state == "running"
+
+    window(2_000_000, 126)
+    window(100_000, 2501)               # a backlog read at once, stamped 0.1 ms apart
+    assert sup.state == "measuring" and sup.measured_rate is None
+    assert rig.said("sample rate 1e+04 Hz measured, 500 Hz the window before: measuring again")
+    window(2_000_000, 126)
+    assert sup.state == "measuring"     # 500 Hz after 10 kHz: not two alike yet
+    window(2_000_000, 126)
+    assert sup.state == "running" and sup.measured_rate == pytest.approx(500.0)
+    assert rig.said("as designed") and RATE_TRIES == 5
+
+
 def test_it_measures_the_sample_rate_and_redesigns_once_for_the_rigs():
     rig = Rig(sine(), rate=56.47).run(RATE_INTERVALS / 56.47 + 0.5)
     sup = rig.supervisor
@@ -44,7 +77,7 @@ def test_it_measures_the_sample_rate_and_redesigns_once_for_the_rigs():
 
 
 def test_a_rate_within_the_tolerance_keeps_the_design():
-    rig = Rig(sine(sensor_rate=500.0)).run(0.2)
+    rig = Rig(sine(sensor_rate=500.0)).run(2 * RATE_WINDOW + 0.1)
     assert rig.supervisor.rate == 500.0 and rig.said("as designed")
 
 
@@ -130,12 +163,14 @@ def test_a_new_amplitude_blends_in_without_a_step():
     sup = rig.supervisor
     sup.change_settings(sup.settings, changed(sup.settings, {"amplitude": 0.015}))
     blend = sup.tracker.plan.motions[-2]
-    assert blend.kind == "blend" and 3.0 < blend.start < 3.5
+    now = sup.tracker.last_t               # tracker time: from the end of the rate measurement
+    assert blend.kind == "blend" and now < blend.start < now + 0.5
+    start = blend.start + rig.outputs[-1][0] - now     # the blend's start in rig time
     rig.run(6.0)
-    end = blend.start + sup.settings.blend_time + 1.0
+    end = start + sup.settings.blend_time + 1.0
     for field in ("reference", "feedforward", "setpoint"):
-        own = max(steps(window(rig, field, 1.5, blend.start)), steps(window(rig, field, end, 9.0)))
-        assert steps(window(rig, field, blend.start - 0.01, end)) < 1.1 * own, field
+        own = max(steps(window(rig, field, 1.5, start)), steps(window(rig, field, end, 9.0)))
+        assert steps(window(rig, field, start - 0.01, end)) < 1.1 * own, field
     x = rig.series("reference", 6.0)
     assert np.max(x) == pytest.approx(0.035, abs=2e-4)
     assert np.min(x) == pytest.approx(0.005, abs=2e-4)

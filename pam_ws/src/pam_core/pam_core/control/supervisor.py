@@ -7,8 +7,9 @@ wiring: parameters, topics, threads):
 
 - samples: checked (finite contraction, advancing stamp; the rest counted and
   warned), the tracker's time axis from the first answered sample's stamp;
-- the sample rate: measured from the first samples' stamps (``estimate_rate``);
-  the feedback redesigned once if it differs from ``sensor_rate`` by more than
+- the sample rate: measured from the first samples' stamps (``estimate_rate``)
+  until two windows agree; the feedback redesigned once if it differs from
+  ``sensor_rate`` by more than
   ``rate_tolerance``, logged; refused (safe setpoint, ERROR) if no design fits;
 - the link: a driver's ``driver/link`` values give the latency the feedforward
   leads by, unless ``latency`` was set;
@@ -52,8 +53,12 @@ from .trajectory import (SLOW_DOWN_FACTORS, TrajectoryRejected, TrajectoryReques
                          interpolate, validate)
 
 OK, WARN, ERROR = 0, 1, 2            # diagnostic_msgs/DiagnosticStatus levels
-RATE_INTERVALS = 20                  # sample intervals the rate is measured over
-RATE_SPREAD = 0.25                   # intervals within +-25 % of the median count as regular
+RATE_INTERVALS = 20                  # sample intervals the rate is measured over, at least
+RATE_WINDOW = 0.25                   # s of stamps the rate is measured over, at least
+RATE_SPREAD = 0.25                   # within +-25 % of a period's multiple: a regular interval
+RATE_MULTIPLES = 8                   # samples a slow taker may skip in a row, at most
+RATE_SCORE_MARGIN = 0.05             # a longer period fitting nearly as many intervals wins
+RATE_TRIES = 5                       # windows measured while two in a row disagree, at most
 COMPUTE_KEPT = 1000                  # answered samples the compute-time percentiles cover
 REFERENCE_FIELDS = ("reference", "period", "amplitude", "offset", "csv_file", "feasibility")
 FEEDBACK_FIELDS = ("feedback", "feedback_method", "poles", "measurement_std",
@@ -124,10 +129,12 @@ def estimate_rate(stamps_ns) -> tuple[float, float]:
 
     The tracker takes the newest sample (keep-last 1), so when it is slow the stamps it
     sees skip samples: their intervals are whole multiples of the sensor's period, give
-    or take the stamps' jitter. The period is the stamps' span over the number of
-    periods in it, each interval counted as the whole multiple of a base interval (a low
-    percentile's cluster), then once more of the period that gives; the share is the
-    fraction of intervals within ``RATE_SPREAD`` of their multiple of that period.
+    or take the stamps' jitter. After a stall of the host, samples arrive in a burst,
+    some closer together than the period. The period is the longest candidate (each
+    interval is one) of which nearly as many intervals as of any other are within
+    ``RATE_SPREAD`` of a whole multiple (1 to ``RATE_MULTIPLES``), then the regular
+    intervals' span over the periods in them; the share is the fraction of intervals
+    within ``RATE_SPREAD`` of a whole multiple of that period.
 
     Parameters
     ----------
@@ -135,18 +142,26 @@ def estimate_rate(stamps_ns) -> tuple[float, float]:
         Increasing sample stamps, ns.
 
     """
-    intervals = [(b - a) * 1e-9 for a, b in zip(stamps_ns, stamps_ns[1:])]
-    if not intervals or min(intervals) <= 0.0:
+    intervals = np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9
+    if len(intervals) == 0 or intervals.min() <= 0.0:
         raise ValueError("need at least two increasing stamps to measure a rate")
-    ordered = sorted(intervals)
-    low = ordered[len(ordered) // 10]
-    cluster = [i for i in ordered if i <= 1.5 * low]
-    period = cluster[len(cluster) // 2]
+
+    def regular(period):
+        multiples = np.round(intervals / period)
+        fits = ((multiples >= 1) & (multiples <= RATE_MULTIPLES)
+                & (np.abs(intervals / period - multiples) <= RATE_SPREAD))
+        return fits, multiples
+
+    candidates = np.unique(intervals)
+    ratios = intervals[None, :] / candidates[:, None]
+    multiples = np.round(ratios)
+    scores = ((multiples >= 1) & (multiples <= RATE_MULTIPLES)
+              & (np.abs(ratios - multiples) <= RATE_SPREAD)).mean(axis=1)
+    period = candidates[scores >= scores.max() - RATE_SCORE_MARGIN].max()
     for _refine in range(2):
-        periods = [max(1, round(i / period)) for i in intervals]
-        period = sum(intervals) / sum(periods)
-    regular = sum(abs(i / period - k) <= RATE_SPREAD for i, k in zip(intervals, periods))
-    return 1.0 / period, regular / len(intervals)
+        fits, multiples = regular(period)
+        period = intervals[fits].sum() / multiples[fits].sum()
+    return 1.0 / period, float(regular(period)[0].mean())
 
 
 def _percentile(values, q: float) -> float:
@@ -223,6 +238,7 @@ class TrackerSupervisor:
         self.state = "measuring"          # measuring -> running <-> holding_safe; or refused
         self.refusal = ""
         self._rate_stamps: list[int] = []
+        self._rate_estimates: list[float] = []
         self.start_stamp_ns: int | None = None
         self.last_stamp_ns: int | None = None
         self.last_sample_wall: float | None = None
@@ -354,10 +370,25 @@ class TrackerSupervisor:
     def _measure(self, stamp_ns: int) -> None:
         stamps = self._rate_stamps
         stamps.append(stamp_ns)
-        if len(stamps) <= RATE_INTERVALS:
+        if len(stamps) <= RATE_INTERVALS or (stamps[-1] - stamps[0]) * 1e-9 < RATE_WINDOW:
             return
         rate, regular = estimate_rate(stamps)
         self._rate_stamps = []
+        # a window a stall's backlog filled can mislead: two in a row must agree
+        estimates = self._rate_estimates
+        estimates.append(rate)
+        tolerance = self.settings.rate_tolerance
+        agreed = len(estimates) >= 2 and abs(rate / estimates[-2] - 1.0) <= tolerance
+        if not agreed and len(estimates) < RATE_TRIES:
+            if len(estimates) >= 2:
+                self.log("info", f"sample rate {rate:.4g} Hz measured, {estimates[-2]:.4g} Hz "
+                         "the window before: measuring again")
+            return
+        if not agreed:
+            rate = float(np.median(estimates))
+            self.log("warning", "sample rate estimates disagree over "
+                     f"{len(estimates)} windows ({', '.join(f'{r:.4g}' for r in estimates)} "
+                     f"Hz): designing for their median, {rate:.4g} Hz")
         self.measured_rate = rate
         if regular < 0.5:
             self.log("warning", f"sample intervals are irregular ({regular:.0%} within "

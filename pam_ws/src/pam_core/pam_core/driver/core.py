@@ -28,7 +28,8 @@ from pam_core.driver import codec
 from pam_core.driver.config import DriverConfig, DriverSettings
 from pam_core.driver.safety import (SetpointRejected, ValveCommand, Watchdog, safe_command,
                                     shutdown_ramp, valve_command_for_setpoint)
-from pam_core.driver.sensing import JointSample, PlausibilityGate, SensorConverter
+from pam_core.driver.sensing import (JointSample, PlausibilityGate, SensorConverter,
+                                     read_stamps_ns)
 from pam_core.driver.serial_link import ReconnectBackoff
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
@@ -123,6 +124,7 @@ class DriverCore:
         self.last_rejected = ""
         self.frame_rate = 0.0
         self._rate_window = (clock(), 0)
+        self._last_taken_ns: int | None = None   # the freshest stamp of the last read
         self._warn_until = -float("inf")   # WARN until then: a setpoint was just rejected
         self._jump_warn_until = -float("inf")   # likewise: the gate just accepted a jump
         self._latencies_ns: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
@@ -181,15 +183,14 @@ class DriverCore:
         frames = self.parser.feed(data)
         if not frames:
             return ReadOutcome()
-        # One read can hold several frames. The last one ended at `arrival`; each earlier
-        # one at least a line frame time before the next, so each gets its own stamp (a
-        # tracker rejects samples whose stamp does not advance). The PIC reads its ADC and
-        # then sends the frame (Appendix E), so a sample was taken a frame's transmission
-        # time (170 bits / baud: 17.7 ms at 9600) before the frame's end arrived.
-        frame_ns = self.frame_ns
-        count = len(frames)
-        taken_ns = [arrival_ns - (count - index) * frame_ns for index in range(count)]
-        hall, gate, convert = self.config.hall, self.gate, self.converter.convert
+        # One read can hold several frames: each gets its own stamp, a measured firmware
+        # period apart and after the previous read's (a tracker measures its sample rate
+        # from the stamps and rejects samples whose stamp does not advance)
+        gate = self.gate
+        taken_ns = read_stamps_ns(arrival_ns, len(frames), self.frame_ns,
+                                  round(gate.period * 1e9), self._last_taken_ns)
+        self._last_taken_ns = taken_ns[-1]
+        hall, convert = self.config.hall, self.converter.convert
         jumps = gate.jumps
         verdicts = gate.accept_read([t * 1e-9 for t in taken_ns],
                                     [hall.contraction_for_millivolts(f.millivolts)

@@ -152,6 +152,47 @@ class FramePeriod:
         self.period = max(self.frame_time, period)
 
 
+def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
+                   after_ns: int | None = None) -> list[int]:
+    """
+    Stamp the frames of one read: when each was sampled, ns, oldest first.
+
+    The PIC reads its ADC and then sends the frame (Appendix E), so the freshest
+    frame was sampled one line frame time (``frame_ns``) before the read that
+    brought it. The frames before it in the same read left the PIC one firmware
+    period apart: the measured ``period_ns``, at least a line frame time. A read
+    after a stall of the host holds a backlog; stamps that would fall at or
+    before the previous read's freshest stamp (``after_ns``) are spread evenly
+    between it and this read's freshest instead, so stamps always advance.
+
+    Parameters
+    ----------
+    arrival_ns : int
+        When the read returned, ns.
+    count : int
+        Frames in the read, >= 1.
+    frame_ns, period_ns : int
+        One frame on the line, and the firmware's measured frame period, ns.
+    after_ns : int, optional
+        The previous read's freshest stamp, ns (None after a (re)connect).
+
+    Returns
+    -------
+    list of int, shape (count,)
+        Increasing stamps, ns.
+
+    """
+    spacing = max(frame_ns, period_ns)
+    freshest = arrival_ns - frame_ns
+    if after_ns is not None:
+        freshest = max(freshest, after_ns + count)
+    stamps = [freshest - (count - 1 - index) * spacing for index in range(count)]
+    if after_ns is not None and stamps[0] <= after_ns:
+        span = freshest - after_ns
+        stamps = [after_ns + span * (index + 1) // count for index in range(count)]
+    return stamps
+
+
 class _Frame:
     """A frame as the gate judges it: stamp (s), contraction (m), count, v2 or not."""
 
