@@ -13,8 +13,8 @@ import threading
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import (ABORTED, ACCEPTED, CANCELED, EXECUTING, SUCCEEDED,
-                                         STATUS_NAMES)
+from pam_core.control.supervisor import (ABORTED, ACCEPTED, CANCELED, EXECUTING, RATE_WINDOW,
+                                         STATUS_NAMES, SUCCEEDED)
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import (Trajectory, TrajectoryPoint, TrajectoryRejected,
                                          TrajectoryRequest, check_motion, interpolate, validate)
@@ -132,7 +132,7 @@ def test_feasibility_both_ways():
 # --- the supervisor ---------------------------------------------------------------
 
 def holding_rig(**settings) -> Rig:
-    rig = Rig(TrackerSettings(**settings)).run(0.5)
+    rig = Rig(TrackerSettings(**settings)).run(2 * RATE_WINDOW + 0.5)   # measured, then held
     statuses = rig.statuses = []
     rig.supervisor.on_goals = lambda goals: statuses.append(
         [(g.name, STATUS_NAMES[g.status]) for g in goals])

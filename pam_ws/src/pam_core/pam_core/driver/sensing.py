@@ -82,12 +82,13 @@ class FramePeriod:
     The PIC reads its ADC, sends a frame and waits its loop delay (Appendix E),
     so frames leave every ``170 / baud + loop delay`` s, not at the line's rate.
     The host reads them late, by varying amounts, and several at once after a
-    stall; the frames of one read are stamped a line frame apart, which says
-    nothing of the period. The freshest frame of a read, though, arrived at
-    most about a period before the read, even after a stall. So each read
-    gives one point: its freshest frame's counter and stamp. The period is the
-    lower quartile of the slopes between points a quarter of the window apart,
-    over the last ``PERIOD_READS`` reads: over that baseline the reads' timing
+    stall; the earlier frames of one read are stamped from the period itself
+    (``read_stamps_ns``), which says nothing new of it. The freshest frame of a
+    read, though, arrived at most about a period before the read, even after a
+    stall. So each read gives one point: its freshest frame's counter and
+    stamp. The period is the lower quartile of the slopes between points a
+    quarter of the window apart, over the last ``PERIOD_READS`` reads: over
+    that baseline the reads' timing
     averages out (a host reading in batches), and the pairs that span a PIC
     that hung (time without counts: the slope is long) are a third of them
     (two hangs, two thirds); a late point, a corrupted counter or a frame the
