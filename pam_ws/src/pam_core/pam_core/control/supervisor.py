@@ -9,8 +9,8 @@ wiring: parameters, topics, threads):
   warned), the tracker's time axis from the first answered sample's stamp;
 - the sample rate: measured from the first samples' stamps (``estimate_rate``)
   until two windows agree; the feedback redesigned once if it differs from
-  ``sensor_rate`` by more than
-  ``rate_tolerance``, logged; refused (safe setpoint, ERROR) if no design fits;
+  ``sensor_rate`` by more than ``rate_tolerance``, logged; refused (safe
+  setpoint, ERROR) if no design fits;
 - the link: a driver's ``driver/link`` values give the latency the feedforward
   leads by, unless ``latency`` was set;
 - the watchdog: no sample for ``watchdog_timeout`` -> interrupt (no
@@ -57,6 +57,7 @@ RATE_INTERVALS = 20                  # sample intervals the rate is measured ove
 RATE_WINDOW = 0.25                   # s of stamps the rate is measured over, at least
 RATE_SPREAD = 0.25                   # within +-25 % of a period's multiple: a regular interval
 RATE_MULTIPLES = 8                   # samples a slow taker may skip in a row, at most
+RATE_CANDIDATES = 256                # candidate periods tried, at most
 RATE_SCORE_MARGIN = 0.05             # a longer period fitting nearly as many intervals wins
 RATE_TRIES = 5                       # windows measured while two in a row disagree, at most
 COMPUTE_KEPT = 1000                  # answered samples the compute-time percentiles cover
@@ -153,6 +154,8 @@ def estimate_rate(stamps_ns) -> tuple[float, float]:
         return fits, multiples
 
     candidates = np.unique(intervals)
+    if len(candidates) > RATE_CANDIDATES:   # a long burst: its quantiles are enough
+        candidates = np.unique(np.quantile(intervals, np.linspace(0.0, 1.0, RATE_CANDIDATES)))
     ratios = intervals[None, :] / candidates[:, None]
     multiples = np.round(ratios)
     scores = ((multiples >= 1) & (multiples <= RATE_MULTIPLES)
