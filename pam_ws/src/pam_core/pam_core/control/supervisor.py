@@ -147,19 +147,18 @@ def estimate_rate(stamps_ns) -> tuple[float, float]:
     if len(intervals) == 0 or intervals.min() <= 0.0:
         raise ValueError("need at least two increasing stamps to measure a rate")
 
-    def regular(period):
-        multiples = np.round(intervals / period)
+    def regular(periods):
+        """Which intervals fit a whole multiple of each period, and those multiples."""
+        ratios = intervals / np.asarray(periods)[..., None]
+        multiples = np.round(ratios)
         fits = ((multiples >= 1) & (multiples <= RATE_MULTIPLES)
-                & (np.abs(intervals / period - multiples) <= RATE_SPREAD))
+                & (np.abs(ratios - multiples) <= RATE_SPREAD))
         return fits, multiples
 
     candidates = np.unique(intervals)
     if len(candidates) > RATE_CANDIDATES:   # a long burst: its quantiles are enough
         candidates = np.unique(np.quantile(intervals, np.linspace(0.0, 1.0, RATE_CANDIDATES)))
-    ratios = intervals[None, :] / candidates[:, None]
-    multiples = np.round(ratios)
-    scores = ((multiples >= 1) & (multiples <= RATE_MULTIPLES)
-              & (np.abs(ratios - multiples) <= RATE_SPREAD)).mean(axis=1)
+    scores = regular(candidates)[0].mean(axis=1)
     period = candidates[scores >= scores.max() - RATE_SCORE_MARGIN].max()
     for _refine in range(2):
         fits, multiples = regular(period)
