@@ -32,6 +32,19 @@ def test_a_first_frame_is_withheld_until_the_next_one_confirms_it():
     assert gate.accept(0.1 + FRAME, 0.02)
 
 
+def test_a_corrupted_counter_at_a_start_cannot_make_room_for_a_corrupted_value():
+    # hypothesis found it: after a reconnect the first frame's counter read 101 instead of 1,
+    # so the next frame (counter 2) seemed 157 frames (2.8 s at 9600 baud) later, and its
+    # corrupted value 75 mm away passed as the start's confirmation
+    line = 170 / 9600
+    gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=line)
+    assert not gate.accept(1.0183, 0.020, counter=101)
+    assert not gate.accept(1.0183 + line, -0.05522, counter=2)
+    # the true frames that follow confirm each other
+    assert not gate.accept(1.0183 + 2 * line, 0.01988, counter=3)
+    assert gate.accept(1.0183 + 3 * line, 0.0200, counter=4)
+
+
 def test_a_corrupted_digit_is_rejected_and_real_motion_passes():
     gate = PlausibilityGate(max_rate=0.5, tolerance=1e-3, frame_time=FRAME)
     hall = HallCalibration()

@@ -72,6 +72,7 @@ class RateFilter:
 
 CONFIRM_AFTER_LOST = 3   # lost frames after which a value must be confirmed again
 JUMP_CONFIRMATIONS = 3   # consistent frames in a row that make a jump the sensor's truth
+START_CARRY_SLACK = 2    # frames beyond what the line carried between two stamps, at a start
 PERIOD_READS = 32        # reads the frame period is measured over
 
 
@@ -322,8 +323,15 @@ class PlausibilityGate:
         frames = (frame.count - last.count) % COUNTER_MODULUS
         return frames or 1   # a repeated counter: a firmware restart
 
-    def _credible(self, last: _Frame, frame: _Frame) -> bool:
-        elapsed = self._frames(last, frame) * self.timing.period
+    def _credible(self, last: _Frame, frame: _Frame, carried: bool = False) -> bool:
+        frames = self._frames(last, frame)
+        if carried:
+            # no accepted value to lean on (a start): the frames counted between the two must
+            # also fit on the line in the time between them, so a corrupted counter cannot
+            # claim a long elapsed time
+            carried_frames = max(frame.time - last.time, 0.0) / self.timing.frame_time
+            frames = min(frames, int(carried_frames) + START_CARRY_SLACK)
+        elapsed = frames * self.timing.period
         if not frame.counted:
             elapsed = max(elapsed, frame.time - last.time)
         return abs(frame.value - last.value) <= self.max_rate * elapsed + self.tolerance
@@ -331,7 +339,8 @@ class PlausibilityGate:
     def _judge(self, frame: _Frame) -> bool:
         last = self._last
         if last is None:
-            confirmed = self._unconfirmed is not None and self._credible(self._unconfirmed, frame)
+            confirmed = (self._unconfirmed is not None
+                         and self._credible(self._unconfirmed, frame, carried=True))
             if self._unconfirmed is not None and not confirmed:
                 self.rejected += 1     # the withheld value found no confirmation: never published
             self._unconfirmed = None if confirmed else frame
