@@ -65,6 +65,21 @@ def test_the_rate_is_measured_until_two_windows_agree():
     assert rig.said("as designed") and RATE_TRIES == 5
 
 
+def test_samples_stopping_during_the_lead_in_restart_into_the_reference():
+    # a clean-clone run under load: the watchdog tripped 0.5 s into the 9600-baud start, and
+    # the restart blended into the lead-in's own end, so the arm held 20 mm for good
+    rig = Rig(sine(sensor_rate=56.47, latency=0.0249), rate=56.47).run(1.4)
+    sup = rig.supervisor
+    assert sup.tracker.leading_in
+    rig.clock.now += 0.35                      # no sample for 0.35 s
+    assert sup.check() and sup.state == "holding_safe"
+    rig.k += int(0.35 * 56.47)
+    rig.run(6.0)
+    reference = rig.series("reference", 4.0)
+    assert reference.min() == pytest.approx(0.01, abs=2e-4)
+    assert reference.max() == pytest.approx(0.03, abs=2e-4)
+
+
 def test_it_measures_the_sample_rate_and_redesigns_once_for_the_rigs():
     rig = Rig(sine(), rate=56.47).run(RATE_INTERVALS / 56.47 + 0.5)
     sup = rig.supervisor

@@ -297,7 +297,10 @@ class Tracker:
             return
         if self.lead_in <= 0.0:
             return
-        blend, handover = self.designer.blend(self.designer.rest(measured, t), motion, t,
+        # into what the plan follows once this lead-in ends: a restart inside a blend (samples
+        # stopped during the start's own lead-in) must not make that blend's end its target
+        target = self.plan.at(t + self.lead_in)
+        blend, handover = self.designer.blend(self.designer.rest(measured, t), target, t,
                                               self.lead_in, self.settings.feedforward)
         later = tuple(m for m in self.plan.motions if m.start > handover.start)
         self.plan = Plan((blend, handover) + later)
