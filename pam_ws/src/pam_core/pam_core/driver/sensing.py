@@ -89,8 +89,8 @@ class FramePeriod:
     stall. So each read gives one point: its freshest frame's counter and
     stamp. The period is the lower quartile of the slopes between points a
     quarter of the window apart, over the last ``PERIOD_READS`` reads: over
-    that baseline the reads' timing
-    averages out (a host reading in batches), and the pairs that span a PIC
+    that baseline the reads' timing averages out (a host reading in batches),
+    and the pairs that span a PIC
     that hung (time without counts: the slope is long) are a third of them
     (two hangs, two thirds); a late point, a corrupted counter or a frame the
     kernel dropped spoils two pairs. A pair that claims more frames than the
@@ -176,7 +176,8 @@ def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
     frame_ns, period_ns : int
         One frame on the line, and the firmware's measured frame period, ns.
     after_ns : int, optional
-        The previous read's freshest stamp, ns (None after a (re)connect).
+        The previous read's freshest stamp, ns (None for the first read; the driver keeps
+        it across reconnects, so its stamps advance for the node's whole life).
 
     Returns
     -------
