@@ -19,7 +19,7 @@ $(VENV)/.deps-stamp: requirements.txt
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; Python 3.11 is required" >&2; exit 1; }
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt 2>&1 | grep -v "^WARNING: Location" || true
-	@$(PY) -c "import rclpy, numpy, scipy, control, serial, mcap, mcap_ros2, yaml, matplotlib, websockets, google.protobuf, foxglove_schemas_protobuf" \
+	@$(PY) -c "import rclpy, numpy, scipy, control, serial, mcap, mcap_ros2, yaml, matplotlib, websockets, google.protobuf, foxglove_schemas_protobuf, tqdm" \
 	  || { echo "error: dependencies did not install into $(VENV); see pip output above" >&2; exit 1; }
 	@touch $@
 
