@@ -2,7 +2,7 @@
 
 - ``bridge_forward_rate_pct``: a publisher process sends JointState on 6 topics at 500 Hz
   (one tick, 6 messages; the stamp is the publish time, ``position[0]`` the tick) for 30 s
-  (quick: 4 s) once the bridge (``pam run pam_bringup bridge``, subscribed because one
+  (quick: 4 s) once the bridge (``pam run pam_bridge bridge``, subscribed because one
   WebSocket client is) and the floor below have matched every topic; delivered to the
   client / published.
 - ``bridge_cpu_over_floor``: the bridge process's CPU over the publishing window against
@@ -277,7 +277,7 @@ def forward_run(seconds: float, n_clients: int) -> dict:
 
 def watched_topics() -> list[str]:
     """What a client with the shipped layout subscribes to."""
-    from pam_bringup.bridge.layout import layout
+    from pam_bringup.layout import layout
 
     topics = {
         "/robot_description",

@@ -158,7 +158,7 @@ def measure_write_paths(count: int) -> tuple[float, float]:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
 
-    from pam_bag.schema import message_definition
+    from pam_ros.schema import message_definition
     from pam_bag.synthetic import channel_spec
     from pam_bag.writer import BagWriter
 

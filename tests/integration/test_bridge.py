@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bridge_clients import CLIENTS, SdkClient, free_port
 from helpers import spin_until
-from pam_bag.schema import message_definition
+from pam_ros.schema import message_definition
 
 pytestmark = pytest.mark.integration
 
@@ -425,7 +425,7 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
 
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     gone = publisher(ros_process, "/bt/gone", rate=20.0)
-    port = free_port()  # started as `ros2 run pam_bringup bridge` would start it
+    port = free_port()  # started as `ros2 run pam_bridge bridge` would start it
     proc = ros_process("pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}")
     assert proc.wait_for_output("listening on ws://", 60), proc.output()
     url = f"ws://127.0.0.1:{port}"
@@ -625,7 +625,7 @@ def test_own_parameters_are_described_the_live_one_acts_and_read_only_ones_are_r
     from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.srv import DescribeParameters
 
-    from pam_bringup.bridge.settings import BridgeSettings
+    from pam_bridge.settings import BridgeSettings
     from pam_core.settings import spec_of
 
     publisher(ros_process, "/joint_states", rate=50.0, kind="joint_state")

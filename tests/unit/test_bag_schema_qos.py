@@ -1,4 +1,4 @@
-"""pam_bag.schema (rosbag2 ros2msg definitions) and pam_bag.qos (offered_qos_profiles YAML)."""
+"""pam_ros.schema (rosbag2 ros2msg definitions) and pam_ros.qos (offered_qos_profiles YAML)."""
 from __future__ import annotations
 
 import pytest
@@ -6,7 +6,7 @@ import yaml
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from pam_bag import qos, schema
+from pam_ros import qos, schema
 
 
 def test_joint_state_definition_has_each_dependency_once_in_rosbag2_form():

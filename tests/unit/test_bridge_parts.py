@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
-from pam_bringup.bridge import parameter_values as pv
-from pam_bringup.bridge import protocol, scene
-from pam_bringup.bridge.cli import build_parser, ros_arguments, settings_values
-from pam_bringup.bridge.feeds import Feed, Outbox
-from pam_bringup.bridge.layout import layout_text, ready_trajectory
-from pam_bringup.bridge.protocol import ProtocolError
-from pam_bringup.bridge.settings import BridgeSettings
+from pam_bridge import parameter_values as pv
+from pam_bridge import protocol, scene
+from pam_bridge.cli import build_parser, ros_arguments, settings_values
+from pam_bridge.feeds import Feed, Outbox
+from pam_bringup.layout import layout_text, ready_trajectory
+from pam_bridge.protocol import ProtocolError
+from pam_bridge.settings import BridgeSettings
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -362,7 +362,7 @@ def test_the_shipped_layout_is_the_generators_output():
     shipped = REPO / "pam_ws" / "src" / "pam_bringup" / "foxglove" / "pam_rig_layout.json"
     assert (
         shipped.read_text() == layout_text()
-    ), "regenerate: python -m pam_bringup.bridge.layout > pam_ws/src/pam_bringup/foxglove/..."
+    ), "regenerate: python -m pam_bringup.layout > pam_ws/src/pam_bringup/foxglove/..."
     config = json.loads(shipped.read_text())["configById"]
     assert {k.split("!")[0] for k in config} >= {
         "3D",

@@ -101,7 +101,7 @@ NODE_MODULES = {  # the publisher column's node names -> their source
     "sim": SRC / "pam_sim" / "pam_sim" / "sim_node.py",
     "virtual_pic": SRC / "pam_sim" / "pam_sim" / "virtual_pic_node.py",
     "tracker": SRC / "pam_controller" / "pam_controller" / "tracker_node.py",
-    "bridge": SRC / "pam_bringup" / "pam_bringup" / "bridge" / "node.py",
+    "bridge": SRC / "pam_bridge" / "pam_bridge" / "node.py",
 }
 
 

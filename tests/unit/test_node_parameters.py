@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pam_bringup.bridge.settings import BridgeSettings
+from pam_bridge.settings import BridgeSettings
 from pam_core.driver.config import DriverSettings
 from pam_core.settings import help_text, markdown_table, specs
 from pam_core.sim.settings import SimSettings, VirtualPicSettings
@@ -21,7 +21,7 @@ NODES = [  # (package, executable, node name, settings, README)
     ("pam_driver", "driver", "driver", DriverSettings, SRC / "pam_driver" / "README.md"),
     ("pam_sim", "sim", "sim", SimSettings, SRC / "pam_sim" / "README.md"),
     ("pam_sim", "virtual_pic", "virtual_pic", VirtualPicSettings, SRC / "pam_sim" / "README.md"),
-    ("pam_bringup", "bridge", "bridge", BridgeSettings, SRC / "pam_bringup" / "README.md"),
+    ("pam_bridge", "bridge", "bridge", BridgeSettings, SRC / "pam_bridge" / "README.md"),
 ]
 IDS = [exe for _, exe, *_ in NODES]
 
@@ -43,7 +43,7 @@ def test_help_lists_the_declared_parameters_without_starting_ros(package, exe, n
 
 
 def test_the_node_classes_carry_their_declarations():
-    from pam_bringup.bridge.node import BridgeNode
+    from pam_bridge.node import BridgeNode
     from pam_driver.driver_node import DriverNode
     from pam_sim.sim_node import SimNode
     from pam_sim.virtual_pic_node import VirtualPicNode
@@ -56,7 +56,7 @@ def test_the_node_classes_carry_their_declarations():
 
 
 def test_pam_bridge_help_lists_every_parameter_and_its_options_are_declared_ones():
-    from pam_bringup.bridge.cli import OPTIONS
+    from pam_bridge.cli import OPTIONS
 
     done = subprocess.run([str(PAM), "bridge", "--help"], capture_output=True, text=True,
                           timeout=60)

@@ -17,10 +17,6 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>action_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>python3-websockets</exec_depend>
-  <exec_depend>python3-protobuf</exec_depend>
-  <!-- not in rosdep: pip install foxglove-schemas-protobuf (pinned in requirements.txt) -->
-  <exec_depend>python3-foxglove-schemas-protobuf</exec_depend>
   <exec_depend>pam_model</exec_depend>
   <exec_depend>pam_core</exec_depend>
   <exec_depend>rosidl_runtime_py</exec_depend>
@@ -30,6 +26,7 @@
   <exec_depend>pam_sim</exec_depend>
   <exec_depend>pam_controller</exec_depend>
   <exec_depend>pam_bag</exec_depend>
+  <exec_depend>pam_bridge</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

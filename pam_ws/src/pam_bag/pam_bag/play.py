@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from pam_bag.metadata import resolve_bag
-from pam_bag.qos import profiles_from_yaml, publisher_profile
+from pam_ros.qos import profiles_from_yaml, publisher_profile
 from pam_bag.reading import BagError, BagStream, file_channels
 from pam_ros.introspection import message_class
 from pam_ros.messages import stamp_from_ns

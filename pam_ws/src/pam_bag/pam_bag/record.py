@@ -38,11 +38,12 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from pam_bag.qos import offered_qos_yaml, subscription_profile
-from pam_bag.schema import DefinitionNotFound, message_definition
 from pam_bag.writer import (MIN_SPLIT_SIZE, BagDirectoryWriter, BagWriteError, BagWriter,
                             ChannelSpec, SplitPolicy)
 from pam_ros.introspection import message_class
+from pam_ros.qos import offered_qos_yaml, subscription_profile
+from pam_ros.schema import DefinitionNotFound, message_definition
+from pam_ros.topics import hidden_topic
 
 # rclpy's wait set: the public executors only call back one message at a time.
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -57,11 +58,6 @@ MISSING_TOPIC_WAIT = 3.5
 
 def warn_stderr(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
-
-
-def hidden_topic(topic: str) -> bool:
-    """ROS hides names with a component starting with ``_``."""
-    return any(part.startswith("_") for part in topic.split("/") if part)
 
 
 class TopicSelection:

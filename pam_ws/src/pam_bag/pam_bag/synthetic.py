@@ -9,8 +9,8 @@ import math
 
 from rclpy.serialization import serialize_message
 
-from pam_bag.qos import default_profile, offered_qos_yaml
-from pam_bag.schema import message_definition
+from pam_ros.qos import default_profile, offered_qos_yaml
+from pam_ros.schema import message_definition
 from pam_bag.writer import BagWriter, ChannelSpec
 from pam_ros.messages import float64, fluid_pressure, joint_state, stamp_from_ns
 

@@ -36,7 +36,7 @@ from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, S
 
 from pam_bag.metadata import FileEntry, MetadataWriter, TopicEntry, data_file_name
 from pam_bag.reading import BagError, BagStream
-from pam_bag.schema import MESSAGE_ENCODING, SCHEMA_ENCODING, full_type_name
+from pam_ros.schema import MESSAGE_ENCODING, SCHEMA_ENCODING, full_type_name
 
 PROFILE = "ros2"
 LIBRARY = "pam_bag"

@@ -26,7 +26,7 @@ VERBS = {
     "thesis": ("pam_model.thesis_report", "the thesis reproduction table"),
     "calibrate": ("pam_core.driver.calibrate",
                   "fit the Hall sensor calibration from (mV, mm) pairs"),
-    "bridge": ("pam_bringup.bridge.cli",
+    "bridge": ("pam_bridge.cli",
                "live Foxglove WebSocket server for the graph (like foxglove_bridge)"),
     "identify": ("pam_bringup.identify",
                  "excite and record the rig, then fit a parameter set to it"),

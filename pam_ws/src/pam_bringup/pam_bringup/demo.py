@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="start-up time left out of the RMS error (default: pam report's)")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run sim and tracker under /NS (e.g. left: /left/joint_states)")
-    from pam_bringup.bridge.settings import BridgeSettings
+    from pam_bridge.settings import BridgeSettings
     from pam_core.settings import spec_of
 
     port = spec_of(BridgeSettings, "port").default
@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] sim + tracker + recorder for {args.duration:g} s; output in {out_dir}",
           flush=True)
     if args.bridge is not None:
-        from pam_bringup.bridge.cli import layout_path
+        from pam_bridge.cli import layout_path
 
         print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
               f"layout {layout_path()}", flush=True)

@@ -30,10 +30,10 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.protocol import State
 
-from pam_bag.schema import MESSAGE_ENCODING, full_type_name
-from pam_bringup.bridge import protocol
-from pam_bringup.bridge.feeds import Outbox
-from pam_bringup.bridge.protocol import ERROR, WARNING, ProtocolError
+from pam_ros.schema import MESSAGE_ENCODING, full_type_name
+from pam_bridge import protocol
+from pam_bridge.feeds import Outbox
+from pam_bridge.protocol import ERROR, WARNING, ProtocolError
 from pam_ros.introspection import message_class
 
 CAPABILITIES = [protocol.CLIENT_PUBLISH, protocol.PARAMETERS, protocol.PARAMETERS_SUBSCRIBE]

@@ -17,7 +17,7 @@ import threading
 from collections import deque
 from typing import Callable
 
-from pam_bringup.bridge.protocol import message_frame
+from pam_bridge.protocol import message_frame
 
 
 class Outbox:

@@ -1,7 +1,7 @@
 """
 Run ``pam bridge [--port 8765] [--host 127.0.0.1] [--topics T...] [--allow-publish T...]``.
 
-Runs the ``bridge`` node in this process (as ``ros2 run pam_bringup bridge``). Each option
+Runs the ``bridge`` node in this process (as ``ros2 run pam_bridge bridge``). Each option
 is one of the node's settings (``settings.BridgeSettings``): its type, check, default and
 help text come from that declaration, and the options given become ``--ros-args -p``
 parameters (options left out leave the node's defaults, or a params file, in charge);
@@ -17,7 +17,7 @@ import re
 import sys
 
 from pam_core.settings import SettingError, build, help_text, spec_of
-from pam_bringup.bridge.settings import BridgeSettings
+from pam_bridge.settings import BridgeSettings
 
 EPILOG = """\
 Open Foxglove (app or web), "Open connection", "Foxglove WebSocket", ws://localhost:PORT,
@@ -58,7 +58,8 @@ def layout_path() -> str:
             Path(get_package_share_directory("pam_bringup")) / "foxglove" / "pam_rig_layout.json"
         )
     except (ImportError, LookupError, ValueError):
-        return str(Path(__file__).resolve().parents[2] / "foxglove" / "pam_rig_layout.json")
+        return str(Path(__file__).resolve().parents[2] / "pam_bringup" / "foxglove"
+                   / "pam_rig_layout.json")
 
 
 def _with_options(text: str) -> str:
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
         settings = build(BridgeSettings, values)
     except SettingError as exc:  # a rule across settings: say it with the options' names
         parser.error(_with_options(str(exc)))
-    from pam_bringup.bridge.node import BridgeNode
+    from pam_bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
     print(

@@ -2,7 +2,7 @@
 The bridge's settings: one declaration (``pam_core.settings``) for the node and the CLI.
 
 ``BridgeSettings`` is the source of every default, unit, range and description: the
-node declares it (``pam_ros.parameters.declare_settings``), ``pam run pam_bringup bridge
+node declares it (``pam_ros.parameters.declare_settings``), ``pam run pam_bridge bridge
 --help`` prints it, and ``pam bridge``'s options (``cli.py``) take their types, checks,
 defaults and help texts from it. Topic names may be relative (resolved in the node's
 namespace); ``topics`` entries may be shell-style patterns.

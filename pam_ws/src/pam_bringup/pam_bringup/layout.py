@@ -8,7 +8,7 @@ bridge's transforms and muscle), reference vs contraction, setpoint with feedfor
 feedback, pressure, diagnostics, a Publish panel holding a ready trajectory for
 ``/tracker/joint_trajectory`` and the Parameters panel.
 
-``python -m pam_bringup.bridge.layout > pam_ws/src/pam_bringup/foxglove/pam_rig_layout.json``
+``python -m pam_bringup.layout > pam_ws/src/pam_bringup/foxglove/pam_rig_layout.json``
 writes the file; a unit test checks the committed file is this output.
 """
 

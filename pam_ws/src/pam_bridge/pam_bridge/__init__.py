@@ -1,7 +1,7 @@
 """
 The Foxglove bridge: a live WebSocket view of the graph.
 
-``pam bridge``, or ``ros2 run pam_bringup bridge``.
+``pam bridge``, or ``ros2 run pam_bridge bridge``.
 
 Pure parts (no rclpy): ``protocol`` (the wire format), ``feeds`` (queues between threads),
 ``scene`` (what the 3D panel draws), ``settings``. ROS parts: ``node``, ``taker``,

@@ -17,7 +17,7 @@ import math
 
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
-from pam_bringup.bridge.protocol import ProtocolError
+from pam_bridge.protocol import ProtocolError
 
 SEPARATOR = "."
 

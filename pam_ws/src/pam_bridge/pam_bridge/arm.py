@@ -18,7 +18,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
 
 from pam_model import urdf
-from pam_bringup.bridge import scene
+from pam_bridge import scene
 
 PRESSURE_FRESH_NS = 1_000_000_000  # a measured pressure older than this gives way to the setpoint
 

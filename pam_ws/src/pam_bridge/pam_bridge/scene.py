@@ -15,7 +15,7 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2
 
-from pam_bringup.bridge.protocol import Channel
+from pam_bridge.protocol import Channel
 
 ENCODING = "protobuf"
 MUSCLE_ENTITY = "muscle"

@@ -23,7 +23,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_parameter_events
 from rcl_interfaces.msg import Parameter as ParameterMsg
 
-from pam_bringup.bridge import parameter_values as pv
+from pam_bridge import parameter_values as pv
 
 SPIN_PERIOD = 0.5  # s at most between looks at stop; a job wakes the worker at once
 

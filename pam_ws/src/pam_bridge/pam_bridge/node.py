@@ -1,12 +1,12 @@
 """
-``bridge``: a Foxglove WebSocket server for the live graph (``ros2 run pam_bringup bridge``).
+``bridge``: a Foxglove WebSocket server for the live graph (``ros2 run pam_bridge bridge``).
 
 Threads: the executor (this node: graph discovery, ``/diagnostics``, the URDF on
 ``robot_description``), the take thread (``taker.Taker``: the raw subscriptions, only for
 topics a client is subscribed to), the parameter worker (``parameters.ParameterWorker``)
 and the WebSocket loop (``server.BridgeServer``). Every topic in the graph (a publisher, or
 a subscriber other than the bridge itself) is advertised as ``cdr`` with its ``ros2msg``
-schema (``pam_bag.schema``, the MCAP ros2 profile's form); two channels of the bridge's
+schema (``pam_ros.schema``, the MCAP ros2 profile's form); two channels of the bridge's
 own draw the arm: ``<node>/transforms`` (``foxglove.FrameTransforms``) and
 ``<node>/muscle`` (``foxglove.SceneUpdate``).
 """
@@ -21,21 +21,21 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import String
 
-from pam_bag.qos import is_transient_local, subscription_profile
-from pam_bag.record import hidden_topic
-from pam_bag.schema import (
+from pam_ros.qos import is_transient_local, subscription_profile
+from pam_ros.topics import hidden_topic
+from pam_ros.schema import (
     DefinitionNotFound,
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     message_definition,
 )
-from pam_bringup.bridge import protocol, scene
-from pam_bringup.bridge.arm import ArmView
-from pam_bringup.bridge.feeds import Feed
-from pam_bringup.bridge.parameters import ParameterWorker
-from pam_bringup.bridge.server import BridgeServer
-from pam_bringup.bridge.settings import ALL_TOPICS, BridgeSettings
-from pam_bringup.bridge.taker import Taker
+from pam_bridge import protocol, scene
+from pam_bridge.arm import ArmView
+from pam_bridge.feeds import Feed
+from pam_bridge.parameters import ParameterWorker
+from pam_bridge.server import BridgeServer
+from pam_bridge.settings import ALL_TOPICS, BridgeSettings
+from pam_bridge.taker import Taker
 from pam_ros import messages
 from pam_ros.introspection import message_class
 from pam_ros.node_main import ParameterError, main_for

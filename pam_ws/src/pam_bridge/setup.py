@@ -1,0 +1,25 @@
+from setuptools import find_packages, setup
+
+PACKAGE = 'pam_bridge'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},
+    zip_safe=False,
+    maintainer='PAM rig team',
+    maintainer_email='pam-rig@example.com',
+    description='Foxglove WebSocket bridge of the live ROS graph, with the PAM arm in 3D.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'bridge = pam_bridge.node:main',
+        ],
+    },
+)
