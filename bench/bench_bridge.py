@@ -230,7 +230,7 @@ def forward_run(seconds: float, n_clients: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         bridge_log = open(Path(tmp) / "bridge.log", "w")
         bridge = _spawn(
-            [PAM, "run", "pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}"],
+            [PAM, "run", "pam_bridge", "bridge", "--ros-args", "-p", f"port:={port}"],
             env,
             bridge_log,
         )
@@ -315,7 +315,7 @@ def tracker_runs(duration: float, pairs: int) -> dict:
         try:
             bridge = Stage(
                 "bridge",
-                ["pam_bringup", "bridge", *ros_args({"port": port})],
+                ["pam_bridge", "bridge", *ros_args({"port": port})],
                 (("bridge", "listening on"),),
             )
             latency, _ = run_nodes(
