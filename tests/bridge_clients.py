@@ -113,7 +113,7 @@ class NodeClient(BridgeClient):
 
     subprotocol = "foxglove.websocket.v1"
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, headers: dict | None = None):
         super().__init__()
         node = shutil.which("node")
         if node is None or not (WS_CLIENT / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
@@ -122,7 +122,7 @@ class NodeClient(BridgeClient):
                 "(it runs npm ci in tests/ws_client)"
             )
         self.proc = subprocess.Popen(
-            [node, str(WS_CLIENT / "client.mjs"), url],
+            [node, str(WS_CLIENT / "client.mjs"), url, json.dumps(headers or {})],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -211,15 +211,23 @@ class SdkClient(BridgeClient):
 
     subprotocol = "foxglove.sdk.v1"
 
-    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None):
+    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None,
+                 headers: dict | None = None):
+        from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
         super().__init__()
         self._sub_ids = itertools.count(0)
         self._channel_ids = itertools.count(1)
-        self.ws = connect(
-            url, subprotocols=list(subprotocols), compression=None, open_timeout=20, ssl=ssl
-        )
+        self.ws = None
+        try:
+            self.ws = connect(
+                url, subprotocols=list(subprotocols), compression=None, open_timeout=20,
+                ssl=ssl, additional_headers=headers,
+            )
+        except InvalidStatus as exc:  # the handshake was refused: as the node client says it
+            self._event({"event": "rejected", "status": exc.response.status_code})
+            return
         self._event({"event": "open", "protocol": self.ws.subprotocol})
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -316,6 +324,8 @@ class SdkClient(BridgeClient):
         sock.close()
 
     def close(self) -> None:
+        if self.ws is None:
+            return
         try:
             self.ws.close()
         except Exception:  # noqa: BLE001 - already gone

@@ -140,12 +140,10 @@ def test_advertises_with_ros2msg_schemas_and_forwards_every_message(
 
 
 def test_a_client_offering_neither_subprotocol_is_refused_and_the_app_gets_sdk_v1(bridge, clients):
-    from websockets.exceptions import InvalidStatus
-
     url, _ = bridge()
-    with pytest.raises(InvalidStatus) as refused:
-        SdkClient(url, subprotocols=["foxglove.websocket.v2"])
-    assert refused.value.response.status_code == 400
+    refused = SdkClient(url, subprotocols=["foxglove.websocket.v2"])
+    assert refused.wait_for(lambda e: e["event"] in ("open", "rejected")) == {
+        "event": "rejected", "status": 400}
     both = SdkClient(
         url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
     )  # as the app offers
@@ -384,6 +382,84 @@ def test_tls_serves_wss(ros_process, clients):
         client.close()
 
 
+def _handshake(subprotocol: str, url: str, headers: dict | None = None) -> dict:
+    """Open a client and return its first event, "open" or "rejected" (then closed)."""
+    client = CLIENTS[subprotocol](url, headers=headers)
+    try:
+        return client.wait_for(lambda e: e["event"] in ("open", "rejected"))
+    finally:
+        client.close()
+
+
+@pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
+def test_with_a_token_file_only_clients_holding_the_token_get_in(subprotocol, bridge, tmp_path):
+    token = "s3cret-Token_value"
+    token_file = tmp_path / "token"
+    token_file.write_text(token + "\n")
+    token_file.chmod(0o600)
+    url, proc = bridge("--token-file", token_file)
+    assert f"clients must present the token of {token_file}" in proc.output()
+    opened = {"event": "open", "protocol": subprotocol}
+    refused = {"event": "rejected", "status": 401}
+    assert _handshake(subprotocol, url) == refused                                  # missing
+    assert _handshake(subprotocol, url + "/?token=wrong") == refused                # wrong
+    assert _handshake(subprotocol, url + "/?token=" + token[:-1]) == refused        # a prefix
+    assert _handshake(subprotocol, url, {"Authorization": "Bearer wrong"}) == refused
+    assert _handshake(subprotocol, url + "/?token=" + token) == opened              # query
+    assert _handshake(subprotocol, url, {"Authorization": f"Bearer {token}"}) == opened
+    # a client let in is served as without a token
+    client = CLIENTS[subprotocol](url + "/?token=" + token)
+    try:
+        info = client.wait_for(lambda e: e["event"] == "serverInfo")["info"]
+        assert "clientPublish" in info["capabilities"]
+    finally:
+        client.close()
+    assert spin_wait(lambda: proc.output().count("refused a client from 127.0.0.1:") >= 4, 10), \
+        proc.output()
+    assert token not in proc.output()    # never logged
+    assert proc.alive()
+
+
+def test_bound_beyond_localhost_without_a_token_file_it_generates_one(ros_process, clients):
+    import re
+    import stat
+
+    port = free_port()
+    proc = ros_process(argv=[PAM, "bridge", "--port", str(port), "--host", "0.0.0.0"],
+                       name="bridge-open")
+    assert proc.wait_for_output("layout:", 60), proc.output()
+    text = proc.output()
+    found = re.search(r"the token generated in (\S+) \(mode 0600", text)
+    assert found, text
+    token_file = Path(found.group(1))
+    assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+    token = token_file.read_text().strip()
+    assert len(token) >= 40
+    assert re.search(rf"ws://\S+:{port}/\?token={re.escape(token)};", text), text
+    url = f"ws://127.0.0.1:{port}"
+    for subprotocol in SUBPROTOCOLS:
+        assert _handshake(subprotocol, url)["event"] == "rejected"
+        assert _handshake(subprotocol, f"{url}/?token={token}")["event"] == "open"
+    assert proc.stop() == 0
+    assert not token_file.exists()      # the bridge made it, the bridge removes it
+
+
+def test_a_bad_token_file_ends_with_one_clear_line(tmp_path):
+    import subprocess
+
+    for path, line in ((tmp_path / "none", "does not exist"), (tmp_path, "cannot be read")):
+        done = subprocess.run([str(PAM), "bridge", "--port", "0", "--token-file", str(path)],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2 and f"token_file {str(path)!r} {line}" in done.stderr, \
+            done.stderr
+        assert "Traceback" not in done.stderr
+    empty = tmp_path / "empty"
+    empty.write_text("\n")
+    done = subprocess.run([str(PAM), "bridge", "--port", "0", "--token-file", str(empty)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "holds no token" in done.stderr, done.stderr
+
+
 def test_bad_options_end_with_one_clear_line(tmp_path):
     import socket
     import subprocess
@@ -426,7 +502,7 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     gone = publisher(ros_process, "/bt/gone", rate=20.0)
     port = free_port()  # started as `ros2 run pam_bridge bridge` would start it
-    proc = ros_process("pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}")
+    proc = ros_process("pam_bridge", "bridge", "--ros-args", "-p", f"port:={port}")
     assert proc.wait_for_output("listening on ws://", 60), proc.output()
     url = f"ws://127.0.0.1:{port}"
     client = clients("foxglove.websocket.v1", url)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 import re
 import struct
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
 from pam_bridge import parameter_values as pv
-from pam_bridge import protocol, scene
+from pam_bridge import auth, protocol, scene
 from pam_bridge.cli import build_parser, ros_arguments, settings_values
 from pam_bridge.feeds import Feed, Outbox
 from pam_bringup.layout import layout_text, ready_trajectory
@@ -410,3 +411,47 @@ def test_the_ready_trajectory_is_a_joint_trajectory_within_the_muscles_reach():
     assert all(b > a for a, b in zip(times, times[1:])) and times[0] > 0
     reach = statics.reachable_range(load_params())
     assert all(reach.contraction_min < p.positions[0] < reach.contraction_max for p in msg.points)
+
+
+# --- token authentication -----------------------------------------------------------------
+
+
+def test_a_token_is_accepted_from_the_query_or_a_bearer_header_and_nothing_else():
+    token = "abc-DEF_123"
+    assert auth.accepts(token, f"/?token={token}", None)
+    assert auth.accepts(token, f"/?x=1&token={token}", None)
+    assert auth.accepts(token, "/", f"Bearer {token}")
+    assert auth.accepts(token, "/", f"bearer  {token} ")
+    assert auth.accepts(token, "/?token=wrong", f"Bearer {token}")  # one of them holds it
+    for path, header in (("/", None), ("/?token=", None), ("/?token=abc-DEF_12", None),
+                         (f"/?token={token}x", None), ("/", token), ("/", f"Basic {token}"),
+                         (f"/{token}", None), (f"/?tok={token}", None)):
+        assert not auth.accepts(token, path, header), (path, header)
+
+
+def test_loopback_hosts_are_told_from_the_others():
+    for host in ("127.0.0.1", "127.1.2.3", "::1", "localhost"):
+        assert auth.is_loopback(host), host
+    for host in ("0.0.0.0", "::", "192.168.1.5", "rig-host", "localhost.example.com"):
+        assert not auth.is_loopback(host), host
+
+
+def test_a_generated_token_file_is_the_owners_only_and_holds_a_long_random_token(tmp_path):
+    import stat
+
+    path, token = auth.generate_token_file(str(tmp_path))
+    again, other = auth.generate_token_file(str(tmp_path))
+    assert path != again and token != other and len(token) >= 40
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600 and not auth.others_may_read(path)
+    assert auth.read_token(path) == token
+    assert auth.url_with_token("ws", "rig", 8765, token) == f"ws://rig:8765/?token={token}"
+    assert auth.url_with_token("wss", "::1", 1, "t") == "wss://[::1]:1/?token=t"
+
+
+def test_a_token_file_that_cannot_serve_is_refused_naming_it(tmp_path):
+    empty = tmp_path / "empty"
+    empty.write_text("\n")
+    for path, text in ((tmp_path / "none", "does not exist"), (tmp_path, "cannot be read"),
+                       (empty, "holds no token")):
+        with pytest.raises(auth.TokenError, match=text):
+            auth.read_token(str(path))

@@ -1,7 +1,7 @@
 // A foxglove.websocket.v1 client for the bridge's tests: @foxglove/ws-protocol's
 // FoxgloveClient (the client open-source viewers such as Lichtblick use) over `ws`.
 //
-//   node client.mjs ws://127.0.0.1:PORT
+//   node client.mjs ws://127.0.0.1:PORT ['{"Authorization": "Bearer T"}']
 //
 // Commands arrive as JSON lines on stdin, events leave as JSON lines on stdout
 // (binary payloads base64, 64-bit times as decimal strings); see tests/bridge_clients.py.
@@ -12,7 +12,8 @@ import WebSocket from "ws";
 
 const { FoxgloveClient } = wsProtocol;
 const url = process.argv[2];
-const ws = new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
+const headers = process.argv[3] ? JSON.parse(process.argv[3]) : {}; // extra handshake headers
+const ws = new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL], { headers });
 const client = new FoxgloveClient({ ws });
 
 function emit(event) {

@@ -21,10 +21,13 @@ from pam_bridge.settings import BridgeSettings
 
 EPILOG = """\
 Open Foxglove (app or web), "Open connection", "Foxglove WebSocket", ws://localhost:PORT,
-and import the layout share/pam_bringup/foxglove/pam_rig_layout.json. Other machines: the
-WebSocket has no authentication, so keep --host 127.0.0.1 and tunnel,
+and import the layout share/pam_bringup/foxglove/pam_rig_layout.json. Other machines: keep
+--host 127.0.0.1 and tunnel,
   ssh -N -L 8765:localhost:8765 user@rig-host
-then open ws://localhost:8765 there; or serve wss:// with --tls-cert/--tls-key.
+then open ws://localhost:8765 there; or bind beyond localhost with a token (--token-file
+FILE; without one the bridge generates a token and prints the URL to open, ?token=...) and
+serve wss:// with --tls-cert/--tls-key: the token keeps out whoever does not hold it, TLS
+keeps the token and the data from whoever reads the wire.
 
 Each option above sets one parameter (--tls-cert: tls_certfile); the others go after
 --ros-args, e.g.
@@ -42,24 +45,10 @@ OPTIONS = {
     "params_file": ("--params-file", "SET"),
     "tls_certfile": ("--tls-cert", "PEM"),
     "tls_keyfile": ("--tls-key", "PEM"),
+    "token_file": ("--token-file", "FILE"),
 }
 ADDED = ("allow_publish",)  # options that add to the setting's default rather than replace it
 _PARSE = {"int": int, "float": float, "str": str, "str_list": str}
-
-
-def layout_path() -> str:
-    """Where the shipped Foxglove layout is installed (the source tree's copy without a build)."""
-    from pathlib import Path
-
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return str(
-            Path(get_package_share_directory("pam_bringup")) / "foxglove" / "pam_rig_layout.json"
-        )
-    except (ImportError, LookupError, ValueError):
-        return str(Path(__file__).resolve().parents[2] / "pam_bringup" / "foxglove"
-                   / "pam_rig_layout.json")
 
 
 def _with_options(text: str) -> str:
@@ -165,18 +154,12 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     parser = build_parser(prog)
     values = settings_values(parser.parse_args(argv))
     try:
-        settings = build(BridgeSettings, values)
+        build(BridgeSettings, values)  # the rules across settings, before ROS starts
     except SettingError as exc:  # a rule across settings: say it with the options' names
         parser.error(_with_options(str(exc)))
     from pam_bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
-    print(
-        f"[bridge] Foxglove: Open connection, Foxglove WebSocket, "
-        f"ws://localhost:{settings.port or 'PORT'}; "
-        f"layout: {layout_path()}",
-        flush=True,
-    )
     return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(values), *passthrough])
 
 

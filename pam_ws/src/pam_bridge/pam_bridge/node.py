@@ -14,6 +14,7 @@ own draw the arm: ``<node>/transforms`` (``foxglove.FrameTransforms``) and
 from __future__ import annotations
 
 import fnmatch
+import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -29,9 +30,10 @@ from pam_ros.schema import (
     SCHEMA_ENCODING,
     message_definition,
 )
-from pam_bridge import protocol, scene
+from pam_bridge import auth, protocol, scene
 from pam_bridge.arm import ArmView
 from pam_bridge.feeds import Feed
+from pam_bridge.hints import open_hint
 from pam_bridge.parameters import ParameterWorker
 from pam_bridge.server import BridgeServer
 from pam_bridge.settings import ALL_TOPICS, BridgeSettings
@@ -99,7 +101,13 @@ class BridgeNode(Node):
 
         self.taker = Taker(self, s.batch_period, ticks=[self.arm.tick]).start()
         self._taker_name = (self.taker.node_name, self.get_namespace())
-        self.server = BridgeServer(s, self, name=f"pam bridge ({own})")
+        self._generated_token_file = None
+        try:
+            token, shown_token = self._token(s)
+        except auth.TokenError as exc:
+            self.taker.stop()
+            raise ParameterError(str(exc)) from None
+        self.server = BridgeServer(s, self, name=f"pam bridge ({own})", token=token)
         self.parameter_worker = ParameterWorker(
             self, s.parameter_timeout,
             lambda entries: self.server.post(self.server.parameter_event, entries))
@@ -107,6 +115,7 @@ class BridgeNode(Node):
             self.port = self.server.start()
         except OSError as exc:
             self.taker.stop()
+            self._remove_generated_token()
             raise ParameterError(f"cannot serve on {s.host}:{s.port}: {exc}") from None
         self.parameter_worker.start()
         self.server.post(self.server.update_channels, derived, [])
@@ -121,6 +130,40 @@ class BridgeNode(Node):
             f"publish to {', '.join(self.publishable) or 'no topic'}"
         )
         print(f"[bridge] listening on {scheme}://{s.host}:{self.port}", flush=True)
+        if self._generated_token_file:
+            print(f"[bridge] bound beyond localhost without token_file: clients must present "
+                  f"the token generated in {self._generated_token_file} (mode 0600, removed "
+                  f"when the bridge stops)", flush=True)
+        elif token is not None:
+            print(f"[bridge] clients must present the token of {s.token_file} "
+                  f"(?token=... in the URL or an 'Authorization: Bearer' header)", flush=True)
+        print(open_hint(scheme, s.host, self.port, shown_token), flush=True)
+
+    def _token(self, s: BridgeSettings) -> tuple[str | None, str | None]:
+        """
+        Return (the token clients must present, the token to show in the printed URL).
+
+        The token file's, or one generated (and shown) when the server is bound beyond
+        localhost without one; (None, None) on localhost without a token file.
+        """
+        if s.token_file:
+            token = auth.read_token(s.token_file)
+            if auth.others_may_read(s.token_file):
+                self.get_logger().warning(
+                    f"token_file {s.token_file} may be read by other users: chmod 600 it")
+            return token, None
+        if auth.is_loopback(s.host):
+            return None, None
+        self._generated_token_file, token = auth.generate_token_file()
+        return token, token
+
+    def _remove_generated_token(self) -> None:
+        if self._generated_token_file:
+            try:
+                os.unlink(self._generated_token_file)
+            except OSError:
+                pass
+            self._generated_token_file = None
 
     # -- names -------------------------------------------------------------------------
     def _absolute(self, name: str) -> str:
@@ -265,6 +308,8 @@ class BridgeNode(Node):
             "messages_taken": self.taker.taken,
             "dropped_total": dropped,
             "arm_updates": self.arm.published,
+            "authentication": "token" if self.server.has_token else "none (localhost)",
+            "refused_handshakes": self.server.refused,
             **self.live.diagnostic_values(),
         }
         for x in sessions:
@@ -289,6 +334,7 @@ class BridgeNode(Node):
         self.parameter_worker.stop()
         self.taker.stop()
         self._publish_node.destroy_node()
+        self._remove_generated_token()
 
 
 main = main_for(BridgeNode)

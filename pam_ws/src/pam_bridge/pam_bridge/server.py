@@ -4,11 +4,14 @@ The WebSocket server: Foxglove protocol v1 sessions on an asyncio loop of its ow
 Built on the ``websockets`` package. The handshake offers ``foxglove.sdk.v1`` (what the
 current Foxglove app asks for, and prefers) and ``foxglove.websocket.v1`` (the published
 spec, e.g. @foxglove/ws-protocol's FoxgloveClient, Lichtblick); a client offering
-neither gets HTTP 400. Each session has an ``Outbox`` that the take thread fills with
-framed messages and a sender task that writes all it holds in one socket write per
-wake-up; control messages (advertise, status, parameter values) are sent from the loop
-directly. Per-message compression is off: it would cost CPU on every
-message for data that is mostly small binary frames.
+neither gets HTTP 400. With a token (``auth``), a handshake that does not present it gets
+HTTP 401 before any of that (``_check_token``, websockets' ``process_request`` hook: the
+check needs only the request line and headers, so no front server is needed). Each
+session has an ``Outbox`` that the take thread fills with framed messages and a sender
+task that writes all it holds in one socket write per wake-up; control messages
+(advertise, status, parameter values) are sent from the loop directly. Per-message
+compression is off: it would cost CPU on every message for data that is mostly small
+binary frames.
 
 Everything the loop needs from ROS goes through ``ros`` (the bridge node): feeds to want
 or release, publishers for clients, the parameter worker. State changes from other
@@ -18,6 +21,7 @@ threads arrive with ``call_soon_threadsafe`` (``post``).
 from __future__ import annotations
 
 import asyncio
+import http
 import itertools
 import ssl
 import threading
@@ -31,7 +35,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.protocol import State
 
 from pam_ros.schema import MESSAGE_ENCODING, full_type_name
-from pam_bridge import protocol
+from pam_bridge import auth, protocol
 from pam_bridge.feeds import Outbox
 from pam_bridge.protocol import ERROR, WARNING, ProtocolError
 from pam_ros.introspection import message_class
@@ -85,11 +89,15 @@ class BridgeServer:
         (a ParameterWorker) and ``log(text)``.
     name : str
         The server name clients show.
+    token : str or None
+        The token a handshake must present (``auth.accepts``); None lets every client in.
 
     """
 
-    def __init__(self, settings, ros, name: str):
+    def __init__(self, settings, ros, name: str, token: str | None = None):
         self.settings = settings
+        self._token = token
+        self.refused = 0
         self.ros = ros
         self.name = name
         self.session_id = uuid.uuid4().hex
@@ -104,6 +112,10 @@ class BridgeServer:
         self.error: BaseException | None = None
         self.disconnected = 0
         self.dropped_by_gone_clients = 0
+
+    @property
+    def has_token(self) -> bool:
+        return self._token is not None
 
     # -- lifecycle (any thread) ----------------------------------------------------------
     def start(self, timeout: float = 10.0) -> int:
@@ -157,6 +169,7 @@ class BridgeServer:
             ssl=self._ssl_context(),
             compression=None,
             max_size=MAX_MESSAGE_BYTES,
+            process_request=self._check_token,
             server_header=f"{self.name}",
         ) as server:
             self.port = server.sockets[0].getsockname()[1]
@@ -164,6 +177,23 @@ class BridgeServer:
             await self._stopped
             for session in list(self.sessions.values()):
                 await session.connection.close(1001, "server stopping")
+
+    def _check_token(self, connection: ServerConnection, request):
+        """Refuse (HTTP 401) a handshake that does not present the token; None lets it on."""
+        if self._token is None or auth.accepts(
+            self._token, request.path, request.headers.get("Authorization")
+        ):
+            return None
+        self.refused += 1
+        address = "%s:%s" % connection.remote_address[:2] if connection.remote_address else "?"
+        self.ros.log(f"refused a client from {address}: no valid token (HTTP 401)")
+        response = connection.respond(
+            http.HTTPStatus.UNAUTHORIZED,
+            "401 Unauthorized: this bridge needs its token (ws://HOST:PORT/?token=... or "
+            "an 'Authorization: Bearer ...' header)\n",
+        )
+        response.headers["WWW-Authenticate"] = 'Bearer realm="pam bridge"'
+        return response
 
     # -- channels (loop thread; posted by the node) ------------------------------------
     def update_channels(self, added: list, removed: list) -> None:

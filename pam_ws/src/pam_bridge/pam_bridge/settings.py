@@ -7,8 +7,8 @@ node declares it (``pam_ros.parameters.declare_settings``), ``pam run pam_bridge
 defaults and help texts from it. Topic names may be relative (resolved in the node's
 namespace); ``topics`` entries may be shell-style patterns.
 
-Only ``transform_rate`` is live. The server's address, port and TLS are fixed once it
-listens; ``allow_publish`` is read-only on purpose: the bridge's own parameters can be
+Only ``transform_rate`` is live. The server's address, port, TLS and token are fixed once
+it listens; ``allow_publish`` is read-only on purpose: the bridge's own parameters can be
 set through its parameters capability, so a live one would let any WebSocket client
 widen what clients may publish (the pressure setpoint, say).
 """
@@ -35,8 +35,8 @@ class BridgeSettings:
         8765, "TCP port of the WebSocket server (0: any free port, printed at start).",
         low=0, high=65535)
     host: str = setting(
-        "127.0.0.1", "Address to bind; 127.0.0.1 keeps the server on this machine (the "
-        "WebSocket has no authentication: reach it through an SSH tunnel or TLS).")
+        "127.0.0.1", "Address to bind; 127.0.0.1 keeps the server on this machine. Bound "
+        "beyond it without token_file, the bridge generates a token and prints the URL.")
     topics: tuple = setting(
         (ALL_TOPICS,), "Topics to offer: names or shell-style patterns, relative ones in the "
         f"node's namespace ('{ALL_TOPICS}': every topic).")
@@ -65,6 +65,10 @@ class BridgeSettings:
     tls_certfile: str = setting(
         "", "PEM certificate: serve wss:// instead of ws:// (with tls_keyfile).")
     tls_keyfile: str = setting("", "PEM private key of tls_certfile.")
+    token_file: str = setting(
+        "", "File whose first line is the token a client must present (URL query "
+        "?token=..., or an 'Authorization: Bearer' header); others get HTTP 401.",
+        default_note="'': none on localhost, generated beyond it")
 
     def __post_init__(self):
         if not self.host.strip() or self.host != self.host.strip():

@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] sim + tracker + recorder for {args.duration:g} s; output in {out_dir}",
           flush=True)
     if args.bridge is not None:
-        from pam_bridge.cli import layout_path
+        from pam_bridge.hints import layout_path
 
         print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
               f"layout {layout_path()}", flush=True)
