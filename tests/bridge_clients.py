@@ -43,6 +43,7 @@ class BridgeClient:
         self.channels: dict[str, dict] = {}  # topic -> channel as advertised
         self.removed: list[int] = []
         self.statuses: list[dict] = []
+        self.arrivals: dict[int, list[float]] = {}  # subscription id -> message arrival times
         self._lock = threading.Lock()
 
     def _event(self, event: dict) -> None:
@@ -57,7 +58,10 @@ class BridgeClient:
                 self.channels = {t: c for t, c in self.channels.items() if c["id"] not in gone}
             elif kind == "status":
                 self.statuses.append(event["status"])
-            if kind != "message":
+            if kind == "message":
+                # when this process saw it, for rates
+                self.arrivals.setdefault(event["subscriptionId"], []).append(time.monotonic())
+            else:
                 self.history.append(event)
         self.events.put(event)
 
@@ -281,6 +285,16 @@ class SdkClient(BridgeClient):
 
     def unsubscribe(self, subscription_id: int) -> None:
         self._send({"op": "unsubscribe", "subscriptionIds": [subscription_id]})
+
+    def subscribe_many(self, channel_ids: list[int]) -> list[int]:
+        """Subscribe to every channel in one request; return the subscription ids."""
+        subs = [(next(self._sub_ids), c) for c in channel_ids]
+        self._send({"op": "subscribe",
+                    "subscriptions": [{"id": s, "channelId": c} for s, c in subs]})
+        return [s for s, _ in subs]
+
+    def unsubscribe_many(self, subscription_ids: list[int]) -> None:
+        self._send({"op": "unsubscribe", "subscriptionIds": list(subscription_ids)})
 
     def advertise(self, topic: str, schema_name: str, encoding: str = "cdr") -> int:
         channel_id = next(self._channel_ids)

@@ -354,6 +354,84 @@ def test_malformed_client_messages_get_a_status_error_and_the_bridge_stays_up(
     assert proc.alive()
 
 
+def _rate_windows(arrivals: list[float], start: float, end: float, window: float) -> list[int]:
+    """Messages that arrived in each ``window`` s from ``start`` to ``end``."""
+    counts = []
+    t = start
+    while t + window <= end:
+        counts.append(sum(1 for a in arrivals if t <= a < t + window))
+        t += window
+    return counts
+
+
+def test_big_requests_are_bounded_and_a_second_client_keeps_its_rate(
+    bridge, clients, ros_process, rclpy_node
+):
+    """The sizes of issue 20: a 16.8 MB publish, 1M ids, 200 subscribe cycles over all channels."""
+    rate = 100.0
+    publisher(ros_process, "/bt/steady", rate=rate)
+    publisher(ros_process, "/bt/a", "/bt/b", "/bt/c", "/bt/d", rate=20.0)
+    received: list[JointTrajectory] = []
+    rclpy_node.create_subscription(
+        JointTrajectory, "/tracker/joint_trajectory", received.append, 10
+    )
+    url, proc = bridge()
+    watcher = clients("foxglove.websocket.v1", url)     # the second client, at its rate
+    steady = watcher.subscribe(watcher.wait_channel("/bt/steady", 30)["id"])
+    watcher.messages(steady, 20, timeout=30)
+    attacker = clients("foxglove.sdk.v1", url)
+    for topic in ("/bt/a", "/bt/b", "/bt/c", "/bt/d"):
+        attacker.wait_channel(topic, 30)
+    channel = attacker.advertise("/tracker/joint_trajectory",
+                                 "trajectory_msgs/msg/JointTrajectory")
+    assert spin_until(rclpy_node, lambda: any(
+        i.node_name == "bridge_publish"
+        for i in rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory")), 20)
+    time.sleep(1.0)  # DDS matching of the bridge's publisher and ours
+    # a trajectory just under the limit: decoded (off the loop) and published
+    points = [JointTrajectoryPoint(positions=[0.01], velocities=[0.0]) for _ in range(18_000)]
+    for k, point in enumerate(points):
+        point.time_from_start.sec, point.time_from_start.nanosec = divmod(k * 10, 1000)
+        point.time_from_start.nanosec *= 1_000_000
+    big_ok = serialize_message(JointTrajectory(joint_names=["elbow"], points=points))
+    assert 900_000 < len(big_ok) < (1 << 20)
+
+    start = time.monotonic()
+    attacker.raw_binary(b"\x01" + channel.to_bytes(4, "little") + b"\x00" * 16_776_000)
+    over = attacker.wait_status("over the limit", 60)
+    assert over["level"] == 2 and "16776000 bytes" in over["message"]
+    million = '{"op":"unadvertise","channelIds":[' + ",".join(
+        str(i) for i in range(1_000_000, 2_000_000)) + "]}"
+    assert len(million) > 7_900_000
+    before = len(attacker.statuses)
+    attacker.raw_text(million)
+    attacker.wait_status("characters is over the limit", 60)
+    many = '{"op":"unadvertise","channelIds":[' + ",".join(
+        str(i) for i in range(5000, 5000 + 4096)) + "]}"
+    attacker.raw_text(many)
+    one = attacker.wait_status("no client channel 5000, 5001", 60)
+    assert one["level"] == 1 and "and 4088 more" in one["message"]
+    attacker.raw_binary(b"\x01" + channel.to_bytes(4, "little") + big_ok)
+    ids = [c["id"] for c in attacker.channels.values()]
+    for _ in range(200):
+        attacker.unsubscribe_many(attacker.subscribe_many(ids))
+    attacker.raw_text('{"op":"unadvertise","channelIds":[424242]}')   # a marker: all done
+    attacker.wait_status("no client channel 424242", 120)
+    end = time.monotonic()
+    assert len(attacker.statuses) - before == 3, attacker.statuses[before:]  # one per request
+    assert spin_until(rclpy_node, lambda: received, 20), attacker.statuses
+    assert len(received[0].points) == 18_000
+
+    time.sleep(0.5)
+    arrivals = watcher.arrivals[steady]
+    counts = _rate_windows(arrivals, start, end, 1.0)
+    gaps = [b - a for a, b in zip(arrivals, arrivals[1:]) if start <= a <= end]
+    # the watcher's rate held while all that was done: no second without half its messages
+    assert counts and min(counts) >= 0.5 * rate, (counts, max(gaps))
+    assert max(gaps) < 0.5, (counts, max(gaps))
+    assert proc.alive()
+
+
 def test_tls_serves_wss(ros_process, clients):
     import ssl
 
@@ -492,7 +570,7 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
         (["-p", "topics:=/a"], "[bridge] parameter error: topics must be of type str_list"),
         (["-p", "transfrom_rate:=5.0"],
          "unknown parameter 'transfrom_rate' (did you mean 'transform_rate'?)"),
-        (["-p", "transform_rate:=0.0"], "transform_rate must be (0, 1000] Hz; got 0.0"),
+        (["-p", "transform_rate:=0.0"], "transform_rate must be [0.1, 500] Hz; got 0.0"),
         (["-p", 'allow_publish:=[""]'], "allow_publish must not hold empty names"),
     ):
         code, err = run("--port", 0, "--ros-args", *args)
@@ -750,4 +828,37 @@ def test_own_parameters_are_described_the_live_one_acts_and_read_only_ones_are_r
     stamps = [m["timestamp"] for m in client.messages(sub, 6, timeout=120)][1:]
     gaps = [(b - a) * 1e-9 for a, b in zip(stamps, stamps[2:])]
     assert all(gap > 1.5 for gap in gaps), gaps
+    assert proc.alive()
+
+
+@pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
+def test_a_set_the_bridge_cannot_apply_or_of_an_undeclared_parameter_is_answered_with_why(
+    subprotocol, bridge, clients
+):
+    """Issue 20: ``/bridge.transform_rate`` 1e-300 ended the bridge; a set of an undeclared
+    parameter answered nothing."""
+    url, proc = bridge()
+    client = clients(subprotocol, url)
+    client.wait_for(lambda e: e["event"] == "serverInfo")
+    for value in (1e-300, 1e300, 0.0, -5.0):
+        client.set_parameters([{"name": "/bridge.transform_rate", "value": value}], "tiny")
+        refused = client.wait_status("refused the set", 30)
+        # the reason names the bound: rclpy's range check (the declared range) or ours
+        reason = refused["message"]
+        assert refused["level"] == 2 and "transform_rate" in reason and (
+            "Min: 0.1, Max: 500.0" in reason or "must be [0.1, 500] Hz" in reason), refused
+        answer = client.wait_for(
+            lambda e: e["event"] == "parameterValues" and e["values"].get("id") == "tiny", 30)
+        assert answer["values"]["parameters"][0]["value"] == 50.0   # unchanged
+    client.set_parameters([{"name": "/bridge.no_such_thing", "value": 1.0},
+                           {"name": "/bridge.transform_rate", "value": 20.0}], "mixed")
+    missing = client.wait_status("no such parameter", 30)
+    assert missing["level"] == 2 and "/bridge.no_such_thing" in missing["message"]
+    answer = client.wait_for(
+        lambda e: e["event"] == "parameterValues" and e["values"].get("id") == "mixed", 30)
+    assert answer["values"]["parameters"] == [
+        {"name": "/bridge.transform_rate", "value": 20.0, "type": "float64"}]
+    client.get_parameters(["/bridge.no_such_thing"], "get")
+    assert "/bridge.no_such_thing: /bridge has no such parameter" in \
+        client.wait_status("no such parameter (not declared)", 30)["message"]
     assert proc.alive()

@@ -277,7 +277,8 @@ def test_settings_are_one_declaration_with_lists_ranges_and_rules():
     for change, reason in (
         ({"port": 70000}, "port must be [0, 65535]"),
         ({"queue_depth": 0}, "queue_depth must be [1, 100000]"),
-        ({"transform_rate": 0.0}, "transform_rate must be (0, 1000] Hz"),
+        ({"transform_rate": 0.0}, "transform_rate must be [0.1, 500] Hz"),
+        ({"transform_rate": 1e-300}, "transform_rate must be [0.1, 500] Hz"),
         ({"topics": "/a /b"}, "topics must be a list"),
         ({"allow_publish": [""]}, "allow_publish must not hold empty names"),
         ({"host": " "}, "host must name an address"),
@@ -455,3 +456,43 @@ def test_a_token_file_that_cannot_serve_is_refused_naming_it(tmp_path):
                        (empty, "holds no token")):
         with pytest.raises(auth.TokenError, match=text):
             auth.read_token(str(path))
+
+
+# --- limits of one client message ---------------------------------------------------------
+
+
+def test_a_text_message_over_the_limit_is_refused_before_it_is_parsed():
+    text = '{"op":"unadvertise","channelIds":[' + "1," * (protocol.MAX_TEXT_CHARS // 2) + "1]}"
+    with pytest.raises(ProtocolError, match="characters is over the limit of 1048576"):
+        protocol.parse_text(text)
+    with pytest.raises(ProtocolError, match="not read"):
+        protocol.parse_text("[" * (protocol.MAX_TEXT_CHARS + 1))
+
+
+@pytest.mark.parametrize("op, field, item", [
+    ("unadvertise", "channelIds", "1"), ("unsubscribe", "subscriptionIds", "1"),
+    ("subscribe", "subscriptions", '{"id":1,"channelId":1}'),
+    ("getParameters", "parameterNames", '"/a.b"'),
+])
+def test_a_request_with_more_entries_than_the_limit_is_refused_whole(op, field, item):
+    at_limit = f'{{"op":"{op}","{field}":[' + ",".join([item] * protocol.MAX_ITEMS) + "]}"
+    assert protocol.parse_text(at_limit).op == op
+    over = f'{{"op":"{op}","{field}":[' + ",".join([item] * (protocol.MAX_ITEMS + 1)) + "]}"
+    with pytest.raises(ProtocolError, match=f"{op}: 4097 entries in '{field}', more than the 4096"):
+        protocol.parse_text(over)
+
+
+def test_client_message_data_over_the_limit_is_refused_naming_its_size():
+    header = b"\x01" + (7).to_bytes(4, "little")
+    assert protocol.parse_binary(header + b"x" * protocol.MAX_PUBLISH_BYTES)[0] == 7
+    with pytest.raises(ProtocolError, match="of 1048577 bytes for client channel 7 is over"):
+        protocol.parse_binary(header + b"x" * (protocol.MAX_PUBLISH_BYTES + 1))
+
+
+def test_the_arm_views_period_refuses_rates_that_give_no_period():
+    from pam_bridge.arm import period_ns
+
+    assert period_ns(50.0) == 20_000_000 and period_ns(0.1) == 10_000_000_000
+    for rate in (1e-300, 0.0, -1.0, math.inf, math.nan, 1e10):
+        with pytest.raises(ValueError, match="transform_rate must be a positive rate"):
+            period_ns(rate)

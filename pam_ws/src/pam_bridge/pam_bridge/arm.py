@@ -23,6 +23,21 @@ from pam_bridge import scene
 PRESSURE_FRESH_NS = 1_000_000_000  # a measured pressure older than this gives way to the setpoint
 
 
+def period_ns(rate: float) -> int:
+    """
+    Return the output period, ns, of a rate in Hz.
+
+    Raises
+    ------
+    ValueError
+        A rate that is not a positive number giving a period of at least 1 ns.
+
+    """
+    if not (math.isfinite(rate) and 0.0 < rate <= 1e9) or not math.isfinite(1e9 / rate):
+        raise ValueError(f"transform_rate must be a positive rate in Hz, got {rate!r}")
+    return int(1e9 / rate)
+
+
 class ArmView:
     """
     Derived channels of the arm; ``tick(now_ns)`` runs on the take thread.
@@ -44,7 +59,7 @@ class ArmView:
         self.params = params
         self.joints = urdf.joints(params, prefix)
         self.frame = prefix + "upper_arm"
-        self.period_ns = int(1e9 / rate)
+        self.period_ns = period_ns(rate)
         self.transforms_feed = transforms_feed
         self.scene_feed = scene_feed
         self._joint_state = None  # (receive ns, cdr)
@@ -56,7 +71,7 @@ class ArmView:
 
     def set_rate(self, rate: float) -> None:
         """Change the highest output rate, Hz (a live parameter; from the next output on)."""
-        self.period_ns = int(1e9 / rate)
+        self.period_ns = period_ns(rate)
 
     # taps: called on the take thread with the newest message of each take
     def on_joint_state(self, receive_ns: int, data: bytes) -> None:

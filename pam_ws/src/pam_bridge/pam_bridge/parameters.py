@@ -161,6 +161,34 @@ class ParameterWorker:
         response = self._wait(client.get_parameters(names))
         return None if response is None else list(response.values)
 
+    def _declared(self, node_name: str, params: list[str]):
+        """
+        Return (values of the declared ones, declared names, undeclared names) of ``params``.
+
+        A node's get_parameters answers nothing at all when one name is not declared, so
+        the names are split by its list of parameters first. None when it does not answer.
+        """
+        values = self._values(node_name, params)
+        if values is None:
+            return None
+        if len(values) == len(params):
+            return values, list(params), []
+        listed = self._wait(self._client(node_name).list_parameters([], 0))
+        if listed is None:
+            return None
+        names = set(listed.result.names)
+        declared = [p for p in params if p in names]
+        missing = [p for p in params if p not in names]
+        values = self._values(node_name, declared) if declared else []
+        if values is None or len(values) != len(declared):
+            return None
+        return values, declared, missing
+
+    @staticmethod
+    def _not_declared(node_name: str, missing: list[str], what: str) -> str:
+        names = ", ".join(pv.join_name(node_name, p) for p in missing)
+        return f"{names}: {node_name} has no such parameter ({what})"
+
     def _get(self, names: list[str]) -> tuple[list[dict], list[str]]:
         problems: list[str] = []
         by_node: dict[str, list[str]] = {}
@@ -188,16 +216,16 @@ class ParameterWorker:
         for node_name, params in by_node.items():
             if not params:
                 continue
-            values = self._values(node_name, params)
-            if values is None:
+            found = self._declared(node_name, params)
+            if found is None:
                 problems.append(
-                    f"{node_name} did not answer for its parameters within " f"{self._timeout:g} s"
+                    f"{node_name} did not answer for its parameters within {self._timeout:g} s"
                 )
                 continue
-            if len(values) != len(params):  # some named parameters do not exist there
-                problems.append(f"{node_name}: parameter(s) not found among {params}")
-                continue
-            entries += [pv.to_ws(pv.join_name(node_name, p), v) for p, v in zip(params, values)]
+            values, declared, missing = found
+            if missing:
+                problems.append(self._not_declared(node_name, missing, "not declared"))
+            entries += [pv.to_ws(pv.join_name(node_name, p), v) for p, v in zip(declared, values)]
         return entries, problems
 
     def _set(self, entries: list[dict]) -> tuple[list[dict], list[str]]:
@@ -213,15 +241,20 @@ class ParameterWorker:
         after = []
         for node_name, items in by_node.items():
             params = [p for p, _ in items]
-            current = self._values(node_name, params)
-            if current is None:
+            found = self._declared(node_name, params)
+            if found is None:
                 problems.append(
                     f"{node_name} did not answer within {self._timeout:g} s: "
                     f"{', '.join(params)} not set"
                 )
                 continue
+            current, params, missing = found
+            if missing:  # declaring parameters is not what a set may do: refused, not created
+                problems.append(self._not_declared(node_name, missing, "not set"))
+            by_name = dict(items)
             requests = []
-            for (param, entry), now in zip(items, current):
+            for param, now in zip(params, current):
+                entry = by_name[param]
                 try:
                     value = pv.from_ws(entry, now.type)
                 except ValueError as exc:

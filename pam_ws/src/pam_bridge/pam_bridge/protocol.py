@@ -11,6 +11,10 @@ range) and a hidden playback-control op this bridge neither sends nor accepts.
 Text messages are JSON objects with an ``op``; binary ones start with an opcode byte,
 integers little-endian. Every parse error here is a ``ProtocolError`` whose text goes back
 to the client as a status message; nothing a client sends can end the server.
+
+Work per message is bounded before it is done: a text message over ``MAX_TEXT_CHARS`` is
+refused before it is parsed, a list over ``MAX_ITEMS`` before its items are looked at, and
+client message data over ``MAX_PUBLISH_BYTES`` before it is copied or decoded.
 """
 
 from __future__ import annotations
@@ -35,6 +39,13 @@ _SERVER_MESSAGE = struct.Struct("<BIQ")  # opcode, subscription id, receive time
 _CLIENT_MESSAGE = struct.Struct("<BI")  # opcode, client channel id
 UINT32_MAX = 0xFFFF_FFFF
 BINARY_SCHEMA_ENCODINGS = ("protobuf", "flatbuffer")  # schema sent base64-encoded
+
+# Limits of one client message (the contract's; docs/interfaces.md). A JSON request of 1 MiB
+# parses in ~10 ms; 4096 items cover any panel's subscriptions (a channel each); 1 MiB of CDR
+# is a trajectory of ~18,000 points, decoded in ~0.5 s on the decode thread, not the loop.
+MAX_TEXT_CHARS = 1 << 20
+MAX_ITEMS = 4096
+MAX_PUBLISH_BYTES = 1 << 20
 
 
 class ProtocolError(ValueError):
@@ -192,6 +203,11 @@ def _field(message: dict, name: str, kind, op: str, optional: bool = False):
 
 def _list_of(message: dict, name: str, kind, op: str) -> list:
     items = _field(message, name, list, op)
+    if len(items) > MAX_ITEMS:
+        raise ProtocolError(
+            f"{op}: {len(items)} entries in {name!r}, more than the {MAX_ITEMS} one request "
+            "may hold: nothing of it was done (send several requests)"
+        )
     for item in items:
         if kind is int:
             if not (
@@ -226,9 +242,15 @@ def parse_text(text: str) -> ClientRequest:
     Raises
     ------
     ProtocolError
-        Not JSON, not an object, an unknown ``op`` or a field missing or of the wrong type.
+        Over ``MAX_TEXT_CHARS``, not JSON, not an object, an unknown ``op``, a field missing
+        or of the wrong type, a list over ``MAX_ITEMS``.
 
     """
+    if len(text) > MAX_TEXT_CHARS:
+        raise ProtocolError(
+            f"a text message of {len(text)} characters is over the limit of "
+            f"{MAX_TEXT_CHARS}: not read"
+        )
     try:
         message = json.loads(text)
     except (ValueError, RecursionError) as exc:
@@ -296,8 +318,9 @@ def parse_binary(data: bytes) -> tuple[int, bytes]:
     Raises
     ------
     ProtocolError
-        Empty, too short, or an opcode other than Message Data (service calls and playback
-        control are capabilities this server does not offer).
+        Empty, too short, a payload over ``MAX_PUBLISH_BYTES``, or an opcode other than
+        Message Data (service calls and playback control are capabilities this server does
+        not offer).
 
     """
     if not data:
@@ -314,4 +337,11 @@ def parse_binary(data: bytes) -> tuple[int, bytes]:
             f"{_CLIENT_MESSAGE.size}-byte header"
         )
     _, channel_id = _CLIENT_MESSAGE.unpack_from(data)
+    size = len(data) - _CLIENT_MESSAGE.size
+    if size > MAX_PUBLISH_BYTES:
+        raise ProtocolError(
+            f"client message data of {size} bytes for client channel {channel_id} is over "
+            f"the limit of {MAX_PUBLISH_BYTES} bytes: not published (publish larger "
+            "messages from ROS, e.g. pam move --file)"
+        )
     return channel_id, bytes(data[_CLIENT_MESSAGE.size:])

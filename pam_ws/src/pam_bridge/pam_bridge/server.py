@@ -21,6 +21,7 @@ threads arrive with ``call_soon_threadsafe`` (``post``).
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import http
 import itertools
 import ssl
@@ -41,7 +42,11 @@ from pam_bridge.protocol import ERROR, WARNING, ProtocolError
 from pam_ros.introspection import message_class
 
 CAPABILITIES = [protocol.CLIENT_PUBLISH, protocol.PARAMETERS, protocol.PARAMETERS_SUBSCRIBE]
-MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # largest client message accepted
+# Largest WebSocket message read at all (beyond it websockets closes with 1009); the limits of
+# what is done with one are protocol.MAX_TEXT_CHARS, MAX_ITEMS and MAX_PUBLISH_BYTES.
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+MAX_PARAMETER_REQUESTS = 8  # per client, in flight at once: more are refused, not queued
+SUMMARY_ITEMS = 8  # problems (or ids) named in one status; the rest are counted
 
 
 @dataclass
@@ -66,8 +71,10 @@ class Session:
     subprotocol: str
     address: str
     subscriptions: dict = field(default_factory=dict)  # subscription id -> channel id
+    subscribed_channels: set = field(default_factory=set)  # its values, for O(1) checks
     publications: dict = field(default_factory=dict)  # client channel id -> Publication
     parameter_names: set = field(default_factory=set)  # subscribed parameter updates
+    parameter_requests: int = 0  # get/set requests sent to the worker, not yet answered
     all_parameters: bool = False
     sent: int = 0
     errors: int = 0
@@ -108,6 +115,9 @@ class BridgeServer:
         self._stopped: asyncio.Future | None = None
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bridge-websocket", daemon=True)
+        # decoding client messages (CDR): one thread, so that it never runs on the loop and
+        # all clients together use at most one core for it
+        self._decoder = concurrent.futures.ThreadPoolExecutor(1, "bridge-decode")
         self.port: int | None = None
         self.error: BaseException | None = None
         self.disconnected = 0
@@ -134,6 +144,7 @@ class BridgeServer:
                 lambda: self._stopped.done() or self._stopped.set_result(None)
             )
         self._thread.join(timeout)
+        self._decoder.shutdown(wait=False, cancel_futures=True)
 
     def post(self, fn, *args) -> None:
         """Run ``fn(*args)`` on the server's loop (from any thread)."""
@@ -206,6 +217,7 @@ class BridgeServer:
             for session in self.sessions.values():
                 for sub_id in [s for s, c in session.subscriptions.items() if c == channel_id]:
                     del session.subscriptions[sub_id]
+                session.subscribed_channels.discard(channel_id)
                 feed.remove_outbox(session.outbox)
             self.ros.refresh_feed(feed)
         for channel, feed in added:
@@ -258,9 +270,12 @@ class BridgeServer:
                     if isinstance(message, str):
                         await self._on_text(session, message)
                     else:
-                        self._on_binary(session, message)
+                        await self._on_binary(session, message)
                 except ProtocolError as exc:
                     await self._status(session, ERROR, str(exc))
+                # messages already received are handed over without a suspension: let the
+                # other sessions' senders run between two requests of this one
+                await asyncio.sleep(0)
         except ConnectionClosed:
             pass
         finally:
@@ -276,6 +291,7 @@ class BridgeServer:
                 entry[1].remove_outbox(session.outbox)
                 self.ros.refresh_feed(entry[1])
         session.subscriptions.clear()
+        session.subscribed_channels.clear()
         for publication in session.publications.values():
             self.ros.destroy_client_publisher(publication.publisher)
         session.publications.clear()
@@ -314,30 +330,45 @@ class BridgeServer:
 
     # -- client messages -----------------------------------------------------------------
     async def _on_text(self, session: Session, text: str) -> None:
+        """
+        Do one client request; its problems go back in one status message, not one per id.
+
+        The work is bounded by ``protocol``'s limits (checked while parsing) and each feed a
+        request touches is refreshed once, whatever the number of ids naming it.
+        """
         request = protocol.parse_text(text)
         op, args = request.op, request.args
-        if op == "subscribe":
-            for sub_id, channel_id in args["subscriptions"]:
-                await self._subscribe(session, sub_id, channel_id)
-        elif op == "unsubscribe":
-            for sub_id in args["ids"]:
-                await self._unsubscribe(session, sub_id)
-        elif op == "advertise":
-            for channel in args["channels"]:
-                await self._client_advertise(session, channel)
-        elif op == "unadvertise":
-            for channel_id in args["ids"]:
-                publication = session.publications.pop(channel_id, None)
-                if publication is None:
-                    await self._status(
-                        session, WARNING, f"unadvertise: no client channel {channel_id}"
-                    )
-                else:
-                    self.ros.destroy_client_publisher(publication.publisher)
-        elif op == "getParameters":
-            asyncio.ensure_future(self._get_parameters(session, args["names"], args["id"]))
-        elif op == "setParameters":
-            asyncio.ensure_future(self._set_parameters(session, args["parameters"], args["id"]))
+        if op in ("subscribe", "unsubscribe", "advertise", "unadvertise"):
+            problems: list[str] = []
+            touched: dict[int, object] = {}  # feeds to refresh once each, by id()
+            if op == "subscribe":
+                for sub_id, channel_id in args["subscriptions"]:
+                    self._attempt(problems, self._subscribe, session, sub_id, channel_id, touched)
+            elif op == "unsubscribe":
+                for sub_id in args["ids"]:
+                    self._attempt(problems, self._unsubscribe, session, sub_id, touched)
+            elif op == "advertise":
+                for channel in args["channels"]:
+                    self._attempt(problems, self._client_advertise, session, channel)
+            else:
+                self._client_unadvertise(session, args["ids"], problems)
+            for feed in touched.values():
+                self.ros.refresh_feed(feed)
+            if problems:
+                level = WARNING if op == "unadvertise" else ERROR
+                await self._status(session, level, _summary(op, problems))
+        elif op in ("getParameters", "setParameters"):
+            if session.parameter_requests >= MAX_PARAMETER_REQUESTS:
+                raise ProtocolError(
+                    f"{op}: {MAX_PARAMETER_REQUESTS} parameter requests of this client are "
+                    "still being answered: this one is refused (wait for their answers)"
+                )
+            session.parameter_requests += 1
+            if op == "getParameters":
+                job = self._get_parameters(session, args["names"], args["id"])
+            else:
+                job = self._set_parameters(session, args["parameters"], args["id"])
+            asyncio.ensure_future(job)
         elif op == "subscribeParameterUpdates":
             if args["names"]:
                 session.parameter_names.update(args["names"])
@@ -351,41 +382,61 @@ class BridgeServer:
                 session.parameter_names.clear()
                 session.all_parameters = False
 
-    async def _subscribe(self, session: Session, sub_id: int, channel_id: int) -> None:
+    @staticmethod
+    def _attempt(problems: list[str], fn, *args) -> None:
+        try:
+            fn(*args)
+        except ProtocolError as exc:
+            problems.append(str(exc))
+
+    def _subscribe(self, session: Session, sub_id: int, channel_id: int, touched: dict) -> None:
         if sub_id in session.subscriptions:
-            raise ProtocolError(f"subscribe: subscription id {sub_id} is already in use")
+            raise ProtocolError(f"subscription id {sub_id} is already in use")
         entry = self.channels.get(channel_id)
         if entry is None:
-            raise ProtocolError(f"subscribe: no channel {channel_id} (it may have gone)")
-        if channel_id in session.subscriptions.values():
-            raise ProtocolError(f"subscribe: already subscribed to channel {channel_id}")
+            raise ProtocolError(f"no channel {channel_id} (it may have gone)")
+        if channel_id in session.subscribed_channels:
+            raise ProtocolError(f"already subscribed to channel {channel_id}")
         session.subscriptions[sub_id] = channel_id
+        session.subscribed_channels.add(channel_id)
         feed = entry[1]
         feed.add_target(session.outbox, sub_id)
-        self.ros.refresh_feed(feed)
+        touched[id(feed)] = feed
 
-    async def _unsubscribe(self, session: Session, sub_id: int) -> None:
+    def _unsubscribe(self, session: Session, sub_id: int, touched: dict) -> None:
         channel_id = session.subscriptions.pop(sub_id, None)
         if channel_id is None:
-            raise ProtocolError(f"unsubscribe: no subscription {sub_id}")
+            raise ProtocolError(f"no subscription {sub_id}")
+        session.subscribed_channels.discard(channel_id)
         entry = self.channels.get(channel_id)
         if entry is not None:
             entry[1].remove_outbox(session.outbox, sub_id)
-            self.ros.refresh_feed(entry[1])
+            touched[id(entry[1])] = entry[1]
 
-    async def _client_advertise(self, session: Session, channel: protocol.ClientChannel) -> None:
+    def _client_unadvertise(self, session: Session, ids: list[int], problems: list) -> None:
+        unknown = []
+        for channel_id in ids:
+            publication = session.publications.pop(channel_id, None)
+            if publication is None:
+                unknown.append(channel_id)
+            else:
+                self.ros.destroy_client_publisher(publication.publisher)
+        if unknown:
+            problems.append(f"no client channel {_ids_text(unknown)}")
+
+    def _client_advertise(self, session: Session, channel: protocol.ClientChannel) -> None:
         if channel.id in session.publications:
-            raise ProtocolError(f"advertise: client channel {channel.id} is already advertised")
+            raise ProtocolError(f"client channel {channel.id} is already advertised")
         topic = self.ros.resolve_topic(channel.topic)
         if not self.ros.may_publish(topic):
             raise ProtocolError(
-                f"advertise: publishing to {topic} is not allowed (the bridge "
+                f"publishing to {topic} is not allowed (the bridge "
                 f"allows {', '.join(self.ros.publishable) or 'no topic'}; start it "
                 f"with --allow-publish {topic} to allow it)"
             )
         if channel.encoding != MESSAGE_ENCODING:
             raise ProtocolError(
-                f"advertise: {topic}: encoding {channel.encoding!r} is not "
+                f"{topic}: encoding {channel.encoding!r} is not "
                 f"supported; send {MESSAGE_ENCODING!r}"
             )
         try:
@@ -393,47 +444,53 @@ class BridgeServer:
             msg_class = message_class(type_name)
         except (LookupError, ValueError) as exc:
             raise ProtocolError(
-                f"advertise: {topic}: schema {channel.schema_name!r}: {exc}"
+                f"{topic}: schema {channel.schema_name!r}: {exc}"
             ) from None
         graph_type = self.ros.graph_type(topic)
         if graph_type is not None and graph_type != type_name:
             raise ProtocolError(
-                f"advertise: {topic} carries {graph_type} in the graph, " f"not {type_name}"
+                f"{topic} carries {graph_type} in the graph, not {type_name}"
             )
         publisher = self.ros.create_publisher_for_client(topic, msg_class)
         session.publications[channel.id] = Publication(channel, type_name, msg_class, publisher)
         self.ros.log(f"client {session.id} publishes {topic} [{type_name}]")
 
-    def _on_binary(self, session: Session, data: bytes) -> None:
+    async def _on_binary(self, session: Session, data: bytes) -> None:
+        """
+        Publish one client message, decoded first on the decode thread, not on the loop.
+
+        The session waits for it (its next message is read after), so one client's
+        messages stay in order and a client sending big messages slows only itself.
+        """
         channel_id, payload = protocol.parse_binary(data)
         publication = session.publications.get(channel_id)
         if publication is None:
             raise ProtocolError(
-                f"message data for client channel {channel_id}, which is not " "advertised"
+                f"message data for client channel {channel_id}, which is not advertised"
             )
-        try:  # a subscriber must never get bytes it cannot decode
-            deserialize_message(payload, publication.msg_class)
-        except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds
-            raise ProtocolError(
-                f"{publication.channel.topic}: {len(payload)} bytes are not a "
-                f"CDR {publication.type_name}: {exc}"
-            ) from None
-        publication.publisher.publish(payload)
+        problem = await self._loop.run_in_executor(self._decoder, _publish_checked,
+                                                   publication, payload)
+        if problem is not None:
+            raise ProtocolError(problem)
         publication.published += 1
 
     # -- parameters ----------------------------------------------------------------------
-    async def _report(self, session: Session, problems: list[str]) -> None:
-        for problem in problems:
-            await self._status(session, ERROR, problem)
-
     async def _get_parameters(self, session: Session, names: list[str], request_id) -> None:
-        entries, problems = await asyncio.wrap_future(self.ros.parameter_worker.get(names))
-        await self._report(session, problems)
+        try:
+            entries, problems = await asyncio.wrap_future(self.ros.parameter_worker.get(names))
+        finally:
+            session.parameter_requests -= 1
+        if problems:
+            await self._status(session, ERROR, _summary("getParameters", problems))
         await self._send(session, protocol.parameter_values(entries, request_id))
 
     async def _set_parameters(self, session: Session, entries: list[dict], request_id) -> None:
-        after, problems = await asyncio.wrap_future(self.ros.parameter_worker.set(entries))
-        await self._report(session, problems)
+        try:
+            after, problems = await asyncio.wrap_future(self.ros.parameter_worker.set(entries))
+        finally:
+            session.parameter_requests -= 1
+        if problems:
+            await self._status(session, ERROR, _summary("setParameters", problems))
         if request_id is not None:
             await self._send(session, protocol.parameter_values(after, request_id))
 
@@ -447,3 +504,36 @@ class BridgeServer:
             ]
             if wanted:
                 asyncio.ensure_future(self._send(session, protocol.parameter_values(wanted)))
+
+
+def _publish_checked(publication: Publication, payload: bytes) -> str | None:
+    """
+    Publish ``payload`` if it decodes as the channel's type (the decode thread).
+
+    Returns
+    -------
+    str or None
+        Why it was not published; None when it was.
+
+    """
+    try:  # a subscriber must never get bytes it cannot decode
+        deserialize_message(payload, publication.msg_class)
+    except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds
+        return (f"{publication.channel.topic}: {len(payload)} bytes are not a "
+                f"CDR {publication.type_name}: {exc}")
+    publication.publisher.publish(payload)
+    return None
+
+
+def _ids_text(ids: list[int]) -> str:
+    """Return ``1, 2, 3`` for a few ids, ``1, 2, ... 8 and 992 more`` for many."""
+    shown = ", ".join(str(i) for i in ids[:SUMMARY_ITEMS])
+    return shown if len(ids) <= SUMMARY_ITEMS else f"{shown} and {len(ids) - SUMMARY_ITEMS} more"
+
+
+def _summary(op: str, problems: list[str]) -> str:
+    """Return one status text for the problems of one request (the first ones, then a count)."""
+    text = f"{op}: " + "; ".join(problems[:SUMMARY_ITEMS])
+    if len(problems) > SUMMARY_ITEMS:
+        text += f"; and {len(problems) - SUMMARY_ITEMS} more problems"
+    return text

@@ -50,9 +50,10 @@ class BridgeSettings:
         0.01, "Time between the take thread's turns: each turn takes every message that came "
         "and writes it to each client in one go (fewer wake-ups, up to this much latency).",
         unit="s", low=0.0, high=1.0)
-    transform_rate: float = _positive(
+    transform_rate: float = setting(
         50.0, "Highest rate of the arm's frame transforms and muscle scene; a change acts "
-        "from the next transform.", "Hz", 1000.0, live=True)
+        "from the next transform (at most the 500 Hz of the joint states that drive it).",
+        unit="Hz", low=0.1, high=500.0, live=True)
     discovery_period: float = _positive(
         0.5, "Time between looks at the graph for topics that came or went.", "s", 60.0)
     parameter_timeout: float = _positive(
