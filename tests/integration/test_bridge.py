@@ -553,8 +553,20 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        code, err = run("--port", port)
-        assert code == 2 and f"cannot serve on 127.0.0.1:{port}" in err, err
+        started = time.monotonic()
+        done = subprocess.run([str(PAM), "bridge", "--port", str(port)], capture_output=True,
+                              text=True, timeout=120)
+        took = time.monotonic() - started
+        # said plainly, first and alone (no "Open connection" hint), within a second (2 s
+        # here for a loaded machine; ~0.3 s unloaded)
+        assert done.returncode == 2 and done.stdout == "", (done.stdout, done.stderr)
+        assert done.stderr.startswith(f"[bridge] error: port {port} is in use on 127.0.0.1"), \
+            done.stderr
+        assert len(done.stderr.splitlines()) == 1 and took < 2.0, (took, done.stderr)
+        # the node itself (ros2 run, or a params file naming the port) says the same
+        code, err = run("--ros-args", "-p", f"port:={port}")
+        assert code == 2 and f"port {port} is in use on 127.0.0.1" in err, err
+        assert "Open connection" not in err
     code, err = run("--port", 70000)
     assert code == 2 and "argument --port: port must be [0, 65535]; got 70000" in err, err
     code, err = run("--tls-cert", tmp_path / "c.pem")
@@ -575,6 +587,30 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
     ):
         code, err = run("--port", 0, "--ros-args", *args)
         assert code == 2 and line in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_params_file_is_a_ros_parameter_file_and_the_model_set_is_its_own_option(
+    bridge, clients, tmp_path
+):
+    import subprocess
+
+    ros_file = tmp_path / "bridge.yaml"
+    ros_file.write_text("/**/bridge:\n  ros__parameters:\n    transform_rate: 20.0\n"
+                        "    frame_prefix: left/\n")
+    url, proc = bridge("--params-file", ros_file, "--model-set", "thesis")
+    client = clients("foxglove.sdk.v1", url)
+    client.get_parameters(["/bridge.transform_rate", "/bridge.frame_prefix",
+                           "/bridge.params_file"], "read")
+    values = client.wait_for(lambda e: e["event"] == "parameterValues", 30)["values"]
+    assert {p["name"]: p["value"] for p in values["parameters"]} == {
+        "/bridge.transform_rate": 20.0, "/bridge.frame_prefix": "left/",
+        "/bridge.params_file": "thesis"}
+    for args, line in ((["--params-file", "thesis"], "params file 'thesis' does not exist"),
+                       (["--model-set", "no_such_set"], "params_file 'no_such_set'")):
+        done = subprocess.run([str(PAM), "bridge", "--port", "0", *args], capture_output=True,
+                              text=True, timeout=120)
+        assert done.returncode == 2 and line in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
 
 
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):

@@ -17,6 +17,7 @@ import re
 import sys
 
 from pam_core.settings import SettingError, build, help_text, spec_of
+from pam_bridge.hints import check_bind
 from pam_bridge.settings import BridgeSettings
 
 EPILOG = """\
@@ -29,10 +30,10 @@ FILE; without one the bridge generates a token and prints the URL to open, ?toke
 serve wss:// with --tls-cert/--tls-key: the token keeps out whoever does not hold it, TLS
 keeps the token and the data from whoever reads the wire.
 
-Each option above sets one parameter (--tls-cert: tls_certfile); the others go after
+Each option above sets one parameter (--tls-cert: tls_certfile, --model-set: params_file);
+--params-file FILE is a ROS parameter file, as everywhere; the other parameters go after
 --ros-args, e.g.
   pam bridge --ros-args -p transform_rate:=20.0
-(there, --params-file FILE is a ROS parameter file, not the model's set).
 """
 
 # setting -> (option, metavar); lists take one or more values
@@ -42,7 +43,7 @@ OPTIONS = {
     "topics": ("--topics", "T"),
     "allow_publish": ("--allow-publish", "T"),
     "queue_depth": ("--queue-depth", "N"),
-    "params_file": ("--params-file", "SET"),
+    "params_file": ("--model-set", "SET"),
     "tls_certfile": ("--tls-cert", "PEM"),
     "tls_keyfile": ("--tls-key", "PEM"),
     "token_file": ("--token-file", "FILE"),
@@ -111,6 +112,9 @@ def build_parser(prog: str = "pam bridge") -> argparse.ArgumentParser:
         parser.add_argument(option, dest=name, type=_value_type(name), metavar=metavar,
                             nargs="+" if is_list else None, default=argparse.SUPPRESS,
                             help=_help(name).replace("%", "%%"))
+    parser.add_argument("--params-file", dest="ros_params_files", action="append", default=[],
+                        metavar="FILE", help="ROS parameter file (node name or /** -> "
+                        "ros__parameters), as --ros-args --params-file FILE; repeatable.")
     return parser
 
 
@@ -145,6 +149,11 @@ def ros_arguments(values: dict) -> list[str]:
     return out
 
 
+def _overridden(ros_args: list[str]) -> bool:
+    """Tell whether ROS arguments (a params file, ``-p``) may set the address or port."""
+    return any(a in ("--params-file", "-p", "--param") for a in ros_args)
+
+
 def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     passthrough = []
@@ -152,15 +161,26 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
         cut = argv.index("--ros-args")
         argv, passthrough = argv[:cut], argv[cut + 1:]
     parser = build_parser(prog)
-    values = settings_values(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    values = settings_values(args)
     try:
-        build(BridgeSettings, values)  # the rules across settings, before ROS starts
+        settings = build(BridgeSettings, values)  # the rules across settings, before ROS
     except SettingError as exc:  # a rule across settings: say it with the options' names
         parser.error(_with_options(str(exc)))
+    # a port in use is said at once, before ROS starts, when the options alone say the
+    # address (a params file or -p may say another: then the node's own bind tells)
+    if not args.ros_params_files and not _overridden(passthrough):
+        problem = check_bind(settings.host, settings.port)
+        if problem is not None:
+            print(f"[bridge] error: {problem}", file=sys.stderr, flush=True)
+            return 2
+    # the files first: the options given on the command line win over them
+    files = [arg for path in args.ros_params_files for arg in ("--params-file", path)]
     from pam_bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 
-    return run_node(BridgeNode, args=["pam_bridge", *ros_arguments(values), *passthrough])
+    ros_args = ["--ros-args", *files, *ros_arguments(values)[1:], *passthrough]
+    return run_node(BridgeNode, args=["pam_bridge", *ros_args])
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from pam_ros.schema import (
 from pam_bridge import auth, protocol, scene
 from pam_bridge.arm import ArmView
 from pam_bridge.feeds import Feed
-from pam_bridge.hints import open_hint
+from pam_bridge.hints import bind_problem, open_hint
 from pam_bridge.parameters import ParameterWorker
 from pam_bridge.server import BridgeServer
 from pam_bridge.settings import ALL_TOPICS, BridgeSettings
@@ -116,7 +116,7 @@ class BridgeNode(Node):
         except OSError as exc:
             self.taker.stop()
             self._remove_generated_token()
-            raise ParameterError(f"cannot serve on {s.host}:{s.port}: {exc}") from None
+            raise ParameterError(bind_problem(s.host, s.port, exc)) from None
         self.parameter_worker.start()
         self.server.post(self.server.update_channels, derived, [])
         self._last_dropped = 0
