@@ -895,6 +895,6 @@ def test_a_set_the_bridge_cannot_apply_or_of_an_undeclared_parameter_is_answered
     assert answer["values"]["parameters"] == [
         {"name": "/bridge.transform_rate", "value": 20.0, "type": "float64"}]
     client.get_parameters(["/bridge.no_such_thing"], "get")
-    assert "/bridge.no_such_thing: /bridge has no such parameter" in \
+    assert "/bridge.no_such_thing: not found on /bridge, which has no such parameter" in \
         client.wait_status("no such parameter (not declared)", 30)["message"]
     assert proc.alive()

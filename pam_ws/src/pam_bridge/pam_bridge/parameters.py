@@ -187,7 +187,7 @@ class ParameterWorker:
     @staticmethod
     def _not_declared(node_name: str, missing: list[str], what: str) -> str:
         names = ", ".join(pv.join_name(node_name, p) for p in missing)
-        return f"{names}: {node_name} has no such parameter ({what})"
+        return f"{names}: not found on {node_name}, which has no such parameter ({what})"
 
     def _get(self, names: list[str]) -> tuple[list[dict], list[str]]:
         problems: list[str] = []
