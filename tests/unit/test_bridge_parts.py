@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 import re
 import struct
 from pathlib import Path
@@ -12,13 +13,13 @@ from pathlib import Path
 import pytest
 from rcl_interfaces.msg import ParameterType, ParameterValue
 
-from pam_bringup.bridge import parameter_values as pv
-from pam_bringup.bridge import protocol, scene
-from pam_bringup.bridge.cli import build_parser, ros_arguments, settings_values
-from pam_bringup.bridge.feeds import Feed, Outbox
-from pam_bringup.bridge.layout import layout_text, ready_trajectory
-from pam_bringup.bridge.protocol import ProtocolError
-from pam_bringup.bridge.settings import BridgeSettings
+from pam_bridge import parameter_values as pv
+from pam_bridge import auth, protocol, scene
+from pam_bridge.cli import build_parser, ros_arguments, settings_values
+from pam_bridge.feeds import Feed, Outbox
+from pam_bringup.layout import layout_text, ready_trajectory
+from pam_bridge.protocol import ProtocolError
+from pam_bridge.settings import BridgeSettings
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -276,7 +277,8 @@ def test_settings_are_one_declaration_with_lists_ranges_and_rules():
     for change, reason in (
         ({"port": 70000}, "port must be [0, 65535]"),
         ({"queue_depth": 0}, "queue_depth must be [1, 100000]"),
-        ({"transform_rate": 0.0}, "transform_rate must be (0, 1000] Hz"),
+        ({"transform_rate": 0.0}, "transform_rate must be [0.1, 500] Hz"),
+        ({"transform_rate": 1e-300}, "transform_rate must be [0.1, 500] Hz"),
         ({"topics": "/a /b"}, "topics must be a list"),
         ({"allow_publish": [""]}, "allow_publish must not hold empty names"),
         ({"host": " "}, "host must name an address"),
@@ -362,7 +364,7 @@ def test_the_shipped_layout_is_the_generators_output():
     shipped = REPO / "pam_ws" / "src" / "pam_bringup" / "foxglove" / "pam_rig_layout.json"
     assert (
         shipped.read_text() == layout_text()
-    ), "regenerate: python -m pam_bringup.bridge.layout > pam_ws/src/pam_bringup/foxglove/..."
+    ), "regenerate: python -m pam_bringup.layout > pam_ws/src/pam_bringup/foxglove/..."
     config = json.loads(shipped.read_text())["configById"]
     assert {k.split("!")[0] for k in config} >= {
         "3D",
@@ -410,3 +412,87 @@ def test_the_ready_trajectory_is_a_joint_trajectory_within_the_muscles_reach():
     assert all(b > a for a, b in zip(times, times[1:])) and times[0] > 0
     reach = statics.reachable_range(load_params())
     assert all(reach.contraction_min < p.positions[0] < reach.contraction_max for p in msg.points)
+
+
+# --- token authentication -----------------------------------------------------------------
+
+
+def test_a_token_is_accepted_from_the_query_or_a_bearer_header_and_nothing_else():
+    token = "abc-DEF_123"
+    assert auth.accepts(token, f"/?token={token}", None)
+    assert auth.accepts(token, f"/?x=1&token={token}", None)
+    assert auth.accepts(token, "/", f"Bearer {token}")
+    assert auth.accepts(token, "/", f"bearer  {token} ")
+    assert auth.accepts(token, "/?token=wrong", f"Bearer {token}")  # one of them holds it
+    for path, header in (("/", None), ("/?token=", None), ("/?token=abc-DEF_12", None),
+                         (f"/?token={token}x", None), ("/", token), ("/", f"Basic {token}"),
+                         (f"/{token}", None), (f"/?tok={token}", None)):
+        assert not auth.accepts(token, path, header), (path, header)
+
+
+def test_loopback_hosts_are_told_from_the_others():
+    for host in ("127.0.0.1", "127.1.2.3", "::1", "localhost"):
+        assert auth.is_loopback(host), host
+    for host in ("0.0.0.0", "::", "192.168.1.5", "rig-host", "localhost.example.com"):
+        assert not auth.is_loopback(host), host
+
+
+def test_a_generated_token_file_is_the_owners_only_and_holds_a_long_random_token(tmp_path):
+    import stat
+
+    path, token = auth.generate_token_file(str(tmp_path))
+    again, other = auth.generate_token_file(str(tmp_path))
+    assert path != again and token != other and len(token) >= 40
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600 and not auth.others_may_read(path)
+    assert auth.read_token(path) == token
+    assert auth.url_with_token("ws", "rig", 8765, token) == f"ws://rig:8765/?token={token}"
+    assert auth.url_with_token("wss", "::1", 1, "t") == "wss://[::1]:1/?token=t"
+
+
+def test_a_token_file_that_cannot_serve_is_refused_naming_it(tmp_path):
+    empty = tmp_path / "empty"
+    empty.write_text("\n")
+    for path, text in ((tmp_path / "none", "does not exist"), (tmp_path, "cannot be read"),
+                       (empty, "holds no token")):
+        with pytest.raises(auth.TokenError, match=text):
+            auth.read_token(str(path))
+
+
+# --- limits of one client message ---------------------------------------------------------
+
+
+def test_a_text_message_over_the_limit_is_refused_before_it_is_parsed():
+    text = '{"op":"unadvertise","channelIds":[' + "1," * (protocol.MAX_TEXT_CHARS // 2) + "1]}"
+    with pytest.raises(ProtocolError, match="characters is over the limit of 1048576"):
+        protocol.parse_text(text)
+    with pytest.raises(ProtocolError, match="not read"):
+        protocol.parse_text("[" * (protocol.MAX_TEXT_CHARS + 1))
+
+
+@pytest.mark.parametrize("op, field, item", [
+    ("unadvertise", "channelIds", "1"), ("unsubscribe", "subscriptionIds", "1"),
+    ("subscribe", "subscriptions", '{"id":1,"channelId":1}'),
+    ("getParameters", "parameterNames", '"/a.b"'),
+])
+def test_a_request_with_more_entries_than_the_limit_is_refused_whole(op, field, item):
+    at_limit = f'{{"op":"{op}","{field}":[' + ",".join([item] * protocol.MAX_ITEMS) + "]}"
+    assert protocol.parse_text(at_limit).op == op
+    over = f'{{"op":"{op}","{field}":[' + ",".join([item] * (protocol.MAX_ITEMS + 1)) + "]}"
+    with pytest.raises(ProtocolError, match=f"{op}: 4097 entries in '{field}', more than the 4096"):
+        protocol.parse_text(over)
+
+
+def test_client_message_data_over_the_limit_is_refused_naming_its_size():
+    header = b"\x01" + (7).to_bytes(4, "little")
+    assert protocol.parse_binary(header + b"x" * protocol.MAX_PUBLISH_BYTES)[0] == 7
+    with pytest.raises(ProtocolError, match="of 1048577 bytes for client channel 7 is over"):
+        protocol.parse_binary(header + b"x" * (protocol.MAX_PUBLISH_BYTES + 1))
+
+
+def test_the_arm_views_period_refuses_rates_that_give_no_period():
+    from pam_bridge.arm import period_ns
+
+    assert period_ns(50.0) == 20_000_000 and period_ns(0.1) == 10_000_000_000
+    for rate in (1e-300, 0.0, -1.0, math.inf, math.nan, 1e10):
+        with pytest.raises(ValueError, match="transform_rate must be a positive rate"):
+            period_ns(rate)
