@@ -137,7 +137,8 @@ def test_conversions_limits_rejections_and_garbage(ros_process, rclpy_node, pic)
     assert status is not None, "rejections not reported in /diagnostics"
     assert any(level(s) == 1 and "rejected" in s.message for s in probe.diagnostics)
     time.sleep(0.3)
-    assert pic.commands[before:] == []
+    # only the keepalive of the held tap (and the setpoint timeout's V) went out since
+    assert {r.command for r in pic.commands[before:]} <= {codec.Command(218), codec.VENT}
     assert "setpoint rejected" in driver.output()
 
     # garbage and truncated frames on the line: counted as bad, no invented values
@@ -170,10 +171,12 @@ def test_watchdog_vents_reports_error_and_recovers(ros_process, rclpy_node, pic)
     assert error is not None, "no ERROR diagnostic for the watchdog"
     assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(0)))
 
-    # setpoints while tripped are held, not forwarded
+    # setpoints while tripped are held, not forwarded, and the keepalive stopped at the trip
+    vented = pic.commands.index(vent)
+    assert {r.command for r in pic.commands[before:vented]} <= {codec.Command(109)}
     probe.send_setpoint(3.0e5)
     time.sleep(0.3)
-    assert not any(not c.command.vent for c in pic.commands[before:])
+    assert not any(not c.command.vent for c in pic.commands[vented:])
 
     # frames return: the watchdog clears and setpoints are forwarded again
     n_diag = len(probe.diagnostics)

@@ -2,11 +2,16 @@
 ``driver``: the serial bridge between the rig's PIC16F877A and ROS 2 topics.
 
 Wiring only: every decision is ``pam_core.driver.core.DriverCore``'s. A reader
-thread owns the port: it reads whatever arrived, hands it to the core and
-publishes ``muscle/contraction`` and ``joint_states`` straight from that thread.
-Setpoints are taken on a thread of their own (``SubscriptionThread``); the
-executor runs the watchdog timer, the diagnostics and parameter sets. When the
-port fails the reader closes it and reopens it with backoff. ``shutdown()``
+thread owns the port's input: it reads whatever arrived, hands it to the core
+and publishes ``muscle/contraction`` and ``joint_states`` straight from that
+thread. Setpoints are taken on a thread of their own (``SubscriptionThread``)
+and written at once when the line is free. A command thread writes what had to
+wait for the line and the keepalive, and guards the watchdog: if the
+executor's watchdog timer has not run for ``watchdog_timeout`` it vents through
+the port itself. The executor runs the watchdog timer (on the steady clock, which
+no parameter switches: ``use_sim_time`` does not reach it), the setpoint timeout,
+the diagnostics and parameter sets. Every command is written under one lock. When
+the port fails the reader closes it and reopens it with backoff. ``shutdown()``
 (called by pam_ros.node_main after spinning stops) ramps the tap down and sends
 ``V`` before the port closes.
 """
@@ -16,14 +21,14 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
-from pam_core.driver import codec
 from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
-from pam_core.driver.core import DriverCore, link_values
+from pam_core.driver.core import Command, DriverCore, link_values
 from pam_core.driver.serial_link import LinkLost, SerialLink
 from pam_core.settings import SettingError
 from pam_ros import messages
@@ -33,6 +38,7 @@ from pam_ros.subscription_thread import SubscriptionThread
 
 READ_TIMEOUT = 0.05       # s: how long the reader waits before checking for shutdown
 RAMP_STEP_PERIOD = 0.02   # s between taps of the shutdown ramp
+WATCHDOG_TICK_MAX = 0.02  # s: the watchdog timer's longest period
 # What the link is, for late joiners too (the tracker designs for it): latched.
 LINK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -58,6 +64,7 @@ class DriverNode(Node):
         self._write_lock = threading.Lock()   # one writer on the port at a time
         self._diag_lock = threading.Lock()    # one publisher of /diagnostics at a time
         self._stop = threading.Event()
+        self._wake = threading.Event()        # a command waits for the line
         self.contraction_pub = self.create_publisher(Float64, "muscle/contraction", 10)
         self.joint_pub = self.create_publisher(JointState, "joint_states", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -75,20 +82,23 @@ class DriverNode(Node):
             self.get_logger().warning("protocol v1 (seed firmware): publishing sensor data only; "
                                       "setpoints are not subscribed and the valve cannot be "
                                       "commanded")
-        self.create_timer(min(0.02, s.watchdog_timeout / 4.0), self._check_watchdog)
-        self._diag_timer = self.create_timer(s.diagnostics_period, self._periodic_diagnostics)
+        # the steady clock: use_sim_time (ROS time) cannot stop or slow the watchdog
+        self.create_timer(min(WATCHDOG_TICK_MAX, s.watchdog_timeout / 4.0), self._tick,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         valve = core.config.valve
         self.get_logger().info(f"driver on {s.port} at {s.baud} baud, protocol {s.protocol}, "
                                f"max_pressure {valve.max_pressure:g} Pa (tap {valve.max_tap()}), "
-                               f"watchdog {s.watchdog_timeout:g} s")
+                               f"watchdog {s.watchdog_timeout:g} s, setpoint timeout "
+                               f"{s.setpoint_timeout:g} s")
         self._reader = threading.Thread(target=self._reader_loop, name="pam_driver_reader",
                                         daemon=True)
+        self._commands = threading.Thread(target=self._command_loop,
+                                          name="pam_driver_commands", daemon=True)
         self._reader.start()
+        self._commands.start()
 
     def _apply(self, old: DriverSettings, new: DriverSettings) -> None:
         self.core.apply(new)
-        if new.diagnostics_period != old.diagnostics_period:
-            self._diag_timer.timer_period_ns = round(new.diagnostics_period * 1e9)
 
     # --- reader thread: the only place that reads or (re)opens the port ---------------
     def _reader_loop(self) -> None:
@@ -148,56 +158,82 @@ class DriverNode(Node):
             self._publish_diagnostics()
         return changed
 
-    # --- valve commands (setpoint thread, and the reader thread on connect) ----------
+    # --- valve commands: the setpoint thread, the command thread, the executor -------
     def _on_setpoint(self, msg: FluidPressure) -> None:
         received_ns = time.perf_counter_ns()
-        action = self.core.on_setpoint(msg.fluid_pressure)
+        with self._write_lock:
+            action = self.core.on_setpoint(msg.fluid_pressure, received_ns)
+            written = action.write is not None and self._write_locked(action.write)
         if action.rejection:
             self.get_logger().warning(f"setpoint rejected, not forwarded: {action.rejection}",
                                       throttle_duration_sec=1.0)
             self._publish_diagnostics()
-            return
-        if action.held:
-            return
-        tap = action.command.tap
-        if action.send and self._write(codec.encode_tap_command(tap)):
-            self.core.tap_written(tap, time.perf_counter_ns() - received_ns)
-        self._publish_current(action.command.current)
+        elif action.queued:
+            self._wake.set()
+        elif written or action.in_force:
+            self._publish_current(action.command.current)
+
+    def _command_loop(self) -> None:
+        """Write what waited for the line and the keepalive; vent if the watchdog timer stops."""
+        core = self.core
+        while not self._stop.is_set():
+            try:
+                error = core.check_guard()
+                if error is not None:
+                    self.get_logger().error(error)
+                    self._command_safe_state("watchdog guard")
+                    self._publish_diagnostics()
+                with self._write_lock:
+                    command = core.due_command()
+                    written = command is not None and self._write_locked(command)
+                if written and command.publish:
+                    self._publish_current(command.current)
+            except Exception as exc:  # the guard must survive; only a shut-down context ends it
+                if not self.context.ok():
+                    return
+                self.get_logger().error(f"command thread: {exc!r}", throttle_duration_sec=1.0)
+            self._wake.wait(core.next_wake())
+            self._wake.clear()
 
     def _command_safe_state(self, why: str) -> None:
         if not self.core.commands_enabled:
             return
-        if self._write(codec.encode_vent()):
-            self.core.tap_written(0)
-            self.get_logger().info(f"safe state (V, tap 0) sent: {why}")
-        self._publish_current(self.core.safe_command().current)
-
-    def _write(self, data: bytes) -> bool:
         with self._write_lock:
-            try:
-                self.link.write(data)
-                return True
-            except LinkLost as exc:
-                self.core.write_failed()
-                self.get_logger().error(f"command {data!r} not sent: {exc}",
-                                        throttle_duration_sec=1.0)
-                return False
+            command = self.core.vent_command(why)
+            written = self._write_locked(command)
+        if written:   # only what reached the port is published as commanded
+            self.get_logger().info(f"safe state (V, tap 0) sent: {why}")
+            self._publish_current(command.current)
+
+    def _write_locked(self, command: Command) -> bool:
+        """Write ``command`` (the caller holds the write lock); True if it reached the port."""
+        try:
+            self.link.write(command.data)
+            written = True
+        except LinkLost as exc:
+            written = False
+            self.get_logger().error(f"command {command.data!r} ({command.why}) not sent: {exc}",
+                                    throttle_duration_sec=1.0)
+        self.core.command_written(command, written)
+        return written
 
     def _publish_current(self, current: float) -> None:
         if self.current_pub is not None and self.context.ok():
             self.current_pub.publish(messages.float64(current))
 
-    # --- watchdog and diagnostics (executor thread) ----------------------------------
-    def _check_watchdog(self) -> None:
-        error = self.core.check_watchdog()
+    # --- watchdog timer and diagnostics (executor thread, steady clock) ---------------
+    def _tick(self) -> None:
+        resumed, error, timeout, due = self.core.tick()
+        if resumed:
+            self.get_logger().info("watchdog timer running again: setpoints forwarded again")
         if error is not None:
             self.get_logger().error(error)
             self._command_safe_state("watchdog")
+        if timeout is not None:
+            self.get_logger().warning(timeout)
+            self._command_safe_state("setpoint timeout")
+        if resumed or error is not None or timeout is not None or due:
             self._publish_diagnostics()
-
-    def _periodic_diagnostics(self) -> None:
-        self.core.update_frame_rate()
-        self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
         if not self.context.ok():
@@ -211,10 +247,12 @@ class DriverNode(Node):
 
     # --- shutdown -----------------------------------------------------------------
     def shutdown(self) -> None:
-        """Stop reading, ramp the valve to tap 0, send ``V``, close the port."""
+        """Stop reading and commanding, ramp the valve to tap 0, send ``V``, close the port."""
         if self._setpoints is not None:
             self._setpoints.stop()  # no setpoint may overtake the ramp below
         self._stop.set()
+        self._wake.set()
+        self._commands.join(timeout=2.0)   # nor a keepalive
         self._reader.join(timeout=2.0)
         port = self.link.port
         if self.core.commands_enabled:
@@ -225,12 +263,13 @@ class DriverNode(Node):
                     pass
             if self.link.is_open:
                 for tap in self.core.shutdown_taps(RAMP_STEP_PERIOD):
-                    if not self._write(codec.encode_tap_command(tap)):
-                        break
-                    self.core.tap_written(tap)
+                    with self._write_lock:
+                        if not self._write_locked(self.core.tap_command(tap, "shutdown ramp")):
+                            break
                     time.sleep(RAMP_STEP_PERIOD)
-                outcome = "safe state V sent" if self._write(codec.encode_vent()) \
-                    else "V could not be sent"
+                with self._write_lock:
+                    vented = self._write_locked(self.core.vent_command("shutdown"))
+                outcome = "safe state V sent" if vented else "V could not be sent"
                 print(f"[driver] shutdown: {outcome}, closing {port}", flush=True)
             else:
                 print(f"[driver] shutdown: {port} unavailable, V not sent", flush=True)

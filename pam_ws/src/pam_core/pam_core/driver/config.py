@@ -123,6 +123,15 @@ class DriverSettings:
     watchdog_timeout: float = setting(0.2, "No valid frame for this long: V (tap 0) is sent "
                                       "and ERROR reported; setpoints are held until frames "
                                       "return.", unit="s", low=0.0, low_open=True)
+    setpoint_timeout: float = setting(1.0, "No setpoint for this long: V (tap 0) is sent and "
+                                      "WARN reported until the next setpoint, which resumes; "
+                                      "a tracker that dies leaves the muscle vented.", unit="s",
+                                      low=0.0, low_open=True)
+    keepalive_period: float = setting(0.1, "While setpoints are fresh the held tap is sent "
+                                      "again when no command went out for this long (the "
+                                      "firmware vents after 0.5 s without one); below "
+                                      "setpoint_timeout.", unit="s", low=0.0, low_open=True,
+                                      high=0.5, high_open=True)
     rate_filter_cutoff: float = setting(5.0, "Low-pass cut-off of the contraction's finite "
                                         "difference (the published rates).", unit="Hz",
                                         low=0.0, low_open=True, live=True)

@@ -49,7 +49,14 @@ class RateFilter:
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
             raise ValueError("rate filter cut-off must be a positive frequency, "
                              f"got {cutoff_hz!r}")
-        self.time_constant = 1.0 / (2.0 * math.pi * cutoff_hz)   # one store: never half-changed
+        # one store: never half-changed. A cut-off near the float range makes the angular
+        # frequency inf (its time constant 0): update() then follows the raw rate, no division
+        self._omega = 2.0 * math.pi * cutoff_hz
+
+    @property
+    def time_constant(self) -> float:
+        """The filter's time constant, s (0 for an infinite angular frequency)."""
+        return 1.0 / self._omega
 
     def reset(self) -> None:
         self.rate = 0.0
@@ -65,7 +72,7 @@ class RateFilter:
         if dt < self.min_interval:
             return self.rate
         raw = (value - self._last_value) / dt
-        self.rate += (1.0 - math.exp(-dt / self.time_constant)) * (raw - self.rate)
+        self.rate += -math.expm1(-dt * self._omega) * (raw - self.rate)   # gain in [0, 1]
         self._last_time, self._last_value = time_s, value
         return self.rate
 
