@@ -364,3 +364,118 @@ def test_read_only_parameters_are_refused_and_live_ones_applied(ros_process, rcl
     # at 20 Hz now: ten statuses come in well under the ten seconds 1 Hz would take
     n = len(probe.diagnostics)
     assert probe.spin_until(lambda: len(probe.diagnostics) >= n + 10, timeout=5.0)
+
+
+def test_the_held_tap_is_kept_alive_until_the_setpoint_timeout_vents(ros_process, rclpy_node, pic):
+    """One setpoint: re-sent every keepalive_period (0.1 s) while fresh, V after setpoint_timeout (1 s).
+
+    The firmware vents after 0.5 s without a valid command; the keepalive keeps a fresh setpoint
+    in force, and a tracker that stops leaves the muscle vented. The next setpoint resumes.
+    """
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    first = pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before)
+    assert first is not None
+    n_diag = len(probe.diagnostics)
+    vent = pic.wait_for_command(lambda c: c.vent, 5.0, after=pic.commands.index(first))
+    assert vent is not None, "no V after the setpoints stopped"
+    held = pic.commands[pic.commands.index(first):pic.commands.index(vent)]
+    assert {r.command for r in held} == {codec.Command(109)}
+    gaps = [b.time - a.time for a, b in zip(held, held[1:])]
+    assert 6 <= len(gaps) <= 11 and max(gaps) < 0.3, gaps   # ~0.1 s apart, none near 0.5 s
+    assert 0.9 <= vent.time - first.time <= 1.6
+    status = probe.diagnostics_where(lambda s: level(s) == 1 and "no setpoint for" in s.message,
+                                     after=n_diag)
+    assert status is not None, "the setpoint timeout is not on /diagnostics"
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["setpoints"] == "timed out: vented" and values["setpoint_timeouts"] == "1"
+    assert int(values["keepalives_sent"]) >= 6 and values["last_tap"] == "0"
+    assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(0)))
+    # vented: nothing more goes out
+    time.sleep(0.4)
+    assert all(r.command.vent for r in pic.commands[pic.commands.index(vent):])
+    # the next setpoint resumes
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before) is not None
+    assert probe.diagnostics_where(lambda s: level(s) == 0, after=len(probe.diagnostics)) is not None
+
+
+@pytest.mark.parametrize("baud", [9600, 115200])
+def test_a_flood_of_setpoints_is_paced_to_the_line_and_the_newest_goes_out(ros_process, rclpy_node, tmp_path, baud):
+    """Setpoints of changing taps every ~0.3 ms (about 2500/s, as DDS delivers them), for 1.5 s.
+
+    The PIC gets no more than baud / 50 commands a second (192 at 9600 baud, 2304 at 115200;
+    a pty carries them at once: the driver paces them by their line time), at 9600 baud most
+    of that (the line is kept busy); the older ones are dropped and counted, and the last
+    setpoint is the last command.
+    """
+    pic = PtyPic(tmp_path / "ttyFlood", rate=50.0)
+    try:
+        start_driver(ros_process, pic.link, f"baud:={baud}", "diagnostics_period:=0.5")
+        probe = Probe(rclpy_node)
+        probe.wait_ready()
+        rate_limit = baud / 50
+        pressures = [CHAIN.pressure_for_tap(tap) for tap in range(80, 120)]
+        before = len(pic.commands)
+        start = time.monotonic()
+        offered = 0
+        while time.monotonic() - start < 1.5:
+            probe.send_setpoint(pressures[offered % len(pressures)])
+            offered += 1
+            time.sleep(0.0002)
+        duration = time.monotonic() - start
+        probe.send_setpoint(CHAIN.pressure_for_tap(200))
+        assert pic.wait_for_command(lambda c: c.tap == 200, 5.0, after=before) is not None
+        time.sleep(0.2)
+        flood = pic.commands[before:]
+        # the newest setpoint won: after T200 only its keepalive
+        last = max(i for i, r in enumerate(flood) if r.command.tap != 200)
+        assert all(r.command == codec.Command(200) for r in flood[last + 1:])
+        # never more than the line carries: count per 0.25 s window (+2 for the edges)
+        times = [r.time for r in flood]
+        window = 0.25
+        for t0 in times:
+            in_window = sum(1 for t in times if t0 <= t < t0 + window)
+            assert in_window <= rate_limit * window + 2, (in_window, rate_limit * window)
+        probe.spin_until(lambda: False, 1.2)      # the statuses of the flood, then a later one
+        values = probe.latest_values()
+        peak = max(float({kv.key: kv.value for kv in s.values}["commands_sent_per_s"])
+                   for s in probe.diagnostics)
+        print(f"{baud} baud: {offered} setpoints in {duration:.2f} s, {len(flood)} commands received, "
+              f"sent {values['commands_sent']}, dropped {values['commands_dropped']}, peak {peak:.0f}/s "
+              f"of {rate_limit:.0f}/s")
+        assert float(values["command_rate_limit"]) == rate_limit
+        assert peak <= 1.1 * rate_limit
+        sent, dropped = int(values["commands_sent"]), int(values["commands_dropped"])
+        if baud == 9600:   # the line is the bottleneck: kept busy, most setpoints dropped
+            assert len(flood) > 0.6 * rate_limit * duration, "the line was not kept busy"
+            assert dropped > sent
+        else:              # DDS hands over setpoints in clumps: all but the newest of one are dropped
+            assert len(flood) > 0.1 * offered and dropped > 0
+    finally:
+        pic.close()
+
+
+def test_after_the_link_is_lost_no_current_is_published_that_was_not_commanded(ros_process, rclpy_node, pic):
+    """Issue 20 item 6: ``V`` cannot be written to a lost port, so 4 mA is not published either."""
+    start_driver(ros_process, pic.link, "reconnect_backoff_max:=5.0")
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0) is not None
+    assert probe.spin_until(lambda: probe.currents and math.isclose(probe.currents[-1], CHAIN.current_for_tap(109)))
+    n_currents, n_diag = len(probe.currents), len(probe.diagnostics)
+    pic.unplug()
+    lost = probe.diagnostics_where(lambda s: level(s) == 2 and "serial link" in s.message, after=n_diag)
+    assert lost is not None
+    for _ in range(5):                       # setpoints while the link is lost: nothing is commanded
+        probe.send_setpoint(2.0e5)
+        probe.spin_until(lambda: False, 0.3)
+    assert all(math.isclose(c, CHAIN.current_for_tap(109)) for c in probe.currents[n_currents:]), \
+        probe.currents[n_currents:]
+    values = probe.latest_values()
+    assert float(values["valve_current"]) == pytest.approx(CHAIN.current_for_tap(109))

@@ -358,9 +358,10 @@ class DriverCore:
                 return SetpointAction(valve, queued=True)
             command = Command(codec.encode_tap_command(valve.tap), valve.tap, valve.current,
                               "setpoint", received_perf_ns)
-            if line.busy(now) or line.pending is not None:
+            if line.busy(now):
                 line.hold(command)
                 return SetpointAction(valve, queued=True)
+            line.hold(None)   # the line is free: the newest goes out now, not what waited
         return SetpointAction(valve, write=command)
 
     def vent_command(self, why: str) -> Command:
