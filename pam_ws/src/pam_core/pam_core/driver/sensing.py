@@ -55,7 +55,7 @@ class RateFilter:
 
     @property
     def time_constant(self) -> float:
-        """The filter's time constant, s (0 for an infinite angular frequency)."""
+        """Return the filter's time constant, s (0 for an infinite angular frequency)."""
         return 1.0 / self._omega
 
     def reset(self) -> None:
