@@ -176,7 +176,8 @@ class DriverNode(Node):
     def _command_loop(self) -> None:
         """Write what waited for the line and the keepalive; vent if the watchdog timer stops."""
         core = self.core
-        while not self._stop.is_set():
+        # a shut-down context stops the executor's timer: the shutdown ramp takes over from here
+        while not self._stop.is_set() and self.context.ok():
             try:
                 error = core.check_guard()
                 if error is not None:
