@@ -479,3 +479,38 @@ def test_after_the_link_is_lost_no_current_is_published_that_was_not_commanded(r
         probe.currents[n_currents:]
     values = probe.latest_values()
     assert float(values["valve_current"]) == pytest.approx(CHAIN.current_for_tap(109))
+
+
+def test_extreme_live_values_neither_blind_nor_kill_the_driver(ros_process, rclpy_node, pic):
+    """Issue 20 item 3: rate_filter_cutoff 1e308, diagnostics_period 1e-9 and 1e308, live.
+
+    Frames keep being published at the PIC's rate with finite rates, the status comes at most
+    once per watchdog tick, the node stays up, and a stall still vents.
+    """
+    from helpers import set_parameters
+
+    driver = start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    for name, value in (("rate_filter_cutoff", 1.0e308), ("diagnostics_period", 1.0e-9)):
+        result = set_parameters(rclpy_node, "/driver", {name: value})[0]
+        if not result.successful:     # bounds from the settings declaration may refuse it
+            print(f"{name} {value!r} refused: {result.reason}")
+    n_js, n_diag = len(probe.joint_states), len(probe.diagnostics)
+    start = time.monotonic()
+    probe.spin_until(lambda: False, 2.0)
+    elapsed = time.monotonic() - start
+    frames = probe.joint_states[n_js:]
+    assert len(frames) > 0.7 * 50 * elapsed, f"{len(frames)} frames in {elapsed:.1f} s"
+    assert all(math.isfinite(js.velocity[0]) for js in frames)
+    assert len(probe.diagnostics) - n_diag <= 55 * elapsed + 5     # at most one per 20 ms tick
+    assert "frame handling failed" not in driver.output()
+    set_parameters(rclpy_node, "/driver", {"diagnostics_period": 1.0e308})
+    probe.spin_until(lambda: False, 0.5)
+    assert driver.alive(), driver.output()[-2000:]
+    # the safety functions still work: a stall vents and reports ERROR
+    before, n_diag = len(pic.commands), len(probe.diagnostics)
+    pic.sending = False
+    assert pic.wait_for_command(lambda c: c.vent, 5.0, after=before) is not None
+    assert probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog" in s.message, after=n_diag)
+    assert driver.alive()
