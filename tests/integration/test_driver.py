@@ -290,6 +290,8 @@ def test_v1_publishes_sensor_data_only_with_a_calibration_file(ros_process, rclp
     ("watchdog_timeout:=0.0", "watchdog_timeout"),
     ("calibration:=[0.1]", "calibration"),
     ("baud:=fast", "baud"),
+    ("keepalive_period:=0.5", "keepalive_period"),      # the firmware vents after 0.5 s
+    ("setpoint_timeout:=0.05", "keepalive_period 0.1 s must be below setpoint_timeout 0.05 s"),
 ])
 def test_bad_parameters_exit_2_with_one_clear_line(ros_process, tmp_path, param, message):
     driver = start_driver(ros_process, tmp_path / "nothing", param)
