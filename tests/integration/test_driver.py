@@ -516,3 +516,39 @@ def test_extreme_live_values_neither_blind_nor_kill_the_driver(ros_process, rclp
     assert pic.wait_for_command(lambda c: c.vent, 5.0, after=before) is not None
     assert probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog" in s.message, after=n_diag)
     assert driver.alive()
+
+
+def test_the_guard_vents_when_the_executor_stops_running_the_watchdog_timer(ros_process, rclpy_node, pic):
+    """A get_parameters request naming 50000 parameters keeps the driver's executor busy for
+    seconds (rclpy answers it in Python): its watchdog timer does not run, so the command
+    thread's guard writes ``V`` itself and reports ERROR, while frames keep flowing; once the
+    executor runs the timer again, setpoints are forwarded again."""
+    from rcl_interfaces.srv import GetParameters
+
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0) is not None
+    client = rclpy_node.create_client(GetParameters, "/driver/get_parameters")
+    assert probe.spin_until(client.service_is_ready, 10.0)
+    before, n_diag = len(pic.commands), len(probe.diagnostics)
+    asked = time.monotonic()
+    future = client.call_async(GetParameters.Request(names=["port"] * 50_000))
+    vent = pic.wait_for_command(lambda c: c.vent, 10.0, after=before)
+    assert vent is not None, "no V while the executor was stalled"
+    stalled = probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog timer stalled" in s.message,
+                                      after=n_diag, timeout=10.0)
+    assert stalled is not None, "the guard's ERROR is not on /diagnostics"
+    values = {kv.key: kv.value for kv in stalled.values}
+    assert values["watchdog_timer"] == "stalled" and values["watchdog"] != "tripped"   # frames flowed
+    assert probe.spin_until(future.done, 60.0)
+    print(f"executor stalled by the request: answered after {time.monotonic() - asked:.1f} s, "
+          f"V after {vent.time - asked:.2f} s")
+    # the timer runs again (the setpoint is stale by now: WARN, vented by the setpoint timeout)
+    assert probe.diagnostics_where(lambda s: level(s) < 2 and any(
+        kv.key == "watchdog_timer" and kv.value == "ok" for kv in s.values),
+        after=probe.diagnostics.index(stalled) + 1, timeout=10.0)
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before) is not None
