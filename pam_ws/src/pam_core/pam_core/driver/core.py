@@ -525,53 +525,56 @@ class DriverCore:
             return "none yet"
         return "timed out: vented" if self._setpoint_timed_out else "fresh"
 
+    def _values(self, now: float) -> dict:
+        """Return the diagnostic values of the current state (the lock held)."""
+        s, c, dog, line = self.settings, self.parser.counters, self.watchdog, self.line
+        silence = dog.silence(now)
+        return {
+            "port": s.port, "baud": s.baud, "protocol": s.protocol,
+            "mode": ("sensor and valve" if self.commands_enabled
+                     else "sensor only (protocol v1: no valve commands)"),
+            "link": self.link_state, "link_error": self.link_reason,
+            "frame_rate": self.frame_rate, "line_limit_frame_rate": self.line_limit,
+            "frame_rate_fraction_of_line": self.frame_rate / self.line_limit,
+            "good_frames": c.good, "bad_frames": c.bad, "lost_frames": c.lost,
+            "skipped_bytes": c.skipped_bytes, "last_bad_frame": c.last_reason,
+            "last_tap": "none" if self.sent_tap is None else self.sent_tap,
+            "applied_tap": "unknown" if self.applied_tap is None else self.applied_tap,
+            "valve_current": "none" if self.valve_current is None else self.valve_current,
+            "watchdog": ("tripped" if dog.tripped else
+                         "ok" if dog.samples_fresh(now) else "waiting for frames"),
+            "watchdog_timeout": s.watchdog_timeout, "watchdog_trips": dog.trips,
+            "watchdog_timer": ("stalled" if self._guard_tripped else
+                               "not started" if self._tick_at is None else "ok"),
+            "watchdog_timer_stalls": self.guard_trips,
+            "silence_s": "never received" if silence is None else silence,
+            "setpoints": self._setpoint_state(), "setpoint_timeout": s.setpoint_timeout,
+            "setpoint_timeouts": self.setpoint_timeouts,
+            "setpoint_age_s": ("never received" if self._last_setpoint is None
+                               else now - self._last_setpoint),
+            "rejected_setpoints": self.rejected,
+            "last_rejected_setpoint": self.last_rejected,
+            "saturated_setpoints": self.saturated, "held_setpoints": self.held,
+            "commands_sent": line.sent, "commands_dropped": line.dropped,
+            "commands_sent_per_s": self.commands_sent_rate,
+            "commands_dropped_per_s": self.commands_dropped_rate,
+            "command_rate_limit": line.rate_limit,
+            "keepalive_period": s.keepalive_period, "keepalives_sent": self.keepalives,
+            "write_errors": self.write_errors, "connects": self.connects,
+            "out_of_reach_frames": self.out_of_reach,
+            "implausible_frames": self.gate.rejected,
+            "sensor_jumps": self.gate.jumps, "last_sensor_jump": self.gate.last_jump,
+            "frame_period": self.gate.period,
+            "max_pressure": self.config.valve.max_pressure,
+            "max_tap": self.config.valve.max_tap(),
+        }
+
     def diagnostic(self) -> tuple[int, str, dict]:
         """Return the node's diagnostic: (level, message, values) of the current state."""
         now = self._clock()
-        s, c, dog, line = self.settings, self.parser.counters, self.watchdog, self.line
         with self._lock:
-            link, reason, tripped = self.link_state, self.link_reason, dog.tripped
-            fresh, silence = dog.samples_fresh(now), dog.silence(now)
-            guard_tripped, tick_at = self._guard_tripped, self._tick_at
-            setpoints = self._setpoint_state()
-            values = {
-                "port": s.port, "baud": s.baud, "protocol": s.protocol,
-                "mode": ("sensor and valve" if self.commands_enabled
-                         else "sensor only (protocol v1: no valve commands)"),
-                "link": link, "link_error": reason,
-                "frame_rate": self.frame_rate, "line_limit_frame_rate": self.line_limit,
-                "frame_rate_fraction_of_line": self.frame_rate / self.line_limit,
-                "good_frames": c.good, "bad_frames": c.bad, "lost_frames": c.lost,
-                "skipped_bytes": c.skipped_bytes, "last_bad_frame": c.last_reason,
-                "last_tap": "none" if self.sent_tap is None else self.sent_tap,
-                "applied_tap": "unknown" if self.applied_tap is None else self.applied_tap,
-                "valve_current": "none" if self.valve_current is None else self.valve_current,
-                "watchdog": "tripped" if tripped else ("ok" if fresh else "waiting for frames"),
-                "watchdog_timeout": s.watchdog_timeout, "watchdog_trips": dog.trips,
-                "watchdog_timer": ("stalled" if guard_tripped else
-                                   "not started" if tick_at is None else "ok"),
-                "watchdog_timer_stalls": self.guard_trips,
-                "silence_s": "never received" if silence is None else silence,
-                "setpoints": setpoints, "setpoint_timeout": s.setpoint_timeout,
-                "setpoint_timeouts": self.setpoint_timeouts,
-                "setpoint_age_s": ("never received" if self._last_setpoint is None
-                                   else now - self._last_setpoint),
-                "rejected_setpoints": self.rejected,
-                "last_rejected_setpoint": self.last_rejected,
-                "saturated_setpoints": self.saturated, "held_setpoints": self.held,
-                "commands_sent": line.sent, "commands_dropped": line.dropped,
-                "commands_sent_per_s": self.commands_sent_rate,
-                "commands_dropped_per_s": self.commands_dropped_rate,
-                "command_rate_limit": line.rate_limit,
-                "keepalive_period": s.keepalive_period, "keepalives_sent": self.keepalives,
-                "write_errors": self.write_errors, "connects": self.connects,
-                "out_of_reach_frames": self.out_of_reach,
-                "implausible_frames": self.gate.rejected,
-                "sensor_jumps": self.gate.jumps, "last_sensor_jump": self.gate.last_jump,
-                "frame_period": self.gate.period,
-                "max_pressure": self.config.valve.max_pressure,
-                "max_tap": self.config.valve.max_tap(),
-            }
+            values = self._values(now)
+            tick_at = self._tick_at
             warnings = []
             if now < self._warn_until:
                 warnings.append(f"setpoint rejected: {self.last_rejected}")
@@ -583,19 +586,18 @@ class DriverCore:
             if latencies:
                 values[key] = float(np.percentile(latencies, 99)) * 1e-6
         vented = "valve vented" if self.commands_enabled else "cannot vent (v1)"
-        if link != "connected":
-            level, message = ERROR, f"serial link {link}: {reason}"
-        elif guard_tripped:
+        if values["link"] != "connected":
+            level, message = ERROR, f"serial link {values['link']}: {values['link_error']}"
+        elif values["watchdog_timer"] == "stalled":
             level, message = ERROR, (f"watchdog timer stalled for {now - tick_at:.3f} s, "
                                      f"{vented}; setpoints held")
-        elif tripped:
+        elif values["watchdog"] == "tripped":
             level, message = ERROR, (f"watchdog tripped: no valid frame for "
                                      f"{values['silence_s']} s, {vented}")
-        elif setpoints == "timed out: vented":
-            level, message = WARN, (f"no setpoint for {values['setpoint_age_s']:.3f} s: valve "
-                                    "vented until the next setpoint")
-            if warnings:
-                message += "; " + "; ".join(warnings)
+        elif values["setpoints"] == "timed out: vented":
+            warnings.insert(0, f"no setpoint for {values['setpoint_age_s']:.3f} s: valve "
+                               "vented until the next setpoint")
+            level, message = WARN, "; ".join(warnings)
         elif warnings:
             level, message = WARN, "; ".join(warnings)
         else:
