@@ -129,3 +129,53 @@ def test_record_refuses_an_unwritable_output_before_starting(tmp_path, capsys):
     blocker.write_text("x")
     assert record.main(["-o", str(blocker / "run.mcap"), "-a"]) == 1
     assert "cannot record" in capsys.readouterr().err
+
+
+def test_report_pairs_on_the_controller_states_stamps(tmp_path, capsys):
+    """The tracker's answer arrives 20 ms after its sample: on stamps that delay is no error."""
+    from pam_bag.synthetic import CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE
+
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=4.0, offset=0.001, answer_delay=0.02,
+              topics={**TOPIC_TYPES, CONTROLLER_STATE_TOPIC: CONTROLLER_STATE_TYPE})
+    run = report.load_run(path)
+    assert run.pairing == report.ON_STAMPS and run.reference.topic == CONTROLLER_STATE_TOPIC
+    assert np.array_equal(run.reference.t_ns, run.achieved.t_ns)
+    assert run.reference.t_ns[0] == T0_NS                     # the sample's stamp, not the log time
+    metrics = report.tracking_metrics(run, settle=1.0)
+    assert metrics.rms_error == pytest.approx(0.001, rel=1e-9)
+    assert report.main([str(path), "--settle", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "errors on stamps: reference and contraction of the same sample" in captured.out
+    assert "RMS error 1.000 mm" in captured.out and captured.err == ""
+
+
+def test_report_of_an_old_recording_pairs_by_arrival_and_warns(tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=4.0, offset=0.001, answer_delay=0.02)
+    run = report.load_run(path)
+    assert run.pairing == report.BY_ARRIVAL
+    # the reference's 20 ms delay on a 0.5 Hz, 10 mm sine shows as error
+    assert report.tracking_metrics(run, settle=1.0).max_error > 0.0015
+    assert report.main([str(path), "--settle", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "errors by arrival time" in captured.out
+    assert "warning" in captured.err and "/tracker/controller_state" in captured.err
+    assert "by arrival time" in captured.err
+
+
+def test_report_refuses_a_controller_state_without_its_roles(tmp_path, capsys):
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from pam_bag.synthetic import CONTROLLER_STATE_TOPIC, channel_spec
+    from pam_bag.writer import BagWriter
+
+    path = tmp_path / "run.mcap"
+    writer = BagWriter(path)
+    writer.add_channel(channel_spec(CONTROLLER_STATE_TOPIC, "sensor_msgs/msg/JointState"))
+    writer.write(CONTROLLER_STATE_TOPIC, T0_NS, T0_NS,
+                 serialize_message(JointState(name=["muscle"], position=[0.01])))
+    writer.close()
+    assert report.main([str(path)]) == 1
+    assert "/tracker/controller_state: controller state without reference" in capsys.readouterr().err

@@ -1,24 +1,33 @@
 """
 `pam report FILE.mcap [-o PNG] [--settle S] [--namespace NS]`: desired vs achieved contraction.
 
-Three panels on one time axis, s from the first reference sample (by log
-time: when the tracker began), over the span of the reference:
+Three panels on one time axis, s from the first reference sample (when the
+tracker began), over the span of the reference:
 
-1. contraction: ``/tracker/reference`` against the achieved contraction, taken
-   from the first topic present of ``/sim/joint_states`` (ground truth, joint
-   ``muscle``), ``/joint_states`` (joint ``muscle``), ``/muscle/contraction``;
-2. pressure: ``/muscle/pressure_setpoint`` with its ``/tracker/feedforward`` and
-   ``/tracker/feedback`` parts (and ``/muscle/pressure`` when recorded), in bar;
-3. tracking error: reference minus achieved, the achieved contraction linearly
-   interpolated at each reference time.
+1. contraction: the reference against the achieved contraction;
+2. pressure: the setpoint with its feedforward and feedback parts (and
+   ``/muscle/pressure`` when recorded), in bar;
+3. tracking error: reference minus achieved.
+
+How reference and contraction are paired (the report says which, in its text
+and in the figure):
+
+- on stamps, when the recording holds ``/tracker/controller_state``: each
+  message is one answered sample, stamped with the sample's time, holding the
+  reference and the contraction of that same sample; the time axis is those
+  stamps (and the header stamps of ``/muscle/pressure``);
+- by arrival, for older recordings without it (with a warning): ``/tracker/reference``
+  (unstamped) against the first topic present of ``/sim/joint_states``,
+  ``/joint_states``, ``/muscle/contraction``, interpolated at each reference's log
+  time; the reference arrives after its sample, so this error includes that delay.
 
 The title gives RMS and max |error| over the steady state, i.e. reference
 samples later than ``--settle`` seconds (default 2 s) after the first one, so the
 start-up transient does not dominate. The topics are those of the rig under
 ``--namespace`` (default: the root names, or the one namespace whose
-``tracker/reference`` the recording holds). Messages are decoded with Foxglove's
-``mcap_ros2`` decoder. A recording without a reference or an achieved
-contraction is an error that names the topics it has.
+``tracker/reference`` or ``tracker/controller_state`` the recording holds).
+Messages are decoded with Foxglove's ``mcap_ros2`` decoder. A recording without a
+reference or an achieved contraction is an error that names the topics it has.
 """
 from __future__ import annotations
 
@@ -30,8 +39,11 @@ from pathlib import Path
 import numpy as np
 
 from pam_bag.reading import BagError, BagStream
+from pam_core.control.controller_state import decode as decode_state
 
 REFERENCE_TOPIC = "/tracker/reference"
+CONTROLLER_STATE_TOPIC = "/tracker/controller_state"
+MEASURED_PRESSURE_TOPIC = "/muscle/pressure"
 ACHIEVED_TOPICS = ("/sim/joint_states", "/joint_states", "/muscle/contraction")
 PRESSURE_TOPICS = ("/muscle/pressure_setpoint", "/tracker/feedforward", "/tracker/feedback",
                    "/muscle/pressure")
@@ -56,13 +68,35 @@ class Series:
         return len(self.t_ns)
 
 
+ON_STAMPS = "stamps"
+BY_ARRIVAL = "arrival"
+
+
 @dataclass
 class RunSeries:
+    """
+    What the report plots: the reference, the achieved contraction, the pressures.
+
+    ``pairing`` ``ON_STAMPS``: reference and achieved share their times (one answered
+    sample each); ``BY_ARRIVAL``: the achieved signal is interpolated at the
+    reference's log times.
+    """
+
     reference: Series
     achieved: Series
     pressures: dict[str, Series] = field(default_factory=dict)
     topics_in_file: list[str] = field(default_factory=list)
     truncated: bool = False
+    pairing: str = BY_ARRIVAL
+
+    @property
+    def pairing_text(self) -> str:
+        """Return how the errors were paired, in one line."""
+        if self.pairing == ON_STAMPS:
+            return (f"errors on stamps: reference and contraction of the same sample "
+                    f"({self.reference.topic})")
+        return (f"errors by arrival time: {self.reference.topic} against {self.achieved.topic} "
+                "at its log time (no controller_state recorded; includes the reference's delay)")
 
 
 @dataclass(frozen=True)
@@ -102,20 +136,24 @@ def find_namespace(topics) -> str:
         When several namespaces hold a reference and none is at the root.
 
     """
-    references = sorted(t for t in topics if t.endswith(REFERENCE_TOPIC))
-    if REFERENCE_TOPIC in references or not references:
+    namespaces = set()
+    for suffix in (CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC):
+        namespaces.update(t[:-len(suffix)] for t in topics if t.endswith(suffix))
+    if "" in namespaces or not namespaces:
         return ""
-    if len(references) > 1:
-        raise ReportError(f"several rigs in the recording ({', '.join(references)}); "
-                          "choose one with --namespace")
-    return references[0][:-len(REFERENCE_TOPIC)]
+    if len(namespaces) > 1:
+        raise ReportError(f"several rigs in the recording (namespaces "
+                          f"{', '.join(sorted(namespaces))}); choose one with --namespace")
+    return namespaces.pop()
 
 
 def load_run(path, namespace: str | None = None) -> RunSeries:
     """
     Return the reference, achieved contraction and pressures of a recording.
 
-    ``namespace`` None: the root topics, or the one namespace with a reference.
+    On stamps from ``tracker/controller_state`` when recorded, else by arrival
+    (``RunSeries.pairing``). ``namespace`` None: the root topics, or the one
+    namespace with a reference.
 
     Raises
     ------
@@ -125,9 +163,7 @@ def load_run(path, namespace: str | None = None) -> RunSeries:
         When the reference or every achieved-contraction topic is missing or empty.
 
     """
-    from mcap_ros2.decoder import DecoderFactory
-
-    suffixes = (REFERENCE_TOPIC, *ACHIEVED_TOPICS, *PRESSURE_TOPICS)
+    suffixes = (CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC, *ACHIEVED_TOPICS, *PRESSURE_TOPICS)
     stream = BagStream(path)
     raw: dict[str, list] = {}   # one pass; decoded once the namespace is known
     for message in stream:
@@ -135,34 +171,90 @@ def load_run(path, namespace: str | None = None) -> RunSeries:
             raw.setdefault(message.topic, []).append(message)
     if namespace is None:
         namespace = find_namespace(raw)
+    in_file = sorted(c.topic for c in stream.channels.values())
+    decode = _Decoder(path)
+    state_topic = namespaced(CONTROLLER_STATE_TOPIC, namespace)
+    if raw.get(state_topic):
+        run = _run_on_stamps(raw, state_topic, namespace, decode)
+    else:
+        run = _run_by_arrival(raw, namespace, decode, path, in_file)
+    run.topics_in_file, run.truncated = in_file, stream.truncated
+    return run
+
+
+class _Decoder:
+    """Decode recorded messages with ``mcap_ros2``, one decoder per channel."""
+
+    def __init__(self, path):
+        from mcap_ros2.decoder import DecoderFactory
+
+        self.path = path
+        self.factory = DecoderFactory()
+        self.decoders: dict = {}
+
+    def __call__(self, message):
+        decode = self.decoders.get(message.channel.id)
+        if decode is None:
+            decode = self.factory.decoder_for(message.channel.message_encoding, message.schema)
+            if decode is None:
+                raise ReportError(f"{self.path}: cannot decode {message.topic} (encoding "
+                                  f"{message.channel.message_encoding!r}, schema "
+                                  f"{message.type_name!r})")
+            self.decoders[message.channel.id] = decode
+        return decode(message.data)
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _run_on_stamps(raw: dict, state_topic: str, namespace: str, decode) -> RunSeries:
+    """Return the run of a recording with ``tracker/controller_state``: one sample a message."""
+    rows = {}
+    for message in raw[state_topic]:
+        msg = decode(message)
+        try:
+            state = decode_state(msg.name, msg.position, msg.velocity, msg.effort)
+        except ValueError as exc:
+            raise ReportError(f"{state_topic}: {exc}") from None
+        rows[_stamp_ns(msg)] = state      # a sample answered twice counts once
+    stamps = np.array(sorted(rows), dtype=np.int64)
+    states = [rows[t] for t in stamps]
+
+    def series(name: str, role: str, scale: float = 1.0) -> Series:
+        return Series(name, stamps, np.array([getattr(s, role) for s in states]) * scale)
+
+    pressures = {f"{state_topic}.{role}": series(f"{state_topic}.{role}", role)
+                 for role in ("setpoint", "feedforward", "feedback")}
+    measured_topic = namespaced(MEASURED_PRESSURE_TOPIC, namespace)
+    if raw.get(measured_topic):
+        decoded = [decode(m) for m in raw[measured_topic]]
+        pressures[measured_topic] = Series(
+            measured_topic, np.array([_stamp_ns(m) for m in decoded], dtype=np.int64),
+            np.array([float(m.fluid_pressure) for m in decoded]))
+    return RunSeries(series(state_topic, "reference"), series(state_topic, "measured"),
+                     pressures, pairing=ON_STAMPS)
+
+
+def _run_by_arrival(raw: dict, namespace: str, decode, path, in_file) -> RunSeries:
+    """Return the run of an older recording: topics paired by their log times."""
     reference_topic = namespaced(REFERENCE_TOPIC, namespace)
     achieved_topics = [namespaced(t, namespace) for t in ACHIEVED_TOPICS]
     pressure_topics = [namespaced(t, namespace) for t in PRESSURE_TOPICS]
-    factory = DecoderFactory()
-    decoders = {}
     samples: dict[str, tuple[list[int], list[float]]] = {}
     for topic in (reference_topic, *achieved_topics, *pressure_topics):
         for message in raw.get(topic, ()):
-            decode = decoders.get(message.channel.id)
-            if decode is None:
-                decode = factory.decoder_for(message.channel.message_encoding, message.schema)
-                if decode is None:
-                    raise ReportError(f"{path}: cannot decode {message.topic} (encoding "
-                                      f"{message.channel.message_encoding!r}, schema "
-                                      f"{message.type_name!r})")
-                decoders[message.channel.id] = decode
-            value = _value_of(message.topic, decode(message.data))
+            value = _value_of(message.topic, decode(message))
             if value is None:
                 continue
             times, values = samples.setdefault(message.topic, ([], []))
             times.append(message.log_time)
             values.append(value)
-    in_file = sorted(c.topic for c in stream.channels.values())
     series = {topic: Series(topic, np.asarray(t, dtype=np.int64), np.asarray(v, dtype=float))
               for topic, (t, v) in samples.items()}
     missing = []
     if reference_topic not in series:
-        missing.append(reference_topic)
+        missing.append(f"{reference_topic} (or {namespaced(CONTROLLER_STATE_TOPIC, namespace)})")
     achieved = next((series[t] for t in achieved_topics if t in series), None)
     if achieved is None:
         missing.append(" or ".join(achieved_topics))
@@ -170,12 +262,19 @@ def load_run(path, namespace: str | None = None) -> RunSeries:
         raise ReportError(f"{path}: no messages on {', '.join(missing)}; "
                           f"the recording has: {', '.join(in_file) or 'no topics'}")
     pressures = {t: series[t] for t in pressure_topics if t in series}
-    return RunSeries(series[reference_topic], achieved, pressures, in_file, stream.truncated)
+    return RunSeries(series[reference_topic], achieved, pressures, pairing=BY_ARRIVAL)
 
 
 def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
-    """Return (reference times ns, reference - achieved) where the achieved signal covers them."""
+    """
+    Return (reference times ns, reference - achieved).
+
+    On stamps: sample by sample. By arrival: where the achieved signal covers the
+    reference's times, interpolated at them.
+    """
     ref, ach = run.reference, run.achieved
+    if run.pairing == ON_STAMPS:
+        return ref.t_ns, ref.values - ach.values
     order = np.argsort(ach.t_ns, kind="stable")
     ach_t, ach_v = ach.t_ns[order], ach.values[order]
     inside = (ref.t_ns >= ach_t[0]) & (ref.t_ns <= ach_t[-1])
@@ -215,6 +314,9 @@ _STYLES = {
     "/muscle/pressure_setpoint": dict(color="tab:blue", linewidth=1.0, zorder=3),
     "/tracker/feedforward": dict(color="black", linewidth=1.0, linestyle="--", zorder=4),
     "/tracker/feedback": dict(color="tab:green", linewidth=1.0, zorder=3),
+    ".setpoint": dict(color="tab:blue", linewidth=1.0, zorder=3),
+    ".feedforward": dict(color="black", linewidth=1.0, linestyle="--", zorder=4),
+    ".feedback": dict(color="tab:green", linewidth=1.0, zorder=3),
 }
 TIME_LABEL = "time since the tracker's first reference sample (s)"
 
@@ -258,8 +360,9 @@ def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
 
     fig, (ax_x, ax_p, ax_e) = plt.subplots(3, 1, sharex=True, figsize=(12, 8),
                                            layout="constrained")
+    achieved_label = ("measured (same sample)" if run.pairing == ON_STAMPS else "achieved")
     ax_x.plot(seconds(run.achieved.t_ns), run.achieved.values * 1e3,
-              label=f"achieved\n{run.achieved.topic}", **_style("achieved"))
+              label=f"{achieved_label}\n{run.achieved.topic}", **_style("achieved"))
     ax_x.plot(seconds(run.reference.t_ns), run.reference.values * 1e3,
               label=f"reference\n{run.reference.topic}", **_style("reference"))
     ax_x.set_ylabel("contraction (mm)")
@@ -275,7 +378,10 @@ def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
     ax_p.set_ylabel("pressure (bar)")
     t_err, error = tracking_error(run)
     ax_e.plot(seconds(t_err), error * 1e3, color="tab:blue", linewidth=1.0,
-              label="reference - achieved")
+              label="reference - achieved\n" + ("same sample (stamps)"
+                                                 if run.pairing == ON_STAMPS
+                                                 else "by arrival time"))
+    ax_e.set_title(run.pairing_text, fontsize="small", loc="left")
     ax_e.axvline(metrics.settle, color="grey", linestyle=":",
                  label=f"settle {metrics.settle:g} s\n(RMS, max after it)")
     ax_e.set_ylabel("error (mm)")
@@ -294,6 +400,10 @@ def write_report(path, out_path=None, settle: float = DEFAULT_SETTLE,
                  namespace: str | None = None) -> tuple[Path, TrackingMetrics]:
     """Load, measure and plot one recording; the PNG defaults to FILE with ``.png``."""
     run = load_run(path, namespace)
+    return _write(run, path, out_path, settle)
+
+
+def _write(run: RunSeries, path, out_path, settle: float) -> tuple[Path, TrackingMetrics]:
     metrics = tracking_metrics(run, settle)
     out = Path(out_path) if out_path else Path(path).with_suffix(".png")
     return plot_run(run, metrics, out, title=Path(path).name), metrics
@@ -314,11 +424,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.settle < 0:
         parser.error("--settle must not be negative")
     try:
-        out, metrics = write_report(args.file, args.output, args.settle, args.namespace)
+        run = load_run(args.file, args.namespace)
+        out, metrics = _write(run, args.file, args.output, args.settle)
     except (BagError, ReportError) as exc:
         print(f"pam report: {exc}", file=sys.stderr)
         return 1
+    if run.pairing != ON_STAMPS:
+        print(f"pam report: warning: {args.file} has no {CONTROLLER_STATE_TOPIC} (recorded "
+              "before the tracker published it): pairing the reference with the contraction "
+              "by arrival time, which counts the reference's delay as error", file=sys.stderr)
     print(f"wrote {out}")
+    print(run.pairing_text)
     print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, "
           f"max |error| {metrics.max_error * 1e3:.3f} mm over {metrics.samples} samples "
           f"after {metrics.settle:g} s")

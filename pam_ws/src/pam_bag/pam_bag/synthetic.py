@@ -8,13 +8,18 @@ from __future__ import annotations
 import math
 
 from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 
 from pam_bag.qos import default_profile, offered_qos_yaml
 from pam_bag.schema import message_definition
 from pam_bag.writer import BagWriter, ChannelSpec
+from pam_core.control.controller_state import ROLES, ControllerState
 from pam_ros.messages import float64, fluid_pressure, joint_state, stamp_from_ns
 
 T0_NS = 1_700_000_000_000_000_000
+CONTROLLER_STATE_TOPIC = "/tracker/controller_state"
+CONTROLLER_STATE_TYPE = "sensor_msgs/msg/JointState"
 TOPIC_TYPES = {
     "/tracker/reference": "std_msgs/msg/Float64",
     "/sim/joint_states": "sensor_msgs/msg/JointState",
@@ -34,13 +39,24 @@ def reference_at(t: float) -> float:
     return 0.02 + 0.01 * math.sin(2 * math.pi * 0.5 * t)
 
 
+def controller_state_message(stamp, reference: float, measured: float) -> JointState:
+    """Return a ``tracker/controller_state`` message (the contract's layout) of one sample."""
+    state = ControllerState(reference, 0.0, measured, 0.0, measured, 0.0, 2.5e5, 0.5e5, 0.0,
+                            3e5, 3e5)
+    return JointState(header=Header(stamp=stamp), name=list(ROLES),
+                      position=list(state.positions()), velocity=list(state.velocities()),
+                      effort=list(state.efforts()))
+
+
 def write_run(path, seconds: float = 4.0, rate_hz: float = 100.0, offset: float = 0.001,
-              topics=TOPIC_TYPES, **writer_kwargs) -> BagWriter:
+              topics=TOPIC_TYPES, answer_delay: float = 0.0, **writer_kwargs) -> BagWriter:
     """
     Write a run in which the achieved contraction is the reference minus ``offset`` m.
 
     ``topics`` maps topic to type; besides ``TOPIC_TYPES`` it may hold
-    ``/joint_states`` and ``/muscle/contraction``.
+    ``/joint_states``, ``/muscle/contraction`` and ``CONTROLLER_STATE_TOPIC``. The
+    tracker's topics are logged ``answer_delay`` s after the sample they answer (as
+    a tracker's answer arrives after its sample).
     """
     writer = BagWriter(path, **writer_kwargs)
     for topic, type_name in topics.items():
@@ -51,6 +67,7 @@ def write_run(path, seconds: float = 4.0, rate_hz: float = 100.0, offset: float 
         x_ref = reference_at(t)
         stamp = stamp_from_ns(t_ns)
         messages = {
+            CONTROLLER_STATE_TOPIC: controller_state_message(stamp, x_ref, x_ref - offset),
             "/tracker/reference": float64(x_ref),
             "/sim/joint_states": joint_state(stamp, x_ref - offset, 0.0, 1.0, 0.0),
             "/joint_states": joint_state(stamp, x_ref - offset, 0.0, 1.0, 0.0),
@@ -59,7 +76,9 @@ def write_run(path, seconds: float = 4.0, rate_hz: float = 100.0, offset: float 
             "/tracker/feedforward": fluid_pressure(2.5e5, stamp),
             "/tracker/feedback": fluid_pressure(0.5e5, stamp),
         }
+        answered_ns = t_ns + int(answer_delay * 1e9)
         for topic in topics:
-            writer.write(topic, t_ns, t_ns, serialize_message(messages[topic]))
+            log_ns = answered_ns if topic.startswith(("/tracker/", "/muscle/pressure_")) else t_ns
+            writer.write(topic, log_ns, log_ns, serialize_message(messages[topic]))
     writer.close()
     return writer

@@ -6,7 +6,8 @@ Wiring only: ``pam_core.control.supervisor.TrackerSupervisor`` does the work
 Samples (``joint_states``, joint ``muscle``) are taken on a thread of their
 own and answered, stamped with the sample's stamp, on
 ``muscle/pressure_setpoint`` first, then ``tracker/reference``,
-``tracker/error``, ``tracker/feedforward`` and ``tracker/feedback``. A
+``tracker/error``, ``tracker/feedforward``, ``tracker/feedback`` and
+``tracker/controller_state`` (the sample's whole state, ``controller_state``). A
 watchdog thread commands 0 Pa while no sample arrives; ``driver/link`` gives
 the link's latency; trajectories on ``tracker/joint_trajectory`` are built on a
 worker thread and their outcomes published on ``tracker/trajectory_status``;
@@ -15,6 +16,7 @@ worker thread and their outcomes published on ``tracker/trajectory_status``;
 """
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -29,6 +31,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 from unique_identifier_msgs.msg import UUID
 
+from pam_core.control.controller_state import controller_state
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import TrajectoryRequest
@@ -37,6 +40,8 @@ from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import LiveSettings, declare_settings
 from pam_ros.subscription_thread import SubscriptionThread
+
+from .controller_state import TOPIC as CONTROLLER_STATE_TOPIC, ControllerStateTemplate
 
 QOS_DEPTH = 10
 SAMPLE_QOS_DEPTH = 1    # a tracker that fell behind answers the newest sample, not a backlog
@@ -85,6 +90,9 @@ class TrackerNode(Node):
         self.pub_feedforward = self.create_publisher(FluidPressure, "tracker/feedforward",
                                                      QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "tracker/feedback", QOS_DEPTH)
+        self.pub_controller_state = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC,
+                                                          QOS_DEPTH)
+        self._controller_state_cdr = ControllerStateTemplate()
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_status = self.create_publisher(GoalStatusArray, "tracker/trajectory_status",
                                                 LATCHED)
@@ -124,12 +132,16 @@ class TrackerNode(Node):
     # --- samples (their own thread) ----------------------------------------------
     def _on_sample(self, msg: JointState) -> None:
         try:
-            measured = float(msg.position[list(msg.name).index("muscle")])
+            index = list(msg.name).index("muscle")
+            measured = float(msg.position[index])
         except (ValueError, IndexError):
             self.supervisor.reject("no position for joint 'muscle'")
             return
         stamp = msg.header.stamp
-        out = self.supervisor.on_sample(messages.ns_from_stamp(stamp), measured)
+        with self.supervisor.lock:     # the state is read from the tracker that answered
+            out = self.supervisor.on_sample(messages.ns_from_stamp(stamp), measured)
+            state = (controller_state(self.supervisor.tracker, out, _rate_of(msg, index))
+                     if out is not None else None)
         if out is not None:
             sec, nanosec = stamp.sec, stamp.nanosec
             pressure, number = self._pressure_cdr.fill, self._float64_cdr.fill
@@ -138,6 +150,7 @@ class TrackerNode(Node):
             self.pub_error.publish(number(out.error))
             self.pub_feedforward.publish(pressure(sec, nanosec, out.feedforward))
             self.pub_feedback.publish(pressure(sec, nanosec, out.feedback))
+            self.pub_controller_state.publish(self._controller_state_cdr.fill(sec, nanosec, state))
         self._publish_on_change()
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
@@ -197,6 +210,11 @@ class TrackerNode(Node):
         self._stop.set()
         self._watchdog.join(timeout=1.0)
         self._worker.shutdown(wait=True, cancel_futures=True)
+
+
+def _rate_of(msg: JointState, index: int) -> float:
+    """Return the sample's velocity at ``index`` (``muscle``'s), m/s; NaN when it has none."""
+    return float(msg.velocity[index]) if index < len(msg.velocity) else math.nan
 
 
 # SingleThreadedExecutor: with this node's timer beside the subscriptions, rclpy 7.1.6's
