@@ -8,23 +8,20 @@ patched per sample (``pam_ros.serialized``), so the 500 Hz answer pays one
 """
 from __future__ import annotations
 
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Header
 
 from pam_core.control.controller_state import ROLES, ControllerState
 from pam_ros.serialized import SerializedTemplate
 
-TOPIC = "tracker/controller_state"
 _COUNT = len(ROLES)
 
 
 def controller_state_message(sec: int, nanosec: int, *values: float) -> JointState:
     """Return the message of one sample: its stamp, then positions, velocities, efforts."""
-    return JointState(header=Header(stamp=Time(sec=sec, nanosec=nanosec)), name=list(ROLES),
-                      position=list(values[:_COUNT]),
-                      velocity=list(values[_COUNT:2 * _COUNT]),
-                      effort=list(values[2 * _COUNT:]))
+    msg = JointState(name=list(ROLES), position=list(values[:_COUNT]),
+                     velocity=list(values[_COUNT:2 * _COUNT]), effort=list(values[2 * _COUNT:]))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    return msg
 
 
 class ControllerStateTemplate:

@@ -41,7 +41,7 @@ from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import LiveSettings, declare_settings
 from pam_ros.subscription_thread import SubscriptionThread
 
-from .controller_state import TOPIC as CONTROLLER_STATE_TOPIC, ControllerStateTemplate
+from .controller_state import ControllerStateTemplate
 
 QOS_DEPTH = 10
 SAMPLE_QOS_DEPTH = 1    # a tracker that fell behind answers the newest sample, not a backlog
@@ -90,7 +90,7 @@ class TrackerNode(Node):
         self.pub_feedforward = self.create_publisher(FluidPressure, "tracker/feedforward",
                                                      QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "tracker/feedback", QOS_DEPTH)
-        self.pub_controller_state = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC,
+        self.pub_controller_state = self.create_publisher(JointState, "tracker/controller_state",
                                                           QOS_DEPTH)
         self._controller_state_cdr = ControllerStateTemplate()
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)

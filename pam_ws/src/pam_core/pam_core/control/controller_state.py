@@ -130,4 +130,3 @@ def decode(names, positions, velocities, efforts) -> ControllerState:
         float(positions[at["measured"]]), float(velocities[at["measured"]]),
         float(positions[at["estimated"]]), float(velocities[at["estimated"]]),
         *(float(efforts[at[role]]) for role in COMMAND_ROLES))
-
