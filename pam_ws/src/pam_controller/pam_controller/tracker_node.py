@@ -34,13 +34,14 @@ from unique_identifier_msgs.msg import UUID
 from pam_core.control.controller_state import controller_state
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
-from pam_core.control.trajectory import TrajectoryRequest
+from pam_core.control.trajectory import TrajectoryRejected, check_size
 from pam_core.settings import SettingError
 from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import LiveSettings, declare_settings
 from pam_ros.subscription_thread import SubscriptionThread
 
+from . import trajectory_intake
 from .controller_state import ControllerStateTemplate
 
 QOS_DEPTH = 10
@@ -52,6 +53,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # Builds of live changes run beside the sample thread: a short GIL switch interval keeps
 # them from holding a waiting sample for the default 5 ms.
 SWITCH_INTERVAL = 0.0005  # s
+TRAJECTORIES_QUEUED = 4   # trajectories waiting for the worker, at most (each up to 1 MiB)
 
 
 def load_model(settings: TrackerSettings):
@@ -105,8 +107,10 @@ class TrackerNode(Node):
         self._goal_reports = 0
         self.supervisor.on_goals = self._publish_goals
         self.create_subscription(DiagnosticStatus, "driver/link", self._on_link, LATCHED)
+        # raw: sized from its bytes before anything is decoded (trajectory_intake)
+        self._queued = threading.BoundedSemaphore(TRAJECTORIES_QUEUED)
         self.create_subscription(JointTrajectory, "tracker/joint_trajectory", self._on_trajectory,
-                                 QOS_DEPTH)
+                                 QOS_DEPTH, raw=True)
         self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="tracker watchdog",
@@ -153,14 +157,32 @@ class TrackerNode(Node):
             self.pub_controller_state.publish(self._controller_state_cdr.fill(sec, nanosec, state))
         self._publish_on_change()
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, data: bytes) -> None:
+        """Bound a trajectory by its bytes and points; decode and build it on the worker."""
         received = time.time_ns()
-        points = tuple((p.time_from_start.sec + p.time_from_start.nanosec * 1e-9,
-                        tuple(p.positions), tuple(p.velocities), tuple(p.accelerations))
-                       for p in msg.points)
-        request = TrajectoryRequest(tuple(msg.joint_names), points,
-                                    messages.ns_from_stamp(msg.header.stamp), received)
-        self._worker.submit(self.supervisor.trajectory, request)
+        stamp_ns = 0
+        try:
+            stamp_ns, points = trajectory_intake.peek(data)
+            check_size(points, len(data))
+            if not self._queued.acquire(blocking=False):
+                raise TrajectoryRejected(f"{TRAJECTORIES_QUEUED} trajectories are already "
+                                         "waiting to be built; send it again later")
+        except TrajectoryRejected as exc:
+            self.supervisor.refuse_trajectory(stamp_ns or received, str(exc))
+            return
+        self._worker.submit(self._build_trajectory, data, received)
+
+    def _build_trajectory(self, data: bytes, received_ns: int) -> None:
+        """Decode and build one trajectory (the worker's thread)."""
+        try:
+            try:
+                request = trajectory_intake.request_of(data, received_ns)
+            except Exception as exc:   # noqa: BLE001 (any failure of rclpy's decoding)
+                self.supervisor.refuse_trajectory(received_ns, f"cannot be decoded: {exc}")
+                return
+            self.supervisor.trajectory(request)
+        finally:
+            self._queued.release()
 
     def _publish_goals(self, goals) -> None:
         """Publish the recent trajectories' statuses (called by the supervisor at each change)."""

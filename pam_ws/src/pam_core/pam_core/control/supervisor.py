@@ -638,6 +638,15 @@ class TrackerSupervisor:
                     self._finish(goal, ABORTED, str(exc), level="warning")
         return goal
 
+    def refuse_trajectory(self, stamp_ns: int, reason: str) -> Goal:
+        """Abort a trajectory refused before it was decoded (``trajectory.check_size``)."""
+        goal = Goal(uuid.uuid4().bytes, stamp_ns)
+        self.trajectories += 1
+        with self.lock:
+            self.goals.append(goal)
+            self._finish(goal, ABORTED, reason, level="warning")
+        return goal
+
     def _warm_up(self) -> None:
         """Build a trajectory once at start, so the first one received is not slowed by imports."""
         request = TrajectoryRequest(("muscle",), ((0.2, (self.settings.offset,), (), ()),))

@@ -38,6 +38,10 @@ COMMAND_MARGIN = 0.02           # of max_pressure the lag-compensating command m
 SLEW_MARGIN = 0.05              # of the slew rate the pressure's rate may exceed it
 SLOW_DOWN_FACTORS = tuple(1.15 ** k for k in range(1, 21))   # up to ~16x slower
 MAX_DURATION = 600.0            # s: the 1 ms tables of longer trajectories would be too large
+# A trajectory's work grows with its points and its bytes: bounded before any is decoded
+# (a 524,274-point, 16.8 MB one held the tracker at 100 % CPU for 25 s, issue 20).
+MAX_POINTS = 10_000             # 16.7 ms apart over a minute; a spline needs far fewer
+MAX_MESSAGE_BYTES = 1 << 20     # serialised JointTrajectory: 10,000 points with rates fit
 
 
 class TrajectoryRejected(ValueError):
@@ -124,6 +128,31 @@ class Trajectory:
             for p in self.points))
 
 
+def check_size(points: int, message_bytes: int | None = None) -> None:
+    """
+    Refuse a trajectory of more than ``MAX_POINTS`` points or ``MAX_MESSAGE_BYTES`` bytes.
+
+    Parameters
+    ----------
+    points : int
+        Its point count (the node reads it from the serialised message's header).
+    message_bytes : int, optional
+        Its serialised size, bytes.
+
+    Raises
+    ------
+    TrajectoryRejected
+        With the limit it exceeds.
+
+    """
+    if message_bytes is not None and message_bytes > MAX_MESSAGE_BYTES:
+        raise TrajectoryRejected(f"message of {message_bytes:,} bytes is larger than the "
+                                 f"{MAX_MESSAGE_BYTES:,} bytes a trajectory may take")
+    if points > MAX_POINTS:
+        raise TrajectoryRejected(f"{points:,} points are more than the {MAX_POINTS:,} a "
+                                 "trajectory may have")
+
+
 def validate(request: TrajectoryRequest, reach, geometry, now_ns: int) -> Trajectory:
     """
     Check a request against the contract's rejection list; return the trajectory.
@@ -142,11 +171,13 @@ def validate(request: TrajectoryRequest, reach, geometry, now_ns: int) -> Trajec
     Raises
     ------
     TrajectoryRejected
-        With the reason: no points, wrong or several joint names, NaN/inf, times not
-        strictly increasing, mismatched sizes, a start entirely in the past, positions
-        outside the reachable stroke, a last point not at rest, too long.
+        With the reason: no points, too many points (``check_size``), wrong or several
+        joint names, NaN/inf, times not strictly increasing, mismatched sizes, a start
+        entirely in the past, positions outside the reachable stroke, a last point not at
+        rest, too long.
 
     """
+    check_size(len(request.points))
     names = tuple(request.joint_names)
     if len(names) != 1 or names[0] not in JOINTS:
         raise TrajectoryRejected(f"joint_names must be exactly one of {', '.join(JOINTS)}, "

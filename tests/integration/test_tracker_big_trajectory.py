@@ -1,0 +1,108 @@
+"""
+A huge trajectory is refused from its size while the tracker keeps answering at its rate.
+
+Issue 20 item 4: a 524,274-point trajectory (16.8 MB) held the tracker at 100 % CPU for 25 s,
+with watchdog trips and 174-430 of 500 samples answered per second. Now it is refused from its
+first bytes (``pam_core.control.trajectory.check_size``), ABORTED with the reason, and what
+is decoded is decoded on the worker, never on the sample thread.
+"""
+from __future__ import annotations
+
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from conftest import PAM, RosProcess
+from helpers import spin_until
+
+pytestmark = pytest.mark.integration
+
+ABORTED = 6
+WINDOW = 3.0          # s of answers compared, before and after the trajectory arrives
+
+
+def huge_trajectory(points: int, stamp_ns: int) -> bytes:
+    """Return a serialised JointTrajectory of ``points`` points (32 bytes each, as the issue's)."""
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    from pam_ros.messages import stamp_from_ns
+
+    empty = JointTrajectory(joint_names=["muscle"])
+    empty.header.stamp = stamp_from_ns(stamp_ns)
+    header = serialize_message(empty)[:-4]                      # up to its point count
+    point = struct.pack("<I4xdIIIiI", 1, 0.01, 0, 0, 0, 1, 0)  # positions [0.01], 1 s
+    return header + struct.pack("<I", points) + point * points
+
+
+@pytest.fixture
+def loop(tmp_path):
+    sim = RosProcess([PAM, "run", "pam_sim", "sim"], tmp_path / "sim.log")
+    tracker = RosProcess([PAM, "run", "pam_controller", "tracker"], tmp_path / "tracker.log")
+    try:
+        assert tracker.wait_for_output("holding", timeout=60), (tracker.output(), sim.output())
+        yield sim, tracker
+    finally:
+        tracker.stop()
+        sim.stop()
+
+
+def count(stamps, start_ns: int) -> int:
+    """Return how many distinct stamps lie in the window from ``start_ns``."""
+    return len(np.unique([s for s in stamps if start_ns <= s < start_ns + WINDOW * 1e9]))
+
+
+def answered_share(answers, samples, start_ns: int) -> float:
+    """Return the share of the sim's samples in the window that the tracker answered."""
+    return count(answers, start_ns) / max(1, count(samples, start_ns))
+
+
+@pytest.mark.parametrize("points, words", [
+    (524_274, "bytes is larger than the 1,048,576 bytes a trajectory may take"),
+    (10_001, "10,001 points are more than the 10,000 a trajectory may have"),
+])
+def test_a_huge_trajectory_is_refused_and_the_samples_keep_their_rate(loop, rclpy_node, points,
+                                                                       words):
+    from action_msgs.msg import GoalStatusArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from pam_ros.messages import ns_from_stamp
+
+    _sim, tracker = loop
+    stamps, samples, statuses = [], [], {}
+    # the share of samples answered: the host's load slows the sim too, not only the tracker
+    rclpy_node.create_subscription(JointState, "/tracker/controller_state",
+                                   lambda m: stamps.append(ns_from_stamp(m.header.stamp)), 5000)
+    rclpy_node.create_subscription(JointState, "/joint_states",
+                                   lambda m: samples.append(ns_from_stamp(m.header.stamp)), 5000)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    rclpy_node.create_subscription(GoalStatusArray, "/tracker/trajectory_status", lambda m: [
+        statuses.__setitem__(ns_from_stamp(s.goal_info.stamp), s.status)
+        for s in m.status_list], latched)
+    publisher = rclpy_node.create_publisher(JointTrajectory, "/tracker/joint_trajectory", 10)
+    assert spin_until(rclpy_node, lambda: publisher.get_subscription_count() > 0, 30)
+    assert spin_until(rclpy_node, lambda: len(stamps) > 500, 30), tracker.output()
+    before_ns = time.time_ns()
+    spin_until(rclpy_node, lambda: False, WINDOW)
+    stamp_ns = time.time_ns() + 5_000_000_000
+    data = huge_trajectory(points, stamp_ns)
+    logged = len(tracker.output())
+    sent_ns = time.time_ns()
+    publisher.publish(data)
+    assert spin_until(rclpy_node, lambda: statuses.get(stamp_ns) == ABORTED, 10), \
+        tracker.output()[-3000:]
+    spin_until(rclpy_node, lambda: stamps and stamps[-1] > sent_ns + WINDOW * 1e9, WINDOW + 10)
+    before = answered_share(stamps, samples, before_ns)
+    during = answered_share(stamps, samples, sent_ns)
+    out = tracker.output()[logged:]
+    assert words in out, out[-3000:]
+    assert "no sample for" not in out, out[-3000:]          # the watchdog never tripped
+    # The issue: 25 s at 100 % CPU, 174-430 of 500 samples answered per second. What is left
+    # is DDS taking the 16.8 MB in (~0.25 s of fewer answers, measured on a loaded host); the
+    # bound is loose for a loaded 2-core host, where the tracker may answer half the samples.
+    assert during >= 0.75 * before, (before, during, count(samples, sent_ns))
