@@ -17,7 +17,7 @@ from trajectory_msgs.msg import JointTrajectory
 from pam_core.control.trajectory import TrajectoryRequest, TrajectoryRejected
 from pam_ros import messages
 
-_ENCAPSULATION = 4      # CDR's representation header: 0x00 0x00 (big-) or 0x00 0x01 (little-endian)
+_ENCAPSULATION = 4      # CDR representation header: 0x00 0x00 big-, 0x00 0x01 little-endian
 
 
 def peek(data: bytes) -> tuple[int, int]:
