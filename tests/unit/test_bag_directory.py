@@ -380,3 +380,44 @@ def test_info_of_a_directory_gives_totals_and_the_files(tmp_path, capsys):
     assert "Messages:" in captured.out and "| incomplete" in captured.out
     assert captured.err.count("\n") == 1
     assert "incomplete: run_2.mcap: file ends early" in captured.err
+
+
+def bag_listing(tmp_path, *names):
+    """A real two-file bag whose metadata.yaml lists ``names`` after its own first file."""
+    bag = tmp_path / "deep" / "a" / "b" / "bag"
+    writer = new_writer(bag, split=SplitPolicy(max_duration=0.1))
+    write_counter(writer, 0, 300)
+    writer.close()
+    doc = yaml.safe_load((bag / "metadata.yaml").read_text())
+    doc["rosbag2_bagfile_information"]["relative_file_paths"] = ["bag_0.mcap", *names]
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(doc))
+    return bag
+
+
+SECRET = "API_TOKEN=hunter2\n"
+
+
+@pytest.mark.parametrize("listed", ["../../../../secret", "{secret}", "link.mcap",
+                                    "../bag_outside/x.mcap"])
+def test_a_bag_s_file_paths_stay_inside_its_directory(tmp_path, capsys, listed):
+    """Issue 20: ``relative_file_paths: ../../../../etc/hostname`` was opened, its bytes echoed."""
+    from pam_bag import play
+
+    secret = tmp_path / "secret"
+    secret.write_text(SECRET)
+    listed = listed.format(secret=secret)
+    bag = bag_listing(tmp_path, listed)
+    (bag / "link.mcap").symlink_to(secret)                  # inside by name, outside in fact
+    with pytest.raises(BagError, match="which is outside the bag directory: refused") as raised:
+        resolve_bag(bag)
+    assert repr(listed) in str(raised.value) and "hunter2" not in str(raised.value)
+    for verb in (info.main, play.main):      # play refuses before it starts DDS: exit 1
+        assert verb([str(bag)]) == 1
+        captured = capsys.readouterr()
+        assert "outside the bag directory" in captured.err and listed in captured.err
+        assert "hunter2" not in captured.out + captured.err and "API_TOKEN" not in captured.err
+
+
+def test_pre_humble_paths_relative_to_the_parent_still_resolve(tmp_path):
+    bag = bag_listing(tmp_path, "bag/bag_1.mcap")
+    assert [p.name for p in resolve_bag(bag).files] == ["bag_0.mcap", "bag_1.mcap"]

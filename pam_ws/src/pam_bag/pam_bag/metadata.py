@@ -289,6 +289,26 @@ def parse_metadata(text: str, where: str) -> BagMetadata:
     return BagMetadata(version, storage, paths, files, count, topics)
 
 
+def _data_file(directory: Path, name: str) -> Path:
+    """
+    Return the data file ``name`` of a bag directory, refusing one outside it.
+
+    ``name`` is relative to the directory (or, in pre-Humble bags, to its parent, as
+    ``DIR/DIR_0.mcap``); either way the file, symlinks followed, must lie inside the
+    directory: nothing outside is opened, read or even looked for.
+    """
+    root = directory.resolve()
+    inside = [candidate for candidate in (directory / name, directory.parent / name)
+              if candidate.resolve().is_relative_to(root) and candidate.resolve() != root]
+    if not inside:
+        raise BagError(f"{directory}: {METADATA_FILE} lists {name!r}, which is outside the bag "
+                       "directory: refused (a bag's files must be inside its directory)")
+    for candidate in inside:
+        if candidate.is_file():
+            return candidate
+    raise BagError(f"{directory}: {METADATA_FILE} lists {name}, which is missing")
+
+
 def resolve_bag(path) -> Bag:
     """
     Find the data files of a BAG argument: an .mcap file, a bag directory, or its metadata.yaml.
@@ -297,7 +317,8 @@ def resolve_bag(path) -> Bag:
     ------
     BagError
         When there is nothing there, a directory is not a bag (no metadata.yaml), the
-        metadata is not rosbag2's, or it lists a file that is missing.
+        metadata is not rosbag2's, or it lists a file that is missing or outside the
+        directory.
 
     """
     path = Path(path)
@@ -320,14 +341,7 @@ def resolve_bag(path) -> Bag:
     except (OSError, UnicodeDecodeError) as exc:
         raise BagError(f"{metadata_path}: cannot read ({exc})") from None
     metadata = parse_metadata(text, str(metadata_path))
-    files = []
-    for name in metadata.relative_file_paths:
-        candidate = path / name
-        if not candidate.is_file() and (path.parent / name).is_file():
-            candidate = path.parent / name  # pre-Humble bags list paths relative to the parent
-        if not candidate.is_file():
-            raise BagError(f"{path}: {METADATA_FILE} lists {name}, which is missing")
-        files.append(candidate)
+    files = [_data_file(path, name) for name in metadata.relative_file_paths]
     if not files:
         raise BagError(f"{path}: {METADATA_FILE} lists no data files")
     return Bag(path, files, metadata)
