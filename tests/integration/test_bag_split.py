@@ -99,7 +99,7 @@ def test_split_every_2_s_over_9_s_loses_nothing_and_info_and_play_take_the_bag(
 
     doc = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert doc["relative_file_paths"] == [p.name for p in files]
-    total, previous_first = 0, None
+    total, previous_first, previous_last = 0, None, None
     for path, entry in zip(files, doc["files"]):
         with open(path, "rb") as f:
             stats = make_reader(f).get_summary().statistics  # each file complete on its own
@@ -110,7 +110,11 @@ def test_split_every_2_s_over_9_s_loses_nothing_and_info_and_play_take_the_bag(
         assert max(times) <= times[0] + 2_000_000_000
         if previous_first is not None:
             assert times[0] > previous_first + 2_000_000_000
-        previous_first = times[0]
+            # split by log time: a file begins after the one before it ends (issue 22: ~40 ms
+            # of overlap when each batch was written topic by topic)
+            assert min(times) > previous_last, (path, min(times) - previous_last)
+        assert times == sorted(times)
+        previous_first, previous_last = times[0], max(times)
         total += stats.message_count
     assert doc["message_count"] == total
     counts = {t["topic_metadata"]["name"]: t["message_count"]

@@ -421,3 +421,19 @@ def test_a_bag_s_file_paths_stay_inside_its_directory(tmp_path, capsys, listed):
 def test_pre_humble_paths_relative_to_the_parent_still_resolve(tmp_path):
     bag = bag_listing(tmp_path, "bag/bag_1.mcap")
     assert [p.name for p in resolve_bag(bag).files] == ["bag_0.mcap", "bag_1.mcap"]
+
+
+def test_log_time_order_writes_a_batch_of_topics_in_log_time_order():
+    """Each topic's messages of a batch come in turn: written in log-time order, held back."""
+    from pam_bag.record import LogTimeOrder
+
+    order = LogTimeOrder(window_ns=100)
+    out = []
+    for batch in range(5):      # topic a then topic b, each 0..49 ns of the batch's 50 ns
+        for topic in ("a", "b"):
+            for k in range(0, 50, 10):
+                order.add(topic, b"", {"received_timestamp": batch * 50 + k + (topic == "b")})
+        out += [log for log, *_ in order.ready()]
+        assert all(log <= batch * 50 + 49 - 100 for log in out)    # the newest held back
+    out += [log for log, *_ in order.drain()]
+    assert out == sorted(out) and len(out) == 50

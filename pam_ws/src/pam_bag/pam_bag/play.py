@@ -19,13 +19,16 @@ and a file cut short (no summary) plays up to its last readable message.
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import queue
 import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -36,6 +39,14 @@ from pam_bag.qos import profiles_from_yaml, publisher_profile
 from pam_bag.reading import BagError, BagStream, file_channels
 from pam_ros.introspection import message_class
 from pam_ros.messages import stamp_from_ns
+
+READ_AHEAD = 20_000        # messages read ahead of the schedule, at most (~5 s of a demo bag)
+LATE = 0.010               # s after its recorded time: a message counted late
+LATENESS_BIN = 1e-4        # s
+LATENESS_RANGE = 10.0      # s the lateness histogram covers
+WARNING_PERIOD = 1.0       # s between warnings of falling behind, at least
+SWITCH_INTERVAL = 0.0005   # s: the reader thread's parsing must not hold a due message 5 ms
+PUBLISHER_DEPTH = 100      # keep-last depth offered: a late burst stays in the writer's history
 
 
 @dataclass(frozen=True)
@@ -54,6 +65,113 @@ class PlayOptions:
 def schedule_offset(log_time: int, start_time: int, rate: float) -> float:
     """Seconds after playback start at which a message of ``log_time`` is due."""
     return max(0.0, (log_time - start_time) / 1e9 / rate)
+
+
+class Lateness:
+    """
+    How late messages went out against the recorded schedule: a histogram, exact max and count.
+
+    Bounded memory for a ``--loop`` of any length: 0.1 ms bins up to ``LATENESS_RANGE``
+    (beyond it, the last bin; the max stays exact).
+    """
+
+    def __init__(self):
+        self.bins = np.zeros(int(LATENESS_RANGE / LATENESS_BIN) + 1, dtype=np.int64)
+        self.count = 0
+        self.late = 0           # more than LATE
+        self.max = 0.0
+        self.worst_log_time = 0
+        self._mark = (0, 0.0)   # late count and worst lateness at the last warning
+
+    def add(self, lateness: float, log_time: int) -> None:
+        """Count one message published ``lateness`` s after it was due (negative: early)."""
+        lateness = max(0.0, lateness)
+        self.bins[min(len(self.bins) - 1, int(lateness / LATENESS_BIN))] += 1
+        self.count += 1
+        if lateness > LATE:
+            self.late += 1
+        if lateness > self.max:
+            self.max, self.worst_log_time = lateness, log_time
+
+    def percentile(self, q: float) -> float:
+        """Return the ``q`` th percentile of the lateness, s (to the bin's upper edge)."""
+        if self.count == 0:
+            return 0.0
+        index = int(np.searchsorted(np.cumsum(self.bins), math.ceil(q / 100.0 * self.count)))
+        return min(self.max, (index + 1) * LATENESS_BIN)
+
+    def late_since_mark(self) -> tuple[int, float]:
+        """Return (messages more than LATE late, worst lateness s) since the last call."""
+        late, _ = self._mark
+        self._mark = (self.late, self.max)
+        return self.late - late, self.max
+
+    def summary(self) -> str:
+        """Return the end-of-play line's lateness part."""
+        if self.count == 0:
+            return "no messages"
+        return (f"lateness against the recorded schedule p50 {self.percentile(50) * 1e3:.2f} ms, "
+                f"p99 {self.percentile(99) * 1e3:.2f} ms, max {self.max * 1e3:.2f} ms; "
+                f"{self.late} message{'' if self.late == 1 else 's'} more than "
+                f"{LATE * 1e3:g} ms late")
+
+
+class ReadAhead:
+    """
+    Run a generator on a thread of its own, ``READ_AHEAD`` items ahead of the consumer.
+
+    Reading MCAP is bursty (a chunk is decompressed and split into records at once, ~0.1 s
+    for a 1 MiB chunk): read inline, it held the publishing for that long, then the late
+    messages went out in a burst that default-QoS keep-last-10 subscribers could not take
+    (issue 22: half of a 500 Hz topic lost). An error of the generator is raised to the
+    consumer where it occurred.
+    """
+
+    _END = object()
+
+    def __init__(self, generate, stop: threading.Event):
+        self._queue: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+        self._stop = stop
+        self._closed = threading.Event()
+        self._generate = generate
+        self._thread = threading.Thread(target=self._run, name="bag reader", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for item in self._generate():
+                if not self._put(item):
+                    return
+            self._put(self._END)
+        except BaseException as exc:  # handed to the consumer, raised there
+            self._put(exc)
+
+    def _put(self, item) -> bool:
+        while not (self._closed.is_set() or self._stop.is_set()):
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self):
+        while True:
+            try:
+                item = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop.is_set() or not self._thread.is_alive():
+                    return
+                continue
+            if item is self._END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(timeout=2.0)
 
 
 def first_log_time(files) -> int | None:
@@ -83,6 +201,8 @@ class Player:
         self._clock_pub = None
         self.published = 0
         self.truncated = False
+        self.lateness = Lateness()
+        self._last_warning = time.monotonic()
 
     def stop(self) -> None:
         self._stop.set()
@@ -106,8 +226,9 @@ class Player:
                 except ValueError as exc:
                     self.log(f"[player] warning: {channel.topic}: {exc}; using the default QoS")
                     recorded = []
-                publisher = self.node.create_publisher(msg_type, channel.topic,
-                                                       publisher_profile(recorded))
+                profile = publisher_profile(recorded)
+                profile.depth = max(profile.depth, PUBLISHER_DEPTH)
+                publisher = self.node.create_publisher(msg_type, channel.topic, profile)
         self._publishers[key] = publisher
         return publisher
 
@@ -164,35 +285,48 @@ class Player:
     def play_once(self) -> int:
         """One pass over the bag; returns how many messages were published."""
         options = self.options
-        selected = set(options.topics) or None
-        first = first_log_time(self.files) if options.start_offset > 0 else None
-        start_time = None if first is None else first + int(options.start_offset * 1e9)
+        reader = ReadAhead(self._scheduled, self._stop)
         wall_start = None
         next_clock = 0.0
         published = 0
+        try:
+            for start_time, log_time, publisher, data in reader:
+                if wall_start is None:
+                    wall_start = time.monotonic()
+                due = wall_start + schedule_offset(log_time, start_time, options.rate)
+                next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
+                if self._stop.is_set():
+                    break
+                self.lateness.add(time.monotonic() - due, log_time)
+                publisher.publish(data)
+                published += 1
+                self._warn_if_behind()
+        finally:
+            reader.close()
+        self.published += published
+        return published
+
+    def _scheduled(self):
+        """Yield (start log time, log time, publisher, CDR bytes) of the bag in file order."""
+        options = self.options
+        selected = set(options.topics) or None
+        first = first_log_time(self.files) if options.start_offset > 0 else None
+        start_time = None if first is None else first + int(options.start_offset * 1e9)
         for path in self.files:
             if self._stop.is_set():
-                break
+                return
             stream = BagStream(path, topics=selected)
             try:
                 for message in stream:
                     if self._stop.is_set():
-                        break
+                        return
                     if start_time is None:
                         start_time = message.log_time
                     if message.log_time < start_time:
                         continue
                     publisher = self._publisher_for(message.channel, message.type_name)
-                    if publisher is None:
-                        continue
-                    if wall_start is None:
-                        wall_start = time.monotonic()
-                    due = wall_start + schedule_offset(message.log_time, start_time, options.rate)
-                    next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
-                    if self._stop.is_set():
-                        break
-                    publisher.publish(message.data)
-                    published += 1
+                    if publisher is not None:
+                        yield start_time, message.log_time, publisher, message.data
             except BagError as exc:
                 if len(self.files) == 1:
                     raise
@@ -204,8 +338,18 @@ class Player:
             if stream.truncated:
                 self.log(f"[player] {path}: file ends early ({stream.error}); "
                          "played what was readable")
-        self.published += published
-        return published
+
+    def _warn_if_behind(self) -> None:
+        """Say so, at most once a second, while messages go out late."""
+        now = time.monotonic()
+        if now - self._last_warning < WARNING_PERIOD:
+            return
+        late, worst = self.lateness.late_since_mark()
+        if late:
+            self.log(f"[player] warning: falling behind the recorded schedule: {late} "
+                     f"message{'s' if late > 1 else ''} more than {LATE * 1e3:g} ms late in "
+                     f"the last {now - self._last_warning:.1f} s (worst {worst * 1e3:.0f} ms)")
+        self._last_warning = now
 
     def _sleep_until(self, due: float, wall_start: float, start_time: int,
                      next_clock: float) -> float:
@@ -297,6 +441,7 @@ def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
         cut = argv.index("--ros-args")
         argv, ros_args = argv[:cut], argv[cut:]
     path, options = parse_options(argv, prog)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     try:
         files = resolve_bag(path).files  # a missing or non-MCAP bag fails here, before DDS starts
         if len(files) == 1:
@@ -323,7 +468,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
     code = 0
     try:
         published = player.play()
-        print(f"[player] published {published} messages from {path}", flush=True)
+        print(f"[player] published {published} messages from {path}; "
+              f"{player.lateness.summary()}", flush=True)
     except BagError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         code = 1

@@ -26,6 +26,7 @@ appear later are recorded from when they are seen.
 from __future__ import annotations
 
 import argparse
+import heapq
 import math
 import queue
 import signal
@@ -53,6 +54,10 @@ DEFAULT_BATCH_PERIOD = 0.05
 # A named topic with no publisher after this long is reported: Fast DDS re-announces
 # participants every 3 s, so a publisher that exists is seen by then.
 MISSING_TOPIC_WAIT = 3.5
+# Messages are written in log-time order once newer ones by this many batch periods came
+# (LogTimeOrder): a batch is ordered whole; between batches, log times cross by the time one
+# batch's takes last.
+REORDER_BATCHES = 2
 
 
 def warn_stderr(text: str) -> None:
@@ -242,6 +247,7 @@ class Recorder:
     def _write_loop(self) -> None:
         writer = self.writer
         period = min(0.1, writer.flush_period / 2)
+        order = LogTimeOrder(int(REORDER_BATCHES * self.batch_period * 1e9))
         try:
             while True:
                 try:
@@ -250,19 +256,62 @@ class Recorder:
                     writer.tick()
                     continue
                 if item is None:
+                    self._write(order.drain())
                     return
                 if isinstance(item, ChannelSpec):
                     writer.add_channel(item)
                     continue
-                write = writer.write
                 for topic, taken in item:
                     for data, info in taken:
-                        write(topic, info["received_timestamp"], info["source_timestamp"], data,
-                              info.get("publication_sequence_number") or 0)
+                        order.add(topic, data, info)
+                self._write(order.ready())
                 writer.tick()
         except BagWriteError as exc:
             self.error = exc
             self._stop.set()
+
+    def _write(self, messages) -> None:
+        write = self.writer.write
+        for log_time, _, topic, data, info in messages:
+            write(topic, log_time, info["source_timestamp"], data,
+                  info.get("publication_sequence_number") or 0)
+
+
+class LogTimeOrder:
+    """
+    Hand messages to the writer in log-time order, held back ``window_ns`` behind the newest.
+
+    A batch holds each topic's messages in turn, so a topic taken later in one batch has
+    messages received before the next batch's first ones of another topic: written as taken,
+    log times go back and forth by up to a batch, and a split file began before the one
+    before it ended (~40 ms of overlap, issue 22). In order, a split by log time
+    (``SplitPolicy.max_duration``) leaves no overlap. A message later than the window
+    behind (a stall of the writer thread) is still written, at once.
+    """
+
+    def __init__(self, window_ns: int):
+        self.window_ns = window_ns
+        self._heap: list = []
+        self._count = 0             # ties keep their order of arrival
+        self._newest = 0
+
+    def add(self, topic: str, data: bytes, info: dict) -> None:
+        log_time = info["received_timestamp"]
+        heapq.heappush(self._heap, (log_time, self._count, topic, data, info))
+        self._count += 1
+        if log_time > self._newest:
+            self._newest = log_time
+
+    def ready(self):
+        """Yield the held messages older than the window, oldest first."""
+        heap, horizon = self._heap, self._newest - self.window_ns
+        while heap and heap[0][0] <= horizon:
+            yield heapq.heappop(heap)
+
+    def drain(self):
+        """Yield every held message, oldest first (at the end of the recording)."""
+        while self._heap:
+            yield heapq.heappop(self._heap)
 
 
 def human_size(size: int) -> str:
