@@ -41,11 +41,19 @@ from pam_ros.introspection import message_class
 from pam_ros.messages import stamp_from_ns
 
 READ_AHEAD = 20_000        # messages read ahead of the schedule, at most (~5 s of a demo bag)
+# Read before the first message goes out: the first chunks' parsing (0.1 s per 1 MiB chunk,
+# with the garbage collections it triggers) would otherwise delay the first seconds' messages.
+PREFILL = 10_000
+PREFILL_TIMEOUT = 2.0      # s
 LATE = 0.010               # s after its recorded time: a message counted late
 LATENESS_BIN = 1e-4        # s
 LATENESS_RANGE = 10.0      # s the lateness histogram covers
 WARNING_PERIOD = 1.0       # s between warnings of falling behind, at least
 SWITCH_INTERVAL = 0.0005   # s: the reader thread's parsing must not hold a due message 5 ms
+# Behind the schedule (a stall of this host), the late messages go out at this many times
+# their recorded pace: all at once, a 500 Hz topic's stall of 30 ms is a burst of 15 that a
+# keep-last-10 subscriber partly drops.
+CATCH_UP = 2.0
 PUBLISHER_DEPTH = 100      # keep-last depth offered: a late burst stays in the writer's history
 
 
@@ -169,6 +177,13 @@ class ReadAhead:
                 raise item
             yield item
 
+    def wait_filled(self, count: int, timeout: float) -> None:
+        """Wait until ``count`` items are read ahead, the reading ended, or ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while (self._queue.qsize() < count and self._thread.is_alive()
+               and not self._stop.is_set() and time.monotonic() < deadline):
+            time.sleep(0.005)
+
     def close(self) -> None:
         self._closed.set()
         self._thread.join(timeout=2.0)
@@ -286,17 +301,25 @@ class Player:
         """One pass over the bag; returns how many messages were published."""
         options = self.options
         reader = ReadAhead(self._scheduled, self._stop)
+        reader.wait_filled(PREFILL, PREFILL_TIMEOUT)
         wall_start = None
         next_clock = 0.0
         published = 0
+        previous_log, previous_send = None, 0.0   # the previous message's log and send times
         try:
             for start_time, log_time, publisher, data in reader:
                 if wall_start is None:
                     wall_start = time.monotonic()
                 due = wall_start + schedule_offset(log_time, start_time, options.rate)
-                next_clock = self._sleep_until(due, wall_start, start_time, next_clock)
+                send = due
+                if previous_log is not None:   # behind: catch up at CATCH_UP x, not at once
+                    spacing = max(0, log_time - previous_log) / 1e9 / options.rate / CATCH_UP
+                    # from the time it was to go, so the sleeps' overshoot does not add up
+                    send = max(due, previous_send + spacing)
+                next_clock = self._sleep_until(send, wall_start, start_time, next_clock)
                 if self._stop.is_set():
                     break
+                previous_log, previous_send = log_time, send
                 self.lateness.add(time.monotonic() - due, log_time)
                 publisher.publish(data)
                 published += 1

@@ -13,7 +13,7 @@ from std_msgs.msg import Header
 
 from pam_bag.qos import default_profile, offered_qos_yaml
 from pam_bag.schema import message_definition
-from pam_bag.writer import BagWriter, ChannelSpec
+from pam_bag.writer import BagDirectoryWriter, BagWriter, ChannelSpec, SplitPolicy
 from pam_core.control.controller_state import ROLES, ControllerState
 from pam_ros.messages import float64, fluid_pressure, joint_state, stamp_from_ns
 
@@ -49,16 +49,19 @@ def controller_state_message(stamp, reference: float, measured: float) -> JointS
 
 
 def write_run(path, seconds: float = 4.0, rate_hz: float = 100.0, offset: float = 0.001,
-              topics=TOPIC_TYPES, answer_delay: float = 0.0, **writer_kwargs) -> BagWriter:
+              topics=TOPIC_TYPES, answer_delay: float = 0.0, split: float = 0.0,
+              **writer_kwargs) -> BagWriter:
     """
     Write a run in which the achieved contraction is the reference minus ``offset`` m.
 
     ``topics`` maps topic to type; besides ``TOPIC_TYPES`` it may hold
     ``/joint_states``, ``/muscle/contraction`` and ``CONTROLLER_STATE_TOPIC``. The
     tracker's topics are logged ``answer_delay`` s after the sample they answer (as
-    a tracker's answer arrives after its sample).
+    a tracker's answer arrives after its sample). ``split`` > 0: a bag directory split
+    every ``split`` s (``pam bag record --max-bag-duration``).
     """
-    writer = BagWriter(path, **writer_kwargs)
+    writer = (BagDirectoryWriter(path, split=SplitPolicy(max_duration=split), **writer_kwargs)
+              if split > 0 else BagWriter(path, **writer_kwargs))
     for topic, type_name in topics.items():
         writer.add_channel(channel_spec(topic, type_name))
     for k in range(int(seconds * rate_hz)):
