@@ -2,7 +2,10 @@
 files and bag directories."""
 from __future__ import annotations
 
+import threading
 import time
+
+import pytest
 
 from mcap_ros2.writer import Writer as Ros2Writer
 from rclpy.serialization import deserialize_message, serialize_message
@@ -135,3 +138,63 @@ def test_an_unreadable_file_of_a_bag_is_skipped_with_a_warning(tmp_path):
     sent, published, logs = play(tmp_path / "bag", rate=10.0, topics=("/a",))
     assert any("bag_1.mcap: empty file" in line and "skipped" in line for line in logs)
     assert data_of(sent, "/a") == [float(k) for k in range(6)] + [float(k) for k in range(12, 20)]
+
+
+def test_lateness_percentiles_max_and_late_count():
+    from pam_bag.play import Lateness
+
+    lateness = Lateness()
+    for k in range(1000):
+        lateness.add(k * 1e-5, k)          # 0 .. 9.99 ms
+    lateness.add(0.040, 7)
+    lateness.add(-0.001, 8)                # early counts as on time
+    assert lateness.count == 1002 and lateness.late == 1
+    assert lateness.percentile(50) == pytest.approx(0.005, abs=2e-4)
+    assert lateness.percentile(99) == pytest.approx(0.0100, abs=2e-4)
+    assert lateness.max == 0.040 and lateness.worst_log_time == 7
+    assert lateness.late_since_mark() == (1, 0.040)
+    assert lateness.late_since_mark() == (0, 0.0)
+    assert lateness.summary() == ("lateness against the recorded schedule p50 5.00 ms, p99 10.00 ms, "
+                                  "max 40.00 ms; 1 message more than 10 ms late")
+
+
+def test_a_stall_is_caught_up_at_twice_the_pace_and_reported(tmp_path, monkeypatch):
+    """A publish that stalls 0.2 s: the late messages follow at 2x pace, not in one burst."""
+    path = tmp_path / "a.mcap"
+    write_file(path, count=40)                         # /a and /b every 20 ms
+    node = FakeNode()
+    logs = []
+    player = Player(node, path, PlayOptions(match_timeout=0.2, topics=("/a",)), log=logs.append)
+    node.player = player
+    stalled = []
+    original = FakePublisher.publish
+
+    def publish(self, data):
+        if len(node.sent) == 5 and not stalled:
+            stalled.append(True)
+            time.sleep(0.2)
+        original(self, data)
+    monkeypatch.setattr(FakePublisher, "publish", publish)
+    player.play()
+    times = [t for t, _, _ in node.sent]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert len(times) == 40
+    assert min(gaps[6:15]) >= 0.008                   # 20 ms recorded, caught up at 10 ms
+    assert player.lateness.late >= 5 and player.lateness.max > 0.15
+    assert "lateness" in player.lateness.summary()
+
+
+def test_a_read_error_reaches_the_player(tmp_path):
+    from pam_bag.play import ReadAhead
+
+    def broken():
+        yield 1
+        raise ValueError("boom")
+    stop = threading.Event()
+    reader = ReadAhead(broken, stop)
+    got = []
+    with pytest.raises(ValueError, match="boom"):
+        for item in reader:
+            got.append(item)
+    reader.close()
+    assert got == [1]

@@ -54,6 +54,7 @@ SWITCH_INTERVAL = 0.0005   # s: the reader thread's parsing must not hold a due 
 # their recorded pace: all at once, a 500 Hz topic's stall of 30 ms is a burst of 15 that a
 # keep-last-10 subscriber partly drops.
 CATCH_UP = 2.0
+PACE_SLACK = 0.002         # s a sleep may overshoot without counting as a stall
 PUBLISHER_DEPTH = 100      # keep-last depth offered: a late burst stays in the writer's history
 
 
@@ -89,7 +90,8 @@ class Lateness:
         self.late = 0           # more than LATE
         self.max = 0.0
         self.worst_log_time = 0
-        self._mark = (0, 0.0)   # late count and worst lateness at the last warning
+        self._marked_late = 0     # the late count at the last call of late_since_mark
+        self._window_worst = 0.0  # the worst lateness since then, s
 
     def add(self, lateness: float, log_time: int) -> None:
         """Count one message published ``lateness`` s after it was due (negative: early)."""
@@ -98,6 +100,8 @@ class Lateness:
         self.count += 1
         if lateness > LATE:
             self.late += 1
+        if lateness > self._window_worst:
+            self._window_worst = lateness
         if lateness > self.max:
             self.max, self.worst_log_time = lateness, log_time
 
@@ -110,9 +114,9 @@ class Lateness:
 
     def late_since_mark(self) -> tuple[int, float]:
         """Return (messages more than LATE late, worst lateness s) since the last call."""
-        late, _ = self._mark
-        self._mark = (self.late, self.max)
-        return self.late - late, self.max
+        late, worst = self.late - self._marked_late, self._window_worst
+        self._marked_late, self._window_worst = self.late, 0.0
+        return late, worst
 
     def summary(self) -> str:
         """Return the end-of-play line's lateness part."""
@@ -314,13 +318,15 @@ class Player:
                 send = due
                 if previous_log is not None:   # behind: catch up at CATCH_UP x, not at once
                     spacing = max(0, log_time - previous_log) / 1e9 / options.rate / CATCH_UP
-                    # from the time it was to go, so the sleeps' overshoot does not add up
                     send = max(due, previous_send + spacing)
                 next_clock = self._sleep_until(send, wall_start, start_time, next_clock)
                 if self._stop.is_set():
                     break
-                previous_log, previous_send = log_time, send
-                self.lateness.add(time.monotonic() - due, log_time)
+                now = time.monotonic()
+                # paced from when it went after a stall, else from when it was to go
+                previous_log, previous_send = log_time, (now if now - send > PACE_SLACK
+                                                         else send)
+                self.lateness.add(now - due, log_time)
                 publisher.publish(data)
                 published += 1
                 self._warn_if_behind()
