@@ -11,7 +11,6 @@ from __future__ import annotations
 import struct
 import time
 
-import numpy as np
 import pytest
 
 from conftest import PAM, RosProcess
@@ -49,14 +48,12 @@ def loop(tmp_path):
         sim.stop()
 
 
-def count(stamps, start_ns: int) -> int:
-    """Return how many distinct stamps lie in the window from ``start_ns``."""
-    return len(np.unique([s for s in stamps if start_ns <= s < start_ns + WINDOW * 1e9]))
-
-
-def answered_share(answers, samples, start_ns: int) -> float:
-    """Return the share of the sim's samples in the window that the tracker answered."""
-    return count(answers, start_ns) / max(1, count(samples, start_ns))
+def answered_rate(counts, start: float, end: float) -> float:
+    """Return samples answered per second between two monotonic times (the tracker's count)."""
+    inside = [(t, n) for t, n in counts if start <= t <= end]
+    assert len(inside) >= 2, (start, end, counts[-5:])
+    (t0, n0), (t1, n1) = inside[0], inside[-1]
+    return (n1 - n0) / (t1 - t0)
 
 
 @pytest.mark.parametrize("points, words", [
@@ -66,19 +63,22 @@ def answered_share(answers, samples, start_ns: int) -> float:
 def test_a_huge_trajectory_is_refused_and_the_samples_keep_their_rate(loop, rclpy_node, points,
                                                                        words):
     from action_msgs.msg import GoalStatusArray
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
     from pam_ros.messages import ns_from_stamp
 
     _sim, tracker = loop
-    stamps, samples, statuses = [], [], {}
-    # the share of samples answered: the host's load slows the sim too, not only the tracker
-    rclpy_node.create_subscription(JointState, "/tracker/controller_state",
-                                   lambda m: stamps.append(ns_from_stamp(m.header.stamp)), 5000)
-    rclpy_node.create_subscription(JointState, "/joint_states",
-                                   lambda m: samples.append(ns_from_stamp(m.header.stamp)), 5000)
+    counts, statuses = [], {}
+
+    def on_diagnostics(msg):
+        # the tracker's own count of answered samples: nothing a slow listener here can miss
+        for status in msg.status:
+            if status.name == "tracker: control":
+                values = {kv.key: kv.value for kv in status.values}
+                counts.append((time.monotonic(), int(values["samples"])))
+    rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     rclpy_node.create_subscription(GoalStatusArray, "/tracker/trajectory_status", lambda m: [
@@ -86,23 +86,23 @@ def test_a_huge_trajectory_is_refused_and_the_samples_keep_their_rate(loop, rclp
         for s in m.status_list], latched)
     publisher = rclpy_node.create_publisher(JointTrajectory, "/tracker/joint_trajectory", 10)
     assert spin_until(rclpy_node, lambda: publisher.get_subscription_count() > 0, 30)
-    assert spin_until(rclpy_node, lambda: len(stamps) > 500, 30), tracker.output()
-    before_ns = time.time_ns()
-    spin_until(rclpy_node, lambda: False, WINDOW)
+    assert spin_until(rclpy_node, lambda: counts and counts[-1][1] > 500, 30), tracker.output()
+    before = time.monotonic()
+    spin_until(rclpy_node, lambda: False, WINDOW + 0.5)
     stamp_ns = time.time_ns() + 5_000_000_000
     data = huge_trajectory(points, stamp_ns)
     logged = len(tracker.output())
-    sent_ns = time.time_ns()
+    sent = time.monotonic()
     publisher.publish(data)
     assert spin_until(rclpy_node, lambda: statuses.get(stamp_ns) == ABORTED, 10), \
         tracker.output()[-3000:]
-    spin_until(rclpy_node, lambda: stamps and stamps[-1] > sent_ns + WINDOW * 1e9, WINDOW + 10)
-    before = answered_share(stamps, samples, before_ns)
-    during = answered_share(stamps, samples, sent_ns)
+    spin_until(rclpy_node, lambda: counts[-1][0] > sent + WINDOW + 0.5, WINDOW + 10)
+    rate_before = answered_rate(counts, before, sent)
+    rate_during = answered_rate(counts, sent - 0.5, sent + WINDOW + 0.5)
     out = tracker.output()[logged:]
     assert words in out, out[-3000:]
     assert "no sample for" not in out, out[-3000:]          # the watchdog never tripped
     # The issue: 25 s at 100 % CPU, 174-430 of 500 samples answered per second. What is left
     # is DDS taking the 16.8 MB in (~0.25 s of fewer answers, measured on a loaded host); the
     # bound is loose for a loaded 2-core host, where the tracker may answer half the samples.
-    assert during >= 0.75 * before, (before, during, count(samples, sent_ns))
+    assert rate_during >= 0.75 * rate_before, (rate_before, rate_during)
