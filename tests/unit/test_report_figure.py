@@ -101,3 +101,21 @@ def test_namespaced_run_is_found_or_named(tmp_path):
     assert report.find_namespace(["/a/tracker/reference", "/tracker/reference"]) == ""
     with pytest.raises(report.ReportError, match="several rigs"):
         report.find_namespace(["/a/tracker/reference", "/b/tracker/reference"])
+
+
+def test_the_figure_says_how_the_errors_were_paired(tmp_path):
+    from pam_bag.synthetic import CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE, TOPIC_TYPES
+
+    stamped, old = tmp_path / "stamped.mcap", tmp_path / "old.mcap"
+    write_run(stamped, seconds=3.0, answer_delay=0.02,
+              topics={**TOPIC_TYPES, CONTROLLER_STATE_TOPIC: CONTROLLER_STATE_TYPE})
+    write_run(old, seconds=3.0, answer_delay=0.02)
+    run, fig = figure_of(stamped)
+    assert fig.axes[2].get_title(loc="left").startswith("errors on stamps: reference and "
+                                                        "contraction of the same sample")
+    assert "same sample" in fig.axes[2].get_legend().get_texts()[0].get_text()
+    # the pressure panel from the same messages: setpoint, feedforward, feedback
+    assert {line.get_label() for line in fig.axes[1].get_lines()} == {
+        f"{role}\n({CONTROLLER_STATE_TOPIC})" for role in ("setpoint", "feedforward", "feedback")}
+    _run, fig = figure_of(old)
+    assert fig.axes[2].get_title(loc="left").startswith("errors by arrival time")

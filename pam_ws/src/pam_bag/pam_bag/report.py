@@ -321,6 +321,12 @@ _STYLES = {
 TIME_LABEL = "time since the tracker's first reference sample (s)"
 
 
+def _label(name: str) -> str:
+    """Return a pressure series' legend: a controller state's ``TOPIC.role`` as role (TOPIC)."""
+    topic, _, role = name.rpartition(".")
+    return f"{role}\n({topic})" if topic else name
+
+
 def _style(topic: str) -> dict:
     return next((style for suffix, style in _STYLES.items() if topic.endswith(suffix)), {})
 
@@ -369,7 +375,7 @@ def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
     legend(ax_x)
     if run.pressures:
         for topic, series in run.pressures.items():
-            ax_p.plot(seconds(series.t_ns), series.values / PA_PER_BAR, label=topic,
+            ax_p.plot(seconds(series.t_ns), series.values / PA_PER_BAR, label=_label(topic),
                       **_style(topic))
         legend(ax_p)
     else:
