@@ -32,6 +32,7 @@ import numpy as np
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from pam_bag.metadata import resolve_bag
@@ -55,7 +56,7 @@ SWITCH_INTERVAL = 0.0005   # s: the reader thread's parsing must not hold a due 
 # keep-last-10 subscriber partly drops.
 CATCH_UP = 2.0
 PACE_SLACK = 0.002         # s a sleep may overshoot without counting as a stall
-PUBLISHER_DEPTH = 100      # keep-last depth offered: a late burst stays in the writer's history
+PUBLISHER_DEPTH = 100      # keep-last depth of volatile topics: a late burst stays in the history
 
 
 @dataclass(frozen=True)
@@ -246,7 +247,8 @@ class Player:
                     self.log(f"[player] warning: {channel.topic}: {exc}; using the default QoS")
                     recorded = []
                 profile = publisher_profile(recorded)
-                profile.depth = max(profile.depth, PUBLISHER_DEPTH)
+                if profile.durability == DurabilityPolicy.VOLATILE:   # latched keep their depth
+                    profile.depth = max(profile.depth, PUBLISHER_DEPTH)
                 publisher = self.node.create_publisher(msg_type, channel.topic, profile)
         self._publishers[key] = publisher
         return publisher
