@@ -8,7 +8,12 @@ Messages are published as the raw CDR bytes stored in the file (rclpy's
 ``Publisher.publish`` accepts ``bytes``), in file order, each at
 ``(log_time - start) / rate`` after playback starts. A message whose log_time
 is earlier than the previous one's (files from other writers need not be
-sorted) goes out at once. Before the first message the player waits, at most
+sorted) goes out at once. A reader thread (``ReadAhead``) decodes the files ahead
+of the schedule; behind it, the late messages follow at ``CATCH_UP`` times their
+recorded pace rather than in one burst. How late each message went out against
+the recorded schedule is measured (``Lateness``): a warning each second while
+messages are more than 10 ms late, and p50/p99/max and that count at the end.
+Before the first message the player waits, at most
 ``--match-timeout`` s (default 3.5), until every publisher has matched the subscribers the
 graph shows for its topic, so nodes already listening get the first messages.
 

@@ -17,6 +17,9 @@ batches from the take loop through a queue, unpacks them, compresses and writes
 chunks, and closes a chunk at least every ``--flush-period`` seconds. What is
 left of the recorder's CPU is mostly the middleware's own receive threads.
 
+The writer thread hands messages to the file in log-time order (``LogTimeOrder``),
+so a split bag's files do not overlap in time.
+
 Times: log_time is the middleware's receive timestamp, publish_time the
 publisher's source timestamp (both from the message info that ``take_message``
 returns, ns since the epoch); ``sequence`` is the publication sequence number.
