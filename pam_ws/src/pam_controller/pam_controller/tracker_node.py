@@ -170,7 +170,10 @@ class TrackerNode(Node):
         except TrajectoryRejected as exc:
             self.supervisor.refuse_trajectory(stamp_ns or received, str(exc))
             return
-        self._worker.submit(self._build_trajectory, data, received)
+        try:
+            self._worker.submit(self._build_trajectory, data, received)
+        except RuntimeError:       # shutting down: the worker takes no more
+            self._queued.release()
 
     def _build_trajectory(self, data: bytes, received_ns: int) -> None:
         """Decode and build one trajectory (the worker's thread)."""
