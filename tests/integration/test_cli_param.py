@@ -106,6 +106,33 @@ def test_dump_loads_back_with_params_file(ros_process, tmp_path):
     assert "parameter error" not in again.output()
 
 
+def test_load_sets_a_files_values_and_delete_is_refused_as_ros2_says(ros_process, tmp_path):
+    node = start_example(ros_process)
+    wait_listed(NODE, "amplitude")
+    params_file = tmp_path / "load.yaml"
+    params_file.write_text(f"{NODE}:\n  ros__parameters:\n    amplitude: 0.02\n    harmonics: 12\n"
+                           "    rate: 100.0\n/**:\n  ros__parameters:\n    mode: slow\n")
+    loaded = pam("param", "load", NODE, params_file)
+    assert loaded.returncode == 1, loaded.stdout + loaded.stderr   # rate is read-only
+    assert set(loaded.stdout.splitlines()) == {"Set parameter amplitude successful",
+                                               "Set parameter harmonics successful",
+                                               "Set parameter mode successful"}, loaded.stdout
+    assert loaded.stderr.startswith("Set parameter rate failed: ") and \
+        "read-only" in loaded.stderr, loaded.stderr
+    assert node.wait_for_output("parameter harmonics: 8 -> 12", 30), node.output()
+    assert pam("param", "get", NODE, "mode", "--hide-type").stdout.strip() == "slow"
+    no_wildcard = pam("param", "load", NODE, params_file, "--no-use-wildcard")
+    assert "mode" not in no_wildcard.stdout + no_wildcard.stderr
+
+    deleted = pam("param", "delete", NODE, "amplitude")
+    assert deleted.returncode == 1 and deleted.stdout == ""
+    assert deleted.stderr == "Deleting parameter failed: Static parameter cannot be undeclared\n"
+    assert pam("param", "get", NODE, "amplitude").stdout.strip() == "Double value is: 0.02"
+    unknown = pam("param", "delete", NODE, "amplitde")
+    assert unknown.returncode == 1 and unknown.stderr.startswith("Deleting parameter failed: ")
+    assert "did you mean 'amplitude'?" in unknown.stderr, unknown.stderr
+
+
 def test_list_get_dump_on_the_sim(ros_process, tmp_path):
     sim = ros_process("pam_sim", "sim")
     wait_listed("/sim", "sensor_rate")
@@ -125,7 +152,7 @@ def test_list_get_dump_on_the_sim(ros_process, tmp_path):
 
 def test_a_missing_node_is_one_line_and_exit_1_within_the_timeout():
     for verb in (["list", "/nosuch"], ["get", "/nosuch", "x"], ["set", "/nosuch", "x", "1"],
-                 ["describe", "/nosuch", "x"], ["dump", "/nosuch"]):
+                 ["describe", "/nosuch", "x"], ["dump", "/nosuch"], ["delete", "/nosuch", "x"]):
         started = time.monotonic()
         done = pam("param", *verb, "--timeout", "2", timeout=60)
         assert done.returncode == 1, (verb, done.stdout, done.stderr)

@@ -61,7 +61,7 @@ def test_rate_runs_until_ctrl_c_and_exits_cleanly(rclpy_node, ros_process):
 def test_no_subscriber_is_one_line_and_exit_1_nothing_published():
     started = time.monotonic()
     done = pam("topic", "pub", "--once", "/pub_test/nobody", "std_msgs/msg/Float64", "{data: 1}",
-               "--max-wait-time", "2")
+               "--max-wait-time-secs", "2")
     assert done.returncode == 1
     assert done.stderr.strip() == ("pam topic pub: no subscriber on /pub_test/nobody within 2 s "
                                    "(0 of 1 matched); nothing published")

@@ -319,12 +319,17 @@ def build_parser(prog: str = "pam bag record") -> argparse.ArgumentParser:
                         help="look for new topics every S s (default 0.5)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
                         help="stop by itself after S s (default: until SIGINT/SIGTERM)")
+    parser.add_argument("-s", "--storage", default="mcap", metavar="ID",
+                        help="storage plugin, as ros2 bag record: mcap (the only one here)")
     return parser
 
 
 def parse_args(argv: list[str], prog: str = "pam bag record") -> argparse.Namespace:
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    if args.storage != "mcap":
+        parser.error(f"storage {args.storage!r} is not available: this recorder writes "
+                     "MCAP only (-s mcap, the default)")
     if not args.all and not args.topics:
         parser.error("name topics to record, or -a for all")
     if args.all and args.topics:

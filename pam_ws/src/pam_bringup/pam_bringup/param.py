@@ -1,5 +1,5 @@
 """
-`pam param list|get|set|describe|dump`: the `ros2 param` verbs, for machines without ros2cli.
+`pam param list|get|set|describe|dump|load|delete`: the `ros2 param` verbs, without ros2cli.
 
 - ``pam param list [NODE] [--param-type]``: the node's parameter names (every
   node's, under ``/node:`` headings, without NODE).
@@ -13,13 +13,22 @@
   (read-only, range, additional constraints), as `ros2 param describe`.
 - ``pam param dump NODE``: YAML that ``--ros-args --params-file`` loads back
   (``/ns/node:`` -> ``ros__parameters:`` -> values), as `ros2 param dump`.
+- ``pam param load NODE FILE [--no-use-wildcard]``: set the values a params file
+  gives NODE (its own section and, unless ``--no-use-wildcard``, ``/**``), one
+  ``Set parameter NAME successful`` or ``Set parameter NAME failed: <reason>``
+  line each, as `ros2 param load`.
+- ``pam param delete NODE NAME``: ask the node to undeclare NAME, as `ros2 param
+  delete`; ``Deleted parameter successfully`` or ``Deleting parameter failed:
+  <reason>`` (this project's nodes declare every parameter with a fixed type, so
+  they refuse).
 
 NODE is a node name, namespaced or not (``tracker``, ``/left/tracker``).
 Everything goes through the node's standard rcl_interfaces services
 (``/NODE/list_parameters``, ``get_parameters``, ``set_parameters``,
-``describe_parameters``). Waits are bounded by ``--timeout`` (for the node to
-appear, then for each answer). Exit codes: 0 done, 1 the node, a parameter or
-a set failed (one line on stderr), 2 usage error.
+``describe_parameters``); a load or a delete is a ``set_parameters`` call.
+Waits are bounded by ``--timeout`` (for the node to appear, then for each
+answer). Exit codes: 0 done, 1 the node, a parameter, a set, a load or a
+delete failed (its lines on stderr), 2 usage error.
 """
 from __future__ import annotations
 
@@ -244,6 +253,51 @@ def set_value(graph: GraphNode, node: str, name: str, text: str, timeout: float)
     return response.results[0]
 
 
+def file_parameters(path: str, node: str, use_wildcard: bool) -> list:
+    """
+    Return the ``Parameter`` messages a params file gives ``node``, in the file's order.
+
+    Raises
+    ------
+    ParamError
+        When the file cannot be read or is not a ROS params file.
+
+    """
+    from rclpy.parameter import parameter_dict_from_yaml_file
+
+    try:
+        found = parameter_dict_from_yaml_file(path, use_wildcard, target_nodes=[node])
+    except FileNotFoundError:
+        raise ParamError(f"no params file {path}") from None
+    except (OSError, RuntimeError, yaml.YAMLError, TypeError, ValueError) as exc:
+        raise ParamError(f"cannot load {path}: {exc}") from None
+    return list(found.values())
+
+
+def set_parameters(graph: GraphNode, node: str, parameters: list, timeout: float) -> list:
+    """Send ``parameters`` in one ``set_parameters`` call; one ``SetParametersResult`` each."""
+    from rcl_interfaces.srv import SetParameters
+
+    response = graph.call(SetParameters, _service(node, "set_parameters"),
+                          SetParameters.Request(parameters=parameters), timeout)
+    if len(response.results) != len(parameters):
+        raise ParamError(f"{node} answered {len(response.results)} results for "
+                         f"{len(parameters)} parameters")
+    return list(response.results)
+
+
+def load_lines(names: list[str], results: list) -> tuple[list[str], list[str]]:
+    """Return what `ros2 param load` prints: the lines of stdout and those of stderr."""
+    done, failed = [], []
+    for name, result in zip(names, results):
+        reason = f": {result.reason}" if result.reason else ""
+        if result.successful:
+            done.append(f"Set parameter {name} successful{reason}")
+        else:
+            failed.append(f"Set parameter {name} failed{reason}")
+    return done, failed
+
+
 # ---------------------------------------------------------------- verbs
 
 def run_list(graph: GraphNode, args) -> int:
@@ -309,6 +363,48 @@ def run_dump(graph: GraphNode, args) -> int:
     return 0
 
 
+def run_load(graph: GraphNode, args) -> int:
+    parameters = file_parameters(args.parameter_file, args.node, not args.no_use_wildcard)
+    if not parameters:
+        raise ParamError(f"{args.parameter_file} sets nothing for {args.node} (no section "
+                         f"{args.node}:" + ("" if args.no_use_wildcard else " or /**:") + ")")
+    _find_node(graph, args.node, args.timeout)
+    known = {d.name: d for d in describe_known(graph, args.node, args.timeout)}
+    for parameter in parameters:
+        if parameter.name in known:
+            parameter.value = widened(parameter.value, known[parameter.name].type)
+    done, failed = load_lines([p.name for p in parameters],
+                              set_parameters(graph, args.node, parameters, args.timeout))
+    for line in done:
+        print(line, flush=True)
+    for line in failed:
+        print(line, file=sys.stderr, flush=True)
+    return 1 if failed else 0
+
+
+def describe_known(graph: GraphNode, node: str, timeout: float) -> list:
+    """Return the descriptors of every parameter ``node`` declares."""
+    names = list_names(graph, node, timeout)
+    return describe(graph, node, names, timeout) if names else []
+
+
+def run_delete(graph: GraphNode, args) -> int:
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+
+    _find_node(graph, args.node, args.timeout)
+    known = list_names(graph, args.node, args.timeout)
+    if args.name not in known:  # rclpy's own answer names no parameter: name it and the closest
+        raise ParamError(unknown_parameter(args.node, args.name, known))
+    unset = Parameter(name=args.name, value=ParameterValue(type=ParameterType.PARAMETER_NOT_SET))
+    result, = set_parameters(graph, args.node, [unset], args.timeout)
+    reason = f": {result.reason}" if result.reason else ""
+    if result.successful:
+        print(f"Deleted parameter successfully{reason}", flush=True)
+        return 0
+    print(f"Deleting parameter failed{reason}", file=sys.stderr, flush=True)
+    return 1
+
+
 # ---------------------------------------------------------------- command line
 
 def _node_name(text: str) -> str:
@@ -327,7 +423,8 @@ def _positive(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pam param", description=__doc__.strip().splitlines()[0])
-    verbs = parser.add_subparsers(dest="verb", metavar="{list,get,set,describe,dump}")
+    verbs = parser.add_subparsers(dest="verb",
+                                  metavar="{list,get,set,describe,dump,load,delete}")
     verbs.required = True
 
     def verb(name: str, help_: str, run):
@@ -361,6 +458,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_dump = verb("dump", "every parameter as a params file (--params-file loads it)", run_dump)
     p_dump.add_argument("node", type=_node_name)
+
+    p_load = verb("load", "set the values a params file gives the node", run_load)
+    p_load.add_argument("node", type=_node_name)
+    p_load.add_argument("parameter_file", help="ROS params file (what `pam param dump` writes)")
+    p_load.add_argument("--no-use-wildcard", action="store_true",
+                        help="do not load the file's /** section into the node")
+
+    p_delete = verb("delete", "undeclare a parameter (the node may refuse)", run_delete)
+    p_delete.add_argument("node", type=_node_name)
+    p_delete.add_argument("name")
     return parser
 
 
@@ -381,10 +488,14 @@ def main(argv: list[str]) -> int:
             return args.run(graph, args)
     except (ParamError, GraphError) as exc:
         text = str(exc)
-        if args.verb == "set" and not text.startswith("Setting parameter failed"):
-            text = f"Setting parameter failed: {text}"
-        print(text if args.verb == "set" else f"pam param {args.verb}: {text}",
-              file=sys.stderr, flush=True)
+        # set and delete fail with ros2's words; the other verbs name themselves
+        failed = {"set": "Setting parameter failed", "delete": "Deleting parameter failed"}
+        lead = failed.get(args.verb)
+        if lead is None:
+            text = f"pam param {args.verb}: {text}"
+        elif not text.startswith(lead):
+            text = f"{lead}: {text}"
+        print(text, file=sys.stderr, flush=True)
         return 1
     except KeyboardInterrupt:
         return 130

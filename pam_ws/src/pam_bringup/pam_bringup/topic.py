@@ -1,16 +1,25 @@
 """
 `pam topic list | echo | hz | pub`: the `ros2 topic` verbs, for machines without ros2cli.
 
-- ``pam topic list [-t] [--spin-time S]``: topic names (and ``[types]``), sorted.
-- ``pam topic echo TOPIC [TYPE] [--once] [--timeout S]``: YAML documents ending in
-  ``---``; the type comes from the graph (waits for the topic to appear) unless given.
-  ``--timeout``: give up when no message has come within S seconds.
+- ``pam topic list [-t] [-c] [--include-hidden-topics] [--spin-time S]``: topic names
+  (and ``[types]``), sorted; ``-c`` prints only how many there are. Hidden topics
+  (a name part starting with ``_``) are left out unless asked for, as in ros2.
+- ``pam topic echo TOPIC [TYPE] [--once] [--timeout S] [--field F] [--csv]``: YAML
+  documents ending in ``---`` (``--csv``: one line of comma-separated values per
+  message); the type comes from the graph (waits for the topic to appear) unless
+  given. Arrays, bytes and strings are cut after 128 elements (``-l N``;
+  ``--full-length`` prints all), as ros2 does. ``--field pose.position`` prints
+  one field. The QoS matches what the publishers offer unless
+  ``--qos-reliability``, ``--qos-durability``, ``--qos-depth`` or
+  ``--qos-history`` say otherwise. ``--timeout``: give up when no message has come
+  within S seconds.
 - ``pam topic hz TOPIC [--window N] [--duration S]``: receive rate once a second,
   ``average rate / min / max / std dev / window`` as `ros2 topic hz` prints them;
   ``--duration`` ends the measurement (also while the topic has not appeared).
-- ``pam topic pub TOPIC TYPE [VALUES] [--once | --times N] [--rate HZ]``: publish
-  a message filled from VALUES (YAML, or a Python-dict-like ``{field: value}``),
-  as `ros2 topic pub`; ``--once`` and ``--times`` first wait for a subscriber.
+- ``pam topic pub TOPIC TYPE [VALUES] [--once | --times N] [--rate HZ]
+  [--max-wait-time-secs S]``: publish a message filled from VALUES (YAML, or a
+  Python-dict-like ``{field: value}``), as `ros2 topic pub`; ``--once`` and
+  ``--times`` first wait for a subscriber (at most ``--max-wait-time-secs``).
 
 Exit codes: 0 done (or stopped by SIGINT/SIGTERM), 1 topic or type problem, no
 messages in the given time, no subscriber (one line on stderr), 2 usage error.
@@ -31,6 +40,7 @@ DEFAULT_HZ_WINDOW = 10000  # as ros2 topic hz
 DEFAULT_PUB_WAIT = 10.0    # s a --once/--times publisher waits for a subscriber
 DELIVERY_WAIT = 5.0        # s for a reliable message to be acknowledged before exit
 DISCOVERY_NOTICE = 2.0     # s of looking for a topic before saying that it is not there yet
+DEFAULT_TRUNCATE_LENGTH = 128  # as ros2 topic echo
 
 
 class TopicError(RuntimeError):
@@ -105,10 +115,122 @@ def single_type(topic: str, names_and_types) -> str | None:
     return None
 
 
-def format_topic_list(names_and_types, show_types: bool) -> list[str]:
-    """Return the lines of `ros2 topic list` (``-t``: ``/name [pkg/msg/Type]``), sorted."""
-    return [f"{name} [{', '.join(types)}]" if show_types else name
-            for name, types in sorted(names_and_types)]
+def format_topic_list(names_and_types, show_types: bool, include_hidden: bool = False,
+                      count: bool = False) -> list[str]:
+    """
+    Return the lines of `ros2 topic list`, sorted.
+
+    Parameters
+    ----------
+    names_and_types
+        ``get_topic_names_and_types()``'s listing.
+    show_types : bool
+        ``-t``: ``/name [pkg/msg/Type]``.
+    include_hidden : bool
+        Keep topics with a name part starting with ``_`` (left out by default, as in ros2).
+    count : bool
+        ``-c``: one line, the number of topics.
+
+    """
+    from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+
+    shown = [(name, types) for name, types in sorted(names_and_types)
+             if include_hidden or not topic_or_service_is_hidden(name)]
+    if count:
+        return [str(len(shown))]
+    return [f"{name} [{', '.join(types)}]" if show_types else name for name, types in shown]
+
+
+def field_path(text: str | None) -> list[str] | None:
+    """Return ``--field``'s parts (``pose.position`` -> ``['pose', 'position']``)."""
+    if text is None:
+        return None
+    parts = [part for part in text.split(".") if part]
+    if not parts:
+        raise TopicError(f"invalid --field {text!r}: name a field, e.g. header.stamp")
+    return parts
+
+
+def select_field(msg, path: list[str] | None):
+    """Return the field of ``msg`` that ``path`` names (``msg`` itself for None)."""
+    value = msg
+    for depth, part in enumerate(path or []):
+        if not hasattr(value, "get_fields_and_field_types") or \
+                part not in value.get_fields_and_field_types():
+            where = ".".join(path[:depth]) or type(msg).__name__
+            fields = (", ".join(value.get_fields_and_field_types())
+                      if hasattr(value, "get_fields_and_field_types") else "none")
+            raise TopicError(f"invalid --field {'.'.join(path)}: {where} has no field "
+                             f"{part!r} (fields: {fields})")
+        value = getattr(value, part)
+    return value
+
+
+def _csv_values(value, truncate_length, no_arr: bool, no_str: bool) -> list[str]:
+    import array
+
+    import numpy
+
+    from pam_ros.yaml_format import is_message
+
+    if is_message(value):
+        out = []
+        for name in value.get_fields_and_field_types():
+            out += _csv_values(getattr(value, name), truncate_length, no_arr, no_str)
+        return out
+    if isinstance(value, (list, tuple, array.array, numpy.ndarray)):
+        if no_arr:
+            return []
+        items = list(value)[:truncate_length] if truncate_length is not None else list(value)
+        out = []
+        for item in items:
+            out += _csv_values(item, truncate_length, no_arr, no_str)
+        return out
+    if isinstance(value, (bytes, bytearray)):
+        value = "".join(chr(c) for c in value)
+    if isinstance(value, str):
+        if no_str:
+            return [f"<string length: <{len(value)}>>"]
+        return [value[:truncate_length] if truncate_length is not None else value]
+    if isinstance(value, numpy.generic):
+        value = value.item()
+    return [str(value)]
+
+
+def message_to_csv(msg, truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH,
+                   no_arr: bool = False, no_str: bool = False) -> str:
+    """
+    Return a message (or one field's value) as `ros2 topic echo --csv` prints it.
+
+    Every leaf value in field order, nested messages and arrays flattened,
+    separated by commas; arrays are cut after ``truncate_length`` elements,
+    ``no_arr`` leaves them out.
+    """
+    return ",".join(_csv_values(msg, truncate_length, no_arr, no_str))
+
+
+def format_echo(value, args) -> str:
+    """Return what `pam topic echo` prints for one message (or ``--field``) ``value``."""
+    import yaml
+
+    from pam_ros.yaml_format import is_message, message_to_dict, message_to_yaml
+
+    truncate = None if args.full_length else args.truncate_length
+    if args.csv:
+        return message_to_csv(value, truncate, args.no_arr, args.no_str) + "\n"
+    if is_message(value):
+        return message_to_yaml(value, truncate, args.no_arr, args.no_str) + "---\n"
+    if isinstance(value, (bytes, bytearray, str)) or not hasattr(value, "__len__"):
+        if hasattr(value, "item"):  # a numpy scalar of a fixed-size array
+            value = value.item()
+        return f"{value}\n---\n"  # a number or a string: its value, as ros2 prints it
+    items = list(value)
+    cut = truncate is not None and len(items) > truncate
+    items = [message_to_dict(item, truncate, args.no_arr, args.no_str) if is_message(item)
+             else item.item() if hasattr(item, "item") else item
+             for item in (items[:truncate] if cut else items)]
+    return yaml.safe_dump(items + (["..."] if cut else []), default_flow_style=False,
+                          sort_keys=False) + "---\n"
 
 
 # ---------------------------------------------------------------- ROS parts
@@ -140,14 +262,30 @@ def _topic_type(graph: GraphNode, topic: str, type_name: str | None,
 def list_topics(args) -> int:
     with GraphNode("topic_list") as graph:
         graph.spin_for(args.spin_time)  # discovery needs a moment, as for ros2 --no-daemon
-        for line in format_topic_list(graph.node.get_topic_names_and_types(), args.show_types):
+        for line in format_topic_list(graph.node.get_topic_names_and_types(), args.show_types,
+                                      args.include_hidden_topics, args.count_topics):
             print(line, flush=True)
     return 0
 
 
-def echo_topic(args) -> int:
-    from pam_ros.yaml_format import message_to_yaml
+def echo_qos(graph: GraphNode, topic: str, args):
+    """Return the QoS echo subscribes with: the publishers', then what the --qos-* flags say."""
+    from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSReliabilityPolicy
 
+    qos = graph.qos_for(topic)
+    if args.qos_reliability is not None:
+        qos.reliability = QoSReliabilityPolicy.get_from_short_key(args.qos_reliability)
+    if args.qos_durability is not None:
+        qos.durability = QoSDurabilityPolicy.get_from_short_key(args.qos_durability)
+    if args.qos_history is not None:
+        qos.history = QoSHistoryPolicy.get_from_short_key(args.qos_history)
+    if args.qos_depth is not None:
+        qos.depth = args.qos_depth
+    return qos
+
+
+def echo_topic(args) -> int:
+    path = field_path(args.field)
     with GraphNode("topic_echo") as graph:
         topic = graph.resolve(args.topic)
         start = time.monotonic()
@@ -162,11 +300,10 @@ def echo_topic(args) -> int:
             if args.once and received:
                 return
             received.append(True)
-            sys.stdout.write(message_to_yaml(msg, args.truncate_length, args.no_arr,
-                                             args.no_str) + "---\n")
+            sys.stdout.write(format_echo(select_field(msg, path), args))
             sys.stdout.flush()
 
-        graph.node.create_subscription(msg_class, topic, on_message, graph.qos_for(topic))
+        graph.node.create_subscription(msg_class, topic, on_message, echo_qos(graph, topic, args))
         deadline = None if args.timeout is None else start + args.timeout
         while not (args.once and received):
             graph.stop_requested()
@@ -231,7 +368,7 @@ def pub_topic(args) -> int:
         if wait is None:
             wait = 1 if count is not None else 0
         _wait_for_subscribers(graph, publisher, topic, _full_type(args.message_type), wait,
-                              args.max_wait_time)
+                              args.max_wait_time_secs)
         print("publisher: beginning loop", flush=True)
         period = 1.0 / args.rate
         sent = 0
@@ -249,7 +386,7 @@ def pub_topic(args) -> int:
             graph.spin_for(max(0.0, next_time - time.monotonic()))
         # Reliable QoS: wait for the subscribers to have it before the publisher goes away.
         if not publisher.wait_for_all_acked(
-                _duration(min(DELIVERY_WAIT, args.max_wait_time))):
+                _duration(min(DELIVERY_WAIT, args.max_wait_time_secs))):
             raise TopicError(f"{sent} message(s) published on {topic}, not acknowledged by "
                              f"every subscriber within {DELIVERY_WAIT:g} s")
     return 0
@@ -312,6 +449,24 @@ def _at_least(low: int):
     return parse
 
 
+def _add_qos_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ros2's --qos-* overrides of the QoS a subscription takes from the publishers."""
+    from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSReliabilityPolicy
+
+    parser.add_argument("--qos-depth", type=_at_least(1), default=None, metavar="N",
+                        help="queue depth to subscribe with (default 10)")
+    parser.add_argument("--qos-history", choices=QoSHistoryPolicy.short_keys(), default=None,
+                        help="history to subscribe with (default keep_last)")
+    parser.add_argument("--qos-reliability", choices=QoSReliabilityPolicy.short_keys(),
+                        default=None, help="reliability to subscribe with (default: "
+                                           "best_effort if a publisher offers only that, "
+                                           "else reliable)")
+    parser.add_argument("--qos-durability", choices=QoSDurabilityPolicy.short_keys(),
+                        default=None, help="durability to subscribe with (default: "
+                                           "transient_local if every publisher offers it, "
+                                           "else volatile)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pam topic",
                                      description=__doc__.strip().splitlines()[0])
@@ -322,6 +477,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_list.add_argument("-t", "--show-types", action="store_true", help="show each topic's type")
     p_list.add_argument("--spin-time", type=_non_negative, default=2.0,
                         help="seconds to wait for DDS discovery (default 2; there is no daemon)")
+    p_list.add_argument("-c", "--count-topics", action="store_true",
+                        help="print only the number of topics")
+    p_list.add_argument("--include-hidden-topics", action="store_true",
+                        help="also list hidden topics (a name part starting with _)")
     p_list.set_defaults(run=list_topics)
 
     p_echo = verbs.add_parser("echo", help="print messages as YAML documents")
@@ -330,11 +489,21 @@ def build_parser() -> argparse.ArgumentParser:
     p_echo.add_argument("--once", action="store_true", help="print one message and exit")
     p_echo.add_argument("--timeout", type=_positive, default=None,
                         help="give up (exit 1) if no message comes within this many seconds")
-    p_echo.add_argument("--truncate-length", "-l", type=int, default=None,
-                        help="cut strings and arrays longer than this")
+    p_echo.add_argument("--csv", action="store_true",
+                        help="print each message as one line of comma-separated values")
+    p_echo.add_argument("--field", default=None, metavar="FIELD",
+                        help="print one field; '.' selects sub-fields, e.g. header.stamp")
+    p_echo.add_argument("--full-length", "-f", action="store_true",
+                        help="print arrays, bytes and strings whole (default: cut at "
+                             "--truncate-length)")
+    p_echo.add_argument("--truncate-length", "-l", type=_at_least(0),
+                        default=DEFAULT_TRUNCATE_LENGTH, metavar="N",
+                        help="cut arrays, bytes and strings after N elements "
+                             f"(default {DEFAULT_TRUNCATE_LENGTH})")
     p_echo.add_argument("--no-arr", action="store_true",
                         help="print arrays as their type and length")
     p_echo.add_argument("--no-str", action="store_true", help="print strings as their length")
+    _add_qos_arguments(p_echo)
     p_echo.set_defaults(run=echo_topic)
 
     p_hz = verbs.add_parser("hz", help="receive rate of a topic")
@@ -365,9 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_pub.add_argument("-w", "--wait-matching-subscriptions", type=_at_least(0), default=None,
                        metavar="N", help="wait for N subscribers before publishing (default 1 "
                                          "with --once/--times, else 0)")
-    p_pub.add_argument("--max-wait-time", type=_positive, default=DEFAULT_PUB_WAIT, metavar="S",
+    p_pub.add_argument("--max-wait-time-secs", type=_positive, default=DEFAULT_PUB_WAIT,
+                       metavar="S",
                        help="give up (exit 1, nothing published) when the subscribers are not "
                             f"there within S s (default {DEFAULT_PUB_WAIT:g})")
+    # the spelling before ros2's, kept for scripts that use it
+    p_pub.add_argument("--max-wait-time", type=_positive, dest="max_wait_time_secs",
+                       help=argparse.SUPPRESS)
     p_pub.add_argument("-p", "--print", type=_at_least(0), default=1, metavar="N",
                        help="print every Nth message published (0: none; default 1)")
     p_pub.set_defaults(run=pub_topic)
