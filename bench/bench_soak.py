@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pam_bringup.progress import Progress
 from processes import stop_group
 from tracking_harness import PAM, SEED, SENSOR_NOISE, ros_args, tracker_reference
 
@@ -131,14 +132,19 @@ def soak(duration: float, log_dir: Path) -> dict:
                                            env=env)
             time.sleep(3.0)
         started = time.monotonic()
+        # a bar on a terminal, else a line a minute: 30 minutes are not silent
+        progress = Progress(duration, "   soak", "s", line_period=60.0)
         while time.monotonic() - started < duration:
             time.sleep(SAMPLE_PERIOD)
+            progress.update_to(min(duration, time.monotonic() - started),
+                               f"{len(samples) + 1} samples")
             dead = [name for name, proc in procs.items() if proc.poll() is not None]
             if dead:
                 raise RuntimeError(f"{', '.join(dead)} stopped during the soak: see {log_dir}")
             samples.append((time.monotonic() - started, _sample({n: p.pid for n, p in
                                                                  procs.items()})))
             workload.append((samples[-1][0], _workload_seconds()))
+        progress.close("stopping")
     finally:
         for name in ("sim", "tracker", "recorder"):
             if name in procs:

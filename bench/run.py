@@ -37,6 +37,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH_DIR))
 
 from host import QUIET_MISS_PERCENT, floor_text, host_floor  # noqa: E402
+from pam_bringup.progress import Ticker  # noqa: E402
 
 RESULTS_JSON = BENCH_DIR / "results.json"
 RESULTS_MD = BENCH_DIR / "results.md"
@@ -93,7 +94,8 @@ def run_module(module, quick: bool, tries: int) -> tuple[list[dict], dict]:
     attempts = []
     for attempt in range(1, tries + 1):
         before = host_floor(FLOOR_SECONDS)
-        rows = module.run(quick=quick)
+        with Ticker(f"   {module.__name__} window {attempt}"):  # a bar, or a line a minute
+            rows = module.run(quick=quick)
         after = host_floor(FLOOR_SECONDS)
         worst = max(before["miss_pct"], after["miss_pct"])
         attempts.append((worst, rows, before, after))

@@ -61,7 +61,7 @@ def test_demo_runs_records_reports_and_stops_everything(tmp_path, capsys):
     bag = out / "run.mcap"
     children = [demo.default_children(bag)[0],
                 demo.ChildSpec("fake_rig", [sys.executable, "-c", FAKE_RIG, str(out)])]
-    assert demo.run_demo(5.0, out, children=children, settle=1.0, progress=lambda text: None) == 0
+    assert demo.run_demo(5.0, out, children=children, settle=1.0, progress=lambda *_: None) == 0
     printed = capsys.readouterr().out
     assert f"recording: {bag}" in printed
     rms_mm = float(re.search(r"RMS ([0-9.]+) mm", printed).group(1))
@@ -79,7 +79,7 @@ def test_demo_stops_the_others_when_a_child_dies(tmp_path, capsys):
     out = tmp_path / "demo-dies"
     children = [demo.default_children(out / "run.mcap")[0],
                 demo.ChildSpec("doomed", [sys.executable, "-c", f"import sys; print('{out}'); sys.exit(3)"])]
-    assert demo.run_demo(30.0, out, children=children, progress=lambda text: None) == 1
+    assert demo.run_demo(30.0, out, children=children, progress=lambda *_: None) == 1
     assert "doomed exited early with code 3" in capsys.readouterr().err
     assert "recorded" in (out / "recorder.log").read_text()
     assert leftover_processes(str(out)) == []
@@ -91,6 +91,10 @@ def test_real_demo(tmp_path):
                             capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "tracking error" in result.stdout and (out / "report.png").exists()
+    # a pipe gets plain progress lines, never a terminal's carriage returns or ANSI codes
+    for stream in (result.stdout, result.stderr):
+        assert "\r" not in stream and "\x1b" not in stream, repr(stream)
+    assert re.search(r"^\[demo\] running: [0-9.]+/10 s", result.stdout, re.M), result.stdout
     described = bag_info(out / "run.mcap")
     for topic in ("/tracker/reference", "/sim/joint_states", "/muscle/pressure_setpoint"):
         assert described.topic(topic) is not None and described.topic(topic).count > 0, topic
@@ -102,7 +106,7 @@ def test_demo_refuses_a_directory_holding_a_run(tmp_path, capsys):
     out.mkdir()
     (out / "run.mcap").write_bytes(b"an earlier run")
     (out / "report.png").write_bytes(b"an earlier report")
-    assert demo.run_demo(5.0, out, children=[], progress=lambda text: None) == 1
+    assert demo.run_demo(5.0, out, children=[], progress=lambda *_: None) == 1
     captured = capsys.readouterr()
     assert captured.err.strip() == (f"[demo] error: {out} already holds a run (run.mcap, "
                                     "report.png); pass another --out or remove it")
@@ -118,7 +122,7 @@ def test_a_failed_recording_reports_no_figures_and_exits_1(tmp_path, capsys):
     children = [demo.ChildSpec("recorder", demo.pam_command(
                     "run", "pam_bag", "recorder", "-o", str(blocked), "-a")),
                 demo.ChildSpec("fake_rig", [sys.executable, "-c", FAKE_RIG, str(out)])]
-    code = demo.run_demo(3.0, out, children=children, progress=lambda text: None,
+    code = demo.run_demo(3.0, out, children=children, progress=lambda *_: None,
                          start_timeout=10.0)
     captured = capsys.readouterr()
     assert code == 1, captured.out + captured.err

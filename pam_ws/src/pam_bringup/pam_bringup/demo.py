@@ -5,7 +5,8 @@ Starts, each as a child process in its own process group (logs in DIR/*.log):
 the recorder (``pam run pam_bag recorder -o DIR/run.mcap -a``) first, so it is
 listening when the others start, then ``pam run pam_sim sim`` and
 ``pam run pam_controller tracker`` (``reference:=sine``; under ``/NS`` with
-``--namespace``). It runs them for the duration with a progress line, stops
+``--namespace``). It runs them for the duration with a progress bar (on a
+terminal; plain lines every 5 s in a pipe or a log), stops
 the tracker and the sim (SIGINT, then SIGKILL after a grace period), the
 recorder last so it finishes the file cleanly, writes DIR/report.png with
 ``pam report`` and prints where the files are and the RMS tracking error.
@@ -28,6 +29,7 @@ from pathlib import Path
 
 from pam_bringup.children import Child, ChildSpec, pam_command  # noqa: F401 (ChildSpec: API)
 from pam_bringup.graph import absolute_node_name
+from pam_bringup.progress import Progress
 
 RUN_FILES = ("run.mcap", "report.png", "recorder.log", "sim.log", "tracker.log")
 
@@ -86,6 +88,12 @@ def reference_topic(namespace: str) -> str:
     return f"{prefix}/tracker/reference"
 
 
+def _end(bar: Progress | None) -> None:
+    """End a bar before an error line, so the line starts on its own."""
+    if bar is not None:
+        bar.close()
+
+
 def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = None,
              settle: float | None = None, progress=None, start_timeout: float = 30.0,
              namespace: str = "") -> int:
@@ -94,6 +102,8 @@ def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = 
 
     ``duration`` counts from when the recorder has subscribed to the reference
     (or ``start_timeout`` s after the start, with a warning, if it never does).
+    ``progress(elapsed_s, note)`` is told how far the run is (default: a bar on
+    a terminal, a line every 5 s otherwise).
     """
     from pam_bag.reading import BagError
     from pam_bag.report import DEFAULT_SETTLE, ReportError, write_report
@@ -106,9 +116,10 @@ def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = 
     settle = DEFAULT_SETTLE if settle is None else settle
     out_dir.mkdir(parents=True, exist_ok=True)
     bag_path = out_dir / "run.mcap"
-    specs = children if children is not None else default_children(bag_path, namespace)
-    progress = progress or (lambda text: print(f"\r{text}\033[K", end="", flush=True))
+    specs = children if children is not None else default_children(bag_path,
+                                                                   namespace=namespace)
     started: list[Child] = []
+    bar = None
     code = 0
     started_text = f"subscribed to {reference_topic(namespace)}"
 
@@ -125,29 +136,33 @@ def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = 
         # The clock starts once the recorder sees the reference: start-up is not in the run.
         watched = next((c for c in started if c.spec.name == "recorder"), None)
         deadline = time.monotonic() + start_timeout
+        print("[demo] waiting for the nodes to come up", flush=True)
         while watched is not None and started_text not in watched.output():
             check_alive(started)
             if time.monotonic() > deadline:
                 print(f"[demo] warning: no {reference_topic(namespace)} seen after "
                       f"{start_timeout:g} s; running anyway", file=sys.stderr, flush=True)
                 break
-            waited = time.monotonic() - deadline + start_timeout
-            progress(f"[demo] waiting for the nodes to come up ({waited:.0f} s)")
             time.sleep(0.2)
+        if progress is None:
+            bar = Progress(duration, "[demo] running", "s")
+            progress = bar.update_to
         t0 = time.monotonic()
         while (elapsed := time.monotonic() - t0) < duration:
             check_alive(started)
             size = bag_path.stat().st_size if bag_path.exists() else 0
-            progress(f"[demo] {elapsed:5.1f}/{duration:g} s  recording {bag_path} "
-                     f"({size / 1024:.0f} KiB)")
+            progress(elapsed, f"recording {size / 1024:.0f} KiB")
             time.sleep(0.5)
-        progress(f"[demo] {duration:g}/{duration:g} s  stopping")
-        print(flush=True)
+        progress(duration, "stopping")
+        if bar is not None:
+            bar.close("stopping")
     except DemoInterrupted as exc:
-        print(f"\n[demo] {exc}: stopping everything", file=sys.stderr, flush=True)
+        _end(bar)
+        print(f"[demo] {exc}: stopping everything", file=sys.stderr, flush=True)
         code = 130
     except (RuntimeError, OSError) as exc:
-        print(f"\n[demo] error: {exc}", file=sys.stderr, flush=True)
+        _end(bar)
+        print(f"[demo] error: {exc}", file=sys.stderr, flush=True)
         code = 1
     finally:
         # Ignore further Ctrl-C while children stop: stopping must finish.

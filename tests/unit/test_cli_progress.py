@@ -1,0 +1,45 @@
+"""Progress: a tqdm bar on a terminal, plain lines (no \\r, no ANSI codes) anywhere else."""
+from __future__ import annotations
+
+import io
+import time
+
+from pam_bringup.progress import Progress, Ticker, is_terminal
+
+
+class FakeTerminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_off_a_terminal_progress_is_plain_lines_at_most_every_period():
+    out = io.StringIO()
+    with Progress(10.0, "[demo] running", "s", stream=out, line_period=0.05) as bar:
+        bar.update_to(1.0, "recording 3 KiB")      # before the first period: nothing
+        time.sleep(0.06)
+        bar.update_to(2.5, "recording 7 KiB")
+    lines = out.getvalue().splitlines()
+    assert lines == ["[demo] running: 2.5/10 s  recording 7 KiB", "[demo] running: 2.5/10 s"]
+    assert "\r" not in out.getvalue() and "\x1b" not in out.getvalue()
+
+
+def test_on_a_terminal_it_is_a_bar_that_redraws():
+    out = FakeTerminal()
+    with Progress(10.0, "[demo] running", "s", stream=out) as bar:
+        bar.update_to(5.0, "recording")
+    text = out.getvalue()
+    assert "\r" in text and "[demo] running:  50%" in text and "5.0/10 s" in text
+
+
+def test_a_closed_or_plain_stream_is_not_a_terminal():
+    closed = io.StringIO()
+    closed.close()
+    assert not is_terminal(closed) and not is_terminal(io.StringIO()) and not is_terminal(None)
+
+
+def test_ticker_prints_elapsed_lines_off_a_terminal():
+    out = io.StringIO()
+    with Ticker("   bench_x", stream=out, line_period=0.5):
+        time.sleep(1.2)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("   bench_x: 1.0 s  running") and lines[-1].endswith("done"), lines
