@@ -94,9 +94,19 @@ def test_rig_under_a_namespace_applies_rig_yaml_and_plain_keyed_files(ros_proces
     assert "safe state V sent" in rig.log_path.read_text()
 
 
-def test_a_node_failing_at_start_is_its_error_line_and_exit_1(tmp_path):
-    port = tmp_path / "not-a-pic"
-    port.write_text("")
+@pytest.fixture
+def silent_port():
+    """A terminal nothing answers on (a pty whose other end stays open and quiet)."""
+    import os
+
+    master, slave = os.openpty()
+    yield os.ttyname(slave)
+    os.close(slave)
+    os.close(master)
+
+
+def test_a_node_failing_at_start_is_its_error_line_and_exit_1(tmp_path, silent_port):
+    port = silent_port
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**/driver:\n  ros__parameters:\n    protocol: v9\n")
     done = pam("rig", "--port", port, "--params-file", bad, timeout=180)
@@ -110,18 +120,34 @@ def test_a_node_failing_at_start_is_its_error_line_and_exit_1(tmp_path):
 
 @pytest.mark.parametrize("argv, code, words", [
     (["--port", "/dev/pam-no-such-port"], 1, "serial port /dev/pam-no-such-port does not exist"),
-    (["--port", "/dev/null", "--params-file", "/nonexistent.yaml"], 1,
+    (["--port", "PTY", "--params-file", "/nonexistent.yaml"], 1,
      "params file '/nonexistent.yaml' does not exist"),
-    (["--port", "/dev/null", "--namespace", "a b"], 2, "--namespace: not a node name"),
-    (["--port", "/dev/null", "--baud", "12.5"], 2, "--baud: must be a positive whole number"),
+    (["--port", "PTY", "--namespace", "a b"], 2, "--namespace: not a node name"),
+    (["--port", "PTY", "--baud", "12.5"], 2, "--baud: must be a positive whole number"),
+    (["--port", "/dev/null"], 1, "/dev/null is a device but not a terminal, so not a serial port"),
+    (["--port", "/"], 1, "/ is a directory, not a serial port"),
 ])
-def test_bad_input_is_one_line_before_anything_starts(argv, code, words):
+def test_bad_input_is_one_line_before_anything_starts(argv, code, words, silent_port):
+    argv = [silent_port if a == "PTY" else a for a in argv]
     done = pam("rig", *argv)
     assert done.returncode == code, done.stderr
     lines = done.stderr.strip().splitlines()
     assert words in lines[-1], done.stderr
     assert code == 2 or len(lines) == 1, done.stderr    # usage errors show the usage first
     assert "[driver]" not in done.stdout
+
+
+def test_a_regular_file_for_a_port_is_refused_at_once(tmp_path):
+    port = tmp_path / "ttyUSB0"
+    port.write_text("")
+    started = time.monotonic()
+    done = pam("rig", "--port", port)
+    took = time.monotonic() - started
+    assert done.returncode == 1 and done.stderr == \
+        f"pam rig: {port} is a regular file, not a serial port (the PIC's USB-serial adapter: " \
+        "ls -l /dev/serial/by-id/)\n", done.stderr
+    assert "[driver]" not in done.stdout
+    assert took < 10.0, took  # ~1 s of interpreter start; the driver's retries took 30 s
 
 
 def test_the_valve_is_vented_even_if_pam_rig_is_killed(ros_process, rclpy_node, tmp_path):

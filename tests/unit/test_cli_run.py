@@ -45,7 +45,17 @@ def test_unknown_package_is_a_clear_error(prefix, capsys):
     with pytest.raises(run.ResolutionError, match="package 'pam_nowhere' not found"):
         run.resolve_executable("pam_nowhere", "hello")
     assert run.main(["pam_nowhere", "hello"]) == 1
-    assert "pam run: package 'pam_nowhere' not found in the ament index" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("pam run: package 'pam_nowhere' not found") and err.count("\n") == 1
+    assert "AMENT_PREFIX_PATH" not in err and os.pathsep + "/" not in err, err
+
+
+def test_a_misspelt_package_or_executable_names_the_closest(prefix, capsys):
+    assert run.main(["pam_fkae", "hello"]) == 1
+    assert capsys.readouterr().err == \
+        "pam run: package 'pam_fkae' not found (did you mean 'pam_fake'?)\n"
+    assert run.main(["pam_fake", "helo"]) == 1
+    assert "(did you mean 'hello'? found: fail3, hello)" in capsys.readouterr().err
 
 
 def test_unknown_or_non_executable_file_is_a_clear_error_listing_what_exists(prefix, capsys):

@@ -106,7 +106,7 @@ def test_elbow_trajectories_map_through_the_arm_geometry():
      "differ from the first point's"),
     (request((1.0, 0.02), stamp_ns=EPOCH - 5 * 10 ** 9), "entirely in the past"),
     (request((1.0, 0.09)), "outside the reachable stroke"),
-    (request((1.0, 0.3), joint="elbow"), "outside the reachable stroke"),
+    (request((1.0, 0.3), joint="elbow"), r"elbow angle 0.3 rad \(17.2 deg\) is outside the reachable range [0-9.]+\.\.[0-9.]+ rad \([0-9.]+\.\.[0-9.]+ deg\)"),
     (request((1.0, 0.02, 0.01)), "must be 0"),
 ])
 def test_each_rejection_of_the_contract_says_why(bad, words):

@@ -19,8 +19,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'recorder = pam_bag.record:main',
-            'player = pam_bag.play:main'
+            'recorder = pam_bag.record:entry',
+            'player = pam_bag.play:entry'
         ],
     },
 )

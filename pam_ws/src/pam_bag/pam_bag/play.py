@@ -34,6 +34,7 @@ from rclpy.signals import SignalHandlerOptions
 from pam_bag.metadata import resolve_bag
 from pam_bag.qos import profiles_from_yaml, publisher_profile
 from pam_bag.reading import BagError, BagStream, file_channels
+from pam_ros.closed_pipe import console_main
 from pam_ros.introspection import message_class
 from pam_ros.messages import stamp_from_ns
 
@@ -333,5 +334,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bag play") -> int:
     return 130 if interrupted.is_set() and code == 0 else code
 
 
+# the console script (`pam run pam_bag ...`): a closed pipe (`--help | head`) ends it quietly
+entry = console_main(main)
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

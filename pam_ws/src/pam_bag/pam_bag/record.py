@@ -42,6 +42,7 @@ from pam_bag.qos import offered_qos_yaml, subscription_profile
 from pam_bag.schema import DefinitionNotFound, message_definition
 from pam_bag.writer import (MIN_SPLIT_SIZE, BagDirectoryWriter, BagWriteError, BagWriter,
                             ChannelSpec, SplitPolicy)
+from pam_ros.closed_pipe import console_main
 from pam_ros.introspection import message_class
 
 # rclpy's wait set: the public executors only call back one message at a time.
@@ -432,5 +433,8 @@ def main(argv: list[str] | None = None, prog: str = "pam bag record") -> int:
     return code
 
 
+# the console script (`pam run pam_bag ...`): a closed pipe (`--help | head`) ends it quietly
+entry = console_main(main)
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -7,16 +7,17 @@ output pipe (`pam ... | head`) ends any verb quietly, exit code 141 (128 + SIGPI
 """
 from __future__ import annotations
 
+import difflib
 import importlib
-import os
-import signal
 import sys
+
+from pam_ros.closed_pipe import run_quietly
 
 VERBS = {
     "run": ("pam_bringup.run", "run an executable of a built package (like `ros2 run`)"),
     "topic": ("pam_bringup.topic", "list, echo, measure and publish topics (like `ros2 topic`)"),
-    "param": ("pam_bringup.param", "list, get, set, describe and dump node parameters "
-                                   "(like `ros2 param`)"),
+    "param": ("pam_bringup.param", "list, get, set, describe, dump, load and delete node "
+                                   "parameters (like `ros2 param`)"),
     "bag": ("pam_bag.cli", "record, play and inspect MCAP logs (like `ros2 bag`)"),
     "rig": ("pam_bringup.rig", "driver + tracker on the serial rig (what rig.launch.py does)"),
     "report": ("pam_bag.report", "plot desired vs achieved contraction from a recording"),
@@ -44,13 +45,20 @@ def usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one verb; its exit code."""
-    argv = sys.argv[1:] if argv is None else argv
+    # The reader going away (`pam bag info x.mcap | head`) ends the verb quietly, exit 141;
+    # a verb's own sys.exit / argparse exit is taken as its code, so the flush is checked too.
+    return run_quietly(_run, sys.argv[1:] if argv is None else argv)
+
+
+def _run(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return 0 if argv else 2
     verb, rest = argv[0], argv[1:]
     if verb not in VERBS:
-        print(f"pam: unknown verb {verb!r}\n\n{usage()}", file=sys.stderr)
+        close = difflib.get_close_matches(verb, list(VERBS), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        print(f"pam: unknown verb {verb!r}{hint}\n\n{usage()}", file=sys.stderr)
         return 2
     module_name = VERBS[verb][0]
     try:
@@ -61,18 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pam: verb {verb!r} is not in this build ({module_name} is not installed; "
               "run `make setup`)", file=sys.stderr)
         return 2
-    try:
-        code = int(module.main(rest) or 0)
-        sys.stdout.flush()  # here, not at exit: a pipe closed early fails inside the try
-    except BrokenPipeError:
-        # The reader went away (`pam bag info x.mcap | head`): stop quietly, with the code of a
-        # tool killed by SIGPIPE; stdout goes to /dev/null so the flush at exit cannot fail again.
-        try:
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        except (OSError, ValueError):  # stdout is not a file descriptor (embedded, tests)
-            pass
-        return 128 + signal.SIGPIPE
-    return code
+    return module.main(rest)
 
 
 if __name__ == "__main__":

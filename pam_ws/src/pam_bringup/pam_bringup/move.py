@@ -11,9 +11,7 @@ prints each status, then the outcome with the final error (from the tracker's
 ``/diagnostics``). Exit code 0 only on SUCCEEDED; 1 if it was aborted or canceled, no
 tracker listens or no outcome came in time; 2 for bad arguments or a bad file.
 
-File formats: CSV rows ``time, position[, velocity[, acceleration]]`` (a header row and
-``#`` comments allowed); YAML either a list of ``{time, position[, velocity[,
-acceleration]]}`` or ``{joint: muscle|elbow, points: [...]}``.
+File formats: see FILE_LAYOUT (printed by ``pam move --help``).
 """
 from __future__ import annotations
 
@@ -31,6 +29,31 @@ STATUS_NAMES = {1: "ACCEPTED", 2: "EXECUTING", 3: "CANCELING", 4: "SUCCEEDED", 5
 FINAL = (4, 5, 6)
 DISCOVERY_TIMEOUT = 10.0   # s to wait for the tracker's subscription
 ERROR_WAIT = 1.0           # s to wait for the diagnostics that carry the final error
+
+
+FILE_LAYOUT = """\
+--file layouts (time in s from the start; position in m of contraction, or rad
+of elbow angle with --elbow or joint: elbow; velocity and acceleration optional,
+in the same units per s and per s^2; the last point is held):
+
+  YAML, a list of points, each a mapping or a [time, position, ...] list:
+    - {time: 0.5, position: 0.01}
+    - {time: 1.5, position: 0.03, velocity: 0.0}
+    - [2.5, 0.02]
+
+  YAML, the joint named in the file:
+    joint: elbow
+    points:
+      - {time: 1.0, position: 1.2}
+
+  CSV (.csv or any other suffix), rows time,position[,velocity[,acceleration]];
+  a header row and # comments are allowed:
+    time,position
+    0.5,0.01
+    1.5,0.03
+"""
+
+POINT_LAYOUT = "{time: S, position: P} or [S, P] (optionally velocity, acceleration)"
 
 
 class MoveError(RuntimeError):
@@ -103,12 +126,16 @@ def _yaml_points(file: Path):
         joint = document.get("joint")
         document = document.get("points")
     if not isinstance(document, list) or not document:
-        raise UsageError(f"{file}: expected a list of points or {{joint, points}}")
+        raise UsageError(f"{file}: expected a list of points, each {POINT_LAYOUT}, or "
+                         "{joint: muscle|elbow, points: [...]} (pam move --help shows the "
+                         "layouts)")
     points = []
     for i, point in enumerate(document):
-        if not isinstance(point, dict) or "time" not in point or "position" not in point:
-            raise UsageError(f"{file}: point {i} needs time and position")
         where = f"{file}: point {i}"
+        if isinstance(point, list) and 2 <= len(point) <= 4:
+            point = dict(zip(("time", "position", "velocity", "acceleration"), point))
+        if not isinstance(point, dict) or "time" not in point or "position" not in point:
+            raise UsageError(f"{where}: got {point!r}; each point is {POINT_LAYOUT}")
         points.append((_number(point["time"], where), _number(point["position"], where),
                        None if point.get("velocity") is None
                        else _number(point["velocity"], where),
@@ -241,14 +268,15 @@ def move(joint: str, points, namespace: str, start_delay: float, timeout: float,
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pam move", description="Send the tracker a trajectory and wait for its outcome "
-        "(exit 0 only on SUCCEEDED).")
+        "(exit 0 only on SUCCEEDED).", epilog=FILE_LAYOUT,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("position", nargs="?", type=float,
                         help="where to go: contraction in m (elbow angle in rad with --elbow)")
     parser.add_argument("--duration", type=float, default=1.0,
                         help="time to get there, s (default 1)")
     parser.add_argument("--elbow", action="store_true", help="POSITION is the elbow angle, rad")
     parser.add_argument("--file", help="YAML or CSV of (time s, position[, velocity[, "
-                        "acceleration]])")
+                        "acceleration]]): the layouts are below")
     parser.add_argument("--namespace", default="", help="the rig's namespace (e.g. /left)")
     parser.add_argument("--start-delay", type=float, default=0.5,
                         help="the trajectory starts this long after it is sent, s")

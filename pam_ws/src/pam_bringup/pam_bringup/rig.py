@@ -26,6 +26,7 @@ import argparse
 import math
 import os
 import signal
+import stat
 import sys
 import tempfile
 import threading
@@ -154,13 +155,34 @@ def rig_children(port: str, baud: int, params_files: list[str], reference: str |
 
 
 def check_port(port: str) -> None:
-    """Raise RigError when ``port`` does not exist or cannot be opened for reading and writing."""
+    """
+    Raise RigError when ``port`` is not a serial port this user can open for reading and writing.
+
+    A regular file, a directory or a device that is not a terminal (``/dev/null``) is
+    refused here, at once: the driver would take it for an unplugged port and retry.
+    """
     if not os.path.exists(port):
         raise RigError(f"serial port {port} does not exist (the PIC's USB-serial adapter: "
                        "ls -l /dev/serial/by-id/)")
     if not os.access(port, os.R_OK | os.W_OK):
         raise RigError(f"no permission to open {port}: add yourself to its group "
                        "(sudo usermod -aG dialout $USER), then log in again")
+    mode = os.stat(port).st_mode
+    if not stat.S_ISCHR(mode):
+        kind = "a directory" if stat.S_ISDIR(mode) else \
+            "a regular file" if stat.S_ISREG(mode) else "not a device"
+        raise RigError(f"{port} is {kind}, not a serial port (the PIC's USB-serial adapter: "
+                       "ls -l /dev/serial/by-id/)")
+    try:  # non-blocking: a port without carrier must not hold us
+        fd = os.open(port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except OSError as exc:
+        raise RigError(f"cannot open {port}: {exc.strerror}") from None
+    try:
+        if not os.isatty(fd):
+            raise RigError(f"{port} is a device but not a terminal, so not a serial port "
+                           "(the PIC's USB-serial adapter: ls -l /dev/serial/by-id/)")
+    finally:
+        os.close(fd)
 
 
 def shipped_rig_yaml() -> str:
@@ -319,8 +341,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run `pam rig`."""
-    from pam_ros.node_main import ParameterError, check_params_file
-
     parser = build_parser()
     try:
         args = parser.parse_args(sys.argv[1:] if argv is None else argv)
@@ -331,11 +351,17 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"pam rig: --namespace: {exc}", file=sys.stderr)
         return 2
+    try:  # first: a wrong port is the likeliest mistake, and it is said within a second
+        check_port(args.port)
+    except RigError as exc:
+        print(f"pam rig: {exc}", file=sys.stderr)
+        return 1
+    from pam_ros.node_main import ParameterError, check_params_file
+
     try:
         files = [shipped_rig_yaml(), *args.params_file]
         for path in args.params_file:
             check_params_file(path)
-        check_port(args.port)
         driver_file = file_values(files, "driver", args.namespace)
         baud = args.baud if args.baud is not None else _baud(str(driver_file.get("baud", 9600)))
         if args.record is not None:

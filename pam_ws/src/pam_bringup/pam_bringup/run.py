@@ -14,6 +14,7 @@ process group and is killed if `pam run` dies.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import signal
 import subprocess
@@ -56,15 +57,25 @@ def packages_with_executables() -> tuple[list[str], list[str]]:
     return overlay, under
 
 
+def unknown_package(package: str, known) -> str:
+    """Return the line for a package the index does not have, naming the closest ones."""
+    known = sorted(known)
+    close = difflib.get_close_matches(package, known, n=1)
+    if close:
+        return f"package '{package}' not found (did you mean '{close[0]}'?)"
+    overlay, _underlay = packages_with_executables()
+    return (f"package '{package}' not found; this workspace's packages with executables: "
+            f"{', '.join(overlay) or 'none (run `make setup`)'}")
+
+
 def _prefix(package: str) -> str:
-    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    from ament_index_python.packages import (PackageNotFoundError, get_package_prefix,
+                                             get_packages_with_prefixes)
 
     try:
         return get_package_prefix(package)
     except PackageNotFoundError:
-        raise ResolutionError(
-            f"package '{package}' not found in the ament index "
-            f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')})") from None
+        raise ResolutionError(unknown_package(package, get_packages_with_prefixes())) from None
 
 
 def list_executables(package: str) -> list[str]:
@@ -93,8 +104,10 @@ def resolve_executable(package: str, executable: str) -> str:
     path = os.path.join(prefix, "lib", package, executable)
     if not (os.path.isfile(path) and os.access(path, os.X_OK)):
         available = list_executables(package)  # ResolutionError if there are none
+        close = difflib.get_close_matches(executable, available, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
         raise ResolutionError(f"no executable '{executable}' in package '{package}'"
-                              f" (found: {', '.join(available)})")
+                              f" ({hint}found: {', '.join(available)})")
     return path
 
 

@@ -63,6 +63,10 @@ def load_model(settings: TrackerSettings):
 class TrackerNode(Node):
     """Thin wrapper: parameters, topics and threads around ``TrackerSupervisor``."""
 
+    DESCRIPTION = ("tracker: the tracking controller. From each muscle/contraction sample it\n"
+                   "commands muscle/pressure_setpoint so the muscle follows its reference\n"
+                   "(hold, sine, ...) or a trajectory sent on tracker/joint_trajectory\n"
+                   "(`pam move`).")
     SETTINGS = TrackerSettings
     NODE_NAME = "tracker"
 

@@ -41,6 +41,10 @@ LINK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 class DriverNode(Node):
     """The ``driver`` node; see the package README for parameters and fault behaviour."""
 
+    DESCRIPTION = ("driver: the serial driver of the PIC16F877A rig. Reads the Hall sensor\n"
+                   "frames on `port`, publishes muscle/contraction and joint_states, sends\n"
+                   "muscle/pressure_setpoint to the valve, and vents it (safe state) when\n"
+                   "samples stop or on shutdown.")
     SETTINGS = DriverSettings
     NODE_NAME = "driver"
 

@@ -21,6 +21,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from pam_ros.closed_pipe import run_quietly
+
 
 class ParameterError(ValueError):
     """A node parameter is out of range or inconsistent; the message says which and why."""
@@ -187,20 +189,26 @@ def main_for(node_class, executor: str = "single") -> Callable[[], None]:
     """
     Make the console-script ``main`` of a node class.
 
-    Used as ``main = main_for(SimNode)``. ``--help`` prints the parameters of
-    the class's ``SETTINGS`` dataclass (its one declaration of them) and exits
-    without starting ROS.
+    Used as ``main = main_for(SimNode)``. ``--help`` prints the class's
+    ``DESCRIPTION`` (what the node is for, in a user's words; else the first
+    paragraph of its docstring) and the parameters
+    of its ``SETTINGS`` dataclass (their one declaration), and exits without
+    starting ROS; a closed pipe (``--help | head``) ends it quietly.
     """
-    def main(args=None):
+    def run(args=None) -> int:
         argv = list(sys.argv if args is None else args)
         settings_class = getattr(node_class, "SETTINGS", None)
         if settings_class is not None and wants_help(argv):
             from pam_core.settings import help_text
 
-            print(f"{node_class.__doc__.strip().splitlines()[0]}\n" if node_class.__doc__ else "",
-                  end="")
+            description = getattr(node_class, "DESCRIPTION", None) or \
+                (node_class.__doc__ or "").strip().split("\n\n")[0]
+            print(f"{description.strip()}\n" if description else "")
             print(help_text(settings_class, getattr(node_class, "NODE_NAME", node_class.__name__)))
-            sys.exit(0)
-        sys.exit(run_node(node_class, args=argv, executor=executor))
+            return 0
+        return run_node(node_class, args=argv, executor=executor)
+
+    def main(args=None):
+        sys.exit(run_quietly(run, args))
     main.__doc__ = f"Run {node_class.__name__} until SIGINT/SIGTERM."
     return main

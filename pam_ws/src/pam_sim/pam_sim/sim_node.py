@@ -49,6 +49,9 @@ QOS_DEPTH = 10  # the contract's default QoS: reliable, volatile, keep-last 10
 class SimNode(Node):
     """ROS wrapper of ``SimCore`` (parameters, topics, the physics thread)."""
 
+    DESCRIPTION = ("sim: the simulated rig. Integrates the muscle, valve and arm model and\n"
+                   "publishes what the real rig's sensors would (muscle/contraction,\n"
+                   "joint_states, muscle/pressure, ...); takes muscle/pressure_setpoint.")
     SETTINGS = SimSettings
     NODE_NAME = "sim"
 

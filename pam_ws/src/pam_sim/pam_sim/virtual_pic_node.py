@@ -34,6 +34,9 @@ QOS_DEPTH = 10
 class VirtualPicNode(Node):
     """ROS wrapper of the emulated PIC (parameters, ground truth, fault services)."""
 
+    DESCRIPTION = ("virtual_pic: the rig's PIC16F877A emulated on a pseudo-terminal. The\n"
+                   "driver opens its link (a symlink, default /tmp/pam_virtual_pic) as it\n"
+                   "would the real serial port; the simulated muscle answers its commands.")
     SETTINGS = VirtualPicSettings
     NODE_NAME = "virtual_pic"
 

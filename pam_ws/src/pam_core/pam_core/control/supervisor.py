@@ -41,7 +41,7 @@ from typing import Callable
 
 import numpy as np
 
-from pam_core.settings import SettingError
+from pam_core.settings import SettingError, spec_of
 
 from .design import Designer
 from .feedforward import no_feedforward
@@ -171,6 +171,17 @@ def _percentile(values, q: float) -> float:
         return 0.0
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(round(q / 100.0 * (len(ordered) - 1))))]
+
+
+def _given(settings: TrackerSettings, names) -> str:
+    """Return the values a live set gave, as the user wrote them: ``amplitude 0.05 m``."""
+    parts = []
+    for name in sorted(names):
+        value = getattr(settings, name)
+        unit = spec_of(TrackerSettings, name).unit
+        parts.append(f"{name} {value:g}{' ' + unit if unit else ''}"
+                     if isinstance(value, float) else f"{name} {value!r}")
+    return ", ".join(parts)
 
 
 class TrackerSupervisor:
@@ -530,7 +541,11 @@ class TrackerSupervisor:
             learning_changed = ff_changed = False
         reference = plan.last.reference if plan.last.kind in ("reference",) else None
         if ref_changed:
-            reference, _report = designer.reference(new, live=True)
+            try:
+                reference, _report = designer.reference(new, live=True)
+            except SettingError as exc:  # name what the user set, not only what it led to
+                raise SettingError(f"{_given(new, changed & set(REFERENCE_FIELDS))} refused: "
+                                   f"{str(exc).removeprefix('reference refused: ')}") from None
         hold_at = None
         if reference is None and running and ref_changed:   # to hold: where the plan is then
             hold_at = plan.state(last_t)[0]

@@ -189,10 +189,16 @@ def validate(request: TrajectoryRequest, reach, geometry, now_ns: int) -> Trajec
         x = _contraction(joint, point.position, geometry)
         low, high = reach.contraction_min, reach.contraction_max
         if not low - STROKE_MARGIN <= x <= high + STROKE_MARGIN:
-            unit = f" ({point.position:.4g} rad)" if joint == "elbow" else ""
+            if joint == "elbow":  # in the unit the user gave: contracting flexes (less angle)
+                most, least = (geometry.angle_for_contraction(c) for c in (high, low))
+                raise TrajectoryRejected(
+                    f"point {i}: elbow angle {point.position:.4g} rad "
+                    f"({math.degrees(point.position):.1f} deg) is outside the reachable range "
+                    f"{most:.4f}..{least:.4f} rad ({math.degrees(most):.1f}.."
+                    f"{math.degrees(least):.1f} deg)")
             raise TrajectoryRejected(
-                f"point {i}: contraction {x * 1e3:.2f} mm{unit} is outside the reachable stroke "
-                f"{reach.contraction_min * 1e3:.2f}..{reach.contraction_max * 1e3:.2f} mm")
+                f"point {i}: contraction {x * 1e3:.2f} mm is outside the reachable stroke "
+                f"{low * 1e3:.2f}..{high * 1e3:.2f} mm")
     return Trajectory(joint, tuple(points), request.stamp_ns)
 
 
