@@ -36,6 +36,13 @@ class LaunchValue:
         self.argument = argument
 
 
+class LinkValue:
+    """rig.launch.py's LinkValue(name, baud, rig_config): a value computed from the link's baud."""
+
+    def __init__(self, name: str, baud: LaunchValue, rig_config: str):
+        self.name, self.baud, self.rig_config = name, baud, rig_config
+
+
 @dataclass
 class LaunchedNode:
     package: str
@@ -84,6 +91,8 @@ class _Evaluator:
             if callee == "LaunchConfiguration":
                 self.used_arguments.add(args[0])
                 return LaunchValue(args[0])
+            if callee == "LinkValue":
+                return LinkValue(*args)
         raise ValueError(f"line {node.lineno}: cannot evaluate {ast.unparse(node)}")
 
 
@@ -217,8 +226,12 @@ def test_launch_arguments_are_declared_and_overrides_are_documented_in_rig_yaml(
     config = rig_config()
     for node in launch.nodes:
         for override in (p for p in node.parameters if isinstance(p, dict)):
-            assert set(override) <= set(config[node.name]["ros__parameters"]), \
+            # what the link's baud gives is computed there, so rig.yaml must not say it too
+            computed = {k for k, v in override.items() if isinstance(v, LinkValue)}
+            assert set(override) - computed <= set(config[node.name]["ros__parameters"]), \
                 f"{path.name}: {node.name} overrides {set(override)} not listed in rig.yaml"
+            assert not computed & set(config[node.name]["ros__parameters"]) - {"baud"}, \
+                f"{path.name}: rig.yaml repeats {computed} that the baud gives {node.name}"
 
 
 def test_rig_launch_takes_the_port_and_sim_launch_can_record():
@@ -277,13 +290,33 @@ def test_launch_reader_rejects_what_it_cannot_evaluate(tmp_path):
         read_launch_file(bad)
 
 
-def test_rig_launch_latency_default_is_the_links_at_9600_baud():
-    from pam_core.driver.codec import link_latency
+def test_the_rigs_sensor_rate_and_latency_have_one_source_the_baud():
+    """rig.yaml says neither; rig.launch.py and `pam rig` both take them from link_figures."""
+    from pam_bringup import rig
+    from pam_core.driver.codec import link_figures, link_latency
 
+    tracker = rig_config()["tracker"]["ros__parameters"]
+    assert not {"sensor_rate", "latency"} & set(tracker), "rig.yaml hard-codes a link figure"
+    launch = read_launch_file(BRINGUP / "launch" / "rig.launch.py")
+    assert "baud" in launch.declared_arguments
+    by_name = {n.name: next(p for p in n.parameters if isinstance(p, dict)) for n in launch.nodes}
+    for node, name in (("tracker", "sensor_rate"), ("tracker", "latency"), ("driver", "baud")):
+        value = by_name[node][name]
+        assert isinstance(value, LinkValue) and value.name == name, (node, name)
+        assert value.baud.argument == "baud" and value.rig_config.endswith("config/rig.yaml")
+    # LinkValue computes with the functions `pam rig` uses, nothing else
     tree = ast.parse((BRINGUP / "launch" / "rig.launch.py").read_text())
-    defaults = {ast.literal_eval(call.args[0]): ast.literal_eval(kw.value)
-                for call in ast.walk(tree) if isinstance(call, ast.Call)
-                and ast.unparse(call.func) == "DeclareLaunchArgument"
-                for kw in call.keywords if kw.arg == "default_value"}
-    assert float(defaults["latency"]) == pytest.approx(link_latency(9600), abs=1e-4)
-    assert float(defaults["sensor_rate"]) == pytest.approx(9600 / 170, abs=0.05)
+    perform = next(f for f in ast.walk(tree) if isinstance(f, ast.FunctionDef) and f.name == "perform")
+    called = {ast.unparse(c.func) for c in ast.walk(perform) if isinstance(c, ast.Call)}
+    assert {"configured_baud", "tracker_link_parameters"} <= called, called
+    baud = rig.configured_baud([RIG_YAML])
+    assert baud == 9600
+    sensor_rate, latency = link_figures(baud)
+    assert rig.tracker_link_parameters(baud) == {"sensor_rate": sensor_rate, "latency": latency}
+    assert latency == link_latency(9600) == pytest.approx(0.0249, abs=1e-4)
+    assert sensor_rate == pytest.approx(9600 / 170)
+    children = {c.name: c.argv for c in rig.rig_children("/dev/ttyUSB9", baud, [], None, "",
+                                                            None)}
+    assert f"sensor_rate:={sensor_rate!r}" in children["tracker"]
+    assert f"latency:={latency!r}" in children["tracker"]
+    assert "baud:=9600" in children["driver"]

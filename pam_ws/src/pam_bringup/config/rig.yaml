@@ -41,8 +41,9 @@
     params_file: rig_default     # the model the feedforward inverts and the feedback is designed on
     max_pressure: 600000.0       # Pa, setpoints are clamped to [0, max_pressure]
     watchdog_timeout: 0.2        # s without a sample -> stop integrating, hold the safe setpoint
-    sensor_rate: 500.0           # Hz the designs assume at start; the rate received is measured and designed for
-    latency: -1.0                # s the feedforward leads by; negative: driver/link's, else 1 ms (the sim)
+    # sensor_rate and latency are not set here: with the sim the node's defaults hold (it
+    # measures the rate received; the latency is 1 ms), on the serial rig rig.launch.py and
+    # `pam rig` set both from the baud (pam_core.driver.codec.link_figures, their one source).
     reference: sine              # offset + amplitude * sin(2 pi t / period); the node's default is hold
     period: 1.0                  # s
     amplitude: 0.01              # m

@@ -9,9 +9,9 @@ Starts ``pam run pam_driver driver`` and ``pam run pam_controller tracker``
 own process group, their output prefixed with their names. Parameters: the
 shipped config/rig.yaml, then each ``--params-file`` in order, then what the
 command line says: the driver's ``port`` and ``baud``, and for the tracker the
-values that baud implies, ``sensor_rate`` (the frames the line carries,
-``pam_core.driver.codec.line_frame_rate``) and ``latency`` (a frame's and a
-command's time on the line plus the host's allowance, ``link_latency``).
+values that baud implies, ``sensor_rate`` (the frames the line carries) and
+``latency`` (a frame's and a command's time on the line plus the host's
+allowance), both from ``pam_core.driver.codec.link_figures`` as in rig.launch.py.
 Without ``--baud`` the baud rate comes from the params files (rig.yaml: 9600).
 
 Ctrl-C (or SIGTERM) stops it safely: SIGINT to the tracker first (no new
@@ -47,9 +47,12 @@ class RigError(RuntimeError):
 
 # ---------------------------------------------------------------- pure parts
 
-def link_values(baud: float) -> tuple[float, float]:
+def tracker_link_parameters(baud: float) -> dict[str, float]:
     """
-    Return the tracker's ``sensor_rate`` (Hz) and ``latency`` (s) for a serial link.
+    Return the tracker parameters a serial link implies: ``sensor_rate`` (Hz), ``latency`` (s).
+
+    From ``pam_core.driver.codec.link_figures``, their one source; rig.launch.py
+    passes the same.
 
     Raises
     ------
@@ -60,9 +63,18 @@ def link_values(baud: float) -> tuple[float, float]:
     from pam_core.driver import codec
 
     try:
-        return codec.line_frame_rate(baud), codec.link_latency(baud)
+        sensor_rate, latency = codec.link_figures(baud)
     except (ValueError, codec.ProtocolError) as exc:
         raise RigError(f"baud {baud!r}: {exc}") from None
+    return {"sensor_rate": sensor_rate, "latency": latency}
+
+
+def configured_baud(paths, namespace: str = "") -> int:
+    """Return the driver's baud rate the params files give (rig.yaml: 9600), later files winning."""
+    values = file_values(paths, "driver", namespace)
+    if "baud" not in values:
+        raise RigError(f"no driver baud in {', '.join(map(str, paths))}: pass --baud")
+    return _baud(str(values["baud"]))
 
 
 def node_section(document, node: str, namespace: str) -> dict:
@@ -133,13 +145,13 @@ def file_values(paths, node: str, namespace: str) -> dict:
 def rig_children(port: str, baud: int, params_files: list[str], reference: str | None,
                  namespace: str, record_dir: Path | None) -> list[ChildSpec]:
     """Return the recorder (with ``record_dir``), driver and tracker, in start order."""
-    sensor_rate, latency = link_values(baud)
     common = [*namespace_arguments(namespace)]
     for path in params_files:
         common += ["--params-file", str(path)]
     driver = ["--ros-args", *common, "-p", f"port:={port}", "-p", f"baud:={baud}"]
-    tracker = ["--ros-args", *common, "-p", f"sensor_rate:={sensor_rate!r}",
-               "-p", f"latency:={latency!r}"]
+    tracker = ["--ros-args", *common]
+    for name, value in tracker_link_parameters(baud).items():
+        tracker += ["-p", f"{name}:={value!r}"]
     if reference:
         tracker += ["-p", f"reference:={reference}"]
     children = []
@@ -362,23 +374,22 @@ def main(argv: list[str] | None = None) -> int:
         files = [shipped_rig_yaml(), *args.params_file]
         for path in args.params_file:
             check_params_file(path)
-        driver_file = file_values(files, "driver", args.namespace)
-        baud = args.baud if args.baud is not None else _baud(str(driver_file.get("baud", 9600)))
+        baud = args.baud if args.baud is not None else configured_baud(files, args.namespace)
         if args.record is not None:
             earlier = existing_run(args.record)
             if earlier:
                 raise RigError(f"{args.record} already holds a run ({', '.join(earlier)}); "
                                "pass another --record or remove it")
             args.record.mkdir(parents=True, exist_ok=True)
-        sensor_rate, latency = link_values(baud)
+        link = tracker_link_parameters(baud)
         tracker_file = file_values(files, "tracker", args.namespace)
     except (ParameterError, RigError, argparse.ArgumentTypeError, OSError) as exc:
         print(f"pam rig: {exc}", file=sys.stderr)
         return 1
-    print(f"[rig] driver on {args.port} at {baud} baud: {sensor_rate:.1f} frames/s; the tracker "
-          f"designs for sensor_rate {sensor_rate:.2f} Hz, latency {latency * 1e3:.1f} ms",
-          flush=True)
-    for name, value in (("sensor_rate", sensor_rate), ("latency", latency)):
+    print(f"[rig] driver on {args.port} at {baud} baud: {link['sensor_rate']:.1f} frames/s; the "
+          f"tracker designs for sensor_rate {link['sensor_rate']:.2f} Hz, latency "
+          f"{link['latency'] * 1e3:.1f} ms", flush=True)
+    for name, value in link.items():
         given = tracker_file.get(name)
         if isinstance(given, (int, float)) and not math.isclose(given, value, rel_tol=1e-3):
             print(f"[rig] note: the params files' tracker {name} {given:g} is replaced by "

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Iterable
 
 from pam_model.sensor import MAX_MILLIVOLTS
 
@@ -96,6 +95,17 @@ def link_latency(baud: float) -> float:
     2 = 24.9 ms. The tracker's ``latency`` parameter for the rig.
     """
     return frame_time(baud) + command_time(baud) + HOST_ALLOWANCE
+
+
+def link_figures(baud: float) -> tuple[float, float]:
+    """
+    Return what a tracker on this link designs for: (``sensor_rate`` Hz, ``latency`` s).
+
+    The one source of both for the rig (``pam rig``, rig.launch.py): the frames the
+    line carries (``line_frame_rate``) and the sample-to-effect time
+    (``link_latency``); 56.47 Hz and 24.9 ms at 9600 baud.
+    """
+    return line_frame_rate(baud), link_latency(baud)
 
 
 @dataclass(frozen=True)
@@ -390,8 +400,3 @@ class CommandParser:
         except ProtocolError as exc:
             self.bad += 1
             self.last_reason = str(exc)
-
-
-def encode_frames(samples: Iterable[tuple[int, int, int]], protocol: str = "v2") -> bytes:
-    """Return the frames for (millivolts, tap, counter) samples, joined (tests, benchmarks)."""
-    return b"".join(encode_frame(mv, tap, counter, protocol) for mv, tap, counter in samples)
