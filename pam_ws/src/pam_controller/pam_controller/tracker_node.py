@@ -49,7 +49,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 SWITCH_INTERVAL = 0.0005  # s
 
 
-def load_model(settings: TrackerSettings):
+def controller_model(settings: TrackerSettings):
     """Return the controller's pam_model set (``params_file``, scaled by ``model_scale``)."""
     from pam_model.params import load_params, scaled
 
@@ -77,7 +77,7 @@ class TrackerNode(Node):
         # trajectories and aborts are built here, one at a time, off the sample thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tracker build")
         try:
-            self.supervisor = TrackerSupervisor(settings, load_model(settings), self._log,
+            self.supervisor = TrackerSupervisor(settings, controller_model(settings), self._log,
                                                 submit=self._worker.submit)
         except SettingError as exc:
             raise ParameterError(str(exc)) from None

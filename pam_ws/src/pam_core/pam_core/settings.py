@@ -271,15 +271,6 @@ def changed(current, changes: Mapping[str, Any]):
         raise SettingError(str(exc)) from None
 
 
-def as_values(settings) -> dict:
-    """{name: value} of a settings instance, lists as lists (YAML- and ROS-ready)."""
-    out = {}
-    for spec in specs(settings):
-        value = getattr(settings, spec.field)
-        out[spec.name] = list(value) if isinstance(value, tuple) else value
-    return out
-
-
 def _default_text(spec: Spec) -> str:
     value = spec.default
     if isinstance(value, tuple):

@@ -95,14 +95,6 @@ class ExcitationPlan:
                 return seg
         raise KeyError(f"no segment {name!r}")
 
-    def pressure_at(self, time_s: float) -> float:
-        """Return the setpoint in force at ``time_s`` s (0 before the start, the last after it)."""
-        if time_s < self.t[0]:
-            return 0.0
-        return float(
-            self.pressure[min(int((time_s - self.t[0]) * self.rate + 1e-9), len(self.t) - 1)]
-        )
-
 
 def multisine(
     t: np.ndarray, band=MULTISINE_BAND, lines: int = MULTISINE_LINES, seed: int = 0

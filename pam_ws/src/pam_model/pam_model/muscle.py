@@ -183,12 +183,6 @@ def stiffness_mean(m: MuscleParams, contraction):
     return 0.5 * (_poly(m.stiffness_inflation, x_cm) + _poly(m.stiffness_deflation, x_cm))
 
 
-def active_force(m: MuscleParams, pressure, contraction, xm=None):
-    """F_active(P, x) = F_static + K_mean(x) x, N (before the force gain)."""
-    return (static_force(m, pressure, contraction, xm)
-            + stiffness_mean(m, contraction) * contraction)
-
-
 def inflation_weight(m: MuscleParams, pressure_rate, xm=None):
     """Return the blend weight w in [0, 1]: 1 inflating (dP/dt > 0), 0 deflating, 1/2 steady."""
     xm = xm or backend_for(pressure_rate)

@@ -249,15 +249,6 @@ class Plan:
         """Return this plan until tracker time t, then ``motions``."""
         return Plan(self.until(t) + motions)
 
-    def pruned(self, t: float) -> "Plan":
-        """Return the plan without the motions that ended before tracker time t."""
-        motions = self.motions
-        first = 0
-        for i, motion in enumerate(motions):
-            if motion.start <= t:
-                first = i
-        return self if first == 0 else Plan(motions[first:])
-
 
 def hold_motion(params, position: float, start: float, mode: str, max_pressure: float,
                 goal=None) -> Motion:

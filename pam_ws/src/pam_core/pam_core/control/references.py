@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-REFERENCE_KINDS = ("sine", "triangle", "step", "smooth_steps", "csv")
+PROFILE_KINDS = ("sine", "triangle", "step", "smooth_steps", "csv")
 
 
 class ReferenceError(ValueError):
@@ -485,4 +485,4 @@ def make_reference(kind: str = "sine", period: float = 1.0, amplitude: float = 0
         if not csv_file:
             raise ReferenceError("reference 'csv' needs the csv_file parameter")
         return load_csv_profile(csv_file)
-    raise ReferenceError(f"unknown reference {kind!r}; use one of {', '.join(REFERENCE_KINDS)}")
+    raise ReferenceError(f"unknown reference {kind!r}; use one of {', '.join(PROFILE_KINDS)}")

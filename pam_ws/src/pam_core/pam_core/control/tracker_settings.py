@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pam_core.settings import SettingError, setting, specs
 
 from .feedforward import FEEDFORWARD_MODES
-from .references import REFERENCE_KINDS as PROFILE_KINDS
+from .references import PROFILE_KINDS
 
 REFERENCE_KINDS = ("hold",) + PROFILE_KINDS
 FEEDBACK_MODES = ("state", "pid", "none")

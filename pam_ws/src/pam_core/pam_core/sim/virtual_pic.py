@@ -190,10 +190,6 @@ class PicFirmware:
             self.set_tap(command.tap)
         self.counters.bad_commands = self._commands.bad
 
-    @property
-    def last_bad_command(self) -> str:
-        return self._commands.last_reason
-
     def set_tap(self, tap: int) -> None:
         if tap > self.max_tap:
             self.counters.taps_clamped += 1
