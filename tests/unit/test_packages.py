@@ -1,8 +1,11 @@
-"""Every workspace package is a valid ament_python package whose manifest covers its imports.
+"""Every workspace package is a valid ament_python package whose manifest is exactly its imports.
 
 A failure here usually means a package imports something its package.xml does
-not declare: on a ROS machine `rosdep install` would then not install it.
-Fix the package.xml, not this test (add a mapping below only for a new import).
+not declare (on a ROS machine `rosdep install` would then not install it), or
+declares something it no longer imports or runs (an install pulls in what it
+does not use). Fix the package.xml, not this test (add a mapping below only
+for a new import). Packages whose executables a package starts (`pam run PKG`,
+a launch file's ``Node(package=PKG)``) count as used.
 """
 from __future__ import annotations
 
@@ -41,6 +44,7 @@ IMPORT_DEPENDS = {
     "websockets": "python3-websockets",
     "google": "python3-protobuf",
     "foxglove_schemas_protobuf": "python3-foxglove-schemas-protobuf",
+    "tqdm": "python3-tqdm",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
 
@@ -98,18 +102,68 @@ def test_manifest_is_format_3_ament_python_named_like_its_directory(package):
         f"{package}: a maintainer with a valid e-mail (else colcon silently treats it as plain python)"
 
 
-@pytest.mark.parametrize("package", PACKAGES)
-def test_exec_depends_cover_the_imports(package):
-    declared = {e.text.strip() for e in manifest(package).iter()
-                if e.tag in ("exec_depend", "depend") and e.text}
-    missing = {}
+def executed_packages(path: Path) -> set[str]:
+    """Workspace packages whose executables a source file starts.
+
+    ``Node(package='pam_sim', ...)`` in a launch file, or a call with the
+    arguments ``"run", "PKG"`` (``pam_command("run", "pam_sim", "sim")``).
+    """
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if not isinstance(node, ast.Call):
+            continue
+        for keyword in node.keywords:
+            if keyword.arg == "package" and isinstance(keyword.value, ast.Constant):
+                found.add(keyword.value.value)
+        texts = [a.value if isinstance(a, ast.Constant) else None for a in node.args]
+        found.update(b for a, b in zip(texts, texts[1:]) if a == "run" and isinstance(b, str))
+    return {name for name in found if name in PACKAGES}
+
+
+def declared_depends(package: str) -> list[str]:
+    return [e.text.strip() for e in manifest(package).iter()
+            if e.tag in ("exec_depend", "depend") and e.text]
+
+
+def used_depends(package: str) -> dict[str, set[str]]:
+    """package.xml key -> the files that import (or run) it."""
+    used: dict[str, set[str]] = {}
     for path in python_files(package):
+        where = str(path.relative_to(SRC))
         for module in imported_top_level_modules(path):
             key = required_depend(module, package)
-            if key is not None and key not in declared:
-                missing.setdefault(key, []).append(str(path.relative_to(SRC)))
+            if key is not None:
+                used.setdefault(key, set()).add(where)
+        for other in executed_packages(path) - {package}:
+            used.setdefault(other, set()).add(where)
+    return used
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_exec_depends_cover_the_imports(package):
+    declared = set(declared_depends(package))
+    missing = {key: files for key, files in used_depends(package).items() if key not in declared}
     assert not missing, f"{package}/package.xml lacks <exec_depend> for: " + "; ".join(
-        f"{key} (imported by {', '.join(sorted(set(files)))})" for key, files in sorted(missing.items()))
+        f"{key} (imported by {', '.join(sorted(files))})" for key, files in sorted(missing.items()))
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_exec_depends_are_only_what_the_package_imports_or_runs(package):
+    declared = declared_depends(package)
+    twice = sorted({name for name in declared if declared.count(name) > 1})
+    assert not twice, f"{package}/package.xml lists {', '.join(twice)} more than once"
+    unused = sorted(set(declared) - set(used_depends(package)))
+    assert not unused, (f"{package}/package.xml declares {', '.join(unused)}, which no module "
+                        "or launch file of it imports or runs: remove them")
+
+
+def test_the_manifest_check_sees_imports_and_executables(tmp_path):
+    source = tmp_path / "demo.py"
+    source.write_text("import yaml\nfrom pam_core.x import y\n"
+                      "Node(package='pam_sim', executable='sim')\n"
+                      "pam_command('run', 'pam_driver', 'driver')\npam_command('bridge')\n")
+    assert imported_top_level_modules(source) == {"yaml", "pam_core"}
+    assert executed_packages(source) == {"pam_sim", "pam_driver"}
 
 
 @pytest.mark.parametrize("package", PACKAGES)

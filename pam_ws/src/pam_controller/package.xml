@@ -16,9 +16,6 @@
   <exec_depend>action_msgs</exec_depend>
   <exec_depend>unique_identifier_msgs</exec_depend>
   <exec_depend>pam_model</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-control</exec_depend>
   <exec_depend>pam_core</exec_depend>
 
   <test_depend>ament_flake8</test_depend>

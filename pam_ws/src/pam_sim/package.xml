@@ -14,12 +14,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>pam_model</exec_depend>
   <exec_depend>pam_core</exec_depend>
-  <exec_depend>python3-serial</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
