@@ -5,7 +5,8 @@ this machine holds (pam_ros.isolation: an flock'ed file per id), and
 discovery is limited to localhost, so two `make test` runs at once, or a test
 run beside a demo, never see each other's topics. Every process a test starts
 through ``ros_process`` is stopped (SIGINT, then SIGKILL) when the test ends, whether it
-passed or failed, and also when the run itself is stopped (Ctrl-C, SIGTERM, SIGHUP).
+passed or failed, and also when the run itself is stopped (Ctrl-C, SIGTERM, SIGHUP), even
+when it was started with those signals ignored or blocked (a script's background job).
 """
 from __future__ import annotations
 
@@ -49,6 +50,13 @@ def pytest_configure(config):
     # and would otherwise outlive it.
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, _interrupt)
+    # Started as a script's background job (`make test &`, a harness), the run inherits SIGINT
+    # ignored, and Python then installs no KeyboardInterrupt handler: SIGINT did nothing and
+    # the run went on. Inherited from a thread that blocks them, the stop signals would not
+    # even arrive. Take SIGINT back and unblock all three (children then start with defaults).
+    if signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
 
 
 def _interrupt(signum, _frame):

@@ -115,12 +115,13 @@ def test_starts_a_publisher(ros_process):
 """
 
 
-def inner_run(tmp_path, mode: str) -> subprocess.Popen:
+def inner_run(tmp_path, mode: str, masked: bool = False) -> subprocess.Popen:
     (tmp_path / "conftest.py").write_text(INNER_CONFTEST)
     (tmp_path / "test_inner.py").write_text(INNER_TEST)
     (tmp_path / "pytest.ini").write_text("[pytest]\naddopts = -p no:cacheprovider\n")
+    prefix = ["-c", MASKED] if masked else []
     return subprocess.Popen(
-        [sys.executable, "-m", "pytest", "-q", "-s", "-c", str(tmp_path / "pytest.ini"),
+        [sys.executable, *prefix, "-m", "pytest", "-q", "-s", "-c", str(tmp_path / "pytest.ini"),
          "--rootdir", str(tmp_path), str(tmp_path / "test_inner.py")],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "INNER_MODE": mode}, start_new_session=True)
@@ -153,10 +154,13 @@ def test_a_failing_test_s_processes_are_stopped(tmp_path):
         end(runner)
 
 
+@pytest.mark.parametrize("masked", [False, True], ids=["plain", "signals-ignored"])
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT],
                          ids=["SIGTERM", "SIGHUP", "SIGINT"])
-def test_a_run_stopped_by_a_signal_stops_its_tests_processes(tmp_path, signum):
-    runner = inner_run(tmp_path, "wait")
+def test_a_run_stopped_by_a_signal_stops_its_tests_processes(tmp_path, signum, masked):
+    # masked: started as a background job of a script is (SIGINT ignored, so Python installs
+    # no KeyboardInterrupt handler) or from a thread that blocks the stop signals
+    runner = inner_run(tmp_path, "wait", masked)
     try:
         child = child_pid(runner)
         os.kill(runner.pid, signum)  # the runner alone: a timeout or a closed terminal
