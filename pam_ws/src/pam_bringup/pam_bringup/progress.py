@@ -1,7 +1,7 @@
 """
 Progress of long work: a tqdm bar on a terminal, plain lines everywhere else.
 
-A bar redraws itself with ``\\r`` and ANSI codes, which a log file or a pipe
+A bar redraws itself with carriage returns and ANSI codes, which a log file or a pipe
 should never receive; off a terminal the same progress is a line at most every
 ``line_period`` seconds (and one at the end), so a CI log still shows that the
 work goes on.

@@ -70,7 +70,7 @@ def tracker_link_parameters(baud: float) -> dict[str, float]:
 
 
 def configured_baud(paths, namespace: str = "") -> int:
-    """Return the driver's baud rate the params files give (rig.yaml: 9600), later files winning."""
+    """Return the driver's baud rate the params files give (rig.yaml: 9600; later files win)."""
     values = file_values(paths, "driver", namespace)
     if "baud" not in values:
         raise RigError(f"no driver baud in {', '.join(map(str, paths))}: pass --baud")
