@@ -125,3 +125,32 @@ def test_the_driver_commands_a_pressure_published_by_hand(rclpy_node, ros_proces
     pub.stop()
     assert driver.stop() == 0
     assert "safe state V sent" in driver.log_path.read_text()
+
+
+def test_echo_field_csv_and_qos_and_list_count_on_a_live_topic(ros_process):
+    import sys
+    from pathlib import Path
+
+    publisher = Path(__file__).resolve().parents[1] / "publisher.py"
+    pub = ros_process(argv=[sys.executable, publisher, "/pub_test/js", "/pub_test/_hidden/js",
+                            "--kind", "joint_state", "--rate", "20"], name="publisher")
+    assert pub.wait_for_output("publishing", 60), pub.output()
+    field = pam("topic", "echo", "/pub_test/js", "--once", "--field", "header.stamp.nanosec",
+                "--qos-reliability", "best_effort", "--qos-depth", "1", "--timeout", "60")
+    assert field.returncode == 0 and field.stdout == "0\n---\n", field.stdout + field.stderr
+    csv = pam("topic", "echo", "/pub_test/js", "--once", "--csv", "--timeout", "60")
+    assert csv.returncode == 0, csv.stderr
+    values = csv.stdout.strip().split(",")
+    assert values[3:5] == ["muscle", "elbow"] and len(values) == 9, csv.stdout
+    mismatch = pam("topic", "echo", "/pub_test/js", "--once", "--qos-durability",
+                   "transient_local", "--timeout", "5")   # a volatile publisher cannot serve it
+    assert mismatch.returncode == 1 and "no messages" in mismatch.stderr, mismatch.stderr
+    wrong = pam("topic", "echo", "/pub_test/js", "--once", "--field", "header.stmp",
+                "--timeout", "60")
+    assert wrong.returncode == 1 and "header has no field 'stmp'" in wrong.stderr, wrong.stderr
+    listed = pam("topic", "list", "--spin-time", "3")
+    assert "/pub_test/js" in listed.stdout.split() and "_hidden" not in listed.stdout
+    hidden = pam("topic", "list", "--include-hidden-topics", "--spin-time", "3")
+    assert "/pub_test/_hidden/js" in hidden.stdout.split()
+    count = pam("topic", "list", "-c", "--include-hidden-topics", "--spin-time", "3")
+    assert count.returncode == 0 and int(count.stdout) >= 2, count.stdout  # both of ours at least

@@ -46,7 +46,7 @@ def test_rig_tracks_the_sine_and_stops_safely_on_ctrl_c(ros_process, rclpy_node,
     rig = ros_process(argv=[PAM, "rig", "--port", link, "--baud", "9600", "--reference", "sine",
                             "--record", tmp_path / "run"], name="rig")
     assert rig.wait_for_output("[rig] running", 120), rig.output()
-    assert "[rig] note: the params files' tracker sensor_rate 500 is replaced" in rig.output()
+    assert "[rig] note:" not in rig.output()  # rig.yaml leaves the link's figures to the baud
     assert float(parameter("/tracker", "sensor_rate")) == pytest.approx(LINE_RATE_9600)
     assert float(parameter("/tracker", "latency")) == pytest.approx(0.0249, abs=1e-4)
 
@@ -82,11 +82,13 @@ def test_rig_under_a_namespace_applies_rig_yaml_and_plain_keyed_files(ros_proces
     link = tmp_path / "pic"
     start_pic(ros_process, link, "-r", "__ns:=/left")
     mine = tmp_path / "mine.yaml"
-    mine.write_text("tracker:\n  ros__parameters:\n    amplitude: 0.008\n")
+    mine.write_text("tracker:\n  ros__parameters:\n    amplitude: 0.008\n    sensor_rate: 500.0\n")
     rig = ros_process(argv=[PAM, "rig", "--port", link, "--namespace", "left",
                             "--params-file", mine], name="rig")
     assert rig.wait_for_output("[rig] running", 120), rig.output()
     assert float(parameter("/left/tracker", "amplitude")) == 0.008          # mine.yaml
+    assert "[rig] note: the params files' tracker sensor_rate 500 is replaced by 56.47" in \
+        rig.output()                                                         # the baud's wins
     assert float(parameter("/left/tracker", "sensor_rate")) == pytest.approx(LINE_RATE_9600)
     assert parameter("/left/driver", "port") == str(link)
     rig.signal(signal.SIGINT)
