@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -103,13 +104,17 @@ def test_manifest_is_format_3_ament_python_named_like_its_directory(package):
 
 
 def executed_packages(path: Path) -> set[str]:
-    """Workspace packages whose executables a source file starts.
+    """Workspace packages a source file starts or imports by name.
 
-    ``Node(package='pam_sim', ...)`` in a launch file, or a call with the
-    arguments ``"run", "PKG"`` (``pam_command("run", "pam_sim", "sim")``).
+    ``Node(package='pam_sim', ...)`` in a launch file, a call with the arguments
+    ``"run", "PKG"`` (``pam_command("run", "pam_sim", "sim")``), or a module named in
+    a string for ``importlib`` (``cli.VERBS``' ``"pam_bag.cli"``).
     """
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and \
+                re.fullmatch(r"pam_[a-z_]+(\.[a-z_]+)+", node.value):
+            found.add(node.value.split(".")[0])
         if not isinstance(node, ast.Call):
             continue
         for keyword in node.keywords:
@@ -161,9 +166,10 @@ def test_the_manifest_check_sees_imports_and_executables(tmp_path):
     source = tmp_path / "demo.py"
     source.write_text("import yaml\nfrom pam_core.x import y\n"
                       "Node(package='pam_sim', executable='sim')\n"
-                      "pam_command('run', 'pam_driver', 'driver')\npam_command('bridge')\n")
+                      "pam_command('run', 'pam_driver', 'driver')\npam_command('bridge')\n"
+                      "VERBS = {'bag': ('pam_bag.cli', 'record and play')}\n")
     assert imported_top_level_modules(source) == {"yaml", "pam_core"}
-    assert executed_packages(source) == {"pam_sim", "pam_driver"}
+    assert executed_packages(source) == {"pam_sim", "pam_driver", "pam_bag"}
 
 
 @pytest.mark.parametrize("package", PACKAGES)
