@@ -23,7 +23,7 @@ ROS2_FLAGS = {
     ("topic", "list"): {"-t", "--show-types", "-c", "--count-topics", "--include-hidden-topics",
                         "--spin-time"},
     ("topic", "echo"): {"--csv", "--field", "--full-length", "-f", "--truncate-length", "-l",
-                        "--no-arr", "--no-str", "--once", "--timeout", "--qos-depth",
+                        "--no-arr", "--no-str", "--once", "--timeout", "--qos-profile", "--qos-depth",
                         "--qos-history", "--qos-reliability", "--qos-durability"},
     ("topic", "hz"): {"--window", "-w"},
     ("topic", "pub"): {"-r", "--rate", "-p", "--print", "-1", "--once", "-t", "--times",
@@ -98,6 +98,31 @@ def test_echo_qos_flags_take_ros2_words():
     assert (args.qos_reliability, args.qos_durability, args.qos_depth, args.qos_history) == \
         ("best_effort", "transient_local", 5, "keep_all")
     assert topic.main(["echo", "/t", "--qos-reliability", "sometimes"]) == 2
+    assert _echo("--qos-profile", "sensor_data").qos_profile == "sensor_data"
+
+
+def test_echo_qos_is_the_publishers_then_the_flags():
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    class Graph:  # what GraphNode.qos_for gives for a reliable, volatile publisher
+        def qos_for(self, _topic):
+            return QoSProfile(depth=10)
+
+    plain = topic.echo_qos(Graph(), "/t", _echo())
+    assert (plain.reliability, plain.durability, plain.depth) == \
+        (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, 10)
+    flagged = topic.echo_qos(Graph(), "/t", _echo("--qos-reliability", "best_effort",
+                                                  "--qos-durability", "transient_local",
+                                                  "--qos-depth", "3", "--qos-history",
+                                                  "keep_last"))
+    assert (flagged.reliability, flagged.durability, flagged.depth, flagged.history) == \
+        (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL, 3,
+         HistoryPolicy.KEEP_LAST)
+    preset = topic.echo_qos(Graph(), "/t", _echo("--qos-profile", "sensor_data", "--qos-depth",
+                                                 "7"))
+    assert (preset.reliability, preset.depth) == (ReliabilityPolicy.BEST_EFFORT, 7)
+    from rclpy.qos import QoSPresetProfiles
+    assert QoSPresetProfiles.get_from_short_key("sensor_data").depth == 5  # the preset untouched
 
 
 def test_list_counts_and_hides_hidden_topics_as_ros2():

@@ -10,8 +10,8 @@
   given. Arrays, bytes and strings are cut after 128 elements (``-l N``;
   ``--full-length`` prints all), as ros2 does. ``--field pose.position`` prints
   one field. The QoS matches what the publishers offer unless
-  ``--qos-reliability``, ``--qos-durability``, ``--qos-depth`` or
-  ``--qos-history`` say otherwise. ``--timeout``: give up when no message has come
+  ``--qos-profile`` (a preset), ``--qos-reliability``, ``--qos-durability``,
+  ``--qos-depth`` or ``--qos-history`` say otherwise. ``--timeout``: give up when no message has come
   within S seconds.
 - ``pam topic hz TOPIC [--window N] [--duration S]``: receive rate once a second,
   ``average rate / min / max / std dev / window`` as `ros2 topic hz` prints them;
@@ -270,9 +270,15 @@ def list_topics(args) -> int:
 
 def echo_qos(graph: GraphNode, topic: str, args):
     """Return the QoS echo subscribes with: the publishers', then what the --qos-* flags say."""
-    from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSReliabilityPolicy
+    import copy
 
-    qos = graph.qos_for(topic)
+    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPresetProfiles,
+                           QoSReliabilityPolicy)
+
+    if args.qos_profile is not None:  # a preset instead of what the publishers offer
+        qos = copy.copy(QoSPresetProfiles.get_from_short_key(args.qos_profile))
+    else:
+        qos = graph.qos_for(topic)
     if args.qos_reliability is not None:
         qos.reliability = QoSReliabilityPolicy.get_from_short_key(args.qos_reliability)
     if args.qos_durability is not None:
@@ -451,8 +457,12 @@ def _at_least(low: int):
 
 def _add_qos_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ros2's --qos-* overrides of the QoS a subscription takes from the publishers."""
-    from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSReliabilityPolicy
+    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPresetProfiles,
+                           QoSReliabilityPolicy)
 
+    parser.add_argument("--qos-profile", choices=QoSPresetProfiles.short_keys(), default=None,
+                        help="a preset to subscribe with (default: depth 10, reliability and "
+                             "durability as the publishers offer)")
     parser.add_argument("--qos-depth", type=_at_least(1), default=None, metavar="N",
                         help="queue depth to subscribe with (default 10)")
     parser.add_argument("--qos-history", choices=QoSHistoryPolicy.short_keys(), default=None,
