@@ -31,6 +31,7 @@ from tracking_harness import PAM, SEED, SENSOR_NOISE, ros_args, tracker_referenc
 SKIP_BY_DEFAULT = "a 30 minute soak"
 COMMAND = "make bench BENCH_ARGS=soak"
 SAMPLE_PERIOD = 10.0    # s between resource samples
+SHOWS_PROGRESS = True   # bench/run.py: this module draws its own progress
 SPLIT = 60              # s per bag file
 WARM_UP = 60.0          # s before memory growth counts
 BLOCK = 300.0           # s: first and last blocks compared for drift

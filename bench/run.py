@@ -23,6 +23,7 @@ arguments then skips it (and says so); naming it runs it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import importlib.util
 import json
@@ -94,7 +95,10 @@ def run_module(module, quick: bool, tries: int) -> tuple[list[dict], dict]:
     attempts = []
     for attempt in range(1, tries + 1):
         before = host_floor(FLOOR_SECONDS)
-        with Ticker(f"   {module.__name__} window {attempt}"):  # a bar, or a line a minute
+        # a bar, or a line a minute, unless the module shows its own (the soak)
+        ticker = contextlib.nullcontext() if getattr(module, "SHOWS_PROGRESS", False) \
+            else Ticker(f"   {module.__name__} window {attempt}")
+        with ticker:
             rows = module.run(quick=quick)
         after = host_floor(FLOOR_SECONDS)
         worst = max(before["miss_pct"], after["miss_pct"])
