@@ -43,3 +43,20 @@ def test_ticker_prints_elapsed_lines_off_a_terminal():
         time.sleep(1.2)
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("   bench_x: 1.0 s  running") and lines[-1].endswith("done"), lines
+
+
+def test_a_pty_that_reports_no_size_still_shows_the_bar():
+    import os
+    import pty
+
+    master, slave = pty.openpty()   # 0 x 0, as under `script` or a CI runner's pty
+    stream = os.fdopen(slave, "w")
+    try:
+        with Progress(4.0, "[demo] running", "s", stream=stream) as bar:
+            bar.update_to(2.0, "recording")
+        stream.flush()
+        shown = os.read(master, 65536).decode()
+    finally:
+        stream.close()
+        os.close(master)
+    assert "[demo] running:  50%" in shown and "2.0/4 s" in shown, repr(shown)

@@ -8,6 +8,7 @@ work goes on.
 """
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -21,6 +22,15 @@ def is_terminal(stream) -> bool:
         return stream.isatty()
     except (AttributeError, ValueError):
         return False
+
+
+def _terminal_size(stream) -> tuple[int, int]:
+    """Return the terminal's (columns, lines); 0 for what it does not say."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (AttributeError, ValueError, OSError):
+        return 0, 0
+    return (size.columns, size.lines) if size.columns and size.lines else (0, 0)
 
 
 class Progress:
@@ -55,8 +65,11 @@ class Progress:
         self._printed = ""
         self._closed = False
         if is_terminal(self.stream):
+            # a pty that reports no size (0 x 0: `script`, some CI runners) would hide the bar
+            sized = _terminal_size(self.stream) > (0, 0)
             self._bar = tqdm(total=total, desc=label, unit=unit, file=self.stream, leave=True,
-                             dynamic_ncols=True,
+                             dynamic_ncols=sized, ncols=None if sized else 80,
+                             nrows=None if sized else 24,
                              bar_format="{desc}: {percentage:3.0f}%|{bar}| "
                                         "{n:.1f}/{total:.0f} {unit} [{elapsed}<{remaining}]"
                                         "{postfix}" if total else None)
