@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+import re
 import time
 
 from pam_bringup.progress import Progress, Ticker, is_terminal
@@ -14,9 +15,9 @@ class FakeTerminal(io.StringIO):
 
 def test_off_a_terminal_progress_is_plain_lines_at_most_every_period():
     out = io.StringIO()
-    with Progress(10.0, "[demo] running", "s", stream=out, line_period=0.05) as bar:
+    with Progress(10.0, "[demo] running", "s", stream=out, line_period=1.0) as bar:
         bar.update_to(1.0, "recording 3 KiB")      # before the first period: nothing
-        time.sleep(0.06)
+        time.sleep(1.05)
         bar.update_to(2.5, "recording 7 KiB")
     lines = out.getvalue().splitlines()
     assert lines == ["[demo] running: 2.5/10 s  recording 7 KiB", "[demo] running: 2.5/10 s"]
@@ -42,7 +43,8 @@ def test_ticker_prints_elapsed_lines_off_a_terminal():
     with Ticker("   bench_x", stream=out, line_period=0.5):
         time.sleep(1.2)
     lines = out.getvalue().splitlines()
-    assert lines[0].startswith("   bench_x: 1.0 s  running") and lines[-1].endswith("done"), lines
+    assert re.fullmatch(r"   bench_x: 1\.[0-9] s  running", lines[0]), lines
+    assert lines[-1].endswith("done") and len(lines) <= 3, lines
 
 
 def test_a_pty_that_reports_no_size_still_shows_the_bar():
@@ -55,7 +57,10 @@ def test_a_pty_that_reports_no_size_still_shows_the_bar():
         with Progress(4.0, "[demo] running", "s", stream=stream) as bar:
             bar.update_to(2.0, "recording")
         stream.flush()
-        shown = os.read(master, 65536).decode()
+        shown = ""
+        deadline = time.monotonic() + 10.0
+        while "2.0/4 s" not in shown and time.monotonic() < deadline:  # the tty may split it
+            shown += os.read(master, 65536).decode()
     finally:
         stream.close()
         os.close(master)

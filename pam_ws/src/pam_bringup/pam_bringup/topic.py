@@ -11,8 +11,8 @@
   ``--full-length`` prints all), as ros2 does. ``--field pose.position`` prints
   one field. The QoS matches what the publishers offer unless
   ``--qos-profile`` (a preset), ``--qos-reliability``, ``--qos-durability``,
-  ``--qos-depth`` or ``--qos-history`` say otherwise. ``--timeout``: give up when no message has come
-  within S seconds.
+  ``--qos-depth`` or ``--qos-history`` say otherwise. ``--timeout``: give up
+  when no message has come within S seconds.
 - ``pam topic hz TOPIC [--window N] [--duration S]``: receive rate once a second,
   ``average rate / min / max / std dev / window`` as `ros2 topic hz` prints them;
   ``--duration`` ends the measurement (also while the topic has not appeared).
