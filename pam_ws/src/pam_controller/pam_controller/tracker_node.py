@@ -56,7 +56,7 @@ SWITCH_INTERVAL = 0.0005  # s
 TRAJECTORIES_QUEUED = 4   # trajectories waiting for the worker, at most (each up to 1 MiB)
 
 
-def load_model(settings: TrackerSettings):
+def controller_model(settings: TrackerSettings):
     """Return the controller's pam_model set (``params_file``, scaled by ``model_scale``)."""
     from pam_model.params import load_params, scaled
 
@@ -70,6 +70,10 @@ def load_model(settings: TrackerSettings):
 class TrackerNode(Node):
     """Thin wrapper: parameters, topics and threads around ``TrackerSupervisor``."""
 
+    DESCRIPTION = ("tracker: the tracking controller. From each muscle/contraction sample it\n"
+                   "commands muscle/pressure_setpoint so the muscle follows its reference\n"
+                   "(hold, sine, ...) or a trajectory sent on tracker/joint_trajectory\n"
+                   "(`pam move`).")
     SETTINGS = TrackerSettings
     NODE_NAME = "tracker"
 
@@ -80,7 +84,7 @@ class TrackerNode(Node):
         # trajectories and aborts are built here, one at a time, off the sample thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tracker build")
         try:
-            self.supervisor = TrackerSupervisor(settings, load_model(settings), self._log,
+            self.supervisor = TrackerSupervisor(settings, controller_model(settings), self._log,
                                                 submit=self._worker.submit)
         except SettingError as exc:
             raise ParameterError(str(exc)) from None
