@@ -18,7 +18,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 CLOCKS = {4: 9600, 20: 115200}      # MHz -> the host's baud
 FIRMWARE_BAUD = {4: 4e6 / (16 * 26), 20: 20e6 / (16 * 11)}   # what SPBRG makes of it
@@ -102,6 +102,7 @@ def run_firmware(clock_mhz: int, duration: float, sends=(), volts: float = 2.5,
         host_baud = baud or CLOCKS[clock_mhz]
         lines = [f"load s {FIRMWARE / 'build' / 'sim' / f'pam_v2_{clock_mhz}mhz.cod'}",
                  f"p16f877a.frequency = {clock_mhz * 1000000}",
+                 "p16f877a.BreakOnReset = false",   # a watchdog reset runs on, as a board
                  "module library libgpsim_modules",
                  "module load usart U1", "node nrx", "attach nrx portc7 U1.TXPIN",
                  f"U1.txbaud = {host_baud}", f"U1.rxbaud = {host_baud}",
