@@ -235,11 +235,15 @@ def test_tap_command_over_the_pty_raises_the_pressure(tmp_path):
             parser = FrameParser("v2")
             rest = parser.feed(read_for(port, 0.2))[-1]
             port.write(encode_tap_command(180))
-            frames = parser.feed(read_for(port, 0.5))
+            frames = parser.feed(read_for(port, 0.4))
+            truth = pic.truth
+            # no command since: the host-silence vent (as the firmware's, after 0.5 s)
+            silent = parser.feed(read_for(port, 0.3))
         assert rest.tap == 0
         assert frames[-1].tap == 180
         assert frames[-1].millivolts > rest.millivolts + 100
-        assert pic.truth.pressure > 1 * BAR and pic.truth.tap == 180
+        assert truth.pressure > 1 * BAR and truth.tap == 180
+        assert silent[-1].tap == 0 and pic.firmware.counters.silence_vents == 1
     finally:
         pic.stop()
 
@@ -472,3 +476,21 @@ def test_the_diagnostic_says_what_the_emulator_is_doing(tmp_path):
         assert (level, message) == (1, "stalled (fault injection)") and values["stalls"] == 1
     finally:
         pic.stop()
+
+
+def test_host_silence_vents_half_a_second_after_the_last_valid_command():
+    fw = firmware()
+    fw.advance_to(0.1)
+    fw.receive(b"T100\n")
+    fw.advance_to(0.4)
+    fw.receive(b"T120\nT999\nX\n")      # bad lines do not count as the host being there
+    fw.advance_to(0.899)
+    assert fw.tap == 120
+    fw.advance_to(0.901)
+    assert fw.tap == 0 and fw.counters.silence_vents == 1
+    assert fw.plant.time == pytest.approx(0.901, abs=1e-3)
+    fw.advance_to(5.0)                        # vented stays vented, counted once
+    assert fw.tap == 0 and fw.counters.silence_vents == 1
+    v1 = firmware("v1", tap=50)
+    v1.advance_to(2.0)
+    assert v1.tap == 50                       # the seed firmware has no commands to wait for

@@ -18,7 +18,9 @@ Commands (v2: ``T###``, ``V``) set the digipot tap; the tap's pressure
 (``ValveChain``) is the regulator command of the plant, which is integrated in
 real time at a fixed step between frames. Taps above the tap of
 ``max_pressure`` are clamped (and counted): the emulated firmware enforces the
-safety limit as a last line of defence.
+safety limit as a last line of defence. As the firmware (``firmware/``), v2 vents
+(tap 0) when no valid command came for ``HOST_SILENCE_VENT`` s, and keeps sending
+frames: a host that is gone leaves the muscle vented.
 
 Fault injection: ``corrupt_probability`` / ``drop_probability`` per frame
 (``pam_core.sim.faults.FrameFaults``), stalls (no frames for a while) and unplug
@@ -59,6 +61,7 @@ DEFAULT_LOOP_DELAY = {"v1": 0.05, "v2": 0.0}   # s: Appendix E's Delay_ms(50) in
 # reader runs. So a late emulator sends the frames it owes, each sampled at its own slot
 # time, as many as that buffer holds; the ones beyond it would have been lost, and are skipped.
 RECEIVE_BUFFER_BYTES = 4096
+HOST_SILENCE_VENT = 0.5   # s without a valid v2 command before the firmware vents
 
 
 def max_catch_up(frame_period: float) -> float:
@@ -143,6 +146,7 @@ class PicCounters:
     commands: int = 0
     bad_commands: int = 0
     taps_clamped: int = 0
+    silence_vents: int = 0     # vents after HOST_SILENCE_VENT s without a valid command
     replugs: int = 0
 
 
@@ -180,6 +184,7 @@ class PicFirmware:
         self.tap = min(int(initial_tap), self.max_tap)
         self.pressure_command = valve.pressure_for_tap(self.tap)
         self._commands = CommandParser()
+        self._silence_deadline: float | None = None   # plant time of the host-silence vent
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host: apply every complete command (v2); v1 ignores them."""
@@ -188,6 +193,7 @@ class PicFirmware:
         for command in self._commands.feed(data):
             self.counters.commands += 1
             self.set_tap(command.tap)
+            self._silence_deadline = self.plant.time + HOST_SILENCE_VENT
         self.counters.bad_commands = self._commands.bad
 
     @property
@@ -202,7 +208,16 @@ class PicFirmware:
         self.pressure_command = self.valve.pressure_for_tap(tap)
 
     def advance_to(self, sim_time: float) -> None:
-        """Integrate the plant in fixed steps up to ``sim_time`` (s since start)."""
+        """Integrate the plant up to ``sim_time`` (s since start), venting on host silence."""
+        deadline = self._silence_deadline
+        if deadline is not None and deadline <= sim_time:
+            self._step_to(deadline)
+            self._silence_deadline = None
+            self.counters.silence_vents += 1
+            self.set_tap(0)
+        self._step_to(sim_time)
+
+    def _step_to(self, sim_time: float) -> None:
         dt = self.physics_dt
         plant = self.plant
         # half a step of slack so float round-off never skips or doubles a step
@@ -417,7 +432,8 @@ class VirtualPic:
                   "frame_rate": 1.0 / config.frame_period, "frames_sent": c.frames_sent,
                   "frames_unread": c.frames_unread, "frames_skipped_late": c.frames_skipped_late,
                   "commands": c.commands, "bad_commands": c.bad_commands,
-                  "taps_clamped": c.taps_clamped, "tap": self.firmware.tap,
+                  "taps_clamped": c.taps_clamped, "silence_vents": c.silence_vents,
+                  "tap": self.firmware.tap,
                   "frames_dropped": f.frames_dropped, "frames_corrupted": f.frames_corrupted,
                   "stalls": f.stalls, "unplugs": f.unplugs, "replugs": c.replugs,
                   "corrupt_probability": self.frame_faults.corrupt_probability,
