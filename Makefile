@@ -8,11 +8,11 @@ WS := pam_ws
 SRC_FILES := $(shell find $(WS)/src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.csv' -o -name '*.msg' -o -name '*.json' \) -not -path '*/__pycache__/*' 2>/dev/null)
 PYTEST_ARGS ?=
 
-.PHONY: setup venv build test demo bench clean distclean
+.PHONY: setup venv build test demo bench clean distclean firmware pic-tools
 
 WS_CLIENT := tests/ws_client
 
-setup: $(VENV)/.deps-stamp $(WS)/install/.build-stamp $(PAM) $(WS_CLIENT)/node_modules/.npm-stamp
+setup: pic-tools $(VENV)/.deps-stamp $(WS)/install/.build-stamp $(PAM) $(WS_CLIENT)/node_modules/.npm-stamp
 
 # The venv: pinned dependencies, reinstalled only when requirements.txt changes.
 $(VENV)/.deps-stamp: requirements.txt
@@ -40,11 +40,23 @@ $(WS_CLIENT)/node_modules/.npm-stamp: $(WS_CLIENT)/package.json $(WS_CLIENT)/pac
 	cd $(WS_CLIENT) && npm ci --no-audit --no-fund --loglevel=error
 	@touch $@
 
+# The PIC toolchain (Debian packages): gputils builds the firmware, gpsim runs its tests.
+pic-tools:
+	@if ! command -v gpasm >/dev/null || ! command -v gpsim >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq gputils gpsim; \
+	  elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo apt-get install -y -qq gputils gpsim; \
+	  else echo "error: gputils and gpsim are needed; run: sudo apt-get install -y gputils gpsim" >&2; exit 1; fi; \
+	fi
+
+# The PIC16F877A firmware: firmware/build/pam_v2_4mhz.hex (9600 baud) and pam_v2_20mhz.hex.
+firmware: pic-tools
+	$(MAKE) -C firmware all sim
+
 # Runs CMD inside the workspace environment (what `source install/setup.bash` gives).
 IN_WS = PAM_REPO=$(CURDIR) && source scripts/workspace-env.bash &&
 
 # pytest.ini's testpaths: every package's lint tests (pam_ws/src/*/test), then tests/.
-test: setup
+test: setup firmware
 	$(IN_WS) python -m pytest $(PYTEST_ARGS)
 
 demo: setup
@@ -54,7 +66,7 @@ bench: setup
 	$(IN_WS) python bench/run.py $(BENCH_ARGS)
 
 clean:
-	rm -rf $(WS)/build $(WS)/install $(WS)/log $(WS)/colcon-build.log
+	rm -rf firmware/build $(WS)/build $(WS)/install $(WS)/log $(WS)/colcon-build.log
 
 distclean: clean
 	rm -rf $(VENV)
