@@ -41,7 +41,12 @@ def test_driver_closes_the_loop_through_the_virtual_pic(ros_process, rclpy_node,
         setpoint.publish(FluidPressure(fluid_pressure=4.0e5))
         return bool(pressures) and abs(pressures[-1] - chain.pressure_for_tap(tap)) < 0.1e5
     assert spin_until(rclpy_node, pressurised, 30.0), f"muscle pressure {pressures[-1:]} never reached tap {tap}"
-    # the PIC echoes the applied tap (v2) and the muscle contracts under 4 bar
-    assert spin_until(rclpy_node, lambda: diagnostics.get("applied_tap") == str(tap), 10.0), diagnostics
-    assert spin_until(rclpy_node, lambda: joint_states[-1].position[0] > rest + 0.002, 10.0)
+    # the PIC echoes the applied tap (v2) and the muscle contracts under 4 bar; the setpoint
+    # is held by publishing it (the PIC vents after 0.5 s without a command)
+    def holding(condition):
+        return lambda: pressurised() is not None and condition()
+    assert spin_until(rclpy_node, holding(lambda: diagnostics.get("applied_tap") == str(tap)),
+                      10.0), diagnostics
+    assert spin_until(rclpy_node, holding(lambda: joint_states[-1].position[0] > rest + 0.002),
+                      10.0)
     assert diagnostics["lost_frames"] == "0" and diagnostics["link"] == "connected"

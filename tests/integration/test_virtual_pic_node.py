@@ -56,7 +56,8 @@ def test_node_serves_frames_applies_taps_and_injects_stall_and_unplug(ros_proces
         rest = parser.feed(read_for(port, 0.3))
         assert len(rest) > 100 and rest[-1].tap == 0
         port.write(encode_tap_command(150))
-        frames = parser.feed(read_for(port, 0.6))
+        frames = parser.feed(read_for(port, 0.4))
+        port.write(encode_tap_command(150))    # a host holds a tap by re-sending it
     assert frames[-1].tap == 150 and frames[-1].millivolts > rest[-1].millivolts
     assert spin_until(rclpy_node, lambda: pressures[-1] > 3.0 * BAR, 5.0)
 
@@ -77,7 +78,8 @@ def test_node_serves_frames_applies_taps_and_injects_stall_and_unplug(ros_proces
     wait_for_link(link, proc, timeout=5.0)
     with serial.Serial(link, timeout=0.05) as port:
         again = FrameParser("v2").feed(read_for(port, 0.3))
-    assert len(again) > 100 and again[-1].tap == 150   # a re-plug, not a PIC reset
+    # the host silent for > 0.5 s: vented, as the firmware does (frames go on)
+    assert len(again) > 100 and again[-1].tap == 0
     assert "re-plugged" in proc.output()
 
 
