@@ -29,7 +29,11 @@ _VALUE = re.compile(r"(\w+) = (0x[0-9a-fA-F]+)$", re.M)
 
 
 def build_sim() -> None:
-    """Assemble the simulator builds (make -C firmware sim)."""
+    """Assemble the simulator builds (make -C firmware sim); gputils/gpsim come from make setup."""
+    missing = [tool for tool in ("gpasm", "gpsim") if shutil.which(tool) is None]
+    if missing:
+        raise RuntimeError(f"{' and '.join(missing)} not found: run make setup (installs "
+                           "gputils and gpsim)")
     subprocess.run(["make", "-s", "-C", str(FIRMWARE), "sim"], check=True,
                    stdout=subprocess.DEVNULL)
 

@@ -9,16 +9,12 @@ byte; see firmware/README.md).
 """
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
 from gpsim_firmware import FIRMWARE_BAUD, build_sim, run_firmware
 from pam_core.driver import codec
 from pam_model.sensor import millivolts_for_adc
 
-pytestmark = pytest.mark.skipif(shutil.which("gpsim") is None or shutil.which("gpasm") is None,
-                                reason="unreachable: make setup installs gputils and gpsim")
 VENTED = 4608        # SPI word 4608 + tap 0
 MAX_TAP = 218
 

@@ -2,8 +2,6 @@
 from virtual_pic's emulated firmware (the one the rest of the suite tests against)."""
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
 from gpsim_firmware import build_sim, run_firmware
@@ -12,8 +10,6 @@ from pam_core.sim.virtual_pic import PicFirmware
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
 
-pytestmark = pytest.mark.skipif(shutil.which("gpsim") is None or shutil.which("gpasm") is None,
-                                reason="unreachable: make setup installs gputils and gpsim")
 SCRIPT = [(0.05, b"T100\n"), (0.15, b"T250\n"), (0.25, b"T1\n"), (0.3, b"X\n"),
           (0.35, b"T030\r\n"), (0.45, b"V\n"), (0.55, b"T200\n"), (0.65, b"T2a0\n")]
 DURATION = 1.4      # the last valid command at 0.55 s: the host-silence vent at 1.05 s

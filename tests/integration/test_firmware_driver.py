@@ -1,0 +1,142 @@
+"""
+The real driver node against the firmware running in gpsim, through a pseudo-terminal
+(``tests/gpsim_pty.py``: gpsim paced to real time at 4 MHz / 9600 baud, bytes moved in
+10 ms chunks).
+
+Checks frames at the line's rate, setpoints reaching the digipot's SPI pins, the vent
+when gpsim stops (the driver's watchdog sends V), and the firmware's host-silence vent
+when the driver is killed with SIGKILL. Holding a setpoint: if the driver has
+``keepalive_period`` (it re-sends the held tap), the tap must outlive the firmware's
+0.5 s host-silence vent after the last setpoint, until the driver's ``setpoint_timeout``
+vents; without it, the test asserts instead that the firmware vented 0.5 s after the
+last command the driver forwarded.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import pytest
+
+from gpsim_firmware import build_sim
+from gpsim_pty import GpsimBoard
+from helpers import spin_until
+from pam_core.driver.config import DriverSettings
+from pam_model.valve import ValveChain
+
+pytestmark = pytest.mark.integration
+VENTED = 4608
+DRIVER_FIELDS = {f.name: f.default for f in dataclasses.fields(DriverSettings)}
+
+
+def wait(predicate, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import FluidPressure, JointState
+
+    build_sim()
+    link = tmp_path / "pic"
+    board = GpsimBoard(link)
+    try:
+        driver = ros_process("pam_driver", "driver", "--ros-args", "-p", f"port:={link}")
+        stamps, diagnostics = [], {}
+        rclpy_node.create_subscription(JointState, "/joint_states",
+                                       lambda m: stamps.append(time.monotonic()), 100)
+
+        def on_diag(msg):
+            for status in msg.status:
+                if status.name == "driver: serial link":
+                    diagnostics.update({kv.key: kv.value for kv in status.values})
+        rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+        setpoint = rclpy_node.create_publisher(FluidPressure, "/muscle/pressure_setpoint", 10)
+        assert spin_until(rclpy_node, lambda: len(stamps) > 20, 30.0), driver.output()
+        assert board.error is None and board.speed() > 0.9   # gpsim keeps real time
+
+        # frames at the line's rate (56.56/s at 9615 baud), as the driver publishes them
+        first = len(stamps)
+        spin_until(rclpy_node, lambda: False, 2.0)
+        window = stamps[first:]
+        rate = (len(window) - 1) / (window[-1] - window[0])
+        assert rate == pytest.approx(56.56, rel=0.08), rate
+
+        chain = ValveChain()
+        tap = chain.tap_for_pressure(4.0e5)
+
+        def hold(seconds):
+            """Publish the 4 bar setpoint at 20 Hz for ``seconds``; return the board's time."""
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                setpoint.publish(FluidPressure(fluid_pressure=4.0e5))
+                spin_until(rclpy_node, lambda: False, 0.05)
+            return board.sim_time
+
+        def words_after(t):
+            return [(ts, w - VENTED) for ts, w in board.spi_words if ts > t]
+
+        def last_command_before(t):
+            """Board time at which the last T### before ``t`` was taken (<= 10 ms early)."""
+            return max(ts for ts, data in board.host_writes if ts < t and b"T" in data)
+
+        def holding_tap():
+            return board.spi_words[-1][1] == VENTED + tap
+
+        # a setpoint reaches the SPI pins (and the N field: the driver's applied_tap)
+        start = board.sim_time
+        hold(1.0)
+        assert (start < board.spi_words[-1][0]) and board.spi_words[-1][1] == VENTED + tap
+        assert spin_until(rclpy_node, lambda: diagnostics.get("applied_tap") == str(tap), 5.0)
+
+        # the setpoints stop
+        last = hold(0.3)
+        if "keepalive_period" in DRIVER_FIELDS:
+            timeout = DRIVER_FIELDS["setpoint_timeout"]
+            wait(lambda: words_after(last) and words_after(last)[-1][1] == 0, timeout + 2.0)
+            vent = [ts for ts, w in words_after(last) if w == 0]
+            assert vent, board.spi_words[-5:]
+            # held by the keepalive past the firmware's 0.5 s, vented at the setpoint timeout
+            assert timeout - 0.2 < vent[0] - last < timeout + 0.5
+        else:
+            assert wait(lambda: any(w == 0 for _, w in words_after(last)), 2.0)
+            vent = [ts for ts, w in words_after(last) if w == 0][0]
+            # No keepalive in this driver: the firmware's host-silence vent, 0.5 s after the
+            # last command the driver forwarded (it sends a tap again only when the frames
+            # show another one, so a held setpoint vents every ~0.5 s until keepalive lands)
+            since = vent - last_command_before(vent)
+            assert 0.5 < since < 0.5 + 0.03, (since, board.host_writes[-8:])
+
+        # gpsim stops: the driver's watchdog sends V; the board applies it once it runs again
+        hold(0.5)
+        assert wait(holding_tap, 1.0)
+        mark = len(board.received)
+        board.pause()
+        spin_until(rclpy_node, lambda: False, 1.0)
+        assert b"V\n" not in board.received[mark:]
+        paused_at = board.sim_time
+        board.resume()
+        assert wait(lambda: b"V\n" in board.received[mark:], 1.0), bytes(board.received[-40:])
+        assert wait(lambda: any(w == 0 for _, w in words_after(paused_at)), 1.0)
+        vent = [ts for ts, w in words_after(paused_at) if w == 0][0]
+        assert vent - paused_at < 0.05       # the V waiting on the line, not the silence vent
+
+        # the driver killed with SIGKILL while holding: the firmware vents 0.5 s later
+        assert spin_until(rclpy_node, lambda: "connected" == diagnostics.get("link"), 5.0)
+        hold(0.6)
+        assert wait(holding_tap, 1.0)
+        driver.kill_group()
+        killed = board.sim_time
+        assert wait(lambda: any(w == 0 for _, w in words_after(killed)), 2.0)
+        vent = [ts for ts, w in words_after(killed) if w == 0][0]
+        assert 0.5 < vent - last_command_before(vent) < 0.5 + 0.03
+        assert vent - killed < 0.6
+        assert all(ts <= killed + 0.02 for ts, _ in board.host_writes)   # a dead host
+        assert board.error is None
+    finally:
+        board.close()
