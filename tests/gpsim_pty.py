@@ -31,11 +31,13 @@ _WRITE = re.compile(r"Wrote: 0x([0-9A-F]+) to (txreg|portc)\(")
 class GpsimBoard:
     """The simulated board on a pty at ``link`` (a symlink to the slave)."""
 
-    def __init__(self, link, clock_mhz: int = 4, volts: float = 2.5, chunk: float = 0.01):
+    def __init__(self, link, clock_mhz: int = 4, volts: float = 2.5, chunk: float = 0.01,
+                 realtime: bool = True):
         self.link = Path(link)
         self.clock_mhz = clock_mhz
         self.cycles_per_s = clock_mhz * 1e6 / 4
         self.chunk = chunk
+        self.realtime = realtime      # False: as fast as gpsim goes (to measure it)
         self.spi_words: list[tuple[float, int]] = []     # (simulated s, word)
         self.received = bytearray()                      # what the host sent
         self.host_writes: list[tuple[float, bytes]] = []  # (simulated s, bytes) as taken
@@ -111,7 +113,7 @@ class GpsimBoard:
                 self.sim_time = step * self.chunk
                 self._deliver()
                 ahead = self.wall_start + self.sim_time - time.monotonic()
-                if ahead > 0:
+                if ahead > 0 and self.realtime:
                     time.sleep(ahead)
         except BaseException as exc:   # the test reads it
             self.error = exc
