@@ -1,7 +1,7 @@
 """
 The real driver node against the firmware running in gpsim, through a pseudo-terminal
-(``tests/gpsim_pty.py``: gpsim paced to real time at 4 MHz / 9600 baud, bytes moved in
-10 ms chunks).
+(``tests/gpsim_pty.py``: gpsim paced to real time, bytes moved in 10 ms chunks), at
+4 MHz / 9600 baud and 20 MHz / 115200.
 
 Checks frames at the line's rate, setpoints reaching the digipot's SPI pins, the vent
 when gpsim stops (the driver's watchdog sends V), and the firmware's host-silence vent
@@ -18,7 +18,7 @@ import time
 
 import pytest
 
-from gpsim_firmware import build_sim
+from gpsim_firmware import CLOCKS, FIRMWARE_BAUD, build_sim
 from gpsim_pty import GpsimBoard
 from helpers import spin_until
 from pam_core.driver.config import DriverSettings
@@ -38,15 +38,18 @@ def wait(predicate, timeout):
     return predicate()
 
 
-def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path):
+@pytest.mark.parametrize("clock_mhz", [4, 20])
+def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path, clock_mhz):
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import FluidPressure, JointState
 
     build_sim()
     link = tmp_path / "pic"
-    board = GpsimBoard(link)
+    board = GpsimBoard(link, clock_mhz=clock_mhz)
+    baud = CLOCKS[clock_mhz]
     try:
-        driver = ros_process("pam_driver", "driver", "--ros-args", "-p", f"port:={link}")
+        driver = ros_process("pam_driver", "driver", "--ros-args", "-p", f"port:={link}",
+                             "-p", f"baud:={baud}")
         stamps, diagnostics = [], {}
         rclpy_node.create_subscription(JointState, "/joint_states",
                                        lambda m: stamps.append(time.monotonic()), 100)
@@ -60,20 +63,25 @@ def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path)
         assert spin_until(rclpy_node, lambda: len(stamps) > 20, 30.0), driver.output()
         assert board.error is None and board.speed() > 0.9   # gpsim keeps real time
 
-        # frames at the line's rate (56.56/s at 9615 baud), as the driver publishes them
-        first = len(stamps)
-        spin_until(rclpy_node, lambda: False, 2.0)
-        window = stamps[first:]
-        rate = (len(window) - 1) / (window[-1] - window[0])
-        assert rate == pytest.approx(56.56, rel=0.08), rate
+        # frames at the line's rate (56.56/s at 9615 baud, 668.4 at 113636), as the driver
+        # counts them (its diagnostics' frame_rate, over its own window of wall time: the
+        # board keeps real time, delivering in 10 ms chunks)
+        line = FIRMWARE_BAUD[clock_mhz] / 170
+
+        def at_line_rate():
+            rate = float(diagnostics.get("frame_rate", 0.0))
+            return abs(rate / line - 1.0) < 0.05
+        assert spin_until(rclpy_node, at_line_rate, 10.0), (diagnostics, board.speed())
+        assert diagnostics["lost_frames"] == "0"
 
         chain = ValveChain()
         tap = chain.tap_for_pressure(4.0e5)
 
-        def hold(seconds):
-            """Publish the 4 bar setpoint at 20 Hz for ``seconds``; return the board's time."""
+        def hold(seconds, until=lambda: True):
+            """Publish the 4 bar setpoint at 20 Hz for ``seconds`` and then until ``until()``
+            (at most 2 s more); return the board's time."""
             end = time.monotonic() + seconds
-            while time.monotonic() < end:
+            while time.monotonic() < end or (not until() and time.monotonic() < end + 2.0):
                 setpoint.publish(FluidPressure(fluid_pressure=4.0e5))
                 spin_until(rclpy_node, lambda: False, 0.05)
             return board.sim_time
@@ -92,7 +100,10 @@ def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path)
         start = board.sim_time
         hold(1.0)
         assert (start < board.spi_words[-1][0]) and board.spi_words[-1][1] == VENTED + tap
-        assert spin_until(rclpy_node, lambda: diagnostics.get("applied_tap") == str(tap), 5.0)
+        def tap_echoed():
+            return diagnostics.get("applied_tap") == str(tap)
+        hold(0.0, until=tap_echoed)
+        assert tap_echoed(), diagnostics
 
         # the setpoints stop
         last = hold(0.3)
@@ -113,8 +124,8 @@ def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path)
             assert 0.5 < since < 0.5 + 0.03, (since, board.host_writes[-8:])
 
         # gpsim stops: the driver's watchdog sends V; the board applies it once it runs again
-        hold(0.5)
-        assert wait(holding_tap, 1.0)
+        hold(0.5, until=holding_tap)
+        assert holding_tap(), (board.spi_words[-4:], board.host_writes[-6:])
         mark = len(board.received)
         board.pause()
         spin_until(rclpy_node, lambda: False, 1.0)
@@ -127,9 +138,10 @@ def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path)
         assert vent - paused_at < 0.05       # the V waiting on the line, not the silence vent
 
         # the driver killed with SIGKILL while holding: the firmware vents 0.5 s later
-        assert spin_until(rclpy_node, lambda: "connected" == diagnostics.get("link"), 5.0)
-        hold(0.6)
-        assert wait(holding_tap, 1.0)
+        assert spin_until(rclpy_node, lambda: "connected" == diagnostics.get("link"), 5.0), \
+            diagnostics
+        hold(0.6, until=holding_tap)
+        assert holding_tap(), (board.spi_words[-4:], board.host_writes[-6:])
         driver.kill_group()
         killed = board.sim_time
         assert wait(lambda: any(w == 0 for _, w in words_after(killed)), 2.0)
