@@ -2,7 +2,7 @@
 
 - ``bridge_forward_rate_pct``: a publisher process sends JointState on 6 topics at 500 Hz
   (one tick, 6 messages; the stamp is the publish time, ``position[0]`` the tick) for 30 s
-  (quick: 4 s) once the bridge (``pam run pam_bringup bridge``, subscribed because one
+  (quick: 4 s) once the bridge (``pam run pam_bridge bridge``, subscribed because one
   WebSocket client is) and the floor below have matched every topic; delivered to the
   client / published.
 - ``bridge_cpu_over_floor``: the bridge process's CPU over the publishing window against
@@ -230,7 +230,7 @@ def forward_run(seconds: float, n_clients: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         bridge_log = open(Path(tmp) / "bridge.log", "w")
         bridge = _spawn(
-            [PAM, "run", "pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}"],
+            [PAM, "run", "pam_bridge", "bridge", "--ros-args", "-p", f"port:={port}"],
             env,
             bridge_log,
         )
@@ -277,7 +277,7 @@ def forward_run(seconds: float, n_clients: int) -> dict:
 
 def watched_topics() -> list[str]:
     """What a client with the shipped layout subscribes to."""
-    from pam_bringup.bridge.layout import layout
+    from pam_bringup.layout import layout
 
     topics = {
         "/robot_description",
@@ -315,7 +315,7 @@ def tracker_runs(duration: float, pairs: int) -> dict:
         try:
             bridge = Stage(
                 "bridge",
-                ["pam_bringup", "bridge", *ros_args({"port": port})],
+                ["pam_bridge", "bridge", *ros_args({"port": port})],
                 (("bridge", "listening on"),),
             )
             latency, _ = run_nodes(

@@ -137,7 +137,8 @@ def test_conversions_limits_rejections_and_garbage(ros_process, rclpy_node, pic)
     assert status is not None, "rejections not reported in /diagnostics"
     assert any(level(s) == 1 and "rejected" in s.message for s in probe.diagnostics)
     time.sleep(0.3)
-    assert pic.commands[before:] == []
+    # only the keepalive of the held tap (and the setpoint timeout's V) went out since
+    assert {r.command for r in pic.commands[before:]} <= {codec.Command(218), codec.VENT}
     assert "setpoint rejected" in driver.output()
 
     # garbage and truncated frames on the line: counted as bad, no invented values
@@ -170,10 +171,12 @@ def test_watchdog_vents_reports_error_and_recovers(ros_process, rclpy_node, pic)
     assert error is not None, "no ERROR diagnostic for the watchdog"
     assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(0)))
 
-    # setpoints while tripped are held, not forwarded
+    # setpoints while tripped are held, not forwarded, and the keepalive stopped at the trip
+    vented = pic.commands.index(vent)
+    assert {r.command for r in pic.commands[before:vented]} <= {codec.Command(109)}
     probe.send_setpoint(3.0e5)
     time.sleep(0.3)
-    assert not any(not c.command.vent for c in pic.commands[before:])
+    assert not any(not c.command.vent for c in pic.commands[vented:])
 
     # frames return: the watchdog clears and setpoints are forwarded again
     n_diag = len(probe.diagnostics)
@@ -287,6 +290,8 @@ def test_v1_publishes_sensor_data_only_with_a_calibration_file(ros_process, rclp
     ("watchdog_timeout:=0.0", "watchdog_timeout"),
     ("calibration:=[0.1]", "calibration"),
     ("baud:=fast", "baud"),
+    ("keepalive_period:=0.5", "keepalive_period"),      # the firmware vents after 0.5 s
+    ("setpoint_timeout:=0.05", "keepalive_period 0.1 s must be below setpoint_timeout 0.05 s"),
 ])
 def test_bad_parameters_exit_2_with_one_clear_line(ros_process, tmp_path, param, message):
     driver = start_driver(ros_process, tmp_path / "nothing", param)
@@ -361,3 +366,189 @@ def test_read_only_parameters_are_refused_and_live_ones_applied(ros_process, rcl
     # at 20 Hz now: ten statuses come in well under the ten seconds 1 Hz would take
     n = len(probe.diagnostics)
     assert probe.spin_until(lambda: len(probe.diagnostics) >= n + 10, timeout=5.0)
+
+
+def test_the_held_tap_is_kept_alive_until_the_setpoint_timeout_vents(ros_process, rclpy_node, pic):
+    """One setpoint: re-sent every keepalive_period (0.1 s) while fresh, V after setpoint_timeout (1 s).
+
+    The firmware vents after 0.5 s without a valid command; the keepalive keeps a fresh setpoint
+    in force, and a tracker that stops leaves the muscle vented. The next setpoint resumes.
+    """
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    first = pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before)
+    assert first is not None
+    n_diag = len(probe.diagnostics)
+    vent = pic.wait_for_command(lambda c: c.vent, 5.0, after=pic.commands.index(first))
+    assert vent is not None, "no V after the setpoints stopped"
+    held = pic.commands[pic.commands.index(first):pic.commands.index(vent)]
+    assert {r.command for r in held} == {codec.Command(109)}
+    gaps = [b.time - a.time for a, b in zip(held, held[1:])]
+    assert 6 <= len(gaps) <= 11 and max(gaps) < 0.3, gaps   # ~0.1 s apart, none near 0.5 s
+    assert 0.9 <= vent.time - first.time <= 1.6
+    status = probe.diagnostics_where(lambda s: level(s) == 1 and "no setpoint for" in s.message,
+                                     after=n_diag)
+    assert status is not None, "the setpoint timeout is not on /diagnostics"
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["setpoints"] == "timed out: vented" and values["setpoint_timeouts"] == "1"
+    assert int(values["keepalives_sent"]) >= 6 and values["last_tap"] == "0"
+    assert probe.spin_until(lambda: math.isclose(probe.currents[-1], CHAIN.current_for_tap(0)))
+    # vented: nothing more goes out
+    time.sleep(0.4)
+    assert all(r.command.vent for r in pic.commands[pic.commands.index(vent):])
+    # the next setpoint resumes
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before) is not None
+    assert probe.diagnostics_where(lambda s: level(s) == 0, after=len(probe.diagnostics)) is not None
+
+
+@pytest.mark.parametrize("baud", [9600, 115200])
+def test_a_flood_of_setpoints_is_paced_to_the_line_and_the_newest_goes_out(ros_process, rclpy_node, tmp_path, baud):
+    """Setpoints of changing taps every ~0.3 ms (about 2500/s, as DDS delivers them), for 1.5 s.
+
+    The PIC gets no more than baud / 50 commands a second (192 at 9600 baud, 2304 at 115200;
+    a pty carries them at once: the driver paces them by their line time), at 9600 baud most
+    of that (the line is kept busy); the older ones are dropped and counted, and the last
+    setpoint is the last command.
+    """
+    pic = PtyPic(tmp_path / "ttyFlood", rate=50.0)
+    try:
+        start_driver(ros_process, pic.link, f"baud:={baud}", "diagnostics_period:=0.5")
+        probe = Probe(rclpy_node)
+        probe.wait_ready()
+        rate_limit = baud / 50
+        pressures = [CHAIN.pressure_for_tap(tap) for tap in range(80, 120)]
+        before = len(pic.commands)
+        start = time.monotonic()
+        offered = 0
+        while time.monotonic() - start < 1.5:
+            probe.send_setpoint(pressures[offered % len(pressures)])
+            offered += 1
+            time.sleep(0.0002)
+        duration = time.monotonic() - start
+        probe.send_setpoint(CHAIN.pressure_for_tap(200))
+        assert pic.wait_for_command(lambda c: c.tap == 200, 5.0, after=before) is not None
+        time.sleep(0.2)
+        flood = pic.commands[before:]
+        # the newest setpoint won: after T200 only its keepalive
+        last = max(i for i, r in enumerate(flood) if r.command.tap != 200)
+        assert all(r.command == codec.Command(200) for r in flood[last + 1:])
+        # never more than the line carries: count per 0.25 s window (+2 for the edges)
+        times = [r.time for r in flood]
+        window = 0.25
+        for t0 in times:
+            in_window = sum(1 for t in times if t0 <= t < t0 + window)
+            assert in_window <= rate_limit * window + 2, (in_window, rate_limit * window)
+        probe.spin_until(lambda: False, 1.2)      # the statuses of the flood, then a later one
+        values = probe.latest_values()
+        peak = max(float({kv.key: kv.value for kv in s.values}["commands_sent_per_s"])
+                   for s in probe.diagnostics)
+        print(f"{baud} baud: {offered} setpoints in {duration:.2f} s, {len(flood)} commands received, "
+              f"sent {values['commands_sent']}, dropped {values['commands_dropped']}, peak {peak:.0f}/s "
+              f"of {rate_limit:.0f}/s")
+        assert float(values["command_rate_limit"]) == rate_limit
+        assert peak <= 1.1 * rate_limit
+        sent, dropped = int(values["commands_sent"]), int(values["commands_dropped"])
+        if baud == 9600:   # the line is the bottleneck: kept busy, most setpoints dropped
+            assert len(flood) > 0.6 * rate_limit * duration, "the line was not kept busy"
+            assert dropped > sent
+        else:              # DDS hands over setpoints in clumps: all but the newest of one are dropped
+            assert len(flood) > 0.1 * offered and dropped > 0
+    finally:
+        pic.close()
+
+
+def test_after_the_link_is_lost_no_current_is_published_that_was_not_commanded(ros_process, rclpy_node, pic):
+    """Issue 20 item 6: ``V`` cannot be written to a lost port, so 4 mA is not published either."""
+    start_driver(ros_process, pic.link, "reconnect_backoff_max:=5.0")
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0) is not None
+    assert probe.spin_until(lambda: probe.currents and math.isclose(probe.currents[-1], CHAIN.current_for_tap(109)))
+    n_currents, n_diag = len(probe.currents), len(probe.diagnostics)
+    pic.unplug()
+    lost = probe.diagnostics_where(lambda s: level(s) == 2 and "serial link" in s.message, after=n_diag)
+    assert lost is not None
+    for _ in range(5):                       # setpoints while the link is lost: nothing is commanded
+        probe.send_setpoint(2.0e5)
+        probe.spin_until(lambda: False, 0.3)
+    assert all(math.isclose(c, CHAIN.current_for_tap(109)) for c in probe.currents[n_currents:]), \
+        probe.currents[n_currents:]
+    values = probe.latest_values()
+    assert float(values["valve_current"]) == pytest.approx(CHAIN.current_for_tap(109))
+
+
+def test_extreme_live_values_neither_blind_nor_kill_the_driver(ros_process, rclpy_node, pic):
+    """Issue 20 item 3: rate_filter_cutoff 1e308, diagnostics_period 1e-9 and 1e308, live.
+
+    Frames keep being published at the PIC's rate with finite rates, the status comes at most
+    once per watchdog tick, the node stays up, and a stall still vents.
+    """
+    from helpers import set_parameters
+
+    driver = start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    for name, value in (("rate_filter_cutoff", 1.0e308), ("diagnostics_period", 1.0e-9)):
+        result = set_parameters(rclpy_node, "/driver", {name: value})[0]
+        if not result.successful:     # bounds from the settings declaration may refuse it
+            print(f"{name} {value!r} refused: {result.reason}")
+    n_js, n_diag = len(probe.joint_states), len(probe.diagnostics)
+    start = time.monotonic()
+    probe.spin_until(lambda: False, 2.0)
+    elapsed = time.monotonic() - start
+    frames = probe.joint_states[n_js:]
+    assert len(frames) > 0.7 * 50 * elapsed, f"{len(frames)} frames in {elapsed:.1f} s"
+    assert all(math.isfinite(js.velocity[0]) for js in frames)
+    assert len(probe.diagnostics) - n_diag <= 55 * elapsed + 5     # at most one per 20 ms tick
+    assert "frame handling failed" not in driver.output()
+    set_parameters(rclpy_node, "/driver", {"diagnostics_period": 1.0e308})
+    probe.spin_until(lambda: False, 0.5)
+    assert driver.alive(), driver.output()[-2000:]
+    # the safety functions still work: a stall vents and reports ERROR
+    before, n_diag = len(pic.commands), len(probe.diagnostics)
+    pic.sending = False
+    assert pic.wait_for_command(lambda c: c.vent, 5.0, after=before) is not None
+    assert probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog" in s.message, after=n_diag)
+    assert driver.alive()
+
+
+def test_the_guard_vents_when_the_executor_stops_running_the_watchdog_timer(ros_process, rclpy_node, pic):
+    """A get_parameters request naming 50000 parameters keeps the driver's executor busy for
+    seconds (rclpy answers it in Python): its watchdog timer does not run, so the command
+    thread's guard writes ``V`` itself and reports ERROR, while frames keep flowing; once the
+    executor runs the timer again, setpoints are forwarded again."""
+    from rcl_interfaces.srv import GetParameters
+
+    start_driver(ros_process, pic.link)
+    probe = Probe(rclpy_node)
+    probe.wait_ready()
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0) is not None
+    client = rclpy_node.create_client(GetParameters, "/driver/get_parameters")
+    assert probe.spin_until(client.service_is_ready, 10.0)
+    before, n_diag = len(pic.commands), len(probe.diagnostics)
+    asked = time.monotonic()
+    future = client.call_async(GetParameters.Request(names=["port"] * 50_000))
+    vent = pic.wait_for_command(lambda c: c.vent, 10.0, after=before)
+    assert vent is not None, "no V while the executor was stalled"
+    stalled = probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog timer stalled" in s.message,
+                                      after=n_diag, timeout=10.0)
+    assert stalled is not None, "the guard's ERROR is not on /diagnostics"
+    values = {kv.key: kv.value for kv in stalled.values}
+    assert values["watchdog_timer"] == "stalled" and values["watchdog"] != "tripped"   # frames flowed
+    assert probe.spin_until(future.done, 60.0)
+    print(f"executor stalled by the request: answered after {time.monotonic() - asked:.1f} s, "
+          f"V after {vent.time - asked:.2f} s")
+    # the timer runs again (the setpoint is stale by now: WARN, vented by the setpoint timeout)
+    assert probe.diagnostics_where(lambda s: level(s) < 2 and any(
+        kv.key == "watchdog_timer" and kv.value == "ok" for kv in s.values),
+        after=probe.diagnostics.index(stalled) + 1, timeout=10.0)
+    before = len(pic.commands)
+    probe.send_setpoint(3.0e5)
+    assert pic.wait_for_command(lambda c: c.tap == 109, 10.0, after=before) is not None

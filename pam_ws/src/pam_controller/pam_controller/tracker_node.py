@@ -6,7 +6,8 @@ Wiring only: ``pam_core.control.supervisor.TrackerSupervisor`` does the work
 Samples (``joint_states``, joint ``muscle``) are taken on a thread of their
 own and answered, stamped with the sample's stamp, on
 ``muscle/pressure_setpoint`` first, then ``tracker/reference``,
-``tracker/error``, ``tracker/feedforward`` and ``tracker/feedback``. A
+``tracker/error``, ``tracker/feedforward``, ``tracker/feedback`` and
+``tracker/controller_state`` (the sample's whole state, ``controller_state``). A
 watchdog thread commands 0 Pa while no sample arrives; ``driver/link`` gives
 the link's latency; trajectories on ``tracker/joint_trajectory`` are built on a
 worker thread and their outcomes published on ``tracker/trajectory_status``;
@@ -15,6 +16,7 @@ worker thread and their outcomes published on ``tracker/trajectory_status``;
 """
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -29,14 +31,18 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 from unique_identifier_msgs.msg import UUID
 
+from pam_core.control.controller_state import controller_state
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
-from pam_core.control.trajectory import TrajectoryRequest
+from pam_core.control.trajectory import TrajectoryRejected, check_size
 from pam_core.settings import SettingError
 from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import LiveSettings, declare_settings
 from pam_ros.subscription_thread import SubscriptionThread
+
+from . import trajectory_intake
+from .controller_state import ControllerStateTemplate
 
 QOS_DEPTH = 10
 SAMPLE_QOS_DEPTH = 1    # a tracker that fell behind answers the newest sample, not a backlog
@@ -47,6 +53,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # Builds of live changes run beside the sample thread: a short GIL switch interval keeps
 # them from holding a waiting sample for the default 5 ms.
 SWITCH_INTERVAL = 0.0005  # s
+TRAJECTORIES_QUEUED = 4   # trajectories waiting for the worker, at most (each up to 1 MiB)
 
 
 def load_model(settings: TrackerSettings):
@@ -85,6 +92,9 @@ class TrackerNode(Node):
         self.pub_feedforward = self.create_publisher(FluidPressure, "tracker/feedforward",
                                                      QOS_DEPTH)
         self.pub_feedback = self.create_publisher(FluidPressure, "tracker/feedback", QOS_DEPTH)
+        self.pub_controller_state = self.create_publisher(JointState, "tracker/controller_state",
+                                                          QOS_DEPTH)
+        self._controller_state_cdr = ControllerStateTemplate()
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QOS_DEPTH)
         self.pub_status = self.create_publisher(GoalStatusArray, "tracker/trajectory_status",
                                                 LATCHED)
@@ -97,8 +107,10 @@ class TrackerNode(Node):
         self._goal_reports = 0
         self.supervisor.on_goals = self._publish_goals
         self.create_subscription(DiagnosticStatus, "driver/link", self._on_link, LATCHED)
+        # raw: sized from its bytes before anything is decoded (trajectory_intake)
+        self._queued = threading.BoundedSemaphore(TRAJECTORIES_QUEUED)
         self.create_subscription(JointTrajectory, "tracker/joint_trajectory", self._on_trajectory,
-                                 QOS_DEPTH)
+                                 QOS_DEPTH, raw=True)
         self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="tracker watchdog",
@@ -124,12 +136,16 @@ class TrackerNode(Node):
     # --- samples (their own thread) ----------------------------------------------
     def _on_sample(self, msg: JointState) -> None:
         try:
-            measured = float(msg.position[list(msg.name).index("muscle")])
+            index = list(msg.name).index("muscle")
+            measured = float(msg.position[index])
         except (ValueError, IndexError):
             self.supervisor.reject("no position for joint 'muscle'")
             return
         stamp = msg.header.stamp
-        out = self.supervisor.on_sample(messages.ns_from_stamp(stamp), measured)
+        with self.supervisor.lock:     # the state is read from the tracker that answered
+            out = self.supervisor.on_sample(messages.ns_from_stamp(stamp), measured)
+            state = (controller_state(self.supervisor.tracker, out, _rate_of(msg, index))
+                     if out is not None else None)
         if out is not None:
             sec, nanosec = stamp.sec, stamp.nanosec
             pressure, number = self._pressure_cdr.fill, self._float64_cdr.fill
@@ -138,16 +154,38 @@ class TrackerNode(Node):
             self.pub_error.publish(number(out.error))
             self.pub_feedforward.publish(pressure(sec, nanosec, out.feedforward))
             self.pub_feedback.publish(pressure(sec, nanosec, out.feedback))
+            self.pub_controller_state.publish(self._controller_state_cdr.fill(sec, nanosec, state))
         self._publish_on_change()
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, data: bytes) -> None:
+        """Bound a trajectory by its bytes and points; decode and build it on the worker."""
         received = time.time_ns()
-        points = tuple((p.time_from_start.sec + p.time_from_start.nanosec * 1e-9,
-                        tuple(p.positions), tuple(p.velocities), tuple(p.accelerations))
-                       for p in msg.points)
-        request = TrajectoryRequest(tuple(msg.joint_names), points,
-                                    messages.ns_from_stamp(msg.header.stamp), received)
-        self._worker.submit(self.supervisor.trajectory, request)
+        stamp_ns = 0
+        try:
+            stamp_ns, points = trajectory_intake.peek(data)
+            check_size(points, len(data))
+            if not self._queued.acquire(blocking=False):
+                raise TrajectoryRejected(f"{TRAJECTORIES_QUEUED} trajectories are already "
+                                         "waiting to be built; send it again later")
+        except TrajectoryRejected as exc:
+            self.supervisor.refuse_trajectory(stamp_ns or received, str(exc))
+            return
+        try:
+            self._worker.submit(self._build_trajectory, data, received)
+        except RuntimeError:       # shutting down: the worker takes no more
+            self._queued.release()
+
+    def _build_trajectory(self, data: bytes, received_ns: int) -> None:
+        """Decode and build one trajectory (the worker's thread)."""
+        try:
+            try:
+                request = trajectory_intake.request_of(data, received_ns)
+            except Exception as exc:   # noqa: BLE001 (any failure of rclpy's decoding)
+                self.supervisor.refuse_trajectory(received_ns, f"cannot be decoded: {exc}")
+                return
+            self.supervisor.trajectory(request)
+        finally:
+            self._queued.release()
 
     def _publish_goals(self, goals) -> None:
         """Publish the recent trajectories' statuses (called by the supervisor at each change)."""
@@ -197,6 +235,11 @@ class TrackerNode(Node):
         self._stop.set()
         self._watchdog.join(timeout=1.0)
         self._worker.shutdown(wait=True, cancel_futures=True)
+
+
+def _rate_of(msg: JointState, index: int) -> float:
+    """Return the sample's velocity at ``index`` (``muscle``'s), m/s; NaN when it has none."""
+    return float(msg.velocity[index]) if index < len(msg.velocity) else math.nan
 
 
 # SingleThreadedExecutor: with this node's timer beside the subscriptions, rclpy 7.1.6's
