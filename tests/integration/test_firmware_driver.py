@@ -8,8 +8,8 @@ when gpsim stops (the driver's watchdog sends V), and the firmware's host-silenc
 when the driver is killed with SIGKILL. Holding a setpoint: if the driver has
 ``keepalive_period`` (it re-sends the held tap), the tap must outlive the firmware's
 0.5 s host-silence vent after the last setpoint, until the driver's ``setpoint_timeout``
-vents; without it, the test asserts instead that the firmware vented 0.5 s after the
-last command the driver forwarded.
+vents; without it (a driver before the keepalive), the test asserts instead that the
+firmware vented 0.5 s after the last command the driver forwarded.
 """
 from __future__ import annotations
 
