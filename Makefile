@@ -43,8 +43,8 @@ $(WS_CLIENT)/node_modules/.npm-stamp: $(WS_CLIENT)/package.json $(WS_CLIENT)/pac
 # The PIC toolchain (Debian packages): gputils builds the firmware, gpsim runs its tests.
 pic-tools:
 	@if ! command -v gpasm >/dev/null || ! command -v gpsim >/dev/null; then \
-	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq gputils gpsim; \
-	  elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo apt-get install -y -qq gputils gpsim; \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gputils gpsim; \
+	  elif sudo -n true 2>/dev/null; then sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gputils gpsim; \
 	  else echo "error: gputils and gpsim are needed; run: sudo apt-get install -y gputils gpsim" >&2; exit 1; fi; \
 	fi
 
