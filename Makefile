@@ -50,7 +50,7 @@ pic-tools:
 
 # The PIC16F877A firmware: firmware/build/pam_v2_4mhz.hex (9600 baud) and pam_v2_20mhz.hex.
 firmware: pic-tools
-	$(MAKE) -C firmware all sim
+	$(MAKE) -C firmware all
 
 # Runs CMD inside the workspace environment (what `source install/setup.bash` gives).
 IN_WS = PAM_REPO=$(CURDIR) && source scripts/workspace-env.bash &&

@@ -1,9 +1,8 @@
 """
 Run the PIC firmware in gpsim from a script of timed host bytes, and read what it did.
 
-gpsim (0.31.0, Debian's) runs the simulator build (``firmware/build/sim/*.cod``,
-``GPSIM_TX_PACE``: bytes paced by Timer2, as gpsim's USART transmitter never finishes a
-byte) in batch mode. Host bytes reach the PIC's RX pin through the ``usart`` module of
+gpsim (0.31.0, Debian's) runs the flashed builds (``firmware/build/*.cod``, the symbol
+files beside the hex files) in batch mode. Host bytes reach the PIC's RX pin through the ``usart`` module of
 ``libgpsim_modules`` at the host's baud; a ``pullup`` module puts the Hall voltage on RA1.
 What the PIC sent is read from gpsim's log of TXREG writes, the digipot's SPI from its log
 of PORTC writes (RC3 clock, RC4 chip select, RC5 data), each with its cycle.
@@ -28,13 +27,13 @@ _WRITE = re.compile(r"Wrote: 0x([0-9A-F]+) to (txreg|portc)\(")
 _VALUE = re.compile(r"(\w+) = (0x[0-9a-fA-F]+)$", re.M)
 
 
-def build_sim() -> None:
-    """Assemble the simulator builds (make -C firmware sim); gputils/gpsim come from make setup."""
+def build_firmware() -> None:
+    """Assemble the hex and .cod files (make -C firmware); gputils/gpsim come from make setup."""
     missing = [tool for tool in ("gpasm", "gpsim") if shutil.which(tool) is None]
     if missing:
         raise RuntimeError(f"{' and '.join(missing)} not found: run make setup (installs "
                            "gputils and gpsim)")
-    subprocess.run(["make", "-s", "-C", str(FIRMWARE), "sim"], check=True,
+    subprocess.run(["make", "-s", "-C", str(FIRMWARE), "all"], check=True,
                    stdout=subprocess.DEVNULL)
 
 
@@ -93,7 +92,7 @@ def run_firmware(clock_mhz: int, duration: float, sends=(), volts: float = 2.5,
     volts : float
         Hall sensor output on RA1, V.
     actions : iterable of (float, str)
-        gpsim commands run at the given time (s), e.g. ``"t2con = 0"``.
+        gpsim commands run at the given time (s), e.g. ``"intcon = 0"``.
     baud : int, optional
         The host's baud (default: the clock's line rate); another one gives framing errors.
 
@@ -104,7 +103,7 @@ def run_firmware(clock_mhz: int, duration: float, sends=(), volts: float = 2.5,
     work = Path(tempfile.mkdtemp(prefix="pam_gpsim_"))
     try:
         host_baud = baud or CLOCKS[clock_mhz]
-        lines = [f"load s {FIRMWARE / 'build' / 'sim' / f'pam_v2_{clock_mhz}mhz.cod'}",
+        lines = [f"load s {FIRMWARE / 'build' / f'pam_v2_{clock_mhz}mhz.cod'}",
                  f"p16f877a.frequency = {clock_mhz * 1000000}",
                  "p16f877a.BreakOnReset = false",   # a watchdog reset runs on, as a board
                  "module library libgpsim_modules",

@@ -64,7 +64,7 @@ class GpsimBoard:
         self._marks_ready = threading.Condition()
         threading.Thread(target=self._read_stdout, daemon=True).start()
         self._command(
-            f"load s {FIRMWARE / 'build' / 'sim' / f'pam_v2_{clock_mhz}mhz.cod'}",
+            f"load s {FIRMWARE / 'build' / f'pam_v2_{clock_mhz}mhz.cod'}",
             f"p16f877a.frequency = {clock_mhz * 1000000}", "p16f877a.BreakOnReset = false",
             "module library libgpsim_modules", "module load usart U1", "node nrx",
             "attach nrx portc7 U1.TXPIN", f"U1.txbaud = {baud}", f"U1.rxbaud = {baud}",

@@ -19,10 +19,6 @@ ADCON0_VALUE    equ     b'01001001'
 ACQ_COUNT       equ     d'7'
 ; host-silence tick: Timer1 at Fosc/4 = 1 MHz, CCP1 special event every 10000 -> 10 ms
 TICK_CYCLES     equ     d'10000'
-; simulator build only (GPSIM_TX_PACE): Timer2 ticks once per byte time, 10 bits x 104
-; cycles = 1040 = 16 (prescaler) x 65 (PR2 + 1)
-T2CON_PACE      equ     b'00000110'
-PR2_PACE        equ     d'64'
         else
         if CLOCK_MHZ == 20
 OSC_CONFIG      equ     _HS_OSC
@@ -35,9 +31,6 @@ ADCON0_VALUE    equ     b'10001001'
 ACQ_COUNT       equ     d'34'
 ; host-silence tick: Timer1 at Fosc/4 = 5 MHz, CCP1 special event every 50000 -> 10 ms
 TICK_CYCLES     equ     d'50000'
-; simulator build only (GPSIM_TX_PACE): 10 bits x 44 cycles = 440 = 4 x 110
-T2CON_PACE      equ     b'00000101'
-PR2_PACE        equ     d'109'
         else
         error   "CLOCK_MHZ must be 4 or 20"
         endif

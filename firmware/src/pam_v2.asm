@@ -80,9 +80,6 @@ reset
         call    adc_init
         call    usart_init
         call    tick_init
-#ifdef GPSIM_TX_PACE
-        call    tx_pace_init
-#endif
         bsf     INTCON, PEIE
         bsf     INTCON, GIE
 

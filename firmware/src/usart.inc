@@ -17,8 +17,8 @@ usart_init
         movlw   b'10010000'             ; SPEN serial port on, CREN continuous receive
         movwf   RCSTA
         bsf     STATUS, RP0             ; bank 1
-        bsf     TXSTA, TXEN             ; last, as the data sheet's sequence (gpsim starts
-        bsf     PIE1, RCIE              ; its baud clock at SPEN and TXIF at TXEN)
+        bsf     TXSTA, TXEN             ; last, as in the data sheet's sequence
+        bsf     PIE1, RCIE
         bcf     STATUS, RP0             ; bank 0
         return
 
@@ -27,35 +27,12 @@ usart_init
 ;   In:     W (kept)
 ;   Banks:  bank 0
 ;   Cycles: 5 incl. call/return when TXREG is free, else 3 per loop while it is not
-;
-;   GPSIM_TX_PACE (the simulator build of the tests only, never flashed): gpsim 0.31.0's
-;   USART transmitter never finishes a byte (TRMT stays clear, TXIF never rises again),
-;   so there the bytes are paced by Timer2 at one byte time each instead of by TXIF; the
-;   tests read them from the simulator's log of TXREG writes.
 ;-----------------------------------------------------------------------------------------
-#ifdef GPSIM_TX_PACE
-tx_byte
-        btfss   PIR1, TMR2IF
-        goto    tx_byte
-        bcf     PIR1, TMR2IF
-        movwf   TXREG
-        return
-
-tx_pace_init
-        bsf     STATUS, RP0
-        movlw   PR2_PACE
-        movwf   PR2
-        bcf     STATUS, RP0
-        movlw   T2CON_PACE
-        movwf   T2CON
-        return
-#else
 tx_byte
         btfss   PIR1, TXIF
         goto    tx_byte
         movwf   TXREG
         return
-#endif
 
 ;-----------------------------------------------------------------------------------------
 ; usart_receive - interrupt part: take every byte waiting in the receive FIFO.

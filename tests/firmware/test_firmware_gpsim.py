@@ -1,17 +1,15 @@
 """
 The PIC firmware (firmware/) in gpsim: what a real board would show on its pins.
 
-Each test simulates the firmware from reset with a script of host bytes and reads the
-frames it sent (TXREG writes) and the digipot words on RC3/RC4/RC5 (PORTC writes).
-The simulator build differs from the flashed one only in how tx_byte waits for the line
-(Timer2 at one byte time instead of TXIF: gpsim 0.31.0's transmitter never finishes a
-byte; see firmware/README.md).
+Each test simulates the flashed build (firmware/build/*.cod, the hex files' symbols) from
+reset with a script of host bytes and reads the frames it sent (TXREG writes, timed by
+gpsim's USART) and the digipot words on RC3/RC4/RC5 (PORTC writes).
 """
 from __future__ import annotations
 
 import pytest
 
-from gpsim_firmware import FIRMWARE_BAUD, build_sim, run_firmware
+from gpsim_firmware import FIRMWARE_BAUD, build_firmware, run_firmware
 from pam_core.driver import codec
 from pam_model.sensor import millivolts_for_adc
 
@@ -21,7 +19,7 @@ MAX_TAP = 218
 
 @pytest.fixture(scope="module", autouse=True)
 def simulator_builds():
-    build_sim()
+    build_firmware()
 
 
 def taps_of(run):
@@ -42,7 +40,7 @@ def test_frames_back_to_back_at_the_line_rate(clock_mhz):
     assert [f.counter for _, f in frames] == list(range(len(frames)))
     assert {f.tap for _, f in frames} == {0}
     line_rate = FIRMWARE_BAUD[clock_mhz] / codec.BITS_PER_FRAME
-    times = [t for t, _ in frames]
+    times = [t for t, _ in frames][1:]   # the first two bytes fill an empty TSR and TXREG
     rate = (len(times) - 1) / (times[-1] - times[0])
     assert rate == pytest.approx(line_rate, rel=2e-3)
     assert rate == pytest.approx(codec.line_frame_rate({4: 9600, 20: 115200}[clock_mhz]),
@@ -120,9 +118,10 @@ def test_host_silence_vents_after_half_a_second_and_frames_go_on(clock_mhz):
 
 
 def test_a_hung_loop_is_reset_by_the_watchdog_to_vented():
-    # Timer2 stopped: the main loop waits forever for the line (as for a dead transmitter)
+    # The transmitter switched off (TXEN clear): the main loop waits forever for TXIF, as
+    # for a dead peripheral; the receive interrupt still runs meanwhile.
     run = run_firmware(4, 0.6, sends=[(0.05, b"T150\n"), (0.1, b"T150\n")],
-                       actions=[(0.15, "t2con = 0")])
+                       actions=[(0.15, "txsta = 0x06")])
     words = run.spi_words()
     assert [w - VENTED for _, w in words[:3]] == [0, 150, 150]
     assert words[3][1] == VENTED
@@ -131,3 +130,4 @@ def test_a_hung_loop_is_reset_by_the_watchdog_to_vented():
     frames = decoded(run)
     after = [f for t, f in frames if t > words[3][0]]
     assert after and after[0].counter == 0 and {f.tap for f in after} == {0}
+

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gpsim_firmware import build_sim, run_firmware
+from gpsim_firmware import build_firmware, run_firmware
 from pam_core.driver import codec
 from pam_core.sim.virtual_pic import PicFirmware
 from pam_model.sensor import HallSensor
@@ -45,7 +45,7 @@ def runs(taps):
 
 
 def test_same_script_same_taps_and_frames():
-    build_sim()
+    build_firmware()
     run = run_firmware(4, DURATION, sends=SCRIPT)
     firmware = [(t, codec.decode_frame(f)) for t, f in run.frames()]
     emulator, fw = emulated([t for t, _ in firmware])

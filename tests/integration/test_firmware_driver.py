@@ -18,7 +18,7 @@ import time
 
 import pytest
 
-from gpsim_firmware import CLOCKS, FIRMWARE_BAUD, build_sim
+from gpsim_firmware import CLOCKS, FIRMWARE_BAUD, build_firmware
 from gpsim_pty import GpsimBoard
 from helpers import spin_until
 from pam_core.driver.config import DriverSettings
@@ -43,7 +43,7 @@ def test_driver_against_the_firmware_in_gpsim(ros_process, rclpy_node, tmp_path,
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import FluidPressure, JointState
 
-    build_sim()
+    build_firmware()
     link = tmp_path / "pic"
     board = GpsimBoard(link, clock_mhz=clock_mhz)
     baud = CLOCKS[clock_mhz]
