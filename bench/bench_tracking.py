@@ -35,15 +35,19 @@ MODES = {
     "ffonly": {"feedback": "none"},
 }
 
-CASES = {   # name -> (reference settings, controller model scale, sensor rate Hz)
-    "sine_1hz": ({"reference": "sine", "period": 1.0}, 1.0, 500.0),
-    "triangle_2s": ({"reference": "triangle", "period": 2.0}, 1.0, 500.0),
-    "sine_0p5hz": ({"reference": "sine", "period": 2.0}, 1.0, 500.0),
-    "sine_2hz": ({"reference": "sine", "period": 0.5}, 1.0, 500.0),
-    "smooth_steps_4s": ({"reference": "smooth_steps", "period": 4.0}, 1.0, 500.0),
-    "sine_1hz_model_0p8": ({"reference": "sine", "period": 1.0}, 0.8, 500.0),
-    "sine_1hz_model_1p2": ({"reference": "sine", "period": 1.0}, 1.2, 500.0),
-    "sine_1hz_56hz": ({"reference": "sine", "period": 1.0}, 1.0, 56.0),
+SERIAL_BAUD = 9600   # the thesis's line: the "_56hz" case models it (closed_loop.link_timing)
+
+CASES = {   # name -> (reference settings, controller model scale, sensor rate Hz or the baud of a
+    #               serial link, plant parameter set or None for the default)
+    "sine_1hz": ({"reference": "sine", "period": 1.0}, 1.0, 500.0, None),
+    "triangle_2s": ({"reference": "triangle", "period": 2.0}, 1.0, 500.0, None),
+    "sine_0p5hz": ({"reference": "sine", "period": 2.0}, 1.0, 500.0, None),
+    "sine_2hz": ({"reference": "sine", "period": 0.5}, 1.0, 500.0, None),
+    "smooth_steps_4s": ({"reference": "smooth_steps", "period": 4.0}, 1.0, 500.0, None),
+    "sine_1hz_model_0p8": ({"reference": "sine", "period": 1.0}, 0.8, 500.0, None),
+    "sine_1hz_model_1p2": ({"reference": "sine", "period": 1.0}, 1.2, 500.0, None),
+    "sine_1hz_second_build": ({"reference": "sine", "period": 1.0}, 1.0, 500.0, "second_build"),
+    "sine_1hz_56hz": ({"reference": "sine", "period": 1.0}, 1.0, f"{SERIAL_BAUD} baud", None),
 }
 
 
@@ -63,24 +67,34 @@ def row(name, value, unit, peer, peer_value, command=COMMAND, target=None, notes
 
 
 def inprocess_run(case: str, mode: str, duration: float, answers=None):
-    """One case/mode on the in-process rig for ``duration`` s (``answers``: a node run's timing replayed)."""
+    """One case/mode on the in-process rig for ``duration`` s (``answers``: a node run's timing replayed).
+
+    A case on the serial link runs at its frame rate with its latency and the tracker's
+    default command rate on it, commands between samples included (``closed_loop.link_timing``).
+    """
     from pam_model.params import load_params, scaled
 
-    from pam_core.control.closed_loop import run_closed_loop
+    from pam_core.control.closed_loop import link_timing, run_closed_loop
     from pam_core.control.feasibility import apply_policy, check_feasibility
     from pam_core.control.references import make_reference
     from pam_core.control.tracker import TrackerSettings, build_tracker
 
-    reference_settings, scale, rate = CASES[case]
-    plant = load_params()
-    model = scaled(plant, scale) if scale != 1.0 else plant
+    reference_settings, scale, rate, plant_set = CASES[case]
+    model = load_params()
+    plant = load_params(plant_set) if plant_set else model
+    model = scaled(model, scale) if scale != 1.0 else model
+    if isinstance(rate, str):
+        link = link_timing(float(rate.split()[0]))
+        timing = {"latency": link.latency, "command_rate": link.command_rate}
+        rate, physics, delay = link.sensor_rate, link.physics_rate, link.delay_steps
+    else:
+        timing, physics, delay = {}, 1000.0, 1
     settings = TrackerSettings(sensor_rate=rate, **reference_settings, **MODES[mode])
     reference = make_reference(settings.reference, settings.period, settings.amplitude, settings.offset)
     reference = apply_policy(reference, check_feasibility(model, reference, settings.max_pressure), "clip")
-    tracker = build_tracker(settings, model, reference)
-    physics = 1008.0 if rate == 56.0 else 1000.0      # a multiple of the sensor rate
+    tracker = build_tracker(settings, model, reference, **timing)
     return run_closed_loop(plant, tracker, duration, sensor_rate=rate, physics_rate=physics, sensor_noise=0.003,
-                           delay_steps=1, answers=answers)
+                           delay_steps=delay, answers=answers)
 
 
 @functools.lru_cache(maxsize=None)   # deterministic: the node and rig rows reuse the in-process part's runs
@@ -183,7 +197,7 @@ def inprocess_rows(quick: bool) -> list[dict]:
     for case in cases:
         results = {}
         for mode in MODES:
-            if mode == "thesis" and CASES[case][1] != 1.0:
+            if mode == "thesis" and (CASES[case][1] != 1.0 or CASES[case][3]):
                 continue   # the thesis model has no scale to mismatch
             results[mode] = inprocess_rms(case, mode, quick)
         ours = results["ours"]

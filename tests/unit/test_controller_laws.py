@@ -16,7 +16,19 @@ from pam_core.control.references import Sine, Steps
 from pam_core.control.saturation import Limits, safe_setpoint
 from pam_core.control.motion import Motion, Plan
 from pam_core.control.tracker import Tracker, pid_response
+from pam_core.control.design import ilc_config, state_design
+from pam_core.control.tracker_settings import TrackerSettings
 from pam_model.valve import ValveChain
+
+
+def ilc_settings(**changes) -> IlcConfig:
+    """The default settings' ``IlcConfig`` with ``changes`` (checked like any other)."""
+    return IlcConfig(**{**ilc_config(TrackerSettings()).__dict__, **changes})
+
+
+def feedback_design(**changes) -> StateFeedbackDesign:
+    """The default settings' ``StateFeedbackDesign`` with ``changes``."""
+    return StateFeedbackDesign(**{**state_design(TrackerSettings()).__dict__, **changes})
 
 # x'' = -w^2 x - 2 z w x' + g p ; p' = (u - p) / tau ; static gain 5e-8 m/Pa (2 bar -> 1 cm)
 W, Z, TAU = 20.0, 0.7, 0.05
@@ -64,7 +76,7 @@ def constant(level):
 
 
 def test_state_feedback_cancels_a_constant_disturbance():
-    feedback = StateFeedback(A, B, C, DT)
+    feedback = StateFeedback(A, B, C, DT, feedback_design())
     tracker = make_tracker(constant(0.01), feedback)
     errors, setpoints = run(tracker, ToyPlant(input_disturbance=-3e4), 3.0)
     assert np.max(np.abs(errors[-100:])) < 2e-6          # integral action: no static error
@@ -75,7 +87,7 @@ def test_state_feedback_cancels_a_constant_disturbance():
 
 def test_no_windup_while_saturated():
     def recovery(max_pressure):
-        feedback = StateFeedback(A, B, C, DT)
+        feedback = StateFeedback(A, B, C, DT, feedback_design())
         plant = ToyPlant()
         tracker = make_tracker(constant(0.02), feedback, max_pressure=max_pressure)   # 0.02 m needs 4e5 Pa
         _, setpoints = run(tracker, plant, 1.0)
@@ -94,15 +106,15 @@ def test_no_windup_while_saturated():
 
 
 def test_pole_placement_design():
-    design = StateFeedbackDesign(method="place", poles=(-30.0, -40.0, -50.0))
+    design = feedback_design(method="place", poles=(-30.0, -40.0, -50.0))
     feedback = StateFeedback(A, B, C, DT, design)
     ad, bd = discretise(A, B, DT)
     poles = np.linalg.eigvals(ad - bd @ feedback.gain)
     assert sorted(np.abs(poles)) == pytest.approx(sorted(np.exp(np.array([-50.0, -40.0, -30.0]) * DT)), rel=1e-6)
     with pytest.raises(ValueError, match="3 poles"):
-        StateFeedback(A, B, C, DT, StateFeedbackDesign(method="place", poles=(-30.0,)))
+        StateFeedback(A, B, C, DT, feedback_design(method="place", poles=(-30.0,)))
     with pytest.raises(ValueError, match="left half plane"):
-        StateFeedback(A, B, C, DT, StateFeedbackDesign(method="place", poles=(-30.0, 1.0, -50.0)))
+        StateFeedback(A, B, C, DT, feedback_design(method="place", poles=(-30.0, 1.0, -50.0)))
 
 
 def test_pid_integral_does_not_wind_up():
@@ -114,12 +126,12 @@ def test_pid_integral_does_not_wind_up():
     # kp * e alone already saturates: the integral may not have grown at all
     assert pid.integral == 0.0
     with pytest.raises(ValueError, match="kp"):
-        PidGains(kp=-1.0)
+        PidGains(kp=-1.0, ki=0.0, kd=0.0)
 
 
-def ilc_run(ilc_response, periods, gain_error=1.0, config=IlcConfig(max_correction=1e6)):
+def ilc_run(ilc_response, periods, gain_error=1.0, config=ilc_settings(max_correction=1e6)):
     reference = Sine(period=1.0, amplitude=0.005, offset=0.01)
-    feedback = StateFeedback(A, B, C, DT)
+    feedback = StateFeedback(A, B, C, DT, feedback_design())
     ilc = HarmonicIlc(1.0, ilc_response(feedback), config)
     tracker = make_tracker(reference, feedback, ilc)
     errors, _ = run(tracker, ToyPlant(gain_error=gain_error), float(periods))
@@ -137,7 +149,7 @@ def test_ilc_learns_the_periodic_residual_monotonically():
 def test_ilc_guard_freezes_a_diverging_update():
     # a model with the wrong sign makes every update push the wrong way: each resume (at half
     # the gain) diverges again, and after max_resumes learning stays stopped on the best input
-    config = IlcConfig(gain=0.9, max_correction=1e6)
+    config = ilc_settings(gain=0.9, max_correction=1e6)
     ilc, rms = ilc_run(lambda fb: (lambda w: -fb.closed_loop_response(A, B, C, w, DT)), 40, config=config)
     assert ilc.frozen and ilc.status.startswith("frozen") and "stopped for good" in ilc.status
     assert ilc.resumes == config.max_resumes
@@ -146,7 +158,7 @@ def test_ilc_guard_freezes_a_diverging_update():
 
 
 def test_ilc_skips_a_glitch_period_stops_on_a_run_of_them_and_resumes_after():
-    ilc = HarmonicIlc(1.0, lambda w: 1e-8 + 0j, IlcConfig(warmup_periods=0))
+    ilc = HarmonicIlc(1.0, lambda w: 1e-8 + 0j, ilc_settings(warmup_periods=0))
 
     def period(k, amplitude):
         for i in range(100):
@@ -182,7 +194,7 @@ def test_ilc_skips_a_glitch_period_stops_on_a_run_of_them_and_resumes_after():
 def test_ilc_guard_does_not_freeze_on_noise_at_the_floor():
     """Periods whose RMS only scatters around the noise floor (+-30 %) are not divergence,
     however often the error happens to rise three times in a row."""
-    ilc = HarmonicIlc(1.0, lambda w: 1e8 + 0j, IlcConfig(warmup_periods=0))   # learns almost nothing
+    ilc = HarmonicIlc(1.0, lambda w: 1e8 + 0j, ilc_settings(warmup_periods=0))   # learns almost nothing
     rng = np.random.default_rng(4)
     rises = 0
     for k in range(60):
@@ -200,17 +212,17 @@ def test_ilc_guard_does_not_freeze_on_noise_at_the_floor():
 
 def test_ilc_config_is_validated():
     with pytest.raises(ValueError, match="gain"):
-        IlcConfig(gain=1.5)
+        ilc_settings(gain=1.5)
     with pytest.raises(ValueError, match="harmonics"):
-        IlcConfig(bins=20, harmonics=15)
+        ilc_settings(bins=20, harmonics=15)
     with pytest.raises(ValueError, match="on_divergence"):
-        IlcConfig(on_divergence="explode")
+        ilc_settings(on_divergence="explode")
     with pytest.raises(ValueError, match="divergence_factor"):
-        IlcConfig(divergence_factor=1.0)
+        ilc_settings(divergence_factor=1.0)
     with pytest.raises(ValueError, match="max_resumes"):
-        IlcConfig(max_resumes=-1)
+        ilc_settings(max_resumes=-1)
     with pytest.raises(ValueError, match="periodic"):
-        HarmonicIlc(float("nan"), lambda w: 1.0)
+        HarmonicIlc(float("nan"), lambda w: 1.0, ilc_settings())
 
 
 def test_pid_response_matches_the_closed_loop_formula():

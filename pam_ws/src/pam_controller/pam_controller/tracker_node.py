@@ -8,7 +8,11 @@ own and answered, stamped with the sample's stamp, on
 ``muscle/pressure_setpoint`` first, then ``tracker/reference``,
 ``tracker/error``, ``tracker/feedforward`` and ``tracker/feedback``. A
 watchdog thread commands 0 Pa while no sample arrives; ``driver/link`` gives
-the link's latency; trajectories on ``tracker/joint_trajectory`` are built on a
+the link's latency and the commands it carries; a command thread sends the
+setpoints between samples (``pam_core.control.commanding``: ``commands_per_sample
+- 1`` after each answer, one command period apart on the steady clock, each
+stamped with the instant it stands for: the sample's stamp plus whole command
+periods); trajectories on ``tracker/joint_trajectory`` are built on a
 worker thread and their outcomes published on ``tracker/trajectory_status``;
 ``/diagnostics`` carries the status at 1 Hz and on every change. Parameters:
 ``TrackerSettings`` (``pam run pam_controller tracker --help``, the README).
@@ -29,6 +33,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 from unique_identifier_msgs.msg import UUID
 
+from pam_core.control.commanding import CommandSchedule
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import TrajectoryRequest
@@ -92,6 +97,7 @@ class TrackerNode(Node):
         # conversions per sample were most of the answer's own time at 500 Hz
         self._pressure_cdr = serialized.fluid_pressure_template()
         self._float64_cdr = serialized.float64_template()
+        self._command_cdr = serialized.fluid_pressure_template()   # the command thread's own
         self._diagnostics_lock = threading.Lock()
         self._published_state = None
         self._goal_reports = 0
@@ -104,6 +110,10 @@ class TrackerNode(Node):
         self._watchdog = threading.Thread(target=self._watch, name="tracker watchdog",
                                           daemon=True)
         self._watchdog.start()
+        self._schedule = CommandSchedule()
+        self._commander = threading.Thread(target=self._command, name="tracker commands",
+                                           daemon=True)
+        self._commander.start()
         self._samples = SubscriptionThread(self, JointState, "joint_states", SAMPLE_QOS_DEPTH,
                                            self._on_sample, suffix="samples").start()
         for problem in self.supervisor.problems():
@@ -138,6 +148,10 @@ class TrackerNode(Node):
             self.pub_error.publish(number(out.error))
             self.pub_feedforward.publish(pressure(sec, nanosec, out.feedforward))
             self.pub_feedback.publish(pressure(sec, nanosec, out.feedback))
+            commands = self.supervisor.commands
+            if commands > 1:
+                self._schedule.after_sample(messages.ns_from_stamp(stamp), time.monotonic(),
+                                            commands, 1.0 / self.supervisor.command_rate)
         self._publish_on_change()
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
@@ -162,6 +176,23 @@ class TrackerNode(Node):
     def _on_link(self, msg: DiagnosticStatus) -> None:
         self.supervisor.on_link({kv.key: kv.value for kv in msg.values})
         self.publish_diagnostics()
+
+    # --- commands between samples (their own thread, on the steady clock) ------------
+    def _command(self) -> None:
+        schedule = self._schedule
+        while not self._stop.is_set():
+            due = schedule.next_due()
+            timeout = None if due is None else max(0.0, due - time.monotonic())
+            if timeout is None or timeout > 0.0:
+                schedule.wake.wait(timeout)
+                schedule.wake.clear()
+                continue
+            job = schedule.take(time.monotonic())
+            found = self.supervisor.command_between(*job) if job is not None else None
+            if found is not None and self.context.ok():
+                stamp_ns, out = found
+                self.pub_setpoint.publish(self._command_cdr.fill(
+                    stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000, out.setpoint))
 
     # --- the watchdog (its own thread: live changes may keep the executor busy) -------
     def _watch(self) -> None:
@@ -195,7 +226,9 @@ class TrackerNode(Node):
         """Stop taking samples and the watchdog before the node's publishers go away."""
         self._samples.stop()
         self._stop.set()
+        self._schedule.cancel()
         self._watchdog.join(timeout=1.0)
+        self._commander.join(timeout=1.0)
         self._worker.shutdown(wait=True, cancel_futures=True)
 
 

@@ -5,7 +5,10 @@ Runs the very objects the nodes run: ``pam_core.sim.sim_core.SimCore`` (pam_mode
 Plant behind the valve's tap quantisation and the Hall sensor's ADC and noise)
 and ``pam_core.control.tracker.Tracker``. Each sensor period: take the sample,
 let the tracker answer it, apply the setpoint after ``delay_steps`` physics
-steps (the sample-to-setpoint latency of the real nodes), step on. With
+steps (the sample-to-setpoint latency of the real nodes), step on; with
+``tracker.commands_per_sample`` > 1, command between samples as the node's
+command timer does (``Tracker.command`` at whole command periods after the
+sample, each taking effect ``delay_steps`` after it). With
 ``stalls`` the answering side is descheduled now and then, as the tracker
 process is on a loaded host: the samples of a stall go unanswered and the
 setpoint is held (``Stalls``' defaults follow the gaps measured on the real
@@ -21,6 +24,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from pam_core.driver import codec
+
+from .design import line_command_rate
 
 
 @dataclass(frozen=True)
@@ -67,6 +74,38 @@ class AnswerTimes:
         if i < len(self.stamps) and abs(self.stamps[i] - t) < 0.5 * sample_period:
             return float(self.delays[i])
         return None
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """
+    The serial rig's timing for ``run_closed_loop``: what the node sees at ``baud``.
+
+    Frames at the line's frame rate (``sensor_rate``), ``LINK_PHYSICS_STEPS`` physics
+    steps each; every command takes effect ``latency`` (``codec.link_latency``) after
+    its time, rounded up to a physics step; ``command_rate``: the tracker's default on
+    this link (``design.line_command_rate``).
+    """
+
+    baud: float
+    sensor_rate: float
+    physics_rate: float
+    latency: float
+    command_rate: float
+
+    @property
+    def delay_steps(self) -> int:
+        return max(1, math.ceil(self.latency * self.physics_rate - 1e-9))
+
+
+LINK_PHYSICS_STEPS = 18   # per frame: ~1 kHz physics at 9600 baud; divisible by 1, 2, 3, 6, 9
+
+
+def link_timing(baud: float) -> LinkTiming:
+    """Return the in-process model of the serial link's timing at ``baud`` (bit/s)."""
+    rate = codec.line_frame_rate(baud)
+    return LinkTiming(baud, rate, rate * LINK_PHYSICS_STEPS, codec.link_latency(baud),
+                      line_command_rate(codec.command_time(baud)))
 
 
 @dataclass
@@ -122,7 +161,8 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
     initial_pressure : float
         The plant's pressure at rest at the start, Pa.
     delay_steps : int
-        Physics steps between a sample and its setpoint taking effect.
+        Physics steps between a command and its setpoint taking effect (the answer's from
+        its sample, a command between samples from its time).
     stalls : Stalls, optional
         Pauses of the tracker (unanswered samples, held setpoint).
     answers : AnswerTimes, optional
@@ -141,9 +181,13 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
     if ratio < 1 or abs(ratio * sensor_rate - physics_rate) > 1e-6 * physics_rate:
         raise ValueError(f"physics_rate {physics_rate} Hz must be a multiple of sensor_rate "
                          f"{sensor_rate} Hz")
-    if not 0 <= delay_steps <= ratio - 1:
-        raise ValueError(f"delay_steps must be in 0..{ratio - 1} at these rates, "
-                         f"got {delay_steps}")
+    if delay_steps < 0:
+        raise ValueError(f"delay_steps must be >= 0, got {delay_steps}")
+    commands = tracker.commands_per_sample
+    if ratio % commands:
+        raise ValueError(f"{commands} commands per sample need physics steps per sample "
+                         f"({ratio}) divisible by {commands}")
+    between = ratio // commands    # physics steps from one command to the next
     valve = valve_with_limit(plant_params.valve, tracker.max_pressure)
     core = SimCore(Plant(plant_params, initial_pressure=initial_pressure, payload=payload), valve,
                    HallSensor(plant_params.hall, noise_std=sensor_noise, seed=seed),
@@ -165,6 +209,12 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
             while pending and pending[0][0] <= steps:
                 core.submit_setpoint(pending.popleft()[1])
 
+    def send(setpoint: float, lag: int) -> None:
+        due = max(steps + lag, pending[-1][0] if pending else 0)   # setpoints arrive in order
+        pending.append((due, setpoint))
+        if due <= steps:
+            core.submit_setpoint(pending.popleft()[1])
+
     for k in range(samples):
         step_physics(1)      # the sim steps, then samples, at each sensor tick
         sample = core.sample()
@@ -181,11 +231,13 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
             lag = delay_steps
         if answered:
             out = tracker.step(t, sample.contraction)
-            due = max(steps + lag, pending[-1][0] if pending else 0)   # setpoints arrive in order
-            pending.append((due, out.setpoint))
-            if due <= steps:
-                core.submit_setpoint(pending.popleft()[1])
-        step_physics(ratio - 1)
+            send(out.setpoint, lag)
+        for j in range(1, commands):       # the node's commands between samples
+            step_physics(between)
+            command = tracker.command(t + j * between * physics_dt) if answered else None
+            if command is not None:
+                send(command.setpoint, lag)
+        step_physics(between - 1)
         rows[k] = (t, out.reference, sample.true_contraction, sample.contraction, out.setpoint,
                    out.feedforward, out.feedback, out.learned, sample.pressure, out.saturated)
     c = rows.T

@@ -20,12 +20,13 @@ import numpy as np
 from pam_core.settings import SettingError
 
 from .feasibility import InfeasibleReference, apply_policy, check_feasibility
-from .feedback import StateFeedback
+from .feedback import StateFeedback, StateFeedbackDesign
 from .feedforward import make_feedforward
-from .ilc import HarmonicIlc
+from .ilc import HarmonicIlc, IlcConfig
 from .motion import Motion, Plan, blend_motions, hold_motion
 from .pid import Pid, PidGains
 from .references import Hold, Reference, ReferenceError, make_reference
+from .tracker_settings import ILC_BINS, parse_poles
 
 BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisation point
 # Near the bottom of the stroke the muscle needs several times more pressure per mm: a
@@ -33,6 +34,103 @@ BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisatio
 # Holds are designed where they hold; moves no lower than this, then the hold at their end.
 MOVE_DESIGN_FLOOR = 8e-3   # m
 MIN_SAMPLE_RATE = 20.0     # Hz: below it the default poles (|p| ~ 50 rad/s) are not discrete-safe
+MAX_COMMANDS_PER_SAMPLE = 16   # commands per sample period, at most (the sim's 500 Hz needs 1)
+COMMAND_SHARE = 0.9        # of the line's command capacity the tracker uses by default
+
+
+# --- the control laws' designs, from the settings (one default: TrackerSettings) ---
+
+def state_design(settings) -> StateFeedbackDesign:
+    """Return the ``StateFeedbackDesign`` a ``TrackerSettings`` describes."""
+    return StateFeedbackDesign(method=settings.feedback_method, poles=parse_poles(settings.poles),
+                               measurement_std=settings.measurement_std,
+                               disturbance_rate=settings.disturbance_rate)
+
+
+def pid_gains(settings) -> PidGains:
+    """Return the ``PidGains`` a ``TrackerSettings`` describes."""
+    return PidGains(kp=settings.pid_kp, ki=settings.pid_ki, kd=settings.pid_kd)
+
+
+def ilc_config(settings, harmonics: int | None = None,
+               warmup_periods: int | None = None) -> IlcConfig:
+    """
+    Return the ``IlcConfig`` a ``TrackerSettings`` describes.
+
+    Parameters
+    ----------
+    settings : TrackerSettings
+    harmonics : int, optional
+        Instead of ``ilc_harmonics`` (a trajectory's window keeps the same bandwidth).
+    warmup_periods : int, optional
+        Instead of the config's default (a trajectory learns from its first execution).
+
+    """
+    extra = {} if warmup_periods is None else {"warmup_periods": warmup_periods}
+    return IlcConfig(bins=ILC_BINS, gain=settings.ilc_gain,
+                     harmonics=settings.ilc_harmonics if harmonics is None else harmonics, **extra)
+
+
+def commands_per_sample(command_rate: float | None, sensor_rate: float) -> int:
+    """
+    Return how many setpoints the tracker sends per sample period (the answer included).
+
+    Parameters
+    ----------
+    command_rate : float or None
+        Setpoints per second the line allows or the settings ask for, Hz; None: one per sample.
+    sensor_rate : float
+        Samples per second, Hz.
+
+    Returns
+    -------
+    int
+        The most whole commands per sample period within ``command_rate``, in
+        1..``MAX_COMMANDS_PER_SAMPLE``.
+
+    """
+    if command_rate is None or not (math.isfinite(command_rate) and command_rate > 0.0):
+        return 1
+    whole = int(math.floor(command_rate / sensor_rate + 1e-9))
+    return max(1, min(whole, MAX_COMMANDS_PER_SAMPLE))
+
+
+def line_command_rate(command_time: float) -> float:
+    """
+    Return the setpoints per second the tracker sends by default over a serial link, Hz.
+
+    ``COMMAND_SHARE`` of what the line carries (one ``T###`` per ``command_time`` s,
+    baud / 50): the rest is slack for the host's jitter, so the driver's queue
+    need not drop commands.
+
+    Parameters
+    ----------
+    command_time : float
+        Time one command takes on the line, s (``driver/link``'s ``command_time``).
+
+    """
+    if not (math.isfinite(command_time) and command_time > 0.0):
+        raise ValueError(f"command_time must be > 0 s, got {command_time!r}")
+    return COMMAND_SHARE / command_time
+
+
+def feedforward_lead(latency: float, command_rate: float) -> float:
+    """
+    Return how far ahead of a command's time the feedforward is read, s.
+
+    A command for tracker time t (a sample's stamp, or between samples the stamp
+    plus whole command periods) acts from ``t + latency`` until the next command:
+    on average latency + half a command period.
+
+    Parameters
+    ----------
+    latency : float
+        Sample to setpoint effect, s.
+    command_rate : float
+        Setpoints per second, Hz (the sample rate times ``commands_per_sample``).
+
+    """
+    return latency + 0.5 / command_rate
 
 
 def linear_model(params, contraction: float):
@@ -98,6 +196,8 @@ class Controller:
     feedback : StateFeedback, Pid or None
     rate : float
         Sample rate the discrete design assumes, Hz.
+    commands : int
+        Commands per sample period the state gain is designed for.
     point : float
         Contraction the model was linearised at, m.
     response : callable
@@ -110,6 +210,7 @@ class Controller:
     rate: float
     point: float
     response: Callable[[float], complex]
+    commands: int = 1
 
 
 class Designer:
@@ -226,9 +327,12 @@ class Designer:
             self._models[key] = linear_model(self.params, point)
         return self._models[key]
 
-    def controller(self, settings, rate: float, point: float) -> Controller:
+    def controller(self, settings, rate: float, point: float, commands: int = 1) -> Controller:
         """
         Return the feedback ``settings`` describe, for ``rate`` Hz, linearised at ``point`` m.
+
+        ``commands`` per sample period (``commands_per_sample``): the state gain is
+        designed for the command period, the observer for the sample period.
 
         Raises
         ------
@@ -245,13 +349,14 @@ class Designer:
         a, b, c = self._model(point)
         try:
             if settings.feedback == "state":
-                design = settings.state_design()
+                design = state_design(settings)
                 if design.deadband < 0.0:
                     design = replace(design, deadband=0.5 * sensor_step(self.params, point))
-                feedback = StateFeedback(a, b, c, dt, design)
-                response = lambda w: feedback.closed_loop_response(a, b, c, w, dt)  # noqa: E731
+                feedback = StateFeedback(a, b, c, dt, design, command_dt=dt / commands)
+                response = lambda w: feedback.closed_loop_response(  # noqa: E731
+                    a, b, c, w, feedback.command_dt)
             elif settings.feedback == "pid":
-                gains = settings.pid_gains()
+                gains = pid_gains(settings)
                 feedback = Pid(gains)
                 response = lambda w: pid_response(a, b, c, gains, w)  # noqa: E731
             else:
@@ -260,7 +365,7 @@ class Designer:
                 response = lambda w: pid_response(a, b, c, open_loop, w)  # noqa: E731
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise SettingError(f"feedback design failed: {exc}") from None
-        return Controller(feedback, rate, point, response)
+        return Controller(feedback, rate, point, response, commands)
 
     # --- motions ------------------------------------------------------------
     def learning(self, settings, reference: Reference, controller: Controller, previous=None):
@@ -273,7 +378,7 @@ class Designer:
             return None
         if reference.period is None:
             raise SettingError("ilc needs a periodic reference")
-        ilc = HarmonicIlc(reference.period, controller.response, settings.ilc_config())
+        ilc = HarmonicIlc(reference.period, controller.response, ilc_config(settings))
         if previous is not None and math.isclose(previous.period, reference.period):
             ilc.adopt(previous)
         return ilc

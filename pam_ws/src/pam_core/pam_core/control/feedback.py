@@ -29,7 +29,6 @@ import numpy as np
 
 from .observer import KalmanObserver, discretise
 from .saturation import Limits
-from .tracker_settings import default_of, parse_poles
 
 
 @dataclass(frozen=True)
@@ -37,8 +36,9 @@ class StateFeedbackDesign:
     """
     Tuning of the state feedback and its observer.
 
-    The parameters of the tracker (method, poles, measurement_std,
-    disturbance_rate) take their defaults from ``TrackerSettings``.
+    The tracker's parameters (method, poles, measurement_std, disturbance_rate)
+    have no default here: ``pam_core.control.design.state_design`` reads them
+    from ``TrackerSettings``, the one place their defaults are written.
 
     Attributes
     ----------
@@ -77,13 +77,13 @@ class StateFeedbackDesign:
 
     """
 
-    method: str = default_of("feedback_method")
+    method: str
+    poles: tuple
+    measurement_std: float
+    disturbance_rate: float
     position_weight: float = 1.0 / (0.2e-3) ** 2
     rate_weight: float = 0.0
     pressure_weight: float = 1.0 / (0.5e5) ** 2
-    poles: tuple = parse_poles(default_of("poles"))
-    measurement_std: float = default_of("measurement_std")
-    disturbance_rate: float = default_of("disturbance_rate")
     process_std: float = 1.0
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
     innovation_gate: float = math.inf   # m, innovations are clipped to +- this
@@ -140,17 +140,22 @@ class StateFeedback:
         Linearised model (deviation coordinates): (n, n), (n, 1), (1, n).
         Input: pressure command, Pa. Output: contraction, m.
     nominal_dt : float
-        Sample period the design assumes, s.
+        Sample period the observer is designed for, s.
     design : StateFeedbackDesign
+    command_dt : float, optional
+        Command period the state gain is designed for, s (default ``nominal_dt``):
+        with several commands per sample (``between``) the gain acts on the
+        observer's prediction at each command.
 
     """
 
-    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign | None = None):
-        design = design if design is not None else StateFeedbackDesign()
+    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign,
+                 command_dt: float | None = None):
         a, b, c = _matrices(a, b, c)
         n = a.shape[0]
         self.design = design
-        self.gain = state_gain(a, b, c, nominal_dt, design)
+        self.command_dt = nominal_dt if command_dt is None else command_dt
+        self.gain = state_gain(a, b, c, self.command_dt, design)
         # augmented model: the disturbance w enters like the input and is constant
         a_aug = np.zeros((n + 1, n + 1))
         a_aug[:n, :n] = a
@@ -185,7 +190,7 @@ class StateFeedback:
         error : float
             reference - measured contraction, m.
         dt : float
-            Time since the previous sample, s.
+            Time since the previous command (a sample's or one ``between``), s.
         limits : Limits, optional
             Range this command may take (the valve range minus feedforward and ILC).
 
@@ -196,6 +201,24 @@ class StateFeedback:
         estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
                                          self.design.innovation_gate)
         command = -float(self._full_gain @ estimate)
+        saturated = False
+        if limits is not None:
+            clamped = limits.clamp(command)
+            saturated = clamped != command
+            command = clamped
+        self._applied = command
+        return command, saturated
+
+    def between(self, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
+        """
+        One command between samples: returns (feedback command Pa, saturated).
+
+        The estimate is propagated ``dt`` s (since the last command) with the command
+        applied then, and the gain acts on that prediction; no measurement is fused.
+        """
+        if dt > 0.0:
+            self.observer.predict(self._applied, dt)
+        command = -float(self._full_gain @ self.observer.state)
         saturated = False
         if limits is not None:
             clamped = limits.clamp(command)

@@ -45,16 +45,15 @@ from typing import Callable
 
 import numpy as np
 
-from .tracker_settings import ILC_BINS, default_of
 
 
 @dataclass(frozen=True)
 class IlcConfig:
     """ILC settings; see the module docstring."""
 
-    bins: int = ILC_BINS
-    harmonics: int = default_of("ilc_harmonics")
-    gain: float = default_of("ilc_gain")
+    bins: int
+    harmonics: int
+    gain: float
     guard_periods: int = 3
     divergence_factor: float = 1.5  # guard_periods in a row this many times the floor: diverging
     on_divergence: str = "freeze"
@@ -102,8 +101,7 @@ class HarmonicIlc:
     """
 
     def __init__(self, period: float, plant_response: Callable[[float], complex],
-                 config: IlcConfig | None = None):
-        config = config if config is not None else IlcConfig()
+                 config: IlcConfig):
         if not (math.isfinite(period) and period > 0.0):
             raise ValueError(f"ILC needs a periodic reference, got period {period!r}")
         self.period = period

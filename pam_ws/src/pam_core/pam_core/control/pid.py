@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass
 
 from .saturation import Limits, winds_up
-from .tracker_settings import default_of
 
 
 @dataclass(frozen=True)
@@ -42,9 +41,9 @@ class PidGains:
 
     """
 
-    kp: float = default_of("pid_kp")
-    ki: float = default_of("pid_ki")
-    kd: float = default_of("pid_kd")
+    kp: float
+    ki: float
+    kd: float
     rate_filter: float = 0.01
 
     def __post_init__(self):
@@ -65,6 +64,7 @@ class Pid:
         self.integral = 0.0          # m s
         self._last_measured = None
         self._rate = 0.0             # filtered measured rate, m/s
+        self.output = 0.0            # Pa, the last update's (held between samples)
 
     def update(self, error: float, reference_rate: float, measured: float, dt: float,
                limits: Limits | None = None, integrate: bool = True) -> tuple[float, bool]:
@@ -100,10 +100,12 @@ class Pid:
         derivative = reference_rate - self._rate
         output = g.kp * error + g.ki * self.integral + g.kd * derivative
         if limits is None:
+            self.output = output
             return output, False
         side = limits.side(output)
         if winds_up(side, error):
             self.integral = previous
             output = g.kp * error + g.ki * self.integral + g.kd * derivative
         clamped = limits.clamp(output)
+        self.output = clamped
         return clamped, clamped != output or side != 0

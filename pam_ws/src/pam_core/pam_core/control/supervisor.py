@@ -12,7 +12,10 @@ wiring: parameters, topics, threads):
   ``sensor_rate`` by more than ``rate_tolerance``, logged; refused (safe
   setpoint, ERROR) if no design fits;
 - the link: a driver's ``driver/link`` values give the latency the feedforward
-  leads by, unless ``latency`` was set;
+  leads by, unless ``latency`` was set, and the commands the line carries
+  (``command_rate_limit``, else ``1 / command_time``): the tracker sends
+  ``commands_per_sample`` setpoints per sample period, the answer and the rest
+  between samples (``command_between``), unless ``command_rate`` was set;
 - the watchdog: no sample for ``watchdog_timeout`` -> interrupt (no
   integration), the safe setpoint (0 Pa) until samples return, then a soft
   restart;
@@ -43,12 +46,15 @@ import numpy as np
 
 from pam_core.settings import SettingError
 
-from .design import Designer
+from pam_core.driver.codec import link_latency
+
+from .design import (Designer, commands_per_sample, feedforward_lead, ilc_config,
+                     line_command_rate)
 from .feedforward import no_feedforward
 from .ilc import HarmonicIlc
 from .motion import Motion, Plan
 from .tracker import Tracker, TrackerOutput
-from .tracker_settings import ILC_BINS, DEFAULT_LATENCY, TrackerSettings, feedforward_lead
+from .tracker_settings import ILC_BINS, DEFAULT_LATENCY, TrackerSettings
 from .trajectory import (SLOW_DOWN_FACTORS, TrajectoryRejected, TrajectoryRequest, check_motion,
                          interpolate, validate)
 
@@ -223,8 +229,13 @@ class TrackerSupervisor:
         if self.latency is None:
             self.latency = DEFAULT_LATENCY
         self.link: dict = {}
+        # setpoints/s allowed: the parameter's, else the link's once a driver says (None: one
+        # per sample)
+        self.command_rate_allowed = settings.explicit_command_rate
+        self.command_rate_source = "parameter" if self.command_rate_allowed else "default"
+        self.commands = commands_per_sample(self.command_rate_allowed, self.rate)
         self.controller = self.designer.controller(
-            settings, self.rate, self.designer.design_point(settings, reference))
+            settings, self.rate, self.designer.design_point(settings, reference), self.commands)
         if reference is None:
             first = Motion(0.0, self.designer.rest(settings.offset, 0.0).last.reference,
                            self.designer.rest(settings.offset, 0.0).last.feedforward,
@@ -233,10 +244,10 @@ class TrackerSupervisor:
             first = self.designer.motion(settings, reference, 0.0, self.controller)
         self.tracker = Tracker(
             Plan((first,)), self.controller.feedback, self.designer.valve, dither=settings.dither,
-            feedforward_lead=feedforward_lead(self.latency, self.rate),
+            feedforward_lead=feedforward_lead(self.latency, self.command_rate),
             measurement_offset=self.designer.measurement_offset(settings, reference),
             regulator=params.regulator, lead_in=settings.lead_in, sample_period=1.0 / self.rate,
-            designer=self.designer, settings=settings)
+            designer=self.designer, settings=settings, commands_per_sample=self.commands)
         self.state = "measuring"          # measuring -> running <-> holding_safe; or refused
         self.refusal = ""
         self._rate_stamps: list[int] = []
@@ -264,6 +275,11 @@ class TrackerSupervisor:
         self._warm_up()
         self._learned: OrderedDict = OrderedDict()   # trajectory key -> HarmonicIlc
         self.trajectories = 0
+
+    @property
+    def command_rate(self) -> float:
+        """Setpoints per second the tracker sends while it runs, Hz."""
+        return self.commands * self.rate
 
     # --- what it does, in words -------------------------------------------------
     def describe(self) -> str:
@@ -357,7 +373,7 @@ class TrackerSupervisor:
         settings = settings or self.settings
         if abs(point - self.controller.point) < DESIGN_STEP:
             return self.controller
-        return self.designer.controller(settings, self.rate, point)
+        return self.designer.controller(settings, self.rate, point, self.commands)
 
     def _design_for(self, point: float, start: float | None = None) -> None:
         """Install a feedback designed at ``point`` (m), fading in (off the sample path)."""
@@ -417,16 +433,18 @@ class TrackerSupervisor:
     def _redesign(self, rate: float) -> None:
         """Design the feedback (and the learning that depends on it) for ``rate`` Hz, once."""
         settings, tracker = self.settings, self.tracker
-        controller = self.designer.controller(settings, rate, self.controller.point)
+        commands = commands_per_sample(self.command_rate_allowed, rate)
+        controller = self.designer.controller(settings, rate, self.controller.point, commands)
         target = tracker.plan.last
         if target.ilc is not None:
             target = self.designer.motion(settings, target.reference, target.start, controller,
                                           origin=target.origin)
         tracker.install(Plan(tracker.plan.motions[:-1] + (target,)), feedback=controller.feedback,
-                        sample_period=1.0 / rate,
-                        feedforward_lead=feedforward_lead(self.latency, rate))
+                        sample_period=1.0 / rate, commands_per_sample=commands,
+                        feedforward_lead=feedforward_lead(self.latency, commands * rate))
         self.controller = controller
         self.rate = rate
+        self.commands = commands
 
     # --- the link ---------------------------------------------------------------
     def on_link(self, values: dict) -> None:
@@ -434,12 +452,12 @@ class TrackerSupervisor:
         Take what a driver publishes of its link (``driver/link``: baud, link_latency, ...).
 
         The latency becomes the link's unless ``latency`` was set explicitly (a running
-        tracker ramps its feedforward lead to it over ``blend_time``).
+        tracker ramps its feedforward lead to it over ``blend_time``); the command rate
+        the link's share (``design.line_command_rate``) unless ``command_rate`` was set.
         """
-        from pam_core.driver.codec import link_latency
-
         with self.lock:
             self.link = dict(values)
+            self._take_link_command_rate(values)
             latency = _number(values.get("link_latency"))
             if latency is None and _number(values.get("baud")) is not None:
                 latency = link_latency(_number(values["baud"]))
@@ -453,10 +471,53 @@ class TrackerSupervisor:
             if self.latency_source == "driver/link" and math.isclose(latency, self.latency):
                 return
             self.latency, self.latency_source = latency, "driver/link"
-            self.tracker.install(feedforward_lead=feedforward_lead(latency, self.rate),
+            self.tracker.install(feedforward_lead=feedforward_lead(latency, self.command_rate),
                                  fade=self.settings.blend_time)
             self.log("info", f"latency {latency * 1e3:.1f} ms from driver/link "
                      f"(baud {values.get('baud', '?')}): the feedforward leads by it")
+
+    def _take_link_command_rate(self, values: dict) -> None:
+        """Take the commands/s the link carries (``command_rate_limit`` or ``command_time``)."""
+        if self.settings.explicit_command_rate is not None:
+            return
+        limit = _number(values.get("command_rate_limit"))
+        command_time = 1.0 / limit if limit is not None and limit > 0.0 \
+            else _number(values.get("command_time"))
+        if command_time is None or not command_time > 0.0:
+            return
+        allowed = line_command_rate(command_time)
+        if self.command_rate_allowed is not None and math.isclose(allowed,
+                                                                  self.command_rate_allowed):
+            return
+        self.command_rate_allowed, self.command_rate_source = allowed, "driver/link"
+        if commands_per_sample(allowed, self.rate) != self.commands:
+            try:
+                self._redesign(self.rate)
+            except SettingError as exc:
+                self.log("warning", f"commands between samples not designed ({exc}): one "
+                         "command per sample")
+                self.command_rate_allowed = None
+                return
+        self.log("info", f"commands: {allowed:.4g}/s allowed by driver/link, "
+                 f"{self.commands} per sample at {self.rate:.4g} Hz")
+
+    # --- commands between samples ---------------------------------------------------
+    def command_between(self, stamp_ns: int, index: int) -> tuple[int, TrackerOutput] | None:
+        """
+        Return (stamp ns, output) of the ``index``-th command after the sample ``stamp_ns``.
+
+        Its stamp is the instant it stands for: the sample's stamp plus ``index`` command
+        periods. None when it is not to be sent: a newer sample was answered, ``index``
+        is beyond this period's commands, or the tracker is not running.
+        """
+        with self.lock:
+            if (stamp_ns != self.last_stamp_ns or not 0 < index < self.commands
+                    or self.state != "running" or not self.tracker.running):
+                return None
+            offset_ns = round(index * 1e9 / self.command_rate)
+            t = (stamp_ns + offset_ns - self.start_stamp_ns) * 1e-9
+            out = self.tracker.command(t)
+            return None if out is None else (stamp_ns + offset_ns, out)
 
     # --- the watchdog -----------------------------------------------------------
     def check(self) -> bool:
@@ -760,7 +821,7 @@ class TrackerSupervisor:
         harmonics = max(1, min(ILC_BINS // 2 - 1,
                                round(settings.ilc_harmonics * window / settings.period)))
         ilc = HarmonicIlc(window, controller.response,
-                          settings.ilc_config(harmonics=harmonics, warmup_periods=0))
+                          ilc_config(settings, harmonics=harmonics, warmup_periods=0))
         self._learned[key] = ilc
         while len(self._learned) > LEARNED_KEPT:
             self._learned.popitem(last=False)
@@ -921,6 +982,9 @@ class TrackerSupervisor:
             "measured_rate": self.measured_rate if self.measured_rate is not None else -1.0,
             "latency": self.latency,
             "latency_source": self.latency_source,
+            "command_rate": self.command_rate,
+            "commands_per_sample": self.commands,
+            "command_rate_source": self.command_rate_source,
             "aim": self._plan_text(tracker.target),
             "feedforward": self.settings.feedforward,
             "feedback": self.settings.feedback,

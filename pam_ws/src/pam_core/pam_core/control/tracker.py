@@ -38,15 +38,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .design import Designer, pid_response, sensor_bias, sensor_step  # noqa: F401 (the API)
+from .design import (Designer, commands_per_sample, feedforward_lead,  # noqa: F401 (the API)
+                     pid_response, sensor_bias, sensor_step)
 from .feedback import StateFeedback
 from .motion import Motion, Plan
 from .pid import Pid
 from .quantise import TapSigmaDelta
 from .references import Reference
 from .saturation import Limits, safe_setpoint
-from .tracker_settings import (DEFAULT_LATENCY, FEEDBACK_MODES, TrackerSettings,  # noqa: F401
-                               feedforward_lead)
+from .tracker_settings import DEFAULT_LATENCY, FEEDBACK_MODES, TrackerSettings  # noqa: F401
 
 GAP_PERIODS = 2.5   # a sample step this many nominal periods long means samples went unanswered
 
@@ -154,13 +154,18 @@ class Tracker:
         the plan must not hold where it finds the arm.
     settings : TrackerSettings, optional
         For the designer: feedforward mode of blends and holds.
+    commands_per_sample : int
+        Setpoints per sample period: the answer (``step``) and, between samples,
+        ``commands_per_sample - 1`` of ``command`` (the node's command timer and the
+        in-process closed loop send them; the tracker only records the number).
 
     """
 
     def __init__(self, plan: Plan, feedback, valve, dither: bool = True,
                  feedforward_lead: float = 0.0, measurement_offset: float = 0.0, regulator=None,
                  lead_in: float = 0.0, sample_period: float | None = None,
-                 designer: Designer | None = None, settings: TrackerSettings | None = None):
+                 designer: Designer | None = None, settings: TrackerSettings | None = None,
+                 commands_per_sample: int = 1):
         if designer is None and (lead_in > 0.0 or plan.at(0.0).kind == "hold_here"):
             raise ValueError("a tracker with a soft start or a hold needs a designer")
         self.plan = plan
@@ -168,6 +173,7 @@ class Tracker:
         self.settings = settings
         self.lead_in = lead_in
         self.sample_period = sample_period
+        self.commands_per_sample = commands_per_sample
         self.gap = GAP_PERIODS * sample_period if sample_period is not None else math.inf
         self.gaps = 0
         self._regulators = None
@@ -189,6 +195,7 @@ class Tracker:
         period = plan.last.reference.period
         self.rms = RunningRms(max(period or 1.0, 1.0))
         self._last_t: float | None = None
+        self._last_command_t: float | None = None
         self.last_output: TrackerOutput | None = None
 
     # --- what the plan holds, for diagnostics and tests ----------------------
@@ -229,6 +236,7 @@ class Tracker:
     def interrupt(self) -> None:
         """Stop integrating (samples stopped); the next sample starts the loop afresh."""
         self._last_t = None
+        self._last_command_t = None
         if self.feedback is not None:
             self.feedback.reset()
         self._fade = None
@@ -260,7 +268,7 @@ class Tracker:
             s.
         **configuration
             ``feedforward_lead``, ``measurement_offset``, ``sample_period``, ``dither``,
-            ``lead_in``, ``settings``: replace those (a new lead ramps in over ``fade``
+            ``lead_in``, ``settings``, ``commands_per_sample``: replace those (a new lead ramps in over ``fade``
             while the tracker runs, so the feedforward does not step).
 
         """
@@ -284,7 +292,7 @@ class Tracker:
                     start = fade_start if fade_start is not None else self._last_t
                     self._lead_ramp = (self._current_lead(start), start, fade)
                 self.feedforward_lead = value
-            elif name in ("measurement_offset", "lead_in", "settings"):
+            elif name in ("measurement_offset", "lead_in", "settings", "commands_per_sample"):
                 setattr(self, name, value)
             else:
                 raise TypeError(f"install() got an unknown setting {name!r}")
@@ -336,10 +344,16 @@ class Tracker:
                                                              - nominal.rate(ff))
 
     @staticmethod
-    def _feedback_term(feedback, error, xdot, measured, dt, limits) -> tuple[float, bool]:
+    def _feedback_term(feedback, sample, dt_command: float, limits) -> tuple[float, bool]:
+        """Return (feedback Pa, saturated) of one law: at a sample, or between samples (None)."""
         if isinstance(feedback, StateFeedback):
-            return feedback.update(error, dt, limits)
+            if sample is None:
+                return feedback.between(dt_command, limits)
+            return feedback.update(sample[0], dt_command, limits)
         if isinstance(feedback, Pid):
+            if sample is None:
+                return feedback.output, False      # a PID has no prediction: it holds
+            error, xdot, measured, dt = sample
             return feedback.update(error, xdot, measured, dt, limits)
         return 0.0, False
 
@@ -350,18 +364,45 @@ class Tracker:
         measured = measured + self.measurement_offset
         if self._last_t is None:
             self._restart(t, measured)
-        plan = self.plan
-        motion = plan.at(t)
+        motion = self.plan.at(t)
         x, xdot, _ = motion.state(t)
-        t_ff = t + (self.feedforward_lead if self._lead_ramp is None else self._current_lead(t))
-        ff = plan.at(t_ff).feedforward_at(t_ff)
-        learned = motion.learned(t)
         error = x - measured
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
         self.gaps += dt > self.gap
+        out = self._compose(t, motion, x, error, (error, xdot, measured, dt))
+        motion.record(t, error)
+        self.samples += 1
+        self.saturation_count += int(out.saturated)
+        self.rms.add(error, dt)
+        self.last_output = out
+        return out
+
+    def command(self, t: float) -> TrackerOutput | None:
+        """
+        Command between samples, for tracker time t (s, after the last command's).
+
+        The plan's feedforward at ``t`` plus the lead, the learned input at t and the
+        feedback on the observer's prediction at t (a PID holds its last output).
+        ``error`` is the latest sample's. None before a sample was answered (after a
+        start or an interrupt) or for a t not after the last command's.
+        """
+        if self._last_t is None or not (math.isfinite(t) and t > self._last_command_t):
+            return None
+        motion = self.plan.at(t)
+        x, _, _ = motion.state(t)
+        return self._compose(t, motion, x, self.last_output.error, None)
+
+    def _compose(self, t: float, motion: Motion, x: float, error: float, sample) -> TrackerOutput:
+        """Return one command for tracker time t: feedforward + learned + feedback, quantised."""
+        plan = self.plan
+        t_ff = t + (self.feedforward_lead if self._lead_ramp is None else self._current_lead(t))
+        ff = plan.at(t_ff).feedforward_at(t_ff)
+        learned = motion.learned(t)
+        dt = 0.0 if self._last_command_t is None else max(t - self._last_command_t, 0.0)
+        self._last_command_t = t
         limits = self.limits.shifted(ff + learned)
-        fb, fb_saturated = self._feedback_term(self.feedback, error, xdot, measured, dt, limits)
+        fb, fb_saturated = self._feedback_term(self.feedback, sample, dt, limits)
         fade = self._fade
         if fade is not None:
             old, start, duration = fade
@@ -369,7 +410,7 @@ class Tracker:
             if u >= 1.0:
                 self._fade = fade = None
             else:
-                fb_old, _ = self._feedback_term(old, error, xdot, measured, dt, limits)
+                fb_old, _ = self._feedback_term(old, sample, dt, limits)
                 w = 0.0 if u <= 0.0 else u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
                 fb = fb_old + w * (fb - fb_old)
         command, saturated = safe_setpoint(ff + learned + fb, self.max_pressure)
@@ -381,19 +422,14 @@ class Tracker:
             for law in (self.feedback, fade[0] if fade is not None else None):
                 if isinstance(law, StateFeedback):
                     law.applied(deviation)
-        motion.record(t, error)
-        self.samples += 1
-        self.saturation_count += int(saturated)
-        self.rms.add(error, dt)
-        out = TrackerOutput(setpoint, command, ff, fb, learned, x, error, saturated)
-        self.last_output = out
-        return out
+        return TrackerOutput(setpoint, command, ff, fb, learned, x, error, saturated)
 
 
 # --- assembly ------------------------------------------------------------------
 
 def build_tracker(settings: TrackerSettings, params, reference: Reference | None = None,
-                  sensor_rate: float | None = None, latency: float | None = None) -> Tracker:
+                  sensor_rate: float | None = None, latency: float | None = None,
+                  command_rate: float | None = None) -> Tracker:
     """
     Assemble a Tracker from settings and a pam_model parameter set (the controller's model).
 
@@ -409,6 +445,9 @@ def build_tracker(settings: TrackerSettings, params, reference: Reference | None
         Sample rate to design for, Hz (default ``settings.sensor_rate``).
     latency : float, optional
         Sample to setpoint effect, s (default: the settings' when explicit, else 1 ms).
+    command_rate : float, optional
+        Setpoints per second the line allows, Hz (default: the settings' when explicit,
+        else one per sample); see ``commands_per_sample``.
 
     Raises
     ------
@@ -423,14 +462,19 @@ def build_tracker(settings: TrackerSettings, params, reference: Reference | None
     if latency is None:
         latency = settings.explicit_latency if settings.explicit_latency is not None \
             else DEFAULT_LATENCY
-    controller = designer.controller(settings, rate, designer.design_point(settings, reference))
+    if command_rate is None:
+        command_rate = settings.explicit_command_rate
+    commands = commands_per_sample(command_rate, rate)
+    controller = designer.controller(settings, rate, designer.design_point(settings, reference),
+                                     commands)
     if reference is None:
         first = Motion(0.0, designer.rest(settings.offset, 0.0).last.reference,
                        designer.rest(settings.offset, 0.0).last.feedforward, kind="hold_here")
     else:
         first = designer.motion(settings, reference, 0.0, controller)
     return Tracker(Plan((first,)), controller.feedback, designer.valve, dither=settings.dither,
-                   feedforward_lead=feedforward_lead(latency, rate),
+                   feedforward_lead=feedforward_lead(latency, commands * rate),
                    measurement_offset=designer.measurement_offset(settings, reference),
                    regulator=params.regulator, lead_in=settings.lead_in,
-                   sample_period=1.0 / rate, designer=designer, settings=settings)
+                   sample_period=1.0 / rate, designer=designer, settings=settings,
+                   commands_per_sample=commands)

@@ -3,14 +3,15 @@ The tracker's settings: one declaration per parameter of the ``tracker`` node.
 
 ``TrackerSettings`` is flat, one field per ROS parameter, and is the only
 place a default is written: the node declares it (``pam_ros.parameters``),
-``build_tracker``, the bench and the tests build from it, and the nested
-design objects of the control laws (``StateFeedbackDesign``, ``PidGains``,
-``IlcConfig``) are derived from it (``state_design``, ``pid_gains``,
-``ilc_config``) and take their own defaults from it.
+``build_tracker``, the bench and the tests build from it. The design objects
+of the control laws (``StateFeedbackDesign``, ``PidGains``, ``IlcConfig``) are
+derived from it beside the designer (``pam_core.control.design``:
+``state_design``, ``pid_gains``, ``ilc_config``, ``feedforward_lead``); this
+file imports no control law.
 
 Read-only (set at start): the model (``params_file``, ``model_scale``), the
 safety limits (``max_pressure``, ``watchdog_timeout``) and the rig's timing
-(``sensor_rate``, ``rate_tolerance``, ``latency``). Everything else is tuning
+(``sensor_rate``, ``rate_tolerance``, ``latency``, ``command_rate``). Everything else is tuning
 and live: a running tracker applies a valid set between two samples and
 blends it in (see ``pam_core.control.supervisor``).
 """
@@ -152,71 +153,25 @@ class TrackerSettings:
                              "negative: the link's (driver/link) when a driver publishes it, "
                              "else 1 ms (the sim).", unit="s", high=1.0, high_open=True,
                              default_note="automatic")
+    command_rate: float = setting(0.0, "Setpoints per second: each sample's answer and, between "
+                                  "samples, commands from the plan and the observer's prediction "
+                                  "(the most whole commands per sample period this rate allows, "
+                                  "at least one). 0: what the link carries beside its frames "
+                                  "(driver/link), one per sample without a link (the sim).",
+                                  unit="Hz", low=0.0, default_note="automatic")
 
     def __post_init__(self):
         for spec in specs(self):    # direct construction is checked like build()
             object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
         parse_poles(self.poles)
 
-    def state_design(self):
-        """Return the ``StateFeedbackDesign`` these settings describe."""
-        from .feedback import StateFeedbackDesign
-
-        return StateFeedbackDesign(method=self.feedback_method, poles=parse_poles(self.poles),
-                                   measurement_std=self.measurement_std,
-                                   disturbance_rate=self.disturbance_rate)
-
-    def pid_gains(self):
-        """Return the ``PidGains`` these settings describe."""
-        from .pid import PidGains
-
-        return PidGains(kp=self.pid_kp, ki=self.pid_ki, kd=self.pid_kd)
-
-    def ilc_config(self, harmonics: int | None = None, warmup_periods: int | None = None):
-        """
-        Return the ``IlcConfig`` these settings describe.
-
-        Parameters
-        ----------
-        harmonics : int, optional
-            Instead of ``ilc_harmonics`` (a trajectory's window keeps the same bandwidth).
-        warmup_periods : int, optional
-            Instead of the config's default (a trajectory learns from its first execution).
-
-        """
-        from .ilc import IlcConfig
-
-        extra = {} if warmup_periods is None else {"warmup_periods": warmup_periods}
-        return IlcConfig(bins=ILC_BINS, gain=self.ilc_gain,
-                         harmonics=self.ilc_harmonics if harmonics is None else harmonics, **extra)
+    @property
+    def explicit_command_rate(self) -> float | None:
+        """Return the configured command rate, Hz, or None when it is automatic."""
+        return self.command_rate if self.command_rate > 0.0 else None
 
     @property
     def explicit_latency(self) -> float | None:
         """Return the configured latency, s, or None when it is automatic."""
         return self.latency if self.latency >= 0.0 else None
 
-
-def default_of(name: str):
-    """Return the declared default of a tracker setting (the control laws' defaults)."""
-    for spec in specs(TrackerSettings):
-        if spec.name == name:
-            return spec.default
-    raise KeyError(name)
-
-
-def feedforward_lead(latency: float, sensor_rate: float) -> float:
-    """
-    Return how far ahead the feedforward is read, s.
-
-    The setpoint acts from ``latency`` after the sample until the next one answers:
-    on average latency + half a sample period.
-
-    Parameters
-    ----------
-    latency : float
-        Sample to setpoint effect, s.
-    sensor_rate : float
-        Samples per second the design assumes, Hz.
-
-    """
-    return latency + 0.5 / sensor_rate
