@@ -131,7 +131,8 @@ def test_pid_integral_does_not_wind_up():
 
 def ilc_run(ilc_response, periods, gain_error=1.0, config=ilc_settings(max_correction=1e6)):
     reference = Sine(period=1.0, amplitude=0.005, offset=0.01)
-    feedback = StateFeedback(A, B, C, DT, feedback_design())
+    # a fixed observer (no adaptation to the innovations): the learning alone is under test
+    feedback = StateFeedback(A, B, C, DT, feedback_design(slow_factor=1.0, disturbance_rate=2e5))
     ilc = HarmonicIlc(1.0, ilc_response(feedback), config)
     tracker = make_tracker(reference, feedback, ilc)
     errors, _ = run(tracker, ToyPlant(gain_error=gain_error), float(periods))

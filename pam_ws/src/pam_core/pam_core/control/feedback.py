@@ -27,8 +27,48 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .observer import KalmanObserver, discretise
+from .observer import KalmanObserver, discretise, kalman_gain
 from .saturation import Limits
+
+ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to the full one
+WHITE_RATIO = 0.08          # whiteness statistic (1: white) where adaptation starts
+CORRELATED_RATIO = 0.2     # ... where the disturbance rate is the full one
+
+
+class WhitenessTest:
+    """
+    How correlated the innovations are: 0 (white, the model explains what is seen) .. 1.
+
+    The innovations' exponential mean over ``time_constant`` s, squared and averaged
+    over 5 time constants, against their averaged square times ``2 tau / dt`` (1 for
+    white noise of any variance, up to ``2 tau / dt`` for a slow error), mapped
+    linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
+    """
+
+    def __init__(self, time_constant: float):
+        self.time_constant = time_constant
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean = 0.0
+        self.mean_square_of_mean = 0.0
+        self.mean_square = 0.0
+        self.level = 0.0
+
+    def add(self, innovation: float, dt: float) -> float:
+        """Take one innovation (m) after dt s; return the level."""
+        if dt <= 0.0:
+            return self.level
+        a = min(1.0, dt / self.time_constant)
+        slow = min(1.0, dt / (5.0 * self.time_constant))
+        self.mean += a * (innovation - self.mean)
+        self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
+        self.mean_square += slow * (innovation ** 2 - self.mean_square)
+        if self.mean_square > 0.0:
+            ratio = self.mean_square_of_mean / (self.mean_square * a / (2.0 - a))
+            self.level = min(max((ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
+                                 0.0), 1.0)
+        return self.level
 
 
 @dataclass(frozen=True)
@@ -74,6 +114,14 @@ class StateFeedbackDesign:
         White acceleration noise on the model's rate state (its second state,
         omega for pam_model), per sqrt(s): fast force errors the observer should
         follow through the state rather than through the disturbance.
+    slow_factor : float
+        In (0, 1]: the observer's disturbance rate while its innovations are white
+        (the model describes the plant: only the sensor's noise is left to see) is
+        this part of ``disturbance_rate``; as the innovations grow correlated (an
+        error the model does not explain) it rises to ``disturbance_rate``. 1: fixed.
+    whiteness_time : float
+        Time constant of that test, s: the innovations' mean over it, squared and
+        averaged, against their mean square (white: ``dt / (2 whiteness_time)``).
 
     """
 
@@ -87,6 +135,8 @@ class StateFeedbackDesign:
     process_std: float = 1.0
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
     innovation_gate: float = math.inf   # m, innovations are clipped to +- this
+    slow_factor: float = 0.02   # disturbance rate where the model is right, of disturbance_rate
+    whiteness_time: float = 0.2   # s, time constant of the innovations' whiteness test
 
     def __post_init__(self):
         if self.method not in ("lqr", "place"):
@@ -94,6 +144,8 @@ class StateFeedbackDesign:
         if not self.innovation_gate > 0.0:
             raise ValueError("feedback innovation_gate must be > 0 m, "
                              f"got {self.innovation_gate!r}")
+        if not 0.0 < self.slow_factor <= 1.0 or not self.whiteness_time > 0.0:
+            raise ValueError("feedback slow_factor must be in (0, 1] and whiteness_time > 0 s")
         for name in ("position_weight", "rate_weight", "pressure_weight", "measurement_std",
                      "disturbance_rate", "process_std"):
             value = getattr(self, name)
@@ -169,12 +221,37 @@ class StateFeedback:
         process[n, n] = design.disturbance_rate ** 2
         self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process,
                                        design.measurement_std ** 2)
+        # the observer's gains from the slow disturbance rate (index 0) to the full one
+        self._gains = [self.observer.gain]
+        if design.slow_factor < 1.0:
+            self._gains = []
+            for factor in np.geomspace(design.slow_factor, 1.0, ADAPTATION_LEVELS):
+                process[n, n] = (factor * design.disturbance_rate) ** 2
+                self._gains.append(kalman_gain(
+                    discretise(a_aug, b_aug, nominal_dt)[0], c_aug, process * nominal_dt,
+                    design.measurement_std ** 2))
+        self._white = WhitenessTest(design.whiteness_time)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
         self._applied = 0.0
 
     def reset(self) -> None:
         self.observer.reset()
         self._applied = 0.0
+        self._white.reset()
+
+    @property
+    def adaptation(self) -> float:
+        """Return where the disturbance rate is, 0 (slow) .. 1 (``disturbance_rate``)."""
+        return self._white.level if len(self._gains) > 1 else 1.0
+
+    def _adapt(self, innovation: float, dt: float) -> None:
+        """Set the observer's gain for the innovations' whiteness (``slow_factor``)."""
+        if len(self._gains) == 1:
+            return
+        level = self._white.add(innovation, dt) * (len(self._gains) - 1)
+        low = min(int(level), len(self._gains) - 2)
+        w = level - low
+        self.observer.gain = (1.0 - w) * self._gains[low] + w * self._gains[low + 1]
 
     @property
     def disturbance(self) -> float:
@@ -198,6 +275,7 @@ class StateFeedback:
         if dt > 0.0:
             self.observer.predict(self._applied, dt)
         # the model's output is measured - reference
+        self._adapt(-error - float(self.observer.c[0] @ self.observer.state), dt)
         estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
                                          self.design.innovation_gate)
         command = -float(self._full_gain @ estimate)

@@ -102,8 +102,9 @@ class TrackerSettings:
     measurement_std: float = setting(0.3e-3, "Contraction noise the observer assumes (larger: "
                                      "slower, robust to late sample stamps).", unit="m", low=0.0,
                                      low_open=True, live=True)
-    disturbance_rate: float = setting(2.0e5, "Expected drift of the input disturbance (larger: "
-                                      "faster integral action).", unit="Pa/s^0.5", low=0.0,
+    disturbance_rate: float = setting(1.0e6, "Expected drift of the input disturbance while "
+                                      "the innovations say the model is wrong (larger: faster "
+                                      "integral action); 2 % of it while they are white.", unit="Pa/s^0.5", low=0.0,
                                       live=True)
     pid_kp: float = setting(6.325e6, "PID proportional gain (tuned by "
                             "pam_core.control.tuning).", unit="Pa/m", low=0.0, live=True)
