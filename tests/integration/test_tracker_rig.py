@@ -36,15 +36,22 @@ def link_status(baud: int):
 
 
 def inprocess_rms_at_56hz() -> float:
-    """Return the in-process figure the node run is held against (1 Hz sine, 56 Hz samples)."""
-    from pam_core.control.closed_loop import run_closed_loop
+    """Return the in-process figure the node run is held against (1 Hz sine, the 9600 link).
+
+    ``closed_loop.link_timing``: the frame rate, the link's latency and the commands between
+    frames the tracker sends on it by default.
+    """
+    from pam_core.control.closed_loop import link_timing, run_closed_loop
     from pam_core.control.tracker import TrackerSettings, build_tracker
     from pam_model.params import load_params
 
     params = load_params()
-    tracker = build_tracker(TrackerSettings(reference="sine", sensor_rate=56.0), params)
-    run = run_closed_loop(params, tracker, SETTLE + MEASURE, sensor_rate=56.0,
-                          physics_rate=1008.0, sensor_noise=0.003, delay_steps=1)
+    link = link_timing(BAUD)
+    tracker = build_tracker(TrackerSettings(reference="sine", sensor_rate=link.sensor_rate),
+                            params, latency=link.latency, command_rate=link.command_rate)
+    run = run_closed_loop(params, tracker, SETTLE + MEASURE, sensor_rate=link.sensor_rate,
+                          physics_rate=link.physics_rate, sensor_noise=0.003,
+                          delay_steps=link.delay_steps)
     return run.rms_error(SETTLE)
 
 
@@ -99,6 +106,9 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     start_ns = int(status()["reference_start_ns"])
     assert spin_until(rclpy_node, lambda: status().get("latency_source") == "driver/link", 10)
     assert float(status()["latency"]) == pytest.approx(link_latency(BAUD), rel=1e-3)
+    # the line carries 192 commands/s beside the frames: 3 per frame, 2 of them between frames
+    assert spin_until(rclpy_node, lambda: status().get("commands_per_sample") == "3", 10), status()
+    assert status()["command_rate_source"] == "driver/link"
     end_ns = start_ns + int((SETTLE + MEASURE) * 1e9)
     assert spin_until(rclpy_node, lambda: truth and ns_from_stamp(truth[-1].header.stamp) > end_ns
                       or not all(p.alive() for p in procs), 40)

@@ -31,18 +31,25 @@ from .observer import KalmanObserver, discretise, kalman_gain
 from .saturation import Limits
 
 ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to the full one
-WHITE_RATIO = 0.08          # whiteness statistic (1: white) where adaptation starts
-CORRELATED_RATIO = 0.2     # ... where the disturbance rate is the full one
+# Where the innovations' low-frequency ratio (``WhitenessTest.ratio``) starts and ends the
+# adaptation. 1 is white noise; the observer's own integral (disturbance) state removes the
+# innovations' slow part where the model describes the plant (about 0.05 in process, 3 mV
+# noise, 500 Hz), an error it does not explain brings it back (about 3 with a 20 % force
+# error). Tuned on the in-process rows (bench_tracking: sine_1hz, smooth_steps_4s, the
+# model_0p8 / model_1p2 / second_build cases).
+WHITE_RATIO = 0.08
+CORRELATED_RATIO = 0.2
 
 
 class WhitenessTest:
     """
-    How correlated the innovations are: 0 (white, the model explains what is seen) .. 1.
+    How much slow content the innovations carry: 0 (the model explains what is seen) .. 1.
 
-    The innovations' exponential mean over ``time_constant`` s, squared and averaged
-    over 5 time constants, against their averaged square times ``2 tau / dt`` (1 for
-    white noise of any variance, up to ``2 tau / dt`` for a slow error), mapped
-    linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
+    ``ratio``: the innovations' exponential mean over ``time_constant`` s, squared and
+    averaged over 5 time constants, against their averaged square times
+    ``dt / (2 tau - dt)`` (the mean's variance for white noise): 1 for white noise of any
+    variance, below 1 for high-passed innovations, up to ``2 tau / dt`` for a slow error.
+    ``level``: the ratio mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
     """
 
     def __init__(self, time_constant: float):
@@ -53,12 +60,23 @@ class WhitenessTest:
         self.mean = 0.0
         self.mean_square_of_mean = 0.0
         self.mean_square = 0.0
+        self.ratio = 0.0
         self.level = 0.0
 
     def add(self, innovation: float, dt: float) -> float:
         """Take one innovation (m) after dt s; return the level."""
         if dt <= 0.0:
             return self.level
+        a = min(1.0, dt / self.time_constant)
+        slow = min(1.0, dt / (5.0 * self.time_constant))
+        self.mean += a * (innovation - self.mean)
+        self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
+        self.mean_square += slow * (innovation ** 2 - self.mean_square)
+        if self.mean_square > 0.0:
+            self.ratio = self.mean_square_of_mean / (self.mean_square * a / (2.0 - a))
+            self.level = min(max((self.ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
+                                 0.0), 1.0)
+        return self.level
         a = min(1.0, dt / self.time_constant)
         slow = min(1.0, dt / (5.0 * self.time_constant))
         self.mean += a * (innovation - self.mean)
@@ -115,13 +133,13 @@ class StateFeedbackDesign:
         omega for pam_model), per sqrt(s): fast force errors the observer should
         follow through the state rather than through the disturbance.
     slow_factor : float
-        In (0, 1]: the observer's disturbance rate while its innovations are white
-        (the model describes the plant: only the sensor's noise is left to see) is
-        this part of ``disturbance_rate``; as the innovations grow correlated (an
-        error the model does not explain) it rises to ``disturbance_rate``. 1: fixed.
+        In (0, 1]: the observer's disturbance rate while its innovations carry no slow
+        content (the model describes the plant: only the sensor's noise is left to
+        see) is this part of ``disturbance_rate``, so the feedback adds little noise;
+        as slow content appears (an error the model does not explain) it rises to
+        ``disturbance_rate`` (``WhitenessTest``). 1: fixed.
     whiteness_time : float
-        Time constant of that test, s: the innovations' mean over it, squared and
-        averaged, against their mean square (white: ``dt / (2 whiteness_time)``).
+        Time constant of that test, s.
 
     """
 

@@ -985,6 +985,7 @@ class TrackerSupervisor:
             "command_rate": self.command_rate,
             "commands_per_sample": self.commands,
             "command_rate_source": self.command_rate_source,
+            "disturbance_adaptation": getattr(tracker.feedback, "adaptation", -1.0),
             "aim": self._plan_text(tracker.target),
             "feedforward": self.settings.feedforward,
             "feedback": self.settings.feedback,

@@ -1,0 +1,151 @@
+"""
+Commands between samples (issue 24): how many, when, what they carry, what they bring.
+
+The tracker sends ``commands_per_sample`` setpoints per sample period: the sample's answer and,
+between samples, commands from the plan and the observer's prediction. On the sim (no link)
+one per sample; on a serial link what the line carries beside its frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pam_core.control.closed_loop import link_timing, run_closed_loop
+from pam_core.control.commanding import CommandSchedule
+from pam_core.control.design import (COMMAND_SHARE, MAX_COMMANDS_PER_SAMPLE, commands_per_sample,
+                                     feedforward_lead, line_command_rate)
+from pam_core.control.feedback import WhitenessTest
+from pam_core.control.tracker import build_tracker
+from pam_core.control.tracker_settings import TrackerSettings
+from pam_core.driver import codec
+from pam_core.driver.core import link_values
+from pam_core.settings import SettingError
+from pam_model.params import load_params
+from tracker_rig import Rig
+
+P = load_params()
+
+
+def sine(**values) -> TrackerSettings:
+    return TrackerSettings(reference="sine", **values)
+
+
+def test_commands_per_sample_are_the_whole_commands_the_rate_allows():
+    assert commands_per_sample(None, 56.47) == 1
+    assert commands_per_sample(0.0, 56.47) == 1
+    assert commands_per_sample(172.8, 56.47) == 3
+    assert commands_per_sample(172.8, 500.0) == 1            # never fewer than the answers
+    assert commands_per_sample(1e9, 1.0) == MAX_COMMANDS_PER_SAMPLE
+    assert line_command_rate(codec.command_time(9600)) == pytest.approx(COMMAND_SHARE * 192.0)
+    with pytest.raises(ValueError, match="command_time"):
+        line_command_rate(0.0)
+    with pytest.raises(SettingError, match="command_rate"):
+        TrackerSettings(command_rate=-1.0)
+
+
+def test_on_the_sim_it_commands_once_per_sample():
+    rig = Rig(sine()).run(1.0)
+    sup = rig.supervisor
+    assert sup.commands == 1 and sup.command_rate == 500.0
+    assert sup.command_between(sup.last_stamp_ns, 1) is None
+    assert sup.tracker.feedforward_lead == pytest.approx(feedforward_lead(1e-3, 500.0))
+    assert sup.diagnostic()[2]["command_rate_source"] == "default"
+
+
+def test_the_link_sets_three_commands_per_frame_at_9600_baud():
+    rig = Rig(sine(), rate=codec.line_frame_rate(9600))
+    sup = rig.supervisor
+    sup.on_link(link_values(9600, "v2"))          # command_time only: as today's driver says
+    rig.run(2.0)
+    assert sup.commands == 3 and sup.command_rate == pytest.approx(3 * 9600 / 170)
+    values = sup.diagnostic()[2]
+    assert values["commands_per_sample"] == 3 and values["command_rate_source"] == "driver/link"
+    assert sup.tracker.feedforward_lead == pytest.approx(
+        codec.link_latency(9600) + 0.5 / sup.command_rate)
+    stamp = sup.last_stamp_ns
+    first = sup.command_between(stamp, 1)
+    second = sup.command_between(stamp, 2)
+    assert first[0] == stamp + round(1e9 / sup.command_rate)    # the instant it stands for
+    assert second[0] == stamp + round(2e9 / sup.command_rate)
+    assert 0.0 <= first[1].setpoint <= 6e5 and 0.0 <= second[1].setpoint <= 6e5
+    assert sup.command_between(stamp, 3) is None                 # beyond this period's
+    assert sup.command_between(stamp - 1, 1) is None             # not the latest sample
+    # command_rate_limit, where the driver gives it, is the line's capacity
+    sup.on_link({**link_values(9600, "v2"), "command_rate_limit": "96.0"})
+    assert sup.commands == 1
+
+
+def test_an_explicit_command_rate_wins_over_the_link():
+    rig = Rig(sine(command_rate=120.0), rate=codec.line_frame_rate(9600))
+    sup = rig.supervisor
+    sup.on_link(link_values(9600, "v2"))
+    rig.run(2.0)
+    assert sup.commands == 2 and sup.command_rate_source == "parameter"
+
+
+def test_the_schedule_is_phase_locked_to_the_answer_and_skips_what_it_missed():
+    schedule = CommandSchedule()
+    assert schedule.next_due() is None and schedule.take(1e9) is None
+    schedule.after_sample(7, 10.0, 3, 0.005)
+    assert schedule.wake.is_set()
+    assert schedule.next_due() == pytest.approx(10.005)
+    assert schedule.take(10.004) is None
+    assert schedule.take(10.005) == (7, 1)
+    assert schedule.take(10.0101) == (7, 2) and schedule.next_due() is None
+    schedule.after_sample(8, 20.0, 3, 0.005)
+    assert schedule.take(20.012) == (8, 2)          # woke late: the latest due, not a burst
+    assert schedule.take(20.02) is None
+    schedule.after_sample(9, 30.0, 1, 0.005)        # one per sample: nothing between
+    assert schedule.next_due() is None
+    schedule.after_sample(10, 40.0, 3, 0.005)
+    schedule.cancel()
+    assert schedule.next_due() is None
+
+
+def test_a_tracker_commands_between_samples_only_after_an_answer():
+    link = link_timing(9600)
+    tracker = build_tracker(sine(sensor_rate=link.sensor_rate, lead_in=0.0), P,
+                            latency=link.latency, command_rate=link.command_rate)
+    assert tracker.commands_per_sample == 3
+    assert tracker.command(0.005) is None                          # nothing answered yet
+    out = tracker.step(0.0, 0.02)
+    between = tracker.command(0.0059)
+    assert between is not None and 0.0 <= between.setpoint <= tracker.max_pressure
+    assert between.error == out.error                              # the latest sample's
+    assert tracker.command(0.0059) is None                         # not after the last command
+    tracker.interrupt()
+    assert tracker.command(0.02) is None
+
+
+def _inprocess(commands_per_frame: int, mode: dict, duration: float = 4.0) -> float:
+    link = link_timing(9600)
+    tracker = build_tracker(sine(sensor_rate=link.sensor_rate, **mode), P, latency=link.latency,
+                            command_rate=commands_per_frame * link.sensor_rate)
+    run = run_closed_loop(P, tracker, duration, sensor_rate=link.sensor_rate,
+                          physics_rate=link.physics_rate, sensor_noise=0.003,
+                          delay_steps=link.delay_steps)
+    return run.rms_error(2.0)
+
+
+def test_commands_between_frames_take_the_staircase_out_of_the_feedforward():
+    staircase = _inprocess(1, {"feedback": "none"})
+    between = _inprocess(3, {"feedback": "none"})
+    assert between < 0.5 * staircase, (between, staircase)
+    assert between < 0.3e-2 * 0.02 * 1.5        # near the issue's 0.3 % of p-p
+
+
+def test_the_whiteness_test_tells_noise_from_an_unexplained_error():
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1e-4, 6000)
+
+    def level(values):
+        test = WhitenessTest(0.2)
+        for value in values:
+            test.add(float(value), 0.002)
+        return test
+
+    white = level(noise)
+    assert white.ratio == pytest.approx(1.0, abs=0.4)
+    assert level(np.diff(noise)).level == 0.0      # high-passed: what a right model leaves
+    k = np.arange(6000)
+    assert level(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise).level == 1.0
