@@ -207,7 +207,11 @@ def inprocess_rows(quick: bool) -> list[dict]:
             peer_value = pct(ours) if mode != "ours" else pct(results["pid"])
             rows.append(row(f"tracking_inproc_{case}_{mode}_pct", pct(value), "% of p-p", peer, peer_value,
                             notes="in-process (pam_core.control.closed_loop on pam_core.sim.sim_core), 3 mV noise, "
-                                  "1 ms setpoint latency; 2 cm peak-to-peak"))
+                                  + (f"the {SERIAL_BAUD}-baud link modelled (closed_loop.link_timing: frame rate, "
+                                     "24.9 ms latency, the tracker's default commands between frames)"
+                                     if isinstance(CASES[case][2], str) else "1 ms setpoint latency")
+                                  + (f"; plant {CASES[case][3]}, controller's model rig_default" if CASES[case][3] else "")
+                                  + "; 2 cm peak-to-peak"))
     return rows
 
 
@@ -259,11 +263,12 @@ def rig_rows(quick: bool) -> list[dict]:
             pct(inproc["pid"]), command=RIG_COMMAND,
             notes=f"rig ours in the same run: {pct(rms['ours']):.3g} %; " + note),
         row("tracking_rig_cli_rms_pct", pct(rms["cli"]), "% of p-p", "ours in-process 56 Hz (same run)",
-            pct(inproc["ours"]), command=RIG_COMMAND, target="<= 2 (ratio)",
+            pct(inproc["ours"]), command=RIG_COMMAND, target="<= 0.4",
             notes=f"median of {runs_text(runs['cli'], trips['cli'])}; pam rig --port PTY --baud 9600 "
                   "--reference sine against pam run pam_sim virtual_pic (9600 baud, v2, sensor_noise 3 mV, "
-                  "seed 7): the tracker with rig.yaml's values and the rate and latency the baud implies; "
-                  "RMS on /sim/joint_states as the rows above; target: within 2x the in-process 56 Hz case"),
+                  "seed 7): the tracker with rig.yaml's values and the rate and latency the baud implies, "
+                  "commanding between frames at what driver/link says the line carries; RMS on "
+                  "/sim/joint_states as the rows above; target: issue 24 (was within 2x the in-process case)"),
         row("tracking_rig_56hz_sample_stamp_lag_ms", float(np.percentile(lag, 50) * 1e3), "ms", "p99 ms",
             float(np.percentile(lag, 99) * 1e3), command=RIG_COMMAND,
             notes="driver's /joint_states stamp minus virtual_pic's ground-truth stamp of the latest snapshot at "
@@ -274,7 +279,48 @@ def rig_rows(quick: bool) -> list[dict]:
     ]
 
 
-PARTS = {"inprocess": inprocess_rows, "nodes": node_rows, "rig": rig_rows}
+DRIVER_STATUS = "driver: serial link"
+DROPPED_KEY = "dropped_commands"   # the driver's count of setpoints its bounded queue dropped
+LINE_BAUDS = (9600, 115200)
+
+
+def line_budget_rows(quick: bool) -> list[dict]:
+    """The line's command budget: setpoints/s the tracker sends and the driver drops, per baud.
+
+    virtual_pic + driver + tracker at each baud with the tracker's defaults on the link
+    (``command_rate`` automatic from ``driver/link``); sent: the /muscle/pressure_setpoint
+    messages recorded after the start-up, per second; dropped: the driver's ``dropped_commands``
+    on /diagnostics over the same run, per second; beside: what the line carries (baud / 50).
+    """
+    from tracking_harness import SETTLED, run_rig_recording
+
+    rows = []
+    duration = 6.0 if quick else 12.0
+    for baud in LINE_BAUDS:
+        recording = run_rig_recording({}, duration, baud=float(baud))
+        settled = recording.start_ns + round(SETTLED * 1e9)
+        stamps = sorted(stamp for stamp, _ in recording.setpoints if settled <= stamp < recording.end_ns)
+        span = (stamps[-1] - stamps[0]) * 1e-9 if len(stamps) > 1 else float("nan")
+        sent = (len(stamps) - 1) / span
+        driver = recording.statuses.get(DRIVER_STATUS, {})
+        tracker = recording.statuses.get("tracker: control", {})
+        run_time = (recording.end_ns - recording.start_ns) * 1e-9
+        dropped = float(driver[DROPPED_KEY]) / run_time if DROPPED_KEY in driver else float("nan")
+        carried = baud / 50.0
+        print(f"  line {baud} baud: {sent:.1f} setpoints/s sent ({tracker.get('commands_per_sample', '?')} per "
+              f"frame), {dropped:.2f}/s dropped by the driver; the line carries {carried:.0f}/s", flush=True)
+        notes = (f"virtual_pic + driver + tracker at {baud} baud, tracker defaults on the link (command_rate from "
+                 f"driver/link: {tracker.get('command_rate', '?')}/s, {tracker.get('commands_per_sample', '?')} per "
+                 f"frame); sent: /muscle/pressure_setpoint recorded after {SETTLED:g} s of {duration:g} s; "
+                 f"dropped: the driver's {DROPPED_KEY} on /diagnostics over the run")
+        rows += [row(f"tracking_line_{baud}_commands_sent_per_s", sent, "1/s", "line capacity baud/50", carried,
+                     command=RIG_COMMAND, notes=notes),
+                 row(f"tracking_line_{baud}_commands_dropped_per_s", dropped, "1/s", "sent per s", sent,
+                     command=RIG_COMMAND, target="0", notes=notes)]
+    return rows
+
+
+PARTS = {"inprocess": inprocess_rows, "nodes": node_rows, "rig": rig_rows, "line": line_budget_rows}
 
 
 def run(quick: bool) -> list[dict]:

@@ -292,7 +292,15 @@ def run_rig_cli(duration: float, baud: int = 9600, log_dir: Path | None = None) 
 
 def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_params: dict | None = None,
             log_dir: Path | None = None, reference=None) -> NodeRun:
-    """Run virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking.
+    """Run virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking (``run_rig_recording``)."""
+    if reference is None:
+        reference = tracker_reference(tracker_params)
+    return node_run(run_rig_recording(tracker_params, duration, baud, pic_params, log_dir), reference)
+
+
+def run_rig_recording(tracker_params: dict, duration: float, baud: float = 9600.0, pic_params: dict | None = None,
+                      log_dir: Path | None = None) -> Recording:
+    """Record virtual_pic + driver + tracker (the rig in the loop) for ``duration`` s of tracking.
 
     The tracker designs for the link's frame rate (``sensor_rate`` = baud / 170,
     56.47 Hz at 9600 baud) and leads by the link's latency (``pam_core.driver.codec.link_latency``),
@@ -304,8 +312,6 @@ def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_par
 
     tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), "latency": round(link_latency(baud), 5),
                       **tracker_params}
-    if reference is None:
-        reference = tracker_reference(tracker_params)
     log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-rig-"))
     link = log_dir / "pic"
     pic_args = {"link": link, "baud": float(baud), "sensor_noise": SENSOR_NOISE, "seed": SEED, **(pic_params or {})}
@@ -315,4 +321,4 @@ def run_rig(tracker_params: dict, duration: float, baud: float = 9600.0, pic_par
               Stage("driver", ["pam_driver", "driver", *ros_args({"port": link, "baud": int(baud)})],
                     (("tracker", "samples arriving"),))]
     topics = ["/muscle/pressure_setpoint", "/diagnostics", "/sim/joint_states", "/joint_states"]
-    return node_run(record_run(stages, topics, duration, log_dir), reference)
+    return record_run(stages, topics, duration, log_dir)
