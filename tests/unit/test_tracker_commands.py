@@ -139,13 +139,13 @@ def test_the_whiteness_test_tells_noise_from_an_unexplained_error():
     noise = rng.normal(0.0, 1e-4, 6000)
 
     def level(values):
-        test = WhitenessTest(0.2)
+        test = WhitenessTest(0.2, 1e-8)     # white noise of (0.1 mm)^2 expected
         for value in values:
             test.add(float(value), 0.002)
         return test
 
     white = level(noise)
     assert white.ratio == pytest.approx(1.0, abs=0.4)
-    assert level(np.diff(noise)).level == 0.0      # high-passed: what a right model leaves
+    assert level(0.05 * np.diff(noise)).level == 0.0   # weak, high-passed: what a right model leaves
     k = np.arange(6000)
     assert level(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise).level == 1.0

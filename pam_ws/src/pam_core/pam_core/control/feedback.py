@@ -25,20 +25,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from collections import deque
+
 import numpy as np
 
 from .observer import KalmanObserver, discretise, kalman_gain
 from .saturation import Limits
 
+MIN_STEP = 1e-5            # s: shorter propagation steps are skipped (the observer's grid is 0.1 ms)
 ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to the full one
-# Where the innovations' low-frequency ratio (``WhitenessTest.ratio``) starts and ends the
-# adaptation. 1 is white noise; the observer's own integral (disturbance) state removes the
-# innovations' slow part where the model describes the plant (about 0.05 in process, 3 mV
-# noise, 500 Hz), an error it does not explain brings it back (about 3 with a 20 % force
-# error). Tuned on the in-process rows (bench_tracking: sine_1hz, smooth_steps_4s, the
-# model_0p8 / model_1p2 / second_build cases).
-WHITE_RATIO = 0.08
-CORRELATED_RATIO = 0.2
+# Where the innovations' slow content (``WhitenessTest.ratio``) starts and ends the adaptation.
+# 1 is white noise of the variance the observer assumes (``measurement_std``, 0.3 mm, about 3.4x
+# the sensor's own noise at 3 mV); the observer's own integral (disturbance) state removes most
+# of the innovations' slow part where the model describes the plant (about 0.004 in process, 3 mV
+# noise, 500 Hz), an error it does not explain brings it back (about 0.25 with a 20 % force
+# error). Against the assumed variance, not the innovations' own: a burst of late samples on a
+# loaded host raises their variance but must not hide a slow error. Tuned on the in-process rows
+# (bench_tracking: sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
+WHITE_RATIO = 0.007
+CORRELATED_RATIO = 0.018
 
 
 class WhitenessTest:
@@ -46,20 +51,20 @@ class WhitenessTest:
     How much slow content the innovations carry: 0 (the model explains what is seen) .. 1.
 
     ``ratio``: the innovations' exponential mean over ``time_constant`` s, squared and
-    averaged over 5 time constants, against their averaged square times
-    ``dt / (2 tau - dt)`` (the mean's variance for white noise): 1 for white noise of any
-    variance, below 1 for high-passed innovations, up to ``2 tau / dt`` for a slow error.
-    ``level``: the ratio mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
+    averaged over 5 time constants, against ``noise_variance * dt / (2 tau - dt)`` (that
+    mean's variance for white noise of ``noise_variance``, m^2): 1 for such noise, below 1
+    for weaker or high-passed innovations, large for a slow error. ``level``: the ratio
+    mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
     """
 
-    def __init__(self, time_constant: float):
+    def __init__(self, time_constant: float, noise_variance: float):
         self.time_constant = time_constant
+        self.noise_variance = noise_variance
         self.reset()
 
     def reset(self) -> None:
         self.mean = 0.0
         self.mean_square_of_mean = 0.0
-        self.mean_square = 0.0
         self.ratio = 0.0
         self.level = 0.0
 
@@ -71,11 +76,9 @@ class WhitenessTest:
         slow = min(1.0, dt / (5.0 * self.time_constant))
         self.mean += a * (innovation - self.mean)
         self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
-        self.mean_square += slow * (innovation ** 2 - self.mean_square)
-        if self.mean_square > 0.0:
-            self.ratio = self.mean_square_of_mean / (self.mean_square * a / (2.0 - a))
-            self.level = min(max((self.ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
-                                 0.0), 1.0)
+        self.ratio = self.mean_square_of_mean / (self.noise_variance * a / (2.0 - a))
+        self.level = min(max((self.ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
+                             0.0), 1.0)
         return self.level
         a = min(1.0, dt / self.time_constant)
         slow = min(1.0, dt / (5.0 * self.time_constant))
@@ -248,14 +251,57 @@ class StateFeedback:
                 self._gains.append(kalman_gain(
                     discretise(a_aug, b_aug, nominal_dt)[0], c_aug, process * nominal_dt,
                     design.measurement_std ** 2))
-        self._white = WhitenessTest(design.whiteness_time)
+        self._white = WhitenessTest(design.whiteness_time, design.measurement_std ** 2)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
-        self._applied = 0.0
+        self.delay = 0.0       # s from a command to its effect (``Tracker``: the latency)
+        self.reset()
 
     def reset(self) -> None:
         self.observer.reset()
-        self._applied = 0.0
         self._white.reset()
+        self._now = 0.0            # s: the time the estimate is for (since the reset)
+        self._input = 0.0          # Pa: the command deviation in effect at the plant then
+        self._inputs: deque = deque()   # (effect time s, Pa) issued, not yet in effect
+        self._issued = None        # Pa: the last command, issued at _now (applied() corrects it)
+
+    def carry_over(self, old: "StateFeedback") -> None:
+        """Take ``old``'s estimate and the commands it has in flight (a bumpless change)."""
+        self.observer.reset(old.observer.state)
+        self._now, self._input, self._issued = old._now, old._input, old._issued
+        self._inputs = deque(old._inputs)
+
+    def _advance(self, dt: float) -> None:
+        """Propagate the estimate dt s, each command taking effect ``delay`` after its issue."""
+        if self._issued is not None:
+            self._inputs.append((self._now + self.delay, self._issued))
+            self._issued = None
+        end = self._now + max(dt, 0.0)
+        while self._inputs and self._inputs[0][0] <= end:
+            at, command = self._inputs.popleft()
+            if at - self._now > MIN_STEP:
+                self.observer.predict(self._input, at - self._now)
+                self._now = at
+            self._input = command
+        if end - self._now > MIN_STEP:
+            self.observer.predict(self._input, end - self._now)
+        self._now = end
+
+    def _ahead(self) -> np.ndarray:
+        """Return the estimate ``delay`` s ahead, through the commands in flight: what a
+        command issued now acts on (a predictor for the dead time)."""
+        state, t, command = self.observer.state, self._now, self._input
+        if self.delay <= 0.0:
+            return state
+        for at, following in self._inputs:
+            if at - t > MIN_STEP:
+                ad, bd = self.observer.matrices(at - t)
+                state, t = ad @ state + bd[:, 0] * command, at
+            command = following
+        end = self._now + self.delay
+        if end - t > MIN_STEP:
+            ad, bd = self.observer.matrices(end - t)
+            state = ad @ state + bd[:, 0] * command
+        return state
 
     @property
     def adaptation(self) -> float:
@@ -290,42 +336,36 @@ class StateFeedback:
             Range this command may take (the valve range minus feedforward and ILC).
 
         """
-        if dt > 0.0:
-            self.observer.predict(self._applied, dt)
+        self._advance(dt)
         # the model's output is measured - reference
         self._adapt(-error - float(self.observer.c[0] @ self.observer.state), dt)
-        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
-                                         self.design.innovation_gate)
-        command = -float(self._full_gain @ estimate)
+        self.observer.correct(-error, max(self.design.deadband, 0.0), self.design.innovation_gate)
+        return self._law(limits)
+
+    def _law(self, limits: Limits | None) -> tuple[float, bool]:
+        """Return (command Pa, saturated) on the estimate ``delay`` ahead; issue it."""
+        command = -float(self._full_gain @ self._ahead())
         saturated = False
         if limits is not None:
             clamped = limits.clamp(command)
             saturated = clamped != command
             command = clamped
-        self._applied = command
+        self._issued = command
         return command, saturated
 
     def between(self, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
         """
         One command between samples: returns (feedback command Pa, saturated).
 
-        The estimate is propagated ``dt`` s (since the last command) with the command
-        applied then, and the gain acts on that prediction; no measurement is fused.
+        The estimate is propagated ``dt`` s (since the last command) with the commands
+        in effect, and the gain acts on the prediction; no measurement is fused.
         """
-        if dt > 0.0:
-            self.observer.predict(self._applied, dt)
-        command = -float(self._full_gain @ self.observer.state)
-        saturated = False
-        if limits is not None:
-            clamped = limits.clamp(command)
-            saturated = clamped != command
-            command = clamped
-        self._applied = command
-        return command, saturated
+        self._advance(dt)
+        return self._law(limits)
 
     def applied(self, command: float) -> None:
-        """Tell the observer the command really applied, after the final clamp and the taps."""
-        self._applied = command
+        """Tell the observer the command really issued, after the final clamp and the taps."""
+        self._issued = command
 
     def closed_loop_response(self, a, b, c, omega: float, dt: float) -> complex:
         """

@@ -118,7 +118,8 @@ class KalmanObserver:
         n = self.a.shape[0]
         self.state = np.zeros(n) if state is None else np.asarray(state, float).copy()
 
-    def _matrices(self, dt: float):
+    def matrices(self, dt: float):
+        """Return the ZOH (Ad, Bd) for a step of dt s (on the 0.1 ms grid, cached)."""
         key = max(1, int(round(dt * 1e4)))      # 0.1 ms grid
         found = self._cache.get(key)
         if found is None:
@@ -130,7 +131,7 @@ class KalmanObserver:
 
     def predict(self, u: float, dt: float) -> np.ndarray:
         """Propagate the estimate over dt (s) with the input u held."""
-        ad, bd = self._matrices(dt)
+        ad, bd = self.matrices(dt)
         self.state = ad @ self.state + bd[:, 0] * u
         return self.state
 

@@ -247,7 +247,8 @@ class TrackerSupervisor:
             feedforward_lead=feedforward_lead(self.latency, self.command_rate),
             measurement_offset=self.designer.measurement_offset(settings, reference),
             regulator=params.regulator, lead_in=settings.lead_in, sample_period=1.0 / self.rate,
-            designer=self.designer, settings=settings, commands_per_sample=self.commands)
+            designer=self.designer, settings=settings, commands_per_sample=self.commands,
+            input_delay=self.latency)
         self.state = "measuring"          # measuring -> running <-> holding_safe; or refused
         self.refusal = ""
         self._rate_stamps: list[int] = []
@@ -472,7 +473,7 @@ class TrackerSupervisor:
                 return
             self.latency, self.latency_source = latency, "driver/link"
             self.tracker.install(feedforward_lead=feedforward_lead(latency, self.command_rate),
-                                 fade=self.settings.blend_time)
+                                 input_delay=latency, fade=self.settings.blend_time)
             self.log("info", f"latency {latency * 1e3:.1f} ms from driver/link "
                      f"(baud {values.get('baud', '?')}): the feedforward leads by it")
 

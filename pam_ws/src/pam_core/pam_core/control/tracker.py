@@ -118,8 +118,7 @@ def carry_over(old, new) -> None:
     """Give ``new`` feedback the state of ``old`` where it means the same (bumpless change)."""
     if isinstance(old, StateFeedback) and isinstance(new, StateFeedback):
         if old.observer.state.shape == new.observer.state.shape:
-            new.observer.reset(old.observer.state)
-            new.applied(old._applied)
+            new.carry_over(old)
     elif isinstance(old, Pid) and isinstance(new, Pid):
         new.integral, new._last_measured, new._rate = old.integral, old._last_measured, old._rate
 
@@ -154,6 +153,10 @@ class Tracker:
         the plan must not hold where it finds the arm.
     settings : TrackerSettings, optional
         For the designer: feedforward mode of blends and holds.
+    input_delay : float
+        s from a command's instant to its effect on the plant (the latency): the state
+        feedback's observer applies each command that much later and its law acts on
+        the estimate that far ahead (``StateFeedback.delay``).
     commands_per_sample : int
         Setpoints per sample period: the answer (``step``) and, between samples,
         ``commands_per_sample - 1`` of ``command`` (the node's command timer and the
@@ -165,7 +168,7 @@ class Tracker:
                  feedforward_lead: float = 0.0, measurement_offset: float = 0.0, regulator=None,
                  lead_in: float = 0.0, sample_period: float | None = None,
                  designer: Designer | None = None, settings: TrackerSettings | None = None,
-                 commands_per_sample: int = 1):
+                 commands_per_sample: int = 1, input_delay: float = 0.0):
         if designer is None and (lead_in > 0.0 or plan.at(0.0).kind == "hold_here"):
             raise ValueError("a tracker with a soft start or a hold needs a designer")
         self.plan = plan
@@ -184,7 +187,9 @@ class Tracker:
         self.measurement_offset = measurement_offset
         self.feedforward_lead = feedforward_lead
         self._lead_ramp = None     # (old lead s, start t, duration s) while a new lead ramps in
+        self.input_delay = input_delay
         self.feedback = feedback
+        self._delay_feedback(feedback)
         self._fade = None          # (old feedback, start t, duration s) while a change blends in
         self.valve = valve
         self.max_pressure = valve.max_pressure
@@ -268,7 +273,7 @@ class Tracker:
             s.
         **configuration
             ``feedforward_lead``, ``measurement_offset``, ``sample_period``, ``dither``,
-            ``lead_in``, ``settings``, ``commands_per_sample``: replace those (a new lead ramps in over ``fade``
+            ``lead_in``, ``settings``, ``commands_per_sample``, ``input_delay``: replace those (a new lead ramps in over ``fade``
             while the tracker runs, so the feedforward does not step).
 
         """
@@ -276,6 +281,7 @@ class Tracker:
             self.plan = plan
         if feedback is not False and feedback is not self.feedback:
             old = self.feedback
+            self._delay_feedback(feedback)
             carry_over(old, feedback)
             start = fade_start if fade_start is not None else (self._last_t or 0.0)
             self._fade = (old, start, fade) if fade > 0.0 and self.running else None
@@ -292,10 +298,17 @@ class Tracker:
                     start = fade_start if fade_start is not None else self._last_t
                     self._lead_ramp = (self._current_lead(start), start, fade)
                 self.feedforward_lead = value
+            elif name == "input_delay":
+                self.input_delay = value
+                self._delay_feedback(self.feedback)
             elif name in ("measurement_offset", "lead_in", "settings", "commands_per_sample"):
                 setattr(self, name, value)
             else:
                 raise TypeError(f"install() got an unknown setting {name!r}")
+
+    def _delay_feedback(self, feedback) -> None:
+        if isinstance(feedback, StateFeedback):
+            feedback.delay = self.input_delay
 
     def _restart(self, t: float, measured: float) -> None:
         """Start (or restart after an interrupt) on the plan, from the contraction measured."""
@@ -477,4 +490,4 @@ def build_tracker(settings: TrackerSettings, params, reference: Reference | None
                    measurement_offset=designer.measurement_offset(settings, reference),
                    regulator=params.regulator, lead_in=settings.lead_in,
                    sample_period=1.0 / rate, designer=designer, settings=settings,
-                   commands_per_sample=commands)
+                   commands_per_sample=commands, input_delay=latency)
