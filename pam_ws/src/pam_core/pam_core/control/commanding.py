@@ -61,7 +61,8 @@ class CommandSchedule:
             return self._arrival + self._next * self._period if self._next else None
 
     def take(self, now: float) -> tuple[int, int] | None:
-        """Return (sample stamp ns, index) of the command due at ``now``, or None; advance.
+        """
+        Return (sample stamp ns, index) of the command due at ``now``, or None; advance.
 
         A late call returns the latest command due and skips the missed ones.
         """

@@ -60,6 +60,7 @@ def ilc_config(settings, harmonics: int | None = None,
     Parameters
     ----------
     settings : TrackerSettings
+        The tracker's settings (``ilc_gain``, ``ilc_harmonics``).
     harmonics : int, optional
         Instead of ``ilc_harmonics`` (a trajectory's window keeps the same bandwidth).
     warmup_periods : int, optional

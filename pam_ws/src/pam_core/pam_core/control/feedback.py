@@ -32,7 +32,7 @@ import numpy as np
 from .observer import KalmanObserver, discretise, kalman_gain
 from .saturation import Limits
 
-MIN_STEP = 1e-5            # s: shorter propagation steps are skipped (the observer's grid is 0.1 ms)
+MIN_STEP = 1e-5            # s: shorter propagation steps are skipped (observer grid: 0.1 ms)
 ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to the full one
 # Where the innovations' slow content (``WhitenessTest.ratio``) starts and ends the adaptation.
 # 1 is white noise of the variance the observer assumes (``measurement_std``, 0.3 mm, about 3.4x
@@ -287,8 +287,11 @@ class StateFeedback:
         self._now = end
 
     def _ahead(self) -> np.ndarray:
-        """Return the estimate ``delay`` s ahead, through the commands in flight: what a
-        command issued now acts on (a predictor for the dead time)."""
+        """
+        Return the estimate ``delay`` s ahead, through the commands in flight.
+
+        What a command issued now acts on: a predictor for the dead time.
+        """
         state, t, command = self.observer.state, self._now, self._input
         if self.delay <= 0.0:
             return state

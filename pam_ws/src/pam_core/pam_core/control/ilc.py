@@ -46,7 +46,6 @@ from typing import Callable
 import numpy as np
 
 
-
 @dataclass(frozen=True)
 class IlcConfig:
     """ILC settings; see the module docstring."""

@@ -273,8 +273,9 @@ class Tracker:
             s.
         **configuration
             ``feedforward_lead``, ``measurement_offset``, ``sample_period``, ``dither``,
-            ``lead_in``, ``settings``, ``commands_per_sample``, ``input_delay``: replace those (a new lead ramps in over ``fade``
-            while the tracker runs, so the feedforward does not step).
+            ``lead_in``, ``settings``, ``commands_per_sample``, ``input_delay``: replace
+            those (a new lead ramps in over ``fade`` while the tracker runs, so the
+            feedforward does not step).
 
         """
         if plan is not None:

@@ -104,8 +104,8 @@ class TrackerSettings:
                                      low_open=True, live=True)
     disturbance_rate: float = setting(1.0e6, "Expected drift of the input disturbance while "
                                       "the innovations say the model is wrong (larger: faster "
-                                      "integral action); 2 % of it while they are white.", unit="Pa/s^0.5", low=0.0,
-                                      live=True)
+                                      "integral action); 2 % of it while they are white.",
+                                      unit="Pa/s^0.5", low=0.0, live=True)
     pid_kp: float = setting(6.325e6, "PID proportional gain (tuned by "
                             "pam_core.control.tuning).", unit="Pa/m", low=0.0, live=True)
     pid_ki: float = setting(3.162e8, "PID integral gain.", unit="Pa/(m s)", low=0.0, live=True)
@@ -175,4 +175,3 @@ class TrackerSettings:
     def explicit_latency(self) -> float | None:
         """Return the configured latency, s, or None when it is automatic."""
         return self.latency if self.latency >= 0.0 else None
-
