@@ -37,13 +37,14 @@ ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to th
 # Where the innovations' slow content (``WhitenessTest.ratio``) starts and ends the adaptation.
 # 1 is white noise of the variance the observer assumes (``measurement_std``, 0.3 mm, about 3.4x
 # the sensor's own noise at 3 mV); the observer's own integral (disturbance) state removes most
-# of the innovations' slow part where the model describes the plant (about 0.004 in process, 3 mV
-# noise, 500 Hz), an error it does not explain brings it back (about 0.25 with a 20 % force
-# error). Against the assumed variance, not the innovations' own: a burst of late samples on a
-# loaded host raises their variance but must not hide a slow error. Tuned on the in-process rows
-# (bench_tracking: sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
+# of the innovations' slow part where the model describes the plant (0.0013-0.0021 in process,
+# 3 mV noise, 500 Hz and the 9600 link, three noise seeds), an error it does not explain brings
+# it back (0.009 at the equilibrium with a 20 % force error, up to 0.017). Against the assumed
+# variance, not the innovations' own: a burst of late samples on a loaded host raises their
+# variance but must not hide a slow error. Tuned on the in-process rows (bench_tracking:
+# sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
 WHITE_RATIO = 0.007
-CORRELATED_RATIO = 0.018
+CORRELATED_RATIO = 0.009
 
 
 class WhitenessTest:
@@ -157,7 +158,7 @@ class StateFeedbackDesign:
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
     innovation_gate: float = math.inf   # m, innovations are clipped to +- this
     slow_factor: float = 0.02   # disturbance rate where the model is right, of disturbance_rate
-    whiteness_time: float = 0.2   # s, time constant of the innovations' whiteness test
+    whiteness_time: float = 0.5   # s, time constant of the innovations' whiteness test
 
     def __post_init__(self):
         if self.method not in ("lqr", "place"):
