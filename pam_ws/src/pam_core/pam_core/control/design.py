@@ -35,16 +35,32 @@ BRANCH_RATE_FACTOR = 5.0   # pressure rate, in blend widths, of the linearisatio
 MOVE_DESIGN_FLOOR = 8e-3   # m
 MIN_SAMPLE_RATE = 20.0     # Hz: below it the default poles (|p| ~ 50 rad/s) are not discrete-safe
 MAX_COMMANDS_PER_SAMPLE = 16   # commands per sample period, at most (the sim's 500 Hz needs 1)
+# of disturbance_rate, the fixed observer rate with ilc (in process, 2026-12-24: every ilc row of
+# bench_tracking no worse than with the fixed 2e5 Pa/s^0.5 before issue 24; adaptive, model_0p8
+# learned to 0.244 % instead of 0.115 %)
+LEARNING_DISTURBANCE_SHARE = 0.2
 COMMAND_SHARE = 0.9        # of the line's command capacity the tracker uses by default
 
 
 # --- the control laws' designs, from the settings (one default: TrackerSettings) ---
 
 def state_design(settings) -> StateFeedbackDesign:
-    """Return the ``StateFeedbackDesign`` a ``TrackerSettings`` describes."""
-    return StateFeedbackDesign(method=settings.feedback_method, poles=parse_poles(settings.poles),
-                               measurement_std=settings.measurement_std,
-                               disturbance_rate=settings.disturbance_rate)
+    """
+    Return the ``StateFeedbackDesign`` a ``TrackerSettings`` describes.
+
+    With ``ilc`` the observer's disturbance rate is fixed, ``LEARNING_DISTURBANCE_SHARE``
+    of ``disturbance_rate``: the learning's update divides by the closed loop's response,
+    which an observer adapting under it would change from period to period, and the
+    learned input takes over the slow part of what the model gets wrong.
+    """
+    design = StateFeedbackDesign(method=settings.feedback_method,
+                                 poles=parse_poles(settings.poles),
+                                 measurement_std=settings.measurement_std,
+                                 disturbance_rate=settings.disturbance_rate)
+    if settings.ilc:
+        design = replace(design, slow_factor=1.0,
+                         disturbance_rate=LEARNING_DISTURBANCE_SHARE * settings.disturbance_rate)
+    return design
 
 
 def pid_gains(settings) -> PidGains:

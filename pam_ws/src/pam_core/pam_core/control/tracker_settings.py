@@ -104,7 +104,8 @@ class TrackerSettings:
                                      low_open=True, live=True)
     disturbance_rate: float = setting(1.0e6, "Expected drift of the input disturbance while "
                                       "the innovations say the model is wrong (larger: faster "
-                                      "integral action); 2 % of it while they are white.",
+                                      "integral action); 2 % of it while they are white; "
+                                      "with ilc a fixed 20 % of it.",
                                       unit="Pa/s^0.5", low=0.0, live=True)
     pid_kp: float = setting(6.325e6, "PID proportional gain (tuned by "
                             "pam_core.control.tuning).", unit="Pa/m", low=0.0, live=True)
