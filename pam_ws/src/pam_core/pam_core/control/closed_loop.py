@@ -21,11 +21,15 @@ figures; the headline benchmark rows come from the real nodes.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from pam_core.driver import codec
+from pam_core.sim.sim_core import SimCore, valve_with_limit
+from pam_model.plant import Plant
+from pam_model.sensor import HallSensor
 
 from .design import line_command_rate
 
@@ -171,12 +175,6 @@ def run_closed_loop(plant_params, tracker, duration: float, sensor_rate: float =
         (at least one step after the sample), in arrival order.
 
     """
-    from collections import deque
-
-    from pam_model.plant import Plant
-    from pam_model.sensor import HallSensor
-    from pam_core.sim.sim_core import SimCore, valve_with_limit
-
     ratio = int(round(physics_rate / sensor_rate))
     if ratio < 1 or abs(ratio * sensor_rate - physics_rate) > 1e-6 * physics_rate:
         raise ValueError(f"physics_rate {physics_rate} Hz must be a multiple of sensor_rate "

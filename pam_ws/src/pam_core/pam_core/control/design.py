@@ -18,6 +18,9 @@ from typing import Callable
 import numpy as np
 
 from pam_core.settings import SettingError
+from pam_model import statics
+from pam_model.linearise import equilibrium_state, linearise_at
+from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV, HallSensor
 
 from .feasibility import InfeasibleReference, apply_policy, check_feasibility
 from .feedback import StateFeedback, StateFeedbackDesign
@@ -161,8 +164,6 @@ def linear_model(params, contraction: float):
     trajectory never sees. Input: valve pressure command (Pa); output:
     contraction (m); deviations from that point.
     """
-    from pam_model.linearise import equilibrium_state, linearise_at
-
     state, command = equilibrium_state(params, float(contraction))
     rate = BRANCH_RATE_FACTOR * params.muscle.blend_pressure_rate
     system = linearise_at(params, state, command + params.regulator.time_constant * rate)
@@ -171,8 +172,6 @@ def linear_model(params, contraction: float):
 
 def sensor_step(params, contraction: float) -> float:
     """Return the contraction per ADC step of the Hall sensor at ``contraction``, m."""
-    from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV
-
     volts = params.hall.volts_for_contraction(float(contraction))
     step_v = ADC_FULL_SCALE_MV / 1000.0 / (1 << ADC_BITS)
     return float(abs(params.hall.contraction_for_volts(volts + step_v)
@@ -189,8 +188,6 @@ def sensor_bias(params, low: float, high: float, samples: int = 4001) -> float:
     true contraction that far above it; the tracker adds this bias back.
     Computed through ``pam_model.sensor.HallSensor``, the chain the rig uses.
     """
-    from pam_model.sensor import HallSensor
-
     truth = np.linspace(low, high, samples)
     return float(np.mean(HallSensor(params.hall).measure_many(truth) - truth))
 
@@ -254,8 +251,6 @@ class Designer:
     def reach(self):
         """``pam_model.statics.reachable_range`` over 0..max_pressure (computed once)."""
         if self._reach is None:
-            from pam_model import statics
-
             limited = self.params.with_changes(valve=self.valve)
             self._reach = statics.reachable_range(limited)
         return self._reach

@@ -22,10 +22,13 @@ Can the rig follow a reference? Stroke, valve range, regulator slew and bandwidt
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from pam_model import statics
+
+from .feedforward import nonlinear_feedforward
 from .references import Reference, Steps
 
 
@@ -70,10 +73,6 @@ class ClippedReference(Reference):
 
 def check_feasibility(params, reference: Reference, max_pressure: float) -> FeasibilityReport:
     """Every reason the rig may not follow ``reference`` (see the module docstring)."""
-    from dataclasses import replace
-
-    from pam_model import statics
-
     limited = params.with_changes(valve=replace(params.valve, max_pressure=max_pressure)) \
         if max_pressure < params.valve.max_pressure else params
     reach = statics.reachable_range(limited)
@@ -103,7 +102,6 @@ def check_feasibility(params, reference: Reference, max_pressure: float) -> Feas
                                "(use smooth_steps)")
         return report
     if not report.stroke_violation:
-        from .feedforward import nonlinear_feedforward
         try:
             table = nonlinear_feedforward(params, reference, math.inf)
         except (ValueError, ArithmeticError) as exc:

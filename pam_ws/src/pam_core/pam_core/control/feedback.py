@@ -185,7 +185,7 @@ def _matrices(a, b, c):
 
 def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
     """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
-    import control
+    import control   # here: python-control takes 1-3 s to import (measured), a design needs it
 
     a, b, c = _matrices(a, b, c)
     ad, bd = discretise(a, b, dt)

@@ -27,7 +27,11 @@ import math
 
 import numpy as np
 
+from pam_model import inverse
+from pam_model.muscle import inflation_weight
 from pam_model.valve import BAR
+
+from .references import Hold
 
 FEEDFORWARD_MODES = ("nonlinear", "thesis", "none")
 GRID_STEP = 1e-3   # s
@@ -131,9 +135,6 @@ def hold_feedforward(params, position: float, max_pressure: float) -> Feedforwar
         Upper clip of the command, Pa.
 
     """
-    from pam_model import inverse
-    from pam_model.muscle import inflation_weight
-
     weight = float(inflation_weight(params.muscle, 0.0))
     pressure = float(inverse.pressure_for_motion(params, float(position), 0.0, 0.0, weight))
     return FeedforwardTable.constant(min(max(pressure, 0.0), max_pressure))
@@ -141,6 +142,7 @@ def hold_feedforward(params, position: float, max_pressure: float) -> Feedforwar
 
 def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> FeedforwardTable:
     """Return the thesis's IBC input along ``reference``, bar -> Pa, clipped to the valve."""
+    # here: pam_model.thesis.ibc imports python-control (1-3 s, measured); only 'thesis' needs it
     from pam_model.thesis.ibc import harmonic_inverse, thesis_closed_loop
 
     if reference.period is None:
@@ -162,9 +164,6 @@ def muscle_pressure_along(params, t, x, xdot, xddot, iterations: int = 2):
     answer: start from the branch given by the sign of xdot and re-solve with the
     blend weight of the resulting pressure's rate.
     """
-    from pam_model import inverse
-    from pam_model.muscle import inflation_weight
-
     pressure = np.asarray(inverse.pressure_for_motion(params, x, xdot, xddot, None), float)
     for _ in range(iterations):
         weight = inflation_weight(params.muscle, np.gradient(pressure, t))
@@ -180,8 +179,6 @@ def nonlinear_feedforward(params, reference, max_pressure: float) -> Feedforward
     kept, so the lag compensation sees the wrap-around; a one-shot profile is
     inverted over its duration plus a second at its final value.
     """
-    from pam_model import inverse
-
     base = _grid(reference)
     step = base[1] - base[0]
     if reference.period is not None:
@@ -204,8 +201,6 @@ def nonlinear_feedforward(params, reference, max_pressure: float) -> Feedforward
 
 def make_feedforward(mode: str, params, reference, max_pressure: float) -> FeedforwardTable:
     """Return the feedforward table of a mode name (``FEEDFORWARD_MODES``) along ``reference``."""
-    from .references import Hold
-
     if isinstance(reference, Hold) and mode != "none":
         if mode == "thesis":
             raise ValueError("the thesis feedforward inverts harmonics: it needs a periodic "

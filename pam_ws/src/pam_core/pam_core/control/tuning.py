@@ -21,13 +21,16 @@ import sys
 
 import numpy as np
 
+from pam_model.params import load_params
+
+from .closed_loop import run_closed_loop
+from .pid import PidGains
+from .tracker import TrackerSettings, build_tracker
+
 
 def score_pid(params, gains, duration: float = 4.0, settle: float = 2.0,
               sensor_noise: float = 0.003) -> float:
     """Steady RMS tracking error (m) of a PID-only tracker on the in-process rig."""
-    from .closed_loop import run_closed_loop
-    from .tracker import TrackerSettings, build_tracker
-
     settings = TrackerSettings(reference="sine", feedforward="none", feedback="pid",
                                pid_kp=gains.kp, pid_ki=gains.ki, pid_kd=gains.kd)
     tracker = build_tracker(settings, params)
@@ -38,8 +41,6 @@ def score_pid(params, gains, duration: float = 4.0, settle: float = 2.0,
 
 def tune_pid(params, kp_grid=None, ki_grid=None, kd_grid=None, log=print):
     """Grid search then a finer grid around the best point; returns (PidGains, rms m)."""
-    from .pid import PidGains
-
     kp_grid = kp_grid if kp_grid is not None else np.geomspace(2e6, 2e8, 5)
     ki_grid = ki_grid if ki_grid is not None else np.geomspace(1e7, 1e9, 5)
     if kd_grid is None:
@@ -66,8 +67,6 @@ def tune_pid(params, kp_grid=None, ki_grid=None, kd_grid=None, log=print):
 
 
 def main(argv=None) -> int:
-    from pam_model.params import load_params
-
     gains, rms = tune_pid(load_params())
     print(f"best: kp={gains.kp:.4g} ki={gains.ki:.4g} kd={gains.kd:.4g}: {rms * 1e3:.4f} mm RMS")
     return 0
