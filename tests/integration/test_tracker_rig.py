@@ -78,7 +78,8 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     truth, setpoints, diagnostics = [], [], []
     rclpy_node.create_subscription(JointState, "/sim/joint_states", truth.append, 100)
     rclpy_node.create_subscription(FluidPressure, "/muscle/pressure_setpoint",
-                                   lambda m: setpoints.append(m.fluid_pressure), 100)
+                                   lambda m: setpoints.append((ns_from_stamp(m.header.stamp),
+                                                               m.fluid_pressure)), 100)
     rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 20)
     port = str(tmp_path / "pic9600")
     pic = ros_process("pam_sim", "virtual_pic", "--ros-args", "-p", f"link:={port}",
@@ -131,6 +132,12 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     # ... and no saturation storm (a 500 Hz design on 56 Hz samples saturated 99 % of them)
     values = status()
     saturated = int(values["saturation_count"]) / max(1, int(values["samples"]))
-    at_limits = np.mean([p in (0.0, 6.0e5) or p >= 5.9e5 for p in setpoints[-200:]])
+    at_limits = np.mean([p in (0.0, 6.0e5) or p >= 5.9e5 for _, p in setpoints[-200:]])
     assert saturated < 0.1 and at_limits < 0.2, (saturated, at_limits)
+    # ... commanding between frames: about 3 setpoints per frame, their stamps advancing
+    window_ns = (start_ns + int(SETTLE * 1e9), end_ns)
+    stamps = [stamp for stamp, _ in setpoints if window_ns[0] <= stamp < window_ns[1]]
+    per_second = len(stamps) / MEASURE
+    assert per_second > 2.0 * line_frame_rate(BAUD), (per_second, len(stamps))
+    assert len(set(stamps)) == len(stamps), "two setpoints carry the same stamp"
     time.sleep(0.1)
