@@ -149,3 +149,23 @@ def test_the_whiteness_test_tells_noise_from_an_unexplained_error():
     assert level(0.05 * np.diff(noise)).level == 0.0   # weak, high-passed: what a right model leaves
     k = np.arange(6000)
     assert level(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise).level == 1.0
+
+
+def test_the_observer_models_the_links_dead_time():
+    """One command per frame at 9600 baud: the feedback on an observer that applies each command
+    a latency later, acting on its estimate that far ahead, against one that ignores the delay."""
+    link = link_timing(9600)
+
+    def rms(input_delay):
+        tracker = build_tracker(sine(sensor_rate=link.sensor_rate), P, latency=link.latency,
+                                command_rate=link.sensor_rate)
+        assert tracker.input_delay == link.latency
+        if input_delay is not None:
+            tracker.install(input_delay=input_delay)
+        run = run_closed_loop(P, tracker, 4.0, sensor_rate=link.sensor_rate,
+                              physics_rate=link.physics_rate, sensor_noise=0.003,
+                              delay_steps=link.delay_steps)
+        return run.rms_error(2.0)
+
+    modelled, ignored = rms(None), rms(0.0)
+    assert modelled < 0.5 * ignored, (modelled, ignored)
