@@ -25,11 +25,72 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from collections import deque
+
 import numpy as np
 
-from .observer import KalmanObserver, discretise
+from .observer import KalmanObserver, discretise, kalman_gain
 from .saturation import Limits
-from .tracker_settings import default_of, parse_poles
+
+MIN_STEP = 1e-5            # s: shorter propagation steps are skipped (observer grid: 0.1 ms)
+ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to the full one
+# Where the innovations' slow content (``WhitenessTest.ratio``) starts and ends the adaptation.
+# 1 is white noise of the variance the observer assumes (``measurement_std``, 0.3 mm, about 3.4x
+# the sensor's own noise at 3 mV); the observer's own integral (disturbance) state removes most
+# of the innovations' slow part where the model describes the plant (0.0013-0.0021 in process,
+# 3 mV noise, 500 Hz and the 9600 link, three noise seeds), an error it does not explain brings
+# it back (0.009 at the equilibrium with a 20 % force error, up to 0.017). Against the assumed
+# variance, not the innovations' own: a burst of late samples on a loaded host raises their
+# variance but must not hide a slow error. Tuned on the in-process rows (bench_tracking:
+# sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
+WHITE_RATIO = 0.007
+CORRELATED_RATIO = 0.009
+
+
+class WhitenessTest:
+    """
+    How much slow content the innovations carry: 0 (the model explains what is seen) .. 1.
+
+    ``ratio``: the innovations' exponential mean over ``time_constant`` s, squared and
+    averaged over 5 time constants, against ``noise_variance * dt / (2 tau - dt)`` (that
+    mean's variance for white noise of ``noise_variance``, m^2): 1 for such noise, below 1
+    for weaker or high-passed innovations, large for a slow error. ``level``: the ratio
+    mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
+    """
+
+    def __init__(self, time_constant: float, noise_variance: float):
+        self.time_constant = time_constant
+        self.noise_variance = noise_variance
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean = 0.0
+        self.mean_square_of_mean = 0.0
+        self.ratio = 0.0
+        self.level = 0.0
+
+    def add(self, innovation: float, dt: float) -> float:
+        """Take one innovation (m) after dt s; return the level."""
+        if dt <= 0.0:
+            return self.level
+        a = min(1.0, dt / self.time_constant)
+        slow = min(1.0, dt / (5.0 * self.time_constant))
+        self.mean += a * (innovation - self.mean)
+        self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
+        self.ratio = self.mean_square_of_mean / (self.noise_variance * a / (2.0 - a))
+        self.level = min(max((self.ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
+                             0.0), 1.0)
+        return self.level
+        a = min(1.0, dt / self.time_constant)
+        slow = min(1.0, dt / (5.0 * self.time_constant))
+        self.mean += a * (innovation - self.mean)
+        self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
+        self.mean_square += slow * (innovation ** 2 - self.mean_square)
+        if self.mean_square > 0.0:
+            ratio = self.mean_square_of_mean / (self.mean_square * a / (2.0 - a))
+            self.level = min(max((ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
+                                 0.0), 1.0)
+        return self.level
 
 
 @dataclass(frozen=True)
@@ -37,8 +98,9 @@ class StateFeedbackDesign:
     """
     Tuning of the state feedback and its observer.
 
-    The parameters of the tracker (method, poles, measurement_std,
-    disturbance_rate) take their defaults from ``TrackerSettings``.
+    The tracker's parameters (method, poles, measurement_std, disturbance_rate)
+    have no default here: ``pam_core.control.design.state_design`` reads them
+    from ``TrackerSettings``, the one place their defaults are written.
 
     Attributes
     ----------
@@ -74,19 +136,29 @@ class StateFeedbackDesign:
         White acceleration noise on the model's rate state (its second state,
         omega for pam_model), per sqrt(s): fast force errors the observer should
         follow through the state rather than through the disturbance.
+    slow_factor : float
+        In (0, 1]: the observer's disturbance rate while its innovations carry no slow
+        content (the model describes the plant: only the sensor's noise is left to
+        see) is this part of ``disturbance_rate``, so the feedback adds little noise;
+        as slow content appears (an error the model does not explain) it rises to
+        ``disturbance_rate`` (``WhitenessTest``). 1: fixed.
+    whiteness_time : float
+        Time constant of that test, s.
 
     """
 
-    method: str = default_of("feedback_method")
+    method: str
+    poles: tuple
+    measurement_std: float
+    disturbance_rate: float
     position_weight: float = 1.0 / (0.2e-3) ** 2
     rate_weight: float = 0.0
     pressure_weight: float = 1.0 / (0.5e5) ** 2
-    poles: tuple = parse_poles(default_of("poles"))
-    measurement_std: float = default_of("measurement_std")
-    disturbance_rate: float = default_of("disturbance_rate")
     process_std: float = 1.0
     deadband: float = 0.0      # m; < 0: half the sensor's ADC step (set by build_tracker)
     innovation_gate: float = math.inf   # m, innovations are clipped to +- this
+    slow_factor: float = 0.02   # disturbance rate where the model is right, of disturbance_rate
+    whiteness_time: float = 0.5   # s, time constant of the innovations' whiteness test
 
     def __post_init__(self):
         if self.method not in ("lqr", "place"):
@@ -94,6 +166,8 @@ class StateFeedbackDesign:
         if not self.innovation_gate > 0.0:
             raise ValueError("feedback innovation_gate must be > 0 m, "
                              f"got {self.innovation_gate!r}")
+        if not 0.0 < self.slow_factor <= 1.0 or not self.whiteness_time > 0.0:
+            raise ValueError("feedback slow_factor must be in (0, 1] and whiteness_time > 0 s")
         for name in ("position_weight", "rate_weight", "pressure_weight", "measurement_std",
                      "disturbance_rate", "process_std"):
             value = getattr(self, name)
@@ -111,7 +185,7 @@ def _matrices(a, b, c):
 
 def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
     """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
-    import control
+    import control   # here: python-control takes 1-3 s to import (measured), a design needs it
 
     a, b, c = _matrices(a, b, c)
     ad, bd = discretise(a, b, dt)
@@ -140,17 +214,22 @@ class StateFeedback:
         Linearised model (deviation coordinates): (n, n), (n, 1), (1, n).
         Input: pressure command, Pa. Output: contraction, m.
     nominal_dt : float
-        Sample period the design assumes, s.
+        Sample period the observer is designed for, s.
     design : StateFeedbackDesign
+    command_dt : float, optional
+        Command period the state gain is designed for, s (default ``nominal_dt``):
+        with several commands per sample (``between``) the gain acts on the
+        observer's prediction at each command.
 
     """
 
-    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign | None = None):
-        design = design if design is not None else StateFeedbackDesign()
+    def __init__(self, a, b, c, nominal_dt: float, design: StateFeedbackDesign,
+                 command_dt: float | None = None):
         a, b, c = _matrices(a, b, c)
         n = a.shape[0]
         self.design = design
-        self.gain = state_gain(a, b, c, nominal_dt, design)
+        self.command_dt = nominal_dt if command_dt is None else command_dt
+        self.gain = state_gain(a, b, c, self.command_dt, design)
         # augmented model: the disturbance w enters like the input and is constant
         a_aug = np.zeros((n + 1, n + 1))
         a_aug[:n, :n] = a
@@ -164,12 +243,83 @@ class StateFeedback:
         process[n, n] = design.disturbance_rate ** 2
         self.observer = KalmanObserver(a_aug, b_aug, c_aug, nominal_dt, process,
                                        design.measurement_std ** 2)
+        # the observer's gains from the slow disturbance rate (index 0) to the full one
+        self._gains = [self.observer.gain]
+        if design.slow_factor < 1.0:
+            self._gains = []
+            for factor in np.geomspace(design.slow_factor, 1.0, ADAPTATION_LEVELS):
+                process[n, n] = (factor * design.disturbance_rate) ** 2
+                self._gains.append(kalman_gain(
+                    discretise(a_aug, b_aug, nominal_dt)[0], c_aug, process * nominal_dt,
+                    design.measurement_std ** 2))
+        self._white = WhitenessTest(design.whiteness_time, design.measurement_std ** 2)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
-        self._applied = 0.0
+        self.delay = 0.0       # s from a command to its effect (``Tracker``: the latency)
+        self.reset()
 
     def reset(self) -> None:
         self.observer.reset()
-        self._applied = 0.0
+        self._white.reset()
+        self._now = 0.0            # s: the time the estimate is for (since the reset)
+        self._input = 0.0          # Pa: the command deviation in effect at the plant then
+        self._inputs: deque = deque()   # (effect time s, Pa) issued, not yet in effect
+        self._issued = None        # Pa: the last command, issued at _now (applied() corrects it)
+
+    def carry_over(self, old: "StateFeedback") -> None:
+        """Take ``old``'s estimate and the commands it has in flight (a bumpless change)."""
+        self.observer.reset(old.observer.state)
+        self._now, self._input, self._issued = old._now, old._input, old._issued
+        self._inputs = deque(old._inputs)
+
+    def _advance(self, dt: float) -> None:
+        """Propagate the estimate dt s, each command taking effect ``delay`` after its issue."""
+        if self._issued is not None:
+            self._inputs.append((self._now + self.delay, self._issued))
+            self._issued = None
+        end = self._now + max(dt, 0.0)
+        while self._inputs and self._inputs[0][0] <= end:
+            at, command = self._inputs.popleft()
+            if at - self._now > MIN_STEP:
+                self.observer.predict(self._input, at - self._now)
+                self._now = at
+            self._input = command
+        if end - self._now > MIN_STEP:
+            self.observer.predict(self._input, end - self._now)
+        self._now = end
+
+    def _ahead(self) -> np.ndarray:
+        """
+        Return the estimate ``delay`` s ahead, through the commands in flight.
+
+        What a command issued now acts on: a predictor for the dead time.
+        """
+        state, t, command = self.observer.state, self._now, self._input
+        if self.delay <= 0.0:
+            return state
+        for at, following in self._inputs:
+            if at - t > MIN_STEP:
+                ad, bd = self.observer.matrices(at - t)
+                state, t = ad @ state + bd[:, 0] * command, at
+            command = following
+        end = self._now + self.delay
+        if end - t > MIN_STEP:
+            ad, bd = self.observer.matrices(end - t)
+            state = ad @ state + bd[:, 0] * command
+        return state
+
+    @property
+    def adaptation(self) -> float:
+        """Return where the disturbance rate is, 0 (slow) .. 1 (``disturbance_rate``)."""
+        return self._white.level if len(self._gains) > 1 else 1.0
+
+    def _adapt(self, innovation: float, dt: float) -> None:
+        """Set the observer's gain for the innovations' whiteness (``slow_factor``)."""
+        if len(self._gains) == 1:
+            return
+        level = self._white.add(innovation, dt) * (len(self._gains) - 1)
+        low = min(int(level), len(self._gains) - 2)
+        w = level - low
+        self.observer.gain = (1.0 - w) * self._gains[low] + w * self._gains[low + 1]
 
     @property
     def disturbance(self) -> float:
@@ -185,28 +335,41 @@ class StateFeedback:
         error : float
             reference - measured contraction, m.
         dt : float
-            Time since the previous sample, s.
+            Time since the previous command (a sample's or one ``between``), s.
         limits : Limits, optional
             Range this command may take (the valve range minus feedforward and ILC).
 
         """
-        if dt > 0.0:
-            self.observer.predict(self._applied, dt)
+        self._advance(dt)
         # the model's output is measured - reference
-        estimate = self.observer.correct(-error, max(self.design.deadband, 0.0),
-                                         self.design.innovation_gate)
-        command = -float(self._full_gain @ estimate)
+        self._adapt(-error - float(self.observer.c[0] @ self.observer.state), dt)
+        self.observer.correct(-error, max(self.design.deadband, 0.0), self.design.innovation_gate)
+        return self._law(limits)
+
+    def _law(self, limits: Limits | None) -> tuple[float, bool]:
+        """Return (command Pa, saturated) on the estimate ``delay`` ahead; issue it."""
+        command = -float(self._full_gain @ self._ahead())
         saturated = False
         if limits is not None:
             clamped = limits.clamp(command)
             saturated = clamped != command
             command = clamped
-        self._applied = command
+        self._issued = command
         return command, saturated
 
+    def between(self, dt: float, limits: Limits | None = None) -> tuple[float, bool]:
+        """
+        One command between samples: returns (feedback command Pa, saturated).
+
+        The estimate is propagated ``dt`` s (since the last command) with the commands
+        in effect, and the gain acts on the prediction; no measurement is fused.
+        """
+        self._advance(dt)
+        return self._law(limits)
+
     def applied(self, command: float) -> None:
-        """Tell the observer the command really applied, after the final clamp and the taps."""
-        self._applied = command
+        """Tell the observer the command really issued, after the final clamp and the taps."""
+        self._issued = command
 
     def closed_loop_response(self, a, b, c, omega: float, dt: float) -> complex:
         """
