@@ -14,12 +14,12 @@ import pytest
 
 from pam_model.excitation import MIN_DURATION, excitation_plan
 from pam_model.identification import (
+    Objective,
+    ParameterSpace,
     Recording,
     RecordingError,
-    _prepare,
-    _Objective,
-    _Space,
-    _windows,
+    cut_windows,
+    prepare,
     adc_bias,
     fit,
     params_yaml,
@@ -119,10 +119,10 @@ def test_windowed_prediction_equals_the_batch_simulator():
     rec = Recording(
         rec.command_t + DEAD, rec.command, rec.t, truth, held_out=rec.held_out
     ).checked()
-    space = _Space(true)
-    prepared = [_prepare(rec, true)]
-    windows = _windows(prepared, 2.0, 0.5, 5e-3)
-    objective = _Objective(space, prepared, windows, bias=0.0)
+    space = ParameterSpace(true)
+    prepared = [prepare(rec, true)]
+    windows = cut_windows(prepared, 2.0, 0.5, 5e-3)
+    objective = Objective(space, prepared, windows, bias=0.0)
     objective.set_free(np.zeros(len(space.names), bool), np.zeros(len(space.names)))
     residual = objective.residuals(np.zeros(0))
     assert np.sqrt(np.mean(residual**2)) < 8e-6  # m, over steps, ramps and multisines
@@ -133,11 +133,11 @@ def test_helper_process_integrates_the_same_residuals():
     """Half the windows in a forked helper: the residuals and Jacobian of one process."""
     true = load_params("second_build")
     rec, _ = record(true, excitation_plan(40.0), load_params())
-    space = _Space(load_params())
-    prepared = [_prepare(rec.checked(), space.base)]
-    windows = _windows(prepared, 2.0, 0.5, 5e-3)
-    one = _Objective(space, prepared, windows, bias=0.0, processes=1)
-    two = _Objective(space, prepared, windows, bias=0.0, processes=2)
+    space = ParameterSpace(load_params())
+    prepared = [prepare(rec.checked(), space.base)]
+    windows = cut_windows(prepared, 2.0, 0.5, 5e-3)
+    one = Objective(space, prepared, windows, bias=0.0, processes=1)
+    two = Objective(space, prepared, windows, bias=0.0, processes=2)
     try:
         if two.helper is None:
             pytest.skip("no second core or no fork here: one process integrates all windows")
