@@ -12,6 +12,13 @@ Rows: ``identify_ffonly_rms_fitted_over_true`` (target <= 1.3),
 ``identify_ffonly_rms_default_over_fitted`` (target >= 5), ``identify_experiment_s``
 (wall time of ``pam identify run``, target <= 180) and ``identify_fit_s`` (wall time of
 ``pam identify fit``, target <= 30).
+
+Coverage (in process, no DDS: ``identification.simulated_recording``): the 95 % intervals
+on ``COVERAGE_RIGS`` (second_build and two rigs changed from it, one of them in damping
+and inertia) times ``COVERAGE_SEEDS``, one payload and two: ``identify_interval_coverage``
+is the share of the (quantity, rig, seed) cases whose true value lies inside the reported
+range (target 0.85-1.0), ``identify_ratio_coverage`` the same for the ratios a
+combination reports.
 """
 
 from __future__ import annotations
@@ -68,7 +75,89 @@ def ffonly_rms(plant, model) -> float:
     return run.rms_error(2.0)
 
 
+COVERAGE_RIGS = {
+    "second_build": {},
+    "damped": {"arm": {"joint_damping": 0.2, "forearm_inertia": 0.0125},
+               "muscle": {"damping_gain": 0.9}},
+    "stronger": {"muscle": {"force_gain": 1.08}, "arm": {"forearm_mass": 0.66},
+                 "regulator": {"time_constant": 0.055}},
+}
+COVERAGE_SEEDS = (3, 11)
+COVERAGE_DEAD = 0.002  # s
+COVERAGE_PLAN = 60.0  # s, the excitation of each simulated run
+
+
+def true_values(true, base) -> dict:
+    """The fitted quantities' true values for a run simulated on ``true`` read through ``base``."""
+    return {
+        "time_constant": true.regulator.time_constant,
+        "slew_rate": true.regulator.slew_rate,
+        "dead_time": COVERAGE_DEAD,
+        "sensor_zero": base.hall.coefficients[0] - true.hall.coefficients[0],
+        "forearm_inertia": true.arm.forearm_inertia,
+        "joint_damping": true.arm.joint_damping,
+        "gravity_moment": true.arm.gravity * true.arm.forearm_mass * true.arm.com_distance,
+        "force_gain": true.muscle.force_gain,
+        "hysteresis_gain": 2.0,  # second_build doubles Lilly's difference; the others keep it
+        "damping_gain": true.muscle.damping_gain,
+    }
+
+
+def coverage_rows(quick: bool) -> list[dict]:
+    """How often the fit's 95 % intervals hold the truth, over simulated rigs and seeds."""
+    from pam_model.excitation import excitation_plan
+    from pam_model.identification import fit, simulated_recording
+    from pam_model.params import load_params
+
+    base = load_params()
+    plan = excitation_plan(COVERAGE_PLAN)
+    held, cases, ratio_held, ratio_cases, missed = 0, 0, 0, 0, []
+    rigs = list(COVERAGE_RIGS.items())[: 2 if quick else None]
+    seeds = COVERAGE_SEEDS[:1] if quick else COVERAGE_SEEDS
+    started = time.monotonic()
+    for rig, changes in rigs:
+        true = load_params("second_build").with_changes(name=rig, **changes)
+        truth = true_values(true, base)
+        for seed in seeds:
+            for payloads in ((0.0,), (0.0, 0.5)):
+                recs = [simulated_recording(true, plan, base, COVERAGE_DEAD, SENSOR_NOISE,
+                                            seed + k, payload=m)[0]
+                        for k, m in enumerate(payloads)]
+                result = fit(recs, base)
+                for name, value in truth.items():
+                    e = result.estimate(name)
+                    cases += 1
+                    inside = abs(e.value - value) <= e.ci
+                    held += inside
+                    if not inside:
+                        missed.append(f"{rig}/{seed}/{len(payloads)}p {name} "
+                                      f"{(e.value - value) / e.ci:+.1f} half-widths")
+                for c in result.combinations:
+                    for name, (value, half) in c.ratios.items():
+                        if name in truth and c.anchor in truth:
+                            ratio_cases += 1
+                            ratio_held += abs(value - truth[name] / truth[c.anchor]) <= half
+    seconds = time.monotonic() - started
+    context = (f"{len(rigs)} rigs x {len(seeds)} seeds x (1, 2 payloads), {COVERAGE_PLAN:g} s "
+               f"plans, {SENSOR_NOISE * 1e3:g} mV, in process ({seconds:.0f} s); outside: "
+               + ("; ".join(missed) or "none"))
+    print(f"  identify: interval coverage {held}/{cases}, ratios {ratio_held}/{ratio_cases}",
+          flush=True)
+    return [
+        row("identify_interval_coverage", held / cases, "fraction", "nominal", 0.95,
+            "0.85-1.0", context),
+        row("identify_ratio_coverage", ratio_held / max(ratio_cases, 1), "fraction", "nominal",
+            0.95, "0.85-1.0", f"{ratio_held}/{ratio_cases} ratios; " + context),
+    ]
+
+
 def run(quick: bool) -> list[dict]:
+    """Both halves: the DDS experiment and fit (``experiment_rows``), then the coverage."""
+    return experiment_rows(quick) + coverage_rows(quick)
+
+
+def experiment_rows(quick: bool) -> list[dict]:
+    """``pam identify run`` then ``fit`` on the sim, and the trackers built on the sets."""
     import yaml
 
     from pam_model.params import load_params

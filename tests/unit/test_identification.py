@@ -23,15 +23,15 @@ from pam_model.identification import (
     adc_bias,
     fit,
     params_yaml,
-    quantise_command,
     regulator_step,
     report_dict,
     report_table,
     simulate_recording,
+    simulated_recording,
 )
+from pam_model.identification.uncertainty import combinations, window_covariance
 from pam_model.params import load_params
 from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV
-from pam_model.simulate import simulate
 
 NOISE = 0.003  # V, the sim's sensor_noise in the benchmarks
 DEAD = 0.002  # s
@@ -45,27 +45,7 @@ def noise_floor(p) -> float:
 
 def record(true, plan, base, dead=DEAD, noise=NOISE, seed=3, payload=0.0):
     """A recording of ``plan`` on a rig ``true``, read through ``base``'s calibration."""
-    t = np.arange(0.0, plan.duration, 1e-3)
-    quantised = quantise_command(true, plan.pressure)
-    index = np.floor((t - dead) * plan.rate + 1e-9).astype(int)
-    command = np.where(index >= 0, quantised[np.clip(index, 0, len(quantised) - 1)], 0.0)
-    run = simulate(
-        true, t, command, initial_pressure=0.0, payload=payload, noise_std=noise, seed=seed
-    )
-    # the driver converts the millivolts with the base set's calibration: a different zero shows
-    offset = base.hall.coefficients[0] - true.hall.coefficients[0]
-    segments = tuple((s.name, s.kind, s.start, s.end) for s in plan.segments)
-    rec = Recording(
-        command_t=plan.t,
-        command=plan.pressure,
-        t=t[::2],
-        contraction=run.measured_contraction[::2] + offset,
-        payload=payload,
-        held_out=plan.held_out if segments else None,
-        segments=segments,
-        name="simulated",
-    )
-    return rec, run
+    return simulated_recording(true, plan, base, dead, noise, seed, payload)
 
 
 @pytest.fixture(scope="module")
@@ -171,23 +151,22 @@ def test_fit_recovers_a_second_build_to_the_noise_floor(identified):
         np.sqrt(np.mean((sim.predicted - result.sensor_zero - adc_bias(base) - truth) ** 2))
         < 0.35 * floor
     )
-    # every quantity is excited by the plan, and the estimates are near the truth
-    assert all(e.identifiable for e in result.estimates), report_table(result)
-    expected = {
-        "time_constant": true.regulator.time_constant,
-        "slew_rate": true.regulator.slew_rate,
-        "dead_time": DEAD,
-        "sensor_zero": base.hall.coefficients[0] - true.hall.coefficients[0],
-        "forearm_inertia": true.arm.forearm_inertia,
-        "joint_damping": true.arm.joint_damping,
-        "gravity_moment": true.arm.gravity * true.arm.forearm_mass * true.arm.com_distance,
-        "force_gain": true.muscle.force_gain,
-        "hysteresis_gain": 2.0,
-        "damping_gain": true.muscle.damping_gain,
-    }
-    for name, value in expected.items():
+    # one payload: the forearm's weight, inertia and damping move together with the muscle's
+    # force scale, one combination named with the run that splits it; the rest is identified
+    combination = next(c for c in result.combinations
+                       if {"forearm_inertia", "gravity_moment", "joint_damping"} <= set(c.members))
+    assert "--payload" in combination.split_by
+    members = {name for c in result.combinations for name in c.members}
+    for e in result.estimates:
+        assert e.status == ("combination" if e.name in members else "identified"), e
+        assert e.identifiable == (e.status == "identified")
+    truth = true_values(true, base)
+    for name, value in truth.items():  # each true value inside its reported range
         e = result.estimate(name)
-        assert abs(e.value - value) <= 2.5 * e.ci + 0.02 * abs(value) + 1e-5, (name, e, value)
+        assert abs(e.value - value) <= e.ci, (name, e, value)
+    for name, (value, half) in combination.ratios.items():  # and the ratios the run determines
+        if name in truth and combination.anchor in truth:
+            assert abs(value - truth[name] / truth[combination.anchor]) <= half, name
     # the static map: equilibrium contraction of the fitted set against the truth
     from pam_model.statics import equilibrium_contraction
 
@@ -201,6 +180,38 @@ def test_fit_recovers_a_second_build_to_the_noise_floor(identified):
         )
     # the sensor zero goes into the Hall calibration: a driver with the fitted set reads true
     assert abs(result.params.hall.coefficients[0] - true.hall.coefficients[0]) < 2e-5
+
+
+def true_values(true, base) -> dict:
+    """The fitted quantities' true values for a recording of ``record``."""
+    return {
+        "time_constant": true.regulator.time_constant,
+        "slew_rate": true.regulator.slew_rate,
+        "dead_time": DEAD,
+        "sensor_zero": base.hall.coefficients[0] - true.hall.coefficients[0],
+        "forearm_inertia": true.arm.forearm_inertia,
+        "joint_damping": true.arm.joint_damping,
+        "gravity_moment": true.arm.gravity * true.arm.forearm_mass * true.arm.com_distance,
+        "force_gain": true.muscle.force_gain,
+        "hysteresis_gain": 2.0,
+        "damping_gain": true.muscle.damping_gain,
+    }
+
+
+@pytest.mark.slow
+def test_a_second_payload_splits_the_force_group():
+    """Two runs with different known payloads: the force group's members each identified."""
+    base, true = load_params(), load_params("second_build")
+    plan = excitation_plan(60.0)
+    recs = [record(true, plan, base, seed=3 + k, payload=m)[0] for k, m in enumerate((0.0, 0.5))]
+    result = fit(recs, base)
+    assert not any("--payload" in c.split_by for c in result.combinations), report_table(result)
+    truth = true_values(true, base)
+    for name in ("forearm_inertia", "gravity_moment", "joint_damping", "damping_gain"):
+        e = result.estimate(name)
+        assert e.identifiable, report_table(result)
+        assert abs(e.value - truth[name]) <= e.ci, (name, e, truth[name])
+    assert "one payload only" not in report_table(result)
 
 
 @pytest.mark.slow
@@ -269,3 +280,51 @@ def test_bad_recordings_are_refused_with_the_reason():
         fit(Recording(**good, payload=-1.0), fit_base)
     with pytest.raises(RecordingError, match="held-out"):
         fit(Recording(**good, held_out=(10.0, 10.0)), fit_base)
+
+
+def test_window_intervals_hold_their_coverage_where_the_jacobian_alone_does_not():
+    """Residuals sharing an error per window (a window's start): 95 % of intervals hold."""
+    rng = np.random.default_rng(7)
+    windows, per, p = 30, 40, 3
+    window_of = np.repeat(np.arange(windows), per)
+    beta = np.array([1.0, -0.5, 0.25])
+    held = {"windows": 0, "jacobian": 0}
+    trials = 300
+    for _ in range(trials):
+        x = rng.normal(size=(windows, p))[window_of] + 0.3 * rng.normal(size=(len(window_of), p))
+        y = x @ beta + rng.normal(0.0, 1.0, windows)[window_of] + rng.normal(0.0, 0.5, len(x))
+        fitted, *_ = np.linalg.lstsq(x, y, rcond=None)
+        residual = x @ fitted - y
+        sigma2 = float(residual @ residual) / (len(x) - p)
+        cov = window_covariance(x, residual, window_of, sigma2)
+        half = cov.quantile * np.sqrt(np.diag(cov.matrix))
+        held["windows"] += int(abs(fitted[0] - beta[0]) <= half[0])
+        own = 1.96 * math.sqrt(sigma2 * np.linalg.inv(x.T @ x)[0, 0])
+        held["jacobian"] += int(abs(fitted[0] - beta[0]) <= own)
+    assert 0.9 <= held["windows"] / trials <= 0.99, held
+    assert held["jacobian"] / trials < 0.8, held  # what the fit reported before
+
+
+def test_a_direction_the_data_cannot_split_is_one_combination():
+    """Two columns nearly proportional (condition index >> 30): a combination and its ratio."""
+    rng = np.random.default_rng(3)
+    space = ParameterSpace(load_params())
+    names = ["force_gain", "forearm_inertia", "time_constant"]
+    idx = np.array([space.index[n] for n in names])
+    n = 2000
+    base_column = rng.normal(size=n)
+    jac = np.stack([base_column, base_column * (1 + 1e-3 * rng.normal(size=n)),
+                    rng.normal(size=n)], axis=1)
+    residual = rng.normal(0.0, 1.0, n)
+    window_of = np.arange(n) // 50
+    theta = space.default.copy()
+    cov = window_covariance(jac, residual, window_of, 1.0)
+    found = combinations(jac, idx, space, theta, cov, payloads=1)
+    assert [set(c.members) for c in found] == [{"force_gain", "forearm_inertia"}]
+    assert found[0].anchor == "force_gain" and "--payload" in found[0].split_by
+    value, half = found[0].ratios["forearm_inertia"]
+    assert value == pytest.approx(theta[idx[1]] / theta[idx[0]]) and 0.0 < half < math.inf
+    # the same columns, well apart: nothing to report
+    jac[:, 1] = rng.normal(size=n)
+    assert combinations(jac, idx, space, theta, window_covariance(jac, residual, window_of, 1.0),
+                        payloads=1) == []

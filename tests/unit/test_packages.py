@@ -41,6 +41,7 @@ IMPORT_DEPENDS = {
     "websockets": "python3-websockets",
     "google": "python3-protobuf",
     "foxglove_schemas_protobuf": "python3-foxglove-schemas-protobuf",
+    "tqdm": "python3-tqdm",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")  # ROS interface packages: key = module name
 

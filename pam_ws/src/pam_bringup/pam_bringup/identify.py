@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from tqdm import tqdm
 
 SETPOINT_TOPIC = "muscle/pressure_setpoint"
 JOINT_STATES_TOPIC = "joint_states"
@@ -76,7 +77,12 @@ class _Watch:
 
 
 class Progress:
-    """One updating line on a terminal; else plain lines (every ``every`` s, at each segment)."""
+    """
+    The run's progress: a tqdm bar on a terminal, else plain lines.
+
+    Plain lines come every ``every`` s and at each new segment (a log or a pipe gets no
+    carriage returns or escape codes).
+    """
 
     def __init__(self, stream=None, every: float = 10.0):
         self.stream = stream or sys.stdout
@@ -84,32 +90,38 @@ class Progress:
         self.every = every
         self._last_line = -math.inf
         self._last_segment = None
-        self._last_tty = -math.inf
+        self._bar = None
 
     def update(
         self, elapsed: float, total: float, segment: str, pressure: float, watch: _Watch
     ) -> None:
-        text = (
-            f"[identify] {elapsed:5.1f}/{total:.0f} s  {segment:<14}  "
-            f"setpoint {pressure / 1e5:4.2f} bar  "
+        """Show ``elapsed`` of ``total`` s, the segment, the setpoint (Pa) and what is seen."""
+        state = (
+            f"{segment:<14}  setpoint {pressure / 1e5:4.2f} bar  "
             f"contraction {watch.contraction * 1e3:6.2f} mm  samples {watch.samples}"
         )
-        now = time.monotonic()
         if self.tty:
-            if now - self._last_tty >= 0.2:
-                self.stream.write(f"\r{text}\033[K")
+            if self._bar is None:
+                self._bar = tqdm(
+                    total=round(total, 1), desc="[identify]", unit="s", file=self.stream,
+                    mininterval=0.2, dynamic_ncols=True,
+                    bar_format="{desc} {bar:20} {n:5.1f}/{total:.0f} s {postfix}",
+                )
+            self._bar.set_postfix_str(state, refresh=False)
+            self._bar.update(round(elapsed, 1) - self._bar.n)
+        else:
+            now = time.monotonic()
+            if segment != self._last_segment or now - self._last_line >= self.every:
+                self.stream.write(f"[identify] {elapsed:5.1f}/{total:.0f} s  {state}\n")
                 self.stream.flush()
-                self._last_tty = now
-        elif segment != self._last_segment or now - self._last_line >= self.every:
-            self.stream.write(text + "\n")
-            self.stream.flush()
-            self._last_line = now
+                self._last_line = now
         self._last_segment = segment
 
     def done(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        """End the bar (a terminal's line is left as it stood)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def _other_publishers(node, topic: str) -> list[str]:
@@ -130,15 +142,29 @@ def _write_experiment(path: Path, data: dict) -> None:
 
 
 def run_experiment(args) -> int:
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
-    from sensor_msgs.msg import FluidPressure, JointState
+    """
+    Run the excitation experiment of ``pam identify run`` (module docstring) and record it.
 
-    from pam_bringup.demo import Child, ChildSpec, pam_command
+    rclpy and the recorder's helpers are imported here, not at module level: ``pam
+    identify fit`` and option errors need no ROS (and ``pam`` starts ~0.5 s faster).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The ``run`` options (``build_parser``).
+
+    Returns
+    -------
+    int
+        0 completed, 1 aborted (watchdog, another publisher, the recorder), 130 a signal.
+
+    Raises
+    ------
+    IdentifyError
+        Before anything is sent: a bad plan or an output directory in use.
+
+    """
     from pam_model.excitation import excitation_plan
-    from pam_ros.messages import fluid_pressure, stamp_from_ns
-    from pam_ros.subscription_thread import SubscriptionThread
 
     try:
         plan = excitation_plan(args.duration, args.max_pressure, args.rate)
@@ -148,207 +174,238 @@ def run_experiment(args) -> int:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise IdentifyError(f"{out} exists and is not an empty directory: nothing is overwritten")
     out.mkdir(parents=True, exist_ok=True)
-    experiment_path = out / EXPERIMENT_FILE
-    bag_path = out / BAG_NAME
-    log_path = out / RECORDER_LOG
-    interrupted: list[str] = []
+    experiment = _Experiment(args, plan, out)
+    code = experiment.run()
+    if experiment.record["started_ns"] is not None:
+        print(f"[identify] recording: {experiment.bag_path} ({experiment.record['ended']})",
+              flush=True)
+        if code == 0:
+            print(f"[identify] next: pam identify fit {out} -o {out}/fitted.yaml", flush=True)
+    return code
 
-    def on_signal(signum, _frame):
-        interrupted.append(signal.Signals(signum).name)
+
+class _Experiment:
+    """One ``pam identify run``: the node, the recorder child, the schedule, the safe end."""
+
+    STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, args, plan, out: Path):
+        import rclpy
+        from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import FluidPressure, JointState
+
+        from pam_ros.subscription_thread import SubscriptionThread
+
+        self.args, self.plan, self.out = args, plan, out
+        self.experiment_path = out / EXPERIMENT_FILE
+        self.bag_path = out / BAG_NAME
+        self.interrupted: list[str] = []
+        self.context = rclpy.Context()
+        rclpy.init(args=["pam_identify", *args.ros_args], context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        node = self.node = Node("identify", context=self.context, start_parameter_services=False)
+        self.setpoint_topic = node.resolve_topic_name(SETPOINT_TOPIC)
+        self.joint_topic = node.resolve_topic_name(JOINT_STATES_TOPIC)
+        self.publisher = node.create_publisher(FluidPressure, SETPOINT_TOPIC, QOS_DEPTH)
+        self.watch = _Watch()
+        self.lock = threading.Lock()
+        self.taker = SubscriptionThread(
+            node, JointState, JOINT_STATES_TOPIC, QOS_DEPTH, self._on_joint_state,
+            suffix="joint_states",
+        ).start()
+        self.recorder = None
+        self.sent_any = False
+        self.record = {
+            "version": 1,
+            "plan": {"duration": plan.duration, "max_pressure": plan.max_pressure,
+                     "rate": plan.rate},
+            "payload": args.payload,
+            "setpoint_topic": self.setpoint_topic,
+            "joint_states_topic": self.joint_topic,
+            "current_topic": node.resolve_topic_name(CURRENT_TOPIC),
+            "bag": BAG_NAME,
+            "started_ns": None,
+            "held_out": list(plan.held_out),
+            "segments": [
+                {"name": s.name, "kind": s.kind, "start": s.start, "end": s.end}
+                for s in plan.segments
+            ],
+            "completed": False,
+            "ended": "not started",
+            "command": " ".join(["pam", "identify", "run", *args.argv]),
+        }
+        self.progress = Progress()
+
+    def _on_joint_state(self, msg) -> None:
+        names = list(msg.name)
+        value = msg.position[names.index(MUSCLE_JOINT)] if MUSCLE_JOINT in names else math.nan
+        with self.lock:
+            self.watch.last_receipt = time.monotonic()
+            self.watch.samples += 1
+            self.watch.contraction = float(value)
+
+    def _on_signal(self, signum, _frame):
+        self.interrupted.append(signal.Signals(signum).name)
         raise Interrupted(signal.Signals(signum).name)
 
-    context = rclpy.Context()
-    rclpy.init(
-        args=["pam_identify", *args.ros_args],
-        context=context,
-        signal_handler_options=SignalHandlerOptions.NO,
-    )
-    node = Node("identify", context=context, start_parameter_services=False)
-    setpoint_topic = node.resolve_topic_name(SETPOINT_TOPIC)
-    joint_topic = node.resolve_topic_name(JOINT_STATES_TOPIC)
-    publisher = node.create_publisher(FluidPressure, SETPOINT_TOPIC, QOS_DEPTH)
-    watch = _Watch()
-    lock = threading.Lock()
+    def publish(self, pressure: float) -> None:
+        """Publish a setpoint (Pa), clamped to [0, max_pressure]."""
+        from pam_ros.messages import fluid_pressure, stamp_from_ns
 
-    def on_joint_state(msg) -> None:
-        names = list(msg.name)
-        value = msg.position[names.index(MUSCLE_JOINT)] if MUSCLE_JOINT in names else float("nan")
-        with lock:
-            watch.last_receipt = time.monotonic()
-            watch.samples += 1
-            watch.contraction = float(value)
+        value = min(max(float(pressure), 0.0), self.plan.max_pressure)
+        self.publisher.publish(fluid_pressure(value, stamp_from_ns(time.time_ns())))
+        self.sent_any = True
 
-    taker = SubscriptionThread(
-        node, JointState, JOINT_STATES_TOPIC, QOS_DEPTH, on_joint_state, suffix="joint_states"
-    ).start()
-    recorder = None
-    sent_any = False
-    code = 0
-    record = {
-        "version": 1,
-        "plan": {"duration": plan.duration, "max_pressure": plan.max_pressure, "rate": plan.rate},
-        "payload": args.payload,
-        "setpoint_topic": setpoint_topic,
-        "joint_states_topic": joint_topic,
-        "current_topic": node.resolve_topic_name(CURRENT_TOPIC),
-        "bag": BAG_NAME,
-        "started_ns": None,
-        "held_out": list(plan.held_out),
-        "segments": [
-            {"name": s.name, "kind": s.kind, "start": s.start, "end": s.end} for s in plan.segments
-        ],
-        "completed": False,
-        "ended": "not started",
-        "command": " ".join(["pam", "identify", "run", *args.argv]),
-    }
-    progress = Progress()
-    stop_signals = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, on_signal) for s in stop_signals}
-
-    def publish(pressure: float) -> None:
-        nonlocal sent_any
-        value = min(max(float(pressure), 0.0), plan.max_pressure)  # never above max_pressure
-        publisher.publish(fluid_pressure(value, stamp_from_ns(time.time_ns())))
-        sent_any = True
-
-    def check_graph() -> None:
-        others = _other_publishers(node, setpoint_topic)
+    def check_graph(self) -> None:
+        """Raise IdentifyError when another node publishes the setpoint topic."""
+        others = _other_publishers(self.node, self.setpoint_topic)
         named_by = time.monotonic() + 2.0  # an endpoint can be seen before its node's name
         while any("_UNKNOWN_" in o for o in others) and time.monotonic() < named_by:
             time.sleep(0.1)
-            others = _other_publishers(node, setpoint_topic) or others
+            others = _other_publishers(self.node, self.setpoint_topic) or others
         others = ["a node not named yet" if "_UNKNOWN_" in o else o for o in others]
         if others:
             raise IdentifyError(
-                f"another node publishes {setpoint_topic} ({', '.join(others)}): "
+                f"another node publishes {self.setpoint_topic} ({', '.join(others)}): "
                 "stop it (the tracker must not run during identification)"
             )
 
-    try:
-        # 1. the rig (or sim) must be there, and nothing else may command it
-        print(f"[identify] waiting for {joint_topic} ...", flush=True)
+    def run(self) -> int:
+        """Wait for the rig, start the recorder, play the schedule; always end safely."""
+        previous = {s: signal.signal(s, self._on_signal) for s in self.STOP_SIGNALS}
+        code = 0
+        try:
+            self.wait_for_rig()
+            self.start_recorder()
+            self.play()
+            self.record["completed"] = True
+            self.record["ended"] = "completed"
+        except Interrupted as exc:
+            self.progress.done()
+            print(f"[identify] {exc}: stopping (0 Pa, then the recording is finished)",
+                  file=sys.stderr, flush=True)
+            self.record["ended"] = f"interrupted by {exc}"
+            code = 130
+        except IdentifyError as exc:
+            self.progress.done()
+            print(f"pam identify run: error: {exc}", file=sys.stderr, flush=True)
+            self.record["ended"] = f"aborted: {str(exc).splitlines()[0]}"
+            code = 1
+        finally:
+            for s in previous:  # stopping must finish: further Ctrl-C only noted
+                signal.signal(s, lambda signum, _f: self.interrupted.append(
+                    signal.Signals(signum).name))
+            self.finish()
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        return code
+
+    def wait_for_rig(self) -> None:
+        """Wait for joint_states, then make sure nothing else commands the rig."""
+        args = self.args
+        print(f"[identify] waiting for {self.joint_topic} ...", flush=True)
         deadline = time.monotonic() + args.start_timeout
-        while watch.samples == 0:
+        while self.watch.samples == 0:
             if time.monotonic() > deadline:
                 raise IdentifyError(
-                    f"no {joint_topic} within {args.start_timeout:g} s: start the sim "
+                    f"no {self.joint_topic} within {args.start_timeout:g} s: start the sim "
                     "(pam run pam_sim sim) or the driver first"
                 )
             time.sleep(0.02)
         settled = time.monotonic() + DISCOVERY_SETTLE
         while time.monotonic() < settled:
-            check_graph()
+            self.check_graph()
             time.sleep(0.1)
-        check_graph()
-        # 2. the recorder, subscribed to both topics before the first setpoint
-        topics = [setpoint_topic, joint_topic, *(node.resolve_topic_name(t) for t in EXTRA_TOPICS)]
-        spec = ChildSpec(
-            "recorder", pam_command("run", "pam_bag", "recorder", "-o", str(bag_path), *topics)
-        )
+        self.check_graph()
+
+    def start_recorder(self) -> None:
+        """Start the recorder child and wait until it has subscribed to both topics."""
+        from pam_bringup.demo import Child, ChildSpec, pam_command
+
+        node = self.node
+        topics = [self.setpoint_topic, self.joint_topic,
+                  *(node.resolve_topic_name(t) for t in EXTRA_TOPICS)]
+        spec = ChildSpec("recorder", pam_command("run", "pam_bag", "recorder", "-o",
+                                                 str(self.bag_path), *topics))
         # a signal while the child starts is noted and acted on once it is held (never an orphan
         # recorder); not a blocked mask, which the child would inherit
         pending: list[str] = []
-        for s in stop_signals:
+        for s in self.STOP_SIGNALS:
             signal.signal(s, lambda signum, _f: pending.append(signal.Signals(signum).name))
         try:
-            recorder = Child(spec, log_path)
+            self.recorder = Child(spec, self.out / RECORDER_LOG)
         finally:
-            for s in stop_signals:
-                signal.signal(s, on_signal)
+            for s in self.STOP_SIGNALS:
+                signal.signal(s, self._on_signal)
         if pending:
             raise Interrupted(pending[0])
-        for topic in (setpoint_topic, joint_topic):
-            if not recorder.wait_for_output(f"subscribed to {topic} ", args.start_timeout):
+        for topic in (self.setpoint_topic, self.joint_topic):
+            if not self.recorder.wait_for_output(f"subscribed to {topic} ",
+                                                 self.args.start_timeout):
                 raise IdentifyError(
-                    f"the recorder did not subscribe to {topic}:\n{recorder.tail()}"
+                    f"the recorder did not subscribe to {topic}:\n{self.recorder.tail()}"
                 )
-        # 3. the schedule, on absolute deadlines
-        start_ns = time.time_ns()
+
+    def play(self) -> None:
+        """Publish the schedule on absolute deadlines, watching the rig and the graph."""
+        plan = self.plan
+        self.record["started_ns"] = time.time_ns()
+        self.record["ended"] = "running"
         t0 = time.monotonic()
-        record["started_ns"] = start_ns
-        record["ended"] = "running"
-        _write_experiment(experiment_path, record)
-        print(
-            f"[identify] {plan.duration:.0f} s of excitation up to "
-            f"{plan.max_pressure / 1e5:g} bar; "
-            f"recording {bag_path}",
-            flush=True,
-        )
+        _write_experiment(self.experiment_path, self.record)
+        print(f"[identify] {plan.duration:.0f} s of excitation up to "
+              f"{plan.max_pressure / 1e5:g} bar; recording {self.bag_path}", flush=True)
         segments = list(plan.segments)
-        next_graph_check = t0 + 0.5
+        self._next_check = t0 + 0.5
         for tk, pressure in zip(plan.t, plan.pressure):
-            due = t0 + float(tk)
-            while True:
-                now = time.monotonic()
-                with lock:
-                    silent = now - watch.last_receipt
-                if silent > args.watchdog:
-                    raise IdentifyError(
-                        f"watchdog: no {joint_topic} for {silent:.2f} s "
-                        f"(limit {args.watchdog:g} s) at {now - t0:.1f} s of the run"
-                    )
-                if now >= next_graph_check:
-                    check_graph()
-                    if not recorder.alive():
-                        raise IdentifyError(
-                            f"the recorder exited (code {recorder.popen.returncode}):\n"
-                            f"{recorder.tail()}"
-                        )
-                    next_graph_check = now + 0.5
-                if now >= due:
-                    break
-                time.sleep(min(due - now, 0.005))
-            publish(pressure)
+            self.wait_until(t0 + float(tk), t0)
+            self.publish(pressure)
             while segments and segments[0].end <= tk:
                 segments.pop(0)
-            progress.update(
-                float(tk),
-                plan.duration,
-                segments[0].name if segments else "",
-                float(pressure),
-                watch,
-            )
-        progress.done()
-        record["completed"] = True
-        record["ended"] = "completed"
-    except Interrupted as exc:
-        progress.done()
-        print(
-            f"[identify] {exc}: stopping (0 Pa, then the recording is finished)",
-            file=sys.stderr,
-            flush=True,
-        )
-        record["ended"] = f"interrupted by {exc}"
-        code = 130
-    except IdentifyError as exc:
-        progress.done()
-        print(f"pam identify run: error: {exc}", file=sys.stderr, flush=True)
-        record["ended"] = f"aborted: {str(exc).splitlines()[0]}"
-        code = 1
-    finally:
-        for s in previous:  # stopping must finish: further Ctrl-C only noted
-            signal.signal(s, lambda signum, _f: interrupted.append(signal.Signals(signum).name))
-        if sent_any or recorder is not None:
-            for _ in range(
-                ZERO_REPEATS
-            ):  # the safe state, several times (reliable QoS; a lost one is not fatal)
-                publish(0.0)
+            self.progress.update(float(tk), plan.duration,
+                                 segments[0].name if segments else "", float(pressure),
+                                 self.watch)
+        self.progress.done()
+
+    def wait_until(self, due: float, t0: float) -> None:
+        """Sleep until monotonic ``due``; IdentifyError on the watchdog or a broken setup."""
+        while True:
+            now = time.monotonic()
+            with self.lock:
+                silent = now - self.watch.last_receipt
+            if silent > self.args.watchdog:
+                raise IdentifyError(
+                    f"watchdog: no {self.joint_topic} for {silent:.2f} s "
+                    f"(limit {self.args.watchdog:g} s) at {now - t0:.1f} s of the run"
+                )
+            if now >= self._next_check:
+                self.check_graph()
+                if not self.recorder.alive():
+                    raise IdentifyError(
+                        f"the recorder exited (code {self.recorder.popen.returncode}):\n"
+                        f"{self.recorder.tail()}"
+                    )
+                self._next_check = now + 0.5
+            if now >= due:
+                return
+            time.sleep(min(due - now, 0.005))
+
+    def finish(self) -> None:
+        """Send 0 Pa, finish the recording, close ROS, write experiment.yaml."""
+        if self.sent_any or self.recorder is not None:
+            # the safe state, several times (reliable QoS; a lost one is not fatal)
+            for _ in range(ZERO_REPEATS):
+                self.publish(0.0)
                 time.sleep(0.01)
-        if recorder is not None:
+        if self.recorder is not None:
             time.sleep(0.3)  # let the recorder take the last setpoints
-            recorder.stop()
-        taker.stop()
-        node.destroy_node()
-        context.try_shutdown()
-        if record["started_ns"] is not None:
-            _write_experiment(experiment_path, record)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    if record["started_ns"] is not None:
-        print(f"[identify] recording: {bag_path} ({record['ended']})", flush=True)
-        if code == 0:
-            print(f"[identify] next: pam identify fit {out} -o {out}/fitted.yaml", flush=True)
-    return code
+            self.recorder.stop()
+        self.taker.stop()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        if self.record["started_ns"] is not None:
+            _write_experiment(self.experiment_path, self.record)
 
 
 # --- reading a recording ----------------------------------------------------------------

@@ -73,11 +73,11 @@ import dataclasses
 Rooms: ``recording`` (a run as arrays, the applied command, the run prepared),
 ``space`` (the fitted quantities and the set they make), ``lanes`` (the plant over
 lanes), ``windows`` (the training windows), ``objective`` (residuals and Jacobian),
-``fit`` (the least squares and what is fixed), ``simulation`` (free runs, held-out
+``fitting`` (``fit``: the least squares and what is fixed), ``simulation`` (free runs, held-out
 error), ``report`` (the result, its table and files).
 """
 
-from pam_model.identification.fit import THRESHOLD, fit
+from pam_model.identification.fitting import THRESHOLD, fit
 from pam_model.identification.lanes import adc_bias, regulator_step
 from pam_model.identification.objective import Objective
 from pam_model.identification.recording import (
@@ -87,7 +87,9 @@ from pam_model.identification.recording import (
 from pam_model.identification.report import (
     Estimate, IdentificationResult, params_yaml, report_dict, report_table,
 )
-from pam_model.identification.simulation import SimulatedRun, noise_floor, simulate_recording
+from pam_model.identification.simulation import (
+    SimulatedRun, noise_floor, simulate_recording, simulated_recording,
+)
 from pam_model.identification.space import ParameterSpace
 from pam_model.identification.windows import BURN_IN, STEP, WINDOW, cut_windows
 
@@ -96,5 +98,5 @@ __all__ = [
     "ParameterSpace", "Recording", "RecordingError", "SimulatedRun", "Timeline", "adc_bias",
     "applied_pressure", "applied_timeline", "cut_windows", "fit", "late_samples", "noise_floor",
     "on_sample_clock", "params_yaml", "prepare", "quantise_command", "regulator_step",
-    "report_dict", "report_table", "simulate_recording",
+    "report_dict", "report_table", "simulate_recording", "simulated_recording",
 ]

@@ -27,6 +27,10 @@ class Estimate:
     reason: str = ""
     at_bound: bool = False
     description: str = ""
+    # identified: the run determines it alone; combination: only together with others
+    # (``IdentificationResult.combinations``); imprecise: fitted, but its interval is wide
+    # against its value; fixed: not excited, kept at the default
+    status: str = "identified"
 
 
 @dataclass
@@ -46,9 +50,12 @@ class IdentificationResult:
     windows: int
     evaluations: int
     seconds: float
-    residual_correlation_time: float  # samples; the CI inflation factor
+    residual_correlation_time: float  # samples, within windows
     correlations: dict = field(default_factory=dict)  # (name, name) -> correlation, |r| >= 0.9
     notes: list = field(default_factory=list)
+    combinations: list = field(default_factory=list)  # uncertainty.Combination
+    interval_windows: int = 0  # windows the intervals' sandwich is over
+    interval_inflation: float = 1.0  # median interval over the Jacobian-only one
 
     def estimate(self, name: str) -> Estimate:
         for e in self.estimates:
@@ -71,20 +78,32 @@ def _shown(value: float, scale: float) -> str:
     return f"{value * scale:.4g}"
 
 
+STATUS_SHOWN = {
+    "identified": "yes",
+    "combination": "only combined",
+    "imprecise": "no: wide",
+    "fixed": "no: default",
+}
+
+
+def _range(e: Estimate) -> str:
+    if not math.isfinite(e.ci):
+        return "undetermined"
+    return f"{_shown(e.value - e.ci, e.display)} .. {_shown(e.value + e.ci, e.display)}"
+
+
 def report_table(result: IdentificationResult) -> str:
-    """Return the per-quantity table and the errors, as plain text."""
-    rows = [("parameter", "unit", "default", "fitted", "95% CI +-", "identifiable")]
+    """
+    Return the per-quantity table, the combinations and the errors, as plain text.
+
+    Columns: the 95 % range (fitted +- the calibrated half-width) and whether the run
+    identifies the quantity alone (``STATUS_SHOWN``); then each combination the run
+    determines only as a whole, with the ratios it does determine.
+    """
+    rows = [("parameter", "unit", "default", "fitted", "95% CI +-", "95% range", "identified")]
     for e in result.estimates:
-        rows.append(
-            (
-                e.name,
-                e.unit,
-                _shown(e.default, e.display),
-                _shown(e.value, e.display),
-                _shown(e.ci, e.display),
-                "yes" if e.identifiable else "no",
-            )
-        )
+        rows.append((e.name, e.unit, _shown(e.default, e.display), _shown(e.value, e.display),
+                     _shown(e.ci, e.display), _range(e), STATUS_SHOWN.get(e.status, e.status)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -96,16 +115,38 @@ def report_table(result: IdentificationResult) -> str:
         f"(default set {result.held_out_rms_default * 1e3:.4f} mm), "
         f"{result.held_out_samples} samples",
         f"noise floor (quasi-static samples): {result.noise_floor * 1e3:.4f} mm",
-        f"confidence intervals: 95 %, from the Jacobian at the optimum, inflated "
-        f"{result.residual_correlation_time:.1f}x for correlated residuals",
+        f"confidence intervals: 95 %, from the spread of the fit's gradient over "
+        f"{result.interval_windows} windows (Student's t), {result.interval_inflation:.1f}x the "
+        "Jacobian-only width (median); identified: not part of a combination and a half-width "
+        "within a quarter of the value",
     ]
+    lines += _combination_lines(result)
     for e in result.estimates:
-        if not e.identifiable:
+        if e.status == "fixed":
             lines.append(f"not identifiable: {e.name}: {e.reason}; kept at the default")
+        elif e.status == "imprecise":
+            lines.append(f"not identified: {e.name}: {e.reason}")
     for (a, b), r in sorted(result.correlations.items()):
         lines.append(f"correlated: {a} and {b} (r = {r:+.3f})")
     lines += [f"note: {n}" for n in result.notes]
     return "\n".join(lines)
+
+
+def _combination_lines(result: IdentificationResult) -> list:
+    """Each combination: its members, the ratios the run determines, the run that splits it."""
+    lines = []
+    for c in result.combinations:
+        ratios = "; ".join(
+            f"{name}/{c.anchor} = {value:.5g} +- {ci:.2g}"
+            for name, (value, ci) in c.ratios.items()
+        )
+        lines += [
+            f"combination: {', '.join(c.members)} (condition index {c.condition:.0f}): each "
+            "alone is not separately identifiable; the run determines "
+            + (ratios or "their combination") + " (SI)",
+            f"  to split them: {c.split_by}",
+        ]
+    return lines
 
 
 def _plain(value):
@@ -134,6 +175,7 @@ def report_dict(result: IdentificationResult) -> dict:
                     "value": e.value,
                     "ci95": e.ci if math.isfinite(e.ci) else None,
                     "identifiable": e.identifiable,
+                    "status": e.status,
                     "reason": e.reason,
                     "at_bound": e.at_bound,
                     "description": e.description,
@@ -151,6 +193,18 @@ def report_dict(result: IdentificationResult) -> dict:
             "evaluations": result.evaluations,
             "seconds": result.seconds,
             "residual_correlation_time": result.residual_correlation_time,
+            "interval_windows": result.interval_windows,
+            "interval_inflation": result.interval_inflation,
+            "combinations": [
+                {
+                    "members": list(c.members),
+                    "anchor": c.anchor,
+                    "condition_index": c.condition,
+                    "ratios": {n: {"value": v, "ci95": ci} for n, (v, ci) in c.ratios.items()},
+                    "split_by": c.split_by,
+                }
+                for c in result.combinations
+            ],
             "correlations": [
                 {"a": a, "b": b, "r": r} for (a, b), r in sorted(result.correlations.items())
             ],

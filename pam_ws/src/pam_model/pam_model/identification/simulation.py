@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pam_model.identification.lanes import adc_bias
-from pam_model.identification.recording import Prepared, Recording, prepare
+from pam_model.identification.recording import Prepared, Recording, prepare, quantise_command
 from pam_model.params import RigParams
 from pam_model.simulate import simulate
 
@@ -123,3 +123,58 @@ def noise_floor(recordings, quasi_static) -> float:
         parts.append(d2[keep])
     d2 = np.concatenate(parts) if parts else np.empty(0)
     return float(np.sqrt(np.mean(d2**2) / 6.0)) if len(d2) > 10 else float("nan")
+
+
+def simulated_recording(true: RigParams, plan, base: RigParams, dead_time: float,
+                        noise_std: float, seed: int, payload: float = 0.0):
+    """
+    Return a ``Recording`` of ``plan`` made on a rig ``true`` as the rig makes one, and its run.
+
+    The plan's setpoints, tap-quantised, delayed by ``dead_time`` s, through
+    ``pam_model.simulate`` at 1 kHz with ``noise_std`` V of Hall noise and the ADC (seed
+    ``seed``), sampled at 500 Hz and converted with ``base``'s Hall zero (as a driver
+    with ``base`` reads it). For tests and the coverage benchmark: no DDS.
+
+    Parameters
+    ----------
+    true : RigParams
+        The rig simulated.
+    plan : pam_model.excitation.ExcitationPlan
+        The schedule (its segments name the held-out part).
+    base : RigParams
+        The set whose Hall zero converts the readings.
+    dead_time : float
+        s from a setpoint's receipt to the valve.
+    noise_std : float
+        V, the Hall sensor's noise.
+    seed : int
+        Of the noise.
+    payload : float
+        kg at the tip.
+
+    Returns
+    -------
+    (Recording, pam_model.simulate result)
+
+    """
+    t = np.arange(0.0, plan.duration, 1e-3)
+    quantised = quantise_command(true, plan.pressure)
+    index = np.floor((t - dead_time) * plan.rate + 1e-9).astype(int)
+    command = np.where(index >= 0, quantised[np.clip(index, 0, len(quantised) - 1)], 0.0)
+    run = simulate(
+        true, t, command, initial_pressure=0.0, payload=payload, noise_std=noise_std, seed=seed
+    )
+    # the driver converts the millivolts with the base set's calibration: a different zero shows
+    offset = base.hall.coefficients[0] - true.hall.coefficients[0]
+    segments = tuple((s.name, s.kind, s.start, s.end) for s in plan.segments)
+    rec = Recording(
+        command_t=plan.t,
+        command=plan.pressure,
+        t=t[::2],
+        contraction=run.measured_contraction[::2] + offset,
+        payload=payload,
+        held_out=plan.held_out if segments else None,
+        segments=segments,
+        name="simulated",
+    )
+    return rec, run

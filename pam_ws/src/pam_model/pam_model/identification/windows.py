@@ -11,7 +11,11 @@ from pam_model.identification.recording import Prepared, RecordingError
 
 WINDOW = 2.0  # s of residuals per window
 BURN_IN = 0.5  # s simulated before each window, residuals not used (~3 arm time constants)
-STEP = 5.0e-3  # s, RK4 step of the windowed fit (fastest mode ~95 rad/s: h omega = 0.5)
+# s, RK4 step of the fit's last pass (fastest mode ~95 rad/s: h omega = 0.24); the passes that
+# find what the data tell use SEARCH_STEP (h omega = 0.5), whose error biased the force group's
+# ratios by ~2 % on second_build, 3x their intervals
+STEP = 2.5e-3
+SEARCH_STEP = 5.0e-3
 
 
 @dataclass

@@ -21,7 +21,8 @@ from pam_model.identification.recording import (
 from pam_model.identification.report import Estimate, IdentificationResult
 from pam_model.identification.simulation import held_out_error, noise_floor, rms
 from pam_model.identification.space import ParameterSpace
-from pam_model.identification.windows import BURN_IN, STEP, WINDOW, cut_windows
+from pam_model.identification.uncertainty import Covariance, combinations, window_covariance
+from pam_model.identification.windows import BURN_IN, SEARCH_STEP, STEP, WINDOW, cut_windows
 from pam_model.muscle import BAR
 from pam_model.params import ParamsError, RigParams
 
@@ -43,6 +44,7 @@ def fit(
     max_evaluations: int = 40,
     log=None,
     processes: int = 2,
+    search_step: float = SEARCH_STEP,
 ) -> IdentificationResult:
     """
     Fit a full parameter set to ``recordings`` starting from ``base`` (package docstring).
@@ -55,7 +57,10 @@ def fit(
         The default set: the start, what an unidentifiable quantity keeps, and the
         valve chain and Hall calibration the recordings were made with.
     window, burn_in, step : float
-        s: residual window, simulated lead-in before it, RK4 step.
+        s: residual window, simulated lead-in before it, RK4 step of the last pass.
+    search_step : float
+        s, RK4 step of the passes before it (that find what the data tell); the last
+        pass, from their optimum, refines at ``step`` (none when ``search_step <= step``).
     threshold : float
         95 % half-width, in units of each quantity's reference magnitude, above which
         the data do not identify it.
@@ -85,11 +90,14 @@ def fit(
     recordings = [r.checked() for r in recordings]
     if not recordings:
         raise RecordingError("no recordings")
-    run = _Fit(recordings, base, window, burn_in, step, log or (lambda _text: None), processes)
+    run = _Fit(recordings, base, window, burn_in, max(step, search_step),
+               log or (lambda _text: None), processes)
     try:
         run.start()
         run.passes(threshold, max_evaluations)
-        result = run.result(name, description)
+        if search_step > step:
+            run.refine(step, max_evaluations)
+        result = run.result(name, description, threshold)
     finally:
         run.objective.close()
     result.seconds = time.perf_counter() - started
@@ -103,7 +111,9 @@ class _Fit:
         self.recordings, self.base, self.log, self.processes = recordings, base, log, processes
         self.space = ParameterSpace(base)
         self.prepared = [prepare(r, base) for r in recordings]
+        self.window, self.burn_in = window, burn_in
         self.windows = cut_windows(self.prepared, window, burn_in, step)
+        self.kept = None  # windows kept after the outliers are left out (None: all)
         # every window the run has, before late samples and outliers are left out
         self.all_windows = cut_windows(self.prepared, window, burn_in, step, leave_out=False)
         self.bias = adc_bias(base)
@@ -123,10 +133,17 @@ class _Fit:
             log(f"fit: {key} not identifiable ({self.dropped[j]})")
         # after set_covered: a helper process forks with the space as it is now
         self.objective = self._objective()
+        self.evaluations = 0  # of the objectives replaced
 
     def _objective(self) -> Objective:
         return Objective(self.space, self.prepared, self.windows, self.bias,
                          processes=self.processes)
+
+    def renew_objective(self) -> None:
+        """Replace the objective by one over the current windows (its evaluations counted)."""
+        self.evaluations += self.objective.evaluations
+        self.objective.close()
+        self.objective = self._objective()
 
     def evaluate(self) -> None:
         """Residuals and Jacobian at the current point with the current free set."""
@@ -172,9 +189,9 @@ class _Fit:
         outliers = _outlier_windows(self.residual, windows.res_window, len(windows.start))
         if not np.any(outliers) or np.all(outliers):
             return
-        self.windows = windows.subset(~outliers)
-        self.objective.close()
-        self.objective = self._objective()
+        self.kept = ~outliers
+        self.windows = windows.subset(self.kept)
+        self.renew_objective()
         self.evaluate()
         self.notes.append(f"{int(np.count_nonzero(outliers))} of {len(outliers)} windows left "
                           f"out: their residual was over {OUTLIER:g}x the median window's "
@@ -212,27 +229,60 @@ class _Fit:
         if self.jac.shape[1] != int(self.free.sum()):  # the last pass fixed more: once more
             self.evaluate()
 
-    def estimates(self, cov: np.ndarray) -> list:
-        """One ``Estimate`` per quantity from the covariance (q units) over the free ones."""
+    def refine(self, step: float, max_evaluations: int) -> None:
+        """One more pass over the same free quantities and windows at the RK4 ``step``."""
+        windows = cut_windows(self.prepared, self.window, self.burn_in, step)
+        self.windows = windows.subset(self.kept) if self.kept is not None else windows
+        self.renew_objective()
+        result = self.least_squares(max_evaluations)
+        self.correlation_time = _correlation_time(self.residual, self.windows.res_window)
+        self.log(f"fit: refined at a {step * 1e3:g} ms step, training RMS "
+                 f"{rms(self.residual) * 1e3:.4f} mm ({result.nfev} evaluations)")
+
+    def estimates(self, cov: Covariance, combos: list, threshold: float) -> list:
+        """
+        Return one ``Estimate`` per quantity: its value, 95 % half-width and status.
+
+        Identified only when the run determines it alone: not a member of a combination
+        and its half-width at most ``threshold`` of its value (of its reference magnitude
+        for a quantity measured absolutely, the static map's knots).
+        """
         space, q, free = self.space, self.q, self.free
         idx = np.nonzero(free)[0]
         theta = space.theta(q)
+        member = {name: c for c in combos for name in c.members}
         out = []
         for j, quantity in enumerate(space.quantities):
             common = dict(name=quantity.name, unit=quantity.unit, display=quantity.display,
                           default=float(space.default[j]), description=quantity.description)
-            if free[j]:
-                i = int(np.nonzero(idx == j)[0][0])
-                ci = 1.96 * math.sqrt(max(cov[i, i], 0.0)) * space.reference[j]
-                at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
-                out.append(Estimate(**common, value=float(theta[j]), ci=ci, identifiable=True,
-                                    reason="at a bound" if at_bound else "", at_bound=at_bound))
-            else:
+            if not free[j]:
                 value = (space.knot_value(theta, quantity.name) if quantity.name in space.coverage
                          else float(space.default[j]))
                 out.append(Estimate(**common, value=value,
                                     ci=self.marginal_ci.get(j, math.inf) * space.reference[j],
-                                    identifiable=False, reason=self.dropped.get(j, "")))
+                                    identifiable=False, reason=self.dropped.get(j, ""),
+                                    status="fixed"))
+                continue
+            i = int(np.nonzero(idx == j)[0][0])
+            ci = cov.quantile * math.sqrt(max(cov.matrix[i, i], 0.0)) * space.reference[j]
+            value = float(theta[j])
+            at_bound = bool(min(q[j] - space.q_lower[j], space.q_upper[j] - q[j]) < 1e-6)
+            scale = space.reference[j] if quantity.absolute else abs(value)
+            status, reason = "identified", "at a bound" if at_bound else ""
+            if quantity.name in member:
+                c = member[quantity.name]
+                others = ", ".join(n for n in c.members if n != quantity.name)
+                status = "combination"
+                reason = (f"not separately identifiable: moves with {others} (the run determines "
+                          f"their ratios, condition index {c.condition:.0f}); {c.split_by} "
+                          "splits them")
+            elif ci > threshold * scale:
+                status = "imprecise"
+                reason = (f"its 95 % interval is wider than {threshold:.0%} of "
+                          f"{'its reference' if quantity.absolute else 'its value'}: "
+                          "bounded, not determined")
+            out.append(Estimate(**common, value=value, ci=ci, identifiable=status == "identified",
+                                reason=reason, at_bound=at_bound, status=status))
         return out
 
     def correlations(self, cov: np.ndarray) -> dict:
@@ -247,11 +297,13 @@ class _Fit:
                     out[(self.space.names[idx[a]], self.space.names[idx[b]])] = float(corr[a, b])
         return out
 
-    def result(self, name: str, description: str) -> IdentificationResult:
+    def result(self, name: str, description: str, threshold: float) -> IdentificationResult:
         """Return the fitted set, its estimates, errors and notes (the caller sets ``seconds``)."""
         space = self.space
-        cov = self.sigma2() * np.linalg.pinv(self.jac.T @ self.jac)
         theta = space.theta(self.q)
+        cov = window_covariance(self.jac, self.residual, self.windows.res_window, self.sigma2())
+        payloads = len({r.payload for r in self.recordings})
+        combos = combinations(self.jac, np.nonzero(self.free)[0], space, theta, cov, payloads)
         try:
             params = space.params(theta, name, description)
         except ParamsError as exc:
@@ -264,7 +316,7 @@ class _Fit:
         return IdentificationResult(
             params=params,
             base=self.base,
-            estimates=self.estimates(cov),
+            estimates=self.estimates(cov, combos, threshold),
             training_rms=rms(self.residual),
             training_rms_default=self.training_rms_default,
             held_out_rms=held,
@@ -273,11 +325,14 @@ class _Fit:
             samples=len(self.residual),
             held_out_samples=held_samples,
             windows=len(self.windows.start),
-            evaluations=self.objective.evaluations,
+            evaluations=self.evaluations + self.objective.evaluations,
             seconds=0.0,
             residual_correlation_time=self.correlation_time,
-            correlations=self.correlations(cov),
+            correlations=self.correlations(cov.matrix),
             notes=self.result_notes(dead),
+            combinations=combos,
+            interval_windows=cov.windows,
+            interval_inflation=cov.inflation,
         )
 
     def result_notes(self, dead: float) -> list:
