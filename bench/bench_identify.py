@@ -158,9 +158,11 @@ def run(quick: bool) -> list[dict]:
 
 def experiment_rows(quick: bool) -> list[dict]:
     """``pam identify run`` then ``fit`` on the sim, and the trackers built on the sets."""
-    import yaml
+    return fitted_rows(quick, *experiment(quick))
 
-    from pam_model.params import load_params
+
+def experiment(quick: bool) -> tuple:
+    """Run ``pam identify run`` against a sim of the true set: (work directory, wall s)."""
     from pam_ros.isolation import claim_domain_id
 
     work = Path(tempfile.mkdtemp(prefix="pam-bench-identify-"))
@@ -208,6 +210,15 @@ def experiment_rows(quick: bool) -> list[dict]:
         stop_group(sim)
         sim_log.close()
         lock.close()
+    return work, experiment_s
+
+
+def fitted_rows(quick: bool, work: Path, experiment_s: float) -> list[dict]:
+    """``pam identify fit`` on the recording in ``work``, the trackers on the sets (four rows)."""
+    import yaml
+
+    from pam_model.params import load_params
+
     fitted_path = work / "fitted.yaml"
     started = time.monotonic()
     done = subprocess.run(

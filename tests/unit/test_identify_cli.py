@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 import yaml
 
 from pam_bag.synthetic import TOPIC_TYPES, write_run
 from pam_bringup import cli
-from pam_bringup.identify import _fluid_pressure, _joint_state, load_recording, main
+from pam_bringup.identify import (
+    Progress, _fluid_pressure, _joint_state, _Watch, load_recording, main,
+)
 
 
 def one_error_line(capsys, code: int) -> str:
@@ -164,3 +168,25 @@ def test_experiment_file_gives_payload_and_held_out(tmp_path):
     assert rec.payload == 0.25 and rec.held_out == (15.0, 19.0)
     assert rec.segments == (("hold_zero", "hold", 0.0, 1.0),)
     assert load_recording(run, payload=1.0)[0].payload == 1.0
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("terminal", [False, True])
+def test_progress_draws_a_bar_only_on_a_terminal(terminal):
+    stream = _Terminal() if terminal else io.StringIO()
+    progress = Progress(stream, every=1e9)
+    watch = _Watch(samples=10, contraction=0.012)
+    for k in range(50):
+        progress.update(0.2 * k, 10.0, "steps" if k < 25 else "multisine_low", 3e5, watch)
+    progress.done()
+    text = stream.getvalue()
+    assert "multisine_low" in text and "contraction  12.00 mm" in text
+    if terminal:
+        assert "\r" in text  # tqdm redraws its line
+    else:  # a pipe or a log: one plain line per segment, no carriage returns or escapes
+        assert "\r" not in text and "\033" not in text
+        assert text.count("\n") == 2 and text.startswith("[identify]   0.0/10 s  steps")

@@ -530,102 +530,155 @@ def load_recording(
         For a missing path, an unreadable or truncated file, or missing topics.
 
     """
-    import numpy as np
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import FluidPressure, JointState
-
-    from pam_bag.reading import BagError, BagStream
-    from pam_model.identification import Recording, late_samples, on_sample_clock
-
     path = Path(path)
-    experiment = {}
-    if path.is_dir() and (path / EXPERIMENT_FILE).is_file():
-        try:
-            experiment = yaml.safe_load((path / EXPERIMENT_FILE).read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise IdentifyError(f"{path / EXPERIMENT_FILE}: not valid YAML ({exc})") from None
-        if not isinstance(experiment, dict):
-            raise IdentifyError(f"{path / EXPERIMENT_FILE}: expected a mapping")
-    setpoint_topic = experiment.get("setpoint_topic", "/" + SETPOINT_TOPIC)
-    joint_topic = experiment.get("joint_states_topic", "/" + JOINT_STATES_TOPIC)
-    current_topic = experiment.get("current_topic", _beside(setpoint_topic, CURRENT_TOPIC))
-    wanted = {setpoint_topic, joint_topic, current_topic, *extra_topics}
-    command_t, command, sample_t, sample_receipt, contraction = [], [], [], [], []
-    sample_sent, current_sent, current, command_sent = [], [], [], []
-    extra = {topic: ([], []) for topic in extra_topics}
-    topics_seen: set[str] = set()
-
-    def slow_joint_state(data):
-        msg = deserialize_message(data, JointState)
-        names = list(msg.name)
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        return stamp, (
-            float(msg.position[names.index(MUSCLE_JOINT)]) if MUSCLE_JOINT in names else None
-        )
-
+    experiment = _read_experiment(path)
+    topics = _Topics(
+        setpoint=experiment.get("setpoint_topic", "/" + SETPOINT_TOPIC),
+        joint=experiment.get("joint_states_topic", "/" + JOINT_STATES_TOPIC),
+        extra=tuple(extra_topics),
+    )
+    topics.current = experiment.get("current_topic", _beside(topics.setpoint, CURRENT_TOPIC))
+    messages = _Messages(topics)
     for bag in _bag_files(path, experiment):
-        stream = BagStream(bag, topics=wanted)
+        messages.read(bag, allow_truncated)
+    missing = [t for t, values in ((topics.setpoint, messages.command),
+                                   (topics.joint, messages.contraction)) if not values]
+    if missing:
+        have = ", ".join(sorted(messages.topics_seen)) or "none"
+        raise IdentifyError(
+            f"{path}: no messages on {' and '.join(missing)} (topics in the recording: {have})"
+        )
+    return _as_recording(messages, experiment, path, payload)
+
+
+def _read_experiment(path: Path) -> dict:
+    """Return a run directory's experiment.yaml (empty for another bag or file)."""
+    if not (path.is_dir() and (path / EXPERIMENT_FILE).is_file()):
+        return {}
+    try:
+        experiment = yaml.safe_load((path / EXPERIMENT_FILE).read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise IdentifyError(f"{path / EXPERIMENT_FILE}: not valid YAML ({exc})") from None
+    if not isinstance(experiment, dict):
+        raise IdentifyError(f"{path / EXPERIMENT_FILE}: expected a mapping")
+    return experiment
+
+
+@dataclass
+class _Topics:
+    """The topics a recording is read from (fully qualified)."""
+
+    setpoint: str
+    joint: str
+    extra: tuple = ()
+    current: str = ""
+
+
+class _Messages:
+    """What the recording's topics carried, as lists (times in ns)."""
+
+    def __init__(self, topics: _Topics):
+        self.topics = topics
+        self.command_t, self.command, self.command_sent = [], [], []
+        self.sample_t, self.sample_receipt, self.sample_sent, self.contraction = [], [], [], []
+        self.current_sent, self.current = [], []
+        self.extra = {topic: ([], []) for topic in topics.extra}
+        self.topics_seen: set[str] = set()
+
+    def read(self, bag: Path, allow_truncated: bool) -> None:
+        """Take every wanted message of one file; IdentifyError for one that cannot be read."""
+        from pam_bag.reading import BagError, BagStream
+
+        t = self.topics
+        stream = BagStream(bag, topics={t.setpoint, t.joint, t.current, *t.extra})
         try:
             for message in stream:
-                if message.topic == setpoint_topic:
-                    try:
-                        value = _fluid_pressure(message.data)
-                    except (ValueError, struct.error):
-                        value = deserialize_message(message.data, FluidPressure).fluid_pressure
-                    command_t.append(message.log_time)
-                    command_sent.append(message.publish_time or message.log_time)
-                    command.append(value)
-                elif message.topic == current_topic:
-                    current_sent.append(message.publish_time or message.log_time)
-                    current.append(_float64(message.data))
-                else:
-                    try:
-                        stamp, value = _joint_state(message.data)
-                    except (ValueError, struct.error, IndexError):
-                        stamp, value = slow_joint_state(message.data)
-                    if value is None:
-                        continue
-                    if message.topic == joint_topic:
-                        sample_t.append(stamp)
-                        sample_receipt.append(message.log_time)
-                        sample_sent.append(message.publish_time or message.log_time)
-                        contraction.append(value)
-                    else:
-                        extra[message.topic][0].append(stamp)
-                        extra[message.topic][1].append(value)
+                self.take(message)
         except BagError as exc:
             raise IdentifyError(str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - a record that does not decode
             raise IdentifyError(
                 f"{bag}: cannot decode a message ({type(exc).__name__}: {exc})"
             ) from None
-        topics_seen |= {c.topic for c in stream.channels.values()}
+        self.topics_seen |= {c.topic for c in stream.channels.values()}
         if stream.truncated and not allow_truncated:
             raise IdentifyError(
                 f"{bag} is truncated ({stream.error}: the recorder did not finish it); "
                 "--allow-truncated fits what it holds"
             )
-    missing = [
-        t for t, values in ((setpoint_topic, command), (joint_topic, contraction)) if not values
-    ]
-    if missing:
-        have = ", ".join(sorted(topics_seen)) or "none"
-        raise IdentifyError(
-            f"{path}: no messages on {' and '.join(missing)} (topics in the recording: {have})"
-        )
-    origin = int(experiment.get("started_ns") or min(command_t))
+
+    def take(self, message) -> None:
+        """File one message under its topic."""
+        t = self.topics
+        sent = message.publish_time or message.log_time
+        if message.topic == t.setpoint:
+            try:
+                value = _fluid_pressure(message.data)
+            except (ValueError, struct.error):
+                value = _slow_fluid_pressure(message.data)
+            self.command_t.append(message.log_time)
+            self.command_sent.append(sent)
+            self.command.append(value)
+        elif message.topic == t.current:
+            self.current_sent.append(sent)
+            self.current.append(_float64(message.data))
+        else:
+            try:
+                stamp, value = _joint_state(message.data)
+            except (ValueError, struct.error, IndexError):
+                stamp, value = _slow_joint_state(message.data)
+            if value is None:
+                return
+            if message.topic == t.joint:
+                self.sample_t.append(stamp)
+                self.sample_receipt.append(message.log_time)
+                self.sample_sent.append(sent)
+                self.contraction.append(value)
+            else:
+                self.extra[message.topic][0].append(stamp)
+                self.extra[message.topic][1].append(value)
+
+
+def _slow_fluid_pressure(data: bytes) -> float:
+    """``FluidPressure.fluid_pressure`` through rclpy (a layout ``_fluid_pressure`` refuses)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import FluidPressure
+
+    return deserialize_message(data, FluidPressure).fluid_pressure
+
+
+def _slow_joint_state(data: bytes) -> tuple:
+    """(stamp ns, muscle position or None) through rclpy (a layout ``_joint_state`` refuses)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    msg = deserialize_message(data, JointState)
+    names = list(msg.name)
+    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    return stamp, (
+        float(msg.position[names.index(MUSCLE_JOINT)]) if MUSCLE_JOINT in names else None
+    )
+
+
+def _as_recording(messages: _Messages, experiment: dict, path: Path, payload):
+    """Return (Recording, extra topics) on the samples' clock (``load_recording``)."""
+    import numpy as np
+
+    from pam_model.identification import Recording, late_samples, on_sample_clock
+
+    m = messages
+    origin = int(experiment.get("started_ns") or min(m.command_t))
     seconds = lambda ns: (np.asarray(ns, dtype=np.int64) - origin) * 1e-9  # noqa: E731
-    receipt, sent, stamps = seconds(sample_receipt), seconds(sample_sent), seconds(sample_t)
+    receipt, sent, stamps = seconds(m.sample_receipt), seconds(m.sample_sent), seconds(m.sample_t)
     # a setpoint acts when the source took it: sent, plus the usual delivery delay (the
     # recorder's receipt of one is late when the recorder itself is starved), then on the
     # source's clock (less the samples' usual receipt-minus-sent: delivery and any offset
     # between the clocks), then on the samples' clock through their own (sent, stamp) pairs
-    command_receipt, command_sent = seconds(command_t), seconds(command_sent)
+    command_receipt, command_sent = seconds(m.command_t), seconds(m.command_sent)
     delivery = float(np.median(command_receipt - command_sent))
     offset = float(np.median(receipt - sent)) - delivery
     command_t = on_sample_clock(command_sent + delivery - offset, sent, stamps)
-    applied_t = on_sample_clock(seconds(current_sent), sent, stamps) if current else None
-    late = late_samples(sent, stamps)
+    applied_t = on_sample_clock(seconds(m.current_sent), sent, stamps) if m.current else None
     held = experiment.get("held_out")
     segments = tuple(
         (s["name"], s["kind"], float(s["start"]), float(s["end"]))
@@ -634,18 +687,18 @@ def load_recording(
     )
     rec = Recording(
         command_t=command_t,
-        command=np.asarray(command, float),
+        command=np.asarray(m.command, float),
         t=stamps,
-        contraction=np.asarray(contraction, float),
+        contraction=np.asarray(m.contraction, float),
         payload=float(experiment.get("payload", 0.0) if payload is None else payload),
         held_out=tuple(held) if held else None,
         segments=segments,
         name=str(path),
-        late=late,
+        late=late_samples(sent, stamps),
         applied_t=applied_t,
-        applied_current=np.asarray(current, float) if current else None,
+        applied_current=np.asarray(m.current, float) if m.current else None,
     )
-    return rec, {topic: (seconds(t), np.asarray(v, float)) for topic, (t, v) in extra.items()}
+    return rec, {topic: (seconds(t), np.asarray(v, float)) for topic, (t, v) in m.extra.items()}
 
 
 # --- fit ------------------------------------------------------------------------------
@@ -703,9 +756,9 @@ def fit_command(args) -> int:
     header = (
         f"Parameter set identified by `pam identify fit` on {stamp}\nfrom {sources}; "
         f"base set {base.name}; fit took {result.seconds:.1f} s.\n"
-        "Load it with params_file (sim, driver, tracker). Report (95 % intervals; not\n"
-        "identifiable "
-        "quantities keep the base set's values):\n\n" + table
+        "Load it with params_file (sim, driver, tracker). Report (95 % intervals; 'no:\n"
+        "default' quantities keep the base set's values, 'only combined' ones are known\n"
+        "only through the ratios of their combination):\n\n" + table
     )
     report = report_dict(result)
     report.update(
@@ -749,6 +802,12 @@ def _non_negative(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """
+    Return the parser of ``pam identify`` and its ``run`` and ``fit`` verbs.
+
+    Over 80 lines: one declaration per option with its help text, which reads best in one
+    place.
+    """
     from pam_model.excitation import DEFAULT_DURATION, DEFAULT_RATE
 
     parser = argparse.ArgumentParser(prog="pam identify", description=__doc__.splitlines()[0])
