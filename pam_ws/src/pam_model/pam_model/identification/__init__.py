@@ -42,7 +42,7 @@ Method: output error. The training part of each recording is cut into windows of
 made early does not run through the whole record, and the measured contraction is
 predicted as ``x_sim + sensor_zero + adc_bias`` (the ADC floors, see ``adc_bias``).
 All windows, and the finite-difference perturbations of every parameter, are
-integrated at once, vectorised over lanes (``_LaneModel``: ``ArmModel``'s own
+integrated at once, vectorised over lanes (``lanes.LaneModel``: ``ArmModel``'s own
 equations with array parameters, RK4 at ``step`` s). ``scipy.optimize.least_squares``
 (trust-region reflective, bounds) minimises the residuals in normalised
 coordinates ``q = (theta - default) / reference``.
@@ -50,16 +50,19 @@ coordinates ``q = (theta - default) / reference``.
 Identifiability: a knot whose pressure neighbourhood the run never holds is not
 fitted; the map there keeps the default's shape, scaled through the knots that are
 (pinning it to the default's value would bend the map inside the data and push the
-error into other parameters). Then, at the optimum the covariance is ``s^2 (J^T J)^-1``
-in q (s^2 the residual variance, inflated by the residuals' integrated autocorrelation time). While
-the least determined direction (smallest singular value of J) has a 95 % half-width
-above ``threshold`` (0.25: a quarter of the parameter's reference magnitude), the
-lowest-priority parameter taking part in it is fixed at its default and reported
-not identifiable; then the rest is re-fitted. Priorities keep what a user most needs
-(the static map's free contraction, the sensor zero, the regulator) over what one
-load cannot separate from it (compliance vs free contraction, force gain vs the
-forearm's weight: with one payload, scaling the muscle force and the forearm's mass,
-inertia and damping together changes nothing measurable).
+error into other parameters). While the least determined direction (smallest singular
+value of J, covariance ``s^2 (J^T J)^-1`` in q) has a 95 % half-width above ``threshold``
+(0.25 of the parameter's reference magnitude), the lowest-priority parameter taking part
+in it is fixed at its default (status ``fixed``); then the rest is re-fitted, and a last
+pass refines at ``step`` (2.5 ms) what the passes at ``search_step`` (5 ms) found.
+
+Uncertainty (``uncertainty``): the 95 % intervals are the sandwich over windows (the
+residuals of a window share its start's error), and a parameter is ``identified`` only
+when the run determines it alone: not a member of a combination the run cannot split
+(a Belsley dependency of the Jacobian's columns whose members are known to worse than 2 %:
+with one payload, the muscle's force scale against the forearm's weight, inertia and
+damping; reported with the ratios it does determine and the run that splits it) and
+with a half-width within ``threshold`` of its value (else ``imprecise``).
 
 Errors: ``training_rms``, the windows' residual RMS; ``held_out_rms``, the fitted set
 simulated with ``pam_model.simulate`` over the held-out part (from rest ``settle`` s
@@ -73,7 +76,8 @@ import dataclasses
 Rooms: ``recording`` (a run as arrays, the applied command, the run prepared),
 ``space`` (the fitted quantities and the set they make), ``lanes`` (the plant over
 lanes), ``windows`` (the training windows), ``objective`` (residuals and Jacobian),
-``fitting`` (``fit``: the least squares and what is fixed), ``simulation`` (free runs, held-out
+``fitting`` (``fit``: the least squares and what is fixed), ``uncertainty`` (intervals,
+combinations), ``simulation`` (free runs, held-out
 error), ``report`` (the result, its table and files).
 """
 
