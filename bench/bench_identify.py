@@ -16,9 +16,10 @@ Rows: ``identify_ffonly_rms_fitted_over_true`` (target <= 1.3),
 Coverage (in process, no DDS: ``identification.simulated_recording``): the 95 % intervals
 on ``COVERAGE_RIGS`` (second_build and two rigs changed from it, one of them in damping
 and inertia) times ``COVERAGE_SEEDS``, one payload and two: ``identify_interval_coverage``
-is the share of the (quantity, rig, seed) cases whose true value lies inside the reported
-range (target 0.85-1.0), ``identify_ratio_coverage`` the same for the ratios a
-combination reports.
+is the share of the (quantity, rig, seed, payloads) cases reported identified whose true
+value lies inside the reported range (target 0.85-1.0), ``identify_ratio_coverage`` the same
+for the ratios a combination reports, ``identify_member_coverage`` for each member of a
+combination alone (no target: the report says the run does not determine them).
 """
 
 from __future__ import annotations
@@ -111,7 +112,8 @@ def coverage_rows(quick: bool) -> list[dict]:
 
     base = load_params()
     plan = excitation_plan(COVERAGE_PLAN)
-    held, cases, ratio_held, ratio_cases, missed = 0, 0, 0, 0, []
+    counts = {"identified": [0, 0], "ratio": [0, 0], "combination": [0, 0]}  # [inside, cases]
+    missed = []
     rigs = list(COVERAGE_RIGS.items())[: 2 if quick else None]
     seeds = COVERAGE_SEEDS[:1] if quick else COVERAGE_SEEDS
     started = time.monotonic()
@@ -126,28 +128,36 @@ def coverage_rows(quick: bool) -> list[dict]:
                 result = fit(recs, base)
                 for name, value in truth.items():
                     e = result.estimate(name)
-                    cases += 1
+                    if e.status not in counts:
+                        continue
                     inside = abs(e.value - value) <= e.ci
-                    held += inside
+                    counts[e.status][0] += inside
+                    counts[e.status][1] += 1
                     if not inside:
-                        missed.append(f"{rig}/{seed}/{len(payloads)}p {name} "
+                        missed.append(f"{rig}/{seed}/{len(payloads)}p {name} ({e.status}) "
                                       f"{(e.value - value) / e.ci:+.1f} half-widths")
                 for c in result.combinations:
                     for name, (value, half) in c.ratios.items():
                         if name in truth and c.anchor in truth:
-                            ratio_cases += 1
-                            ratio_held += abs(value - truth[name] / truth[c.anchor]) <= half
+                            inside = abs(value - truth[name] / truth[c.anchor]) <= half
+                            counts["ratio"][0] += inside
+                            counts["ratio"][1] += 1
     seconds = time.monotonic() - started
+    shown = {k: f"{a}/{n}" for k, (a, n) in counts.items()}
     context = (f"{len(rigs)} rigs x {len(seeds)} seeds x (1, 2 payloads), {COVERAGE_PLAN:g} s "
-               f"plans, {SENSOR_NOISE * 1e3:g} mV, in process ({seconds:.0f} s); outside: "
-               + ("; ".join(missed) or "none"))
-    print(f"  identify: interval coverage {held}/{cases}, ratios {ratio_held}/{ratio_cases}",
-          flush=True)
+               f"plans, {SENSOR_NOISE * 1e3:g} mV, in process ({seconds:.0f} s); inside: "
+               f"identified {shown['identified']}, ratios {shown['ratio']}, members of a "
+               f"combination {shown['combination']}; outside: " + ("; ".join(missed) or "none"))
+    print(f"  identify: interval coverage {shown}", flush=True)
+    share = {k: a / n if n else float("nan") for k, (a, n) in counts.items()}
     return [
-        row("identify_interval_coverage", held / cases, "fraction", "nominal", 0.95,
-            "0.85-1.0", context),
-        row("identify_ratio_coverage", ratio_held / max(ratio_cases, 1), "fraction", "nominal",
-            0.95, "0.85-1.0", f"{ratio_held}/{ratio_cases} ratios; " + context),
+        row("identify_interval_coverage", share["identified"], "fraction", "nominal", 0.95,
+            "0.85-1.0", "quantities reported identified; " + context),
+        row("identify_ratio_coverage", share["ratio"], "fraction", "nominal", 0.95,
+            "0.85-1.0", "the ratios a combination reports; " + context),
+        row("identify_member_coverage", share["combination"], "fraction", "nominal", 0.95,
+            "none (reported 'only combined')",
+            "each member of a combination alone: the run does not determine it; " + context),
     ]
 
 

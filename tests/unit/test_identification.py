@@ -328,3 +328,39 @@ def test_a_direction_the_data_cannot_split_is_one_combination():
     jac[:, 1] = rng.normal(size=n)
     assert combinations(jac, idx, space, theta, window_covariance(jac, residual, window_of, 1.0),
                         payloads=1) == []
+
+
+def test_helper_process_ends_when_the_fitting_process_is_killed(tmp_path):
+    """A fit killed outright (SIGKILL) leaves no helper process waiting for work."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import os, signal, sys\n"
+        "sys.path.insert(0, %r)\n"
+        "from test_identification import *\n"
+        "true = load_params('second_build')\n"
+        "rec, _ = record(true, excitation_plan(40.0), load_params())\n"
+        "space = ParameterSpace(load_params())\n"
+        "prepared = [prepare(rec.checked(), space.base)]\n"
+        "o = Objective(space, prepared, cut_windows(prepared, 2.0, 0.5, 5e-3), 0.0, processes=2)\n"
+        "print(o.helper._process.pid if o.helper else -1, flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    ) % os.path.dirname(__file__)
+    out = tmp_path / "pid"
+    with open(out, "w") as stdout:  # a file, not a pipe: an orphan would hold a pipe open
+        subprocess.run([sys.executable, "-c", script], stdout=stdout, timeout=120)
+    pid = int(out.read_text().split()[0])
+    if pid < 0:
+        pytest.skip("no second core or no fork here: no helper process")
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(pid, 9)
+    raise AssertionError(f"helper {pid} outlived its fitting process")

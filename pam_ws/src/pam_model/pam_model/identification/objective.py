@@ -27,7 +27,8 @@ class Helper:
         self._conn, child = context.Pipe()
         # forked: the objective is inherited, not pickled
         self._process = context.Process(
-            target=_serve, args=(child, objective), daemon=True, name="identification"
+            target=_serve, args=(child, objective, self._conn), daemon=True,
+            name="identification"
         )
         self._process.start()
         child.close()
@@ -77,9 +78,13 @@ class Helper:
         conn.close()
 
 
-def _serve(conn, objective) -> None:
+def _serve(conn, objective, parent_end=None) -> None:
     """Answer work (``Helper.send``) until None: the helper's loop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the fitting process's to handle
+    if parent_end is not None:
+        # the fork copied the fitting process's end too: closed here, so that a fitting
+        # process killed outright gives this loop an EOF (not an orphan waiting for work)
+        parent_end.close()
     while True:
         try:
             q_columns = conn.recv()
