@@ -5,8 +5,9 @@ Intervals. Each window is simulated from its own measured start, so its residual
 that start's error and are correlated over the window; across windows they are nearly
 independent. The covariance is the sandwich over windows (cluster-robust):
 ``(J^T J)^-1 (sum_w s_w s_w^T) (J^T J)^-1``, ``s_w = J_w^T r_w``, with the small-sample
-factor ``G/(G-1) (n-1)/(n-p)``, never below the Jacobian's own ``sigma^2 (J^T J)^-1``, and
-the 95 % quantile of Student's t with G - 1 degrees of freedom (G windows).
+factor ``G/(G-p) (n-1)/(n-p)`` (the scores at the optimum have lost about p of the G
+windows' freedom), never below the Jacobian's own ``sigma^2 (J^T J)^-1``, and
+the 95 % quantile of Student's t with G - p degrees of freedom (G windows, p quantities).
 
 Combinations. The Jacobian's columns are scaled to unit length and decomposed (Belsley,
 Kuh and Welsch's collinearity diagnostics): a singular direction with a condition index
@@ -90,7 +91,7 @@ def window_covariance(jac: np.ndarray, residual: np.ndarray, window_of: np.ndarr
     scale = np.maximum(ratio, 1.0)  # a few windows can underestimate a variance by chance
     matrix = sandwich * np.outer(scale, scale)
     inflation = float(np.median(np.sqrt(np.diag(matrix) / np.maximum(own, 1e-300))))
-    return Covariance(matrix, float(stats.t.ppf(0.975, used - 1)), used, inflation)
+    return Covariance(matrix, float(stats.t.ppf(0.975, max(used - p, 1))), used, inflation)
 
 
 def combinations(jac: np.ndarray, idx: np.ndarray, space: ParameterSpace, theta: np.ndarray,
