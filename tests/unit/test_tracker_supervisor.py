@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import (ERROR, OK, RATE_INTERVALS, RATE_WINDOW,
-                                         estimate_rate)
+from pam_core.control.diagnostics import ERROR, OK
+from pam_core.control.rate_measurement import RATE_INTERVALS, RATE_WINDOW, estimate_rate
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.settings import SettingError, changed
 from tracker_rig import EPOCH, Rig, steps
@@ -43,7 +43,7 @@ def test_estimate_rate_is_not_fooled_by_a_backlog_after_a_stall():
 
 
 def test_the_rate_is_measured_until_two_windows_agree():
-    from pam_core.control.supervisor import RATE_TRIES
+    from pam_core.control.rate_measurement import RATE_TRIES
     rig = Rig(sine())
     sup = rig.supervisor
     stamp = 10**18

@@ -13,8 +13,9 @@ import threading
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import (ABORTED, ACCEPTED, CANCELED, EXECUTING, RATE_WINDOW,
-                                         STATUS_NAMES, SUCCEEDED)
+from pam_core.control.goals import (ABORTED, ACCEPTED, CANCELED, EXECUTING, STATUS_NAMES,
+                                    SUCCEEDED)
+from pam_core.control.rate_measurement import RATE_WINDOW
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import (Trajectory, TrajectoryPoint, TrajectoryRejected,
                                          TrajectoryRequest, check_motion, interpolate, validate)

@@ -9,7 +9,8 @@ from rclpy.serialization import serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from pam_controller import trajectory_intake
-from pam_core.control.supervisor import ABORTED, TrackerSupervisor
+from pam_core.control.goals import ABORTED
+from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import (MAX_MESSAGE_BYTES, MAX_POINTS, TrajectoryRejected,
                                          TrajectoryRequest, check_size, validate)
