@@ -24,6 +24,25 @@ def test_off_a_terminal_progress_is_plain_lines_at_most_every_period():
     assert "\r" not in out.getvalue() and "\x1b" not in out.getvalue()
 
 
+def test_a_new_stage_gets_its_line_before_the_period():
+    out = io.StringIO()
+    with Progress(10.0, "[x] run", "s", stream=out, line_period=1e9) as bar:
+        bar.update_to(0.0, "a", new_stage=True)
+        bar.update_to(1.0, "a")                    # within the period: nothing
+        bar.update_to(2.0, "b", new_stage=True)
+    assert out.getvalue().splitlines() == ["[x] run: 0.0/10 s  a", "[x] run: 2.0/10 s  b",
+                                           "[x] run: 2.0/10 s"]
+
+
+def test_a_redraw_period_spares_the_terminal_yet_the_bar_ends_on_the_last_update():
+    out = FakeTerminal()
+    with Progress(10.0, "[x] run", "s", stream=out, redraw_period=60.0) as bar:
+        for k in range(50):
+            bar.update_to(0.2 * k)
+    text = out.getvalue()
+    assert text.count("\r") <= 3 and "9.8/10 s" in text, repr(text)
+
+
 def test_on_a_terminal_it_is_a_bar_that_redraws():
     out = FakeTerminal()
     with Progress(10.0, "[demo] running", "s", stream=out) as bar:

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import fcntl
 import io
+import os
+import pty
+import struct
+import termios
 
 import numpy as np
 import pytest
@@ -10,9 +15,9 @@ import yaml
 
 from pam_bag.synthetic import TOPIC_TYPES, write_run
 from pam_bringup import cli
-from pam_bringup.identify import (
-    Progress, _fluid_pressure, _joint_state, _Watch, load_recording, main,
-)
+from pam_bringup.identify import load_recording, main
+from pam_bringup.identify_recording import _fluid_pressure, _joint_state
+from pam_bringup.identify_run import _Watch, excitation_progress, progress_note
 
 
 def one_error_line(capsys, code: int) -> str:
@@ -171,22 +176,49 @@ def test_experiment_file_gives_payload_and_held_out(tmp_path):
 
 
 class _Terminal(io.StringIO):
+    """What is drawn, on a terminal whose size is that of a real pty (``columns`` wide)."""
+
+    def __init__(self, columns: int):
+        super().__init__()
+        self._master, self._slave = pty.openpty()
+        fcntl.ioctl(self._slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+
     def isatty(self) -> bool:
         return True
+
+    def fileno(self) -> int:
+        return self._slave
+
+    def close(self) -> None:
+        os.close(self._master)
+        os.close(self._slave)
+        super().close()
 
 
 @pytest.mark.parametrize("terminal", [False, True])
 def test_progress_draws_a_bar_only_on_a_terminal(terminal):
-    stream = _Terminal() if terminal else io.StringIO()
-    progress = Progress(stream, every=1e9)
+    # as _Experiment.play shows the schedule: a line at each new segment
+    stream = _Terminal(columns=160) if terminal else io.StringIO()
+    progress = excitation_progress(10.0, stream)
     watch = _Watch(samples=10, contraction=0.012)
+    shown = None
     for k in range(50):
-        progress.update(0.2 * k, 10.0, "steps" if k < 25 else "multisine_low", 3e5, watch)
-    progress.done()
+        segment = "steps" if k < 25 else "multisine_low"
+        note = progress_note(segment, 3e5, watch)
+        progress.update_to(0.2 * k, note, new_stage=segment != shown)
+        shown = segment
+    progress.close(note)
     text = stream.getvalue()
+    stream.close()
     assert "multisine_low" in text and "contraction  12.00 mm" in text
     if terminal:
         assert "\r" in text  # tqdm redraws its line
-    else:  # a pipe or a log: one plain line per segment, no carriage returns or escapes
+        assert text.count("\r") < 10  # not at each of the 50 updates (100 Hz in a run)
+        assert "9.8/10 s" in text  # the last update, drawn when the bar closes
+    else:  # a pipe or a log: one plain line per segment and one at the end, no \r or escapes
         assert "\r" not in text and "\033" not in text
-        assert text.count("\n") == 2 and text.startswith("[identify]   0.0/10 s  steps")
+        lines = text.splitlines()
+        assert len(lines) == 3 and text.count("\n") == 3, lines
+        assert lines[0].startswith("[identify] run: 0.0/10 s  steps")
+        assert lines[1].startswith("[identify] run: 5.0/10 s  multisine_low")
+        assert lines[2].startswith("[identify] run: 9.8/10 s  multisine_low")

@@ -8,6 +8,7 @@ work goes on.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -49,18 +50,23 @@ class Progress:
         Where to draw (default stdout).
     line_period : float
         Seconds between plain lines off a terminal.
+    redraw_period : float
+        Seconds between redraws of the bar on a terminal (0: at every update), for work
+        that updates often (the bar shows the last update when it closes).
 
     """
 
     def __init__(self, total: float | None, label: str, unit: str = "s", stream=None,
-                 line_period: float = 5.0):
+                 line_period: float = 5.0, redraw_period: float = 0.0):
         self.stream = sys.stdout if stream is None else stream
         self.total = total
         self.label = label
         self.unit = unit
         self.line_period = line_period
+        self.redraw_period = redraw_period
         self.done = 0.0
         self._next_line = time.monotonic() + line_period
+        self._next_redraw = -math.inf
         self._bar = None
         self._printed = ""
         self._closed = False
@@ -84,17 +90,24 @@ class Progress:
         of = f"/{self.total:g}" if self.total else ""
         return f"{self.label}: {self.done:.1f}{of} {self.unit}" + (f"  {note}" if note else "")
 
-    def update_to(self, done: float, note: str = "") -> None:
-        """Show that ``done`` (of ``total``) is done; ``note`` says what goes on."""
+    def update_to(self, done: float, note: str = "", new_stage: bool = False) -> None:
+        """
+        Show that ``done`` (of ``total``) is done; ``note`` says what goes on.
+
+        ``new_stage``: the work entered a new part (a segment), which off a terminal gets
+        its line now rather than at the next period.
+        """
         self.done = done
+        now = time.monotonic()
         if self._bar is not None:
             self._bar.n = done
             if note:
                 self._bar.set_postfix_str(note, refresh=False)
-            self._bar.refresh()
+            if now >= self._next_redraw:
+                self._next_redraw = now + self.redraw_period
+                self._bar.refresh()
             return
-        now = time.monotonic()
-        if now >= self._next_line:
+        if new_stage or now >= self._next_line:
             self._next_line = now + self.line_period
             self._print(self._line(note))
 
