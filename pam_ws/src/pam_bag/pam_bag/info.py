@@ -14,7 +14,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pam_bag.metadata import METADATA_FILE, resolve_bag
+from pam_bag.metadata import METADATA_FILE, human_size, resolve_bag
 from pam_bag.reading import BagError, BagStream
 
 
@@ -148,11 +148,6 @@ def _fmt_time(ns: int | None) -> str:
     return f"{when.strftime('%b %d %Y %H:%M:%S.%f')[:-3]} UTC ({ns // 10**9}.{ns % 10**9:09d})"
 
 
-def _fmt_size(size: int) -> str:
-    from pam_bag.record import human_size
-    return human_size(size)
-
-
 def format_info(info: BagInfo) -> str:
     """Format ``info`` as `ros2 bag info` does."""
     lines = []
@@ -164,7 +159,7 @@ def format_info(info: BagInfo) -> str:
     else:
         lines.append(f"Files:             {info.path}")
     lines += [
-        f"Bag size:          {_fmt_size(info.size)}",
+        f"Bag size:          {human_size(info.size)}",
         "Storage id:        mcap",
         f"Duration:          {info.duration:.3f}s",
         f"Start:             {_fmt_time(info.start_ns)}",

@@ -345,3 +345,12 @@ def resolve_bag(path) -> Bag:
     if not files:
         raise BagError(f"{path}: {METADATA_FILE} lists no data files")
     return Bag(path, files, metadata)
+
+
+def human_size(size: int) -> str:
+    """Return ``size`` bytes as ros2 bag prints it (``512 B``, ``1.5 MiB``)."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size} B"  # pragma: no cover

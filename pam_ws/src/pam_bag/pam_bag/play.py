@@ -39,6 +39,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
 
 from pam_bag.metadata import resolve_bag
 from pam_ros.qos import profiles_from_yaml, publisher_profile
@@ -273,7 +274,6 @@ class Player:
                 if selected is None or channel.topic in selected:
                     self._publisher_for(channel, schema.name if schema else "")
         if self.options.clock_hz > 0 and self._clock_pub is None:
-            from rosgraph_msgs.msg import Clock
             self._clock_type = Clock
             self._clock_pub = self.node.create_publisher(Clock, "/clock", 10)
 

@@ -42,6 +42,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from pam_bag.metadata import human_size
 from pam_bag.writer import (MIN_SPLIT_SIZE, BagDirectoryWriter, BagWriteError, BagWriter,
                             ChannelSpec, SplitPolicy)
 from pam_ros.closed_pipe import console_main
@@ -312,14 +313,6 @@ class LogTimeOrder:
         """Yield every held message, oldest first (at the end of the recording)."""
         while self._heap:
             yield heapq.heappop(self._heap)
-
-
-def human_size(size: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if size < 1024 or unit == "GiB":
-            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
-        size /= 1024
-    return f"{size} B"  # pragma: no cover
 
 
 def is_single_file(output: str) -> bool:

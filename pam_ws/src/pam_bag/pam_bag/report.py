@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mcap_ros2.decoder import DecoderFactory
 
 from pam_bag.reading import BagError, BagStream
 from pam_core.control.controller_state import decode as decode_state
@@ -186,8 +187,6 @@ class _Decoder:
     """Decode recorded messages with ``mcap_ros2``, one decoder per channel."""
 
     def __init__(self, path):
-        from mcap_ros2.decoder import DecoderFactory
-
         self.path = path
         self.factory = DecoderFactory()
         self.decoders: dict = {}
@@ -333,7 +332,7 @@ def _style(topic: str) -> dict:
 
 def plot_run(run: RunSeries, metrics: TrackingMetrics, out_path, title: str = "") -> Path:
     """Write the three-panel PNG; return its path."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # 0.7 s to import: only drawing needs it, not `--help`
 
     fig = run_figure(run, metrics, title)
     out_path = Path(out_path)
@@ -350,6 +349,7 @@ def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
     t = 0 is the first reference sample (the tracker's start); the axis spans the
     reference, and the legends sit beside the panels, off the data.
     """
+    # matplotlib.pyplot: 0.7 s to import, so only drawing pays it; Agg chosen before pyplot loads
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
