@@ -176,6 +176,7 @@ def main(argv: list[str] | None = None, prog: str = "pam bridge") -> int:
             return 2
     # the files first: the options given on the command line win over them
     files = [arg for path in args.ros_params_files for arg in ("--params-file", path)]
+    # the node and rclpy: 0.3 s to import, which `pam bridge --help` and a refused bind skip
     from pam_bridge.node import BridgeNode
     from pam_ros.node_main import run_node
 

@@ -11,7 +11,7 @@ from pam_bridge import auth
 
 def layout_path() -> str:
     """Where the shipped Foxglove layout is installed (the source tree's copy without a build)."""
-    try:
+    try:  # optional: outside a sourced workspace there is no ament index
         from ament_index_python.packages import get_package_share_directory
 
         share = Path(get_package_share_directory("pam_bringup"))

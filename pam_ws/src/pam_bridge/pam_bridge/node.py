@@ -18,6 +18,8 @@ import os
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import String
@@ -42,6 +44,8 @@ from pam_ros import messages
 from pam_ros.introspection import message_class
 from pam_ros.node_main import ParameterError, main_for
 from pam_ros.parameters import LiveSettings, declare_settings
+from pam_model.params import load_params
+from pam_model.urdf import robot_description
 
 ROS_QUEUE_DEPTH = 100  # the bridge's subscription queues: batches wait there, not drop
 DIAGNOSTICS_PERIOD = 1.0  # s
@@ -56,12 +60,6 @@ class BridgeNode(Node):
 
     def __init__(self):
         super().__init__(self.NODE_NAME)
-        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-
-        from pam_model.params import load_params
-        from pam_model.urdf import robot_description
-
         self.settings = s = declare_settings(self, BridgeSettings)
         try:
             params = load_params(s.params_file) if s.params_file else load_params()
