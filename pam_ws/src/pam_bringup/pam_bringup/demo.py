@@ -27,9 +27,13 @@ import sys
 import time
 from pathlib import Path
 
+from pam_bag.reading import BagError
+from pam_bridge.hints import layout_path
+from pam_bridge.settings import BridgeSettings
 from pam_bringup.children import Child, ChildSpec, pam_command  # noqa: F401 (ChildSpec: API)
 from pam_bringup.graph import absolute_node_name
 from pam_bringup.progress import Progress
+from pam_core.settings import spec_of
 
 RUN_FILES = ("run.mcap", "report.png", "recorder.log", "sim.log", "tracker.log")
 
@@ -105,7 +109,7 @@ def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = 
     ``progress(elapsed_s, note)`` is told how far the run is (default: a bar on
     a terminal, a line every 5 s otherwise).
     """
-    from pam_bag.reading import BagError
+    # the report (numpy, the MCAP decoder): 0.2 s to import, which `--help` and `pam rig` skip
     from pam_bag.report import DEFAULT_SETTLE, ReportError, write_report
 
     earlier = existing_run(out_dir)
@@ -206,9 +210,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="start-up time left out of the RMS error (default: pam report's)")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run sim and tracker under /NS (e.g. left: /left/joint_states)")
-    from pam_bridge.settings import BridgeSettings
-    from pam_core.settings import spec_of
-
     port = spec_of(BridgeSettings, "port").default
     parser.add_argument("--bridge", type=int, nargs="?", const=port, default=None, metavar="PORT",
                         help=f"also run the Foxglove bridge (`pam bridge`) on PORT (default "
@@ -226,8 +227,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] sim + tracker + recorder for {args.duration:g} s; output in {out_dir}",
           flush=True)
     if args.bridge is not None:
-        from pam_bridge.hints import layout_path
-
         print(f"[demo] watch live: Foxglove, Open connection, ws://localhost:{args.bridge}; "
               f"layout {layout_path()}", flush=True)
     children = default_children(out_dir / "run.mcap", args.bridge, args.namespace)

@@ -53,6 +53,8 @@ class GraphNode:
     """
 
     def __init__(self, verb: str):
+        # rclpy: 0.17 s to import; `pam demo --help` and `pam rig --help` load this module
+        # (for absolute_node_name) without needing it
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -187,7 +189,7 @@ class GraphNode:
 
     def qos_for(self, topic: str):
         """Return the default QoS relaxed to what every publisher offers (as ros2 topic echo)."""
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # as in __init__
 
         qos = QoSProfile(depth=10)
         offered = [info.qos_profile for info in self.node.get_publishers_info_by_topic(topic)]

@@ -83,7 +83,7 @@ def fill_message(msg, values: Mapping) -> Callable[[object], None]:
         For an unknown field or a value that does not convert to the field's type.
 
     """
-    try:
+    try:  # optional: a ROS install has rosidl_runtime_py, the venv not (then our own filler)
         from rosidl_runtime_py.set_message import set_message_fields
     except ImportError:
         stamps: list[Callable] = []

@@ -24,6 +24,14 @@ import sys
 import time
 from pathlib import Path
 
+import yaml
+from action_msgs.msg import GoalStatusArray
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from pam_ros import messages
+
 STATUS_NAMES = {1: "ACCEPTED", 2: "EXECUTING", 3: "CANCELING", 4: "SUCCEEDED", 5: "CANCELED",
                 6: "ABORTED"}
 FINAL = (4, 5, 6)
@@ -113,8 +121,6 @@ def load_points(path: str) -> tuple[str | None, list[tuple]]:
 
 
 def _yaml_points(file: Path):
-    import yaml
-
     try:
         document = yaml.safe_load(file.read_text())
     except yaml.YAMLError as exc:
@@ -146,11 +152,6 @@ def _yaml_points(file: Path):
 
 def build_trajectory(joint: str, points, stamp_ns: int):
     """Return the ``JointTrajectory`` of ``points`` for ``joint``, stamped ``stamp_ns``."""
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-    from pam_ros import messages
-
     msg = JointTrajectory()
     msg.header.stamp = messages.stamp_from_ns(stamp_ns)
     msg.joint_names = [joint]
@@ -189,15 +190,11 @@ def topic(namespace: str, name: str) -> str:
 def move(joint: str, points, namespace: str, start_delay: float, timeout: float,
          out=sys.stdout) -> int:
     """Send the trajectory, follow its status; return the exit code (see the module)."""
+    # rclpy: 0.2 s to import, which `--help` and a refused --file do not wait for
     import rclpy
-    from action_msgs.msg import GoalStatusArray
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from trajectory_msgs.msg import JointTrajectory
-
-    from pam_ros import messages
 
     context = rclpy.Context()
     rclpy.init(context=context)

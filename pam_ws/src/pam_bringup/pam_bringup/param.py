@@ -37,8 +37,13 @@ import signal
 import sys
 
 import yaml
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.parameter import (get_parameter_value, parameter_dict_from_yaml_file,
+                             parameter_value_to_python)
 
 from pam_bringup.graph import GraphError, GraphNode, absolute_node_name
+from pam_core.settings import unknown_message
 
 DEFAULT_TIMEOUT = 5.0  # s: discovery without a daemon takes a second or two
 
@@ -65,9 +70,6 @@ def parse_value(text: str):
 
     Text that is not valid YAML is a string, as in ros2.
     """
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-    from rclpy.parameter import get_parameter_value
-
     try:
         return get_parameter_value(text)
     except yaml.YAMLError:
@@ -81,8 +83,6 @@ def widened(value, declared_type: int):
     ``pam param set /tracker amplitude 0`` then means 0.0, as ``-p amplitude:=0``
     does at start; every other combination is left for the node to judge.
     """
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-
     if declared_type == ParameterType.PARAMETER_DOUBLE and \
             value.type == ParameterType.PARAMETER_INTEGER:
         return ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
@@ -96,8 +96,6 @@ def widened(value, declared_type: int):
 
 def python_value(value):
     """Return the plain Python value of a ``ParameterValue`` (lists for arrays, None unset)."""
-    from rclpy.parameter import parameter_value_to_python
-
     result = parameter_value_to_python(value)
     if isinstance(result, (list, tuple)) or hasattr(result, "tolist"):
         return [item.item() if hasattr(item, "item") else item for item in result]
@@ -179,8 +177,6 @@ def dump_text(node_name: str, values: dict) -> str:
 
 def unknown_parameter(node: str, name: str, known) -> str:
     """Return the one line for a parameter ``node`` does not declare, with the closest name."""
-    from pam_core.settings import unknown_message
-
     return f"node {node}: " + unknown_message(name, [k for k in known])
 
 
@@ -200,8 +196,6 @@ def _find_node(graph: GraphNode, node: str, timeout: float) -> None:
 
 def list_names(graph: GraphNode, node: str, timeout: float) -> list[str]:
     """Return the names ``node`` declares, sorted (ListParameters, recursive)."""
-    from rcl_interfaces.srv import ListParameters
-
     response = graph.call(ListParameters, _service(node, "list_parameters"),
                           ListParameters.Request(depth=ListParameters.Request.DEPTH_RECURSIVE),
                           timeout)
@@ -210,8 +204,6 @@ def list_names(graph: GraphNode, node: str, timeout: float) -> list[str]:
 
 def get_values(graph: GraphNode, node: str, names: list[str], timeout: float) -> list:
     """Return the ``ParameterValue`` of each name; ParamError naming one it does not declare."""
-    from rcl_interfaces.srv import GetParameters
-
     response = graph.call(GetParameters, _service(node, "get_parameters"),
                           GetParameters.Request(names=names), timeout)
     if len(response.values) != len(names):  # rclpy answers nothing if one is undeclared
@@ -223,8 +215,6 @@ def get_values(graph: GraphNode, node: str, names: list[str], timeout: float) ->
 
 def describe(graph: GraphNode, node: str, names: list[str], timeout: float) -> list:
     """Return the ``ParameterDescriptor`` of each name; ParamError for an undeclared one."""
-    from rcl_interfaces.srv import DescribeParameters
-
     response = graph.call(DescribeParameters, _service(node, "describe_parameters"),
                           DescribeParameters.Request(names=names), timeout)
     if len(response.descriptors) != len(names):
@@ -236,9 +226,6 @@ def describe(graph: GraphNode, node: str, names: list[str], timeout: float) -> l
 
 def set_value(graph: GraphNode, node: str, name: str, text: str, timeout: float):
     """Set ``name`` on ``node`` from VALUE text; return the ``SetParametersResult``."""
-    from rcl_interfaces.msg import Parameter
-    from rcl_interfaces.srv import SetParameters
-
     try:
         descriptor, = describe(graph, node, [name], timeout)
     except ParamError as exc:
@@ -263,8 +250,6 @@ def file_parameters(path: str, node: str, use_wildcard: bool) -> list:
         When the file cannot be read or is not a ROS params file.
 
     """
-    from rclpy.parameter import parameter_dict_from_yaml_file
-
     try:
         found = parameter_dict_from_yaml_file(path, use_wildcard, target_nodes=[node])
     except FileNotFoundError:
@@ -276,8 +261,6 @@ def file_parameters(path: str, node: str, use_wildcard: bool) -> list:
 
 def set_parameters(graph: GraphNode, node: str, parameters: list, timeout: float) -> list:
     """Send ``parameters`` in one ``set_parameters`` call; one ``SetParametersResult`` each."""
-    from rcl_interfaces.srv import SetParameters
-
     response = graph.call(SetParameters, _service(node, "set_parameters"),
                           SetParameters.Request(parameters=parameters), timeout)
     if len(response.results) != len(parameters):
@@ -389,8 +372,6 @@ def describe_known(graph: GraphNode, node: str, timeout: float) -> list:
 
 
 def run_delete(graph: GraphNode, args) -> int:
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-
     _find_node(graph, args.node, args.timeout)
     known = list_names(graph, args.node, args.timeout)
     if args.name not in known:  # rclpy's own answer names no parameter: name it and the closest

@@ -33,8 +33,12 @@ import threading
 import time
 from pathlib import Path
 
+import yaml
+from ament_index_python.packages import get_package_share_directory
+
 from pam_bringup.children import Child, ChildSpec, pam_command
 from pam_bringup.demo import existing_run, namespace_arguments
+from pam_core.driver import codec
 
 START_TIMEOUT = 30.0   # s for each node to come up
 SAFE_STATE_SENT = "safe state V sent"
@@ -60,8 +64,6 @@ def tracker_link_parameters(baud: float) -> dict[str, float]:
         For a baud rate the codec refuses.
 
     """
-    from pam_core.driver import codec
-
     try:
         sensor_rate, latency = codec.link_figures(baud)
     except (ValueError, codec.ProtocolError) as exc:
@@ -115,8 +117,6 @@ def namespaced_document(document: dict, namespace: str) -> dict:
 
 def namespaced_files(paths, namespace: str, out_dir: Path) -> list[str]:
     """Return params files that apply under ``namespace``: rewritten copies in ``out_dir``."""
-    import yaml
-
     if not namespace_arguments(namespace):
         return [str(p) for p in paths]
     written = []
@@ -131,8 +131,6 @@ def namespaced_files(paths, namespace: str, out_dir: Path) -> list[str]:
 
 def file_values(paths, node: str, namespace: str) -> dict:
     """Return what the params files, in order, set for ``node`` (later files win)."""
-    import yaml
-
     values: dict = {}
     for path in paths:
         with open(path, encoding="utf-8") as handle:
@@ -199,8 +197,6 @@ def check_port(port: str) -> None:
 
 def shipped_rig_yaml() -> str:
     """Return the path of the installed config/rig.yaml."""
-    from ament_index_python.packages import get_package_share_directory
-
     return os.path.join(get_package_share_directory("pam_bringup"), "config", "rig.yaml")
 
 
@@ -368,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     except RigError as exc:
         print(f"pam rig: {exc}", file=sys.stderr)
         return 1
+    # node_main brings rclpy: 0.17 s to import, which `--help` and a wrong port do not wait for
     from pam_ros.node_main import ParameterError, check_params_file
 
     try:

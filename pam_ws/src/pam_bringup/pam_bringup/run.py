@@ -14,11 +14,15 @@ process group and is killed if `pam run` dies.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import difflib
 import os
 import signal
 import subprocess
 import sys
+
+from ament_index_python.packages import (PackageNotFoundError, get_package_prefix,
+                                         get_packages_with_prefixes)
 
 
 class ResolutionError(LookupError):
@@ -46,8 +50,6 @@ def packages_with_executables() -> tuple[list[str], list[str]]:
         and those of the ROS install under it (the last prefix).
 
     """
-    from ament_index_python.packages import get_packages_with_prefixes
-
     prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     underlay = os.path.realpath(prefixes[-1]) if len(prefixes) > 1 else None
     overlay, under = [], []
@@ -69,9 +71,6 @@ def unknown_package(package: str, known) -> str:
 
 
 def _prefix(package: str) -> str:
-    from ament_index_python.packages import (PackageNotFoundError, get_package_prefix,
-                                             get_packages_with_prefixes)
-
     try:
         return get_package_prefix(package)
     except PackageNotFoundError:
@@ -130,8 +129,6 @@ def _prepare_child(parent_pid: int) -> None:
         signal.signal(signum, signal.SIG_DFL)
     os.setpgid(0, 0)
     try:
-        import ctypes
-
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     except (OSError, AttributeError):  # not Linux: no parent-death signal, the rest still holds
         pass

@@ -27,6 +27,8 @@ messages in the given time, no subscriber (one line on stderr), 2 usage error.
 from __future__ import annotations
 
 import argparse
+import array
+import copy
 import math
 import signal
 import sys
@@ -34,7 +36,17 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+import numpy
+import yaml
+from rclpy.duration import Duration
+from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPresetProfiles,
+                       QoSReliabilityPolicy)
+from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+
 from pam_bringup.graph import GraphNode
+from pam_bringup.message_fields import FieldError, fill_message, parse_values
+from pam_ros.introspection import message_class
+from pam_ros.yaml_format import is_message, message_to_dict, message_to_yaml
 
 DEFAULT_HZ_WINDOW = 10000  # as ros2 topic hz
 DEFAULT_PUB_WAIT = 10.0    # s a --once/--times publisher waits for a subscriber
@@ -132,8 +144,6 @@ def format_topic_list(names_and_types, show_types: bool, include_hidden: bool = 
         ``-c``: one line, the number of topics.
 
     """
-    from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
-
     shown = [(name, types) for name, types in sorted(names_and_types)
              if include_hidden or not topic_or_service_is_hidden(name)]
     if count:
@@ -167,12 +177,6 @@ def select_field(msg, path: list[str] | None):
 
 
 def _csv_values(value, truncate_length, no_arr: bool, no_str: bool) -> list[str]:
-    import array
-
-    import numpy
-
-    from pam_ros.yaml_format import is_message
-
     if is_message(value):
         out = []
         for name in value.get_fields_and_field_types():
@@ -211,10 +215,6 @@ def message_to_csv(msg, truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH,
 
 def format_echo(value, args) -> str:
     """Return what `pam topic echo` prints for one message (or ``--field``) ``value``."""
-    import yaml
-
-    from pam_ros.yaml_format import is_message, message_to_dict, message_to_yaml
-
     truncate = None if args.full_length else args.truncate_length
     if args.csv:
         return message_to_csv(value, truncate, args.no_arr, args.no_str) + "\n"
@@ -236,8 +236,6 @@ def format_echo(value, args) -> str:
 # ---------------------------------------------------------------- ROS parts
 
 def _message_class_or_error(type_name: str):
-    from pam_ros.introspection import message_class
-
     try:
         return message_class(type_name)
     except LookupError as exc:
@@ -270,11 +268,6 @@ def list_topics(args) -> int:
 
 def echo_qos(graph: GraphNode, topic: str, args):
     """Return the QoS echo subscribes with: the publishers', then what the --qos-* flags say."""
-    import copy
-
-    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPresetProfiles,
-                           QoSReliabilityPolicy)
-
     if args.qos_profile is not None:  # a preset instead of what the publishers offer
         qos = copy.copy(QoSPresetProfiles.get_from_short_key(args.qos_profile))
     else:
@@ -358,8 +351,6 @@ def hz_topic(args) -> int:
 
 
 def pub_topic(args) -> int:
-    from pam_bringup.message_fields import FieldError, fill_message, parse_values
-
     msg_class = _message_class_or_error(args.message_type)
     msg = msg_class()
     try:
@@ -404,8 +395,6 @@ def _full_type(type_name: str) -> str:
 
 
 def _duration(seconds: float):
-    from rclpy.duration import Duration
-
     return Duration(nanoseconds=int(seconds * 1e9))
 
 
@@ -457,9 +446,6 @@ def _at_least(low: int):
 
 def _add_qos_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ros2's --qos-* overrides of the QoS a subscription takes from the publishers."""
-    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPresetProfiles,
-                           QoSReliabilityPolicy)
-
     parser.add_argument("--qos-profile", choices=QoSPresetProfiles.short_keys(), default=None,
                         help="a preset to subscribe with (default: depth 10, reliability and "
                              "durability as the publishers offer)")
