@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 
 from pam_model import muscle as muscle_law
 from pam_model.params import GRAVITY
@@ -77,8 +78,6 @@ def table_contraction_error(m: muscle_law.MuscleParams) -> np.ndarray:
     The slack smoothing (``slack_force``) is left out: with it, zero load has no
     finite rest pose; at 2.5 kg and above its effect is below 1e-15 m.
     """
-    from scipy.optimize import brentq
-
     def rest_pose(pressure_pa, load_n):
         return brentq(lambda x: float(muscle_law.unslackened_force(m, pressure_pa, x)) - load_n,
                       -0.05, 0.0999, xtol=1e-12)

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from pam_model.dynamics import ArmModel
-from pam_model.muscle import FLOAT_MATH, tension
+from pam_model.muscle import FLOAT_MATH, static_force, tension
 from pam_model.params import contraction_limits
 
 MIN_USEFUL_STROKE = 1.0e-3  # m: a set whose arm cannot rise 1 mm off its rest pose holds no pose
@@ -125,7 +125,6 @@ def reachable_range(p, payload: float = 0.0) -> Reach:
     x_min, x_max = float(contractions[0]), float(contractions[i_max])
     if x_max < max(x_min, 0.0) + MIN_USEFUL_STROKE:
         need = float(required_tension(p, max(x_min, 0.0), payload))
-        from pam_model.muscle import static_force
         have = (float(static_force(p.muscle, p.valve.max_pressure, max(x_min, 0.0)))
                 * p.muscle.force_gain)
         raise InfeasibleParams(

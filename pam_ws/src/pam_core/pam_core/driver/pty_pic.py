@@ -10,6 +10,8 @@ symlink path removed and the pty closed, then a new pty under the same path).
 from __future__ import annotations
 
 import errno
+import argparse
+import json
 import os
 import select
 import sys
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pam_core.driver import codec
+from pam_model.sensor import millivolts_for_adc
 
 
 @dataclass(frozen=True)
@@ -216,11 +219,6 @@ def main(argv=None) -> int:
     resumes, ``dump FILE`` writes JSON (frames sent, frame write times, commands
     received with their wall-clock times) and ``quit`` ends.
     """
-    import argparse
-    import json
-
-    from pam_model.sensor import millivolts_for_adc
-
     parser = argparse.ArgumentParser(description=main.__doc__.strip().splitlines()[0])
     parser.add_argument("link")
     parser.add_argument("--rate", type=float, required=True, help="frames/s")

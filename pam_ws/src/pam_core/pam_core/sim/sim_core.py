@@ -159,6 +159,8 @@ class SimCore:
             When ``max_pressure`` or ``initial_pressure`` is not usable.
 
         """
+        # pam_model.plant loads scipy.optimize (statics): 0.3 s to import, which the sim's
+        # `--help` and a refused setting skip
         from pam_model.plant import Plant
 
         try:

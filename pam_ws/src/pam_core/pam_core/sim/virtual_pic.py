@@ -544,7 +544,7 @@ def build_firmware(config: VirtualPicConfig, params, payload: float = 0.0,
         raise ValueError(f"sensor_noise must be a voltage std >= 0 V, got {sensor_noise!r}")
     valve = params.valve
     tap = min(config.initial_tap, valve.max_tap())
-    if plant_factory is None:
+    if plant_factory is None:  # pam_model.plant: 0.3 s to import (scipy.optimize), as in sim_core
         from pam_model.plant import Plant as plant_factory
     plant = plant_factory(params, initial_pressure=valve.pressure_for_tap(tap), payload=payload)
     sensor = HallSensor(params.hall, noise_std=sensor_noise, seed=config.seed)
