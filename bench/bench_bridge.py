@@ -32,10 +32,15 @@ import tempfile
 import textwrap
 import time
 from pathlib import Path
+import socket
 
 import numpy as np
 
 from processes import stop_group, tree_cpu_seconds
+from bench_tracking import MODES
+from pam_bringup.layout import layout
+from pam_ros.isolation import claim_domain_id
+from tracking_harness import Stage, ros_args, run_nodes
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -174,8 +179,6 @@ CLIENT = textwrap.dedent(
 
 
 def _env() -> dict:
-    from pam_ros.isolation import claim_domain_id
-
     domain, lock = claim_domain_id()
     env = dict(
         os.environ,
@@ -216,8 +219,6 @@ def _result(proc) -> object:
 
 
 def _free_port() -> int:
-    import socket
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -277,8 +278,6 @@ def forward_run(seconds: float, n_clients: int) -> dict:
 
 def watched_topics() -> list[str]:
     """What a client with the shipped layout subscribes to."""
-    from pam_bringup.layout import layout
-
     topics = {
         "/robot_description",
         "/bridge/transforms",
@@ -293,9 +292,6 @@ def watched_topics() -> list[str]:
 
 
 def tracker_runs(duration: float, pairs: int) -> dict:
-    from bench_tracking import MODES
-    from tracking_harness import Stage, ros_args, run_nodes
-
     out = {"without": [], "with": [], "watched": []}
     for _ in range(pairs):
         latency, _ = run_nodes(MODES["ours"], duration, latency_only=True)

@@ -40,9 +40,22 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+import json
+import re
+import tty
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import FluidPressure
+from std_msgs.msg import Float64
 from processes import stop_group
+from pam_core.driver import codec
+from pam_core.driver.pty_pic import frames_with_tag
+from pam_model.sensor import HallCalibration, millivolts_for_adc
+from pam_model.valve import ValveChain
+from pam_ros.subscription_thread import SubscriptionThread
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -68,13 +81,6 @@ class _Listener:
     """Subscriber side in this process: driver and relay arrivals, the driver's diagnostics."""
 
     def __init__(self):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from pam_ros.subscription_thread import SubscriptionThread
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import FluidPressure
-        from std_msgs.msg import Float64
-
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f"bench_driver_{os.getpid()}", context=self.context)
@@ -127,8 +133,6 @@ class _Listener:
 
 def _raw_pty_latency_ms(samples: int) -> np.ndarray:
     """One-way pty latency: a frame written on the master, read on the slave by another thread."""
-    import tty
-
     master, slave = os.openpty()
     tty.setraw(slave)
     received: list[int] = []
@@ -180,7 +184,6 @@ class _PicProcess:
             raise RuntimeError(f"pty_pic: {line!r} -> {reply!r}")
 
     def dump(self, path: Path) -> dict:
-        import json
         self.ask(f"dump {path}")
         return json.loads(path.read_text())
 
@@ -204,15 +207,6 @@ def relay(port: str) -> int:
     gate, joint state or watchdog); takes RELAY_SETPOINT on a thread of its own
     and writes the nearest tap. Runs until SIGINT.
     """
-    import tty
-
-    import rclpy
-    from pam_core.driver import codec
-    from pam_model.valve import ValveChain
-    from pam_ros.subscription_thread import SubscriptionThread
-    from sensor_msgs.msg import FluidPressure
-    from std_msgs.msg import Float64
-
     fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
     tty.setraw(fd)
     rclpy.init()
@@ -247,9 +241,6 @@ def _start_relay(port: Path, log: Path) -> subprocess.Popen:
 
 def _frame_run(baud: int, duration: float, workdir: Path, measure_latency: bool):
     """Driver and relay at ``baud``, each fed at the line rate for ``duration`` s; a dict of measurements."""
-    from pam_core.driver import codec
-    from pam_model.sensor import HallCalibration, millivolts_for_adc
-
     rate = codec.line_frame_rate(baud)
     calibration = HallCalibration()
     tag_of_contraction = {round(float(calibration.contraction_for_millivolts(millivolts_for_adc(adc))), 9): adc
@@ -309,8 +300,6 @@ def _match_frame_latency(write_times_ns, first_frame, arrivals, tag_of_value):
     sent before ``first_frame`` are skipped (their tags run ahead of the
     measured window), so only frames of the window are counted.
     """
-    from pam_core.driver.pty_pic import frames_with_tag
-
     period = 2 * TAG_TOP
     latencies = []
     next_frame = first_frame
@@ -339,8 +328,6 @@ def _setpoint_latency(listener: _Listener, pic: _PicProcess, relay_pic: _PicProc
     driver held (the watchdog, on a starved machine) have no command: counted, not timed. The two
     publishes of a step alternate in order, so neither side always waits for the other's publish.
     """
-    from pam_model.valve import ValveChain
-
     chain = ValveChain()
     for pub in (listener.setpoint_pub, listener.relay_setpoint_pub):
         listener.wait(lambda: pub.get_subscription_count() > 0, 10.0)
@@ -376,10 +363,6 @@ def _command_latency_ms(published, commands) -> np.ndarray:
 
 def _codec_rates(frames: int) -> tuple[float, float]:
     """Frames/s: FrameParser fed one frame per read (as the driver sees a paced line), and a bare regex."""
-    import re
-
-    from pam_core.driver import codec
-
     data = [codec.encode_frame(i % 4996, i % 256, i) for i in range(frames)]
     parser = codec.FrameParser()
     t0 = time.perf_counter()

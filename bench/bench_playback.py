@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 
 from processes import stop_group
+from pam_bag.info import bag_info
+from pam_bag.synthetic import CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE, TOPIC_TYPES, write_run
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -98,8 +100,6 @@ def play_to_subscriber(bag: Path, env: dict, topics: tuple = ()) -> dict:
 
 
 def recorded_count(bag: Path) -> int:
-    from pam_bag.info import bag_info
-
     topic = bag_info(bag).topic(TOPIC)
     if topic is None or topic.count == 0:
         raise RuntimeError(f"{bag}: no {TOPIC} recorded")
@@ -118,9 +118,6 @@ def demo_bag(directory: Path, env: dict, seconds: float) -> Path:
 
 def split_bag(directory: Path) -> Path:
     """Write the issue's split bag: 8 topics at 500 Hz over 6.4 s, a file every 2 s."""
-    from pam_bag.synthetic import (CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE, TOPIC_TYPES,
-                                   write_run)
-
     topics = {**TOPIC_TYPES, "/joint_states": "sensor_msgs/msg/JointState",
               TOPIC: "std_msgs/msg/Float64", CONTROLLER_STATE_TOPIC: CONTROLLER_STATE_TYPE}
     bag = directory / "split"

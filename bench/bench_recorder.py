@@ -26,7 +26,15 @@ import textwrap
 import time
 from pathlib import Path
 
+from mcap_ros2.writer import Writer as Ros2Writer
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+
 from processes import tree_cpu_seconds
+from pam_bag.info import bag_info
+from pam_bag.synthetic import channel_spec
+from pam_bag.writer import BagWriter
+from pam_ros.schema import message_definition
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -112,8 +120,6 @@ def read_line_starting(proc, prefix: str) -> str:
 
 
 def measure_loss_and_cpu(seconds: float) -> dict:
-    from pam_bag.info import bag_info
-
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     # Apart from test sessions (domains 1..200) and from whatever runs in domain 0.
@@ -154,14 +160,6 @@ def measure_loss_and_cpu(seconds: float) -> dict:
 
 def measure_write_paths(count: int) -> tuple[float, float]:
     """Seconds per message: (pam_bag raw path, deserialise + mcap_ros2 Writer)."""
-    from mcap_ros2.writer import Writer as Ros2Writer
-    from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import JointState
-
-    from pam_ros.schema import message_definition
-    from pam_bag.synthetic import channel_spec
-    from pam_bag.writer import BagWriter
-
     messages = []
     for k in range(count):
         msg = JointState(name=["muscle", "elbow"], position=[0.01 + k * 1e-6, 0.5], velocity=[0.0, 0.1])

@@ -22,7 +22,17 @@ import tempfile
 import time
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
+import psutil
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+import serial
+
 from processes import stop_group
+from pam_core.driver.codec import FrameParser, line_frame_rate
+from pam_ros.messages import ns_from_stamp
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -35,7 +45,6 @@ def _isolate_dds() -> None:
 
 
 def _cpu_seconds(proc) -> float:
-    import psutil
     total = 0.0
     for p in [proc] + proc.children(recursive=True):
         try:
@@ -48,14 +57,6 @@ def _cpu_seconds(proc) -> float:
 
 def bench_sim(duration: float) -> list[dict]:
     _isolate_dds()
-    import psutil
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-
-    from pam_ros.messages import ns_from_stamp
 
     log = tempfile.NamedTemporaryFile(prefix="bench_sim_", suffix=".log", delete=False)
     child = subprocess.Popen([str(PAM), "run", "pam_sim", "sim"], stdout=log, stderr=subprocess.STDOUT,
@@ -136,10 +137,6 @@ def bench_sim(duration: float) -> list[dict]:
 
 
 def bench_virtual_pic(duration: float, baud: int = 115200) -> list[dict]:
-    import serial
-
-    from pam_core.driver.codec import FrameParser, line_frame_rate
-
     link = os.path.join(tempfile.mkdtemp(prefix="bench_vpic_"), "pic")
     child = subprocess.Popen([sys.executable, "-m", "pam_core.sim.virtual_pic", "--link", link, "--baud", str(baud),
                               "--loop-delay", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

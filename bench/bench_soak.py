@@ -24,9 +24,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import psutil
 from pam_bringup.progress import Progress
 from processes import stop_group
 from tracking_harness import PAM, SEED, SENSOR_NOISE, ros_args, tracker_reference
+from pam_ros.isolation import claim_domain_id
+from pam_ros.messages import ns_from_stamp
 
 SKIP_BY_DEFAULT = "a 30 minute soak"
 COMMAND = "make bench BENCH_ARGS=soak"
@@ -42,8 +47,6 @@ TOPICS = ["/sim/joint_states", "/muscle/pressure_setpoint", "/tracker/reference"
 
 
 def _tree(pid: int):
-    import psutil
-
     proc = psutil.Process(pid)
     return [proc, *proc.children(recursive=True)]
 
@@ -66,8 +69,6 @@ def _workload_seconds() -> float:
 
 def _sample(pids: dict) -> dict:
     """{name: (rss bytes, cpu seconds)} of each process tree now."""
-    import psutil
-
     out = {}
     for name, pid in pids.items():
         rss = cpu = 0.0
@@ -85,11 +86,6 @@ def _sample(pids: dict) -> dict:
 
 def _read_bag(directory: Path):
     """Truth stamps and positions, and the tracker's reference start, from every file of the bag."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    from pam_ros.messages import ns_from_stamp
-
     stamps, positions, start_ns, files = [], [], None, sorted(directory.glob("*.mcap"))
     for path in files:
         with open(path, "rb") as handle:
@@ -113,8 +109,6 @@ def _read_bag(directory: Path):
 
 def soak(duration: float, log_dir: Path) -> dict:
     """Run the soak; return the per-process samples and the bag's analysis."""
-    from pam_ros.isolation import claim_domain_id
-
     domain, lock = claim_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")

@@ -18,10 +18,20 @@ thesis's IBC input as published, saturated to the valve, no feedback;
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from pam_core.control.closed_loop import link_timing, run_closed_loop
+from pam_core.control.feasibility import apply_policy, check_feasibility
+from pam_core.control.references import make_reference
+from pam_core.control.tracker import TrackerSettings, build_tracker
+from pam_model.params import load_params, scaled
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tracking_harness import SETTLED, run_nodes, run_rig, run_rig_cli, run_rig_recording  # noqa: E402
 
 COMMAND = "make bench BENCH_ARGS=tracking"
 RIG_COMMAND = "BENCH_TRACKING_PARTS=rig make bench BENCH_ARGS=tracking"   # the rig part alone (run() below)
@@ -72,13 +82,6 @@ def inprocess_run(case: str, mode: str, duration: float, answers=None):
     A case on the serial link runs at its frame rate with its latency and the tracker's
     default command rate on it, commands between samples included (``closed_loop.link_timing``).
     """
-    from pam_model.params import load_params, scaled
-
-    from pam_core.control.closed_loop import link_timing, run_closed_loop
-    from pam_core.control.feasibility import apply_policy, check_feasibility
-    from pam_core.control.references import make_reference
-    from pam_core.control.tracker import TrackerSettings, build_tracker
-
     reference_settings, scale, rate, plant_set = CASES[case]
     model = load_params()
     plant = load_params(plant_set) if plant_set else model
@@ -111,10 +114,6 @@ RIG_REPEATS = 3    # rig-in-the-loop runs of ours in a full bench
 
 
 def node_rows(quick: bool) -> list[dict]:
-    import numpy as np
-
-    from tracking_harness import run_nodes
-
     durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "ilc": (13.0, 10.5) if quick else (18.0, 12.0),
                  "pid": (6.0, 3.0) if quick else (10.0, 5.0), "thesis": (5.0, 2.0) if quick else (8.0, 4.0)}
     # ours and ilc alternate, REPEATS times each: on this host the same run varies 2-4x from one
@@ -179,8 +178,6 @@ def runs_text(rms_values, holds) -> str:
 
 def answer_summary(answers, start: float, sample_period: float = 0.002) -> str:
     """Unanswered samples and late answers of a run's timing after ``start`` s, in words."""
-    import numpy as np
-
     keep = answers.stamps >= start
     stamps, delays = answers.stamps[keep], answers.delays[keep]
     expected = int(round((stamps[-1] - stamps[0]) / sample_period)) + 1 if stamps.size else 0
@@ -217,10 +214,6 @@ def inprocess_rows(quick: bool) -> list[dict]:
 
 def rig_rows(quick: bool) -> list[dict]:
     """Rig in the loop at the PIC's line rate: virtual_pic + driver + tracker, beside the in-process 56 Hz case."""
-    import numpy as np
-
-    from tracking_harness import run_rig, run_rig_cli
-
     durations = {"ours": (6.0, 3.0) if quick else (14.0, 6.0), "pid": (6.0, 3.0) if quick else (10.0, 5.0),
                  "cli": (6.0, 3.0) if quick else (14.0, 6.0)}
     # ours is the median of RIG_REPEATS runs: one run at 3.69 mm and the next, minutes later, at
@@ -292,8 +285,6 @@ def line_budget_rows(quick: bool) -> list[dict]:
     messages recorded after the start-up, per second; dropped: the driver's ``dropped_commands``
     on /diagnostics over the same run, per second; beside: what the line carries (baud / 50).
     """
-    from tracking_harness import SETTLED, run_rig_recording
-
     rows = []
     duration = 6.0 if quick else 12.0
     for baud in LINE_BAUDS:
@@ -325,8 +316,6 @@ PARTS = {"inprocess": inprocess_rows, "nodes": node_rows, "rig": rig_rows, "line
 
 def run(quick: bool) -> list[dict]:
     """All parts, or those named in BENCH_TRACKING_PARTS (comma-separated: inprocess, nodes, rig)."""
-    import os
-
     selected = os.environ.get("BENCH_TRACKING_PARTS", ",".join(PARTS)).split(",")
     unknown = set(selected) - set(PARTS)
     if unknown:

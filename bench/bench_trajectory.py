@@ -29,11 +29,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from processes import stop_group  # noqa: E402
 from tracking_harness import PAM, SEED, SENSOR_NOISE, ros_args  # noqa: E402
+from pam_core.control.trajectory import TrajectoryRequest, interpolate, validate
+from pam_model import statics
+from pam_model.params import load_params
+from pam_ros.isolation import claim_domain_id
+from pam_ros.messages import ns_from_stamp
 
 COMMAND = "make bench BENCH_ARGS=trajectory"
 TRAVEL = 0.025                         # m
@@ -48,8 +55,6 @@ class Session:
     """Processes in one isolated ROS domain, the recorder first; stopped in reverse order."""
 
     def __init__(self, topics, log_dir: Path):
-        from pam_ros.isolation import claim_domain_id
-
         self.domain, self._lock = claim_domain_id()
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
@@ -112,11 +117,6 @@ class Session:
 
 def read_bag(bag: Path):
     """Return (truth [(stamp ns, x m)], setpoints [(stamp ns, receive ns)], tracker statuses)."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    from pam_ros.messages import ns_from_stamp
-
     truth, setpoints, statuses = [], [], []
     with open(bag, "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
@@ -143,10 +143,6 @@ def starts(statuses) -> list[int]:
 
 def desired_path():
     """Return the desired contraction the tracker interpolates for the move from the hold."""
-    from pam_core.control.trajectory import TrajectoryRequest, interpolate, validate
-    from pam_model import statics
-    from pam_model.params import load_params
-
     params = load_params()
     request = TrajectoryRequest(("muscle",), tuple((t, (x,), (), ()) for t, x in P2P))
     trajectory = validate(request, statics.reachable_range(params), params.geometry, 0)

@@ -13,6 +13,9 @@ import json
 import os
 import subprocess
 import sys
+import time
+
+import psutil
 
 QUIET_MISS_PERCENT = 2.0   # a window whose empty loop missed more than this is noisy
 LATE_TOLERANCE = 0.5e-3    # s: a tick later than this counts as missed
@@ -64,10 +67,6 @@ def host_floor(seconds: float = 5.0) -> dict:
 
 def busiest_processes(count: int = 3, window: float = 0.5) -> list[str]:
     """Name the ``count`` processes that used most CPU over ``window`` s ("12% python x")."""
-    import time
-
-    import psutil
-
     procs = []
     for proc in psutil.process_iter(["pid"]):
         try:

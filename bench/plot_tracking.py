@@ -16,6 +16,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from pam_core.control.closed_loop import run_closed_loop
+from pam_core.control.tracker import TrackerSettings, build_tracker
+from pam_model.params import load_params
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 FIGURES = Path(__file__).resolve().parent / "figures"
@@ -29,11 +33,6 @@ REFERENCES = {"sine_1hz": {"reference": "sine", "period": 1.0},
 
 
 def runs_for(reference: dict, periods: int):
-    from pam_model.params import load_params
-
-    from pam_core.control.closed_loop import run_closed_loop
-    from pam_core.control.tracker import TrackerSettings, build_tracker
-
     p = load_params()
     out = {}
     for label, mode in MODES.items():

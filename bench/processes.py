@@ -5,6 +5,8 @@ import os
 import signal
 import subprocess
 
+import psutil
+
 
 def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
     """SIGINT the process's group, wait ``timeout`` s, then SIGKILL what is left of the group."""
@@ -23,8 +25,6 @@ def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
 
 def tree_cpu_seconds(pid: int) -> float:
     """Return the CPU seconds (user + system) of ``pid`` and its children so far."""
-    import psutil
-
     total = 0.0
     root = psutil.Process(pid)
     for proc in [root, *root.children(recursive=True)]:

@@ -31,7 +31,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from processes import stop_group
+from pam_core.control.closed_loop import AnswerTimes
+from pam_core.control.references import make_reference
+from pam_core.control.tracker_settings import TrackerSettings
+from pam_core.driver.codec import line_frame_rate, link_latency
+from pam_ros.isolation import claim_domain_id
+from pam_ros.messages import ns_from_stamp
 
 REPO = Path(__file__).resolve().parent.parent
 PAM = REPO / ".venv" / "bin" / "pam"
@@ -108,8 +116,6 @@ def record_run(stages: list[Stage], topics: list[str], duration: float, log_dir:
     ``log_dir``; they stop in reverse order, the recorder last (it finishes the file
     cleanly). ``end_ns`` of the result is when the stopping began.
     """
-    from pam_ros.isolation import claim_domain_id
-
     domain, lock = claim_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
@@ -137,11 +143,6 @@ def record_run(stages: list[Stage], topics: list[str], duration: float, log_dir:
 
 def read_run(bag: Path) -> Recording:
     """The tracker's reference start, ground truth, setpoints and sample stamps of a recorded run."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    from pam_ros.messages import ns_from_stamp
-
     start_ns, truth, setpoints, samples, statuses, holds = None, [], [], [], {}, []
     holding = False
     with open(bag, "rb") as f:
@@ -182,8 +183,6 @@ def setpoint_latencies(recording: Recording) -> np.ndarray:
 def answer_times(recording: Recording):
     """The run's answer timing as ``pam_core.control.closed_loop.AnswerTimes``: the stamps the tracker
     answered (s from its reference start) and when each setpoint reached the recorder after them (s)."""
-    from pam_core.control.closed_loop import AnswerTimes
-
     pairs = sorted((stamp, received) for stamp, received in recording.setpoints
                    if recording.start_ns <= stamp < recording.end_ns)
     stamps = np.array([stamp for stamp, _ in pairs], dtype=np.int64)
@@ -232,9 +231,6 @@ MOTION = {"reference": "sine"}   # the tracker holds by default; every run here 
 
 def tracker_reference(tracker_params: dict):
     """The reference a tracker with ``tracker_params`` follows (``TrackerSettings`` for the rest)."""
-    from pam_core.control.references import make_reference
-    from pam_core.control.tracker_settings import TrackerSettings
-
     known = {k: v for k, v in tracker_params.items() if k in TrackerSettings.__dataclass_fields__}
     s = TrackerSettings(**{**MOTION, **known})
     return make_reference(s.reference, s.period, s.amplitude, s.offset, s.csv_file)
@@ -308,8 +304,6 @@ def run_rig_recording(tracker_params: dict, duration: float, baud: float = 9600.
     ``tracker_params`` says otherwise. The driver starts last: the plant is
     at rest (tap 0) until its first frames reach the tracker.
     """
-    from pam_core.driver.codec import line_frame_rate, link_latency
-
     tracker_params = {"sensor_rate": round(line_frame_rate(baud), 3), "latency": round(link_latency(baud), 5),
                       **tracker_params}
     log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pam-bench-rig-"))
