@@ -25,6 +25,9 @@ import threading
 import time
 from pathlib import Path
 
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
+
 WS_CLIENT = Path(__file__).resolve().parent / "ws_client"
 
 
@@ -217,9 +220,6 @@ class SdkClient(BridgeClient):
 
     def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None,
                  headers: dict | None = None):
-        from websockets.exceptions import InvalidStatus
-        from websockets.sync.client import connect
-
         super().__init__()
         self._sub_ids = itertools.count(0)
         self._channel_ids = itertools.count(1)
@@ -237,8 +237,6 @@ class SdkClient(BridgeClient):
         self._reader.start()
 
     def _read(self) -> None:
-        from websockets.exceptions import ConnectionClosed
-
         try:
             for message in self.ws:
                 if isinstance(message, str):

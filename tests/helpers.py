@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import time
 
+from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
 
 def spin_until(node, predicate, timeout: float) -> bool:
     """Spin ``node`` until ``predicate()`` holds or ``timeout`` seconds pass."""
-    import rclpy
-
-    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
         deadline = time.monotonic() + timeout
@@ -29,16 +31,14 @@ def call_service(node, client, request, timeout: float):
     A reply sent before the server has matched our reply reader is lost (a known DDS
     service race), so the request is sent again every few seconds.
     """
-    import time as _time
-
     assert spin_until(node, client.service_is_ready, timeout), f"no service {client.srv_name}"
-    deadline = _time.monotonic() + timeout
+    deadline = time.monotonic() + timeout
     while True:
         future = client.call_async(request)
-        if spin_until(node, future.done, min(5.0, max(0.1, deadline - _time.monotonic()))):
+        if spin_until(node, future.done, min(5.0, max(0.1, deadline - time.monotonic()))):
             return future.result()
         client.remove_pending_request(future)
-        assert _time.monotonic() < deadline, f"{client.srv_name} did not answer"
+        assert time.monotonic() < deadline, f"{client.srv_name} did not answer"
 
 
 def set_parameters(node, target: str, values: dict, timeout: float = 30.0) -> list:
@@ -46,9 +46,6 @@ def set_parameters(node, target: str, values: dict, timeout: float = 30.0) -> li
 
     Returns the SetParametersResult of each, in order.
     """
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-
     client = node.create_client(SetParameters, f"{target}/set_parameters")
     try:
         request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()

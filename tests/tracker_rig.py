@@ -14,6 +14,7 @@ from pam_core.control.tracker_settings import TrackerSettings
 from pam_model.params import load_params
 from pam_model.plant import Plant
 from pam_model.sensor import HallSensor
+from pam_core.sim.sim_core import SimCore, valve_with_limit
 
 P = load_params()
 EPOCH = 1_800_000_000 * 10 ** 9     # ns: sample stamps are wall-clock times
@@ -34,8 +35,6 @@ class Rig:
 
     def __init__(self, settings: TrackerSettings, rate: float = 500.0, noise: float = 0.003,
                  model=None):
-        from pam_core.sim.sim_core import SimCore, valve_with_limit
-
         self.logs: list[tuple[str, str]] = []
         self.clock = Clock()
         # the tracker's model may differ from the plant (a mismatch study); the plant is P
