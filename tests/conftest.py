@@ -177,7 +177,7 @@ def spare_domain_id():
 @pytest.fixture
 def rclpy_node():
     """An rclpy node in the test process (same isolated domain as the children)."""
-    # rclpy: 0.17 s to import, which lint and unit sessions, that never use this fixture, skip
+    # rclpy: 0.1-0.2 s to import, which lint and unit sessions (they never use this fixture) skip
     import rclpy
     from rclpy.node import Node
 

@@ -109,7 +109,7 @@ def run_demo(duration: float, out_dir: Path, children: list[ChildSpec] | None = 
     ``progress(elapsed_s, note)`` is told how far the run is (default: a bar on
     a terminal, a line every 5 s otherwise).
     """
-    # the report (numpy, the MCAP decoder): 0.2 s to import, which `--help` and `pam rig` skip
+    # the report (numpy, the MCAP decoder): 0.15 s to import, which `--help` and `pam rig` skip
     from pam_bag.report import DEFAULT_SETTLE, ReportError, write_report
 
     earlier = existing_run(out_dir)

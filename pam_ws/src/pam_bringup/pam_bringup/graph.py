@@ -53,8 +53,8 @@ class GraphNode:
     """
 
     def __init__(self, verb: str):
-        # rclpy: 0.17 s to import; `pam demo --help` and `pam rig --help` load this module
-        # (for absolute_node_name) without needing it
+        # rclpy: 0.1-0.2 s to import; `pam demo --help` and `pam rig --help` load this module
+        # (for absolute_node_name) and need none of it
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node

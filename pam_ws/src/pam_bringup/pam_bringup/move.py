@@ -190,7 +190,8 @@ def topic(namespace: str, name: str) -> str:
 def move(joint: str, points, namespace: str, start_delay: float, timeout: float,
          out=sys.stdout) -> int:
     """Send the trajectory, follow its status; return the exit code (see the module)."""
-    # rclpy: 0.2 s to import, which `--help` and a refused --file do not wait for
+    # rclpy: 0.1-0.2 s to import (at the top, `pam move --help` took 0.2 s longer), which
+    # `--help` and a refused --file do not wait for
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node

@@ -364,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     except RigError as exc:
         print(f"pam rig: {exc}", file=sys.stderr)
         return 1
-    # node_main brings rclpy: 0.17 s to import, which `--help` and a wrong port do not wait for
+    # node_main brings rclpy: 0.1-0.2 s to import, which `--help` and a wrong port do not wait for
     from pam_ros.node_main import ParameterError, check_params_file
 
     try:
