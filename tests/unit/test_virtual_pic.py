@@ -12,7 +12,7 @@ import serial
 from pam_core.driver.codec import FrameParser, encode_tap_command, line_frame_rate
 from pam_model.sensor import HallCalibration, HallSensor
 from pam_model.valve import BAR, ValveChain
-from pam_core.sim.virtual_pic import (PicFirmware, PtyLink, VirtualPic, VirtualPicConfig, build_firmware,
+from pam_core.sim.virtual_pic import (PicFirmware, PtyLink, ReceiveLine, VirtualPic, VirtualPicConfig, build_firmware,
                                  frame_period)
 
 
@@ -347,9 +347,10 @@ def test_plain_program_bad_argument_exits_2_with_a_message(tmp_path):
     assert "drop_probability" in proc.stderr
 
 
-def test_a_command_acts_from_its_arrival_not_from_the_last_frame(tmp_path):
-    """Driven step by step on a fake clock: a T### read 5 ms after a frame at 9600 baud (17.7 ms
-    frames) lands on a plant already 5 ms on, with the old tap up to then."""
+def test_a_command_acts_when_its_newline_has_crossed_the_line(tmp_path):
+    """Driven step by step on a fake clock: a T### written 5 ms after a frame at 9600 baud (17.7 ms
+    frames) lands 50 bits (5.2 ms) later, as on the rig's line, on a plant already 10.2 ms on, with
+    the old tap up to then; not on the host's write (a pty carries it at once) nor at the frame."""
     now = [0.0]
     config = VirtualPicConfig(link=str(tmp_path / "pic"), baud=9600).validate()
     pic = VirtualPic(config, build_firmware(config, PARAMS, plant_factory=LagPlant), clock=lambda: now[0])
@@ -359,6 +360,7 @@ def test_a_command_acts_from_its_arrival_not_from_the_last_frame(tmp_path):
                                         set_tap(tap))
     pic.link.open()
     pic.pacer.restart(0.0)
+    landing = 0.005 + 50 / 9600
     try:
         with serial.Serial(pic.config.link, timeout=0.05) as port:
             pic._iterate()                                  # frame 0 at t = 0
@@ -368,19 +370,44 @@ def test_a_command_acts_from_its_arrival_not_from_the_last_frame(tmp_path):
             port.flush()
             time.sleep(0.05)                                 # the pty delivers it
             pic._iterate()
+            assert applied == []                             # on the line: 50 bits at 9600 baud
+            now[0] = landing - 1e-4
+            pic._iterate()
+            assert applied == []
+            now[0] = landing
+            pic._iterate()
             assert len(applied) == 1
             plant_time, pressure_before = applied[0]
-            assert plant_time == pytest.approx(0.005, abs=1e-3)
-            assert pressure_before == 0.0                    # tap 0 ruled until the command arrived
+            assert plant_time == pytest.approx(landing, abs=0.5e-3)
+            assert pressure_before == 0.0                    # tap 0 ruled until the command landed
             now[0] = config.frame_period
-            pic._iterate()                                   # frame 1: the new tap for the last 12.7 ms only
+            pic._iterate()                                   # frame 1: the new tap for the last 7.5 ms only
             assert pic.firmware.counters.frames_sent == 2
         plant, command = LagPlant(), pic.firmware.pressure_command
+        steps_before = round(landing / 1e-3)
         for k in range(round(config.frame_period / 1e-3)):
-            plant.step(1e-3, 0.0 if k < 5 else command)
+            plant.step(1e-3, 0.0 if k < steps_before else command)
         assert pic.firmware.plant.pressure == pytest.approx(plant.pressure, rel=1e-9)
     finally:
         pic.link.close()
+
+
+def test_commands_read_together_land_one_after_another_at_the_baud():
+    """Two T### read at once (or the second while the first is on the line) land 5.2 ms apart at
+    9600 baud, each as its own newline arrives; a command read on an idle line lands 5.2 ms on."""
+    line = ReceiveLine(9600)
+    command = 50 / 9600
+    line.send(1.0, encode_tap_command(10) + encode_tap_command(20))
+    line.send(1.001, encode_tap_command(30))
+    assert line.next_landing() == pytest.approx(1.0 + command)
+    assert line.landed(1.0 + command - 1e-6) == []
+    landed = line.landed(2.0)
+    assert [data for _, data in landed] == [b"T010\n", b"T020\n", b"T030\n"]
+    assert [when for when, _ in landed] == pytest.approx([1.0 + command, 1.0 + 2 * command,
+                                                           1.0 + 3 * command])
+    assert line.next_landing() is None
+    line.send(3.0, encode_tap_command(40))
+    assert line.landed(3.0 + command)[0][0] == pytest.approx(3.0 + command)
 
 
 def test_a_frame_reaches_the_host_when_its_170_bits_have_crossed_the_line(tmp_path):

@@ -14,7 +14,10 @@ plant's contraction through ``HallSensor``), send one 17-byte frame
 (``pam_core.driver.codec.encode_frame``, the driver's own codec), wait
 ``loop_delay``. A pty has no baud rate, so frames are paced by absolute
 deadlines at ``170 / baud + loop_delay`` s, the rate the real line allows.
-Commands (v2: ``T###``, ``V``) set the digipot tap; the tap's pressure
+Commands (v2: ``T###``, ``V``) cross the host-to-PIC line at the baud too
+(``ReceiveLine``: a tap command's 5 bytes land 50 bits after the host wrote them,
+as on the rig, where the link's latency counts that time) and set the digipot tap
+as their newline lands; the tap's pressure
 (``ValveChain``) is the regulator command of the plant, which is integrated in
 real time at a fixed step between frames. Taps above the tap of
 ``max_pressure`` are clamped (and counted): the emulated firmware enforces the
@@ -31,6 +34,7 @@ plain program SIGUSR1 stalls for ``--stall-duration`` and SIGUSR2 unplugs for
 from __future__ import annotations
 
 import argparse
+import collections
 import errno
 import math
 import os
@@ -43,8 +47,8 @@ import time
 import tty
 from dataclasses import dataclass
 
-from pam_core.driver.codec import (BITS_PER_FRAME, FRAME_LENGTH, CommandParser, check_protocol,
-                                   encode_frame)
+from pam_core.driver.codec import (BITS_PER_BYTE, BITS_PER_FRAME, FRAME_LENGTH, CommandParser,
+                                   check_protocol, encode_frame)
 from pam_model.sensor import HallSensor
 from pam_model.valve import ValveChain
 
@@ -309,6 +313,53 @@ class PtyLink:
             time.sleep(timeout)
 
 
+class ReceiveLine:
+    """
+    The host-to-PIC direction of the line: bytes land one byte time after another.
+
+    A pty hands the emulator the host's bytes the instant they are written; on the
+    rig each byte takes ``10 / baud`` s (8N1), from when the line is free. So what is
+    read at ``now`` lands at ``max(now, free) + bytes * byte time``, and the firmware
+    takes each command as its newline lands (a tap command: 5.2 ms at 9600 baud).
+
+    Parameters
+    ----------
+    baud : float
+        Line rate, bit/s.
+
+    """
+
+    def __init__(self, baud: float):
+        self.byte_time = BITS_PER_BYTE / baud
+        self.free_at = -math.inf
+        self._landing: collections.deque = collections.deque()   # (when its last byte lands, data)
+
+    def send(self, now: float, data: bytes) -> None:
+        """Put ``data``, read at ``now`` (s), on the line; each line lands with its newline."""
+        start = max(now, self.free_at)
+        sent = 0
+        for part in data.splitlines(keepends=True):
+            sent += len(part)
+            self._landing.append((start + sent * self.byte_time, part))
+        self.free_at = start + sent * self.byte_time
+
+    def landed(self, now: float) -> list[tuple[float, bytes]]:
+        """Return (landing time s, bytes) of what has landed by ``now``, in order; take it off."""
+        out = []
+        while self._landing and self._landing[0][0] <= now:
+            out.append(self._landing.popleft())
+        return out
+
+    def next_landing(self) -> float | None:
+        """Return when the next bytes land, s (None: nothing on the line)."""
+        return self._landing[0][0] if self._landing else None
+
+    def clear(self) -> None:
+        """Drop what is on the line (unplugged)."""
+        self._landing.clear()
+        self.free_at = -math.inf
+
+
 @dataclass(frozen=True)
 class GroundTruth:
     """The plant's state after the latest frame (handed to other threads as one object)."""
@@ -346,6 +397,7 @@ class VirtualPic:
         self.max_catch_up = max_catch_up(config.frame_period)
         self.transmission_time = frame_period(config.baud, 0.0)   # s a frame takes on the line
         self._on_the_line: tuple[float, bytes] | None = None   # (its last bit's arrival, frame)
+        self.receive_line = ReceiveLine(config.baud)   # the host's bytes on their way in
         self.truth: GroundTruth | None = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -486,6 +538,7 @@ class VirtualPic:
             self.on_event(f"stall for {faults.stall_until - now:.3f} s")
         if unplug and link.is_open:
             link.close()
+            self.receive_line.clear()
             self.on_event(f"unplugged for {faults.unplugged_until - now:.3f} s")
         if faults.unplugged(now) or faults.stalled(now):
             # No frames and no commands read (a hung PIC leaves them in the line buffer);
@@ -506,10 +559,13 @@ class VirtualPic:
             self._resume_pacing = False
         received = link.read()
         if received:
-            # the plant lives until the command lands: it acts from its arrival, not from the
-            # last frame (integrating the gap with the new tap made it act up to a frame early)
-            firmware.advance_to(now - self._t0)
-            firmware.receive(received)
+            self.receive_line.send(now, received)
+        for landed, data in self.receive_line.landed(now):
+            # the plant lives until the command lands: it acts from its \n's arrival, not from
+            # the last frame (integrating the gap with the new tap made it act up to a frame
+            # early), nor from the host's write (a pty carries bytes at once: 5.2 ms early)
+            firmware.advance_to(landed - self._t0)
+            firmware.receive(data)
         due = self.pacer.next_due()
         if self._on_the_line is not None and (now >= self._on_the_line[0] or now >= due):
             # its last bit has crossed the line (or the next reading is due, which comes after
@@ -518,6 +574,9 @@ class VirtualPic:
         wait = due - now
         if self._on_the_line is not None:
             wait = min(wait, self._on_the_line[0] - now)
+        landing = self.receive_line.next_landing()
+        if landing is not None:
+            wait = min(wait, landing - now)
         if wait > 0:
             link.wait_readable(min(wait, 0.01))
             return
