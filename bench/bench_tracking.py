@@ -280,7 +280,7 @@ def rig_rows(quick: bool) -> list[dict]:
 
 
 DRIVER_STATUS = "driver: serial link"
-DROPPED_KEY = "dropped_commands"   # the driver's count of setpoints its bounded queue dropped
+DROPPED_KEY = "commands_dropped"   # the driver's count of setpoints its bounded queue dropped
 LINE_BAUDS = (9600, 115200)
 
 
@@ -289,7 +289,7 @@ def line_budget_rows(quick: bool) -> list[dict]:
 
     virtual_pic + driver + tracker at each baud with the tracker's defaults on the link
     (``command_rate`` automatic from ``driver/link``); sent: the /muscle/pressure_setpoint
-    messages recorded after the start-up, per second; dropped: the driver's ``dropped_commands``
+    messages recorded after the start-up, per second; dropped: the driver's ``commands_dropped``
     on /diagnostics over the same run, per second; beside: what the line carries (baud / 50).
     """
     from tracking_harness import SETTLED, run_rig_recording
