@@ -12,7 +12,8 @@ import pytest
 
 from pam_core.control.closed_loop import link_timing, run_closed_loop
 from pam_core.control.commanding import CommandSchedule
-from pam_core.control.design import (COMMAND_SHARE, MAX_COMMANDS_PER_SAMPLE, commands_per_sample,
+from pam_core.control.design import (COMMAND_SHARE, DEFAULT_COMMAND_RATE_CEILING,
+                                     MAX_COMMANDS_PER_SAMPLE, commands_per_sample,
                                      feedforward_lead, line_command_rate)
 from pam_core.control.feedback import WhitenessTest
 from pam_core.control.tracker import build_tracker
@@ -37,6 +38,13 @@ def test_commands_per_sample_are_the_whole_commands_the_rate_allows():
     assert commands_per_sample(172.8, 500.0) == 1            # never fewer than the answers
     assert commands_per_sample(1e9, 1.0) == MAX_COMMANDS_PER_SAMPLE
     assert line_command_rate(codec.command_time(9600)) == pytest.approx(COMMAND_SHARE * 192.0)
+    # 115200 baud carries 2304 commands/s: the default stops at the ceiling, and the 677.6
+    # samples/s are answered once each (three per frame would triple the setpoints for nothing)
+    fast = line_command_rate(codec.command_time(115200))
+    assert fast == pytest.approx(DEFAULT_COMMAND_RATE_CEILING)
+    assert commands_per_sample(fast, codec.line_frame_rate(115200)) == 1
+    assert commands_per_sample(line_command_rate(codec.command_time(9600)),
+                               codec.line_frame_rate(9600)) == 3
     with pytest.raises(ValueError, match="command_time"):
         line_command_rate(0.0)
     with pytest.raises(SettingError, match="command_rate"):

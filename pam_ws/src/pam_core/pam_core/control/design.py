@@ -43,6 +43,10 @@ MAX_COMMANDS_PER_SAMPLE = 16   # commands per sample period, at most (the sim's 
 # learned to 0.244 % instead of 0.115 %)
 LEARNING_DISTURBANCE_SHARE = 0.2
 COMMAND_SHARE = 0.9        # of the line's command capacity the tracker uses by default
+# setpoints/s the tracker sends by default at most: at 500 Hz the valve's staircase is already
+# below the sensor's noise (the sim's 500 Hz case), and each command costs CPU in the tracker,
+# DDS and the driver: at 115200 baud the line's 2304/s would triple the setpoints for nothing
+DEFAULT_COMMAND_RATE_CEILING = 500.0
 
 
 # --- the control laws' designs, from the settings (one default: TrackerSettings) ---
@@ -121,7 +125,8 @@ def line_command_rate(command_time: float) -> float:
 
     ``COMMAND_SHARE`` of what the line carries (one ``T###`` per ``command_time`` s,
     baud / 50): the rest is slack for the host's jitter, so the driver's queue
-    need not drop commands.
+    need not drop commands; at most ``DEFAULT_COMMAND_RATE_CEILING`` (at 115200 baud
+    the 677.6 samples/s are then answered once each).
 
     Parameters
     ----------
@@ -131,7 +136,7 @@ def line_command_rate(command_time: float) -> float:
     """
     if not (math.isfinite(command_time) and command_time > 0.0):
         raise ValueError(f"command_time must be > 0 s, got {command_time!r}")
-    return COMMAND_SHARE / command_time
+    return min(COMMAND_SHARE / command_time, DEFAULT_COMMAND_RATE_CEILING)
 
 
 def feedforward_lead(latency: float, command_rate: float) -> float:

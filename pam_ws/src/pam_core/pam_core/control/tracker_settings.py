@@ -158,8 +158,9 @@ class TrackerSettings:
     command_rate: float = setting(0.0, "Setpoints per second: each sample's answer and, between "
                                   "samples, commands from the plan and the observer's prediction "
                                   "(the most whole commands per sample period this rate allows, "
-                                  "at least one). 0: what the link carries beside its frames "
-                                  "(driver/link), one per sample without a link (the sim).",
+                                  "at least one). 0: 90 % of what the link carries beside its "
+                                  "frames (driver/link), at most 500/s; one per sample without a "
+                                  "link (the sim).",
                                   unit="Hz", low=0.0, default_note="automatic")
 
     def __post_init__(self):
