@@ -8,12 +8,19 @@ hardware and safety settings), refuses overrides for names the node does not
 declare (naming the closest one), and returns the checked settings instance.
 A parameter error ends the node with one clear line (``ParameterError``).
 
+``use_sim_time`` (declared by rclpy itself on every node) is made read-only by
+``declare_settings``: it switches the clock of every ROS timer, the watchdogs'
+included, so it is set at start (``-p use_sim_time:=true``) and a live set is
+refused by the descriptor, before any node callback runs.
+
 ``LiveSettings`` keeps a node's current settings and answers sets through the
 standard parameter services: read-only ones are refused by the descriptor; a
 live set is checked against its spec and the dataclass's own rules, then
-handed to the node's ``apply`` callback (which may refuse it, e.g. a motion
-the model cannot make), and only then stored. Each change is logged and kept
-for the node's diagnostics.
+handed to the node's ``apply`` callback (which builds the candidate state and
+may refuse it, e.g. a motion the model cannot make), and only then stored.
+Whatever exception a check or ``apply`` raises refuses the set with its reason
+and leaves the node running on its previous settings. Each change is logged
+and kept for the node's diagnostics.
 """
 from __future__ import annotations
 
@@ -44,6 +51,10 @@ INT64_MAX = (1 << 63) - 1
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 ROS_OWN_PREFIXES = ("qos_overrides.",)
 CHANGES_KEPT = 10
+USE_SIM_TIME = "use_sim_time"
+USE_SIM_TIME_DESCRIPTION = (
+    "Take time from /clock instead of the wall clock; read-only: set at start, as it switches "
+    "the clock of the node's timers and watchdogs.")
 
 
 def descriptor_for(spec: Spec) -> ParameterDescriptor:
@@ -111,6 +122,23 @@ def _declare(node, spec: Spec, default):
     return parameter.value
 
 
+def lock_use_sim_time(node) -> None:
+    """
+    Make rclpy's own ``use_sim_time`` read-only on ``node``: its start value stays.
+
+    ``set_descriptor`` re-describes the parameter rclpy declared (it keeps the value),
+    so a later set is refused by rclpy's read-only check with its reason
+    ("Trying to set a read-only parameter: use_sim_time."), whatever the order of the
+    node's callbacks, and ``ros2 param describe`` shows it read-only.
+    """
+    if not node.has_parameter(USE_SIM_TIME) or node.describe_parameter(USE_SIM_TIME).read_only:
+        return
+    node.set_descriptor(USE_SIM_TIME, ParameterDescriptor(
+        name=USE_SIM_TIME, type=ParameterType.PARAMETER_BOOL,
+        description=USE_SIM_TIME_DESCRIPTION, additional_constraints="read-only: set at start",
+        read_only=True))
+
+
 def declare_setting(node, settings_class, name: str):
     """
     Declare one setting ahead of the others and return its checked value.
@@ -175,6 +203,7 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
     """
     table = {spec.name: spec for spec in specs(settings_class)}
     defaults = dict(defaults or {})
+    lock_use_sim_time(node)
     _widen_integer_overrides(node, table)
     values = {name: _declare(node, spec, defaults.get(name, spec.default))
               for name, spec in table.items()}
@@ -185,6 +214,13 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
         return build(settings_class, values)
     except SettingError as exc:
         raise ParameterError(str(exc)) from None
+
+
+def refusal_text(exc: BaseException) -> str:
+    """The reason a refused set gives: a setting error's own words, else the error named."""
+    if isinstance(exc, ValueError) and str(exc):
+        return str(exc)
+    return f"the node could not apply it ({type(exc).__name__}: {exc}); nothing changed"
 
 
 class LiveSettings:
@@ -198,8 +234,9 @@ class LiveSettings:
     settings : dataclass instance
         The settings it started with.
     apply : callable, optional
-        ``apply(old, new)`` puts a checked change into effect, between two samples;
-        it raises ``SettingError`` or ``ValueError`` to refuse it (nothing changes).
+        ``apply(old, new)`` builds what the checked candidate ``new`` needs and puts it
+        into effect, between two samples; any exception it raises refuses the set with
+        that reason (it must then have changed nothing).
         Without it only read-only settings exist in effect: every live set is stored
         and its effect is the node's business (it reads ``current``).
 
@@ -225,11 +262,12 @@ class LiveSettings:
             new = changed(old, requested)
             if self.apply is not None:
                 self.apply(old, new)
-        except (SettingError, ValueError) as exc:
+        except Exception as exc:  # any failure refuses the set; the node runs on as it was
+            reason = refusal_text(exc)
             self.refusals += 1
-            self.last_refusal = str(exc)
-            self.node.get_logger().warning(f"parameter set refused: {exc}")
-            return SetParametersResult(successful=False, reason=str(exc))
+            self.last_refusal = reason
+            self.node.get_logger().warning(f"parameter set refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
         self.current = new
         for name, value in requested.items():
             text = f"{name}: {value_of(old, name)!r} -> {value_of(new, name)!r}"

@@ -28,6 +28,19 @@ REFERENCE_KINDS = ("hold",) + PROFILE_KINDS
 FEEDBACK_MODES = ("state", "pid", "none")
 FEASIBILITY_POLICIES = ("clip", "refuse", "warn")
 INFEASIBLE_POLICIES = ("reject", "slow_down")
+# Physical bounds of the live settings (each says why where it is used).
+MAX_CONTRACTION = 0.1      # m: half the 0.2 m muscle, beyond what any PAM contracts
+MIN_PERIOD = 0.05          # s: 25 samples at 500 Hz; the valve's ~3 Hz lag ends far above
+MAX_TIME = 3600.0          # s: periods, lead-ins, blends; longer is a stopped tracker
+MIN_BLEND = 0.01           # s: a few samples; shorter is a jump, not a blend
+MIN_POLE = 0.5             # rad/s: a 2 s time constant; slower leaves the loop open in effect
+MIN_MEASUREMENT_STD = 1.0e-6   # m: a micron, far below the ADC's 0.12 mm step
+MAX_MEASUREMENT_STD = 0.01     # m: a fifth of the stroke; more is no measurement
+MAX_DISTURBANCE_RATE = 1.0e8   # Pa/s^0.5: 500 x the default; the valve slews 2e6 Pa/s
+MAX_PID_KP = 1.0e9         # Pa/m: 6 bar for 0.6 mm, five ADC steps
+MAX_PID_KI = 1.0e11        # Pa/(m s): kp over 10 ms
+MAX_PID_KD = 1.0e7         # Pa s/m: kp times 10 ms
+MAX_TOLERANCE = 0.05       # m: the muscle's stroke
 DEFAULT_LATENCY = 1.0e-3   # s: DDS and the sim's physics tick, when no link says otherwise
 ILC_BINS = 100             # phase bins of the learned input (ilc.IlcConfig.bins)
 
@@ -53,11 +66,39 @@ def parse_poles(text: str) -> tuple:
     """
     try:
         poles = tuple(complex(part.replace(" ", "")) for part in text.split(",") if part.strip())
-    except ValueError:
+    except (ValueError, OverflowError):
         raise SettingError("poles must be comma-separated numbers such as "
                            f"'-35+35j, -35-35j, -25', got {text!r}") from None
     if not poles or not all(math.isfinite(p.real) and math.isfinite(p.imag) for p in poles):
         raise SettingError(f"poles must be finite numbers, got {text!r}")
+    return poles
+
+
+def check_poles(poles: tuple, sensor_rate: float) -> tuple:
+    """
+    Return ``poles`` if a sampled design at ``sensor_rate`` can place them, else raise.
+
+    Parameters
+    ----------
+    poles : tuple of complex
+        Continuous-time closed-loop poles, rad/s.
+    sensor_rate : float
+        Sample rate the design assumes, Hz.
+
+    Raises
+    ------
+    SettingError
+        For an unstable pole, one slower than ``MIN_POLE`` or one beyond the Nyquist
+        frequency (``pi * sensor_rate``).
+
+    """
+    fastest = math.pi * sensor_rate
+    for pole in poles:
+        if pole.real >= 0.0:
+            raise SettingError(f"poles must be stable (real part < 0), got {pole:g}")
+        if not MIN_POLE <= abs(pole) <= fastest:
+            raise SettingError(f"poles must be of magnitude {MIN_POLE:g} to {fastest:g} rad/s "
+                               f"(pi * sensor_rate {sensor_rate:g} Hz), got {pole:g}")
     return poles
 
 
@@ -69,21 +110,22 @@ class TrackerSettings:
         "hold", "Desired contraction: hold (hold the position found, follow trajectories on "
         "tracker/joint_trajectory), or a periodic sine, triangle, step, smooth_steps, or a csv "
         "profile.", choices=REFERENCE_KINDS, live=True)
-    period: float = setting(1.0, "Period of the periodic references.", unit="s", low=0.0,
-                            low_open=True, live=True)
+    period: float = setting(1.0, "Period of the periodic references.", unit="s",
+                            low=MIN_PERIOD, high=MAX_TIME, live=True)
     amplitude: float = setting(0.01, "Half the peak-to-peak excursion of the periodic references.",
-                               unit="m", low=0.0, live=True)
+                               unit="m", low=0.0, high=MAX_CONTRACTION, live=True)
     offset: float = setting(0.02, "Mid contraction of the periodic references; also the point the "
                             "feedback is linearised at for hold and trajectories.", unit="m",
-                            live=True)
+                            low=-MAX_CONTRACTION, high=MAX_CONTRACTION, live=True)
     csv_file: str = setting("", "File of (time s, contraction m) rows for reference csv; repeats "
                             "if it ends where it starts.", live=True)
     lead_in: float = setting(1.0, "Soft (re)start: at the start and after a sample gap the "
                              "reference is blended in from the measured contraction over this "
-                             "time; 0 starts on it directly.", unit="s", low=0.0, live=True)
+                             "time; 0 starts on it directly.", unit="s", low=0.0, high=MAX_TIME,
+                             live=True)
     blend_time: float = setting(1.0, "A live change of the reference, feedforward, feedback or "
                                 "learning blends in from what runs over this time.", unit="s",
-                                low=0.0, low_open=True, live=True)
+                                low=MIN_BLEND, high=MAX_TIME, live=True)
     feasibility: str = setting("clip", "A periodic reference the rig cannot follow: clip (clamp "
                                "it into the stroke at start, warn for the rest), refuse, or warn. "
                                "A live set beyond the stroke is refused unless warn.",
@@ -97,17 +139,23 @@ class TrackerSettings:
     feedback_method: str = setting("place", "State feedback design: place (pole placement) or "
                                    "lqr.", choices=("place", "lqr"), live=True)
     poles: str = setting("-35+35j, -35-35j, -25", "Closed-loop poles of place, one per model "
-                         "state (theta, omega, pressure).", unit="rad/s", live=True)
+                         "state (theta, omega, pressure); each stable (real part < 0), of "
+                         f"magnitude {MIN_POLE:g} rad/s to pi * sensor_rate (beyond, the "
+                         "sampled pole aliases).", unit="rad/s", live=True)
     measurement_std: float = setting(0.3e-3, "Contraction noise the observer assumes (larger: "
-                                     "slower, robust to late sample stamps).", unit="m", low=0.0,
-                                     low_open=True, live=True)
+                                     "slower, robust to late sample stamps).", unit="m",
+                                     low=MIN_MEASUREMENT_STD, high=MAX_MEASUREMENT_STD,
+                                     live=True)
     disturbance_rate: float = setting(2.0e5, "Expected drift of the input disturbance (larger: "
                                       "faster integral action).", unit="Pa/s^0.5", low=0.0,
-                                      live=True)
+                                      high=MAX_DISTURBANCE_RATE, live=True)
     pid_kp: float = setting(6.325e6, "PID proportional gain (tuned by "
-                            "pam_core.control.tuning).", unit="Pa/m", low=0.0, live=True)
-    pid_ki: float = setting(3.162e8, "PID integral gain.", unit="Pa/(m s)", low=0.0, live=True)
-    pid_kd: float = setting(1.0e5, "PID derivative gain.", unit="Pa s/m", low=0.0, live=True)
+                            "pam_core.control.tuning).", unit="Pa/m", low=0.0, high=MAX_PID_KP,
+                            live=True)
+    pid_ki: float = setting(3.162e8, "PID integral gain.", unit="Pa/(m s)", low=0.0,
+                            high=MAX_PID_KI, live=True)
+    pid_kd: float = setting(1.0e5, "PID derivative gain.", unit="Pa s/m", low=0.0,
+                            high=MAX_PID_KD, live=True)
     ilc: bool = setting(False, "Iterative learning: periodic references learn from period to "
                         "period, a repeated trajectory from its previous executions.", live=True)
     ilc_gain: float = setting(0.5, "Learning gain of the ILC update.", low=0.0, high=1.0,
@@ -123,12 +171,13 @@ class TrackerSettings:
                               choices=INFEASIBLE_POLICIES, live=True)
     goal_tolerance: float = setting(0.5e-3, "A trajectory succeeds when the error is within this "
                                     "of its last point within goal_time of its end.", unit="m",
-                                    low=0.0, low_open=True, live=True)
+                                    low=0.0, low_open=True, high=MAX_TOLERANCE, live=True)
     goal_time: float = setting(0.5, "Time after a trajectory's end to come within "
-                               "goal_tolerance.", unit="s", low=0.0, live=True)
+                               "goal_tolerance.", unit="s", low=0.0, high=MAX_TIME,
+                               live=True)
     path_tolerance: float = setting(0.0, "A trajectory whose error exceeds this while it runs is "
                                     "aborted to a hold of the current position; 0: off.",
-                                    unit="m", low=0.0, live=True)
+                                    unit="m", low=0.0, high=MAX_TOLERANCE, live=True)
     params_file: str = setting("", "pam_model parameter set (a name such as rig_default, or a "
                                "YAML path): the model the feedforward inverts and the feedback "
                                "is designed on.", default_note="the default rig set")
@@ -156,7 +205,7 @@ class TrackerSettings:
     def __post_init__(self):
         for spec in specs(self):    # direct construction is checked like build()
             object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
-        parse_poles(self.poles)
+        check_poles(parse_poles(self.poles), self.sensor_rate)
 
     def state_design(self):
         """Return the ``StateFeedbackDesign`` these settings describe."""

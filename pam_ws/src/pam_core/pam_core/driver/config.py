@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from pam_core.driver.codec import MAX_TAP, PROTOCOLS
+from pam_core.driver.codec import MAX_TAP, PROTOCOLS, line_frame_rate
 from pam_core.driver.safety import check_max_pressure
 from pam_core.driver.serial_link import INITIAL_BACKOFF
 from pam_core.settings import SettingError, setting
@@ -26,6 +26,10 @@ from pam_model.sensor import HallCalibration
 from pam_model.valve import ValveChain
 
 FROM_SET = "from params_file"
+MIN_RATE_CUTOFF = 0.01        # Hz: a 16 s time constant; slower is a rate that never moves
+MAX_RATE_CUTOFF = 1000.0      # Hz: above any line's frame rate (also checked against the baud)
+MIN_DIAGNOSTICS_PERIOD = 0.05  # s: 20 statuses/s; faster loads the driver's executor
+MAX_DIAGNOSTICS_PERIOD = 60.0  # s: a status a minute; slower leaves monitors blind
 # ValveChain fields a parameter ``valve.<field>`` overrides (max_pressure has its own).
 VALVE_FIELDS = ("taps", "wiper_full_scale", "current_at_zero_volts", "current_per_volt",
                 "regulator_current_min", "regulator_current_max", "regulator_pressure_max")
@@ -124,8 +128,9 @@ class DriverSettings:
                                       "and ERROR reported; setpoints are held until frames "
                                       "return.", unit="s", low=0.0, low_open=True)
     rate_filter_cutoff: float = setting(5.0, "Low-pass cut-off of the contraction's finite "
-                                        "difference (the published rates).", unit="Hz",
-                                        low=0.0, low_open=True, live=True)
+                                        "difference (the published rates); at most half the frame rate "
+                                        "(baud / 340).", unit="Hz", low=MIN_RATE_CUTOFF,
+                                        high=MAX_RATE_CUTOFF, live=True)
     shutdown_ramp_time: float = setting(0.3, "On SIGINT/SIGTERM the tap walks down to 0 over "
                                         "this time, then V; 0: V at once.", unit="s", low=0.0)
     reconnect_backoff_max: float = setting(1.0, "Reopen attempts of a lost port start at "
@@ -133,8 +138,9 @@ class DriverSettings:
                                            unit="s", low=INITIAL_BACKOFF)
     diagnostics_period: float = setting(1.0, "Period of the /diagnostics status (also sent at "
                                         "once on every state change); a rejected setpoint "
-                                        "is WARN for one period.", unit="s", low=0.0,
-                                        low_open=True, live=True)
+                                        "is WARN for one period.", unit="s",
+                                        low=MIN_DIAGNOSTICS_PERIOD,
+                                        high=MAX_DIAGNOSTICS_PERIOD, live=True)
     max_contraction_rate: float = setting(0.5, "A well-formed frame whose contraction moved "
                                           "faster than this since the last accepted one is "
                                           "dropped (the plant's fastest step: 0.19 m/s).",
@@ -158,6 +164,11 @@ class DriverSettings:
         if self.valve_regulator_current_max <= self.valve_regulator_current_min:
             raise SettingError("valve.regulator_current_max must be above "
                                "valve.regulator_current_min")
+        nyquist = line_frame_rate(self.baud) / 2.0   # a cut-off above it filters nothing
+        if self.rate_filter_cutoff > nyquist:
+            raise SettingError(f"rate_filter_cutoff must be at most half the frame rate, "
+                               f"{nyquist:g} Hz at {self.baud} baud; got "
+                               f"{self.rate_filter_cutoff:g} Hz")
 
     @property
     def commands_enabled(self) -> bool:

@@ -13,11 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pam_core.driver.codec import PROTOCOLS
-from pam_core.driver.config import FROM_SET, DriverSettings
+from pam_core.driver.config import FROM_SET, MAX_RATE_CUTOFF, MIN_RATE_CUTOFF, DriverSettings
 from pam_core.settings import SettingError, setting
 from pam_model.params import DEFAULT_SET, load_params
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
+MAX_PAYLOAD = 20.0         # kg: four times the thesis's heaviest load (5 kg)
+MAX_SENSOR_NOISE = 1.0     # V: a fifth of the Hall sensor's 0..5 V range
+MAX_FAULT_DURATION = 60.0  # s: a stall or unplug longer than a minute is a dead rig
 _SET = load_params(DEFAULT_SET)
 
 
@@ -59,6 +62,18 @@ def _rate(default: float, description: str):
 PARAMS_FILE = ("pam_model parameter set, a name or a YAML path: the plant, valve chain, Hall "
                "sensor and arm geometry.")
 PAYLOAD = "Mass at the forearm tip; a change acts from the next physics step."
+
+
+def _payload():
+    return setting(0.0, PAYLOAD, unit="kg", low=0.0, high=MAX_PAYLOAD, live=True)
+
+
+def _sensor_noise():
+    return setting(0.0, SENSOR_NOISE, unit="V", low=0.0, high=MAX_SENSOR_NOISE, live=True)
+
+
+def _fault_duration(description: str):
+    return setting(1.0, description, unit="s", low=0.0, high=MAX_FAULT_DURATION, live=True)
 SENSOR_NOISE = "Standard deviation of the Hall voltage noise; a change acts from the next sample."
 SEED = "Seed of the sensor noise and of the fault draws; -1: unseeded."
 
@@ -76,8 +91,8 @@ class SimSettings:
                               "most physics_rate).")
     publish_clock: bool = setting(False, "Publish simulated time on /clock.")
     clock_rate: float = _rate(500.0, "Rate of /clock when publish_clock (at most physics_rate).")
-    payload: float = setting(0.0, PAYLOAD, unit="kg", low=0.0, live=True)
-    sensor_noise: float = setting(0.0, SENSOR_NOISE, unit="V", low=0.0, live=True)
+    payload: float = _payload()
+    sensor_noise: float = _sensor_noise()
     seed: int = setting(-1, "Seed of the sensor noise; -1: unseeded.", low=-1)
     initial_pressure: float = setting(0.0, "The plant starts at rest at the pressure of this "
                                       "setpoint's tap (at most max_pressure).", unit="Pa",
@@ -88,8 +103,9 @@ class SimSettings:
                                   default_note=FROM_SET)
     rate_filter_cutoff: float = setting(DriverSettings.rate_filter_cutoff, "Low-pass cut-off "
                                         "of the measured rates, as the driver's; a change acts "
-                                        "from the next sample.", unit="Hz", low=0.0,
-                                        low_open=True, live=True)
+                                        "from the next sample; at most sensor_rate / 2.",
+                                        unit="Hz", low=MIN_RATE_CUTOFF, high=MAX_RATE_CUTOFF,
+                                        live=True)
 
     def __post_init__(self):
         """Check that every stream is at most the physics rate."""
@@ -99,6 +115,9 @@ class SimSettings:
             if rate > self.physics_rate:
                 raise SettingError(f"{name} {rate:g} Hz is above physics_rate "
                                    f"{self.physics_rate:g} Hz")
+        if self.rate_filter_cutoff > self.sensor_rate / 2.0:   # above it filters nothing
+            raise SettingError(f"rate_filter_cutoff must be at most sensor_rate / 2, "
+                               f"{self.sensor_rate / 2.0:g} Hz; got {self.rate_filter_cutoff:g} Hz")
 
 
 @dataclass(frozen=True)
@@ -120,8 +139,8 @@ class VirtualPicSettings:
     state_rate: float = _rate(100.0, "Rate of the ground truth: sim/joint_states and "
                               "muscle/pressure.")
     params_file: str = setting(DEFAULT_SET, PARAMS_FILE)
-    payload: float = setting(0.0, PAYLOAD, unit="kg", low=0.0, live=True)
-    sensor_noise: float = setting(0.0, SENSOR_NOISE, unit="V", low=0.0, live=True)
+    payload: float = _payload()
+    sensor_noise: float = _sensor_noise()
     seed: int = setting(-1, SEED, low=-1)
     initial_tap: int = setting(0, "Tap applied at start; the plant starts at rest there.",
                                low=0, high=255)
@@ -131,7 +150,7 @@ class VirtualPicSettings:
     drop_probability: float = setting(0.0, "Per frame: not sent (the v2 counter still "
                                       "advances: a gap); a change acts from the next frame.",
                                       low=0.0, high=1.0, live=True)
-    stall_duration: float = setting(1.0, "Length of a stall triggered at run time (~/stall, "
-                                    "SIGUSR1).", unit="s", low=0.0, live=True)
-    unplug_duration: float = setting(1.0, "Length of an unplug triggered at run time "
-                                     "(~/unplug, SIGUSR2).", unit="s", low=0.0, live=True)
+    stall_duration: float = _fault_duration("Length of a stall triggered at run time "
+                                            "(~/stall, SIGUSR1).")
+    unplug_duration: float = _fault_duration("Length of an unplug triggered at run time "
+                                             "(~/unplug, SIGUSR2).")
