@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from pam_core.control import references
 from pam_core.control.references import (LeadIn, ReferenceError, Sine, Steps, Triangle, load_csv_profile,
                                        make_reference)
 
@@ -83,6 +84,50 @@ def test_bad_csv_profiles_are_refused_with_the_line(tmp_path, content, message):
     path.write_text(content)
     with pytest.raises(ReferenceError, match=message):
         load_csv_profile(path)
+
+
+SECRET = "API_TOKEN=s3cr3t-value"
+
+
+@pytest.mark.parametrize("content, line", [
+    (f"time,x\n{SECRET},x\n", 2),                       # the secret.csv
+    (f"0,0.01\n1,{SECRET}\n", 2),
+    (f"{SECRET}\n", 1),                                   # one column
+    (f"0,0.01\n{SECRET}\n", 2),                          # one column after a row
+    (f"0,0.01\n1,0.02\n0.5,{SECRET}\n", 3),
+    (f"0,0.01\n1,0.02\n0.5,0.03\n{SECRET},1\n", 3),   # the time going back
+    ("0,0.01\n1,inf\n", 2),
+])
+def test_csv_errors_name_the_file_and_line_never_its_content(tmp_path, content, line):
+    path = tmp_path / "secret.csv"
+    path.write_text(content)
+    with pytest.raises(ReferenceError) as error:
+        load_csv_profile(path)
+    text = str(error.value)
+    assert text.startswith(f"{path}:{line}:"), text
+    told = text[len(str(path)):]
+    assert "s3cr3t" not in told and "API_TOKEN" not in told
+    assert "0.5" not in told and "inf" not in told
+
+
+def test_unreadable_binary_and_oversized_csv_files_say_so_without_content(tmp_path):
+    import os
+
+    binary = tmp_path / "image.csv"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(ReferenceError, match="not UTF-8 text"):
+        load_csv_profile(binary)
+    big = tmp_path / "big.csv"
+    with big.open("wb") as handle:
+        handle.truncate(references.MAX_CSV_BYTES + 1)
+    with pytest.raises(ReferenceError, match="is over"):
+        load_csv_profile(big)
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked.csv"
+        locked.write_text(SECRET)
+        locked.chmod(0)
+        with pytest.raises(ReferenceError, match="cannot be read"):
+            load_csv_profile(locked)
 
 
 def test_make_reference_errors():

@@ -415,38 +415,59 @@ def _hermite(u, p0, p1, m0, m1):
             + (-2.0 * u3 + 3.0 * u2) * p1 + (u3 - u2) * m1)
 
 
+MAX_CSV_BYTES = 16 * 1024 * 1024   # a profile is a few thousand rows; more is not one
+
+
+def _csv_rows(path: Path, handle) -> tuple[list, list]:
+    """Return the (times s, contractions m) of an open CSV; errors name the line, not its text."""
+    times, values = [], []
+    for line_no, row in enumerate(csv.reader(handle), start=1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) < 2:
+            raise ReferenceError(f"{path}:{line_no}: need two columns (time s, contraction m), "
+                                 f"got {len(row)}")
+        try:
+            t, x = float(row[0]), float(row[1])
+        except ValueError:
+            if not times and line_no == 1:
+                continue  # header
+            raise ReferenceError(f"{path}:{line_no}: the first two columns are not "
+                                 "numbers") from None
+        if not (math.isfinite(t) and math.isfinite(x)):
+            raise ReferenceError(f"{path}:{line_no}: a value is not finite")
+        if times and t <= times[-1]:
+            raise ReferenceError(f"{path}:{line_no}: the time does not increase from the "
+                                 "previous row's")
+        times.append(t)
+        values.append(x)
+    return times, values
+
+
 def load_csv_profile(path) -> CsvProfile:
     """
     Read a (time s, contraction m) CSV into a ``CsvProfile``.
 
     A first row that does not parse as numbers is taken as a header. Raises
-    ReferenceError naming the file and line for a missing file, a bad number,
-    fewer than 4 rows, or times that do not strictly increase.
+    ReferenceError naming the file and line for a missing or unreadable file, one
+    over ``MAX_CSV_BYTES``, a bad number, fewer than 4 rows, or times that do not
+    strictly increase. The messages never quote the file's content: a client that
+    sets ``csv_file`` reads them, and the file may be any the node can read.
     """
     path = Path(path)
     if not path.is_file():
         raise ReferenceError(f"csv_file {str(path)!r} does not exist")
-    times, values = [], []
-    with path.open(newline="") as handle:
-        for line_no, row in enumerate(csv.reader(handle), start=1):
-            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-                continue
-            if len(row) < 2:
-                raise ReferenceError(f"{path}:{line_no}: need two columns (time s, "
-                                     f"contraction m), got {row}")
-            try:
-                t, x = float(row[0]), float(row[1])
-            except ValueError:
-                if not times and line_no == 1:
-                    continue  # header
-                raise ReferenceError(f"{path}:{line_no}: not numbers: {row[:2]}") from None
-            if not (math.isfinite(t) and math.isfinite(x)):
-                raise ReferenceError(f"{path}:{line_no}: not finite: {row[:2]}")
-            if times and t <= times[-1]:
-                raise ReferenceError(f"{path}:{line_no}: time {t} s does not increase "
-                                     f"(previous {times[-1]} s)")
-            times.append(t)
-            values.append(x)
+    try:
+        if path.stat().st_size > MAX_CSV_BYTES:
+            raise ReferenceError(f"csv_file {str(path)!r} is over {MAX_CSV_BYTES} bytes")
+        with path.open(newline="", encoding="utf-8") as handle:
+            times, values = _csv_rows(path, handle)
+    except OSError as exc:
+        raise ReferenceError(f"csv_file {str(path)!r} cannot be read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ReferenceError(f"csv_file {str(path)!r} is not UTF-8 text") from None
+    except csv.Error:
+        raise ReferenceError(f"csv_file {str(path)!r} is not CSV") from None
     if len(times) < 4:
         raise ReferenceError(f"{path}: need at least 4 (time, contraction) rows, got {len(times)}")
     periodic = abs(values[-1] - values[0]) <= 1e-6
