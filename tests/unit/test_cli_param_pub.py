@@ -23,11 +23,37 @@ from pam_bringup.message_fields import FieldError, fill_message, parse_values
     ("sine", ParameterType.PARAMETER_STRING, "sine"),
     ("'0.5'", ParameterType.PARAMETER_STRING, "0.5"),
     ("a: b: c", ParameterType.PARAMETER_STRING, "a: b: c"),    # not YAML: a string, as ros2
+    ("1e-9", ParameterType.PARAMETER_DOUBLE, 1e-9),            # as -p and params files read it
+    ("-3E5", ParameterType.PARAMETER_DOUBLE, -3e5),
+    ("1.0e-9", ParameterType.PARAMETER_DOUBLE, 1e-9),
+    ("'1e-9'", ParameterType.PARAMETER_STRING, "1e-9"),        # quoted: a string
+    ("[1e-3, 2]", ParameterType.PARAMETER_DOUBLE_ARRAY, [1e-3, 2.0]),
+    ("1e", ParameterType.PARAMETER_STRING, "1e"),
 ])
 def test_value_is_read_as_yaml_like_ros2_param_set(text, kind, value):
     parsed = param.parse_value(text)
     assert parsed.type == kind
     assert param.python_value(parsed) == value
+
+
+@pytest.mark.parametrize("text, words", [
+    ("{a: 1}", "is a mapping"), ("~", "is null"), ("[1, a]", "a list of mixed kinds"),
+    ("[true, 1]", "a list of mixed kinds"), ("[]", "an empty list"),
+])
+def test_yaml_that_is_no_parameter_value_is_one_clear_refusal(text, words):
+    with pytest.raises(param.ParamError) as error:
+        param.parse_value(text)
+    message = str(error.value)
+    assert message.startswith("Setting parameter failed: ") and words in message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize("text, sent", [
+    ("{a: 1}", "{a: 1}"), ("-25", "-25"), ("'-35, -25'", "-35, -25"), ("sine", "sine"),
+])
+def test_a_string_parameter_is_sent_a_string(text, sent):
+    value = param.string_value(text)
+    assert value.type == ParameterType.PARAMETER_STRING and value.string_value == sent
 
 
 def test_an_integer_for_a_double_parameter_is_sent_as_a_double():

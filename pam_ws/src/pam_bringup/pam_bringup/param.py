@@ -6,9 +6,13 @@
 - ``pam param get NODE NAME [--hide-type]``: ``Double value is: 0.01``.
 - ``pam param set NODE NAME VALUE``: VALUE is read as YAML, as `ros2 param set`
   does (``0.01`` a double, ``1`` an integer, ``true`` a bool, ``[1.0, 2.0]`` an
-  array, anything else a string); an integer for a double parameter is sent as
-  a double, as ``-p`` overrides are. Prints ``Set parameter successful`` or
-  ``Setting parameter failed: <reason>``.
+  array, anything else a string), with one difference: ``1e-9`` is a double, as
+  ``-p period:=1e-9`` and params files read it (rcl's parser), where YAML 1.1 and
+  `ros2 param set` read a string the node then refuses. An integer for a double
+  parameter is sent as a double, as ``-p`` overrides are; any value for a string
+  parameter is sent as a string (the text given when YAML reads no string). A
+  mapping, a null or a mixed list is no parameter value: refused in one line.
+  Prints ``Set parameter successful`` or ``Setting parameter failed: <reason>``.
 - ``pam param describe NODE NAME...``: type, description, constraints
   (read-only, range, additional constraints), as `ros2 param describe`.
 - ``pam param dump NODE``: YAML that ``--ros-args --params-file`` loads back
@@ -24,6 +28,7 @@ a set failed (one line on stderr), 2 usage error.
 from __future__ import annotations
 
 import argparse
+import re
 import signal
 import sys
 
@@ -48,21 +53,79 @@ class ParamError(RuntimeError):
     """A parameter verb cannot be done; the message says why in one line."""
 
 
+class _ValueLoader(yaml.SafeLoader):
+    """YAML 1.1 as ros2 reads it, plus YAML 1.2's floats without a dot (``1e-9``, ``5E3``)."""
+
+
+_ValueLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
 # ---------------------------------------------------------------- pure parts
 
 def parse_value(text: str):
     """
     Return the ``ParameterValue`` VALUE stands for, read as YAML like `ros2 param set`.
 
-    Text that is not valid YAML is a string, as in ros2.
+    Text that is not valid YAML is a string, as in ros2; ``1e-9`` is a double (see the
+    module docstring). A list of integers and doubles is a double array.
+
+    Raises
+    ------
+    ParamError
+        For YAML that is no parameter value (a mapping, a null, a list of mixed kinds).
+
     """
     from rcl_interfaces.msg import ParameterType, ParameterValue
-    from rclpy.parameter import get_parameter_value
 
     try:
-        return get_parameter_value(text)
+        value = yaml.load(text, Loader=_ValueLoader)   # noqa: S506 (a SafeLoader)
     except yaml.YAMLError:
-        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=text)
+        value = text
+    kinds = {bool: (ParameterType.PARAMETER_BOOL, "bool_value"),
+             int: (ParameterType.PARAMETER_INTEGER, "integer_value"),
+             float: (ParameterType.PARAMETER_DOUBLE, "double_value"),
+             str: (ParameterType.PARAMETER_STRING, "string_value")}
+    arrays = {bool: (ParameterType.PARAMETER_BOOL_ARRAY, "bool_array_value"),
+              int: (ParameterType.PARAMETER_INTEGER_ARRAY, "integer_array_value"),
+              float: (ParameterType.PARAMETER_DOUBLE_ARRAY, "double_array_value"),
+              str: (ParameterType.PARAMETER_STRING_ARRAY, "string_array_value")}
+    if type(value) in kinds:
+        kind, field = kinds[type(value)]
+        return ParameterValue(type=kind, **{field: value})
+    if isinstance(value, list) and value:
+        item_types = {type(item) for item in value}
+        if item_types == {int, float}:
+            item_types, value = {float}, [float(item) for item in value]
+        if len(item_types) == 1 and next(iter(item_types)) in arrays:
+            kind, field = arrays[next(iter(item_types))]
+            return ParameterValue(type=kind, **{field: value})
+    what = ("an empty list" if value == [] else "a list of mixed kinds"
+            if isinstance(value, list) else "a mapping" if isinstance(value, dict)
+            else "null" if value is None else type(value).__name__)
+    raise ParamError(f"Setting parameter failed: {text!r} is {what}, not a parameter value "
+                     "(a bool, an integer, a number, a string or a list of one kind); quote it "
+                     "to send it as a string")
+
+
+def string_value(text: str):
+    """
+    Return the string ``ParameterValue`` of VALUE for a string parameter.
+
+    YAML's reading when it is a string (``'0.5'`` quoted is ``0.5``), else the text as
+    given (``poles -25``, ``reference {a: 1}``: the node judges the words).
+    """
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+
+    try:
+        value = parse_value(text)
+    except ParamError:
+        value = None
+    if value is not None and value.type == ParameterType.PARAMETER_STRING:
+        return value
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=text)
 
 
 def widened(value, declared_type: int):
@@ -227,14 +290,17 @@ def describe(graph: GraphNode, node: str, names: list[str], timeout: float) -> l
 
 def set_value(graph: GraphNode, node: str, name: str, text: str, timeout: float):
     """Set ``name`` on ``node`` from VALUE text; return the ``SetParametersResult``."""
-    from rcl_interfaces.msg import Parameter
+    from rcl_interfaces.msg import Parameter, ParameterType
     from rcl_interfaces.srv import SetParameters
 
     try:
         descriptor, = describe(graph, node, [name], timeout)
     except ParamError as exc:
         raise ParamError(f"Setting parameter failed: {exc}") from None
-    value = widened(parse_value(text), descriptor.type)
+    if descriptor.type == ParameterType.PARAMETER_STRING:
+        value = string_value(text)
+    else:
+        value = widened(parse_value(text), descriptor.type)
     response = graph.call(SetParameters, _service(node, "set_parameters"),
                           SetParameters.Request(parameters=[Parameter(name=name, value=value)]),
                           timeout)

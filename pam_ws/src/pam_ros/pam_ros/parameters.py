@@ -217,7 +217,7 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
 
 
 def refusal_text(exc: BaseException) -> str:
-    """The reason a refused set gives: a setting error's own words, else the error named."""
+    """Return the reason a refused set gives: a setting error's words, else the error named."""
     if isinstance(exc, ValueError) and str(exc):
         return str(exc)
     return f"the node could not apply it ({type(exc).__name__}: {exc}); nothing changed"

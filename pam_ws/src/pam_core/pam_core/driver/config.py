@@ -128,8 +128,8 @@ class DriverSettings:
                                       "and ERROR reported; setpoints are held until frames "
                                       "return.", unit="s", low=0.0, low_open=True)
     rate_filter_cutoff: float = setting(5.0, "Low-pass cut-off of the contraction's finite "
-                                        "difference (the published rates); at most half the frame rate "
-                                        "(baud / 340).", unit="Hz", low=MIN_RATE_CUTOFF,
+                                        "difference (the published rates); at most half the "
+                                        "frame rate (baud / 340).", unit="Hz", low=MIN_RATE_CUTOFF,
                                         high=MAX_RATE_CUTOFF, live=True)
     shutdown_ramp_time: float = setting(0.3, "On SIGINT/SIGTERM the tap walks down to 0 over "
                                         "this time, then V; 0: V at once.", unit="s", low=0.0)

@@ -74,6 +74,8 @@ def _sensor_noise():
 
 def _fault_duration(description: str):
     return setting(1.0, description, unit="s", low=0.0, high=MAX_FAULT_DURATION, live=True)
+
+
 SENSOR_NOISE = "Standard deviation of the Hall voltage noise; a change acts from the next sample."
 SEED = "Seed of the sensor noise and of the fault draws; -1: unseeded."
 
@@ -116,8 +118,9 @@ class SimSettings:
                 raise SettingError(f"{name} {rate:g} Hz is above physics_rate "
                                    f"{self.physics_rate:g} Hz")
         if self.rate_filter_cutoff > self.sensor_rate / 2.0:   # above it filters nothing
-            raise SettingError(f"rate_filter_cutoff must be at most sensor_rate / 2, "
-                               f"{self.sensor_rate / 2.0:g} Hz; got {self.rate_filter_cutoff:g} Hz")
+            raise SettingError("rate_filter_cutoff must be at most sensor_rate / 2, "
+                               f"{self.sensor_rate / 2.0:g} Hz; got "
+                               f"{self.rate_filter_cutoff:g} Hz")
 
 
 @dataclass(frozen=True)
