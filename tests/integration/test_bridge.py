@@ -511,6 +511,9 @@ def test_parameters_through_the_nodes_services(subprotocol, bridge, clients, ros
     assert refused["level"] == 2 and "/pam_test_params.port" in refused["message"]
     assert "read-only" in refused["message"]  # the node's own reason
     assert values("set-port")["/pam_test_params.port"]["value"] == "/dev/null"  # unchanged
+    client.set_parameters([{"name": "/pam_test_params.no_such", "value": 1.0}], "set-undeclared")
+    missing = client.wait_status("not found")   # an error, not silence
+    assert missing["level"] == 2 and "no_such" in missing["message"]
     client.get_parameters(["/pam_test_params.mode", "/no_such_node.x"], "some")
     assert client.wait_status("/no_such_node did not answer")["level"] == 2
     assert values("some")["/pam_test_params.mode"]["value"] == "hold"

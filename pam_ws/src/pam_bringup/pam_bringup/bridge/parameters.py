@@ -220,6 +220,9 @@ class ParameterWorker:
                     f"{', '.join(params)} not set"
                 )
                 continue
+            if len(current) != len(params):  # rclpy answers no values if one is undeclared
+                problems.append(f"{node_name}: parameter(s) not found among {params}: not set")
+                continue
             requests = []
             for (param, entry), now in zip(items, current):
                 try:
