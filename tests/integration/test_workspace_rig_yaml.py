@@ -57,23 +57,24 @@ def check_driver(values: dict, tmp_path) -> None:
 
 
 def check_sim(values: dict, tmp_path) -> None:
-    from pam_core.settings import build, spec_of
-    from pam_core.sim.settings import SimSettings, load_model, set_defaults
+    from pam_core.settings import build, load_params_file, rating_defaults, spec_of
+    from pam_core.sim.settings import SimSettings
     from pam_core.sim.sim_core import SimCore
 
-    params = load_model(values.get("params_file", spec_of(SimSettings, "params_file").default))
-    SimCore.from_settings(build(SimSettings, values, defaults=set_defaults(params)), params)
+    params = load_params_file(values.get("params_file",
+                                         spec_of(SimSettings, "params_file").default))
+    SimCore.from_settings(build(SimSettings, values, defaults=rating_defaults(params)), params)
 
 
 def check_virtual_pic(values: dict, tmp_path) -> None:
     import dataclasses
 
-    from pam_core.settings import build
-    from pam_core.sim.settings import VirtualPicSettings, load_model
+    from pam_core.settings import build, load_params_file
+    from pam_core.sim.settings import VirtualPicSettings
     from pam_core.sim.virtual_pic import VirtualPicConfig
 
     settings = build(VirtualPicSettings, values)
-    load_model(settings.params_file)
+    load_params_file(settings.params_file)
     # whether the link path is free is the running machine's business: checked in a tmp dir
     VirtualPicConfig.from_settings(dataclasses.replace(settings, link=str(tmp_path / "pic")))
 

@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pam_core.driver.config import DriverSettings, configure, rig_defaults, set_defaults
-from pam_core.driver.safety import (SetpointRejected, Watchdog, check_max_pressure, safe_command, shutdown_ramp,
+from pam_core.driver.safety import (SetpointRejected, Watchdog, safe_command, shutdown_ramp,
                                valve_command_for_setpoint)
+from pam_model.valve import check_max_pressure
 from pam_core.driver.sensing import RateFilter, SensorConverter
 from pam_core.driver.serial_link import LinkLost, ReconnectBackoff, SerialLink
 from pam_core.settings import SettingError, build, changed, spec_of, specs

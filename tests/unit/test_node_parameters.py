@@ -90,3 +90,100 @@ def test_the_sim_measures_with_the_drivers_rate_filter_and_the_sets_rating():
         == DriverSettings().rate_filter_cutoff == SimSettings().rate_filter_cutoff
     rating = load_params().valve.max_pressure
     assert SimSettings().max_pressure == DriverSettings().max_pressure == rating
+
+
+# ---------------------------------------------------------------- one path per value
+
+def _lower_rated_set(tmp_path, rating: float) -> str:
+    import yaml
+
+    from pam_model.params import DEFAULT_SET
+    from importlib import resources
+
+    data = yaml.safe_load(resources.files("pam_model").joinpath(
+        "params", DEFAULT_SET + ".yaml").read_text())
+    data["valve"]["max_pressure"] = rating
+    data["name"] = "lower_rated"
+    path = tmp_path / "lower_rated.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize("params_file, reason", [
+    ("no_such_set", "unknown parameter set 'no_such_set'"),
+    ("/no/such/file.yaml", "does not exist"),
+    ("BROKEN", "not valid YAML"),
+    ("DIRECTORY", "does not exist"),
+])
+def test_every_node_loads_its_params_file_through_one_loader_with_one_error_text(
+        tmp_path, params_file, reason):
+    from pam_core.driver.config import rig_defaults
+    from pam_core.settings import SettingError, load_params_file
+    from pam_core.sim.virtual_pic import VirtualPicConfig  # noqa: F401 (imports the loader)
+
+    if params_file == "BROKEN":
+        (tmp_path / "broken.yaml").write_text("valve: [unclosed\n")
+        params_file = str(tmp_path / "broken.yaml")
+    elif params_file == "DIRECTORY":
+        (tmp_path / "set.yaml").mkdir()
+        params_file = str(tmp_path / "set.yaml")
+    texts = []
+    for load in (load_params_file, rig_defaults):   # sim, virtual_pic, tracker; driver
+        with pytest.raises(SettingError) as error:
+            load(params_file)
+        texts.append(str(error.value))
+    assert texts[0] == texts[1], texts
+    assert texts[0].startswith(f"params_file {params_file!r} cannot be loaded: ")
+    assert reason in texts[0] and "\n" not in texts[0]
+
+
+def test_the_nodes_load_params_file_only_through_the_one_loader():
+    import ast
+
+    callers = []
+    for package in ("pam_controller", "pam_driver", "pam_sim", "pam_core"):
+        for path in (SRC / package / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "load_params":
+                    callers.append(path.relative_to(SRC).as_posix())
+    # tuning.py is the gain-tuning tool, on the default set: no params_file
+    assert set(callers) == {"pam_core/pam_core/settings.py",
+                            "pam_core/pam_core/control/tuning.py"}, callers
+
+
+def test_max_pressure_defaults_to_the_sets_rating_on_every_node_and_one_check_refuses_more(
+        tmp_path):
+    from pam_core.control.design import Designer
+    from pam_core.control.tracker_settings import TrackerSettings
+    from pam_core.driver.config import configure, rig_defaults, set_defaults
+    from pam_core.settings import FROM_SET, SettingError, build, load_params_file, spec_of
+    from pam_core.settings import rating_defaults
+    from pam_core.sim.sim_core import SimCore
+    from pam_model.valve import check_max_pressure
+
+    rating = load_params_file("").valve.max_pressure
+    for settings in (TrackerSettings, DriverSettings, SimSettings):
+        spec = spec_of(settings, "max_pressure")
+        assert spec.default == rating and spec.default_note == FROM_SET, settings.__name__
+    lower = _lower_rated_set(tmp_path, 4.0e5)
+    params, rig = load_params_file(lower), rig_defaults(lower)
+    assert rating_defaults(params) == {"max_pressure": 4.0e5}
+    assert set_defaults(rig)["max_pressure"] == 4.0e5
+    tracker = build(TrackerSettings, {"params_file": lower}, defaults=rating_defaults(params))
+    assert Designer(tracker, params).max_pressure == 4.0e5
+    too_high = 5.0e5
+    with pytest.raises(ValueError) as expected:
+        check_max_pressure(too_high, params.valve)
+    refusals = []
+    with pytest.raises(SettingError) as error:
+        Designer(build(TrackerSettings, {"max_pressure": too_high}), params)
+    refusals.append(str(error.value))
+    with pytest.raises(SettingError) as error:
+        configure(build(DriverSettings, {"params_file": lower, "max_pressure": too_high},
+                        defaults=set_defaults(rig)), rig)
+    refusals.append(str(error.value))
+    with pytest.raises(SettingError) as error:
+        SimCore.from_settings(build(SimSettings, {"params_file": lower,
+                                                  "max_pressure": too_high}), params)
+    refusals.append(str(error.value))
+    assert refusals == [str(expected.value)] * 3, refusals

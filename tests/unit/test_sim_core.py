@@ -177,12 +177,12 @@ def test_sim_settings_keep_every_stream_at_most_the_physics_rate():
 
 
 def test_a_sim_from_settings_checks_the_limits_against_the_set():
-    from pam_core.settings import SettingError, build
-    from pam_core.sim.settings import SimSettings, load_model, set_defaults
+    from pam_core.settings import SettingError, build, load_params_file, rating_defaults
+    from pam_core.sim.settings import SimSettings
     from pam_core.sim.sim_core import SimCore
 
-    params = load_model("rig_default")
-    assert set_defaults(params) == {"max_pressure": params.valve.max_pressure}
+    params = load_params_file("rig_default")
+    assert rating_defaults(params) == {"max_pressure": params.valve.max_pressure}
     core = SimCore.from_settings(build(SimSettings, {"initial_pressure": 2.0 * BAR,
                                                      "max_pressure": 4.0 * BAR}), params)
     assert core.valve.max_pressure == 4.0 * BAR and core.physics_dt == 1e-3
@@ -193,7 +193,7 @@ def test_a_sim_from_settings_checks_the_limits_against_the_set():
         with pytest.raises(SettingError, match=words):
             SimCore.from_settings(build(SimSettings, values), params)
     with pytest.raises(SettingError, match="params_file 'no_such_set'"):
-        load_model("no_such_set")
+        load_params_file("no_such_set")
 
 
 def test_a_live_change_acts_from_the_next_tick_all_at_once():

@@ -32,10 +32,11 @@ from unique_identifier_msgs.msg import UUID
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import TrajectoryRequest
-from pam_core.settings import SettingError
+from pam_core.settings import SettingError, load_params_file, rating_defaults
+from pam_model.params import scaled
 from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
-from pam_ros.parameters import LiveSettings, declare_settings
+from pam_ros.parameters import LiveSettings, declare_setting, declare_settings
 from pam_ros.subscription_thread import SubscriptionThread
 
 QOS_DEPTH = 10
@@ -49,17 +50,6 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 SWITCH_INTERVAL = 0.0005  # s
 
 
-def load_model(settings: TrackerSettings):
-    """Return the controller's pam_model set (``params_file``, scaled by ``model_scale``)."""
-    from pam_model.params import load_params, scaled
-
-    try:
-        params = load_params(settings.params_file) if settings.params_file else load_params()
-        return scaled(params, settings.model_scale) if settings.model_scale != 1.0 else params
-    except (OSError, ValueError) as exc:
-        raise ParameterError(f"params_file {settings.params_file!r}: {exc}") from None
-
-
 class TrackerNode(Node):
     """Thin wrapper: parameters, topics and threads around ``TrackerSupervisor``."""
 
@@ -69,11 +59,17 @@ class TrackerNode(Node):
     def __init__(self):
         super().__init__("tracker")
         sys.setswitchinterval(SWITCH_INTERVAL)
-        settings = declare_settings(self, TrackerSettings)
+        try:   # the set first: its rating is max_pressure's default, as the driver's
+            model = load_params_file(declare_setting(self, TrackerSettings, "params_file"))
+        except SettingError as exc:
+            raise ParameterError(str(exc)) from None
+        settings = declare_settings(self, TrackerSettings, defaults=rating_defaults(model))
+        if settings.model_scale != 1.0:
+            model = scaled(model, settings.model_scale)
         # trajectories and aborts are built here, one at a time, off the sample thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tracker build")
         try:
-            self.supervisor = TrackerSupervisor(settings, load_model(settings), self._log,
+            self.supervisor = TrackerSupervisor(settings, model, self._log,
                                                 submit=self._worker.submit)
         except SettingError as exc:
             raise ParameterError(str(exc)) from None

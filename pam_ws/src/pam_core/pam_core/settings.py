@@ -13,6 +13,10 @@ Cross-field rules go in the dataclass's ``__post_init__`` (raise
 :class:`SettingError`); :func:`build` and :func:`changed` run the per-field
 checks first, so ``__post_init__`` sees well-typed values.
 
+Every node's ``params_file`` is loaded by :func:`load_params_file` (one error
+text), and the defaults a set gives (``max_pressure``: its rating) are read
+from it at start (``default_note=FROM_SET``).
+
 Examples
 --------
 >>> from dataclasses import dataclass
@@ -34,7 +38,10 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
+from pam_model.params import load_params
+
 _KEY = "pam_setting"
+FROM_SET = "from params_file"   # the default_note of a default the parameter set gives
 KINDS = ("bool", "int", "float", "str", "float_list", "str_list")
 
 
@@ -269,6 +276,39 @@ def changed(current, changes: Mapping[str, Any]):
         raise
     except (ValueError, TypeError) as exc:
         raise SettingError(str(exc)) from None
+
+
+def load_params_file(params_file: str):
+    """
+    Return the pam_model parameter set a node's ``params_file`` names: the one loader.
+
+    Parameters
+    ----------
+    params_file : str
+        A shipped set name (``rig_default``) or a YAML path; '' is the default set.
+
+    Returns
+    -------
+    pam_model.params.RigParams
+
+    Raises
+    ------
+    SettingError
+        ``params_file 'X' cannot be loaded: <reason>``, whatever the reason.
+
+    """
+    try:
+        return load_params(params_file) if params_file else load_params()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+    except (ValueError, TypeError, LookupError) as exc:
+        reason = str(exc) or type(exc).__name__
+    raise SettingError(f"params_file {params_file!r} cannot be loaded: {reason}")
+
+
+def rating_defaults(params) -> dict:
+    """Return the defaults a parameter set gives every node: its rating as ``max_pressure``."""
+    return {"max_pressure": float(params.valve.max_pressure)}
 
 
 def as_values(settings) -> dict:

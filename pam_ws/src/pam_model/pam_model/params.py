@@ -242,8 +242,11 @@ def load_params(name_or_path: str = DEFAULT_SET) -> RigParams:
         text, source = resource.read_text(), text_name
     try:
         data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParamsError(f"{source}: not valid YAML: {exc}") from None
+    except yaml.YAMLError as exc:   # one line, without the file's text
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise ParamsError(f"{source}{where}: not valid YAML ({problem})") from None
     return params_from_dict(data, source)
 
 

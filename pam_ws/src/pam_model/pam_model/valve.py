@@ -91,6 +91,23 @@ def _max_tap(chain: ValveChain) -> int:
 DEFAULT_VALVE = ValveChain()
 
 
+def check_max_pressure(max_pressure: float, chain: ValveChain) -> float:
+    """
+    Return ``max_pressure`` if it is a usable limit for ``chain``, else raise ValueError.
+
+    The one rating check of every node (driver, sim, tracker); the error says why.
+    ``chain.max_pressure`` is the muscle's rating from the rig parameter set: a
+    node parameter may lower the limit, never raise it above the rating.
+    """
+    if not (isinstance(max_pressure, (int, float)) and math.isfinite(max_pressure)
+            and max_pressure >= 0.0):
+        raise ValueError(f"max_pressure must be a finite pressure >= 0 Pa, got {max_pressure!r}")
+    if max_pressure > chain.max_pressure:
+        raise ValueError(f"max_pressure {max_pressure:g} Pa is above the muscle's rating "
+                         f"{chain.max_pressure:g} Pa in the rig parameter set")
+    return float(max_pressure)
+
+
 def tap_for_pressure(pressure: float, chain: ValveChain = DEFAULT_VALVE) -> int:
     """Nearest digipot tap for a gauge pressure in Pa (see ValveChain.tap_for_pressure)."""
     return chain.tap_for_pressure(pressure)

@@ -34,9 +34,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 
-from pam_core.settings import SettingError
+from pam_core.settings import SettingError, load_params_file, rating_defaults
 from pam_core.sim.realtime import DeadlineLoop, RateDivider
-from pam_core.sim.settings import SimSettings, load_model, set_defaults
+from pam_core.sim.settings import SimSettings
 from pam_core.sim.sim_core import SetpointRejected, SimCore, SimDiagnostics
 from pam_ros import messages, serialized
 from pam_ros.node_main import ParameterError, main_for
@@ -55,8 +55,8 @@ class SimNode(Node):
     def __init__(self):
         super().__init__(self.NODE_NAME)
         try:
-            params = load_model(declare_setting(self, SimSettings, "params_file"))
-            s = declare_settings(self, SimSettings, defaults=set_defaults(params))
+            params = load_params_file(declare_setting(self, SimSettings, "params_file"))
+            s = declare_settings(self, SimSettings, defaults=rating_defaults(params))
             self.core = SimCore.from_settings(s, params)
         except SettingError as exc:
             raise ParameterError(str(exc)) from None

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from pam_core.settings import SettingError
+from pam_model.valve import check_max_pressure
 
 from .feasibility import InfeasibleReference, apply_policy, check_feasibility
 from .feedback import StateFeedback
@@ -123,11 +124,20 @@ class Designer:
     params : RigParams
         The controller's model.
 
+    Raises
+    ------
+    SettingError
+        If ``settings.max_pressure`` is above the model set's rating
+        (``pam_model.valve.check_max_pressure``, the driver's and the sim's check).
+
     """
 
     def __init__(self, settings, params):
         self.params = params
-        self.max_pressure = min(settings.max_pressure, params.valve.max_pressure)
+        try:   # the one rating check, as the driver's and the sim's
+            self.max_pressure = check_max_pressure(settings.max_pressure, params.valve)
+        except ValueError as exc:
+            raise SettingError(str(exc)) from None
         self.valve = replace(params.valve, max_pressure=self.max_pressure)
         self._reach = None
         self._models: dict = {}

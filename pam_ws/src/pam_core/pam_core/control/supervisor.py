@@ -204,9 +204,6 @@ class TrackerSupervisor:
                  clock: Callable[[], float] = time.monotonic,
                  wall_ns: Callable[[], int] = time.time_ns,
                  submit: Callable[[Callable[[], None]], None] | None = None):
-        if settings.max_pressure > params.valve.max_pressure:
-            raise SettingError(f"max_pressure {settings.max_pressure:g} Pa is above the muscle's "
-                               f"rating {params.valve.max_pressure:g} Pa")
         self.lock = threading.RLock()
         self.log = log
         self.clock = clock

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pam_core.settings import SettingError, setting, specs
+from pam_core.settings import FROM_SET, SettingError, load_params_file, setting, specs
 
 from .feedforward import FEEDFORWARD_MODES
 from .references import REFERENCE_KINDS as PROFILE_KINDS
@@ -43,6 +43,7 @@ MAX_PID_KD = 1.0e7         # Pa s/m: kp times 10 ms
 MAX_TOLERANCE = 0.05       # m: the muscle's stroke
 DEFAULT_LATENCY = 1.0e-3   # s: DDS and the sim's physics tick, when no link says otherwise
 ILC_BINS = 100             # phase bins of the learned input (ilc.IlcConfig.bins)
+RATING = float(load_params_file("").valve.max_pressure)   # Pa: the default set's rating
 
 
 def parse_poles(text: str) -> tuple:
@@ -184,9 +185,9 @@ class TrackerSettings:
     model_scale: float = setting(1.0, "Scale of the controller's model forces "
                                  "(pam_model.params.scaled), for mismatch studies.", low=0.0,
                                  low_open=True)
-    max_pressure: float = setting(6.0e5, "Setpoints are clamped to [0, max_pressure]; never "
-                                  "above the model set's rating.", unit="Pa", low=0.0,
-                                  low_open=True)
+    max_pressure: float = setting(RATING, "Setpoints are clamped to [0, max_pressure]; never "
+                                  "above the model set's rating (its valve.max_pressure).",
+                                  unit="Pa", low=0.0, low_open=True, default_note=FROM_SET)
     watchdog_timeout: float = setting(0.2, "No sample for this long: stop integrating and hold "
                                       "the safe setpoint (0 Pa) until samples return.", unit="s",
                                       low=0.0, low_open=True)

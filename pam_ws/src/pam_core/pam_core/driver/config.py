@@ -17,15 +17,13 @@ import dataclasses
 from dataclasses import dataclass
 
 from pam_core.driver.codec import MAX_TAP, PROTOCOLS, line_frame_rate
-from pam_core.driver.safety import check_max_pressure
 from pam_core.driver.serial_link import INITIAL_BACKOFF
-from pam_core.settings import SettingError, setting
+from pam_core.settings import FROM_SET, SettingError, load_params_file, setting
 from pam_model.kinematics import ArmGeometry
-from pam_model.params import DEFAULT_SET, load_params
+from pam_model.params import DEFAULT_SET
 from pam_model.sensor import HallCalibration
-from pam_model.valve import ValveChain
+from pam_model.valve import ValveChain, check_max_pressure
 
-FROM_SET = "from params_file"
 MIN_RATE_CUTOFF = 0.01        # Hz: a 16 s time constant; slower is a rate that never moves
 MAX_RATE_CUTOFF = 1000.0      # Hz: above any line's frame rate (also checked against the baud)
 MIN_DIAGNOSTICS_PERIOD = 0.05  # s: 20 statuses/s; faster loads the driver's executor
@@ -60,13 +58,10 @@ def rig_defaults(params_file: str = DEFAULT_SET) -> Rig:
     Raises
     ------
     SettingError
-        When the set cannot be loaded, with the reason.
+        When the set cannot be loaded, with the reason (``load_params_file``).
 
     """
-    try:
-        params = load_params(params_file)
-    except (OSError, ValueError) as exc:  # ParamsError is a ValueError
-        raise SettingError(f"params_file {params_file!r}: {exc}") from None
+    params = load_params_file(params_file)
     return Rig(params.valve, params.hall, params.geometry)
 
 

@@ -58,24 +58,6 @@ def safe_command(chain: ValveChain) -> ValveCommand:
                         pressure=chain.pressure_for_tap(0), saturated=False)
 
 
-def check_max_pressure(max_pressure: float, chain: ValveChain) -> float:
-    """
-    Return ``max_pressure`` if it is a usable limit for ``chain``, else raise ValueError.
-
-    The error says why.
-
-    ``chain.max_pressure`` is the muscle's rating from the rig parameter set: a
-    node parameter may lower the limit, never raise it above the rating.
-    """
-    if not (isinstance(max_pressure, (int, float)) and math.isfinite(max_pressure)
-            and max_pressure >= 0.0):
-        raise ValueError(f"max_pressure must be a finite pressure >= 0 Pa, got {max_pressure!r}")
-    if max_pressure > chain.max_pressure:
-        raise ValueError(f"max_pressure {max_pressure:g} Pa is above the muscle's rating "
-                         f"{chain.max_pressure:g} Pa in the rig parameter set")
-    return float(max_pressure)
-
-
 class Watchdog:
     """
     Trips when no valid frame arrived for ``timeout`` s; clears on the next valid frame.

@@ -5,54 +5,23 @@ The parameters of the ``sim`` and ``virtual_pic`` nodes, one declaration each (n
 unit, range, description and read-only/live flag of their nodes (and of the
 plain ``python -m pam_core.sim.virtual_pic`` program's defaults). ``max_pressure``
 defaults to the rating of the parameter set (``params_file``): the node computes
-it at start (``set_defaults``). Live settings act between two physics ticks (sim)
-or two frames (virtual_pic).
+it at start (``pam_core.settings.rating_defaults``). Live settings act between two
+physics ticks (sim) or two frames (virtual_pic).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from pam_core.driver.codec import PROTOCOLS
-from pam_core.driver.config import FROM_SET, MAX_RATE_CUTOFF, MIN_RATE_CUTOFF, DriverSettings
-from pam_core.settings import SettingError, setting
-from pam_model.params import DEFAULT_SET, load_params
+from pam_core.driver.config import MAX_RATE_CUTOFF, MIN_RATE_CUTOFF, DriverSettings
+from pam_core.settings import FROM_SET, SettingError, load_params_file, setting
+from pam_model.params import DEFAULT_SET
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 MAX_PAYLOAD = 20.0         # kg: four times the thesis's heaviest load (5 kg)
 MAX_SENSOR_NOISE = 1.0     # V: a fifth of the Hall sensor's 0..5 V range
 MAX_FAULT_DURATION = 60.0  # s: a stall or unplug longer than a minute is a dead rig
-_SET = load_params(DEFAULT_SET)
-
-
-def load_model(params_file: str):
-    """
-    Return pam_model parameters by set name or path ('' is the default set).
-
-    Parameters
-    ----------
-    params_file : str
-        A set name or a YAML path.
-
-    Returns
-    -------
-    pam_model.params.RigParams
-        The parameter set.
-
-    Raises
-    ------
-    SettingError
-        With the reason when it cannot load.
-
-    """
-    try:
-        return load_params(params_file) if params_file else load_params()
-    except (OSError, KeyError, ValueError, TypeError, LookupError) as exc:
-        raise SettingError(f"params_file {params_file!r} cannot be loaded: {exc}") from None
-
-
-def set_defaults(params) -> dict:
-    """Return the defaults a parameter set gives the sim: its rating as ``max_pressure``."""
-    return {"max_pressure": float(params.valve.max_pressure)}
+_SET = load_params_file(DEFAULT_SET)
 
 
 def _rate(default: float, description: str):

@@ -25,15 +25,14 @@ import time
 from dataclasses import dataclass, replace
 
 from pam_core.driver.config import DriverSettings
-from pam_core.driver.safety import (SetpointRejected, ValveCommand, check_max_pressure,
-                                    valve_command_for_setpoint)
+from pam_core.driver.safety import SetpointRejected, ValveCommand, valve_command_for_setpoint
 from pam_core.driver.sensing import SensorConverter
 from pam_core.settings import SettingError
 from pam_core.sim.realtime import LoopStats
 from pam_core.sim.settings import SimSettings
 from pam_model.kinematics import ArmGeometry
 from pam_model.sensor import HallSensor
-from pam_model.valve import ValveChain
+from pam_model.valve import ValveChain, check_max_pressure
 
 OK, WARN, ERROR = 0, 1, 2   # diagnostic_msgs/DiagnosticStatus levels
 

@@ -48,8 +48,8 @@ from pam_model.valve import ValveChain
 
 from pam_core.sim.faults import FrameFaults, TimedFaults, validate_duration, validate_probability
 from pam_core.sim.realtime import Pacer, validate_rate
-from pam_core.settings import build, specs
-from pam_core.sim.settings import VirtualPicSettings, load_model
+from pam_core.settings import build, load_params_file, specs
+from pam_core.sim.settings import VirtualPicSettings
 
 OK, WARN, ERROR = 0, 1, 2   # diagnostic_msgs/DiagnosticStatus levels
 DEFAULTS = VirtualPicSettings()   # the one declaration of the defaults
@@ -594,7 +594,7 @@ def from_settings(settings: VirtualPicSettings, on_event=None, plant_factory=Non
 
     """
     config = VirtualPicConfig.from_settings(settings)
-    firmware = build_firmware(config, load_model(settings.params_file), settings.payload,
+    firmware = build_firmware(config, load_params_file(settings.params_file), settings.payload,
                               settings.sensor_noise, plant_factory)
     return VirtualPic(config, firmware, on_event=on_event)
 
