@@ -311,6 +311,43 @@ def rating_defaults(params) -> dict:
     return {"max_pressure": float(params.valve.max_pressure)}
 
 
+def refusal_text(exc: BaseException) -> str:
+    """Return the reason a refused set gives: a setting error's words, else the error named."""
+    if isinstance(exc, ValueError) and str(exc):
+        return str(exc)
+    return f"the node could not apply it ({type(exc).__name__}: {exc}); nothing changed"
+
+
+def apply_change(current, requested: Mapping[str, Any], apply=None) -> tuple[Any, str]:
+    """
+    Check a live set and put it into effect: the one set path of every node.
+
+    Parameters
+    ----------
+    current : settings dataclass instance
+        What runs now.
+    requested : mapping
+        ``{parameter name: value}`` of the set.
+    apply : callable, optional
+        ``apply(current, candidate)`` builds what the checked candidate needs and
+        installs it; it raises (anything) to refuse, having changed nothing.
+
+    Returns
+    -------
+    tuple
+        ``(candidate, "")`` when applied; ``(current, reason)`` when refused: any
+        exception of the check or of ``apply`` is a refusal, never a crash.
+
+    """
+    try:
+        candidate = changed(current, requested)
+        if apply is not None:
+            apply(current, candidate)
+    except Exception as exc:  # any failure refuses the set; what runs stays as it was
+        return current, refusal_text(exc)
+    return candidate, ""
+
+
 def as_values(settings) -> dict:
     """{name: value} of a settings instance, lists as lists (YAML- and ROS-ready)."""
     out = {}

@@ -34,8 +34,8 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterAlreadyDeclaredException)
 from rclpy.parameter import Parameter
 
-from pam_core.settings import (SettingError, Spec, build, changed, specs, unknown_message,
-                               value_of)
+from pam_core.settings import (SettingError, Spec, apply_change, build, specs,
+                               unknown_message, value_of)
 from pam_ros.node_main import ParameterError
 
 PARAMETER_TYPES = {
@@ -216,13 +216,6 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
         raise ParameterError(str(exc)) from None
 
 
-def refusal_text(exc: BaseException) -> str:
-    """Return the reason a refused set gives: a setting error's words, else the error named."""
-    if isinstance(exc, ValueError) and str(exc):
-        return str(exc)
-    return f"the node could not apply it ({type(exc).__name__}: {exc}); nothing changed"
-
-
 class LiveSettings:
     """
     A node's current settings, changed through the standard parameter services.
@@ -258,12 +251,8 @@ class LiveSettings:
         if not requested:
             return SetParametersResult(successful=True)
         old = self.current
-        try:
-            new = changed(old, requested)
-            if self.apply is not None:
-                self.apply(old, new)
-        except Exception as exc:  # any failure refuses the set; the node runs on as it was
-            reason = refusal_text(exc)
+        new, reason = apply_change(old, requested, self.apply)
+        if reason:
             self.refusals += 1
             self.last_refusal = reason
             self.node.get_logger().warning(f"parameter set refused: {reason}")
