@@ -135,3 +135,48 @@ def test_bad_overrides_are_one_clear_parameter_error(context, args, words):
         assert words in str(error.value)
     finally:
         node.destroy_node()
+
+
+def test_use_sim_time_is_read_only_and_any_failure_of_apply_refuses_the_set(context):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+
+    from pam_ros.parameters import LiveSettings, declare_settings
+
+    node = make_node(context, "-p", "use_sim_time:=true")    # at start: taken
+    settings = declare_settings(node, Example)
+    assert node.get_parameter("use_sim_time").value is True
+
+    def apply(old, new):
+        if new.amplitude == 0.02:
+            raise OverflowError("math range error")           # what killed the tracker
+        if new.amplitude == 0.015:
+            raise ZeroDivisionError("float division by zero")
+
+    live = LiveSettings(node, settings, apply)
+    client = make_node(context)
+    described, = call(node, client, DescribeParameters, "describe_parameters",
+                      DescribeParameters.Request(names=["use_sim_time"])).descriptors
+    assert described.read_only and "watchdogs" in described.description
+
+    def set_(name, value: ParameterValue):
+        return call(node, client, SetParameters, "set_parameters", SetParameters.Request(
+            parameters=[Parameter(name=name, value=value)])).results[0]
+
+    result = set_("use_sim_time", ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                 bool_value=False))
+    assert not result.successful and "read-only parameter: use_sim_time" in result.reason
+    assert node.get_parameter("use_sim_time").value is True
+    for amplitude, words in ((0.02, "OverflowError: math range error"),
+                             (0.015, "ZeroDivisionError")):
+        result = set_("amplitude", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                  double_value=amplitude))
+        assert not result.successful and words in result.reason, result.reason
+        assert "nothing changed" in result.reason
+    assert live.current.amplitude == 0.01 and node.get_parameter("amplitude").value == 0.01
+    ok = set_("amplitude", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                          double_value=0.012))
+    assert ok.successful and live.current.amplitude == 0.012     # the node answers on
+    assert live.diagnostic_values()["parameter_sets_refused"] == 2
+    client.destroy_node()
+    node.destroy_node()
