@@ -64,12 +64,18 @@ def test_list_get_set_describe_on_a_namespaced_node(ros_process):
                         (("mode", "medium"), "mode must be one of: fast, slow"),
                         (("harmonics", "2.5"), "Wrong parameter type"),
                         (("amplitde", "0.01"), "unknown parameter 'amplitde' "
-                                               "(did you mean 'amplitude'?)")):
+                                               "(did you mean 'amplitude'?)"),
+                        (("amplitude", "{a: 1}"), "'{a: 1}' is a mapping"),    # no traceback
+                        (("mode", "{a: 1}"), "mode must be one of: fast, slow"),
+                        (("use_sim_time", "true"), "read-only parameter: use_sim_time")):
         done = pam("param", "set", NODE, *args)
         assert done.returncode == 1, (args, done.stdout)
         assert done.stderr.startswith("Setting parameter failed: ") and words in done.stderr, \
             (args, done.stderr)
         assert done.stderr.count("\n") == 1, done.stderr
+    done = pam("param", "set", NODE, "amplitude", "1e-3")   # a double, as -p reads it
+    assert done.returncode == 0, done.stderr
+    assert pam("param", "get", NODE, "amplitude").stdout.strip() == "Double value is: 0.001"
     assert pam("param", "set", NODE, "mode", "slow").returncode == 0
     refused = pam("param", "set", NODE, "amplitude", "0.022")   # the node's own cross rule
     assert refused.returncode == 1 and "slow mode is limited to 0.02 m" in refused.stderr
