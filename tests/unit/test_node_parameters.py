@@ -30,7 +30,8 @@ IDS = [exe for _, exe, *_ in NODES]
 def test_the_readme_table_is_the_declaration(package, exe, name, settings, readme):
     table = markdown_table(settings)
     assert table in readme.read_text(), \
-        f"{readme.relative_to(REPO)}: the {name} parameter table is not the declared one:\n{table}"
+        f"{readme.relative_to(REPO)}: the {name} parameter table is not the declared one "
+        f"(scripts/in-ws python scripts/readme-tables rewrites it):\n{table}"
 
 
 @pytest.mark.parametrize("package, exe, name, settings, readme", NODES, ids=IDS)
