@@ -29,9 +29,9 @@ IDS = [exe for _, exe, *_ in NODES]
 @pytest.mark.parametrize("package, exe, name, settings, readme", NODES, ids=IDS)
 def test_the_readme_table_is_the_declaration(package, exe, name, settings, readme):
     table = markdown_table(settings)
-    assert table in readme.read_text(), \
+    assert table in readme.read_text(), (
         f"{readme.relative_to(REPO)}: the {name} parameter table is not the declared one "
-        f"(scripts/in-ws python scripts/readme-tables rewrites it):\n{table}"
+        f"(scripts/in-ws python scripts/readme-tables rewrites it):\n{table}")
 
 
 @pytest.mark.parametrize("package, exe, name, settings, readme", NODES, ids=IDS)
