@@ -43,6 +43,7 @@ class BridgeClient:
         self.channels: dict[str, dict] = {}  # topic -> channel as advertised
         self.removed: list[int] = []
         self.statuses: list[dict] = []
+        self.arrivals: dict[int, list[float]] = {}  # subscription id -> message arrival times
         self._lock = threading.Lock()
 
     def _event(self, event: dict) -> None:
@@ -57,7 +58,10 @@ class BridgeClient:
                 self.channels = {t: c for t, c in self.channels.items() if c["id"] not in gone}
             elif kind == "status":
                 self.statuses.append(event["status"])
-            if kind != "message":
+            if kind == "message":
+                # when this process saw it, for rates
+                self.arrivals.setdefault(event["subscriptionId"], []).append(time.monotonic())
+            else:
                 self.history.append(event)
         self.events.put(event)
 
@@ -113,7 +117,7 @@ class NodeClient(BridgeClient):
 
     subprotocol = "foxglove.websocket.v1"
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, headers: dict | None = None):
         super().__init__()
         node = shutil.which("node")
         if node is None or not (WS_CLIENT / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
@@ -122,7 +126,7 @@ class NodeClient(BridgeClient):
                 "(it runs npm ci in tests/ws_client)"
             )
         self.proc = subprocess.Popen(
-            [node, str(WS_CLIENT / "client.mjs"), url],
+            [node, str(WS_CLIENT / "client.mjs"), url, json.dumps(headers or {})],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -211,15 +215,23 @@ class SdkClient(BridgeClient):
 
     subprotocol = "foxglove.sdk.v1"
 
-    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None):
+    def __init__(self, url: str, subprotocols=("foxglove.sdk.v1",), ssl=None,
+                 headers: dict | None = None):
+        from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
         super().__init__()
         self._sub_ids = itertools.count(0)
         self._channel_ids = itertools.count(1)
-        self.ws = connect(
-            url, subprotocols=list(subprotocols), compression=None, open_timeout=20, ssl=ssl
-        )
+        self.ws = None
+        try:
+            self.ws = connect(
+                url, subprotocols=list(subprotocols), compression=None, open_timeout=20,
+                ssl=ssl, additional_headers=headers,
+            )
+        except InvalidStatus as exc:  # the handshake was refused: as the node client says it
+            self._event({"event": "rejected", "status": exc.response.status_code})
+            return
         self._event({"event": "open", "protocol": self.ws.subprotocol})
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -274,6 +286,16 @@ class SdkClient(BridgeClient):
     def unsubscribe(self, subscription_id: int) -> None:
         self._send({"op": "unsubscribe", "subscriptionIds": [subscription_id]})
 
+    def subscribe_many(self, channel_ids: list[int]) -> list[int]:
+        """Subscribe to every channel in one request; return the subscription ids."""
+        subs = [(next(self._sub_ids), c) for c in channel_ids]
+        self._send({"op": "subscribe",
+                    "subscriptions": [{"id": s, "channelId": c} for s, c in subs]})
+        return [s for s, _ in subs]
+
+    def unsubscribe_many(self, subscription_ids: list[int]) -> None:
+        self._send({"op": "unsubscribe", "subscriptionIds": list(subscription_ids)})
+
     def advertise(self, topic: str, schema_name: str, encoding: str = "cdr") -> int:
         channel_id = next(self._channel_ids)
         self._send(
@@ -316,6 +338,8 @@ class SdkClient(BridgeClient):
         sock.close()
 
     def close(self) -> None:
+        if self.ws is None:
+            return
         try:
             self.ws.close()
         except Exception:  # noqa: BLE001 - already gone

@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bridge_clients import CLIENTS, SdkClient, free_port
 from helpers import spin_until
-from pam_bag.schema import message_definition
+from pam_ros.schema import message_definition
 
 pytestmark = pytest.mark.integration
 
@@ -140,12 +140,10 @@ def test_advertises_with_ros2msg_schemas_and_forwards_every_message(
 
 
 def test_a_client_offering_neither_subprotocol_is_refused_and_the_app_gets_sdk_v1(bridge, clients):
-    from websockets.exceptions import InvalidStatus
-
     url, _ = bridge()
-    with pytest.raises(InvalidStatus) as refused:
-        SdkClient(url, subprotocols=["foxglove.websocket.v2"])
-    assert refused.value.response.status_code == 400
+    refused = SdkClient(url, subprotocols=["foxglove.websocket.v2"])
+    assert refused.wait_for(lambda e: e["event"] in ("open", "rejected")) == {
+        "event": "rejected", "status": 400}
     both = SdkClient(
         url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
     )  # as the app offers
@@ -356,6 +354,84 @@ def test_malformed_client_messages_get_a_status_error_and_the_bridge_stays_up(
     assert proc.alive()
 
 
+def _rate_windows(arrivals: list[float], start: float, end: float, window: float) -> list[int]:
+    """Messages that arrived in each ``window`` s from ``start`` to ``end``."""
+    counts = []
+    t = start
+    while t + window <= end:
+        counts.append(sum(1 for a in arrivals if t <= a < t + window))
+        t += window
+    return counts
+
+
+def test_big_requests_are_bounded_and_a_second_client_keeps_its_rate(
+    bridge, clients, ros_process, rclpy_node
+):
+    """The sizes of issue 20: a 16.8 MB publish, 1M ids, 200 subscribe cycles over all channels."""
+    rate = 100.0
+    publisher(ros_process, "/bt/steady", rate=rate)
+    publisher(ros_process, "/bt/a", "/bt/b", "/bt/c", "/bt/d", rate=20.0)
+    received: list[JointTrajectory] = []
+    rclpy_node.create_subscription(
+        JointTrajectory, "/tracker/joint_trajectory", received.append, 10
+    )
+    url, proc = bridge()
+    watcher = clients("foxglove.websocket.v1", url)     # the second client, at its rate
+    steady = watcher.subscribe(watcher.wait_channel("/bt/steady", 30)["id"])
+    watcher.messages(steady, 20, timeout=30)
+    attacker = clients("foxglove.sdk.v1", url)
+    for topic in ("/bt/a", "/bt/b", "/bt/c", "/bt/d"):
+        attacker.wait_channel(topic, 30)
+    channel = attacker.advertise("/tracker/joint_trajectory",
+                                 "trajectory_msgs/msg/JointTrajectory")
+    assert spin_until(rclpy_node, lambda: any(
+        i.node_name == "bridge_publish"
+        for i in rclpy_node.get_publishers_info_by_topic("/tracker/joint_trajectory")), 20)
+    time.sleep(1.0)  # DDS matching of the bridge's publisher and ours
+    # a trajectory just under the limit: decoded (off the loop) and published
+    points = [JointTrajectoryPoint(positions=[0.01], velocities=[0.0]) for _ in range(18_000)]
+    for k, point in enumerate(points):
+        point.time_from_start.sec, point.time_from_start.nanosec = divmod(k * 10, 1000)
+        point.time_from_start.nanosec *= 1_000_000
+    big_ok = serialize_message(JointTrajectory(joint_names=["elbow"], points=points))
+    assert 900_000 < len(big_ok) < (1 << 20)
+
+    start = time.monotonic()
+    attacker.raw_binary(b"\x01" + channel.to_bytes(4, "little") + b"\x00" * 16_776_000)
+    over = attacker.wait_status("over the limit", 60)
+    assert over["level"] == 2 and "16776000 bytes" in over["message"]
+    million = '{"op":"unadvertise","channelIds":[' + ",".join(
+        str(i) for i in range(1_000_000, 2_000_000)) + "]}"
+    assert len(million) > 7_900_000
+    before = len(attacker.statuses)
+    attacker.raw_text(million)
+    attacker.wait_status("characters is over the limit", 60)
+    many = '{"op":"unadvertise","channelIds":[' + ",".join(
+        str(i) for i in range(5000, 5000 + 4096)) + "]}"
+    attacker.raw_text(many)
+    one = attacker.wait_status("no client channel 5000, 5001", 60)
+    assert one["level"] == 1 and "and 4088 more" in one["message"]
+    attacker.raw_binary(b"\x01" + channel.to_bytes(4, "little") + big_ok)
+    ids = [c["id"] for c in attacker.channels.values()]
+    for _ in range(200):
+        attacker.unsubscribe_many(attacker.subscribe_many(ids))
+    attacker.raw_text('{"op":"unadvertise","channelIds":[424242]}')   # a marker: all done
+    attacker.wait_status("no client channel 424242", 120)
+    end = time.monotonic()
+    assert len(attacker.statuses) - before == 3, attacker.statuses[before:]  # one per request
+    assert spin_until(rclpy_node, lambda: received, 20), attacker.statuses
+    assert len(received[0].points) == 18_000
+
+    time.sleep(0.5)
+    arrivals = watcher.arrivals[steady]
+    counts = _rate_windows(arrivals, start, end, 1.0)
+    gaps = [b - a for a, b in zip(arrivals, arrivals[1:]) if start <= a <= end]
+    # the watcher's rate held while all that was done: no second without half its messages
+    assert counts and min(counts) >= 0.5 * rate, (counts, max(gaps))
+    assert max(gaps) < 0.5, (counts, max(gaps))
+    assert proc.alive()
+
+
 def test_tls_serves_wss(ros_process, clients):
     import ssl
 
@@ -384,6 +460,84 @@ def test_tls_serves_wss(ros_process, clients):
         client.close()
 
 
+def _handshake(subprotocol: str, url: str, headers: dict | None = None) -> dict:
+    """Open a client and return its first event, "open" or "rejected" (then closed)."""
+    client = CLIENTS[subprotocol](url, headers=headers)
+    try:
+        return client.wait_for(lambda e: e["event"] in ("open", "rejected"))
+    finally:
+        client.close()
+
+
+@pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
+def test_with_a_token_file_only_clients_holding_the_token_get_in(subprotocol, bridge, tmp_path):
+    token = "s3cret-Token_value"
+    token_file = tmp_path / "token"
+    token_file.write_text(token + "\n")
+    token_file.chmod(0o600)
+    url, proc = bridge("--token-file", token_file)
+    assert f"clients must present the token of {token_file}" in proc.output()
+    opened = {"event": "open", "protocol": subprotocol}
+    refused = {"event": "rejected", "status": 401}
+    assert _handshake(subprotocol, url) == refused                                  # missing
+    assert _handshake(subprotocol, url + "/?token=wrong") == refused                # wrong
+    assert _handshake(subprotocol, url + "/?token=" + token[:-1]) == refused        # a prefix
+    assert _handshake(subprotocol, url, {"Authorization": "Bearer wrong"}) == refused
+    assert _handshake(subprotocol, url + "/?token=" + token) == opened              # query
+    assert _handshake(subprotocol, url, {"Authorization": f"Bearer {token}"}) == opened
+    # a client let in is served as without a token
+    client = CLIENTS[subprotocol](url + "/?token=" + token)
+    try:
+        info = client.wait_for(lambda e: e["event"] == "serverInfo")["info"]
+        assert "clientPublish" in info["capabilities"]
+    finally:
+        client.close()
+    assert spin_wait(lambda: proc.output().count("refused a client from 127.0.0.1:") >= 4, 10), \
+        proc.output()
+    assert token not in proc.output()    # never logged
+    assert proc.alive()
+
+
+def test_bound_beyond_localhost_without_a_token_file_it_generates_one(ros_process, clients):
+    import re
+    import stat
+
+    port = free_port()
+    proc = ros_process(argv=[PAM, "bridge", "--port", str(port), "--host", "0.0.0.0"],
+                       name="bridge-open")
+    assert proc.wait_for_output("layout:", 60), proc.output()
+    text = proc.output()
+    found = re.search(r"the token generated in (\S+) \(mode 0600", text)
+    assert found, text
+    token_file = Path(found.group(1))
+    assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+    token = token_file.read_text().strip()
+    assert len(token) >= 40
+    assert re.search(rf"ws://\S+:{port}/\?token={re.escape(token)};", text), text
+    url = f"ws://127.0.0.1:{port}"
+    for subprotocol in SUBPROTOCOLS:
+        assert _handshake(subprotocol, url)["event"] == "rejected"
+        assert _handshake(subprotocol, f"{url}/?token={token}")["event"] == "open"
+    assert proc.stop() == 0
+    assert not token_file.exists()      # the bridge made it, the bridge removes it
+
+
+def test_a_bad_token_file_ends_with_one_clear_line(tmp_path):
+    import subprocess
+
+    for path, line in ((tmp_path / "none", "does not exist"), (tmp_path, "cannot be read")):
+        done = subprocess.run([str(PAM), "bridge", "--port", "0", "--token-file", str(path)],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2 and f"token_file {str(path)!r} {line}" in done.stderr, \
+            done.stderr
+        assert "Traceback" not in done.stderr
+    empty = tmp_path / "empty"
+    empty.write_text("\n")
+    done = subprocess.run([str(PAM), "bridge", "--port", "0", "--token-file", str(empty)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "holds no token" in done.stderr, done.stderr
+
+
 def test_bad_options_end_with_one_clear_line(tmp_path):
     import socket
     import subprocess
@@ -399,8 +553,20 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        code, err = run("--port", port)
-        assert code == 2 and f"cannot serve on 127.0.0.1:{port}" in err, err
+        started = time.monotonic()
+        done = subprocess.run([str(PAM), "bridge", "--port", str(port)], capture_output=True,
+                              text=True, timeout=120)
+        took = time.monotonic() - started
+        # said plainly, first and alone (no "Open connection" hint), within a second (2 s
+        # here for a loaded machine; ~0.3 s unloaded)
+        assert done.returncode == 2 and done.stdout == "", (done.stdout, done.stderr)
+        assert done.stderr.startswith(f"[bridge] error: port {port} is in use on 127.0.0.1"), \
+            done.stderr
+        assert len(done.stderr.splitlines()) == 1 and took < 2.0, (took, done.stderr)
+        # the node itself (ros2 run, or a params file naming the port) says the same
+        code, err = run("--ros-args", "-p", f"port:={port}")
+        assert code == 2 and f"port {port} is in use on 127.0.0.1" in err, err
+        assert "Open connection" not in err
     code, err = run("--port", 70000)
     assert code == 2 and "argument --port: port must be [0, 65535]; got 70000" in err, err
     code, err = run("--tls-cert", tmp_path / "c.pem")
@@ -416,17 +582,41 @@ def test_bad_options_end_with_one_clear_line(tmp_path):
         (["-p", "topics:=/a"], "[bridge] parameter error: topics must be of type str_list"),
         (["-p", "transfrom_rate:=5.0"],
          "unknown parameter 'transfrom_rate' (did you mean 'transform_rate'?)"),
-        (["-p", "transform_rate:=0.0"], "transform_rate must be (0, 1000] Hz; got 0.0"),
+        (["-p", "transform_rate:=0.0"], "transform_rate must be [0.1, 500] Hz; got 0.0"),
         (["-p", 'allow_publish:=[""]'], "allow_publish must not hold empty names"),
     ):
         code, err = run("--port", 0, "--ros-args", *args)
         assert code == 2 and line in err and len(err.strip().splitlines()) == 1, err
 
 
+def test_params_file_is_a_ros_parameter_file_and_the_model_set_is_its_own_option(
+    bridge, clients, tmp_path
+):
+    import subprocess
+
+    ros_file = tmp_path / "bridge.yaml"
+    ros_file.write_text("/**/bridge:\n  ros__parameters:\n    transform_rate: 20.0\n"
+                        "    frame_prefix: left/\n")
+    url, proc = bridge("--params-file", ros_file, "--model-set", "thesis")
+    client = clients("foxglove.sdk.v1", url)
+    client.get_parameters(["/bridge.transform_rate", "/bridge.frame_prefix",
+                           "/bridge.params_file"], "read")
+    values = client.wait_for(lambda e: e["event"] == "parameterValues", 30)["values"]
+    assert {p["name"]: p["value"] for p in values["parameters"]} == {
+        "/bridge.transform_rate": 20.0, "/bridge.frame_prefix": "left/",
+        "/bridge.params_file": "thesis"}
+    for args, line in ((["--params-file", "thesis"], "params file 'thesis' does not exist"),
+                       (["--model-set", "no_such_set"], "params_file 'no_such_set'")):
+        done = subprocess.run([str(PAM), "bridge", "--port", "0", *args], capture_output=True,
+                              text=True, timeout=120)
+        assert done.returncode == 2 and line in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
 def test_unadvertises_a_topic_that_disappears(clients, ros_process):
     gone = publisher(ros_process, "/bt/gone", rate=20.0)
-    port = free_port()  # started as `ros2 run pam_bringup bridge` would start it
-    proc = ros_process("pam_bringup", "bridge", "--ros-args", "-p", f"port:={port}")
+    port = free_port()  # started as `ros2 run pam_bridge bridge` would start it
+    proc = ros_process("pam_bridge", "bridge", "--ros-args", "-p", f"port:={port}")
     assert proc.wait_for_output("listening on ws://", 60), proc.output()
     url = f"ws://127.0.0.1:{port}"
     client = clients("foxglove.websocket.v1", url)
@@ -628,7 +818,7 @@ def test_own_parameters_are_described_the_live_one_acts_and_read_only_ones_are_r
     from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.srv import DescribeParameters
 
-    from pam_bringup.bridge.settings import BridgeSettings
+    from pam_bridge.settings import BridgeSettings
     from pam_core.settings import spec_of
 
     publisher(ros_process, "/joint_states", rate=50.0, kind="joint_state")
@@ -677,4 +867,37 @@ def test_own_parameters_are_described_the_live_one_acts_and_read_only_ones_are_r
     stamps = [m["timestamp"] for m in client.messages(sub, 6, timeout=120)][1:]
     gaps = [(b - a) * 1e-9 for a, b in zip(stamps, stamps[2:])]
     assert all(gap > 1.5 for gap in gaps), gaps
+    assert proc.alive()
+
+
+@pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
+def test_a_set_the_bridge_cannot_apply_or_of_an_undeclared_parameter_is_answered_with_why(
+    subprotocol, bridge, clients
+):
+    """Issue 20: ``/bridge.transform_rate`` 1e-300 ended the bridge; a set of an undeclared
+    parameter answered nothing."""
+    url, proc = bridge()
+    client = clients(subprotocol, url)
+    client.wait_for(lambda e: e["event"] == "serverInfo")
+    for value in (1e-300, 1e300, 0.0, -5.0):
+        client.set_parameters([{"name": "/bridge.transform_rate", "value": value}], "tiny")
+        refused = client.wait_status("refused the set", 30)
+        # the reason names the bound: rclpy's range check (the declared range) or ours
+        reason = refused["message"]
+        assert refused["level"] == 2 and "transform_rate" in reason and (
+            "Min: 0.1, Max: 500.0" in reason or "must be [0.1, 500] Hz" in reason), refused
+        answer = client.wait_for(
+            lambda e: e["event"] == "parameterValues" and e["values"].get("id") == "tiny", 30)
+        assert answer["values"]["parameters"][0]["value"] == 50.0   # unchanged
+    client.set_parameters([{"name": "/bridge.no_such_thing", "value": 1.0},
+                           {"name": "/bridge.transform_rate", "value": 20.0}], "mixed")
+    missing = client.wait_status("no such parameter", 30)
+    assert missing["level"] == 2 and "/bridge.no_such_thing" in missing["message"]
+    answer = client.wait_for(
+        lambda e: e["event"] == "parameterValues" and e["values"].get("id") == "mixed", 30)
+    assert answer["values"]["parameters"] == [
+        {"name": "/bridge.transform_rate", "value": 20.0, "type": "float64"}]
+    client.get_parameters(["/bridge.no_such_thing"], "get")
+    assert "/bridge.no_such_thing: not found on /bridge, which has no such parameter" in \
+        client.wait_status("no such parameter (not declared)", 30)["message"]
     assert proc.alive()
