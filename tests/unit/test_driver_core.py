@@ -1,6 +1,7 @@
 """pam_core.driver.core.DriverCore: the driver node's decisions, without DDS or a port."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -376,7 +377,7 @@ def test_keepalive_period_must_be_below_setpoint_timeout_and_the_firmwares_silen
 def test_a_flood_of_setpoints_never_queues_more_than_the_line_sends(baud):
     """2000 setpoints/s of changing taps for 2 s: the newest goes out, the line never overfills."""
     clock = FakeClock()
-    core = make_core(clock, baud=baud, diagnostics_period=100.0)
+    core = make_core(clock, baud=baud, diagnostics_period=60.0)   # none during the flood
     connected(core, clock)
     core.update_frame_rate()
     command_time = 50 / baud
@@ -458,8 +459,11 @@ def test_a_waiting_command_is_dropped_by_a_vent_and_by_a_lost_link():
 
 @pytest.mark.parametrize("cutoff", [1.0e-300, 5e-324, 1.0e300, 1.0e308, 1.7e308])
 def test_frame_handling_never_raises_for_any_rate_filter_cutoff(cutoff):
+    with pytest.raises(SettingError, match="rate_filter_cutoff must be"):
+        make_core(rate_filter_cutoff=cutoff)     # the declaration's bounds refuse it first
     clock = FakeClock()
-    core = make_core(clock, rate_filter_cutoff=cutoff)
+    core = make_core(clock)
+    core.converter.rate_filter.set_cutoff(cutoff)   # and the core survives it regardless
     core.link_opened()
     published = Published()
     arrival = 10**18
@@ -469,15 +473,18 @@ def test_frame_handling_never_raises_for_any_rate_filter_cutoff(cutoff):
     assert len(published) == 29
     assert all(math.isfinite(sample.contraction_rate) for _, sample in published)
     core.apply(changed(core.settings, {"rate_filter_cutoff": 5.0}))
-    core.apply(changed(core.settings, {"rate_filter_cutoff": cutoff}))
+    core.converter.rate_filter.set_cutoff(cutoff)
     core.on_bytes(frames(3030, counter=30), arrival + FRAME_NS, 0, published)
     assert len(published) == 30
 
 
 @pytest.mark.parametrize("period", [1.0e-9, 5e-324, 1.0e308])
 def test_any_diagnostics_period_keeps_the_diagnostics_at_most_once_a_tick(period):
+    with pytest.raises(SettingError, match="diagnostics_period must be"):
+        make_core(diagnostics_period=period)     # the declaration's bounds refuse it first
     clock = FakeClock()
-    core = make_core(clock, diagnostics_period=period)
+    core = make_core(clock)                      # and the core survives it regardless
+    core.apply(dataclasses.replace(core.settings, diagnostics_period=period))
     connected(core, clock)
     due = []
     for counter in range(2, 52):
