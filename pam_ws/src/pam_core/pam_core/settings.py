@@ -231,53 +231,6 @@ def unknown_message(name: str, known: Iterable[str]) -> str:
     return f"unknown parameter {name!r}; the parameters are: {', '.join(sorted(known))}"
 
 
-def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = None):
-    """
-    Return an instance of ``cls`` from ``values``.
-
-    ``values`` may be any subset; the rest come from ``defaults``, then the declared
-    defaults. Each value is checked against its spec first; unknown names are an error.
-    """
-    table = {s.name: s for s in specs(cls)}
-    for name in values:
-        if name not in table:
-            raise SettingError(unknown_message(name, table))
-    merged = {name: spec.default for name, spec in table.items()}
-    merged.update(defaults or {})
-    merged.update(values)
-    checked = {table[name].field: table[name].check(value) for name, value in merged.items()}
-    try:
-        return cls(**checked)
-    except SettingError:
-        raise
-    except (ValueError, TypeError) as exc:
-        raise SettingError(str(exc)) from None
-
-
-def changed(current, changes: Mapping[str, Any]):
-    """
-    Return ``current`` with ``changes`` applied, checked; read-only settings are refused.
-
-    Raises SettingError with the reason; ``current`` is never modified.
-    """
-    table = {s.name: s for s in specs(current)}
-    checked = {}
-    for name, value in changes.items():
-        if name not in table:
-            raise SettingError(unknown_message(name, table))
-        spec = table[name]
-        if spec.read_only:
-            raise SettingError(f"{name} is read-only (hardware or safety): set it at start, "
-                               "with -p or a params file")
-        checked[spec.field] = spec.check(value)
-    try:
-        return dataclasses.replace(current, **checked)
-    except SettingError:
-        raise
-    except (ValueError, TypeError) as exc:
-        raise SettingError(str(exc)) from None
-
-
 def load_params_file(params_file: str):
     """
     Return the pam_model parameter set a node's ``params_file`` names: the one loader.
@@ -346,6 +299,53 @@ def apply_change(current, requested: Mapping[str, Any], apply=None) -> tuple[Any
     except Exception as exc:  # any failure refuses the set; what runs stays as it was
         return current, refusal_text(exc)
     return candidate, ""
+
+
+def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = None):
+    """
+    Return an instance of ``cls`` from ``values``.
+
+    ``values`` may be any subset; the rest come from ``defaults``, then the declared
+    defaults. Each value is checked against its spec first; unknown names are an error.
+    """
+    table = {s.name: s for s in specs(cls)}
+    for name in values:
+        if name not in table:
+            raise SettingError(unknown_message(name, table))
+    merged = {name: spec.default for name, spec in table.items()}
+    merged.update(defaults or {})
+    merged.update(values)
+    checked = {table[name].field: table[name].check(value) for name, value in merged.items()}
+    try:
+        return cls(**checked)
+    except SettingError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise SettingError(str(exc)) from None
+
+
+def changed(current, changes: Mapping[str, Any]):
+    """
+    Return ``current`` with ``changes`` applied, checked; read-only settings are refused.
+
+    Raises SettingError with the reason; ``current`` is never modified.
+    """
+    table = {s.name: s for s in specs(current)}
+    checked = {}
+    for name, value in changes.items():
+        if name not in table:
+            raise SettingError(unknown_message(name, table))
+        spec = table[name]
+        if spec.read_only:
+            raise SettingError(f"{name} is read-only (hardware or safety): set it at start, "
+                               "with -p or a params file")
+        checked[spec.field] = spec.check(value)
+    try:
+        return dataclasses.replace(current, **checked)
+    except SettingError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise SettingError(str(exc)) from None
 
 
 def as_values(settings) -> dict:
