@@ -188,3 +188,16 @@ def test_max_pressure_defaults_to_the_sets_rating_on_every_node_and_one_check_re
                                                   "max_pressure": too_high}), params)
     refusals.append(str(error.value))
     assert refusals == [str(expected.value)] * 3, refusals
+
+
+def test_every_live_number_of_every_node_has_both_bounds_declared():
+    """Issue 20: no live value without a physical range (a new one must declare its own)."""
+    from pam_core.control.tracker_settings import TrackerSettings
+
+    unbounded = [f"{settings.__name__}.{spec.name}"
+                 for settings in (TrackerSettings, DriverSettings, SimSettings,
+                                  VirtualPicSettings, BridgeSettings)
+                 for spec in specs(settings)
+                 if spec.live and spec.kind in ("int", "float")
+                 and (spec.low is None or spec.high is None)]
+    assert not unbounded, unbounded
