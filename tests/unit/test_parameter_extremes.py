@@ -21,6 +21,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from pam_bridge.settings import BridgeSettings
 from pam_core.control.supervisor import TrackerSupervisor
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.driver import codec
@@ -247,7 +248,8 @@ def test_every_live_parameter_of_every_node_is_driven():
 @given(value=st.one_of(st.floats(), st.integers(-(1 << 63), (1 << 63) - 1)))
 def test_any_number_for_a_bounded_float_is_refused_or_within_its_bounds(value):
     """The declaration's bounds are what apply_change enforces, before any apply runs."""
-    for settings_class in (TrackerSettings, DriverSettings, SimSettings, VirtualPicSettings):
+    for settings_class in (TrackerSettings, DriverSettings, SimSettings, VirtualPicSettings,
+                           BridgeSettings):
         current = build(settings_class, {}) if settings_class is not DriverSettings else \
             build(DriverSettings, {}, defaults=set_defaults(rig_defaults()))
         for spec in specs(settings_class):
