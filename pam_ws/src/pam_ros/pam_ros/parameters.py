@@ -51,6 +51,7 @@ INT64_MAX = (1 << 63) - 1
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 ROS_OWN_PREFIXES = ("qos_overrides.",)
 CHANGES_KEPT = 10
+TEXT_KEPT = 300   # characters of a change or a refusal kept, logged and answered
 USE_SIM_TIME = "use_sim_time"
 USE_SIM_TIME_DESCRIPTION = (
     "Take time from /clock instead of the wall clock; read-only: set at start, as it switches "
@@ -216,6 +217,11 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
         raise ParameterError(str(exc)) from None
 
 
+def brief(text: str) -> str:
+    """Return ``text`` cut to ``TEXT_KEPT`` characters (a 100 kB string set stays out of logs)."""
+    return text if len(text) <= TEXT_KEPT else text[:TEXT_KEPT - 15] + f"... ({len(text)} chars)"
+
+
 class LiveSettings:
     """
     A node's current settings, changed through the standard parameter services.
@@ -252,6 +258,7 @@ class LiveSettings:
             return SetParametersResult(successful=True)
         old = self.current
         new, reason = apply_change(old, requested, self.apply)
+        reason = brief(reason)
         if reason:
             self.refusals += 1
             self.last_refusal = reason
@@ -259,7 +266,7 @@ class LiveSettings:
             return SetParametersResult(successful=False, reason=reason)
         self.current = new
         for name, value in requested.items():
-            text = f"{name}: {value_of(old, name)!r} -> {value_of(new, name)!r}"
+            text = brief(f"{name}: {value_of(old, name)!r} -> {value_of(new, name)!r}")
             self.changes.append((time.time(), text))
             self.change_count += 1
             self.node.get_logger().info(f"parameter {text}")
