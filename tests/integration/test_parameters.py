@@ -178,5 +178,9 @@ def test_use_sim_time_is_read_only_and_any_failure_of_apply_refuses_the_set(cont
                                           double_value=0.012))
     assert ok.successful and live.current.amplitude == 0.012     # the node answers on
     assert live.diagnostic_values()["parameter_sets_refused"] == 2
+    long = set_("mode", ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                       string_value="y" * 100_000))
+    assert not long.successful and len(long.reason) <= 300 and "100" in long.reason[-20:]
+    assert len(live.diagnostic_values()["last_parameter_refusal"]) <= 300
     client.destroy_node()
     node.destroy_node()
