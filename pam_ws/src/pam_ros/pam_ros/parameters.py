@@ -219,7 +219,10 @@ def declare_settings(node, settings_class, defaults: Mapping | None = None):
 
 def brief(text: str) -> str:
     """Return ``text`` cut to ``TEXT_KEPT`` characters (a 100 kB string set stays out of logs)."""
-    return text if len(text) <= TEXT_KEPT else text[:TEXT_KEPT - 15] + f"... ({len(text)} chars)"
+    if len(text) <= TEXT_KEPT:
+        return text
+    tail = f"... ({len(text)} chars)"
+    return text[:TEXT_KEPT - len(tail)] + tail
 
 
 class LiveSettings:
