@@ -64,7 +64,8 @@ def edge_value(spec):
     if spec.kind in ("float", "int"):
         low = -1e6 if spec.low is None else spec.low
         high = 1e6 if spec.high is None else spec.high
-        edges = [low, high, math.nextafter(low, -math.inf), math.nextafter(high, math.inf)]
+        edges = [low, high, math.nextafter(low, -math.inf), math.nextafter(high, math.inf),
+                 math.nextafter(low, math.inf), low + 1e-300, low + 1e-9]   # just inside
         if spec.kind == "int":
             return st.one_of(st.integers(int(low), int(high)),
                              st.sampled_from([int(low) - 1, int(high) + 1]))

@@ -70,7 +70,8 @@ def range_edges(descriptor) -> list:
     for bounds in list(descriptor.floating_point_range) + list(descriptor.integer_range):
         low, high = bounds.from_value, bounds.to_value
         if isinstance(low, float):
-            edges += [low, high, math.nextafter(low, -math.inf), math.nextafter(high, math.inf)]
+            edges += [low, high, math.nextafter(low, -math.inf), math.nextafter(high, math.inf),
+                      math.nextafter(low, math.inf), low + 1e-300, low + 1e-9]
         else:
             edges += [low, high, low - 1, high + 1]
     return edges
@@ -111,8 +112,20 @@ def test_no_value_of_any_live_parameter_stops_a_node_or_its_safety_functions(
     choices = [(target, name) for target, names in live.items() for name in sorted(names)]
 
     def value_for(target, name):
-        edges = range_edges(live[target][name])
-        return st.one_of(any_value(), st.sampled_from(edges)) if edges else any_value()
+        """Any value a quarter of the time, else one of its own kind near what it allows."""
+        descriptor = live[target][name]
+        near = [st.sampled_from(edges) for edges in [range_edges(descriptor)] if edges]
+        for bounds in descriptor.floating_point_range:
+            near.append(st.floats(bounds.from_value, bounds.to_value))
+        for part in descriptor.additional_constraints.split("; "):
+            if part.startswith("one of: "):
+                near.append(st.sampled_from(part[len("one of: "):].split(", ")))
+        if descriptor.type == 1:    # PARAMETER_BOOL
+            near.append(st.booleans())
+        if not near:
+            return any_value()
+        mixed = st.one_of(*near)
+        return st.integers(0, 3).flatmap(lambda i: any_value() if i == 0 else mixed)
 
     def representable(value) -> bool:
         try:
@@ -148,6 +161,7 @@ def test_no_value_of_any_live_parameter_stops_a_node_or_its_safety_functions(
 
     started = time.monotonic()
     one_set()
+    print("outcomes", outcomes)
     assert outcomes["refused"] and outcomes["accepted"], outcomes
     assert time.monotonic() - started < 120.0
     for target in NODES:

@@ -131,9 +131,9 @@ def test_watchdog_holds_zero_and_resumes(ros_process, rclpy_node):
     (["-p", "sensr_rate:=200.0"], "unknown parameter 'sensr_rate' (did you mean 'sensor_rate'?)"),
     (["-p", "feedforward:=thesis"], "needs a periodic reference"),
     (["-p", "poles:=-35,fast"], "poles must be comma-separated numbers"),
-    (["-p", "period:=-1.0"], "period must be [0.05, 3600] s"),
+    (["-p", "period:=-1.0"], "period must be [0.05, 60] s"),
     (["-p", "poles:=-1e-9,-2e-9,-3e-9"], "poles must be of magnitude 0.5 to"),
-    (["-p", "lead_in:=-0.5"], "lead_in must be [0, 3600] s"),
+    (["-p", "lead_in:=-0.5"], "lead_in must be [0, 60] s"),
 ])
 def test_bad_parameters_exit_with_a_clear_error(ros_process, args, message):
     proc = ros_process("pam_controller", "tracker", "--ros-args", *args)

@@ -78,6 +78,7 @@ def test_csv_profile_periodic_and_one_shot(tmp_path):
     ("0,0.01\n1,0.02\n", "at least 4"),
     ("0,0.01\n1,nan\n2,0.02\n3,0.01\n", "not finite"),
     ("0\n1\n2\n3\n", "two columns"),
+    ("0,0.01\n1,0.02\n2,0.03\n61,0.01\n", "lasts over 60 s"),   # tabulated when set
 ])
 def test_bad_csv_profiles_are_refused_with_the_line(tmp_path, content, message):
     path = tmp_path / "bad.csv"

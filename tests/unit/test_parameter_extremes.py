@@ -79,6 +79,13 @@ class TrackerRig:
         self.stamp_ns = 10**18
         self.feed(300)                 # the rate measured: the tracker runs
         assert self.sup.tracker.running
+        _, reason = apply_change(self.sup.settings, TRACKER_BASE, self.sup.change_settings)
+        assert not reason, reason
+
+    def pause(self, seconds: float) -> None:
+        """No sample for ``seconds``: the wall clock and the stamps move on together."""
+        self.clock.t += seconds
+        self.stamp_ns += int(seconds * 1e9)
 
     def feed(self, count: int = 3) -> list:
         out = []
@@ -90,6 +97,8 @@ class TrackerRig:
 
 
 _tracker = None
+# each example starts from the defaults but a sine: a moving reference, restarts that blend
+TRACKER_BASE = {**live_defaults(TrackerSettings), "reference": "sine"}
 
 
 def tracker() -> TrackerRig:
@@ -113,11 +122,12 @@ def test_the_tracker_survives_any_live_set_and_keeps_its_setpoints_safe(sets):
         for out in rig.feed():
             if out is not None:
                 assert math.isfinite(out.setpoint) and 0.0 <= out.setpoint <= limit, out
-    rig.clock.t += 1.0                      # no sample for a second: the watchdog holds 0 Pa
+    rig.pause(1.0)                          # no sample for a second: the watchdog holds 0 Pa
     assert sup.check() and sup.holding_safe
-    rig.feed(1)
-    back, reason = apply_change(sup.settings, live_defaults(TrackerSettings),
-                                sup.change_settings)
+    for out in rig.feed(3):                 # and samples return: a soft restart (lead_in)
+        if out is not None:
+            assert math.isfinite(out.setpoint) and 0.0 <= out.setpoint <= sup.designer.max_pressure
+    back, reason = apply_change(sup.settings, TRACKER_BASE, sup.change_settings)
     assert not reason, f"the defaults were refused after {sets}: {reason}"
 
 

@@ -265,10 +265,11 @@ def rating_defaults(params) -> dict:
 
 
 def refusal_text(exc: BaseException) -> str:
-    """Return the reason a refused set gives: a setting error's words, else the error named."""
-    if isinstance(exc, ValueError) and str(exc):
-        return str(exc)
-    return f"the node could not apply it ({type(exc).__name__}: {exc}); nothing changed"
+    """Return the reason a refused set gives, one line: a setting error's words, else the error."""
+    text = " ".join(str(exc).split())   # an array's repr spans lines
+    if isinstance(exc, ValueError) and text:
+        return text
+    return f"the node could not apply it ({type(exc).__name__}: {text}); nothing changed"
 
 
 def apply_change(current, requested: Mapping[str, Any], apply=None) -> tuple[Any, str]:

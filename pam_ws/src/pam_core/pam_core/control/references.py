@@ -416,6 +416,9 @@ def _hermite(u, p0, p1, m0, m1):
 
 
 MAX_CSV_BYTES = 16 * 1024 * 1024   # a profile is a few thousand rows; more is not one
+# s: the longest period or profile; a reference is tabulated when it is set (2 s of work at
+# 60 s, 8 s at 300 s, on the tracker's executor), and slower motions are a series of holds
+MAX_DURATION = 60.0
 
 
 def _csv_rows(path: Path, handle) -> tuple[list, list]:
@@ -450,9 +453,10 @@ def load_csv_profile(path) -> CsvProfile:
 
     A first row that does not parse as numbers is taken as a header. Raises
     ReferenceError naming the file and line for a missing or unreadable file, one
-    over ``MAX_CSV_BYTES``, a bad number, fewer than 4 rows, or times that do not
-    strictly increase. The messages never quote the file's content: a client that
-    sets ``csv_file`` reads them, and the file may be any the node can read.
+    over ``MAX_CSV_BYTES``, a bad number, fewer than 4 rows, times that do not
+    strictly increase, or a profile longer than ``MAX_DURATION``. The messages never
+    quote the file's content: a client that sets ``csv_file`` reads them, and the file
+    may be any the node can read.
     """
     path = Path(path)
     if not path.is_file():
@@ -468,6 +472,8 @@ def load_csv_profile(path) -> CsvProfile:
         raise ReferenceError(f"csv_file {str(path)!r} is not UTF-8 text") from None
     except csv.Error:
         raise ReferenceError(f"csv_file {str(path)!r} is not CSV") from None
+    if times and times[-1] - times[0] > MAX_DURATION:
+        raise ReferenceError(f"{path}: the profile lasts over {MAX_DURATION:g} s")
     if len(times) < 4:
         raise ReferenceError(f"{path}: need at least 4 (time, contraction) rows, got {len(times)}")
     periodic = abs(values[-1] - values[0]) <= 1e-6

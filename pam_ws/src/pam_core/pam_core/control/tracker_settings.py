@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pam_core.settings import FROM_SET, SettingError, load_params_file, setting, specs
 
 from .feedforward import FEEDFORWARD_MODES
+from .references import MAX_DURATION as MAX_TIME   # periods, lead-ins, blends too
 from .references import REFERENCE_KINDS as PROFILE_KINDS
 
 REFERENCE_KINDS = ("hold",) + PROFILE_KINDS
@@ -31,7 +32,6 @@ INFEASIBLE_POLICIES = ("reject", "slow_down")
 # Physical bounds of the live settings (each says why where it is used).
 MAX_CONTRACTION = 0.1      # m: half the 0.2 m muscle, beyond what any PAM contracts
 MIN_PERIOD = 0.05          # s: 25 samples at 500 Hz; the valve's ~3 Hz lag ends far above
-MAX_TIME = 3600.0          # s: periods, lead-ins, blends; longer is a stopped tracker
 MIN_BLEND = 0.01           # s: a few samples; shorter is a jump, not a blend
 MIN_POLE = 0.5             # rad/s: a 2 s time constant; slower leaves the loop open in effect
 MIN_MEASUREMENT_STD = 1.0e-6   # m: a micron, far below the ADC's 0.12 mm step
@@ -122,7 +122,8 @@ class TrackerSettings:
                             "if it ends where it starts.", live=True)
     lead_in: float = setting(1.0, "Soft (re)start: at the start and after a sample gap the "
                              "reference is blended in from the measured contraction over this "
-                             "time; 0 starts on it directly.", unit="s", low=0.0, high=MAX_TIME,
+                             "time (at least blend_time's floor, 0.01 s); 0 starts on it "
+                             "directly.", unit="s", low=0.0, high=MAX_TIME,
                              live=True)
     blend_time: float = setting(1.0, "A live change of the reference, feedforward, feedback or "
                                 "learning blends in from what runs over this time.", unit="s",
@@ -207,6 +208,9 @@ class TrackerSettings:
         for spec in specs(self):    # direct construction is checked like build()
             object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
         check_poles(parse_poles(self.poles), self.sensor_rate)
+        if 0.0 < self.lead_in < MIN_BLEND:   # a lead-in is a blend: as short as one, or none
+            raise SettingError(f"lead_in must be 0 (start on the reference) or at least "
+                               f"{MIN_BLEND:g} s, got {self.lead_in!r}")
 
     def state_design(self):
         """Return the ``StateFeedbackDesign`` these settings describe."""
