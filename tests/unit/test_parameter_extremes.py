@@ -38,7 +38,7 @@ from extreme_values import changes, live_names, same  # noqa: E402
 EXAMPLES = settings(max_examples=100, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 # each tracker set may rebuild a design and a blend (tens of ms): fewer, each up to 3 sets
-TRACKER_EXAMPLES = settings(max_examples=40, deadline=None,
+TRACKER_EXAMPLES = settings(max_examples=80, deadline=None,
                             suppress_health_check=[HealthCheck.too_slow])
 
 
