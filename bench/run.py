@@ -23,6 +23,7 @@ arguments then skips it (and says so); naming it runs it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import importlib.util
 import json
@@ -37,6 +38,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH_DIR))
 
 from host import QUIET_MISS_PERCENT, floor_text, host_floor  # noqa: E402
+from pam_bringup.progress import Ticker  # noqa: E402
 
 RESULTS_JSON = BENCH_DIR / "results.json"
 RESULTS_MD = BENCH_DIR / "results.md"
@@ -93,7 +95,11 @@ def run_module(module, quick: bool, tries: int) -> tuple[list[dict], dict]:
     attempts = []
     for attempt in range(1, tries + 1):
         before = host_floor(FLOOR_SECONDS)
-        rows = module.run(quick=quick)
+        # a bar, or a line a minute, unless the module shows its own (the soak)
+        ticker = contextlib.nullcontext() if getattr(module, "SHOWS_PROGRESS", False) \
+            else Ticker(f"   {module.__name__} window {attempt}")
+        with ticker:
+            rows = module.run(quick=quick)
         after = host_floor(FLOOR_SECONDS)
         worst = max(before["miss_pct"], after["miss_pct"])
         attempts.append((worst, rows, before, after))

@@ -36,15 +36,22 @@ def link_status(baud: int):
 
 
 def inprocess_rms_at_56hz() -> float:
-    """Return the in-process figure the node run is held against (1 Hz sine, 56 Hz samples)."""
-    from pam_core.control.closed_loop import run_closed_loop
+    """Return the in-process figure the node run is held against (1 Hz sine, the 9600 link).
+
+    ``closed_loop.link_timing``: the frame rate, the link's latency and the commands between
+    frames the tracker sends on it by default.
+    """
+    from pam_core.control.closed_loop import link_timing, run_closed_loop
     from pam_core.control.tracker import TrackerSettings, build_tracker
     from pam_model.params import load_params
 
     params = load_params()
-    tracker = build_tracker(TrackerSettings(reference="sine", sensor_rate=56.0), params)
-    run = run_closed_loop(params, tracker, SETTLE + MEASURE, sensor_rate=56.0,
-                          physics_rate=1008.0, sensor_noise=0.003, delay_steps=1)
+    link = link_timing(BAUD)
+    tracker = build_tracker(TrackerSettings(reference="sine", sensor_rate=link.sensor_rate),
+                            params, latency=link.latency, command_rate=link.command_rate)
+    run = run_closed_loop(params, tracker, SETTLE + MEASURE, sensor_rate=link.sensor_rate,
+                          physics_rate=link.physics_rate, sensor_noise=0.003,
+                          delay_steps=link.delay_steps)
     return run.rms_error(SETTLE)
 
 
@@ -71,7 +78,8 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     truth, setpoints, diagnostics = [], [], []
     rclpy_node.create_subscription(JointState, "/sim/joint_states", truth.append, 100)
     rclpy_node.create_subscription(FluidPressure, "/muscle/pressure_setpoint",
-                                   lambda m: setpoints.append(m.fluid_pressure), 100)
+                                   lambda m: setpoints.append((ns_from_stamp(m.header.stamp),
+                                                               m.fluid_pressure)), 100)
     rclpy_node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 20)
     port = str(tmp_path / "pic9600")
     pic = ros_process("pam_sim", "virtual_pic", "--ros-args", "-p", f"link:={port}",
@@ -99,6 +107,9 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     start_ns = int(status()["reference_start_ns"])
     assert spin_until(rclpy_node, lambda: status().get("latency_source") == "driver/link", 10)
     assert float(status()["latency"]) == pytest.approx(link_latency(BAUD), rel=1e-3)
+    # the line carries 192 commands/s beside the frames: 3 per frame, 2 of them between frames
+    assert spin_until(rclpy_node, lambda: status().get("commands_per_sample") == "3", 10), status()
+    assert status()["command_rate_source"] == "driver/link"
     end_ns = start_ns + int((SETTLE + MEASURE) * 1e9)
     assert spin_until(rclpy_node, lambda: truth and ns_from_stamp(truth[-1].header.stamp) > end_ns
                       or not all(p.alive() for p in procs), 40)
@@ -121,6 +132,12 @@ def test_defaults_on_the_9600_baud_rig_measure_the_rate_and_take_the_links_laten
     # ... and no saturation storm (a 500 Hz design on 56 Hz samples saturated 99 % of them)
     values = status()
     saturated = int(values["saturation_count"]) / max(1, int(values["samples"]))
-    at_limits = np.mean([p in (0.0, 6.0e5) or p >= 5.9e5 for p in setpoints[-200:]])
+    at_limits = np.mean([p in (0.0, 6.0e5) or p >= 5.9e5 for _, p in setpoints[-200:]])
     assert saturated < 0.1 and at_limits < 0.2, (saturated, at_limits)
+    # ... commanding between frames: about 3 setpoints per frame, their stamps advancing
+    window_ns = (start_ns + int(SETTLE * 1e9), end_ns)
+    stamps = [stamp for stamp, _ in setpoints if window_ns[0] <= stamp < window_ns[1]]
+    per_second = len(stamps) / MEASURE
+    assert per_second > 2.0 * line_frame_rate(BAUD), (per_second, len(stamps))
+    assert len(set(stamps)) == len(stamps), "two setpoints carry the same stamp"
     time.sleep(0.1)

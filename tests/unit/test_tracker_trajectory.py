@@ -13,8 +13,9 @@ import threading
 import numpy as np
 import pytest
 
-from pam_core.control.supervisor import (ABORTED, ACCEPTED, CANCELED, EXECUTING, RATE_WINDOW,
-                                         STATUS_NAMES, SUCCEEDED)
+from pam_core.control.goals import (ABORTED, ACCEPTED, CANCELED, EXECUTING, STATUS_NAMES,
+                                    SUCCEEDED)
+from pam_core.control.rate_measurement import RATE_WINDOW
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.control.trajectory import (Trajectory, TrajectoryPoint, TrajectoryRejected,
                                          TrajectoryRequest, check_motion, interpolate, validate)
@@ -106,7 +107,7 @@ def test_elbow_trajectories_map_through_the_arm_geometry():
      "differ from the first point's"),
     (request((1.0, 0.02), stamp_ns=EPOCH - 5 * 10 ** 9), "entirely in the past"),
     (request((1.0, 0.09)), "outside the reachable stroke"),
-    (request((1.0, 0.3), joint="elbow"), "outside the reachable stroke"),
+    (request((1.0, 0.3), joint="elbow"), r"elbow angle 0.3 rad \(17.2 deg\) is outside the reachable range [0-9.]+\.\.[0-9.]+ rad \([0-9.]+\.\.[0-9.]+ deg\)"),
     (request((1.0, 0.02, 0.01)), "must be 0"),
 ])
 def test_each_rejection_of_the_contract_says_why(bad, words):
