@@ -47,8 +47,6 @@ import time
 from collections import deque
 from typing import Callable
 
-from pam_core.settings import SettingError
-
 from .design import Designer, commands_per_sample, feedforward_lead
 from .diagnostics import Diagnostics
 from .goals import GOALS_KEPT, Goal, GoalStatuses
