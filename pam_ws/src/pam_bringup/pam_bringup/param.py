@@ -42,8 +42,12 @@ import signal
 import sys
 
 import yaml
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
 
 from pam_bringup.graph import GraphError, GraphNode, absolute_node_name
+from pam_core.settings import unknown_message
 
 DEFAULT_TIMEOUT = 5.0  # s: discovery without a daemon takes a second or two
 
@@ -87,8 +91,6 @@ def parse_value(text: str):
         For YAML that is no parameter value (a mapping, a null, a list of mixed kinds).
 
     """
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-
     try:
         value = yaml.load(text, Loader=_ValueLoader)   # noqa: S506 (a SafeLoader)
     except yaml.YAMLError:
@@ -126,8 +128,6 @@ def string_value(text: str):
     YAML's reading when it is a string (``'0.5'`` quoted is ``0.5``), else the text as
     given (``poles -25``, ``reference {a: 1}``: the node judges the words).
     """
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-
     try:
         value = parse_value(text)
     except ParamError:
@@ -144,8 +144,6 @@ def widened(value, declared_type: int):
     ``pam param set /tracker amplitude 0`` then means 0.0, as ``-p amplitude:=0``
     does at start; every other combination is left for the node to judge.
     """
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-
     if declared_type == ParameterType.PARAMETER_DOUBLE and \
             value.type == ParameterType.PARAMETER_INTEGER:
         return ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
@@ -159,8 +157,6 @@ def widened(value, declared_type: int):
 
 def python_value(value):
     """Return the plain Python value of a ``ParameterValue`` (lists for arrays, None unset)."""
-    from rclpy.parameter import parameter_value_to_python
-
     result = parameter_value_to_python(value)
     if isinstance(result, (list, tuple)) or hasattr(result, "tolist"):
         return [item.item() if hasattr(item, "item") else item for item in result]
@@ -242,8 +238,6 @@ def dump_text(node_name: str, values: dict) -> str:
 
 def unknown_parameter(node: str, name: str, known) -> str:
     """Return the one line for a parameter ``node`` does not declare, with the closest name."""
-    from pam_core.settings import unknown_message
-
     return f"node {node}: " + unknown_message(name, [k for k in known])
 
 
@@ -263,8 +257,6 @@ def _find_node(graph: GraphNode, node: str, timeout: float) -> None:
 
 def list_names(graph: GraphNode, node: str, timeout: float) -> list[str]:
     """Return the names ``node`` declares, sorted (ListParameters, recursive)."""
-    from rcl_interfaces.srv import ListParameters
-
     response = graph.call(ListParameters, _service(node, "list_parameters"),
                           ListParameters.Request(depth=ListParameters.Request.DEPTH_RECURSIVE),
                           timeout)
@@ -273,8 +265,6 @@ def list_names(graph: GraphNode, node: str, timeout: float) -> list[str]:
 
 def get_values(graph: GraphNode, node: str, names: list[str], timeout: float) -> list:
     """Return the ``ParameterValue`` of each name; ParamError naming one it does not declare."""
-    from rcl_interfaces.srv import GetParameters
-
     response = graph.call(GetParameters, _service(node, "get_parameters"),
                           GetParameters.Request(names=names), timeout)
     if len(response.values) != len(names):  # rclpy answers nothing if one is undeclared
@@ -286,8 +276,6 @@ def get_values(graph: GraphNode, node: str, names: list[str], timeout: float) ->
 
 def describe(graph: GraphNode, node: str, names: list[str], timeout: float) -> list:
     """Return the ``ParameterDescriptor`` of each name; ParamError for an undeclared one."""
-    from rcl_interfaces.srv import DescribeParameters
-
     response = graph.call(DescribeParameters, _service(node, "describe_parameters"),
                           DescribeParameters.Request(names=names), timeout)
     if len(response.descriptors) != len(names):
@@ -299,9 +287,6 @@ def describe(graph: GraphNode, node: str, names: list[str], timeout: float) -> l
 
 def set_value(graph: GraphNode, node: str, name: str, text: str, timeout: float):
     """Set ``name`` on ``node`` from VALUE text; return the ``SetParametersResult``."""
-    from rcl_interfaces.msg import Parameter, ParameterType
-    from rcl_interfaces.srv import SetParameters
-
     try:
         descriptor, = describe(graph, node, [name], timeout)
     except ParamError as exc:
@@ -329,8 +314,6 @@ def file_parameters(path: str, node: str, use_wildcard: bool) -> list:
         When the file cannot be read or is not a ROS params file.
 
     """
-    from rclpy.parameter import parameter_dict_from_yaml_file
-
     try:
         found = parameter_dict_from_yaml_file(path, use_wildcard, target_nodes=[node])
     except FileNotFoundError:
@@ -342,8 +325,6 @@ def file_parameters(path: str, node: str, use_wildcard: bool) -> list:
 
 def set_parameters(graph: GraphNode, node: str, parameters: list, timeout: float) -> list:
     """Send ``parameters`` in one ``set_parameters`` call; one ``SetParametersResult`` each."""
-    from rcl_interfaces.srv import SetParameters
-
     response = graph.call(SetParameters, _service(node, "set_parameters"),
                           SetParameters.Request(parameters=parameters), timeout)
     if len(response.results) != len(parameters):
@@ -455,8 +436,6 @@ def describe_known(graph: GraphNode, node: str, timeout: float) -> list:
 
 
 def run_delete(graph: GraphNode, args) -> int:
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-
     _find_node(graph, args.node, args.timeout)
     known = list_names(graph, args.node, args.timeout)
     if args.name not in known:  # rclpy's own answer names no parameter: name it and the closest
