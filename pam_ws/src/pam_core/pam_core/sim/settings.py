@@ -19,7 +19,7 @@ from pam_model.params import DEFAULT_SET
 
 DEFAULT_LINK = "/tmp/pam_virtual_pic"
 MAX_PAYLOAD = 20.0         # kg: four times the thesis's heaviest load (5 kg)
-MAX_SENSOR_NOISE = 1.0     # V: a fifth of the Hall sensor's 0..5 V range
+MAX_SENSOR_NOISE = 0.1     # V: 2.5 mm of contraction, 100 x a Hall sensor's mV noise
 MAX_FAULT_DURATION = 60.0  # s: a stall or unplug longer than a minute is a dead rig
 _SET = load_params_file(DEFAULT_SET)
 
