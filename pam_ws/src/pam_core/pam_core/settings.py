@@ -13,6 +13,10 @@ Cross-field rules go in the dataclass's ``__post_init__`` (raise
 :class:`SettingError`); :func:`build` and :func:`changed` run the per-field
 checks first, so ``__post_init__`` sees well-typed values.
 
+Every node's ``params_file`` is loaded by :func:`load_params_file` (one error
+text), and the defaults a set gives (``max_pressure``: its rating) are read
+from it at start (``default_note=FROM_SET``).
+
 Examples
 --------
 >>> from dataclasses import dataclass
@@ -34,7 +38,10 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
+from pam_model.params import load_params
+
 _KEY = "pam_setting"
+FROM_SET = "from params_file"   # the default_note of a default the parameter set gives
 KINDS = ("bool", "int", "float", "str", "float_list", "str_list")
 
 
@@ -222,6 +229,77 @@ def unknown_message(name: str, known: Iterable[str]) -> str:
     if close:
         return f"unknown parameter {name!r} (did you mean {close[0]!r}?)"
     return f"unknown parameter {name!r}; the parameters are: {', '.join(sorted(known))}"
+
+
+def load_params_file(params_file: str):
+    """
+    Return the pam_model parameter set a node's ``params_file`` names: the one loader.
+
+    Parameters
+    ----------
+    params_file : str
+        A shipped set name (``rig_default``) or a YAML path; '' is the default set.
+
+    Returns
+    -------
+    pam_model.params.RigParams
+
+    Raises
+    ------
+    SettingError
+        ``params_file 'X' cannot be loaded: <reason>``, whatever the reason.
+
+    """
+    try:
+        return load_params(params_file) if params_file else load_params()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+    except (ValueError, TypeError, LookupError) as exc:
+        reason = str(exc) or type(exc).__name__
+    raise SettingError(f"params_file {params_file!r} cannot be loaded: {reason}")
+
+
+def rating_defaults(params) -> dict:
+    """Return the defaults a parameter set gives every node: its rating as ``max_pressure``."""
+    return {"max_pressure": float(params.valve.max_pressure)}
+
+
+def refusal_text(exc: BaseException) -> str:
+    """Return the reason a refused set gives, one line: a setting error's words, else the error."""
+    text = " ".join(str(exc).split())   # an array's repr spans lines
+    if isinstance(exc, ValueError) and text:
+        return text
+    return f"the node could not apply it ({type(exc).__name__}: {text}); nothing changed"
+
+
+def apply_change(current, requested: Mapping[str, Any], apply=None) -> tuple[Any, str]:
+    """
+    Check a live set and put it into effect: the one set path of every node.
+
+    Parameters
+    ----------
+    current : settings dataclass instance
+        What runs now.
+    requested : mapping
+        ``{parameter name: value}`` of the set.
+    apply : callable, optional
+        ``apply(current, candidate)`` builds what the checked candidate needs and
+        installs it; it raises (anything) to refuse, having changed nothing.
+
+    Returns
+    -------
+    tuple
+        ``(candidate, "")`` when applied; ``(current, reason)`` when refused: any
+        exception of the check or of ``apply`` is a refusal, never a crash.
+
+    """
+    try:
+        candidate = changed(current, requested)
+        if apply is not None:
+            apply(current, candidate)
+    except Exception as exc:  # any failure refuses the set; what runs stays as it was
+        return current, refusal_text(exc)
+    return candidate, ""
 
 
 def build(cls, values: Mapping[str, Any], defaults: Mapping[str, Any] | None = None):

@@ -47,8 +47,6 @@ import time
 from collections import deque
 from typing import Callable
 
-from pam_core.settings import SettingError
-
 from .design import Designer, commands_per_sample, feedforward_lead
 from .diagnostics import Diagnostics
 from .goals import GOALS_KEPT, Goal, GoalStatuses
@@ -95,9 +93,6 @@ class TrackerSupervisor(RateMeasurement, Redesign, LinkFollowing, Watchdog, Live
                  clock: Callable[[], float] = time.monotonic,
                  wall_ns: Callable[[], int] = time.time_ns,
                  submit: Callable[[Callable[[], None]], None] | None = None):
-        if settings.max_pressure > params.valve.max_pressure:
-            raise SettingError(f"max_pressure {settings.max_pressure:g} Pa is above the muscle's "
-                               f"rating {params.valve.max_pressure:g} Pa")
         self.lock = threading.RLock()
         self.log = log
         self.clock = clock
