@@ -150,6 +150,25 @@ def test_bad_samples_are_counted_and_ignored():
     assert sup.rejected == 2 and "does not advance" in sup.last_rejection
 
 
+def test_a_sample_the_tracker_cannot_answer_is_refused_and_the_watchdog_still_counts():
+    rig = Rig(sine()).run(1.5)
+    sup = rig.supervisor
+    answered = sup.last_sample_wall
+    tracker = sup.tracker
+
+    def broken(t, measured):
+        raise OverflowError("math range error")
+    tracker.step = broken                                     # every sample now fails
+    rig.run(0.25)                                              # 125 samples, none answered
+    assert not rig.answered(1.5 + 1e-9)
+    assert sup.rejected == 125 and "OverflowError" in sup.last_rejection
+    assert sup.last_sample_wall == answered and not tracker.running
+    assert sup.check() and sup.holding_safe                   # 0 Pa: no sample was answered
+    del tracker.step                                           # the tracker can answer again
+    rig.run(0.1)
+    assert sup.state == "running" and tracker.running
+
+
 def test_hold_is_the_default_and_holds_where_it_finds_the_arm():
     rig = Rig(TrackerSettings())
     rig.core.submit_setpoint(2.5e5)                          # someone left the arm up

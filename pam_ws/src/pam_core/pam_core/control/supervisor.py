@@ -196,7 +196,17 @@ class TrackerSupervisor(RateMeasurement, Redesign, LinkFollowing, Watchdog, Live
 
         """
         with self.lock:
-            return self._on_sample(stamp_ns, measured)
+            previous_wall = self.last_sample_wall
+            try:
+                return self._on_sample(stamp_ns, measured)
+            except Exception as exc:   # noqa: BLE001 (no sample may end the sample thread)
+                # not a valid sample: the watchdog counts from the last answered one, and the
+                # tracker restarts softly from the next sample instead of going on half-stepped
+                self.last_sample_wall = previous_wall
+                if self.tracker.running:
+                    self.tracker.interrupt()
+                self._reject(f"could not be answered ({type(exc).__name__}: {exc})"[:300])
+                return None
 
     def _on_sample(self, stamp_ns: int, measured: float) -> TrackerOutput | None:
         started = time.perf_counter()
