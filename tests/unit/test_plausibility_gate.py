@@ -4,7 +4,7 @@ import math
 import pytest
 
 from pam_core.driver.config import DriverSettings
-from pam_core.driver.sensing import PlausibilityGate
+from pam_core.driver.sensing import FramePeriod, PlausibilityGate
 from pam_core.settings import SettingError, build
 from pam_model.sensor import HallCalibration
 
@@ -111,6 +111,21 @@ def test_a_late_burst_does_not_change_the_period():
     assert gate.accept_read([read - 3 * line, read - 2 * line, read - line], x,
                             [40, 41, 42]) == [True, True, True]
     assert gate.period == pytest.approx(period, rel=0.01)
+
+
+def test_late_reads_in_the_young_window_do_not_shorten_the_period():
+    """Two of the first nine reads late by 0.55 of a 51.5 ms period (the first, the first after
+    a stall): each makes the slope from it short, and one short slope in four was the quartile
+    (37 ms). A read is never later than a period after its freshest frame, so it is moved back
+    to what its successor allows; the period is the firmware's from the ninth read on."""
+    line, period = 170 / 115200, 170 / 115200 + 0.050
+    timing = FramePeriod(line)
+    counts = [0, 1, 2, 3, 8, 9, 10, 11, 12, 13, 14, 15, 16]
+    for read, count in enumerate(counts):
+        late = 0.55 * period if read in (0, 4) else 0.5e-3 * (read % 3)
+        timing.add_read(1.0 + count * period + late, count)
+        if read >= 8:
+            assert timing.period == pytest.approx(period, rel=0.03), read
 
 
 def test_after_lost_frames_a_value_must_be_confirmed_again():

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from frame_stream import Motion, Stream, frame_period, reads, run_gate
@@ -127,6 +127,9 @@ def test_every_uncorrupted_frame_of_a_credible_motion_is_accepted(stream):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(streams(protocols=("v2",)))
+# corrupted counters (+100 frames) must not move the points the period is measured from
+@example(Stream(9600, 0.0, Motion("triangle", 0.0), 75, read_latency=0.001953125,
+                corrupt={0: (1, 0), 2: (10, 1), 9: (10, 1), 16: (10, 1), 27: (1, 0)}))
 def test_no_corrupted_value_passes_beyond_what_max_rate_allows_over_the_real_time(stream):
     """A corrupted value the gate accepts is one ``max_rate`` allows over the frames that really
     passed (5 % for measuring the period) from the last accepted value or from the frame before
@@ -271,6 +274,11 @@ FOUND = [
            lost={3, 4}),
     Stream(115200, 0.0, Motion("hold", 0.0), 35, read_latency=0.001953125, batch_interval=0.005,
            pic_stalls=[(1, 1.0)], lost={3, 4}),
+    # two late reads in the young window (the first read after a 31 ms host stall, the first
+    # after a 250 ms one): their short slopes were a quarter of the pairs, the period 37 ms of
+    # 51.5 and a 22 mm move over one frame (0.43 m/s) refused after the start's reads
+    Stream(115200, 0.050, Motion("triangle", 0.4375), 30, read_latency=0.001953125,
+           stalls=[(1.0, 0.03125), (1.1930338541666667, 0.25)]),
 ]
 
 

@@ -8,7 +8,6 @@ finite differences over frame arrival times: the rig measures position only.
 from __future__ import annotations
 
 import collections
-import itertools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -81,6 +80,8 @@ CONFIRM_AFTER_LOST = 3   # lost frames after which a value must be confirmed aga
 JUMP_CONFIRMATIONS = 3   # consistent frames in a row that make a jump the sensor's truth
 START_CARRY_SLACK = 2    # frames beyond what the line carried between two stamps, at a start
 PERIOD_READS = 32        # reads the frame period is measured over
+DELATE_PASSES = 8        # at most, undoing late reads (each brings the period closer)
+DELATE_SETTLED = 1e-3    # relative change below which undoing late reads has settled
 
 
 class FramePeriod:
@@ -108,6 +109,17 @@ class FramePeriod:
     long: the slope from the first read to the last caps it then. At a start
     the period can only be short, which withholds more of the start (a fast
     motion may wait for the fourth read), never lets more through.
+
+    While the window fills the baseline is short, and a read late by
+    most of a period (the first one, the first after a stall) makes the slope
+    from it short by up to half: two such reads were the lower quartile (37 ms
+    for 51.5 ms, so a credible 0.43 m/s refused). So each point is then moved
+    back to its successor's stamp less the frames between them times the
+    period so far, by less than that period (no read is later than that), and
+    the quartile is taken again until it settles. From a period that is short
+    no point moves before its frame was sampled, so the slopes it adds are no
+    longer than those of prompt reads; a point whose successor claims more
+    frames than the line carried (a corrupted counter) is not moved.
 
     Parameters
     ----------
@@ -138,20 +150,20 @@ class FramePeriod:
             ``COUNTER_MODULUS``.
 
         """
-        points = self._points
-        points.append((count, time_s))
-        baseline = max(1, len(points) // 4)
-        slopes = []
-        later = itertools.islice(points, baseline, None)
-        for (count0, time0), (count1, time1) in zip(points, later):
-            frames = (count1 - count0) % COUNTER_MODULUS
-            elapsed = time1 - time0
-            if frames and elapsed > 0.0 and (frames - 1) * self.frame_time <= elapsed:
-                slopes.append(elapsed / frames)
-        if len(slopes) < 3:
+        self._points.append((count, time_s))
+        points = list(self._points)
+        period = self._quartile(points, None)
+        if period is None:
             return     # one read the host delayed cannot be told from a long period yet
-        period = sorted(slopes)[len(slopes) // 4]
-        if baseline == 1:
+        for _ in range(DELATE_PASSES if len(points) < PERIOD_READS else 0):
+            # while the window fills, a few late reads (the first after a stall) are a large
+            # share of it: undo them with the period so far, which is short then, and measure
+            # again (in a full window the quartile outvotes them; this costs 5x a read)
+            longer = self._quartile(points, period)
+            if longer is None or longer <= period * (1.0 + DELATE_SETTLED):
+                break
+            period = longer
+        if len(points) // 4 <= 1:
             # a few reads after a start: one read the host delayed, or reads in batches, can
             # make the median long; the slope over all of them is not, though it may be short
             (count0, time0), (count1, time1) = points[0], points[-1]
@@ -159,6 +171,44 @@ class FramePeriod:
             if frames and time1 > time0:
                 period = min(period, (time1 - time0) / frames)
         self.period = max(self.frame_time, period)
+
+    def _quartile(self, points: list, period: float | None) -> float | None:
+        """
+        Lower quartile of the slopes (s per frame) between points a baseline apart.
+
+        Parameters
+        ----------
+        points : list of (int, float)
+            (counter, stamp s) of each read's freshest frame, oldest first.
+        period : float or None
+            If given, s: each point is first moved back to no later than its successor's
+            stamp less the frames between them times ``period`` (a late read undone).
+
+        Returns
+        -------
+        float or None
+            The quartile, s; None with fewer than three usable slopes.
+
+        """
+        if period is not None:
+            moved = []
+            for (count, time), (count1, time1) in zip(points, points[1:]):
+                frames = (count1 - count) % COUNTER_MODULUS
+                if (frames - 1) * self.frame_time <= time1 - time:   # not a corrupted counter
+                    # the freshest frame of a read arrived less than a period before it
+                    time = max(time - period, min(time, time1 - frames * period))
+                moved.append((count, time))
+            points = moved + points[-1:]
+        baseline = max(1, len(points) // 4)
+        slopes = []
+        for (count0, time0), (count1, time1) in zip(points, points[baseline:]):
+            frames = (count1 - count0) % COUNTER_MODULUS
+            elapsed = time1 - time0
+            if frames and elapsed > 0.0 and (frames - 1) * self.frame_time <= elapsed:
+                slopes.append(elapsed / frames)
+        if len(slopes) < 3:
+            return None
+        return sorted(slopes)[len(slopes) // 4]
 
 
 def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
