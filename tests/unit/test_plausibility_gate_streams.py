@@ -279,6 +279,10 @@ FOUND = [
     # 51.5 and a 22 mm move over one frame (0.43 m/s) refused after the start's reads
     Stream(115200, 0.050, Motion("triangle", 0.4375), 30, read_latency=0.001953125,
            stalls=[(1.0, 0.03125), (1.1930338541666667, 0.25)]),
+    # two corrupted counters in a row (5 read as 2, 6 as 0) claiming frames the line could carry
+    # at a 50 ms loop: two short slopes in a young window, the period 27 ms of 68
+    Stream(9600, 0.050, Motion("triangle", 0.25), 30, read_latency=0.001953125,
+           batch_interval=0.005, corrupt={6: (12, 0), 5: (12, 2)}),
 ]
 
 

@@ -102,7 +102,10 @@ class FramePeriod:
     that hung (time without counts: the slope is long) are a third of them
     (two hangs, two thirds); a late point, a corrupted counter or a frame the
     kernel dropped spoils two pairs. A pair that claims more frames than the
-    line can carry (a corrupted counter) is not used. The
+    line can carry (a corrupted counter) is not used, nor are both points of
+    two successive reads that claim that or no frame: one of them is
+    corrupted, and a counter corrupted upwards (two in a row at a 50 ms loop
+    were the quartile of a young window) still fits a baseline pair. The
     line's frame time is the period until there are three pairs, and its
     floor. While the window holds fewer than 8 reads (a start) the baseline is
     one read, and one delayed read or reads in batches can make the quartile
@@ -151,7 +154,9 @@ class FramePeriod:
 
         """
         self._points.append((count, time_s))
-        points = list(self._points)
+        points = self._carried(list(self._points))
+        if not points:
+            return
         period = self._quartile(points, None)
         if period is None:
             return     # one read the host delayed cannot be told from a long period yet
@@ -171,6 +176,30 @@ class FramePeriod:
             if frames and time1 > time0:
                 period = min(period, (time1 - time0) / frames)
         self.period = max(self.frame_time, period)
+
+    def _carried(self, points: list) -> list:
+        """
+        Drop each point its neighbour claims more frames than the line carried from (or none).
+
+        One of the two has a corrupted counter; the slopes from it would be short by the
+        frames it adds (two such in a young window were the quartile).
+
+        Parameters
+        ----------
+        points : list of (int, float)
+            (counter, stamp s) of each read's freshest frame, oldest first.
+
+        Returns
+        -------
+        list of (int, float)
+            The points that agree with both neighbours.
+
+        """
+        fits = [0 < (count1 - count0) % COUNTER_MODULUS
+                and ((count1 - count0) % COUNTER_MODULUS - 1) * self.frame_time <= time1 - time0
+                for (count0, time0), (count1, time1) in zip(points, points[1:])]
+        return [point for index, point in enumerate(points)
+                if (index == 0 or fits[index - 1]) and (index == len(fits) or fits[index])]
 
     def _quartile(self, points: list, period: float | None) -> float | None:
         """
