@@ -130,6 +130,13 @@ def test_every_uncorrupted_frame_of_a_credible_motion_is_accepted(stream):
 # corrupted counters (+100 frames) must not move the points the period is measured from
 @example(Stream(9600, 0.0, Motion("triangle", 0.0), 75, read_latency=0.001953125,
                 corrupt={0: (1, 0), 2: (10, 1), 9: (10, 1), 16: (10, 1), 27: (1, 0)}))
+# a counter read one low (159 as 158) must not give the next frame two frames' allowance:
+# 68 mm at a 50 ms loop let a 50 mm thousands-digit error through
+@example(Stream(9600, 0.050, Motion("triangle", 0.0, jump=-0.015625,
+                                    jump_time=0.5 * 162 * frame_period(9600, 0.05)),
+                162, read_latency=0.001953125,
+                corrupt={0: (1, 0), 1: (1, 0), 2: (1, 0), 3: (1, 0), 4: (1, 0), 159: (12, 8),
+                         160: (1, 0)}))
 def test_no_corrupted_value_passes_beyond_what_max_rate_allows_over_the_real_time(stream):
     """A corrupted value the gate accepts is one ``max_rate`` allows over the frames that really
     passed (5 % for measuring the period) from the last accepted value or from the frame before

@@ -306,6 +306,8 @@ class PlausibilityGate:
     time the frames took, whatever the baud, the firmware's loop delay and
     however late the host read them. In v1 (no counter) the frames received,
     or the time between the stamps if that is longer (lost frames are unseen).
+    A repeated counter counts as the next frame, and the frames after it count
+    from there (a counter read one low must not double the next allowance).
 
     The allowance grows with every frame since the last accepted value, and a
     value that jumps and then stays is the sensor's truth: after
@@ -425,6 +427,10 @@ class PlausibilityGate:
 
     def _judge(self, frame: _Frame) -> bool:
         last = self._last
+        if last is not None and frame.counted and frame.count == last.count:
+            # a repeated counter counts as the next frame (``_frames``); kept as it is, it
+            # would give the frame after it two frames' allowance (a counter read one low)
+            frame.count = (last.count + 1) % COUNTER_MODULUS
         if last is None:
             confirmed = (self._unconfirmed is not None
                          and self._credible(self._unconfirmed, frame, carried=True))
