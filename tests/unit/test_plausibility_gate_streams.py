@@ -290,6 +290,9 @@ FOUND = [
     # at a 50 ms loop: two short slopes in a young window, the period 27 ms of 68
     Stream(9600, 0.050, Motion("triangle", 0.25), 30, read_latency=0.001953125,
            batch_interval=0.005, corrupt={6: (12, 0), 5: (12, 2)}),
+    # a counter read one high (10 as 11), so the next repeats it: one frame later, no more
+    Stream(9600, 0.0, Motion("triangle", 0.375), 30, read_latency=0.001953125, lost={15, 16},
+           corrupt={10: (12, 1)}),
 ]
 
 

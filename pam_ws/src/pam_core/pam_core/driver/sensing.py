@@ -285,10 +285,11 @@ def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
 class _Frame:
     """A frame as the gate judges it: stamp (s), contraction (m), count, v2 or not."""
 
-    __slots__ = ("time", "value", "count", "counted")
+    __slots__ = ("time", "value", "count", "counted", "repeat")
 
     def __init__(self, time_s: float, value: float, count: int, counted: bool):
         self.time, self.value, self.count, self.counted = time_s, value, count, counted
+        self.repeat = False   # its counter repeated the last accepted one's
 
 
 class PlausibilityGate:
@@ -306,8 +307,8 @@ class PlausibilityGate:
     time the frames took, whatever the baud, the firmware's loop delay and
     however late the host read them. In v1 (no counter) the frames received,
     or the time between the stamps if that is longer (lost frames are unseen).
-    A repeated counter counts as the next frame, and the frames after it count
-    from there (a counter read one low must not double the next allowance).
+    A repeated counter counts as the next frame, and so does the frame after
+    it (a counter read one low must not double the next allowance).
 
     The allowance grows with every frame since the last accepted value, and a
     value that jumps and then stays is the sensor's truth: after
@@ -409,8 +410,8 @@ class PlausibilityGate:
         return self.accept_read((time_s,), (contraction,), (counter,))[0]
 
     def _frames(self, last: _Frame, frame: _Frame) -> int:
-        frames = (frame.count - last.count) % COUNTER_MODULUS
-        return frames or 1   # a repeated counter: a firmware restart
+        frames = (frame.count - last.count) % COUNTER_MODULUS - last.repeat
+        return max(frames, 1)   # a repeated counter: a firmware restart, or a digit misread
 
     def _credible(self, last: _Frame, frame: _Frame, carried: bool = False) -> bool:
         frames = self._frames(last, frame)
@@ -427,10 +428,9 @@ class PlausibilityGate:
 
     def _judge(self, frame: _Frame) -> bool:
         last = self._last
-        if last is not None and frame.counted and frame.count == last.count:
-            # a repeated counter counts as the next frame (``_frames``); kept as it is, it
-            # would give the frame after it two frames' allowance (a counter read one low)
-            frame.count = (last.count + 1) % COUNTER_MODULUS
+        # a repeated counter counts as the next frame (``_frames``): it is that frame read one
+        # low, or it follows one read one high, so the frame after it is one frame later
+        frame.repeat = last is not None and frame.counted and frame.count == last.count
         if last is None:
             confirmed = (self._unconfirmed is not None
                          and self._credible(self._unconfirmed, frame, carried=True))
