@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from frame_stream import Motion, Stream, frame_period, reads, run_gate
@@ -127,6 +127,16 @@ def test_every_uncorrupted_frame_of_a_credible_motion_is_accepted(stream):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(streams(protocols=("v2",)))
+# corrupted counters (+100 frames) must not move the points the period is measured from
+@example(Stream(9600, 0.0, Motion("triangle", 0.0), 75, read_latency=0.001953125,
+                corrupt={0: (1, 0), 2: (10, 1), 9: (10, 1), 16: (10, 1), 27: (1, 0)}))
+# a counter read one low (159 as 158) must not give the next frame two frames' allowance:
+# 68 mm at a 50 ms loop let a 50 mm thousands-digit error through
+@example(Stream(9600, 0.050, Motion("triangle", 0.0, jump=-0.015625,
+                                    jump_time=0.5 * 162 * frame_period(9600, 0.05)),
+                162, read_latency=0.001953125,
+                corrupt={0: (1, 0), 1: (1, 0), 2: (1, 0), 3: (1, 0), 4: (1, 0), 159: (12, 8),
+                         160: (1, 0)}))
 def test_no_corrupted_value_passes_beyond_what_max_rate_allows_over_the_real_time(stream):
     """A corrupted value the gate accepts is one ``max_rate`` allows over the frames that really
     passed (5 % for measuring the period) from the last accepted value or from the frame before
@@ -271,6 +281,18 @@ FOUND = [
            lost={3, 4}),
     Stream(115200, 0.0, Motion("hold", 0.0), 35, read_latency=0.001953125, batch_interval=0.005,
            pic_stalls=[(1, 1.0)], lost={3, 4}),
+    # two late reads in the young window (the first read after a 31 ms host stall, the first
+    # after a 250 ms one): their short slopes were a quarter of the pairs, the period 37 ms of
+    # 51.5 and a 22 mm move over one frame (0.43 m/s) refused after the start's reads
+    Stream(115200, 0.050, Motion("triangle", 0.4375), 30, read_latency=0.001953125,
+           stalls=[(1.0, 0.03125), (1.1930338541666667, 0.25)]),
+    # two corrupted counters in a row (5 read as 2, 6 as 0) claiming frames the line could carry
+    # at a 50 ms loop: two short slopes in a young window, the period 27 ms of 68
+    Stream(9600, 0.050, Motion("triangle", 0.25), 30, read_latency=0.001953125,
+           batch_interval=0.005, corrupt={6: (12, 0), 5: (12, 2)}),
+    # a counter read one high (10 as 11), so the next repeats it: one frame later, no more
+    Stream(9600, 0.0, Motion("triangle", 0.375), 30, read_latency=0.001953125, lost={15, 16},
+           corrupt={10: (12, 1)}),
 ]
 
 

@@ -8,7 +8,6 @@ finite differences over frame arrival times: the rig measures position only.
 from __future__ import annotations
 
 import collections
-import itertools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -81,6 +80,8 @@ CONFIRM_AFTER_LOST = 3   # lost frames after which a value must be confirmed aga
 JUMP_CONFIRMATIONS = 3   # consistent frames in a row that make a jump the sensor's truth
 START_CARRY_SLACK = 2    # frames beyond what the line carried between two stamps, at a start
 PERIOD_READS = 32        # reads the frame period is measured over
+DELATE_PASSES = 8        # at most, undoing late reads (each brings the period closer)
+DELATE_SETTLED = 1e-3    # relative change below which undoing late reads has settled
 
 
 class FramePeriod:
@@ -101,13 +102,27 @@ class FramePeriod:
     that hung (time without counts: the slope is long) are a third of them
     (two hangs, two thirds); a late point, a corrupted counter or a frame the
     kernel dropped spoils two pairs. A pair that claims more frames than the
-    line can carry (a corrupted counter) is not used. The
+    line can carry (a corrupted counter) is not used, nor are both points of
+    two successive reads that claim that or no frame: one of them is
+    corrupted, and a counter corrupted upwards (two in a row at a 50 ms loop
+    were the quartile of a young window) still fits a baseline pair. The
     line's frame time is the period until there are three pairs, and its
     floor. While the window holds fewer than 8 reads (a start) the baseline is
     one read, and one delayed read or reads in batches can make the quartile
     long: the slope from the first read to the last caps it then. At a start
     the period can only be short, which withholds more of the start (a fast
     motion may wait for the fourth read), never lets more through.
+
+    While the window fills the baseline is short, and a read late by
+    most of a period (the first one, the first after a stall) makes the slope
+    from it short by up to half: two such reads were the lower quartile (37 ms
+    for 51.5 ms, so a credible 0.43 m/s refused). So each point is then moved
+    back to its successor's stamp less the frames between them times the
+    period so far, by less than that period (no read is later than that), and
+    the quartile is taken again until it settles. From a period that is short
+    no point moves before its frame was sampled, so the slopes it adds are no
+    longer than those of prompt reads; a point whose successor claims more
+    frames than the line carried (a corrupted counter) is not moved.
 
     Parameters
     ----------
@@ -138,20 +153,22 @@ class FramePeriod:
             ``COUNTER_MODULUS``.
 
         """
-        points = self._points
-        points.append((count, time_s))
-        baseline = max(1, len(points) // 4)
-        slopes = []
-        later = itertools.islice(points, baseline, None)
-        for (count0, time0), (count1, time1) in zip(points, later):
-            frames = (count1 - count0) % COUNTER_MODULUS
-            elapsed = time1 - time0
-            if frames and elapsed > 0.0 and (frames - 1) * self.frame_time <= elapsed:
-                slopes.append(elapsed / frames)
-        if len(slopes) < 3:
+        self._points.append((count, time_s))
+        points = self._carried(list(self._points))
+        if not points:
+            return
+        period = self._quartile(points, None)
+        if period is None:
             return     # one read the host delayed cannot be told from a long period yet
-        period = sorted(slopes)[len(slopes) // 4]
-        if baseline == 1:
+        for _ in range(DELATE_PASSES if len(points) < PERIOD_READS else 0):
+            # while the window fills, a few late reads (the first after a stall) are a large
+            # share of it: undo them with the period so far, which is short then, and measure
+            # again (in a full window the quartile outvotes them; this costs 5x a read)
+            longer = self._quartile(points, period)
+            if longer is None or longer <= period * (1.0 + DELATE_SETTLED):
+                break
+            period = longer
+        if len(points) // 4 <= 1:
             # a few reads after a start: one read the host delayed, or reads in batches, can
             # make the median long; the slope over all of them is not, though it may be short
             (count0, time0), (count1, time1) = points[0], points[-1]
@@ -159,6 +176,68 @@ class FramePeriod:
             if frames and time1 > time0:
                 period = min(period, (time1 - time0) / frames)
         self.period = max(self.frame_time, period)
+
+    def _carried(self, points: list) -> list:
+        """
+        Drop each point its neighbour claims more frames than the line carried from (or none).
+
+        One of the two has a corrupted counter; the slopes from it would be short by the
+        frames it adds (two such in a young window were the quartile).
+
+        Parameters
+        ----------
+        points : list of (int, float)
+            (counter, stamp s) of each read's freshest frame, oldest first.
+
+        Returns
+        -------
+        list of (int, float)
+            The points that agree with both neighbours.
+
+        """
+        fits = [0 < (count1 - count0) % COUNTER_MODULUS
+                and ((count1 - count0) % COUNTER_MODULUS - 1) * self.frame_time <= time1 - time0
+                for (count0, time0), (count1, time1) in zip(points, points[1:])]
+        return [point for index, point in enumerate(points)
+                if (index == 0 or fits[index - 1]) and (index == len(fits) or fits[index])]
+
+    def _quartile(self, points: list, period: float | None) -> float | None:
+        """
+        Lower quartile of the slopes (s per frame) between points a baseline apart.
+
+        Parameters
+        ----------
+        points : list of (int, float)
+            (counter, stamp s) of each read's freshest frame, oldest first.
+        period : float or None
+            If given, s: each point is first moved back to no later than its successor's
+            stamp less the frames between them times ``period`` (a late read undone).
+
+        Returns
+        -------
+        float or None
+            The quartile, s; None with fewer than three usable slopes.
+
+        """
+        if period is not None:
+            moved = []
+            for (count, time), (count1, time1) in zip(points, points[1:]):
+                frames = (count1 - count) % COUNTER_MODULUS
+                if (frames - 1) * self.frame_time <= time1 - time:   # not a corrupted counter
+                    # the freshest frame of a read arrived less than a period before it
+                    time = max(time - period, min(time, time1 - frames * period))
+                moved.append((count, time))
+            points = moved + points[-1:]
+        baseline = max(1, len(points) // 4)
+        slopes = []
+        for (count0, time0), (count1, time1) in zip(points, points[baseline:]):
+            frames = (count1 - count0) % COUNTER_MODULUS
+            elapsed = time1 - time0
+            if frames and elapsed > 0.0 and (frames - 1) * self.frame_time <= elapsed:
+                slopes.append(elapsed / frames)
+        if len(slopes) < 3:
+            return None
+        return sorted(slopes)[len(slopes) // 4]
 
 
 def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
@@ -206,10 +285,11 @@ def read_stamps_ns(arrival_ns: int, count: int, frame_ns: int, period_ns: int,
 class _Frame:
     """A frame as the gate judges it: stamp (s), contraction (m), count, v2 or not."""
 
-    __slots__ = ("time", "value", "count", "counted")
+    __slots__ = ("time", "value", "count", "counted", "repeat")
 
     def __init__(self, time_s: float, value: float, count: int, counted: bool):
         self.time, self.value, self.count, self.counted = time_s, value, count, counted
+        self.repeat = False   # its counter repeated the last accepted one's
 
 
 class PlausibilityGate:
@@ -227,6 +307,8 @@ class PlausibilityGate:
     time the frames took, whatever the baud, the firmware's loop delay and
     however late the host read them. In v1 (no counter) the frames received,
     or the time between the stamps if that is longer (lost frames are unseen).
+    A repeated counter counts as the next frame, and so does the frame after
+    it (a counter read one low must not double the next allowance).
 
     The allowance grows with every frame since the last accepted value, and a
     value that jumps and then stays is the sensor's truth: after
@@ -328,8 +410,8 @@ class PlausibilityGate:
         return self.accept_read((time_s,), (contraction,), (counter,))[0]
 
     def _frames(self, last: _Frame, frame: _Frame) -> int:
-        frames = (frame.count - last.count) % COUNTER_MODULUS
-        return frames or 1   # a repeated counter: a firmware restart
+        frames = (frame.count - last.count) % COUNTER_MODULUS - last.repeat
+        return max(frames, 1)   # a repeated counter: a firmware restart, or a digit misread
 
     def _credible(self, last: _Frame, frame: _Frame, carried: bool = False) -> bool:
         frames = self._frames(last, frame)
@@ -346,6 +428,9 @@ class PlausibilityGate:
 
     def _judge(self, frame: _Frame) -> bool:
         last = self._last
+        # a repeated counter counts as the next frame (``_frames``): it is that frame read one
+        # low, or it follows one read one high, so the frame after it is one frame later
+        frame.repeat = last is not None and frame.counted and frame.count == last.count
         if last is None:
             confirmed = (self._unconfirmed is not None
                          and self._credible(self._unconfirmed, frame, carried=True))
