@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 from collections import deque
 
+import control
 import numpy as np
 
 from .observer import KalmanObserver, discretise, kalman_gain
@@ -185,8 +186,6 @@ def _matrices(a, b, c):
 
 def state_gain(a, b, c, dt: float, design: StateFeedbackDesign) -> np.ndarray:
     """Discrete state-feedback gain K (1, n) for du = -K d on the sampled model."""
-    import control   # here: python-control takes 1-3 s to import (measured), a design needs it
-
     a, b, c = _matrices(a, b, c)
     ad, bd = discretise(a, b, dt)
     if design.method == "place":

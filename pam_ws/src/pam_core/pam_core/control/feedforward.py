@@ -29,6 +29,7 @@ import numpy as np
 
 from pam_model import inverse
 from pam_model.muscle import inflation_weight
+from pam_model.thesis.ibc import harmonic_inverse, thesis_closed_loop
 from pam_model.valve import BAR
 
 from .references import Hold
@@ -142,9 +143,6 @@ def hold_feedforward(params, position: float, max_pressure: float) -> Feedforwar
 
 def thesis_feedforward(reference, max_pressure: float, terms: int = 5) -> FeedforwardTable:
     """Return the thesis's IBC input along ``reference``, bar -> Pa, clipped to the valve."""
-    # here: pam_model.thesis.ibc imports python-control (1-3 s, measured); only 'thesis' needs it
-    from pam_model.thesis.ibc import harmonic_inverse, thesis_closed_loop
-
     if reference.period is None:
         raise ValueError("the thesis feedforward inverts harmonics: it needs a periodic reference")
     t = _grid(reference)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 PROFILE_KINDS = ("sine", "triangle", "step", "smooth_steps", "csv")
 
@@ -220,8 +221,6 @@ class CsvProfile(Reference):
     values: tuple = ()
 
     def __post_init__(self):
-        from scipy.interpolate import CubicSpline
-
         t, x = np.asarray(self.times, float), np.asarray(self.values, float)
         periodic = self.period is not None
         spline = CubicSpline(t - t[0], x, bc_type="periodic" if periodic else "not-a-knot")

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.interpolate import make_interp_spline
 
 from .feedforward import GRID_STEP, nonlinear_feedforward
 from .references import Tabulated
@@ -282,8 +283,6 @@ def _hermite_acceleration(h: float, p0, v0, p1, v1) -> float:
 
 def _sample_joint(knots, values, rates, accelerations, start_state, t):
     """Joint (q, q', q'') at times ``t`` (s from the start) through the knots (see the module)."""
-    from scipy.interpolate import make_interp_spline
-
     q0, w0, a0 = start_state
     times = np.concatenate([[0.0], knots])
     q = np.empty_like(t)
