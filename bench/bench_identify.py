@@ -31,6 +31,17 @@ import tempfile
 import time
 from pathlib import Path
 
+import yaml
+
+from pam_core.control.closed_loop import run_closed_loop
+from pam_core.control.feasibility import apply_policy, check_feasibility
+from pam_core.control.references import make_reference
+from pam_core.control.tracker import TrackerSettings, build_tracker
+from pam_model.excitation import excitation_plan
+from pam_model.identification import fit, simulated_recording
+from pam_model.params import load_params
+from pam_ros.isolation import claim_domain_id
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from processes import stop_group  # noqa: E402
@@ -59,11 +70,6 @@ def row(name, value, unit, peer, peer_value, target, notes, ratio=None):
 
 def ffonly_rms(plant, model) -> float:
     """Steady RMS error (m) of the feedforward-only tracker built on ``model``, on ``plant``."""
-    from pam_core.control.closed_loop import run_closed_loop
-    from pam_core.control.feasibility import apply_policy, check_feasibility
-    from pam_core.control.references import make_reference
-    from pam_core.control.tracker import TrackerSettings, build_tracker
-
     settings = TrackerSettings(feedback="none", reference="sine")  # the 1 Hz sine of issue 14
     reference = make_reference(
         settings.reference, settings.period, settings.amplitude, settings.offset
@@ -106,10 +112,6 @@ def true_values(true, base) -> dict:
 
 def coverage_rows(quick: bool) -> list[dict]:
     """How often the fit's 95 % intervals hold the truth, over simulated rigs and seeds."""
-    from pam_model.excitation import excitation_plan
-    from pam_model.identification import fit, simulated_recording
-    from pam_model.params import load_params
-
     base = load_params()
     plan = excitation_plan(COVERAGE_PLAN)
     counts = {"identified": [0, 0], "ratio": [0, 0], "combination": [0, 0]}  # [inside, cases]
@@ -173,8 +175,6 @@ def experiment_rows(quick: bool) -> list[dict]:
 
 def experiment(quick: bool) -> tuple:
     """Run ``pam identify run`` against a sim of the true set: (work directory, wall s)."""
-    from pam_ros.isolation import claim_domain_id
-
     work = Path(tempfile.mkdtemp(prefix="pam-bench-identify-"))
     domain, lock = claim_domain_id()
     env = dict(
@@ -225,10 +225,6 @@ def experiment(quick: bool) -> tuple:
 
 def fitted_rows(quick: bool, work: Path, experiment_s: float) -> list[dict]:
     """``pam identify fit`` on the recording in ``work``, the trackers on the sets (four rows)."""
-    import yaml
-
-    from pam_model.params import load_params
-
     fitted_path = work / "fitted.yaml"
     started = time.monotonic()
     done = subprocess.run(
@@ -313,8 +309,6 @@ def fitted_rows(quick: bool, work: Path, experiment_s: float) -> list[dict]:
 
 
 def report_duration(work: Path) -> float:
-    import yaml
-
     return float(
         yaml.safe_load((work / "run" / "experiment.yaml").read_text())["plan"]["duration"]
     )

@@ -43,6 +43,8 @@ from pam_bringup.identify_run import (
     Interrupted,
     run_experiment,
 )
+from pam_model.excitation import DEFAULT_DURATION, DEFAULT_RATE
+from pam_model.params import ParamsError, load_params
 
 
 # --- fit ------------------------------------------------------------------------------
@@ -68,6 +70,8 @@ def fit_command(args) -> int:
         For a bad output path, base set or recording, or a recording the fit refuses.
 
     """
+    # pam_model.identification: 0.55 s CPU (0.7-0.85 s wall) to import (scipy), which
+    # `pam identify --help` and `pam identify run` skip
     from pam_model.identification import (
         RecordingError,
         fit,
@@ -75,7 +79,6 @@ def fit_command(args) -> int:
         report_dict,
         report_table,
     )
-    from pam_model.params import ParamsError, load_params
 
     out = Path(args.output)
     if out.suffix not in (".yaml", ".yml"):
@@ -140,6 +143,7 @@ def fit_command(args) -> int:
     print(table)
     print(f"[identify] wrote {out} and {report_path} (fit {result.seconds:.1f} s)")
     if args.plot:
+        # matplotlib: 0.2-0.3 s CPU to import, which a fit without --plot skips
         from pam_bringup.identify_plots import write_plots
 
         for path in write_plots(result, recordings, Path(args.plot)):
@@ -171,8 +175,6 @@ def build_parser() -> argparse.ArgumentParser:
     Over 80 lines: one declaration per option with its help text, which reads best in one
     place.
     """
-    from pam_model.excitation import DEFAULT_DURATION, DEFAULT_RATE
-
     parser = argparse.ArgumentParser(prog="pam identify", description=__doc__.splitlines()[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
     run = verbs.add_parser(

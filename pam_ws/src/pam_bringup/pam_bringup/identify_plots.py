@@ -15,6 +15,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
+
+from pam_model.identification import simulate_recording
 
 RAMP_KINDS = ("ramp",)
 
@@ -61,13 +64,6 @@ def _finish(ax, ylabel: str, title: str | None = None) -> None:
 
 def write_plots(result, recordings, out_dir: Path) -> list[Path]:
     """Write the three figures into ``out_dir`` (created); returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pam_model.identification import simulate_recording
-
     out_dir.mkdir(parents=True, exist_ok=True)
     fitted, base = result.params, result.base
     dead, zero = result.dead_time, result.sensor_zero
@@ -81,11 +77,10 @@ def write_plots(result, recordings, out_dir: Path) -> list[Path]:
         fig.tight_layout()
         paths.append(out_dir / name)
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
 
     # static map per load
-    fig, axes = plt.subplots(1, len(recordings), figsize=(6.0 * len(recordings), 4.5),
-                             squeeze=False)
+    fig = Figure(figsize=(6.0 * len(recordings), 4.5))
+    axes = fig.subplots(1, len(recordings), squeeze=False)
     for ax, rec in zip(axes[0], recordings):
         for k, (start, end) in enumerate(_ramp_parts(rec)):
             _curves(ax, *runs(rec, start, end), x="pressure", labels=k == 0)
@@ -97,7 +92,8 @@ def write_plots(result, recordings, out_dir: Path) -> list[Path]:
     # a step
     rec = recordings[0]
     fit_run, default_run = runs(rec, *_largest_step(rec))
-    fig, (ax, axp) = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True)
+    fig = Figure(figsize=(8.0, 6.0))
+    ax, axp = fig.subplots(2, 1, sharex=True)
     _curves(ax, fit_run, default_run, ms=2)
     _finish(ax, "contraction, mm", f"largest step ({rec.name})")
     axp.step(fit_run.t, fit_run.command / 1e5, where="post", color="0.3",
@@ -111,7 +107,8 @@ def write_plots(result, recordings, out_dir: Path) -> list[Path]:
 
     # held-out part
     fit_run, default_run = runs(rec, *rec.held_out)
-    fig, (ax, axe) = plt.subplots(2, 1, figsize=(10.0, 6.0), sharex=True)
+    fig = Figure(figsize=(10.0, 6.0))
+    ax, axe = fig.subplots(2, 1, sharex=True)
     _curves(ax, fit_run, default_run, fit_label=f"fitted (RMS {fit_run.rms * 1e3:.3f} mm)",
             default_label=f"default (RMS {default_run.rms * 1e3:.3f} mm)")
     _finish(ax, "contraction, mm", f"held-out part, free-run simulation ({rec.name})")

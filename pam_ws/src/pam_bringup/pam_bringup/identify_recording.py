@@ -14,8 +14,12 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import yaml
+from sensor_msgs.msg import FluidPressure, JointState
 
+from pam_bag.metadata import resolve_bag
+from pam_bag.reading import BagError, BagStream
 from pam_bringup.identify_layout import (
     BAG_NAME,
     CURRENT_TOPIC,
@@ -105,9 +109,6 @@ def _bag_files(path: Path, experiment: dict) -> list[Path]:
     A run directory (with experiment.yaml) names its bag (``bag``: a bag directory, or
     the .mcap file of a run recorded before bags were directories).
     """
-    from pam_bag.metadata import resolve_bag
-    from pam_bag.reading import BagError
-
     if path.is_dir() and (path / EXPERIMENT_FILE).is_file():
         path = path / str(experiment.get("bag", BAG_NAME))
     try:
@@ -203,8 +204,6 @@ class _Messages:
 
     def read(self, bag: Path, allow_truncated: bool) -> None:
         """Take every wanted message of one file; IdentifyError for one that cannot be read."""
-        from pam_bag.reading import BagError, BagStream
-
         t = self.topics
         stream = BagStream(bag, topics={t.setpoint, t.joint, t.current, *t.extra})
         try:
@@ -257,16 +256,16 @@ class _Messages:
 
 def _slow_fluid_pressure(data: bytes) -> float:
     """``FluidPressure.fluid_pressure`` through rclpy (a layout ``_fluid_pressure`` refuses)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import FluidPressure
+    from rclpy.serialization import deserialize_message  # rclpy: as in _slow_joint_state
 
     return deserialize_message(data, FluidPressure).fluid_pressure
 
 
 def _slow_joint_state(data: bytes) -> tuple:
     """(stamp ns, muscle position or None) through rclpy (a layout ``_joint_state`` refuses)."""
+    # rclpy: 0.03-0.1 s to import, which `pam identify --help` (this module loads for it)
+    # and a recording of the usual layout skip
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
 
     msg = deserialize_message(data, JointState)
     names = list(msg.name)
@@ -278,8 +277,8 @@ def _slow_joint_state(data: bytes) -> tuple:
 
 def _as_recording(messages: _Messages, experiment: dict, path: Path, payload):
     """Return (Recording, extra topics) on the samples' clock (``load_recording``)."""
-    import numpy as np
-
+    # pam_model.identification: 0.55 s CPU to import (scipy), which `pam identify --help`
+    # (this module loads for it) skips
     from pam_model.identification import Recording, late_samples, on_sample_clock
 
     m = messages

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from sensor_msgs.msg import FluidPressure, JointState
 
+from pam_bringup.children import Child, ChildSpec, pam_command
 from pam_bringup.identify_layout import (
     BAG_NAME,
     CURRENT_TOPIC,
@@ -32,6 +34,8 @@ from pam_bringup.identify_layout import (
     IdentifyError,
 )
 from pam_bringup.progress import Progress
+from pam_model.excitation import excitation_plan
+from pam_ros.messages import fluid_pressure, stamp_from_ns
 
 RECORDER_LOG = "recorder.log"
 DEFAULT_WATCHDOG = 0.2  # s, the contract's watchdog_timeout
@@ -120,8 +124,6 @@ def run_experiment(args) -> int:
         Before anything is sent: a bad plan or an output directory in use.
 
     """
-    from pam_model.excitation import excitation_plan
-
     try:
         plan = excitation_plan(args.duration, args.max_pressure, args.rate)
     except ValueError as exc:
@@ -146,10 +148,11 @@ class _Experiment:
     STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self, args, plan, out: Path):
+        # rclpy (and the subscription thread on it): 0.05-0.1 s CPU to import, which
+        # `pam identify --help` and `pam identify fit` (this module loads for both) skip
         import rclpy
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import FluidPressure, JointState
 
         from pam_ros.subscription_thread import SubscriptionThread
 
@@ -208,8 +211,6 @@ class _Experiment:
 
     def publish(self, pressure: float) -> None:
         """Publish a setpoint (Pa), clamped to [0, max_pressure]."""
-        from pam_ros.messages import fluid_pressure, stamp_from_ns
-
         value = min(max(float(pressure), 0.0), self.plan.max_pressure)
         self.publisher.publish(fluid_pressure(value, stamp_from_ns(time.time_ns())))
         self.sent_any = True
@@ -278,8 +279,6 @@ class _Experiment:
 
     def start_recorder(self) -> None:
         """Start the recorder child and wait until it has subscribed to both topics."""
-        from pam_bringup.demo import Child, ChildSpec, pam_command
-
         node = self.node
         topics = [self.setpoint_topic, self.joint_topic,
                   *(node.resolve_topic_name(t) for t in EXTRA_TOPICS)]

@@ -18,9 +18,12 @@ import sys
 from typing import Callable
 
 import rclpy
+import yaml
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from pam_core.settings import help_text
 from pam_ros.closed_pipe import run_quietly
 
 
@@ -60,8 +63,6 @@ def check_params_file(path: str) -> None:
     The layout is rcl's: ``NODE_NAME`` (or a ``/**`` wildcard, a namespaced
     ``/ns/node``) -> ``ros__parameters`` -> parameters.
     """
-    import yaml
-
     try:
         with open(path, encoding="utf-8") as handle:
             document = yaml.safe_load(handle)
@@ -96,7 +97,6 @@ def make_executor(kind: str):
     driver's safe-state shutdown.
     """
     if kind == "events":
-        from rclpy.experimental import EventsExecutor
         return EventsExecutor()
     if kind == "single":
         return SingleThreadedExecutor()
@@ -199,8 +199,6 @@ def main_for(node_class, executor: str = "single") -> Callable[[], None]:
         argv = list(sys.argv if args is None else args)
         settings_class = getattr(node_class, "SETTINGS", None)
         if settings_class is not None and wants_help(argv):
-            from pam_core.settings import help_text
-
             description = getattr(node_class, "DESCRIPTION", None) or \
                 (node_class.__doc__ or "").strip().split("\n\n")[0]
             print(f"{description.strip()}\n" if description else "")
