@@ -364,3 +364,47 @@ def test_helper_process_ends_when_the_fitting_process_is_killed(tmp_path):
         time.sleep(0.1)
     os.kill(pid, 9)
     raise AssertionError(f"helper {pid} outlived its fitting process")
+
+
+def test_reading_bias_is_the_adc_mean_where_a_run_dwells():
+    """With noise the PIC's second floor leaves a bias that moves with the reading (~1 mm)."""
+    from pam_model.identification.lanes import reading_bias
+    from pam_model.sensor import HallSensor
+
+    base = load_params()
+    bias = reading_bias(base, noise_floor(base))
+    constant = adc_bias(base)
+    rng_seed, samples = 5, 200_000
+    worst_constant = 0.0
+    for x in np.linspace(-0.0015, 0.03, 23):  # rest with a payload up to most of the stroke
+        sensor = HallSensor(base.hall, noise_std=NOISE, seed=rng_seed)
+        mean = float(np.mean(sensor.measure_many(np.full(samples, x)) - x))
+        # 200 000 readings of 80 um noise: the mean to 0.2 um
+        assert abs(mean - float(bias(x))) < 1.0e-6, (x, mean, float(bias(x)))
+        worst_constant = max(worst_constant, abs(mean - constant))
+    assert worst_constant > 5.0e-6  # what the constant bias left to the sensor zero
+    assert float(bias.slope(0.01)) == pytest.approx(0.0, abs=0.05)  # a small ripple only
+
+
+def test_one_payload_puts_the_whole_force_group_in_its_combination():
+    """The force scale split by the decomposition: a member with little share still joins it."""
+    rng = np.random.default_rng(4)
+    space = ParameterSpace(load_params())
+    names = ["force_gain", "forearm_inertia", "gravity_moment", "damping_gain", "time_constant"]
+    idx = np.array([space.index[n] for n in names])
+    n = 4000
+    common = rng.normal(size=n)
+    jac = np.stack([common, common * (1 + 1e-3 * rng.normal(size=n)),
+                    common * (1 + 1e-3 * rng.normal(size=n)),
+                    0.2 * common + rng.normal(size=n), rng.normal(size=n)], axis=1)
+    residual = rng.normal(0.0, 1.0, n)
+    window_of = np.arange(n) // 50
+    theta = space.default.copy()
+    cov = window_covariance(jac, residual, window_of, 1.0)
+    found = combinations(jac, idx, space, theta, cov, payloads=1)
+    assert [set(c.members) for c in found] == [set(names) - {"time_constant"}]
+    assert set(found[0].ratios) == {"forearm_inertia", "gravity_moment", "damping_gain"}
+    # with two payloads the symmetry is broken: only what the data tie together is combined
+    members = {name for c in combinations(jac, idx, space, theta, cov, payloads=2)
+               for name in c.members}
+    assert {"force_gain", "forearm_inertia"} <= members and "damping_gain" not in members

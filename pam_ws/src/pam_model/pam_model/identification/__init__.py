@@ -40,7 +40,8 @@ Method: output error. The training part of each recording is cut into windows of
 ``window`` s; each window is simulated from the state measured ``burn_in`` s before it
 (contraction and its slope; the regulator's pressure from the command), so an error
 made early does not run through the whole record, and the measured contraction is
-predicted as ``x_sim + sensor_zero + adc_bias`` (the ADC floors, see ``adc_bias``).
+predicted as ``x_sim + sensor_zero`` plus the ADC's mean reading error there with the
+run's noise (the ADC floors twice, see ``lanes.reading_bias``).
 All windows, and the finite-difference perturbations of every parameter, are
 integrated at once, vectorised over lanes (``lanes.LaneModel``: ``ArmModel``'s own
 equations with array parameters, RK4 at ``step`` s). ``scipy.optimize.least_squares``

@@ -13,7 +13,7 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from pam_model.identification.lanes import adc_bias
+from pam_model.identification.lanes import reading_bias
 from pam_model.identification.objective import Objective
 from pam_model.identification.recording import (
     LATE, LATE_RECOVERY, TIMING_TOLERANCE, Recording, RecordingError, prepare,
@@ -116,7 +116,9 @@ class _Fit:
         self.kept = None  # windows kept after the outliers are left out (None: all)
         # every window the run has, before late samples and outliers are left out
         self.all_windows = cut_windows(self.prepared, window, burn_in, step, leave_out=False)
-        self.bias = adc_bias(base)
+        # the ADC's mean reading error where each reading is, with the noise the run shows
+        quasi_static = [p.quasi_static for p in self.prepared]
+        self.bias = reading_bias(base, noise_floor(recordings, quasi_static))
         n_q = len(self.space.names)
         self.free = np.ones(n_q, bool)
         self.q = np.zeros(n_q)

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
+from scipy.special import ndtr
 
 from pam_model import muscle as muscle_law
 from pam_model.dynamics import ArmModel
 from pam_model.identification.space import ParameterSpace, padded, polynomial
 from pam_model.muscle import ARRAY_MATH, BAR, CM
 from pam_model.params import RigParams
-from pam_model.sensor import HallSensor
+from pam_model.sensor import ADC_BITS, ADC_FULL_SCALE_MV, HallSensor, millivolts_for_adc
 
 SOFTPLUS_REACH = 40.0  # widths above which softplus(z) - z is exp(-40) of the width: nothing
 
@@ -138,3 +142,87 @@ def adc_bias(p: RigParams, low: float = -0.002, high: float = 0.045) -> float:
     """
     truth = np.linspace(low, high, 4001)
     return float(np.mean(HallSensor(p.hall).measure_many(truth) - truth))
+
+
+ADC_STEP = ADC_FULL_SCALE_MV / 1000.0 / (1 << ADC_BITS)  # V per count
+
+
+@dataclass(frozen=True)
+class ReadingBias:
+    """
+    Mean (reading - true contraction), m, as a function of the reading's true value, m.
+
+    A table over contraction (``grid``, ``values``) interpolated linearly; a constant
+    where both hold one point.
+    """
+
+    grid: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def constant(cls, bias: float) -> "ReadingBias":
+        """Return the bias ``bias`` m everywhere."""
+        return cls(np.zeros(1), np.full(1, float(bias)))
+
+    def __call__(self, contraction):
+        """Return the bias at ``contraction`` (m, array or scalar)."""
+        if len(self.grid) == 1:
+            return self.values[0] + 0.0 * np.asarray(contraction, float)
+        return np.interp(contraction, self.grid, self.values)
+
+    def slope(self, contraction):
+        """Return d bias / d contraction at ``contraction`` (the sensor zero's Jacobian)."""
+        if len(self.grid) == 1:
+            return 0.0 * np.asarray(contraction, float)
+        return np.interp(contraction, self.grid[1:-1],
+                         (self.values[2:] - self.values[:-2]) / (self.grid[2:] - self.grid[:-2]))
+
+
+def reading_bias(p: RigParams, noise_floor: float, low: float = -0.01,
+                 high: float = 0.06, points: int = 7001) -> ReadingBias:
+    """
+    Return the Hall chain's mean reading error with sensor noise, over contraction.
+
+    The PIC floors twice (10-bit ADC, then ``ADC * 5000 >> 10``). With noise the first
+    floor averages to half a count, but the second one's fraction of a millivolt
+    repeats every ~8.5 counts (~1 mm): a constant bias (``adc_bias``) is up to ~13 um
+    off where a run dwells (at rest), which the sensor zero then absorbed. The noise's
+    std follows from ``noise_floor`` (m, the std of one reading: noise and the ADC step,
+    ``simulation.noise_floor``), at least half a count (where the first floor's ripple
+    has averaged out).
+
+    Parameters
+    ----------
+    p : RigParams
+        Its Hall calibration converts the readings.
+    noise_floor : float
+        m, std of one reading (nan: half a count of noise).
+    low, high : float
+        m, the contraction range of the table.
+    points : int
+        Its points (10 um apart by default).
+
+    Returns
+    -------
+    ReadingBias
+
+    """
+    hall = p.hall
+    c = np.asarray(hall.coefficients, float)
+    gain = abs(float(np.polynomial.polynomial.polyval(2.5, np.polynomial.polynomial.polyder(c))))
+    noise_v = math.sqrt(max(noise_floor**2 / gain**2 - ADC_STEP**2 / 12.0, 0.0)) if (
+        math.isfinite(noise_floor) and gain > 0.0) else 0.0
+    noise_v = max(noise_v, 0.5 * ADC_STEP)
+    truth = np.linspace(low, high, points)
+    if len(c) == 2:
+        volts = (truth - c[0]) / c[1]
+    else:
+        volts = np.array([hall.volts_for_contraction(float(x)) for x in truth])
+    counts = np.arange(1 << ADC_BITS)
+    readings = hall.contraction_for_millivolts(
+        np.array([millivolts_for_adc(k) for k in counts], float))
+    # P(count <= k) for each truth: the noise is Gaussian, the counts clipped at both ends
+    edges = ndtr(((counts[None, 1:]) * ADC_STEP - volts[:, None]) / noise_v)
+    below = np.concatenate([np.zeros((points, 1)), edges, np.ones((points, 1))], axis=1)
+    mean = np.sum(np.diff(below, axis=1) * readings[None, :], axis=1)
+    return ReadingBias(truth, mean - truth)

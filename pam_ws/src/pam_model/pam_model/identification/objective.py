@@ -9,7 +9,7 @@ import weakref
 
 import numpy as np
 
-from pam_model.identification.lanes import LaneModel, regulator_step
+from pam_model.identification.lanes import LaneModel, ReadingBias, regulator_step
 from pam_model.identification.recording import Prepared
 from pam_model.identification.space import ParameterSpace
 from pam_model.identification.windows import Windows
@@ -115,14 +115,15 @@ class Objective:
         space: ParameterSpace,
         prepared: list[Prepared],
         windows: Windows,
-        bias: float,
+        bias,
         fd_step: float = 1e-3,
         processes: int = 1,
     ):
         self.space = space
         self.prepared = prepared
         self.w = windows
-        self.bias = bias
+        # the ADC's mean reading error (a ``ReadingBias``; a float: that constant)
+        self.bias = bias if isinstance(bias, ReadingBias) else ReadingBias.constant(bias)
         self.fd_step = fd_step
         self.evaluations = 0
         self.free = np.ones(len(space.names), bool)
@@ -189,15 +190,17 @@ class Objective:
             deltas.append(d)
         y = self._predict_split(np.array(columns))  # (n_columns, n_res)
         zero = space.value(space.theta(q), "sensor_zero")
-        residual = y[0] + zero + self.bias - self.w.res_measured
+        read = y + zero  # the true reading of each column; the ADC's bias depends on it
+        predicted = read + self.bias(read)
+        residual = predicted[0] - self.w.res_measured
         jac = np.empty((len(residual), len(free_idx)))
         col = 1
         for i, j in enumerate(free_idx):
             if space.simulated[j]:
-                jac[:, i] = (y[col] - y[0]) / deltas[col - 1]
+                jac[:, i] = (predicted[col] - predicted[0]) / deltas[col - 1]
                 col += 1
             else:  # sensor zero: adds to the prediction
-                jac[:, i] = space.reference[j]
+                jac[:, i] = space.reference[j] * (1.0 + self.bias.slope(read[0]))
         self.evaluations += 1
         self._cache = (q_free.copy(), residual, jac)
         return residual, jac
@@ -241,7 +244,8 @@ class Objective:
         geometry = space.base.geometry
         zero = space.value(theta_cols[0], "sensor_zero")
         # initial state: measured contraction (less the sensor zero and the ADC bias) and slope
-        x0 = np.clip(np.repeat(w.x0, n_cols) - zero - self.bias, *_contraction_range(space.base))
+        x0 = np.repeat(w.x0, n_cols)
+        x0 = np.clip(x0 - zero - self.bias(x0), *_contraction_range(space.base))
         theta0 = np.asarray(geometry.angle_for_contraction(x0), float)
         omega0 = np.asarray(geometry.angle_rate(theta0, np.repeat(w.v0, n_cols)), float)
         # the pressure depends on the regulator's quantities only: once per distinct set of them

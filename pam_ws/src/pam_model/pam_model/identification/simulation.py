@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pam_model.identification.lanes import adc_bias
+from pam_model.identification.lanes import ReadingBias, reading_bias
 from pam_model.identification.recording import Prepared, Recording, prepare, quantise_command
 from pam_model.params import RigParams
 from pam_model.simulate import simulate
@@ -24,7 +24,7 @@ class SimulatedRun:
     """A free-run simulation of a recording's samples in [start, end) (s, m, Pa)."""
 
     t: np.ndarray
-    predicted: np.ndarray  # the simulated measurement: x + sensor_zero + adc_bias
+    predicted: np.ndarray  # the simulated measurement: x + sensor_zero + ADC's bias
     measured: np.ndarray
     pressure: np.ndarray  # simulated muscle pressure at the sample times
     command: np.ndarray  # quantised, delayed command in force at the sample times
@@ -51,11 +51,13 @@ def simulate_recording(
 
     The recorded setpoints are quantised to taps with ``base``'s valve chain (the one
     the recording was made with; default ``p``'s) and delayed by ``dead_time`` s; the
-    prediction adds ``sensor_zero`` and the ADC's mean bias (``adc_bias`` of ``base``).
+    prediction adds ``sensor_zero`` and the ADC's mean reading error (``reading_bias`` of
+    ``base`` with the recording's noise).
     """
     base = base or p
     prep = prepare(rec.checked(), base)
-    return _simulate_prepared(p, prep, dead_time, sensor_zero, adc_bias(base), start, end, settle)
+    bias = reading_bias(base, noise_floor([prep.rec], [prep.quasi_static]))
+    return _simulate_prepared(p, prep, dead_time, sensor_zero, bias, start, end, settle)
 
 
 def _simulate_prepared(
@@ -78,7 +80,9 @@ def _simulate_prepared(
         p, grid - grid[0], command, initial_pressure=float(command[0]), max_substep=2e-3
     )
     times = rec.t[rows]
-    predicted = np.interp(times, grid, result.contraction) + sensor_zero + bias
+    read = np.interp(times, grid, result.contraction) + sensor_zero
+    bias = bias if isinstance(bias, ReadingBias) else ReadingBias.constant(bias)
+    predicted = read + bias(read)
     return SimulatedRun(
         times,
         predicted,

@@ -11,8 +11,13 @@ the 95 % quantile of Student's t with G - p degrees of freedom (G windows, p qua
 
 Combinations. The Jacobian's columns are scaled to unit length and decomposed (Belsley,
 Kuh and Welsch's collinearity diagnostics): a singular direction with a condition index
-(largest singular value over its own) above ``CONDITION`` is a dependency, and the
-quantities with at least ``PROPORTION`` of their variance in it are its members. Where a
+(largest singular value over its own) above ``CONDITION`` is a dependency, and its members
+are the quantities with at least ``PROPORTION`` of their variance in it. With one payload
+the force scale is an exact symmetry of the model, so a dependency that holds one of
+``FORCE_GROUP`` holds all of them, whatever share the decomposition gives each (two
+dependencies of similar condition index split the symmetry between them arbitrarily:
+``damping_gain`` was left out with 0.36 of its variance in one, and reported identified 4.5 %
+off with a 4.4 % interval); dependencies sharing a member are one combination. Where a
 member's 95 % half-width is over ``COMBINATION_WIDTH`` of its value, the direction is one
 a small model error moves far (the error is amplified by the condition index), so its
 members are reported as not separately identifiable; what the data do determine are
@@ -118,25 +123,15 @@ def combinations(jac: np.ndarray, idx: np.ndarray, space: ParameterSpace, theta:
     norms = np.linalg.norm(jac, axis=0)
     if len(idx) < 2 or not np.all(norms > 0.0):
         return []
-    _, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
-    with np.errstate(divide="ignore"):
-        condition = np.where(s > 0.0, s[0] / s, math.inf)
-        phi = vt.T**2 / np.maximum(s, 1e-300) ** 2  # (quantity, direction)
-    proportion = phi / phi.sum(axis=1, keepdims=True)
     theta_cov = cov.matrix * np.outer(space.reference[idx], space.reference[idx])
+    widths = [_relative_width(space, j, theta, cov, i) for i, j in enumerate(idx)]
     out = []
-    for k in np.argsort(-condition):
-        if condition[k] < CONDITION:
-            break
-        members = [int(i) for i in np.nonzero(proportion[:, k] >= PROPORTION)[0]]
-        if len(members) < 2:
-            continue
+    for members, condition, lead in _dependencies(jac / norms, idx, space, payloads):
         names = [space.names[idx[i]] for i in members]
-        widths = [_relative_width(space, idx[i], theta, cov, i) for i in members]
-        if max(widths) <= COMBINATION_WIDTH:
+        if len(members) < 2 or max(widths[i] for i in members) <= COMBINATION_WIDTH:
             continue
         anchor = ("force_gain" if "force_gain" in names
-                  else names[int(np.argmax(proportion[members, k]))])
+                  else names[int(np.argmax(lead[members]))])
         a = members[names.index(anchor)]
         ratios = {}
         for i, name in zip(members, names):
@@ -146,8 +141,44 @@ def combinations(jac: np.ndarray, idx: np.ndarray, space: ParameterSpace, theta:
         split_by = ("a second run with another known payload (pam identify run --payload KG)"
                     if force and payloads < 2 else
                     "a run that moves them differently (other pressures, loads or speeds)")
-        out.append(Combination(tuple(names), anchor, float(condition[k]), ratios, split_by))
+        out.append(Combination(tuple(names), anchor, condition, ratios, split_by))
     return out
+
+
+def _dependencies(scaled: np.ndarray, idx: np.ndarray, space: ParameterSpace,
+                  payloads: int) -> list:
+    """
+    Return (members, condition index, variance proportions) of each dependency (docstring).
+
+    ``scaled`` is the Jacobian with unit columns; members are column indices, sorted;
+    dependencies sharing a member are merged (the largest condition index and the
+    proportions of its direction are kept).
+    """
+    _, s, vt = np.linalg.svd(scaled, full_matrices=False)
+    with np.errstate(divide="ignore"):
+        condition = np.where(s > 0.0, s[0] / s, math.inf)
+        phi = vt.T**2 / np.maximum(s, 1e-300) ** 2  # (quantity, direction)
+    proportion = phi / phi.sum(axis=1, keepdims=True)
+    force = {i for i, j in enumerate(idx) if space.names[j] in FORCE_GROUP}
+    found = []  # [set of members, condition, proportions]
+    for k in np.argsort(-condition):
+        if condition[k] < CONDITION:
+            break
+        members = {int(i) for i in np.nonzero(proportion[:, k] >= PROPORTION)[0]}
+        if payloads < 2 and members & force:
+            # one payload: the force scale is an exact symmetry, it moves the whole group
+            members |= force
+        if len(members) < 2:
+            continue
+        overlapping = [d for d in found if d[0] & members]  # in falling condition index
+        if not overlapping:
+            found.append([members, float(condition[k]), proportion[:, k]])
+            continue
+        for other in overlapping[1:]:
+            overlapping[0][0] |= other[0]
+            found.remove(other)
+        overlapping[0][0] |= members
+    return [(sorted(m), c, p) for m, c, p in found]
 
 
 def _relative_width(space: ParameterSpace, j: int, theta: np.ndarray, cov: Covariance,

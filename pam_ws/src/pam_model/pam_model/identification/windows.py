@@ -107,10 +107,16 @@ def cut_windows(
 def _local_state(
     t: np.ndarray, x: np.ndarray, at: float, half: float = 0.03
 ) -> tuple[float, float]:
-    """(contraction, slope) at ``at`` from a line through the samples within +-half s."""
+    """
+    (contraction, slope) at ``at`` from a parabola through the samples within +-half s.
+
+    A line is biased by the curvature where the arm swings (up to ~0.2 mm at a window's
+    start with a 0.5 kg payload, whose slower arm the burn-in does not forget): an error
+    the windows share, which biased the force group's members by ~1 % with two payloads.
+    """
     rows = np.nonzero(np.abs(t - at) <= half)[0]
     if len(rows) < 3:
         i = int(np.clip(np.searchsorted(t, at), 0, len(t) - 1))
         return float(x[i]), 0.0
-    slope, intercept = np.polyfit(t[rows] - at, x[rows], 1)
+    _, slope, intercept = np.polyfit(t[rows] - at, x[rows], 2)
     return float(intercept), float(slope)
