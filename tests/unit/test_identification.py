@@ -208,9 +208,10 @@ def test_a_second_payload_splits_the_force_group():
     assert not any("--payload" in c.split_by for c in result.combinations), report_table(result)
     truth = true_values(true, base)
     for name in ("forearm_inertia", "gravity_moment", "joint_damping", "damping_gain"):
+        assert result.estimate(name).identifiable, report_table(result)
+    for name, value in truth.items():  # the sensor zero too: a constant ADC bias put it 1.1 out
         e = result.estimate(name)
-        assert e.identifiable, report_table(result)
-        assert abs(e.value - truth[name]) <= e.ci, (name, e, truth[name])
+        assert abs(e.value - value) <= e.ci, (name, e, value)
     assert "one payload only" not in report_table(result)
 
 
