@@ -7,6 +7,8 @@ one per sample; on a serial link what the line carries beside its frames.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -15,7 +17,7 @@ from pam_core.control.commanding import CommandSchedule
 from pam_core.control.design import (COMMAND_SHARE, DEFAULT_COMMAND_RATE_CEILING,
                                      MAX_COMMANDS_PER_SAMPLE, commands_per_sample,
                                      feedforward_lead, line_command_rate)
-from pam_core.control.feedback import WhitenessTest
+from pam_core.control.feedback import WHITE_RATIO, WHITENESS_CLIP, WhitenessTest
 from pam_core.control.tracker import build_tracker
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.driver import codec
@@ -157,6 +159,29 @@ def test_the_whiteness_test_tells_noise_from_an_unexplained_error():
     assert level(0.05 * np.diff(noise)).level == 0.0   # weak, high-passed: what a right model leaves
     k = np.arange(6000)
     assert level(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise).level == 1.0
+
+
+def test_a_few_wild_innovations_do_not_trip_the_whiteness_test():
+    """A jittery link's late samples: one wild innovation a second (40x the others' spread)
+    among what a right model leaves trips a test on the raw mean; clipped to twice the
+    innovations' own RMS it does not, and a slow error still does."""
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1e-4, 6000)
+    right = 0.05 * np.diff(noise)
+    wild = right.copy()
+    wild[250::500] += 40.0 * np.std(right)
+
+    def test_on(values, clip=WHITENESS_CLIP):
+        test = WhitenessTest(0.2, 1e-8, clip)
+        for value in values:
+            test.add(float(value), 0.002)
+        return test
+
+    assert test_on(wild, clip=math.inf).level == 1.0     # what the raw mean made of it
+    assert test_on(wild).level == 0.0
+    assert test_on(wild).ratio < WHITE_RATIO / 10
+    k = np.arange(5999)
+    assert test_on(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise[1:]).level == 1.0
 
 
 def test_the_observer_models_the_links_dead_time():

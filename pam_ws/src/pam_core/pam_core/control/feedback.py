@@ -45,6 +45,8 @@ ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to th
 # sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
 WHITE_RATIO = 0.007
 CORRELATED_RATIO = 0.009
+# Innovations enter the test clipped to this many times their own RMS (``WhitenessTest``).
+WHITENESS_CLIP = 2.0
 
 
 class WhitenessTest:
@@ -56,16 +58,24 @@ class WhitenessTest:
     mean's variance for white noise of ``noise_variance``, m^2): 1 for such noise, below 1
     for weaker or high-passed innovations, large for a slow error. ``level``: the ratio
     mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
+
+    Each innovation enters the mean clipped to ``clip`` (default ``WHITENESS_CLIP``) times
+    the innovations' own RMS over 5 time constants: a few wild ones (a sample or a command landing off its
+    time on a jittery link) move the test by a bounded step, while a slow error, which
+    raises that RMS as much as it shifts the mean, passes whole.
     """
 
-    def __init__(self, time_constant: float, noise_variance: float):
+    def __init__(self, time_constant: float, noise_variance: float,
+                 clip: float = WHITENESS_CLIP):
         self.time_constant = time_constant
         self.noise_variance = noise_variance
+        self.clip = clip
         self.reset()
 
     def reset(self) -> None:
         self.mean = 0.0
         self.mean_square_of_mean = 0.0
+        self.mean_square = self.noise_variance   # the innovations' own, m^2 (the clip's scale)
         self.ratio = 0.0
         self.level = 0.0
 
@@ -75,21 +85,13 @@ class WhitenessTest:
             return self.level
         a = min(1.0, dt / self.time_constant)
         slow = min(1.0, dt / (5.0 * self.time_constant))
-        self.mean += a * (innovation - self.mean)
+        limit = self.clip * math.sqrt(self.mean_square)
+        self.mean_square += slow * (innovation ** 2 - self.mean_square)
+        self.mean += a * (min(max(innovation, -limit), limit) - self.mean)
         self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
         self.ratio = self.mean_square_of_mean / (self.noise_variance * a / (2.0 - a))
         self.level = min(max((self.ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
                              0.0), 1.0)
-        return self.level
-        a = min(1.0, dt / self.time_constant)
-        slow = min(1.0, dt / (5.0 * self.time_constant))
-        self.mean += a * (innovation - self.mean)
-        self.mean_square_of_mean += slow * (self.mean ** 2 - self.mean_square_of_mean)
-        self.mean_square += slow * (innovation ** 2 - self.mean_square)
-        if self.mean_square > 0.0:
-            ratio = self.mean_square_of_mean / (self.mean_square * a / (2.0 - a))
-            self.level = min(max((ratio - WHITE_RATIO) / (CORRELATED_RATIO - WHITE_RATIO),
-                                 0.0), 1.0)
         return self.level
 
 
