@@ -17,7 +17,8 @@ from pam_core.control.commanding import CommandSchedule
 from pam_core.control.design import (COMMAND_SHARE, DEFAULT_COMMAND_RATE_CEILING,
                                      MAX_COMMANDS_PER_SAMPLE, commands_per_sample,
                                      feedforward_lead, line_command_rate)
-from pam_core.control.feedback import WHITE_RATIO, WHITENESS_CLIP, WhitenessTest
+from pam_core.control.feedback import (DEAD_TIME_PHASE, WHITE_RATIO, WHITENESS_CLIP,
+                                       WhitenessTest)
 from pam_core.control.tracker import build_tracker
 from pam_core.control.tracker_settings import TrackerSettings
 from pam_core.driver import codec
@@ -182,6 +183,29 @@ def test_a_few_wild_innovations_do_not_trip_the_whiteness_test():
     assert test_on(wild).ratio < WHITE_RATIO / 10
     k = np.arange(5999)
     assert test_on(1e-4 * np.sin(2 * np.pi * k * 0.002) + 0.1 * noise[1:]).level == 1.0
+
+
+def test_the_adaptation_stops_where_the_links_dead_time_would_make_the_loop_ring():
+    """At 56.5 Hz with the 9600 link's latency the observer adapts to at most the rate whose
+    disturbance estimate the dead time leaves in phase; at 500 Hz to the full rate."""
+    link = link_timing(9600)
+    slow = build_tracker(sine(sensor_rate=link.sensor_rate), P, latency=link.latency,
+                         command_rate=COMMAND_SHARE / codec.command_time(9600)).feedback
+    fast = build_tracker(sine(sensor_rate=500.0), P, latency=1e-3).feedback
+    levels = len(fast._bandwidths)
+    assert fast.top_level == levels - 1
+    assert 0 < slow.top_level < levels - 1
+    dead_time = slow.delay + 0.5 / link.sensor_rate
+    bandwidths = slow._bandwidths
+    assert list(bandwidths) == sorted(bandwidths)      # a faster rate: a faster estimate
+    assert bandwidths[slow.top_level] * dead_time <= DEAD_TIME_PHASE
+    assert bandwidths[slow.top_level + 1] * dead_time > DEAD_TIME_PHASE
+    # an unexplained slow error drives the test to 1; the gain stops at the top
+    for k in range(2000):
+        slow.update(1e-3 * math.sin(2 * math.pi * k / link.sensor_rate), 1.0 / link.sensor_rate)
+    assert slow._white.level == 1.0
+    assert slow.adaptation == pytest.approx(slow.top_level / (levels - 1))
+    assert np.allclose(slow.observer.gain, slow._gains[slow.top_level])
 
 
 def test_the_observer_models_the_links_dead_time():

@@ -45,8 +45,50 @@ ADAPTATION_LEVELS = 9      # observer gains from the slow disturbance rate to th
 # sine_1hz, smooth_steps_4s, the model_0p8 / model_1p2 / second_build cases).
 WHITE_RATIO = 0.007
 CORRELATED_RATIO = 0.009
+# The adaptation's top: the disturbance estimate's 45-degree frequency (``disturbance_bandwidth``)
+# times the loop's dead time (``StateFeedback.delay`` plus half a sample period) at most this,
+# rad. At 56.5 Hz on the 9600 link (33.7 ms) the full rate (25 rad/s) made the loop ring on the
+# nodes at 10-20 Hz (virtual_pic + driver + tracker, 2026-12-24: 0.12-0.25 mm against 0.075-0.08
+# with the top at 0.1x / 0.2x); this keeps 0.23x there (in process: model_0p8 at 56 Hz 1.59 %
+# of p-p against 1.50 % at 1x, model_1p2 1.12 against 1.13 %) and every level at 500 Hz.
+DEAD_TIME_PHASE = 0.7
 # Innovations enter the test clipped to this many times their own RMS (``WhitenessTest``).
 WHITENESS_CLIP = 2.0
+
+
+def disturbance_bandwidth(ad: np.ndarray, c: np.ndarray, gain: np.ndarray, dt: float) -> float:
+    """
+    Return where the observer's disturbance estimate lags a true input disturbance by 45 deg.
+
+    Parameters
+    ----------
+    ad : array (n + 1, n + 1)
+        The augmented model over one sample (``KalmanObserver.matrices``), the disturbance last.
+    c : array (1, n + 1)
+        Its output row.
+    gain : array (n + 1,)
+        The observer's (filter) gain.
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    float
+        rad/s (inf: the estimate lags less than 45 deg up to the Nyquist frequency).
+
+    """
+    n = ad.shape[0] - 1
+    gain = np.asarray(gain, float).reshape(-1, 1)
+    closed = ad @ (np.eye(n + 1) - gain @ c)
+    for omega in np.geomspace(0.1, math.pi / dt, 160):
+        z = np.exp(1j * omega * dt)
+        # the contraction a disturbance at omega makes, then the filter's estimate of it
+        y = (c[:, :n] @ np.linalg.solve(z * np.eye(n) - ad[:n, :n], ad[:n, n:]))[0, 0]
+        predicted = np.linalg.solve(z * np.eye(n + 1) - closed, ad @ gain)[:, 0] * y
+        estimate = predicted[-1] + gain[-1, 0] * (y - (c @ predicted)[0])
+        if abs(np.angle(estimate)) > math.pi / 4:
+            return float(omega)
+    return math.inf
 
 
 class WhitenessTest:
@@ -60,9 +102,9 @@ class WhitenessTest:
     mapped linearly from ``WHITE_RATIO`` (0) to ``CORRELATED_RATIO`` (1).
 
     Each innovation enters the mean clipped to ``clip`` (default ``WHITENESS_CLIP``) times
-    the innovations' own RMS over 5 time constants: a few wild ones (a sample or a command landing off its
-    time on a jittery link) move the test by a bounded step, while a slow error, which
-    raises that RMS as much as it shifts the mean, passes whole.
+    the innovations' own RMS over 5 time constants: a few wild ones (a sample or a command
+    landing off its time on a jittery link) move the test by a bounded step, while a slow
+    error, which raises that RMS as much as it shifts the mean, passes whole.
     """
 
     def __init__(self, time_constant: float, noise_variance: float,
@@ -254,10 +296,27 @@ class StateFeedback:
                 self._gains.append(kalman_gain(
                     discretise(a_aug, b_aug, nominal_dt)[0], c_aug, process * nominal_dt,
                     design.measurement_std ** 2))
+        ad_aug = discretise(a_aug, b_aug, nominal_dt)[0]
+        self._bandwidths = [disturbance_bandwidth(ad_aug, c_aug, gain, nominal_dt)
+                            for gain in self._gains]
+        self._nominal_dt = nominal_dt
         self._white = WhitenessTest(design.whiteness_time, design.measurement_std ** 2)
         self._full_gain = np.append(self.gain[0], 1.0)    # du = -[K 1] [d; w]
         self.delay = 0.0       # s from a command to its effect (``Tracker``: the latency)
         self.reset()
+
+    @property
+    def delay(self) -> float:
+        """Return the time from a command to its effect, s (``Tracker``: the latency)."""
+        return self._delay
+
+    @delay.setter
+    def delay(self, value: float) -> None:
+        self._delay = value
+        dead_time = value + 0.5 * self._nominal_dt
+        # the highest observer gain whose disturbance estimate the dead time leaves in phase
+        self.top_level = max([0] + [i for i, bandwidth in enumerate(self._bandwidths)
+                                    if bandwidth * dead_time <= DEAD_TIME_PHASE])
 
     def reset(self) -> None:
         self.observer.reset()
@@ -266,6 +325,7 @@ class StateFeedback:
         self._input = 0.0          # Pa: the command deviation in effect at the plant then
         self._inputs: deque = deque()   # (effect time s, Pa) issued, not yet in effect
         self._issued = None        # Pa: the last command, issued at _now (applied() corrects it)
+        self._level = 0.0          # index into the observer gains (fractional: interpolated)
 
     def carry_over(self, old: "StateFeedback") -> None:
         """Take ``old``'s estimate and the commands it has in flight (a bumpless change)."""
@@ -312,13 +372,14 @@ class StateFeedback:
     @property
     def adaptation(self) -> float:
         """Return where the disturbance rate is, 0 (slow) .. 1 (``disturbance_rate``)."""
-        return self._white.level if len(self._gains) > 1 else 1.0
+        return self._level / (len(self._gains) - 1) if len(self._gains) > 1 else 1.0
 
     def _adapt(self, innovation: float, dt: float) -> None:
-        """Set the observer's gain for the innovations' whiteness (``slow_factor``)."""
+        """Set the observer's gain for the innovations' whiteness, at most ``top_level``."""
         if len(self._gains) == 1:
             return
-        level = self._white.add(innovation, dt) * (len(self._gains) - 1)
+        level = min(self._white.add(innovation, dt) * (len(self._gains) - 1), self.top_level)
+        self._level = level
         low = min(int(level), len(self._gains) - 2)
         w = level - low
         self.observer.gain = (1.0 - w) * self._gains[low] + w * self._gains[low + 1]
