@@ -422,7 +422,10 @@ def test_big_requests_are_bounded_and_a_second_client_keeps_its_rate(
     assert spin_until(rclpy_node, lambda: received, 20), attacker.statuses
     assert len(received[0].points) == 18_000
 
-    time.sleep(0.5)
+    # at least two whole 1 s windows from the first request on (a quiet host may be through
+    # every request in under a second), and the watcher's arrivals until their end
+    end = max(end, start + 2.0)
+    time.sleep(max(0.0, end - time.monotonic()) + 0.5)
     arrivals = watcher.arrivals[steady]
     counts = _rate_windows(arrivals, start, end, 1.0)
     gaps = [b - a for a, b in zip(arrivals, arrivals[1:]) if start <= a <= end]

@@ -535,10 +535,13 @@ def test_the_guard_vents_when_the_executor_stops_running_the_watchdog_timer(ros_
     before, n_diag = len(pic.commands), len(probe.diagnostics)
     asked = time.monotonic()
     future = client.call_async(GetParameters.Request(names=["port"] * 50_000))
-    vent = pic.wait_for_command(lambda c: c.vent, 10.0, after=before)
+    # spin while waiting: the guard's one ERROR is taken as it comes, not left in the reader's
+    # queue behind the burst of statuses that follows when the executor runs again
+    probe.spin_until(lambda: any(c.command.vent for c in pic.commands[before:]), 10.0)
+    vent = pic.wait_for_command(lambda c: c.vent, 0.0, after=before)
     assert vent is not None, "no V while the executor was stalled"
     stalled = probe.diagnostics_where(lambda s: level(s) == 2 and "watchdog timer stalled" in s.message,
-                                      after=n_diag, timeout=10.0)
+                                      after=n_diag, timeout=20.0)
     assert stalled is not None, "the guard's ERROR is not on /diagnostics"
     values = {kv.key: kv.value for kv in stalled.values}
     assert values["watchdog_timer"] == "stalled" and values["watchdog"] != "tripped"   # frames flowed

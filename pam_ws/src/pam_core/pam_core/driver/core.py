@@ -215,7 +215,9 @@ class DriverCore:
         self._setpoint_timed_out = False      # vented for want of setpoints, until the next
         self._tick_at: float | None = None    # when the watchdog timer last ran
         self._guard_tripped = False           # it had not run for watchdog_timeout
-        self._next_diagnostics = clock()
+        # the first periodic report one period after start, as every later one: the port is
+        # opened by then, so a start does not report its "connecting" as an ERROR
+        self._next_diagnostics = clock() + self.settings.diagnostics_period
         self._warn_until = -float("inf")   # WARN until then: a setpoint was just rejected
         self._jump_warn_until = -float("inf")   # likewise: the gate just accepted a jump
         self._latencies_ns: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
