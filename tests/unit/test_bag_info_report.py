@@ -150,6 +150,36 @@ def test_report_pairs_on_the_controller_states_stamps(tmp_path, capsys):
     assert "RMS error 1.000 mm" in captured.out and captured.err == ""
 
 
+def test_report_compares_with_the_observers_estimate_and_prints_the_measured_beside():
+    """The measured contraction carries the sensor's noise: the estimate is compared, both shown."""
+    t = T0_NS + np.arange(400, dtype=np.int64) * 2_000_000
+    rng = np.random.default_rng(3)
+    reference = report.Series("/tracker/controller_state", t, np.full(t.size, 0.01))
+    truth = reference.values - 0.0001                      # 0.1 mm of true error
+    measured = report.Series(reference.topic, t, truth + rng.normal(0.0, 0.0001, t.size))
+    estimated = report.Series(reference.topic, t, truth)
+    run = report.RunSeries(reference, measured, pairing=report.ON_STAMPS, estimated=estimated)
+    assert run.compared is estimated
+    assert report.tracking_metrics(run, settle=0.1).rms_error == pytest.approx(0.0001, rel=1e-9)
+    with_noise = report.tracking_metrics(run, settle=0.1, achieved=measured).rms_error
+    assert with_noise == pytest.approx(np.sqrt(2) * 0.0001, rel=0.15)
+    assert "the observer's estimate" in run.pairing_text
+    no_observer = report.RunSeries(reference, measured, pairing=report.ON_STAMPS)
+    assert no_observer.compared is measured and "the measured contraction" in no_observer.pairing_text
+
+
+def test_report_prints_the_error_against_the_measured_contraction_too(tmp_path, capsys):
+    from pam_bag.synthetic import CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE
+
+    path = tmp_path / "run.mcap"
+    write_run(path, seconds=4.0, offset=0.001, answer_delay=0.02,
+              topics={**TOPIC_TYPES, CONTROLLER_STATE_TOPIC: CONTROLLER_STATE_TYPE})
+    assert report.load_run(path).estimated is not None
+    assert report.main([str(path), "--settle", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "against the measured contraction (with the sensor's noise): RMS 1.000 mm" in out
+
+
 def test_report_of_an_old_recording_pairs_by_arrival_and_warns(tmp_path, capsys):
     path = tmp_path / "run.mcap"
     write_run(path, seconds=4.0, offset=0.001, answer_delay=0.02)

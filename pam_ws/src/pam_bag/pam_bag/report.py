@@ -9,6 +9,12 @@ tracker began), over the span of the reference:
    ``/muscle/pressure`` when recorded), in bar;
 3. tracking error: reference minus achieved.
 
+On stamps, when the tracker's observer recorded its estimate of the
+contraction, "achieved" in the error is that estimate, and the report prints
+the error against the measured contraction beside it: the measured one carries
+the sensor's noise, which in a good run is as large as the error itself, and
+the estimate filters it out.
+
 How reference and contraction are paired (the report says which, in its text
 and in the figure):
 
@@ -89,13 +95,22 @@ class RunSeries:
     topics_in_file: list[str] = field(default_factory=list)
     truncated: bool = False
     pairing: str = BY_ARRIVAL
+    estimated: Series | None = None   # the observer's contraction, on stamps, when it has one
+
+    @property
+    def compared(self) -> Series:
+        """Return what the reference is compared with: the estimate when there is one."""
+        return self.estimated if self.estimated is not None else self.achieved
 
     @property
     def pairing_text(self) -> str:
         """Return how the errors were paired, in one line."""
         if self.pairing == ON_STAMPS:
+            against = ("the observer's estimate of the contraction (the sensor's noise "
+                       "filtered out)" if self.estimated is not None
+                       else "the measured contraction")
             return (f"errors on stamps: reference and contraction of the same sample "
-                    f"({self.reference.topic})")
+                    f"({self.reference.topic}): reference - {against}")
         return (f"errors by arrival time: {self.reference.topic} against {self.achieved.topic} "
                 "at its log time (no controller_state recorded; includes the reference's delay)")
 
@@ -231,8 +246,12 @@ def _run_on_stamps(raw: dict, state_topic: str, namespace: str, decode) -> RunSe
         pressures[measured_topic] = Series(
             measured_topic, np.array([_stamp_ns(m) for m in decoded], dtype=np.int64),
             np.array([float(m.fluid_pressure) for m in decoded]))
+    estimated = series(state_topic, "estimated")
+    # NaN where the feedback has no observer (pid, off): then the measured contraction
+    # is all there is, for the whole run, so one run is one comparison.
     return RunSeries(series(state_topic, "reference"), series(state_topic, "measured"),
-                     pressures, pairing=ON_STAMPS)
+                     pressures, pairing=ON_STAMPS,
+                     estimated=estimated if np.isfinite(estimated.values).all() else None)
 
 
 def _run_by_arrival(raw: dict, namespace: str, decode, path, in_file) -> RunSeries:
@@ -264,14 +283,18 @@ def _run_by_arrival(raw: dict, namespace: str, decode, path, in_file) -> RunSeri
     return RunSeries(series[reference_topic], achieved, pressures, pairing=BY_ARRIVAL)
 
 
-def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
+def tracking_error(run: RunSeries, achieved: Series | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (reference times ns, reference - achieved).
 
-    On stamps: sample by sample. By arrival: where the achieved signal covers the
-    reference's times, interpolated at them.
+    ``achieved`` defaults to ``run.compared``: on stamps the observer's estimate
+    when the run has one (the measured contraction carries the sensor's noise,
+    which at errors of a few hundredths of a mm is as large as the error), else
+    the measured contraction, sample by sample. By arrival: where the achieved
+    signal covers the reference's times, interpolated at them.
     """
-    ref, ach = run.reference, run.achieved
+    ref, ach = run.reference, (run.compared if achieved is None else achieved)
     if run.pairing == ON_STAMPS:
         return ref.t_ns, ref.values - ach.values
     order = np.argsort(ach.t_ns, kind="stable")
@@ -283,9 +306,12 @@ def tracking_error(run: RunSeries) -> tuple[np.ndarray, np.ndarray]:
     return t, ref.values[inside] - achieved_at_ref
 
 
-def tracking_metrics(run: RunSeries, settle: float = DEFAULT_SETTLE) -> TrackingMetrics:
+def tracking_metrics(run: RunSeries, settle: float = DEFAULT_SETTLE,
+                     achieved: Series | None = None) -> TrackingMetrics:
     """
     Return RMS and max |error| over reference samples later than ``settle`` s after the first.
+
+    ``achieved`` as in ``tracking_error``.
 
     Raises
     ------
@@ -293,7 +319,7 @@ def tracking_metrics(run: RunSeries, settle: float = DEFAULT_SETTLE) -> Tracking
         When no reference sample lies in the steady-state window.
 
     """
-    t, error = tracking_error(run)
+    t, error = tracking_error(run, achieved)
     start = run.reference.t_ns.min()
     steady = error[t >= start + int(settle * 1e9)]
     if steady.size == 0:
@@ -384,9 +410,10 @@ def run_figure(run: RunSeries, metrics: TrackingMetrics, title: str = ""):
     ax_p.set_ylabel("pressure (bar)")
     t_err, error = tracking_error(run)
     ax_e.plot(seconds(t_err), error * 1e3, color="tab:blue", linewidth=1.0,
-              label="reference - achieved\n" + ("same sample (stamps)"
-                                                 if run.pairing == ON_STAMPS
-                                                 else "by arrival time"))
+              label=("reference - estimate" if run.estimated is not None
+                     else "reference - achieved") + "\n" + (
+                         "same sample (stamps)" if run.pairing == ON_STAMPS
+                         else "by arrival time"))
     ax_e.set_title(run.pairing_text, fontsize="small", loc="left")
     ax_e.axvline(metrics.settle, color="grey", linestyle=":",
                  label=f"settle {metrics.settle:g} s\n(RMS, max after it)")
@@ -444,6 +471,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"RMS error {metrics.rms_error * 1e3:.3f} mm, "
           f"max |error| {metrics.max_error * 1e3:.3f} mm over {metrics.samples} samples "
           f"after {metrics.settle:g} s")
+    if run.estimated is not None:
+        measured = tracking_metrics(run, args.settle, run.achieved)
+        print(f"against the measured contraction (with the sensor's noise): RMS "
+              f"{measured.rms_error * 1e3:.3f} mm, max |error| {measured.max_error * 1e3:.3f} mm")
     return 0
 
 
