@@ -17,9 +17,10 @@ Coverage (in process, no DDS: ``identification.simulated_recording``): the 95 % 
 on ``COVERAGE_RIGS`` (second_build and two rigs changed from it, one of them in damping
 and inertia) times ``COVERAGE_SEEDS``, one payload and two: ``identify_interval_coverage``
 is the share of the (quantity, rig, seed, payloads) cases reported identified whose true
-value lies inside the reported range (target 0.85-1.0), ``identify_ratio_coverage`` the same
-for the ratios a combination reports, ``identify_member_coverage`` for each member of a
-combination alone (no target: the report says the run does not determine them).
+value lies inside the reported range (target 0.925 +- 0.075, i.e. 0.85 to 1.0),
+``identify_ratio_coverage`` the same for the ratios a combination reports,
+``identify_member_coverage`` for each member of a combination alone (no target: the
+report says the run does not determine them).
 """
 
 from __future__ import annotations
@@ -154,9 +155,9 @@ def coverage_rows(quick: bool) -> list[dict]:
     share = {k: a / n if n else float("nan") for k, (a, n) in counts.items()}
     return [
         row("identify_interval_coverage", share["identified"], "fraction", "nominal", 0.95,
-            "0.85-1.0", "quantities reported identified; " + context),
+            "0.925 +- 0.075", "quantities reported identified; " + context),
         row("identify_ratio_coverage", share["ratio"], "fraction", "nominal", 0.95,
-            "0.85-1.0", "the ratios a combination reports; " + context),
+            "0.925 +- 0.075", "the ratios a combination reports; " + context),
         row("identify_member_coverage", share["combination"], "fraction", "nominal", 0.95,
             "none (reported 'only combined')",
             "each member of a combination alone: the run does not determine it; " + context),

@@ -307,7 +307,7 @@ def line_budget_rows(quick: bool) -> list[dict]:
         rows += [row(f"tracking_line_{baud}_commands_sent_per_s", sent, "1/s", "line capacity baud/50", carried,
                      command=RIG_COMMAND, notes=notes),
                  row(f"tracking_line_{baud}_commands_dropped_per_s", dropped, "1/s", "sent per s", sent,
-                     command=RIG_COMMAND, target="0", notes=notes)]
+                     command=RIG_COMMAND, notes=notes)]
     return rows
 
 

@@ -152,14 +152,17 @@ class TrackerNode(Node):
             self.supervisor.reject("no position for joint 'muscle'")
             return
         stamp = msg.header.stamp
+        sec, nanosec = stamp.sec, stamp.nanosec
+        pressure, number = self._pressure_cdr.fill, self._float64_cdr.fill
         with self.supervisor.lock:     # the state is read from the tracker that answered
             out = self.supervisor.on_sample(messages.ns_from_stamp(stamp), measured)
-            state = (controller_state(self.supervisor.tracker, out, _rate_of(msg, index))
-                     if out is not None else None)
+            if out is None:
+                state = None
+            else:
+                # the setpoint first: the state and the other topics are for readers, not the valve
+                self.pub_setpoint.publish(pressure(sec, nanosec, out.setpoint))
+                state = controller_state(self.supervisor.tracker, out, _rate_of(msg, index))
         if out is not None:
-            sec, nanosec = stamp.sec, stamp.nanosec
-            pressure, number = self._pressure_cdr.fill, self._float64_cdr.fill
-            self.pub_setpoint.publish(pressure(sec, nanosec, out.setpoint))
             self.pub_reference.publish(number(out.reference))
             self.pub_error.publish(number(out.error))
             self.pub_feedforward.publish(pressure(sec, nanosec, out.feedforward))
