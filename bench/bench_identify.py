@@ -159,8 +159,8 @@ def coverage_rows(quick: bool) -> list[dict]:
         row("identify_ratio_coverage", share["ratio"], "fraction", "nominal", 0.95,
             "0.925 +- 0.075", "the ratios a combination reports; " + context),
         row("identify_member_coverage", share["combination"], "fraction", "nominal", 0.95,
-            "none (reported 'only combined')",
-            "each member of a combination alone: the run does not determine it; " + context),
+            None, "each member of a combination alone: no target, the report says the run "
+                  "does not determine it ('only combined'); " + context),
     ]
 
 

@@ -158,6 +158,29 @@ def test_soft_start_again_after_a_sample_gap_and_learning_waits_for_it():
     assert resumed.learned == 0.0                # the learned input fades in with the blend
 
 
+def test_two_restarts_close_together_still_end_on_the_reference():
+    """Two watchdog holds 0.3 s apart, in the start's lead-in (9600 baud, a host stall): the
+    second restart's target fell inside the first restart's blend, whose table ends in a hold,
+    and the reference stayed at 12.7 mm for good."""
+    tracker = build_tracker(sine(), P)
+    reference = tracker.reference
+    period = 1.0 / 56.47
+
+    def follow(start, end):
+        for t in np.arange(start, end, period):
+            tracker.step(t, tracker.plan.state(t)[0] - tracker.measurement_offset)
+
+    follow(0.0, 0.74)
+    tracker.interrupt()
+    follow(0.87, 1.09)
+    tracker.interrupt()
+    follow(1.2, 4.0)
+    later = np.arange(4.0, 6.0, period)
+    produced = [tracker.step(t, 0.02).reference for t in later]
+    assert not tracker.leading_in
+    assert np.allclose(produced, [reference.position(t) for t in later], atol=1e-9)
+
+
 def test_lead_in_must_not_be_negative():
     with pytest.raises(ValueError, match="lead_in"):
         sine(lead_in=-1.0)

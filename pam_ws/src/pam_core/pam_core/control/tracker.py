@@ -322,6 +322,10 @@ class Tracker:
         # into what the plan follows once this lead-in ends: a restart inside a blend (samples
         # stopped during the start's own lead-in) must not make that blend's end its target
         target = self.plan.at(t + self.lead_in)
+        # ... nor a blend still running then (a restart within half a second of the last
+        # one: that blend's table ends in a hold, and the reference would stop there)
+        while target.kind == "blend" and target.blend is not None:
+            target = target.blend.target
         blend, handover = self.designer.blend(self.designer.rest(measured, t), target, t,
                                               self.lead_in, self.settings.feedforward)
         later = tuple(m for m in self.plan.motions if m.start > handover.start)
