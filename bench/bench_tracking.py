@@ -61,6 +61,11 @@ CASES = {   # name -> (reference settings, controller model scale, sensor rate H
 }
 
 
+# issue 24's targets on the 9600-baud link modelled in process, and its feedback-cost cases
+INPROC_TARGETS = {("sine_1hz_56hz", "ours"): "<= 0.3", ("sine_1hz_56hz", "ffonly"): "<= 0.3"}
+FEEDBACK_COST_CASES = ("sine_1hz", "smooth_steps_4s", "sine_2hz")
+
+
 def pct(rms: float) -> float:
     return 100.0 * rms / PEAK_TO_PEAK
 
@@ -203,12 +208,18 @@ def inprocess_rows(quick: bool) -> list[dict]:
             peer = "ours (in-process)" if mode != "ours" else "pid (in-process)"
             peer_value = pct(ours) if mode != "ours" else pct(results["pid"])
             rows.append(row(f"tracking_inproc_{case}_{mode}_pct", pct(value), "% of p-p", peer, peer_value,
+                            target=INPROC_TARGETS.get((case, mode)),
                             notes="in-process (pam_core.control.closed_loop on pam_core.sim.sim_core), 3 mV noise, "
                                   + (f"the {SERIAL_BAUD}-baud link modelled (closed_loop.link_timing: frame rate, "
                                      "24.9 ms latency, the tracker's default commands between frames)"
                                      if isinstance(CASES[case][2], str) else "1 ms setpoint latency")
                                   + (f"; plant {CASES[case][3]}, controller's model rig_default" if CASES[case][3] else "")
                                   + "; 2 cm peak-to-peak"))
+        if case in FEEDBACK_COST_CASES:
+            rows.append(row(f"tracking_inproc_{case}_feedback_cost_pct", pct(ours) - pct(results["ffonly"]),
+                            "% of p-p", "ffonly (in-process)", pct(results["ffonly"]), target="<= 0.05",
+                            notes="ours minus feedforward alone on a plant the model describes: what the "
+                                  "feedback costs (target: issue 24, 0.01 mm, a seventh of the sensor's noise)"))
     return rows
 
 
