@@ -181,6 +181,21 @@ def test_two_restarts_close_together_still_end_on_the_reference():
     assert np.allclose(produced, [reference.position(t) for t in later], atol=1e-9)
 
 
+def test_a_restart_into_a_hold_under_the_thesis_feedforward_is_answered():
+    """The watchdog's abort leaves a hold_here; the thesis inversion has no hold of its own."""
+    from pam_core.control.motion import Motion, Plan
+
+    tracker = build_tracker(sine(feedforward="thesis"), P)
+    for k in range(100):
+        tracker.step(k * 2e-3, 0.02)
+    last = tracker.plan.last
+    tracker.install(Plan((Motion(0.0, last.reference, last.feedforward, kind="hold_here"),)))
+    tracker.interrupt()
+    out = tracker.step(0.3, 0.015)
+    assert out.reference == pytest.approx(0.015 + tracker.measurement_offset, abs=1e-12)
+    assert 0.0 < out.feedforward < 6e5
+
+
 def test_lead_in_must_not_be_negative():
     with pytest.raises(ValueError, match="lead_in"):
         sine(lead_in=-1.0)

@@ -159,14 +159,24 @@ def test_a_sample_the_tracker_cannot_answer_is_refused_and_the_watchdog_still_co
     def broken(t, measured):
         raise OverflowError("math range error")
     tracker.step = broken                                     # every sample now fails
+    said_before = len(rig.logs)
     rig.run(0.25)                                              # 125 samples, none answered
     assert not rig.answered(1.5 + 1e-9)
     assert sup.rejected == 125 and "OverflowError" in sup.last_rejection
     assert sup.last_sample_wall == answered and not tracker.running
     assert sup.check() and sup.holding_safe                   # 0 Pa: no sample was answered
+    # said once, with the reason, not "samples arriving" at every sample that then fails
+    assert sup.state == "holding_safe" and rig.said("no sample answered for 0.2 s (last: "
+                                                    "could not be answered (OverflowError")
+    rig.run(0.25)
+    assert sup.check() and sup.state == "holding_safe"      # still 0 Pa, nothing more said
+    said = [text for _, text in rig.logs[said_before:]]
+    assert not any("samples arriving" in text for text in said), said
+    assert sum("holding 0 Pa" in text for text in said) == 1, said
     del tracker.step                                           # the tracker can answer again
     rig.run(0.1)
     assert sup.state == "running" and tracker.running
+    assert any("samples arriving" in text for _, text in rig.logs[said_before:])
 
 
 def test_hold_is_the_default_and_holds_where_it_finds_the_arm():

@@ -421,11 +421,21 @@ class Designer:
         ilc = self.learning(settings, reference, controller, previous_ilc)
         return Motion(start, reference, table, origin=origin, ilc=ilc, kind="reference")
 
-    def hold(self, settings, position: float, start: float, goal=None) -> Motion:
-        """Return a hold of ``position`` (m) from ``start``."""
+    def hold(self, settings, position: float, start: float, goal=None,
+             after_restart: bool = False) -> Motion:
+        """
+        Return a hold of ``position`` (m) from ``start``.
+
+        Under feedforward 'thesis', whose inversion needs a period, a hold is refused,
+        except the tracker's own after a restart (``after_restart``: the watchdog aborted a
+        trajectory): that hold takes the model's static inverse ('nonlinear'), so the
+        samples are answered rather than each one failing.
+        """
+        mode = settings.feedforward
+        if after_restart and mode == "thesis":
+            mode = "nonlinear"
         try:
-            return hold_motion(self.params, position, start, settings.feedforward,
-                               self.max_pressure, goal=goal)
+            return hold_motion(self.params, position, start, mode, self.max_pressure, goal=goal)
         except ValueError as exc:
             raise SettingError(str(exc)) from None
 

@@ -225,12 +225,13 @@ class TrackerSupervisor(RateMeasurement, Redesign, LinkFollowing, Watchdog, Live
             return None
         if self.start_stamp_ns is None:
             self.start_stamp_ns = stamp_ns
-        if self.state == "holding_safe" or not self.tracker.running:
-            self.state = "running"
-            self.log("info", "samples arriving: tracking")
+        resuming = self.state == "holding_safe" or not self.tracker.running
         t = (stamp_ns - self.start_stamp_ns) * 1e-9
         was_running = self.tracker.running
         out = self.tracker.step(t, measured)
+        if resuming:   # said once a sample is answered: a sample that raises says nothing here
+            self.state = "running"
+            self.log("info", "samples arriving: tracking")
         if not was_running:
             self._announce_start()
         self._follow_goals(t, measured, out)

@@ -315,7 +315,8 @@ class Tracker:
         """Start (or restart after an interrupt) on the plan, from the contraction measured."""
         motion = self.plan.at(t)
         if motion.kind == "hold_here":
-            self.plan = Plan((self.designer.hold(self.settings, measured, t),))
+            self.plan = Plan((self.designer.hold(self.settings, measured, t,
+                                                 after_restart=True),))
             return
         if self.lead_in <= 0.0:
             return

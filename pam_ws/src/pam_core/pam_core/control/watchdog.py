@@ -32,11 +32,15 @@ class Watchdog:
                 return True
             if not stale:
                 return False
-            if self.state == "running" and self.tracker.running:
+            if self.state == "running":
+                # running but not answering (every sample raises) is a hold too, said once
                 self.state = "holding_safe"
-                self.tracker.interrupt()
+                answered = self.tracker.running
+                if answered:
+                    self.tracker.interrupt()
                 self.log("error", f"no sample for {timeout:g} s: holding 0 Pa until samples "
-                         "return")
+                         "return" if answered else f"no sample answered for {timeout:g} s "
+                         f"(last: {self.last_rejection}): holding 0 Pa until one is")
                 self._abort_trajectories(f"no sample for {timeout:g} s (the watchdog's safe "
                                          "hold): holding where the arm is when samples return")
             elif self.state == "measuring":
