@@ -35,12 +35,13 @@ class Watchdog:
             if self.state == "running":
                 # running but not answering (every sample raises) is a hold too, said once
                 self.state = "holding_safe"
-                answered = self.tracker.running
-                if answered:
+                if self.tracker.running:         # samples stopped
                     self.tracker.interrupt()
-                self.log("error", f"no sample for {timeout:g} s: holding 0 Pa until samples "
-                         "return" if answered else f"no sample answered for {timeout:g} s "
-                         f"(last: {self.last_rejection}): holding 0 Pa until one is")
+                    said = f"no sample for {timeout:g} s: holding 0 Pa until samples return"
+                else:                            # samples arrive, none can be answered
+                    said = (f"no sample answered for {timeout:g} s (last: "
+                            f"{self.last_rejection}): holding 0 Pa until one is")
+                self.log("error", said)
                 self._abort_trajectories(f"no sample for {timeout:g} s (the watchdog's safe "
                                          "hold): holding where the arm is when samples return")
             elif self.state == "measuring":
